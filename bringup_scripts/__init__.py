@@ -1,0 +1,1 @@
+"""Bringup and tools: the ``swarm`` CLI, topology files, process supervision, recording, reports."""

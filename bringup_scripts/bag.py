@@ -1,0 +1,488 @@
+"""Crash-tolerant rosbag2 (MCAP storage) writing, recovery and reading without rclpy.
+
+A bag is a directory in the layout ROS 2 Jazzy ``ros2 bag record -s mcap`` produces::
+
+    <bag_dir>/metadata.yaml            rosbag2 metadata, version 9
+    <bag_dir>/<bag_dir.name>_0.mcap    MCAP, profile "ros2", CDR messages, ros2msg schemas
+
+Messages are the raw CDR bytes rclpy hands to ``raw=True`` subscriptions, so recording
+needs no deserialization. The writer finishes the current chunk and flushes the file at
+least every ``flush_period_s``; after a SIGKILL, :func:`recover_bag` salvages every intact
+chunk and rewrites a complete bag in place.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import yaml
+from mcap.data_stream import ReadDataStream
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.summary import Summary
+from mcap.writer import CompressionType, Writer
+from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+__all__ = ["BagError", "BagMessage", "BagWriter", "bag_message_counts", "bag_topics",
+           "qos_profile_yaml", "read_messages", "recover_bag"]
+
+LIBRARY = "slipswarm-bag/0.1"
+STATE_KEY = "slipswarm_bag_state"  # custom_data marker: provisional | closed | recovered
+_EMPTY_START_NS = 2**63 - 1  # rosbag2 writes time_point::max() as the start of an empty bag
+_INFINITE = {"sec": 9223372036, "nsec": 854775807}  # RMW_DURATION_INFINITE as rosbag2 dumps it
+
+
+class BagError(RuntimeError):
+    """Bag cannot be created, written, recovered or read."""
+
+
+def _pick_compression() -> CompressionType:
+    for kind, module in ((CompressionType.ZSTD, "zstandard"), (CompressionType.LZ4, "lz4.frame")):
+        try:
+            __import__(module)  # the same modules mcap.writer needs for these
+            return kind
+        except ImportError:
+            pass
+    return CompressionType.NONE
+
+
+@lru_cache(maxsize=1)
+def _typestore() -> Any:
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def qos_profile_yaml(*, reliability: str = "reliable", durability: str = "volatile",
+                     history: str = "keep_last", depth: int = 10) -> str:
+    """One offered QoS profile as rosbag2 Jazzy serializes it (channel ``offered_qos_profiles``).
+
+    Policy names are rmw's (``best_effort``, ``transient_local``, ``keep_all``, ...);
+    deadline/lifespan/lease are RMW_DURATION_INFINITE, as publishers report by default.
+    """
+    profile = {"history": history, "depth": depth, "reliability": reliability,
+               "durability": durability, "deadline": dict(_INFINITE),
+               "lifespan": dict(_INFINITE), "liveliness": "automatic",
+               "liveliness_lease_duration": dict(_INFINITE),
+               "avoid_ros_namespace_conventions": False}
+    return _dump([profile])
+
+
+class _Dumper(yaml.SafeDumper):
+    """Indent block sequences under their key, like yaml-cpp (and so ``ros2 bag``) does."""
+
+    def increase_indent(self, flow: bool = False, indentless: bool = False) -> None:
+        return super().increase_indent(flow, False)
+
+    def ignore_aliases(self, data: Any) -> bool:  # no &id001 anchors for shared sub-dicts
+        return True
+
+
+def _dump(obj: Any) -> str:
+    return yaml.dump(obj, Dumper=_Dumper, sort_keys=False, default_flow_style=False)
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+@dataclass
+class _Topic:
+    msgtype: str
+    channel_id: int
+    qos_yaml: str
+    type_hash: str
+    count: int = 0
+    first_ns: int | None = None
+    last_ns: int | None = None
+
+
+class BagWriter:
+    """Write a rosbag2 Jazzy bag directory with one chunked, compressed MCAP file.
+
+    Parameters
+    ----------
+    bag_dir : Path or str
+        Bag directory; created if missing, refused if it exists and is not empty.
+    chunk_size : int
+        Uncompressed bytes after which a chunk is finished regardless of time.
+    flush_period_s : float
+        Max wall time between chunk finalisation + fsync. Checked in :meth:`write`;
+        call :meth:`flush` from a timer to also cover idle periods. Thread-safe: one
+        lock serialises :meth:`write`, :meth:`flush` and :meth:`close`.
+    """
+
+    def __init__(self, bag_dir: Path | str, *, chunk_size: int = 256 * 1024,
+                 flush_period_s: float = 1.0) -> None:
+        bag_dir = Path(bag_dir)
+        if bag_dir.exists() and (not bag_dir.is_dir() or any(bag_dir.iterdir())):
+            raise BagError(f"refusing to write bag into non-empty path {bag_dir}")
+        bag_dir.mkdir(parents=True, exist_ok=True)
+        name = f"{bag_dir.name}_0.mcap"
+        self._open(bag_dir, bag_dir / name, name, chunk_size, flush_period_s, "provisional")
+
+    def _open(self, bag_dir: Path, mcap_path: Path, file_name: str, chunk_size: int,
+              flush_period_s: float, state: str) -> None:
+        self.bag_dir, self.file_name, self._state = bag_dir, file_name, state
+        self.flush_period_s = float(flush_period_s)
+        self._lock = threading.Lock()
+        self._topics: dict[str, _Topic] = {}
+        self._schemas: dict[str, int] = {}
+        self._count = self._flushed_count = 0
+        self._closed = False
+        self._file = open(mcap_path, "wb")  # noqa: SIM115 - lives until close()
+        self._mcap = Writer(self._file, chunk_size=chunk_size, compression=_pick_compression())
+        # Current mcap has Writer.flush() (finish chunk + flush stream); older releases only
+        # a private, name-mangled finaliser. If neither exists, fail loudly here.
+        self._finish_chunk = getattr(self._mcap, "flush", None) or getattr(
+            self._mcap, "_Writer__finalize_chunk", None)
+        if self._finish_chunk is None:
+            raise BagError("installed mcap Writer cannot finish a chunk on demand")
+        self._mcap.start(profile="ros2", library=LIBRARY)
+        self._last_flush = time.monotonic()
+        if state == "provisional":
+            self._write_metadata()
+            self.flush()  # header on disk: a killed bag still starts with valid MCAP magic
+
+    # ------------------------------------------------------------------ writing
+    def add_topic(self, topic: str, msgtype: str, *, qos_profiles_yaml: str = "",
+                  type_hash: str = "", msgdef: str | None = None) -> None:
+        """Register ``topic`` with ROS type ``msgtype`` (e.g. ``nav_msgs/msg/Odometry``).
+
+        Parameters
+        ----------
+        qos_profiles_yaml : str
+            Offered QoS profiles in rosbag2's YAML form (see :func:`qos_profile_yaml`);
+            empty means unknown (rosbag2 then offers its default QoS on playback).
+        type_hash : str
+            RIHS01 type hash; computed from the Jazzy typestore when empty.
+        msgdef : str, optional
+            Full concatenated ``ros2msg`` definition, for types the typestore lacks.
+
+        Raises
+        ------
+        BagError
+            Topic known with another type, unknown type, bad QoS YAML, or writer closed.
+        """
+        with self._lock:
+            self._check_open()
+            if (known := self._topics.get(topic)) is not None:
+                if known.msgtype != msgtype:
+                    raise BagError(f"topic {topic} already recorded as {known.msgtype}, "
+                                   f"not {msgtype}")
+                return
+            try:
+                if msgdef is None:
+                    msgdef = _typestore().generate_msgdef(msgtype, ros_version=2)[0]
+                type_hash = type_hash or _typestore().hash_rihs01(msgtype)
+            except Exception as exc:  # rosbags raises several types for unknown msgtypes
+                raise BagError(f"unknown message type {msgtype!r} for {topic}: {exc}") from None
+            try:
+                qos = yaml.safe_load(qos_profiles_yaml) if qos_profiles_yaml else []
+            except yaml.YAMLError:
+                qos = None
+            if not isinstance(qos, list):
+                raise BagError(f"qos_profiles_yaml for {topic} is not a YAML list")
+            if msgtype not in self._schemas:
+                self._schemas[msgtype] = self._mcap.register_schema(
+                    name=msgtype, encoding="ros2msg", data=msgdef.encode())
+            cid = self._mcap.register_channel(
+                topic=topic, message_encoding="cdr", schema_id=self._schemas[msgtype],
+                metadata={"offered_qos_profiles": qos_profiles_yaml,
+                          "topic_type_hash": type_hash})
+            self._topics[topic] = _Topic(msgtype, cid, qos_profiles_yaml, type_hash)
+            if self._state == "provisional":
+                self._write_metadata()
+
+    def write(self, topic: str, log_time_ns: int, data: bytes,
+              publish_time_ns: int | None = None) -> None:
+        """Append one CDR message (with its 4-byte encapsulation header), as rclpy's
+        ``raw=True`` subscriptions deliver it. BagError on unknown topic, negative time,
+        or a closed writer. ``publish_time_ns`` defaults to ``log_time_ns``."""
+        with self._lock:
+            self._check_open()
+            info = self._topics.get(topic)
+            if info is None:
+                raise BagError(f"write to unregistered topic {topic}")
+            if log_time_ns < 0:
+                raise BagError(f"negative log time {log_time_ns} on {topic}")
+            self._mcap.add_message(
+                channel_id=info.channel_id, log_time=log_time_ns, data=data,
+                publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
+                sequence=info.count & 0xFFFFFFFF)
+            info.count += 1
+            self._count += 1
+            first, last = info.first_ns, info.last_ns
+            info.first_ns = log_time_ns if first is None else min(first, log_time_ns)
+            info.last_ns = log_time_ns if last is None else max(last, log_time_ns)
+            if time.monotonic() - self._last_flush >= self.flush_period_s:
+                self._flush_locked()
+
+    def flush(self) -> None:
+        """Finish the open chunk and push it to the OS (and disk: ``fsync``)."""
+        with self._lock:
+            if not self._closed:
+                self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        self._finish_chunk()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._flushed_count = self._count
+        self._last_flush = time.monotonic()
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise BagError(f"bag {self.bag_dir} is closed")
+
+    # ----------------------------------------------------------------- stats
+    @property
+    def message_count(self) -> int:
+        """Total messages written (accepted by :meth:`write`)."""
+        return self._count
+
+    @property
+    def flushed_message_count(self) -> int:
+        """Messages guaranteed on disk, i.e. written before the last flush."""
+        return self._flushed_count
+
+    def topic_stats(self) -> dict[str, tuple[int, int | None, int | None]]:
+        """Per topic ``(count, first_log_ns, last_log_ns)``; times are None while empty."""
+        return {t: (i.count, i.first_ns, i.last_ns) for t, i in self._topics.items()}
+
+    # ----------------------------------------------------------------- closing
+    def _metadata(self) -> dict[str, Any]:
+        firsts = [i.first_ns for i in self._topics.values() if i.first_ns is not None]
+        start = min(firsts) if firsts else _EMPTY_START_NS
+        end = max((i.last_ns for i in self._topics.values() if i.last_ns is not None),
+                  default=start)
+        duration = {"nanoseconds": end - start}
+        starting = {"nanoseconds_since_epoch": start}
+        return {
+            "version": 9, "storage_identifier": "mcap",
+            "duration": duration, "starting_time": starting, "message_count": self._count,
+            "topics_with_message_count": [
+                {"topic_metadata": {
+                    "name": t, "type": i.msgtype, "serialization_format": "cdr",
+                    "offered_qos_profiles": yaml.safe_load(i.qos_yaml) if i.qos_yaml else [],
+                    "type_description_hash": i.type_hash},
+                 "message_count": i.count} for t, i in self._topics.items()],
+            "compression_format": "", "compression_mode": "",
+            "relative_file_paths": [self.file_name],
+            "files": [{"path": self.file_name, "starting_time": starting,
+                       "duration": duration, "message_count": self._count}],
+            "custom_data": {STATE_KEY: self._state}, "ros_distro": "jazzy",
+        }
+
+    def _write_metadata(self) -> None:
+        _atomic_write(self.bag_dir / "metadata.yaml",
+                      _dump({"rosbag2_bagfile_information": self._metadata()}))
+
+    def _finish_file(self, state: str) -> None:
+        self._closed = True
+        self._state = state
+        self._finish_chunk()
+        # like rosbag2_storage_mcap: the bag metadata is also embedded as a "rosbag2" record
+        self._mcap.add_metadata("rosbag2", {"serialized_metadata": _dump(self._metadata())})
+        self._mcap.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+
+    def close(self) -> None:
+        """Write summary + indexes, close the MCAP and write the final metadata.yaml."""
+        with self._lock:
+            if self._closed:
+                return
+            self._finish_file("closed")
+            self._write_metadata()
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+
+# ---------------------------------------------------------------------- recovery
+def _mcap_path(bag_dir: Path) -> Path:
+    meta = bag_dir / "metadata.yaml"
+    if meta.exists():
+        try:
+            info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+            return bag_dir / Path(info["relative_file_paths"][0]).name
+        except (yaml.YAMLError, KeyError, IndexError, TypeError):
+            pass
+    files = sorted(bag_dir.glob("*.mcap"))
+    if len(files) != 1:
+        raise BagError(f"{bag_dir}: expected exactly one .mcap file, found {len(files)}")
+    return files[0]
+
+
+def _salvage(path: Path) -> tuple[dict[int, Schema], dict[int, Channel], list[Message], bool]:
+    """Read records in file order until the first damaged one; True if the footer was reached."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    messages: list[Message] = []
+    complete = False
+    with open(path, "rb") as f:
+        try:
+            for rec in StreamReader(f, emit_chunks=True, record_size_limit=1 << 31).records:
+                # a chunk is taken whole or not at all: CRC-checked before any of it is used
+                for r in breakup_chunk(rec, validate_crc=True) if isinstance(rec, Chunk) else [rec]:
+                    if isinstance(r, Schema):
+                        schemas[r.id] = r
+                    elif isinstance(r, Channel):
+                        channels[r.id] = r
+                    elif isinstance(r, Message):
+                        messages.append(r)
+            complete = True
+        except Exception:  # noqa: BLE001 - any decode error marks the end of intact data
+            pass
+    return schemas, channels, messages, complete
+
+
+def recover_bag(bag_dir: Path | str) -> int:
+    """Rebuild a bag whose writer died and return its message count.
+
+    Every intact chunk is salvaged; the new MCAP is written next to the old one and
+    atomically replaces it, then metadata.yaml is. A cleanly closed bag is left alone.
+    """
+    bag_dir = Path(bag_dir)
+    path = _mcap_path(bag_dir)
+    if not path.exists():
+        raise BagError(f"{bag_dir}: missing {path.name}")
+    schemas, channels, messages, complete = _salvage(path)
+    try:
+        info = yaml.safe_load((bag_dir / "metadata.yaml").read_text())
+        info = info["rosbag2_bagfile_information"]
+    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        info = {}
+    info = info if isinstance(info, dict) else {}
+    if complete and (info.get("custom_data") or {}).get(STATE_KEY) in ("closed", "recovered") \
+            and info.get("message_count") == len(messages):
+        return len(messages)
+    tmp = path.with_name(path.name + ".recover.tmp")
+    w = BagWriter.__new__(BagWriter)  # same writer, but into tmp and with no provisional state
+    w._open(bag_dir, tmp, path.name, 4 * 1024 * 1024, float("inf"), "recovered")
+    try:
+        for ch in channels.values():
+            schema = schemas.get(ch.schema_id)
+            if schema is None:
+                raise BagError(f"{path.name}: channel {ch.topic} has no schema")
+            w.add_topic(ch.topic, schema.name, msgdef=schema.data.decode(),
+                        qos_profiles_yaml=ch.metadata.get("offered_qos_profiles", ""),
+                        type_hash=ch.metadata.get("topic_type_hash", ""))
+        # topics registered but never written only live in the provisional metadata.yaml
+        for tm in (t.get("topic_metadata", {}) for t in info.get("topics_with_message_count", [])):
+            qos = tm.get("offered_qos_profiles")
+            try:
+                w.add_topic(tm["name"], tm["type"], qos_profiles_yaml=_dump(qos) if qos else "",
+                            type_hash=tm.get("type_description_hash", ""))
+            except (BagError, KeyError):
+                pass  # unknown type: cannot write a schema for it, and it had no data anyway
+        for m in messages:
+            if m.channel_id in channels:
+                w.write(channels[m.channel_id].topic, m.log_time, m.data, m.publish_time)
+        w._finish_file("recovered")
+    except BaseException:
+        w._file.close()
+        tmp.unlink(missing_ok=True)
+        raise
+    os.replace(tmp, path)
+    w._write_metadata()
+    return w.message_count
+
+
+# ----------------------------------------------------------------------- reading
+@dataclass(frozen=True)
+class BagMessage:
+    """One deserialized message: ``message`` is a rosbags typestore dataclass instance."""
+
+    topic: str
+    msgtype: str
+    log_time_ns: int
+    message: Any
+
+
+def _summary(bag_dir: Path | str) -> Summary:
+    path = _mcap_path(Path(bag_dir))
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except Exception as exc:  # noqa: BLE001 - truncated files fail in many ways
+        raise BagError(f"{path}: unreadable summary ({exc}); run recover_bag() first") from None
+    if summary is None:
+        raise BagError(f"{path}: no summary; run recover_bag() first")
+    return summary
+
+
+def bag_topics(bag_dir: Path | str) -> dict[str, str]:
+    """Map topic -> message type, from the MCAP summary."""
+    s = _summary(bag_dir)
+    return {c.topic: s.schemas[c.schema_id].name for c in s.channels.values()}
+
+
+def bag_message_counts(bag_dir: Path | str) -> dict[str, int]:
+    """Map topic -> message count, from the MCAP statistics record."""
+    s = _summary(bag_dir)
+    counts = s.statistics.channel_message_counts if s.statistics else {}
+    return {c.topic: counts.get(cid, 0) for cid, c in s.channels.items()}
+
+
+def read_messages(bag_dir: Path | str,
+                  topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
+    """Yield messages of ``topics`` (all if None) in log-time order, deserialized with the
+    rosbags Jazzy typestore; types it lacks are registered from the bag's own schemas."""
+    summary = _summary(bag_dir)
+    store = _typestore()
+    missing = {s.name: s.data.decode() for s in summary.schemas.values()
+               if s.name not in store.types}
+    if missing:
+        store = get_typestore(Stores.ROS2_JAZZY)
+        for name, text in missing.items():
+            store.register(get_types_from_msg(text, name))  # text includes its dependencies
+    deserialize = store.deserialize_cdr
+    wanted = None if topics is None else set(topics)
+    with open(_mcap_path(Path(bag_dir)), "rb") as f:
+        for schema, channel, msg in _iter_log_order(f, summary, wanted):
+            yield BagMessage(channel.topic, schema.name, msg.log_time,
+                             deserialize(msg.data, schema.name))
+
+
+def _iter_log_order(f: BinaryIO, summary: Summary,
+                    wanted: set[str] | None) -> Iterator[tuple[Schema, Channel, Message]]:
+    """Log-time ordered (schema, channel, message) triples.
+
+    Recorded bags have chunks whose time ranges do not overlap; then each chunk is read
+    once and sorted on its own (stable, so ties keep file order), which is cheaper than
+    mcap's general k-way merge. Anything else goes through mcap's ordered reader.
+    """
+    chunks = sorted(summary.chunk_indexes, key=lambda c: (c.message_start_time,
+                                                          c.chunk_start_offset))
+    if not chunks or any(a.message_end_time > b.message_start_time
+                         for a, b in zip(chunks, chunks[1:])):
+        yield from make_reader(f).iter_messages(topics=wanted, log_time_order=True)
+        return
+    ids = {cid for cid, c in summary.channels.items() if wanted is None or c.topic in wanted}
+    for ci in chunks:
+        if ci.message_index_offsets and not ids.intersection(ci.message_index_offsets):
+            continue
+        f.seek(ci.chunk_start_offset + 9)  # skip opcode + record length
+        msgs = [r for r in breakup_chunk(Chunk.read(ReadDataStream(f)))
+                if isinstance(r, Message) and r.channel_id in ids]
+        msgs.sort(key=lambda m: m.log_time)
+        for m in msgs:
+            channel = summary.channels[m.channel_id]
+            yield summary.schemas[channel.schema_id], channel, m

@@ -1,0 +1,108 @@
+"""A process hosting some of a swarm's nodes: ``python -m bringup_scripts.host TOPOLOGY ...``.
+
+Started by ``swarm run`` (one host for all nodes, or one per node). It creates its nodes in one
+rclpy context, waits (bounded) until each of their subscriptions hears a publisher, prints
+``READY`` on stdout, and spins until SIGINT/SIGTERM or until its parent process dies.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import time
+
+from bringup_scripts import plan, topology_file
+from formation_core.topology import TopologyError
+from swarm_ros import dds
+
+READY = "READY"
+
+
+def node_classes() -> dict[str, type]:
+    from leader_controller.node import LeaderController
+    from leader_controller.reference_node import ReferenceRobot
+    from sim_robot.node import SimRobot
+    from swarm_ros import params
+
+    return {
+        params.SIM_ROBOT: SimRobot,
+        params.REFERENCE_ROBOT: ReferenceRobot,
+        params.LEADER_CONTROLLER: LeaderController,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="bringup_scripts.host")
+    parser.add_argument("topology")
+    parser.add_argument("--robots", default="", help="comma-separated robot names (default all)")
+    parser.add_argument("--node-index", type=int, default=-1, help="host only this planned node")
+    parser.add_argument("--match-timeout", type=float, default=15.0)
+    args = parser.parse_args(argv)
+    try:
+        topology = topology_file.load(args.topology)
+    except TopologyError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    robots = set(args.robots.split(",")) if args.robots else None
+    launches = plan.plan_nodes(topology, robots)
+    if args.node_index >= 0:
+        launches = [launches[args.node_index]]
+
+    dds.configure()
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    stop = {"flag": False}
+
+    def request_stop(signum: int, frame: object) -> None:
+        stop["flag"] = True
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+    parent = os.getppid()
+
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    executor = SingleThreadedExecutor(context=context)
+    classes = node_classes()
+    nodes = []
+    try:
+        for launch in launches:
+            overrides = [Parameter(k, value=v) for k, v in launch.parameters]
+            node = classes[launch.kind](
+                namespace=launch.robot, context=context, parameter_overrides=overrides
+            )
+            nodes.append(node)
+            executor.add_node(node)
+        deadline = time.monotonic() + args.match_timeout
+        while not stop["flag"]:
+            unmatched = [
+                f"{node.get_namespace()}/{node.get_name()}: {sub.topic_name}"
+                for node in nodes for sub in node.subscriptions
+                if sub.get_publisher_count() == 0
+            ]
+            if not unmatched:
+                break
+            if time.monotonic() > deadline:
+                print(f"error: no publisher for {unmatched[0]} after {args.match_timeout:.0f} s"
+                      f" ({len(unmatched)} unmatched)", file=sys.stderr)
+                return 3
+            executor.spin_once(timeout_sec=0.02)
+        print(READY, flush=True)
+        while not stop["flag"] and os.getppid() == parent:
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,88 @@
+"""What runs for a topology: every node with its namespace and parameters, and every topic.
+
+Pure data (no rclpy): the host process instantiates it, the recorder subscribes from it, tests
+read it. The single mapping from topology fields to node parameters.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from formation_core.topology import Role, Topology
+from swarm_ros import params, topics
+
+
+@dataclass(frozen=True)
+class NodeLaunch:
+    kind: str  # sim_robot, reference_robot, leader_controller, ...
+    robot: str  # namespace
+    parameters: tuple[tuple[str, Any], ...]
+
+    @property
+    def label(self) -> str:
+        return f"/{self.robot}/{self.kind}"
+
+
+def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeLaunch]:
+    """The nodes of ``topology`` (only those of ``robots`` when given)."""
+    out: list[NodeLaunch] = []
+    for robot in topology.robots:
+        if robots is not None and robot.name not in robots:
+            continue
+        wheel = {"wheel_radius_m": robot.wheel.radius_m, "half_track_m": robot.wheel.half_track_m}
+        x, y, th = robot.initial_pose
+        stamped = bool(robot.controller_overrides.get("cmd_vel_stamped", False))
+        sim = {
+            "cmd_vel_stamped": stamped,
+            **wheel,
+            "max_wheel_speed_rad_s": robot.wheel.max_wheel_speed_rad_s,
+            "slip_left": robot.slip[0],
+            "slip_right": robot.slip[1],
+            "odom_rate_hz": topology.rate_hz,
+            "initial_x_m": x,
+            "initial_y_m": y,
+            "initial_theta_rad": th,
+        }
+        out.append(_launch(params.SIM_ROBOT, robot.name, sim))
+        if robot.role is Role.LEADER:
+            if robot.reference is not None:
+                ref = robot.reference
+                prof = ref.profile
+                rx, ry, rth = ref.initial_pose
+                out.append(_launch(params.REFERENCE_ROBOT, robot.name, {
+                    "rate_hz": topology.rate_hz, "profile": prof.kind.value,
+                    "v_amp": prof.v_amp, "v_freq": prof.v_freq, "v_offset": prof.v_offset,
+                    "w_amp": prof.w_amp, "w_freq": prof.w_freq, "w_offset": prof.w_offset,
+                    "initial_x_m": rx, "initial_y_m": ry, "initial_theta_rad": rth,
+                }))
+            out.append(_launch(params.LEADER_CONTROLLER, robot.name,
+                               {**wheel, **robot.controller_overrides}))
+    return out
+
+
+def _launch(kind: str, robot: str, values: dict[str, Any]) -> NodeLaunch:
+    known = params.node_defaults(kind)
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise ValueError(f"plan for {kind} sets undeclared parameters {unknown}")
+    coerced = {k: (float(v) if isinstance(known[k], float) and not isinstance(v, bool) else v)
+               for k, v in values.items()}
+    coerced["use_sim_time"] = True
+    return NodeLaunch(kind, robot, tuple(sorted(coerced.items())))
+
+
+def recorded_topics(topology: Topology) -> dict[str, str]:
+    """Every topic a run of ``topology`` publishes, with its type: what the recorder expects."""
+    out = {topics.CLOCK: "rosgraph_msgs/msg/Clock"}
+    for robot in topology.robots:
+        name = robot.name
+        stamped = bool(robot.controller_overrides.get("cmd_vel_stamped", False))
+        out[topics.qualified(name, topics.ODOM)] = topics.ODOM_TYPE
+        out[topics.qualified(name, topics.SLIP_TRUE)] = topics.VECTOR_TYPE
+        out[topics.qualified(name, topics.CMD_VEL)] = topics.cmd_vel_type(stamped)
+        if robot.role is Role.LEADER:
+            out[topics.qualified(name, topics.SLIP_ESTIMATE)] = topics.VECTOR_TYPE
+            out[topics.qualified(name, topics.TRACKING_ERROR)] = topics.VECTOR_TYPE
+            if robot.reference is not None:
+                out[topics.qualified(name, topics.REFERENCE)] = topics.ODOM_TYPE
+    return out

@@ -1,0 +1,110 @@
+"""The recorder: every topic of a run, as serialized CDR, into a rosbag2-layout MCAP bag.
+
+Subscribes with ``raw=True`` (no deserialisation), to the topics the plan expects from the start
+and to any other topic that appears later (graph polled every ``discovery_period_s``).
+QoS follows the publishers, like rosbag2: reliable unless some publisher is best effort.
+"""
+from __future__ import annotations
+
+import importlib
+import time
+from collections.abc import Callable
+
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from bringup_scripts.bag import BagWriter, qos_profile_yaml
+
+IGNORED_TOPICS = frozenset({"/parameter_events"})
+RECORD_DEPTH = 1000
+
+
+def message_class(msgtype: str) -> type:
+    """``nav_msgs/msg/Odometry`` -> the rclpy message class."""
+    package, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), name)
+
+
+def offered_qos_yaml(profile: QoSProfile) -> str:
+    """A publisher's QoS as one entry of rosbag2's ``offered_qos_profiles``."""
+    return qos_profile_yaml(
+        reliability=profile.reliability.name.lower(),
+        durability=profile.durability.name.lower(),
+        history=profile.history.name.lower(),
+        depth=int(profile.depth),
+    )
+
+
+class Recorder(Node):
+    def __init__(
+        self,
+        writer: BagWriter,
+        expected: dict[str, str],
+        log_time_ns: Callable[[], int] | None = None,
+        discovery_period_s: float = 0.5,
+        flush_period_s: float = 0.5,
+        **kwargs: object,
+    ) -> None:
+        super().__init__("swarm_recorder", **kwargs)
+        self._writer = writer
+        self._now_ns = log_time_ns or time.time_ns
+        self._expected = dict(expected)
+        self._subs: dict[str, object] = {}
+        self._registered: set[str] = set()
+        self.received = 0
+        for topic, msgtype in self._expected.items():
+            self._subscribe(topic, msgtype, reliable=True)
+        self.create_timer(discovery_period_s, self._discover)
+        self.create_timer(flush_period_s, self._writer.flush)
+
+    def unmatched(self) -> list[str]:
+        """Expected topics with no publisher matched yet."""
+        return [t for t in self._expected if self._subs[t].get_publisher_count() == 0]
+
+    def _register(self, topic: str, msgtype: str) -> None:
+        """Add the topic to the bag at its first message, when its publishers are known."""
+        info = self.get_publishers_info_by_topic(topic)
+        type_hash = _rihs01(info[0].topic_type_hash) if info else ""
+        qos_text = "".join(offered_qos_yaml(i.qos_profile) for i in info)
+        self._writer.add_topic(topic, msgtype, qos_profiles_yaml=qos_text, type_hash=type_hash)
+        self._registered.add(topic)
+
+    def _subscribe(self, topic: str, msgtype: str, reliable: bool) -> None:
+        profile = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=RECORD_DEPTH,
+            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+            durability=DurabilityPolicy.VOLATILE,
+        )
+
+        def on_message(data: bytes, topic: str = topic) -> None:
+            if topic not in self._registered:
+                self._register(topic, msgtype)
+            self._writer.write(topic, self._now_ns(), data)
+            self.received += 1
+
+        self._subs[topic] = self.create_subscription(
+            message_class(msgtype), topic, on_message, profile, raw=True
+        )
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subs or topic in IGNORED_TOPICS or len(types) != 1:
+                continue
+            info = self.get_publishers_info_by_topic(topic)
+            if not info:
+                continue
+            reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in info)
+            try:
+                self._subscribe(topic, types[0], reliable)
+            except (ImportError, AttributeError):
+                self.get_logger().warning(f"cannot record {topic}: unknown type {types[0]}")
+                self._subs[topic] = None
+
+
+def _rihs01(type_hash: object) -> str:
+    """rclpy's TypeHash as the ``RIHS01_<hex>`` string rosbag2 records ('' if unset)."""
+    value = bytes(getattr(type_hash, "value", b"") or b"")
+    if getattr(type_hash, "version", 0) != 1 or not any(value):
+        return ""
+    return "RIHS01_" + value.hex()

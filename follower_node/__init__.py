@@ -1,0 +1,1 @@
+"""Follower formation controller (issue 3)."""

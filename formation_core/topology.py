@@ -1,0 +1,403 @@
+"""The swarm's topology model: robots, roles, poses, offsets, slip, wheels and who hears whom.
+
+:func:`parse_topology` turns the plain data of a topology file (already loaded from YAML by the
+caller: this module reads no file) into a frozen :class:`Topology`, or raises one
+:class:`TopologyError` whose message names the file, the field and the bad value.
+
+File format (see ``bringup_scripts/topologies/*.yaml``)::
+
+    name: triangle                 # optional, default: the file's stem
+    description: free text         # optional
+    duration_s: 60                 # default run length
+    rate_hz: 50                    # odometry and control rate of every robot
+    defaults:                      # optional, applies to every robot
+      slip: {left: 1.5, right: 1.5}
+      wheel: {radius_m: 0.05, half_track_m: 0.10, max_wheel_speed_rad_s: 200}
+      leader: {k10: 10}            # leader_controller parameter overrides
+      follower: {k1: 0.9}          # follower_node parameter overrides
+    observer: {alpha1: 800}        # observer_node parameter overrides (every follower)
+    robots:
+      - name: leader
+        role: leader               # exactly one leader
+        initial_pose: {x: 0.2, y: 0.15, theta_deg: 30}     # or theta [rad], or [x, y, theta]
+        slip: {left: 1.5, right: 1.5}
+        controller: {mode: adaptive}                       # leader_controller overrides
+        reference:                                         # the virtual reference robot R_r
+          initial_pose: {x: 0, y: 0, theta_deg: 30}
+          profile: {type: cosine, v_amp: 3.25, v_freq: 0.55, w_amp: 1.5, w_freq: 0.5}
+      - name: f1
+        role: follower
+        initial_pose: [-0.2, 0.5, 0.087]
+        offset: [-0.4, 0.1]        # desired position relative to the leader [m]
+    edges:                         # "j -> i": i hears j's estimate; "a -- b" both ways
+      - leader -> f1
+      - f1 -- f2
+"""
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from formation_core.kinematics import WheelGeometry
+from formation_core.profiles import ProfileKind, VelocityProfile
+
+NAME_PATTERN = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+EDGE_PATTERN = re.compile(r"^\s*(\S+)\s*(->|--|<-)\s*(\S+)\s*$")
+
+
+class TopologyError(ValueError):
+    """A topology file that cannot describe a swarm; the message is one line."""
+
+
+class Role(str, Enum):
+    LEADER = "leader"
+    FOLLOWER = "follower"
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """The leader's virtual reference robot R_r."""
+
+    initial_pose: tuple[float, float, float]
+    profile: VelocityProfile
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """One robot of the swarm. Lengths in m, angles in rad."""
+
+    name: str
+    role: Role
+    initial_pose: tuple[float, float, float]
+    slip: tuple[float, float]
+    wheel: WheelGeometry
+    offset: tuple[float, float] | None = None
+    controller: tuple[tuple[str, Any], ...] = ()
+    reference: ReferenceSpec | None = None
+
+    @property
+    def controller_overrides(self) -> dict[str, Any]:
+        return dict(self.controller)
+
+
+@dataclass(frozen=True)
+class Topology:
+    """A validated swarm: every follower has a directed path from the leader."""
+
+    name: str
+    description: str
+    duration_s: float
+    rate_hz: float
+    robots: tuple[RobotSpec, ...]
+    edges: tuple[tuple[str, str], ...]  # (j, i): i hears j
+    observer: tuple[tuple[str, Any], ...] = field(default=())
+
+    @property
+    def leader(self) -> RobotSpec:
+        return next(r for r in self.robots if r.role is Role.LEADER)
+
+    @property
+    def followers(self) -> tuple[RobotSpec, ...]:
+        return tuple(r for r in self.robots if r.role is Role.FOLLOWER)
+
+    def robot(self, name: str) -> RobotSpec:
+        for r in self.robots:
+            if r.name == name:
+                return r
+        raise KeyError(name)
+
+    def in_neighbours(self, name: str) -> tuple[str, ...]:
+        """Followers whose estimates ``name`` hears (the leader excluded: see :meth:`pinned`)."""
+        leader = self.leader.name
+        return tuple(j for j, i in self.edges if i == name and j != leader)
+
+    def pinned(self, name: str) -> bool:
+        """Whether follower ``name`` hears the leader's own state (a_i0 = 1)."""
+        return (self.leader.name, name) in self.edges
+
+    def is_undirected(self) -> bool:
+        among = {(j, i) for j, i in self.edges if self.leader.name not in (j, i)}
+        return all((i, j) in among for j, i in among)
+
+    def pinning_matrix(self) -> NDArray[np.float64]:
+        """H = L + diag(a_10..a_N0) over the followers, in file order (SPEC 3)."""
+        names = [r.name for r in self.followers]
+        index = {n: k for k, n in enumerate(names)}
+        h = np.zeros((len(names), len(names)))
+        for n in names:
+            i = index[n]
+            for j in self.in_neighbours(n):
+                h[i, index[j]] -= 1.0
+                h[i, i] += 1.0
+            if self.pinned(n):
+                h[i, i] += 1.0
+        return h
+
+
+def parse_topology(
+    data: Any, source: str, node_defaults: Mapping[str, Mapping[str, Any]]
+) -> Topology:
+    """Validate plain topology data; ``source`` names the file in error messages.
+
+    ``node_defaults`` maps a node kind (``leader``, ``follower``, ``observer``) to its parameter
+    defaults; overrides in the file must use those names and the same value types.
+    """
+    top = _Fields(data, "", source)
+    stem = source.rsplit("/", 1)[-1].rsplit(".", 1)[0]
+    name = top.text("name", default=stem)
+    description = top.text("description", default="")
+    duration = top.number("duration_s", default=60.0, positive=True)
+    rate = top.number("rate_hz", default=50.0, positive=True)
+    defaults = top.section("defaults")
+    default_slip = _slip(defaults.section("slip"), (1.0, 1.0))
+    default_wheel = _wheel(defaults.section("wheel"), None, source)
+    default_overrides = {
+        kind: _overrides(defaults.section(kind), node_defaults.get(kind, {}))
+        for kind in ("leader", "follower")
+    }
+    defaults.done()
+    observer = _overrides(top.section("observer"), node_defaults.get("observer", {}))
+
+    robots_raw = top.get("robots", required=True)
+    if not isinstance(robots_raw, list) or not robots_raw:
+        top.fail("robots", "must be a non-empty list of robots", robots_raw)
+    robots = []
+    seen: set[str] = set()
+    for k, raw in enumerate(robots_raw):
+        robot = _robot(
+            _Fields(raw, f"robots[{k}]", source), default_slip, default_wheel, default_overrides,
+            node_defaults, source,
+        )
+        if robot.name in seen:
+            top.fail(f"robots[{k}].name", "duplicate robot name", robot.name)
+        seen.add(robot.name)
+        robots.append(robot)
+    leaders = [r.name for r in robots if r.role is Role.LEADER]
+    if len(leaders) != 1:
+        top.fail("robots", "needs exactly one robot with role: leader", leaders)
+
+    edges = _edges(top, seen, leaders[0])
+    top.done()
+    topo = Topology(name, description, duration, rate, tuple(robots), edges, observer)
+    _check_reachable(topo, source)
+    return topo
+
+
+# -- internals -------------------------------------------------------------------------------
+
+
+class _Fields:
+    """A mapping being read: typed access by key, path-aware errors, unknown keys rejected."""
+
+    def __init__(self, data: Any, path: str, source: str) -> None:
+        self.source, self.path = source, path
+        if data is None:
+            data = {}
+        if not isinstance(data, Mapping):
+            raise TopologyError(f"{source}: {path or 'top level'}: must be a mapping (got {data!r})")
+        self.data, self.used = data, set()
+
+    def where(self, key: str) -> str:
+        return f"{self.path}.{key}" if self.path else key
+
+    def fail(self, key: str, problem: str, value: Any) -> None:
+        raise TopologyError(f"{self.source}: {self.where(key)}: {problem} (got {value!r})")
+
+    def get(self, key: str, required: bool = False, default: Any = None) -> Any:
+        self.used.add(key)
+        if key not in self.data:
+            if required:
+                raise TopologyError(f"{self.source}: {self.where(key)}: missing required field")
+            return default
+        return self.data[key]
+
+    def number(self, key: str, default: float | None = None, positive: bool = False) -> float:
+        value = self.get(key, required=default is None, default=default)
+        return _as_number(value, positive, lambda p, v: self.fail(key, p, v))
+
+    def text(self, key: str, default: str | None = None) -> str:
+        value = self.get(key, required=default is None, default=default)
+        if not isinstance(value, str):
+            self.fail(key, "must be a string", value)
+        return value
+
+    def section(self, key: str) -> _Fields:
+        return _Fields(self.get(key, default={}), self.where(key), self.source)
+
+    def done(self) -> None:
+        unknown = sorted(str(k) for k in self.data if k not in self.used)
+        if unknown:
+            self.fail(unknown[0], "unknown key", unknown[0])
+
+
+def _as_number(value: Any, positive: bool, fail: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        fail("must be a number", value)
+    if not math.isfinite(value):
+        fail("must be finite", value)
+    if positive and not value > 0:
+        fail("must be > 0", value)
+    return float(value)
+
+
+def _pose(value: Any, where: _Fields, key: str) -> tuple[float, float, float]:
+    if isinstance(value, list):
+        if len(value) != 3:
+            where.fail(key, "must be [x, y, theta] or {x, y, theta | theta_deg}", value)
+        x, y, th = (_as_number(v, False, lambda p, v, k=key: where.fail(k, p, v)) for v in value)
+        return x, y, th
+    pose = _Fields(value, where.where(key), where.source)
+    x, y = pose.number("x"), pose.number("y")
+    if "theta" in pose.data and "theta_deg" in pose.data:
+        pose.fail("theta", "give theta or theta_deg, not both", value)
+    th = (math.radians(pose.number("theta_deg")) if "theta_deg" in pose.data
+          else pose.number("theta", default=0.0))
+    pose.done()
+    return x, y, th
+
+
+def _slip(section: _Fields, fallback: tuple[float, float]) -> tuple[float, float]:
+    left = section.number("left", default=fallback[0], positive=True)
+    right = section.number("right", default=fallback[1], positive=True)
+    section.done()
+    return left, right
+
+
+def _wheel(section: _Fields, fallback: WheelGeometry | None, source: str) -> WheelGeometry:
+    base = fallback or WheelGeometry(0.05, 0.10, 200.0)
+    geometry = WheelGeometry(
+        section.number("radius_m", default=base.radius_m, positive=True),
+        section.number("half_track_m", default=base.half_track_m, positive=True),
+        section.number("max_wheel_speed_rad_s", default=base.max_wheel_speed_rad_s, positive=True),
+    )
+    section.done()
+    return geometry
+
+
+def _overrides(section: _Fields, allowed: Mapping[str, Any]) -> tuple[tuple[str, Any], ...]:
+    out = []
+    for key in sorted(section.data, key=str):
+        if key not in allowed:
+            section.fail(str(key), f"unknown parameter (known: {', '.join(sorted(allowed))})", key)
+        value, default = section.get(key), allowed[key]
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                section.fail(key, "must be true or false", value)
+        elif isinstance(default, (int, float)):
+            value = _as_number(value, False, lambda p, v, k=key: section.fail(k, p, v))
+        elif isinstance(default, str) and not isinstance(value, str):
+            section.fail(key, "must be a string", value)
+        out.append((str(key), value))
+    return tuple(out)
+
+
+def _robot(
+    fields: _Fields,
+    default_slip: tuple[float, float],
+    default_wheel: WheelGeometry,
+    default_overrides: Mapping[str, tuple[tuple[str, Any], ...]],
+    node_defaults: Mapping[str, Mapping[str, Any]],
+    source: str,
+) -> RobotSpec:
+    name = fields.text("name")
+    if not NAME_PATTERN.match(name):
+        fields.fail("name", "must start with a letter and use only letters, digits and _", name)
+    role_raw = fields.text("role")
+    try:
+        role = Role(role_raw)
+    except ValueError:
+        fields.fail("role", "must be leader or follower", role_raw)
+    pose = _pose(fields.get("initial_pose", required=True), fields, "initial_pose")
+    slip = _slip(fields.section("slip"), default_slip)
+    wheel = _wheel(fields.section("wheel"), default_wheel, source)
+    kind = role.value
+    controller = dict(default_overrides[kind])
+    controller.update(_overrides(fields.section("controller"), node_defaults.get(kind, {})))
+    offset = None
+    reference = None
+    if role is Role.FOLLOWER:
+        raw = fields.get("offset", required=True)
+        if isinstance(raw, Mapping):
+            off = _Fields(raw, fields.where("offset"), source)
+            offset = (off.number("x"), off.number("y"))
+            off.done()
+        elif isinstance(raw, list) and len(raw) == 2:
+            offset = tuple(  # type: ignore[assignment]
+                _as_number(v, False, lambda p, v: fields.fail("offset", p, v)) for v in raw
+            )
+        else:
+            fields.fail("offset", "must be [dx, dy] or {x, y}", raw)
+        if "reference" in fields.data:
+            fields.fail("reference", "only the leader has a reference robot", fields.data["reference"])
+    else:
+        if "offset" in fields.data:
+            fields.fail("offset", "the leader has no formation offset", fields.data["offset"])
+        if "reference" in fields.data:
+            reference = _reference(fields.section("reference"))
+    fields.done()
+    return RobotSpec(name, role, pose, slip, wheel, offset, tuple(sorted(controller.items())),
+                     reference)
+
+
+def _reference(fields: _Fields) -> ReferenceSpec:
+    pose = _pose(fields.get("initial_pose", default=[0.0, 0.0, 0.0]), fields, "initial_pose")
+    prof = fields.section("profile")
+    kind_raw = prof.text("type", default="cosine")
+    try:
+        kind = ProfileKind(kind_raw)
+    except ValueError:
+        prof.fail("type", f"must be one of {', '.join(k.value for k in ProfileKind)}", kind_raw)
+    values = {key: prof.number(key, default=0.0)
+              for key in ("v_amp", "v_freq", "v_offset", "w_amp", "w_freq", "w_offset")}
+    prof.done()
+    fields.done()
+    return ReferenceSpec(pose, VelocityProfile(kind, **values))
+
+
+def _edges(top: _Fields, names: set[str], leader: str) -> tuple[tuple[str, str], ...]:
+    raw = top.get("edges", default=[])
+    if not isinstance(raw, list):
+        top.fail("edges", "must be a list like ['leader -> f1', 'f1 -- f2']", raw)
+    edges: list[tuple[str, str]] = []
+    for k, text in enumerate(raw):
+        key = f"edges[{k}]"
+        match = EDGE_PATTERN.match(text) if isinstance(text, str) else None
+        if match is None:
+            top.fail(key, "must read 'a -> b' (b hears a), 'b <- a' or 'a -- b'", text)
+        a, arrow, b = match.groups()  # type: ignore[union-attr]
+        for end in (a, b):
+            if end not in names:
+                top.fail(key, f"unknown robot {end!r}", text)
+        if a == b:
+            top.fail(key, "self-loop: a robot cannot hear itself", text)
+        pairs = {"->": [(a, b)], "<-": [(b, a)], "--": [(a, b), (b, a)]}[arrow]
+        for j, i in pairs:
+            if i == leader:
+                top.fail(key, "the leader hears no one: edges may only leave it", text)
+            if (j, i) not in edges:
+                edges.append((j, i))
+    return tuple(edges)
+
+
+def _check_reachable(topo: Topology, source: str) -> None:
+    reached = {topo.leader.name}
+    frontier = [topo.leader.name]
+    while frontier:
+        j = frontier.pop()
+        for a, b in topo.edges:
+            if a == j and b not in reached:
+                reached.add(b)
+                frontier.append(b)
+    cut_off = [r.name for r in topo.followers if r.name not in reached]
+    if cut_off:
+        raise TopologyError(
+            f"{source}: edges: no directed path from the leader {topo.leader.name!r} to "
+            f"{', '.join(cut_off)} (got {len(topo.edges)} edges)"
+        )

@@ -1,0 +1,1 @@
+"""The leader's adaptive tracker and the virtual reference robot it tracks."""

@@ -1,0 +1,125 @@
+"""``leader_controller``: the leader's adaptive trajectory tracker (SPEC 2), a thin rclpy wrapper.
+
+Event-driven: every ``odom`` message runs one control step.
+- The latest ``reference`` is carried to the odometry's stamp along its own arc (v_r, omega_r held),
+  so the law sees reference and robot at the same instant whatever order the messages came in.
+- With ``zoh_compensation`` the law is evaluated half a control period ahead: the command is held
+  for one period, so its effect is centred there (robot predicted by its measured twist).
+- v_r' (needed by the reversible law) is the finite difference of successive references.
+Publishes ``cmd_vel`` (slip-compensated twist), ``slip_estimate`` and ``tracking_error``.
+A stale or missing reference, or non-finite input, stops the robot (zero twist) and says so once.
+"""
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+
+from formation_core.kinematics import WheelGeometry, compensated_twist, unicycle_step
+from formation_core.leader import (
+    LeaderGains,
+    LeaderMode,
+    leader_law,
+    tracking_error,
+    update_slip_estimate,
+)
+from swarm_ros import convert, params, qos, topics
+from swarm_ros.runtime import Throttle, spin
+
+MAX_STEP_S = 0.1  # a longer gap between odometry messages is not integrated into mu_hat
+
+
+class LeaderController(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__(params.LEADER_CONTROLLER, **kwargs)
+        p = params.declare(self, params.LEADER_CONTROLLER)
+        self._mode = LeaderMode(p["mode"])
+        self._gains = LeaderGains(
+            k0=p["k0"], k10=p["k10"], k20=p["k20"],
+            adaptation_gain=(p["adaptation_gain_left"], p["adaptation_gain_right"]),
+            slip_bounds=(p["slip_min"], p["slip_max"]),
+            reverse_smoothing_m_s=p["reverse_smoothing_m_s"],
+        )
+        self._geometry = WheelGeometry(p["wheel_radius_m"], p["half_track_m"])
+        self._zoh = bool(p["zoh_compensation"])
+        self._timeout_ns = int(p["reference_timeout_s"] * convert.NS_PER_S)
+        self._stamped = bool(p["cmd_vel_stamped"])
+        initial = 1.0 if self._mode is LeaderMode.FIXED else p["initial_slip_estimate"]
+        self.slip_estimate = np.full(2, float(initial))
+
+        self._reference: tuple[int, np.ndarray, float, float] | None = None
+        self._v_r_dot = 0.0
+        self._last_odom_ns: int | None = None
+        self._period_s = 0.0
+        self._warn = Throttle(self.get_logger().warning)
+
+        self._cmd_pub = self.create_publisher(
+            TwistStamped if self._stamped else Twist, topics.CMD_VEL, qos.STATE
+        )
+        self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_ESTIMATE, qos.STATE)
+        self._error_pub = self.create_publisher(Vector3Stamped, topics.TRACKING_ERROR, qos.STATE)
+        self.create_subscription(Odometry, topics.REFERENCE, self._on_reference, qos.STATE)
+        self.create_subscription(Odometry, topics.ODOM, self._on_odom, qos.STATE)
+
+    def _on_reference(self, msg: Odometry) -> None:
+        t_ns, pose, v, w = convert.odometry_state(msg)
+        if not convert.all_finite(pose, v, w):
+            self._warn("ignoring non-finite reference")
+            return
+        if self._reference is not None and t_ns > self._reference[0]:
+            dt = (t_ns - self._reference[0]) / convert.NS_PER_S
+            self._v_r_dot = (v - self._reference[2]) / dt
+        self._reference = (t_ns, pose, v, w)
+
+    def _on_odom(self, msg: Odometry) -> None:
+        t_ns, pose, v, w = convert.odometry_state(msg)
+        if not convert.all_finite(pose, v, w):
+            self._warn("non-finite odometry: stopping")
+            self._publish_command(t_ns, 0.0, 0.0)
+            return
+        ref = self._reference
+        if ref is None or abs(t_ns - ref[0]) > self._timeout_ns:
+            self._warn("no fresh reference: stopping")
+            self._publish_command(t_ns, 0.0, 0.0)
+            self._last_odom_ns = None
+            return
+        ref_t, ref_pose, v_r, w_r = ref
+        dt = 0.0
+        if self._last_odom_ns is not None:
+            dt = (t_ns - self._last_odom_ns) / convert.NS_PER_S
+            if 0.0 < dt <= MAX_STEP_S:
+                self._period_s = dt
+        self._last_odom_ns = t_ns
+        ref_now = unicycle_step(ref_pose, v_r, w_r, (t_ns - ref_t) / convert.NS_PER_S)
+        error = tracking_error(pose, ref_now)
+        horizon = 0.5 * self._period_s if self._zoh else 0.0
+        if horizon > 0.0:
+            law_error = tracking_error(
+                unicycle_step(pose, v, w, horizon), unicycle_step(ref_now, v_r, w_r, horizon)
+            )
+        else:
+            law_error = error
+        cmd = leader_law(law_error, v_r, w_r, self._v_r_dot, self._gains, self._mode,
+                         self._geometry.half_track_m)
+        v_cmd, w_cmd = compensated_twist(
+            cmd.v_desired, cmd.omega_desired, self.slip_estimate, self._geometry
+        )
+        if not convert.all_finite(v_cmd, w_cmd, cmd.slip_rate):
+            self._warn("law produced a non-finite command: stopping")
+            self._publish_command(t_ns, 0.0, 0.0)
+            return
+        self._publish_command(t_ns, v_cmd, w_cmd)
+        self._slip_pub.publish(convert.vector3(t_ns, self.slip_estimate))
+        self._error_pub.publish(convert.vector3(t_ns, error))
+        if self._mode is not LeaderMode.FIXED and 0.0 < dt <= MAX_STEP_S:
+            self.slip_estimate = update_slip_estimate(
+                self.slip_estimate, cmd.slip_rate, dt, self._gains.slip_bounds
+            )
+
+    def _publish_command(self, t_ns: int, v: float, w: float) -> None:
+        self._cmd_pub.publish(convert.twist(v, w, self._stamped, t_ns))
+
+
+def main(args: list[str] | None = None) -> None:
+    spin(LeaderController, args)

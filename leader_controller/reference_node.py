@@ -1,0 +1,52 @@
+"""``reference_robot``: the virtual reference robot R_r, publishing ``reference`` on sim time.
+
+Integrates the velocity profile given by parameters (the paper's Part 1 profile by default) on every
+``/clock`` tick and publishes nav_msgs/Odometry (pose; twist = v_r, omega_r) at ``rate_hz``.
+"""
+from __future__ import annotations
+
+import numpy as np
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from formation_core.profiles import ProfileKind, VelocityProfile, integrate_reference
+from swarm_ros import convert, params, qos, topics
+from swarm_ros.runtime import spin
+
+
+class ReferenceRobot(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__(params.REFERENCE_ROBOT, **kwargs)
+        p = params.declare(self, params.REFERENCE_ROBOT)
+        self._profile = VelocityProfile(
+            ProfileKind(p["profile"]),
+            **{k: p[k] for k in ("v_amp", "v_freq", "v_offset", "w_amp", "w_freq", "w_offset")},
+        )
+        self._pose = np.array([p["initial_x_m"], p["initial_y_m"], p["initial_theta_rad"]])
+        self._t_ns = 0
+        self._period_ns = int(round(convert.NS_PER_S / p["rate_hz"]))
+        self._next_ns = 0
+        self._frame = p["world_frame"]
+        robot = self.get_namespace().strip("/")
+        self._child = f"{robot}/reference" if robot else "reference"
+        self._pub = self.create_publisher(Odometry, topics.REFERENCE, qos.STATE)
+        self.create_subscription(Clock, topics.CLOCK, self._on_clock, qos.CLOCK_TICKS)
+
+    def _on_clock(self, msg: Clock) -> None:
+        now_ns = convert.stamp_ns(msg.clock)
+        if now_ns < self._t_ns:
+            return
+        self._pose = integrate_reference(
+            self._pose, self._profile, self._t_ns / convert.NS_PER_S, now_ns / convert.NS_PER_S
+        )
+        self._t_ns = now_ns
+        if now_ns >= self._next_ns:
+            v, w, _, _ = self._profile.evaluate(now_ns / convert.NS_PER_S)
+            self._pub.publish(convert.odometry(now_ns, self._pose, v, w, self._frame, self._child))
+            while self._next_ns <= now_ns:
+                self._next_ns += self._period_ns
+
+
+def main(args: list[str] | None = None) -> None:
+    spin(ReferenceRobot, args)

@@ -1,0 +1,1 @@
+"""Distributed observer of the leader state (issue 3)."""

@@ -1,0 +1,1 @@
+"""Simulated differential-drive robot with per-wheel slip, and the simulation clock."""

@@ -1,0 +1,123 @@
+"""``sim_robot``: a slipping differential-drive plant publishing odometry on simulated time.
+
+Topics (relative to the robot's namespace):
+- subscribes ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``cmd_vel_stamped``) and
+  ``/clock`` (every tick: the plant integrates up to each tick's time);
+- publishes ``odom`` (nav_msgs/Odometry at ``odom_rate_hz``: ground-truth pose in ``world_frame``,
+  actual body twist in ``<robot>/base_link``) and ``slip_true`` (the true slip ratios).
+
+A command is turned into wheel speeds by the no-slip inverse, limited to
+``max_wheel_speed_rad_s`` (both wheels scaled alike, keeping the curvature), and applied from the
+moment it arrives until the next one; after ``command_timeout_s`` without a command the wheels stop.
+Non-finite commands are ignored and counted.
+"""
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from geometry_msgs.msg import Vector3Stamped
+
+from formation_core.kinematics import (
+    ConstantSlip,
+    PlantState,
+    SlipField,
+    WheelGeometry,
+    body_to_wheels,
+    clamp_wheel_speeds,
+    integrate_plant,
+)
+from swarm_ros import convert, params, qos, topics
+from swarm_ros.runtime import Throttle, spin
+
+
+class SimRobot(Node):
+    def __init__(self, slip_field: SlipField | None = None, **kwargs) -> None:
+        super().__init__(params.SIM_ROBOT, **kwargs)
+        p = params.declare(self, params.SIM_ROBOT)
+        self._geometry = WheelGeometry(
+            p["wheel_radius_m"], p["half_track_m"], p["max_wheel_speed_rad_s"]
+        )
+        self._slip = slip_field or ConstantSlip(p["slip_left"], p["slip_right"])
+        self._substep_s = p["max_substep_s"]
+        self._timeout_ns = int(p["command_timeout_s"] * convert.NS_PER_S)
+        self._period_ns = int(round(convert.NS_PER_S / p["odom_rate_hz"]))
+        self._frame = p["world_frame"]
+        robot = self.get_namespace().strip("/") or self.get_name()
+        self._child_frame = f"{robot}/base_link"
+        self._stamped = p["cmd_vel_stamped"]
+
+        pose0 = np.array([p["initial_x_m"], p["initial_y_m"], p["initial_theta_rad"]])
+        self._state = PlantState(pose=pose0, time_s=0.0)
+        self._now_ns: int | None = None
+        self._next_odom_ns = 0
+        self._wheels = np.zeros(2)
+        self._last_command_ns: int | None = None
+        self.rejected_commands = 0
+        self.limited_commands = 0
+        self._warn_bad = Throttle(self.get_logger().warning)
+
+        self._odom_pub = self.create_publisher(Odometry, topics.ODOM, qos.STATE)
+        self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_TRUE, qos.STATE)
+        self.create_subscription(
+            TwistStamped if self._stamped else Twist, topics.CMD_VEL, self._on_command, qos.STATE
+        )
+        self.create_subscription(Clock, topics.CLOCK, self._on_clock, qos.CLOCK_TICKS)
+
+    # -- callbacks -------------------------------------------------------------------------
+
+    def _on_clock(self, msg: Clock) -> None:
+        now_ns = convert.stamp_ns(msg.clock)
+        if self._now_ns is not None and now_ns <= self._now_ns:
+            return  # a repeated or backwards tick: the plant never integrates backwards
+        self._now_ns = now_ns
+        if (
+            self._last_command_ns is not None
+            and now_ns - self._last_command_ns > self._timeout_ns
+            and np.any(self._wheels)
+        ):
+            self._advance(self._last_command_ns + self._timeout_ns)
+            self._wheels = np.zeros(2)
+        self._advance(now_ns)
+        if now_ns >= self._next_odom_ns:
+            self._publish(now_ns)
+            while self._next_odom_ns <= now_ns:
+                self._next_odom_ns += self._period_ns
+
+    def _on_command(self, msg: Twist | TwistStamped) -> None:
+        v, omega = convert.twist_values(msg)
+        if not convert.all_finite(v, omega):
+            self.rejected_commands += 1
+            self._warn_bad(f"ignoring non-finite cmd_vel (v={v}, omega={omega})")
+            return
+        if self._now_ns is None:
+            return  # the simulation has not started: nothing to apply the command to yet
+        self._advance(self._now_ns)
+        wheels, limited = clamp_wheel_speeds(
+            body_to_wheels(v, omega, self._geometry), self._geometry.max_wheel_speed_rad_s
+        )
+        self.limited_commands += int(limited)
+        self._wheels = wheels
+        self._last_command_ns = self._now_ns
+
+    # -- helpers ---------------------------------------------------------------------------
+
+    def _advance(self, t_ns: int) -> None:
+        self._state = integrate_plant(
+            self._state, self._wheels, self._slip, self._geometry, t_ns / convert.NS_PER_S,
+            self._substep_s,
+        )
+
+    def _publish(self, t_ns: int) -> None:
+        s = self._state
+        self._odom_pub.publish(
+            convert.odometry(t_ns, s.pose, s.v, s.omega, self._frame, self._child_frame)
+        )
+        mu = self._slip.ratios(s.time_s, s.pose[0], s.pose[1])
+        self._slip_pub.publish(convert.vector3(t_ns, mu))
+
+
+def main(args: list[str] | None = None) -> None:
+    spin(SimRobot, args)

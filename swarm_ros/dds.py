@@ -1,0 +1,55 @@
+"""The DDS environment of every process this project starts: loopback only, one place.
+
+Fast DDS multicasts discovery on every interface by default. Every process the project starts
+calls :func:`configure` (or gets :func:`environment` when spawned) before rclpy creates a context:
+
+- ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
+- ``FASTRTPS_DEFAULT_PROFILES_FILE`` = the shipped ``localhost.xml`` (every socket on 127.0.0.1;
+  this Fast DDS ignores the ``FASTDDS_`` spelling)
+
+A user running one swarm over several hosts sets ``SWARM_DDS_PROFILE`` to their own Fast DDS
+profile (initial peers or a discovery server); then the project leaves discovery to that profile.
+"""
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, MutableMapping
+from pathlib import Path
+
+LOOPBACK_PROFILE = Path(__file__).with_name("localhost.xml")
+USER_PROFILE_VARIABLE = "SWARM_DDS_PROFILE"
+MAX_DOMAIN_ID = 232  # Fast DDS port arithmetic on Linux
+
+
+class DdsConfigError(RuntimeError):
+    """The DDS environment cannot be set up as asked."""
+
+
+def environment(domain_id: int | None = None, base: Mapping[str, str] | None = None) -> dict[str, str]:
+    """Environment variables (a copy of ``base``, default ``os.environ``) with DDS configured."""
+    env = dict(os.environ if base is None else base)
+    _apply(env, domain_id)
+    return env
+
+
+def configure(domain_id: int | None = None) -> None:
+    """Configure DDS for this process; call before ``rclpy.init``."""
+    _apply(os.environ, domain_id)
+
+
+def _apply(env: MutableMapping[str, str], domain_id: int | None) -> None:
+    user_profile = env.get(USER_PROFILE_VARIABLE, "")
+    if user_profile:
+        if not Path(user_profile).is_file():
+            raise DdsConfigError(f"{USER_PROFILE_VARIABLE}={user_profile}: no such file")
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = user_profile
+        env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    else:
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(LOOPBACK_PROFILE)
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("FASTDDS_DEFAULT_PROFILES_FILE", None)
+    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    if domain_id is not None:
+        if not 0 <= domain_id <= MAX_DOMAIN_ID:
+            raise DdsConfigError(f"ROS_DOMAIN_ID must be in 0..{MAX_DOMAIN_ID}, got {domain_id}")
+        env["ROS_DOMAIN_ID"] = str(domain_id)

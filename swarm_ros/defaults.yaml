@@ -1,0 +1,55 @@
+# Defaults of every node: the one place where the paper's silent choices ([reading] in SPEC.md)
+# are written down. A ROS 2 params file: pass it with `--ros-args --params-file` on a real install;
+# topology files override any value per robot.
+/**/sim_robot:
+  ros__parameters:
+    wheel_radius_m: 0.05          # [reading] r, not given in the paper
+    half_track_m: 0.10            # [reading] R, not given in the paper
+    max_wheel_speed_rad_s: 200.0  # clamp on |u_k|; 200 rad/s * 0.05 m = 10 m/s
+    slip_left: 1.0                # true slip ratio mu_1 (wheel 1 = left) [reading]
+    slip_right: 1.0               # true slip ratio mu_2 (wheel 2 = right)
+    odom_rate_hz: 50.0
+    max_substep_s: 0.001          # internal integration step (finer than the control rate)
+    command_timeout_s: 0.5        # stop the robot after this long without a command
+    cmd_vel_stamped: false        # geometry_msgs/TwistStamped instead of Twist
+    world_frame: world            # frame_id of odometry (shared by all robots)
+    initial_x_m: 0.0
+    initial_y_m: 0.0
+    initial_theta_rad: 0.0
+
+/**/reference_robot:
+  ros__parameters:
+    rate_hz: 50.0
+    profile: cosine               # cosine | constant | triangle
+    # Paper Part 1: v_r = 3.25 cos(0.55 t), omega_r = 1.5 cos(0.5 t) [reading: signs lost]
+    v_amp: 3.25
+    v_freq: 0.55
+    v_offset: 0.0
+    w_amp: 1.5
+    w_freq: 0.5
+    w_offset: 0.0
+    initial_x_m: 0.0
+    initial_y_m: 0.0
+    initial_theta_rad: 0.5235987755982988   # pi/6
+    world_frame: world
+
+/**/leader_controller:
+  ros__parameters:
+    mode: adaptive                # adaptive (reversible law) | paper (as printed) | fixed (mu_hat = 1)
+    k0: 0.9                       # [reading] paper lists "k1 = 0.9, k2 = 10, k3 = 5"
+    k10: 10.0
+    k20: 5.0
+    # beta is not given in the paper. 1.0 settles mu_hat within 2 % in ~11 s on the paper's
+    # reversing reference at 50 Hz (tests/test_leader_law.py); from ~1.5 the sampled loop
+    # overshoots (mu_hat up to 2.4 during the initial transient) and settles later.
+    adaptation_gain_left: 1.0
+    adaptation_gain_right: 1.0
+    slip_min: 0.5                 # projection interval of mu_hat
+    slip_max: 5.0
+    initial_slip_estimate: 1.0
+    reverse_smoothing_m_s: 0.2    # eps of kappa = k0 tanh(v_r / eps) in the reversible law
+    zoh_compensation: true        # evaluate the law half a period ahead (command is held)
+    wheel_radius_m: 0.05
+    half_track_m: 0.10
+    reference_timeout_s: 0.5      # stop the robot when the reference is older than this
+    cmd_vel_stamped: false

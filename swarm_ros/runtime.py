@@ -1,0 +1,46 @@
+"""Process plumbing shared by every node's ``main``: DDS setup, spinning, orderly teardown."""
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+from swarm_ros import dds
+
+
+def spin(node_factory: Callable[..., Any], args: list[str] | None = None) -> None:
+    """Run one node until Ctrl-C or shutdown; tear down executor, node, context in order."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    dds.configure()
+    rclpy.init(args=args)
+    node = None
+    executor = SingleThreadedExecutor()
+    try:
+        node = node_factory()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+class Throttle:
+    """Says something at most once per ``period_s`` of wall time, counting what it swallowed."""
+
+    def __init__(self, log: Callable[[str], Any], period_s: float = 5.0) -> None:
+        self._log, self._period = log, period_s
+        self._last = -float("inf")
+        self.count = 0
+
+    def __call__(self, message: str) -> None:
+        self.count += 1
+        now = time.monotonic()
+        if now - self._last >= self._period:
+            self._last = now
+            self._log(f"{message} ({self.count} so far)")

@@ -1,0 +1,28 @@
+"""Topic names: the one place they are spelled.
+
+Nodes run in the robot's namespace and use the relative names; tools that see the whole swarm
+(bringup, recorder, report) use :func:`qualified`.
+"""
+from __future__ import annotations
+
+CLOCK = "/clock"
+ODOM = "odom"  # nav_msgs/Odometry: pose in the world frame, twist in base_link
+CMD_VEL = "cmd_vel"  # geometry_msgs/Twist (TwistStamped by parameter)
+REFERENCE = "reference"  # nav_msgs/Odometry of the virtual reference robot (leader only)
+SLIP_ESTIMATE = "slip_estimate"  # geometry_msgs/Vector3Stamped: x = mu_hat_left, y = mu_hat_right
+SLIP_TRUE = "slip_true"  # geometry_msgs/Vector3Stamped: the sim's true (mu_left, mu_right)
+TRACKING_ERROR = "tracking_error"  # geometry_msgs/Vector3Stamped: x_e, y_e, theta_e (leader)
+LEADER_ESTIMATE = "leader_estimate"  # follower's estimate of the leader's state
+FORMATION_ERROR = "formation_error"  # follower's x_e, y_e, theta_e
+
+ODOM_TYPE = "nav_msgs/msg/Odometry"
+VECTOR_TYPE = "geometry_msgs/msg/Vector3Stamped"
+
+
+def qualified(robot: str, name: str) -> str:
+    """Absolute topic ``/<robot>/<name>``."""
+    return f"/{robot}/{name}"
+
+
+def cmd_vel_type(stamped: bool) -> str:
+    return "geometry_msgs/msg/TwistStamped" if stamped else "geometry_msgs/msg/Twist"
