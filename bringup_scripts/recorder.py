@@ -61,6 +61,13 @@ class Recorder(Node):
         """Expected topics with no publisher matched yet."""
         return [t for t in self._expected if self._subs[t].get_publisher_count() == 0]
 
+    def register_expected(self) -> None:
+        """Add every matched expected topic to the bag now (before the clock starts), so that the
+        work of writing schemas does not land on the first ticks of the run."""
+        for topic, msgtype in self._expected.items():
+            if topic not in self._registered and self._subs[topic].get_publisher_count() > 0:
+                self._register(topic, msgtype)
+
     def _register(self, topic: str, msgtype: str) -> None:
         """Add the topic to the bag at its first message, when its publishers are known."""
         info = self.get_publishers_info_by_topic(topic)

@@ -108,6 +108,7 @@ def run(topology_path: str, options: RunOptions) -> RunResult:
         _say(options, f"swarm: {topology.name}: {len(launches)} nodes in {len(hosts)} process(es), "
                       f"recording to {bag_dir}")
         _wait_ready(executor, hosts, recorder, clock, clock_listeners, stop)
+        recorder.register_expected()
         clock.start()
         duration_ns = int(round(duration_s * convert.NS_PER_S))
         sim_start_wall = time.monotonic()

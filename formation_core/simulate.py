@@ -92,7 +92,8 @@ def simulate_leader(
         mu_true = slip.ratios(t, state.pose[0], state.pose[1])
         v2 = lyapunov_v2(err, lateral_weight(v_r, v_r_dot, gains, mode)[0], mu_hat, mu_true,
                          gains.adaptation_gain)
-        if prediction_s > 0.0:
+        # As the node: the first sample has no known period, so no prediction and no adaptation.
+        if prediction_s > 0.0 and k > 0:
             err = tracking_error(
                 unicycle_step(state.pose, state.v, state.omega, prediction_s),
                 unicycle_step(ref, v_r, w_r, prediction_s),
@@ -107,7 +108,7 @@ def simulate_leader(
         wheels, _ = clamp_wheel_speeds(
             body_to_wheels(v_cmd, w_cmd, geometry), geometry.max_wheel_speed_rad_s
         )
-        if mode is not LeaderMode.FIXED:
+        if mode is not LeaderMode.FIXED and k > 0:
             mu_hat = np.clip(mu_hat + control_period_s * cmd.slip_rate, *gains.slip_bounds)
         state = integrate_plant(
             state, wheels, slip, geometry, t + control_period_s, plant_substep_s

@@ -49,6 +49,7 @@ class LeaderController(Node):
         self.slip_estimate = np.full(2, float(initial))
 
         self._reference: tuple[int, np.ndarray, float, float] | None = None
+        self._pending_odom: Odometry | None = None  # odometry that came before any reference
         self._v_r_dot = 0.0
         self._last_odom_ns: int | None = None
         self._period_s = 0.0
@@ -71,6 +72,9 @@ class LeaderController(Node):
             dt = (t_ns - self._reference[0]) / convert.NS_PER_S
             self._v_r_dot = (v - self._reference[2]) / dt
         self._reference = (t_ns, pose, v, w)
+        if self._pending_odom is not None:
+            pending, self._pending_odom = self._pending_odom, None
+            self._on_odom(pending)
 
     def _on_odom(self, msg: Odometry) -> None:
         t_ns, pose, v, w = convert.odometry_state(msg)
@@ -79,6 +83,9 @@ class LeaderController(Node):
             self._publish_command(t_ns, 0.0, 0.0)
             return
         ref = self._reference
+        if ref is None and self._pending_odom is None:
+            self._pending_odom = msg  # the first reference is on its way: answer when it lands
+            return
         if ref is None or abs(t_ns - ref[0]) > self._timeout_ns:
             self._warn("no fresh reference: stopping")
             self._publish_command(t_ns, 0.0, 0.0)

@@ -1,0 +1,50 @@
+"""Test session setup: DDS on loopback and a distinct ROS_DOMAIN_ID for this run (and each test).
+
+The domain of a run is derived from the process id, so that two test runs on one machine (or a test
+run beside a demo) do not hear each other; each graph test takes the next id of the run's block.
+"""
+from __future__ import annotations
+
+import itertools
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from swarm_ros import dds
+
+REPO = Path(__file__).resolve().parents[1]
+# Domains 1..230 are split in blocks of 10: a run owns one block for its graph tests.
+_BLOCK = 1 + 10 * (os.getpid() % 23)
+_DOMAINS = itertools.cycle(range(_BLOCK, _BLOCK + 10))
+dds.configure(_BLOCK)
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption("--runslow", action="store_true", help="also run tests marked slow")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if config.getoption("--runslow"):
+        return
+    skip = pytest.mark.skip(reason="slow: run with --runslow")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
+
+
+@pytest.fixture
+def domain_id() -> int:
+    """A ROS domain of this test run's own block, for one graph test."""
+    return next(_DOMAINS)
+
+
+def swarm(*args: str, domain: int, timeout: float = 300.0, **kwargs) -> subprocess.CompletedProcess:
+    """Run the ``swarm`` CLI in a subprocess with DDS on loopback, bounded in time."""
+    return subprocess.run(
+        [sys.executable, "-m", "bringup_scripts.cli", *args],
+        env=dds.environment(domain), cwd=REPO, capture_output=True, text=True, timeout=timeout,
+        **kwargs,
+    )
