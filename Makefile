@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/swarm run triangle.yaml --duration 30 --out runs
+	$(BIN)/swarm run leader.yaml --out runs
 
 test: $(STAMP)
 	$(BIN)/python -m pytest $(PYTEST_ARGS)

@@ -13,6 +13,7 @@ chunk and rewrites a complete bag in place.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 import time
@@ -29,7 +30,7 @@ from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.summary import Summary
 from mcap.writer import CompressionType, Writer
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 __all__ = ["BagError", "BagMessage", "BagWriter", "bag_message_counts", "bag_topics",
            "qos_profile_yaml", "read_messages", "recover_bag"]
@@ -143,12 +144,8 @@ class BagWriter:
         self._closed = False
         self._file = open(mcap_path, "wb")  # noqa: SIM115 - lives until close()
         self._mcap = Writer(self._file, chunk_size=chunk_size, compression=_pick_compression())
-        # Current mcap has Writer.flush() (finish chunk + flush stream); older releases only
-        # a private, name-mangled finaliser. If neither exists, fail loudly here.
-        self._finish_chunk = getattr(self._mcap, "flush", None) or getattr(
-            self._mcap, "_Writer__finalize_chunk", None)
-        if self._finish_chunk is None:
-            raise BagError("installed mcap Writer cannot finish a chunk on demand")
+        # mcap >= 1.6 (pinned in pyproject.toml): Writer.flush() finishes the open chunk.
+        self._finish_chunk = self._mcap.flush
         self._mcap.start(profile="ros2", library=LIBRARY)
         self._last_flush = time.monotonic()
         if state == "provisional":
@@ -387,11 +384,10 @@ def recover_bag(bag_dir: Path | str) -> int:
         # topics registered but never written only live in the provisional metadata.yaml
         for tm in (t.get("topic_metadata", {}) for t in info.get("topics_with_message_count", [])):
             qos = tm.get("offered_qos_profiles")
-            try:
+            # an unknown type cannot get a schema, and such a topic had no data anyway
+            with contextlib.suppress(BagError, KeyError):
                 w.add_topic(tm["name"], tm["type"], qos_profiles_yaml=_dump(qos) if qos else "",
                             type_hash=tm.get("type_description_hash", ""))
-            except (BagError, KeyError):
-                pass  # unknown type: cannot write a schema for it, and it had no data anyway
         for m in messages:
             if m.channel_id in channels:
                 w.write(channels[m.channel_id].topic, m.log_time, m.data, m.publish_time)
@@ -457,12 +453,14 @@ def read_messages(bag_dir: Path | str,
     wanted = None if topics is None else set(topics)
     with open(_mcap_path(Path(bag_dir)), "rb") as f:
         for schema, channel, msg in _iter_log_order(f, summary, wanted):
+            if schema is None:
+                continue  # a channel without a schema cannot be decoded (never written by us)
             yield BagMessage(channel.topic, schema.name, msg.log_time,
                              deserialize(msg.data, schema.name))
 
 
 def _iter_log_order(f: BinaryIO, summary: Summary,
-                    wanted: set[str] | None) -> Iterator[tuple[Schema, Channel, Message]]:
+                    wanted: set[str] | None) -> Iterator[tuple[Schema | None, Channel, Message]]:
     """Log-time ordered (schema, channel, message) triples.
 
     Recorded bags have chunks whose time ranges do not overlap; then each chunk is read
@@ -472,7 +470,7 @@ def _iter_log_order(f: BinaryIO, summary: Summary,
     chunks = sorted(summary.chunk_indexes, key=lambda c: (c.message_start_time,
                                                           c.chunk_start_offset))
     if not chunks or any(a.message_end_time > b.message_start_time
-                         for a, b in zip(chunks, chunks[1:])):
+                         for a, b in zip(chunks, chunks[1:], strict=False)):
         yield from make_reader(f).iter_messages(topics=wanted, log_time_order=True)
         return
     ids = {cid for cid, c in summary.channels.items() if wanted is None or c.topic in wanted}

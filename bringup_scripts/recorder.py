@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib
 import time
 from collections.abc import Callable
+from typing import Any
 
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -43,13 +44,13 @@ class Recorder(Node):
         log_time_ns: Callable[[], int] | None = None,
         discovery_period_s: float = 0.5,
         flush_period_s: float = 0.5,
-        **kwargs: object,
+        **kwargs: Any,
     ) -> None:
         super().__init__("swarm_recorder", **kwargs)
         self._writer = writer
         self._now_ns = log_time_ns or time.time_ns
         self._expected = dict(expected)
-        self._subs: dict[str, object] = {}
+        self._subs: dict[str, Any] = {}
         self._registered: set[str] = set()
         self.received = 0
         for topic, msgtype in self._expected.items():

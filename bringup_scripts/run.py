@@ -13,7 +13,6 @@ host processes (one for all by default, or one per node). Order of a run:
 from __future__ import annotations
 
 import datetime as _dt
-import os
 import signal
 import subprocess
 import sys

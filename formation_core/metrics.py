@@ -19,7 +19,9 @@ def position_error(xy: ArrayLike, xy_ref: ArrayLike) -> FloatArray:
     return np.hypot(d[:, 0], d[:, 1])
 
 
-def resample(t_query: ArrayLike, t: ArrayLike, values: ArrayLike, angle_columns: tuple[int, ...] = ()) -> FloatArray:
+def resample(
+    t_query: ArrayLike, t: ArrayLike, values: ArrayLike, angle_columns: tuple[int, ...] = ()
+) -> FloatArray:
     """Linear interpolation of ``values`` (n, k) sampled at ``t`` onto ``t_query``.
 
     Columns in ``angle_columns`` are unwrapped before and wrapped after interpolation.

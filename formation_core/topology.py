@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
@@ -202,7 +202,8 @@ class _Fields:
             data = {}
         if not isinstance(data, Mapping):
             raise TopologyError(f"{source}: {path or 'top level'}: must be a mapping (got {data!r})")
-        self.data, self.used = data, set()
+        self.data: Mapping[Any, Any] = data
+        self.used: set[str] = set()
 
     def where(self, key: str) -> str:
         return f"{self.path}.{key}" if self.path else key

@@ -14,11 +14,10 @@ Non-finite commands are ignored and counted.
 from __future__ import annotations
 
 import numpy as np
-from geometry_msgs.msg import Twist, TwistStamped
+from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
-from geometry_msgs.msg import Vector3Stamped
 
 from formation_core.kinematics import (
     ConstantSlip,

@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import REPO, swarm
 from rosbags.highlevel import AnyReader
 
 from bringup_scripts import plan, topology_file
 from bringup_scripts.report import load_series
-from conftest import REPO, swarm
 from swarm_ros import dds
 
 with warnings.catch_warnings():
@@ -66,7 +66,7 @@ def test_recorded_bag_opens_with_two_independent_readers_and_holds_every_topic(l
     with AnyReader([bag]) as reader:
         seen = {c.topic: c.msgtype for c in reader.connections}
         per_topic: dict[str, int] = {}
-        for conn, _, raw in reader.messages():
+        for conn, _, _raw in reader.messages():
             per_topic[conn.topic] = per_topic.get(conn.topic, 0) + 1
     for topic, msgtype in expected.items():
         assert seen[topic] == msgtype
