@@ -20,8 +20,10 @@ READY = "READY"
 
 
 def node_classes() -> dict[str, type]:
+    from follower_node.node import FollowerNode
     from leader_controller.node import LeaderController
     from leader_controller.reference_node import ReferenceRobot
+    from observer_node.node import ObserverNode
     from sim_robot.node import SimRobot
     from swarm_ros import params
 
@@ -29,6 +31,8 @@ def node_classes() -> dict[str, type]:
         params.SIM_ROBOT: SimRobot,
         params.REFERENCE_ROBOT: ReferenceRobot,
         params.LEADER_CONTROLLER: LeaderController,
+        params.OBSERVER: ObserverNode,
+        params.FOLLOWER: FollowerNode,
     }
 
 

@@ -57,6 +57,19 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
                 }))
             out.append(_launch(params.LEADER_CONTROLLER, robot.name,
                                {**wheel, **robot.controller_overrides}))
+        else:
+            assert robot.offset is not None
+            leader = topology.leader.name
+            out.append(_launch(params.OBSERVER, robot.name, {
+                **dict(topology.observer),
+                "rate_hz": topology.rate_hz,
+                "neighbours": ",".join(topology.in_neighbours(robot.name)),
+                "leader": leader if topology.pinned(robot.name) else "",
+            }))
+            out.append(_launch(params.FOLLOWER, robot.name, {
+                **wheel, **robot.controller_overrides,
+                "offset_x_m": robot.offset[0], "offset_y_m": robot.offset[1],
+            }))
     return out
 
 
@@ -80,9 +93,13 @@ def recorded_topics(topology: Topology) -> dict[str, str]:
         out[topics.qualified(name, topics.ODOM)] = topics.ODOM_TYPE
         out[topics.qualified(name, topics.SLIP_TRUE)] = topics.VECTOR_TYPE
         out[topics.qualified(name, topics.CMD_VEL)] = topics.cmd_vel_type(stamped)
+        out[topics.qualified(name, topics.SLIP_ESTIMATE)] = topics.VECTOR_TYPE
         if robot.role is Role.LEADER:
-            out[topics.qualified(name, topics.SLIP_ESTIMATE)] = topics.VECTOR_TYPE
             out[topics.qualified(name, topics.TRACKING_ERROR)] = topics.VECTOR_TYPE
             if robot.reference is not None:
                 out[topics.qualified(name, topics.REFERENCE)] = topics.ODOM_TYPE
+        else:
+            out[topics.qualified(name, topics.LEADER_ESTIMATE)] = topics.ESTIMATE_TYPE
+            out[topics.qualified(name, topics.FORMATION_ERROR)] = topics.VECTOR_TYPE
+            out[topics.qualified(name, topics.FORMATION_OFFSET)] = topics.VECTOR_TYPE
     return out

@@ -18,7 +18,10 @@ from formation_core.angles import yaw_from_quaternion
 from swarm_ros import topics
 
 SLIP_BAND = 0.02  # settling band of the slip estimate, relative to the true slip
-LATE_START_S = 10.0
+LATE_START_S = 10.0  # "after 10 s" metrics
+OBSERVER_START_S = 2.0  # observer errors are judged after this
+FORMATION_BAND_M = 0.05  # settling band of formation errors
+OBSERVER_BAND = 0.03  # settling band of observer errors (m, m/s, rad/s)
 
 
 class ReportError(RuntimeError):
@@ -30,11 +33,15 @@ def _stamp_s(header: Any) -> float:
 
 
 def load_series(bag_dir: Path) -> dict[str, np.ndarray]:
-    """Every Odometry topic as rows (t, x, y, theta, v, omega); Vector3Stamped as (t, x, y, z)."""
+    """Per topic, rows sorted by stamp: Odometry (t, x, y, theta, v, omega); Vector3Stamped
+    (t, x, y, z); leader estimates (t, x, y, theta, v, omega, x', y', theta', v', omega')."""
     rows: dict[str, list[tuple[float, ...]]] = defaultdict(list)
     for m in read_messages(bag_dir):
         msg = m.message
-        if m.msgtype == topics.ODOM_TYPE:
+        if m.msgtype == topics.ESTIMATE_TYPE:
+            if list(msg.name) == ["x", "y", "theta", "v", "omega"]:
+                rows[m.topic].append((_stamp_s(msg.header), *msg.position, *msg.velocity))
+        elif m.msgtype == topics.ODOM_TYPE:
             p, q = msg.pose.pose.position, msg.pose.pose.orientation
             rows[m.topic].append((_stamp_s(msg.header), p.x, p.y,
                                   yaw_from_quaternion(q.z, q.w, q.x, q.y),
@@ -93,7 +100,85 @@ def compute(bag_dir: Path | str) -> dict[str, Any]:
         result["leader_rmse_after_10s_m"] = metrics.rmse(err[late]) if late.any() else None
         result["leader_max_error_m"] = float(np.max(err))
         result["leader_final_error_m"] = float(err[-1])
+    leader = leaders[0] if leaders else _leader_without_reference(series, robots)
+    followers = [r for r in robots if topics.qualified(r, topics.LEADER_ESTIMATE) in series]
+    if leader is not None and followers:
+        result.update(_formation_metrics(series, leader, followers))
     return result
+
+
+def _leader_without_reference(series: dict[str, np.ndarray], robots: list[str]) -> str | None:
+    """A bag without a reference topic: the one robot that estimates no leader (or None)."""
+    candidates = [r for r in robots if topics.qualified(r, topics.LEADER_ESTIMATE) not in series]
+    return candidates[0] if len(candidates) == 1 else None
+
+
+def _formation_metrics(series: dict[str, np.ndarray], leader: str, followers: list[str]) -> dict:
+    """SPEC 6: e_i(t) = p_0(t) + Delta_i(t) - p_i(t); E(t) against R_r; observer errors."""
+    lodom = series[topics.qualified(leader, topics.ODOM)]
+    ref = series.get(topics.qualified(leader, topics.REFERENCE))
+    out: dict[str, Any] = {"followers": followers, "follower_rmse_m": {},
+                           "follower_rmse_after_10s_m": {}, "formation_settling_time_s": {},
+                           "observer_error": {}}
+    pooled, pooled_late, total_terms = [], [], []
+    for f in followers:
+        odom = series[topics.qualified(f, topics.ODOM)]
+        t = odom[:, 0]
+        t = t[(t >= lodom[0, 0]) & (t <= lodom[-1, 0])]
+        own = metrics.resample(t, odom[:, 0], odom[:, 1:4], angle_columns=(2,))
+        lead = metrics.resample(t, lodom[:, 0], lodom[:, 1:3])
+        offsets = series.get(topics.qualified(f, topics.FORMATION_OFFSET))
+        if offsets is None:
+            continue
+        off = metrics.resample(t, offsets[:, 0], offsets[:, 1:3])  # held before the first one
+        err = metrics.position_error(lead + off, own[:, :2])
+        late = t >= LATE_START_S
+        pooled.append(err)
+        pooled_late.append(err[late])
+        out["follower_rmse_m"][f] = metrics.rmse(err)
+        out["follower_rmse_after_10s_m"][f] = metrics.rmse(err[late]) if late.any() else None
+        out["formation_settling_time_s"][f] = metrics.settling_time(t, err, FORMATION_BAND_M)
+        if ref is not None:
+            r = metrics.resample(t, ref[:, 0], ref[:, 1:4], angle_columns=(2,))
+            d = own - np.column_stack([r[:, :2] + off, r[:, 2]])
+            d[:, 2] = np.angle(np.exp(1j * d[:, 2]))
+            total_terms.append((t, np.sqrt(np.sum(d * d, axis=1))))
+        out["observer_error"][f] = _observer_error(series, f, lodom)
+    if pooled:
+        everything = np.concatenate(pooled)
+        late_all = np.concatenate(pooled_late)
+        out["formation_rmse_m"] = metrics.rmse(everything)
+        out["formation_rmse_after_10s_m"] = metrics.rmse(late_all) if late_all.size else None
+    if total_terms:
+        n = min(len(tt) for tt, _ in total_terms)
+        t_common = total_terms[0][0][:n]
+        total = np.sum([e[:n] for _, e in total_terms], axis=0)
+        out["total_formation_error"] = {
+            "mean": float(np.mean(total)), "max": float(np.max(total)),
+            "final": float(total[-1]),
+            "settling_time_s": metrics.settling_time(t_common, total, FORMATION_BAND_M * len(
+                total_terms)),
+        }
+    return out
+
+
+def _observer_error(series: dict[str, np.ndarray], follower: str, lodom: np.ndarray) -> dict:
+    est = series[topics.qualified(follower, topics.LEADER_ESTIMATE)]
+    t = est[:, 0]
+    inside = (t >= lodom[0, 0]) & (t <= lodom[-1, 0])
+    t = t[inside]
+    truth = metrics.resample(t, lodom[:, 0], lodom[:, 1:6], angle_columns=(2,))
+    e = est[inside, 1:6] - truth
+    position = np.hypot(e[:, 0], e[:, 1])
+    heading = np.abs(np.angle(np.exp(1j * e[:, 2])))
+    late = t >= OBSERVER_START_S
+    out: dict[str, Any] = {}
+    for name, values in (("position_m", position), ("heading_rad", heading),
+                         ("v_m_s", np.abs(e[:, 3])), ("omega_rad_s", np.abs(e[:, 4]))):
+        out[f"{name}_rms_after_2s"] = metrics.rmse(values[late]) if late.any() else None
+        out[f"{name}_max_after_2s"] = float(np.max(values[late])) if late.any() else None
+        out[f"{name}_settling_time_s"] = metrics.settling_time(t, values, OBSERVER_BAND)
+    return out
 
 
 def format_text(result: dict[str, Any]) -> str:
@@ -105,6 +190,27 @@ def format_text(result: dict[str, Any]) -> str:
                if result.get("leader_rmse_after_10s_m") is not None else "")
             + f", max {result['leader_max_error_m']:.3f} m"
         )
+    if "formation_rmse_m" in result:
+        late = result.get("formation_rmse_after_10s_m")
+        lines.append(f"formation: pooled RMSE {result['formation_rmse_m']:.4f} m"
+                     + (f", after 10 s {late:.4f} m" if late is not None else ""))
+        for f in result["followers"]:
+            if f not in result["follower_rmse_m"]:
+                continue
+            obs = result["observer_error"][f]
+            settle = result["formation_settling_time_s"][f]
+            lines.append(
+                f"  {f}: RMSE {result['follower_rmse_m'][f]:.4f} m"
+                + (f", within {FORMATION_BAND_M * 100:.0f} cm from t = {settle:.1f} s"
+                   if settle is not None else ", never within 5 cm")
+                + (f"; observer RMS after 2 s: {obs['position_m_rms_after_2s']:.4f} m,"
+                   f" {obs['v_m_s_rms_after_2s']:.4f} m/s, {obs['omega_rad_s_rms_after_2s']:.4f} rad/s"
+                   if obs["position_m_rms_after_2s"] is not None else "")
+            )
+        if "total_formation_error" in result:
+            tfe = result["total_formation_error"]
+            lines.append(f"  E(t): mean {tfe['mean']:.3f}, max {tfe['max']:.3f}, "
+                         f"final {tfe['final']:.3f}")
     for robot, est in result["slip_estimate"].items():
         true = result["slip_true"].get(robot)
         settle = result["slip_settling_time_s"].get(robot)

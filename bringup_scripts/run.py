@@ -74,7 +74,8 @@ def run(topology_path: str, options: RunOptions) -> RunResult:
     expected = plan.recorded_topics(topology)
     launches = plan.plan_nodes(topology)
     # every node's time source hears /clock, and so do the plants and reference robots themselves
-    clock_listeners = len(launches) + sum(n.kind in ("sim_robot", "reference_robot") for n in launches)
+    clock_listeners = len(launches) + sum(
+        n.kind in ("sim_robot", "reference_robot", "observer_node") for n in launches)
 
     dds.configure(options.domain_id)
     import rclpy

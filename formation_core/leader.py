@@ -41,8 +41,10 @@ which no smooth law can avoid for a unicycle whose reference stands still.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import Enum
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -51,11 +53,13 @@ from formation_core.angles import wrap_angle
 
 
 class LeaderMode(str, Enum):
-    """Which leader law runs."""
+    """Which leader law runs (``open_loop``: drive the reference's velocities, compensated by the
+    initial slip estimate, with no tracking and no adaptation)."""
 
     ADAPTIVE = "adaptive"
     PAPER = "paper"
     FIXED = "fixed"
+    OPEN_LOOP = "open_loop"
 
 
 @dataclass(frozen=True)
@@ -88,6 +92,16 @@ class LeaderGains:
         low, high = self.slip_bounds
         if not 0.0 < low < high:
             raise ValueError(f"slip_bounds must satisfy 0 < low < high, got {self.slip_bounds!r}")
+
+    @classmethod
+    def from_params(cls, p: Mapping[str, Any]) -> LeaderGains:
+        """From ``leader_controller`` parameters (names as in defaults.yaml)."""
+        return cls(
+            k0=float(p["k0"]), k10=float(p["k10"]), k20=float(p["k20"]),
+            adaptation_gain=(float(p["adaptation_gain_left"]), float(p["adaptation_gain_right"])),
+            slip_bounds=(float(p["slip_min"]), float(p["slip_max"])),
+            reverse_smoothing_m_s=float(p["reverse_smoothing_m_s"]),
+        )
 
 
 @dataclass(frozen=True)

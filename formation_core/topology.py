@@ -32,6 +32,8 @@ File format (see ``bringup_scripts/topologies/*.yaml``)::
     edges:                         # "j -> i": i hears j's estimate; "a -- b" both ways
       - leader -> f1
       - f1 -- f2
+    formations:                    # named shapes for `swarm formation NAME` at runtime
+      line: {f1: [-0.4, 0.0], f2: [-0.8, 0.0]}
 """
 from __future__ import annotations
 
@@ -98,6 +100,19 @@ class Topology:
     robots: tuple[RobotSpec, ...]
     edges: tuple[tuple[str, str], ...]  # (j, i): i hears j
     observer: tuple[tuple[str, Any], ...] = field(default=())
+    # named shapes that can be switched to at runtime: name -> ((follower, (dx, dy)), ...)
+    formations: tuple[tuple[str, tuple[tuple[str, tuple[float, float]], ...]], ...] = field(
+        default=()
+    )
+
+    def formation(self, name: str) -> dict[str, tuple[float, float]]:
+        """Offsets of the named shape (``initial``: the robots' own offsets)."""
+        if name == "initial":
+            return {r.name: r.offset for r in self.followers if r.offset is not None}
+        for shape, offsets in self.formations:
+            if shape == name:
+                return dict(offsets)
+        raise KeyError(name)
 
     @property
     def leader(self) -> RobotSpec:
@@ -184,8 +199,10 @@ def parse_topology(
         top.fail("robots", "needs exactly one robot with role: leader", leaders)
 
     edges = _edges(top, seen, leaders[0])
+    followers = {r.name for r in robots if r.role is Role.FOLLOWER}
+    formations = _formations(top.section("formations"), followers)
     top.done()
-    topo = Topology(name, description, duration, rate, tuple(robots), edges, observer)
+    topo = Topology(name, description, duration, rate, tuple(robots), edges, observer, formations)
     _check_reachable(topo, source)
     return topo
 
@@ -324,17 +341,7 @@ def _robot(
     offset = None
     reference = None
     if role is Role.FOLLOWER:
-        raw = fields.get("offset", required=True)
-        if isinstance(raw, Mapping):
-            off = _Fields(raw, fields.where("offset"), source)
-            offset = (off.number("x"), off.number("y"))
-            off.done()
-        elif isinstance(raw, list) and len(raw) == 2:
-            offset = tuple(  # type: ignore[assignment]
-                _as_number(v, False, lambda p, v: fields.fail("offset", p, v)) for v in raw
-            )
-        else:
-            fields.fail("offset", "must be [dx, dy] or {x, y}", raw)
+        offset = _offset(fields.get("offset", required=True), fields, "offset")
         if "reference" in fields.data:
             fields.fail("reference", "only the leader has a reference robot", fields.data["reference"])
     else:
@@ -360,6 +367,36 @@ def _reference(fields: _Fields) -> ReferenceSpec:
     prof.done()
     fields.done()
     return ReferenceSpec(pose, VelocityProfile(kind, **values))
+
+
+def _offset(raw: Any, fields: _Fields, key: str) -> tuple[float, float]:
+    if isinstance(raw, Mapping):
+        off = _Fields(raw, fields.where(key), fields.source)
+        value = (off.number("x"), off.number("y"))
+        off.done()
+        return value
+    if isinstance(raw, list) and len(raw) == 2:
+        x, y = (_as_number(v, False, lambda p, v: fields.fail(key, p, v)) for v in raw)
+        return x, y
+    fields.fail(key, "must be [dx, dy] or {x, y}", raw)
+    raise AssertionError  # unreachable: fail raises
+
+
+def _formations(fields: _Fields, followers: set[str]) -> tuple:
+    shapes = []
+    for shape in sorted(fields.data, key=str):
+        if not isinstance(shape, str) or not NAME_PATTERN.match(shape) or shape == "initial":
+            fields.fail(str(shape), "a formation name must be a word other than 'initial'", shape)
+        section = fields.section(shape)
+        offsets = []
+        for robot in sorted(section.data, key=str):
+            if robot not in followers:
+                section.fail(str(robot), "not a follower of this topology", robot)
+            offsets.append((robot, _offset(section.get(robot), section, robot)))
+        if not offsets:
+            fields.fail(shape, "a formation needs at least one follower offset", {})
+        shapes.append((shape, tuple(offsets)))
+    return tuple(shapes)
 
 
 def _edges(top: _Fields, names: set[str], leader: str) -> tuple[tuple[str, str], ...]:

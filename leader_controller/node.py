@@ -100,6 +100,12 @@ class LeaderController(Node):
         self._last_odom_ns = t_ns
         ref_now = unicycle_step(ref_pose, v_r, w_r, (t_ns - ref_t) / convert.NS_PER_S)
         error = tracking_error(pose, ref_now)
+        if self._mode is LeaderMode.OPEN_LOOP:  # drive the reference's velocities as they are
+            v_cmd, w_cmd = compensated_twist(v_r, w_r, self.slip_estimate, self._geometry)
+            self._publish_command(t_ns, v_cmd, w_cmd)
+            self._slip_pub.publish(convert.vector3(t_ns, self.slip_estimate))
+            self._error_pub.publish(convert.vector3(t_ns, error))
+            return
         horizon = 0.5 * self._period_s if self._zoh else 0.0
         if horizon > 0.0:
             law_error = tracking_error(
@@ -119,7 +125,7 @@ class LeaderController(Node):
         self._publish_command(t_ns, v_cmd, w_cmd)
         self._slip_pub.publish(convert.vector3(t_ns, self.slip_estimate))
         self._error_pub.publish(convert.vector3(t_ns, error))
-        if self._mode is not LeaderMode.FIXED and 0.0 < dt <= MAX_STEP_S:
+        if 0.0 < dt <= MAX_STEP_S and self._mode is not LeaderMode.FIXED:
             self.slip_estimate = update_slip_estimate(
                 self.slip_estimate, cmd.slip_rate, dt, self._gains.slip_bounds
             )

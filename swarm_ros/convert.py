@@ -76,3 +76,35 @@ def vector3(t_ns: int, values: Any, frame_id: str = "") -> Vector3Stamped:
 def all_finite(*values: Any) -> bool:
     """True when every number in ``values`` (scalars or arrays) is finite."""
     return all(bool(np.all(np.isfinite(np.asarray(v, dtype=float)))) for v in values)
+
+
+ESTIMATE_FIELDS = ("x", "y", "theta", "v", "omega")
+
+
+def leader_estimate_msg(estimate: Any, frame_id: str) -> Any:
+    """A :class:`formation_core.observer.LeaderEstimate` as sensor_msgs/JointState.
+
+    ``name`` = x, y, theta, v, omega; ``position`` = their values; ``velocity`` = their time
+    derivatives (x', y', theta' of the pose, v', omega'): named, stamped, standard.
+    """
+    from sensor_msgs.msg import JointState
+
+    msg = JointState()
+    msg.header.stamp = to_stamp(int(round(estimate.stamp_s * NS_PER_S)))
+    msg.header.frame_id = frame_id
+    msg.name = list(ESTIMATE_FIELDS)
+    msg.position = [*map(float, estimate.pose), float(estimate.v), float(estimate.omega)]
+    msg.velocity = [*map(float, estimate.pose_rate), float(estimate.v_rate),
+                    float(estimate.omega_rate)]
+    return msg
+
+
+def leader_estimate(msg: Any) -> Any:
+    """sensor_msgs/JointState -> LeaderEstimate (None when the layout is not ours)."""
+    from formation_core.observer import LeaderEstimate
+
+    if list(msg.name) != list(ESTIMATE_FIELDS) or len(msg.position) != 5 or len(msg.velocity) != 5:
+        return None
+    p, r = [float(c) for c in msg.position], [float(c) for c in msg.velocity]
+    return LeaderEstimate(stamp_ns(msg.header.stamp) / NS_PER_S, (p[0], p[1], p[2]),
+                          (r[0], r[1], r[2]), p[3], r[3], p[4], r[4])

@@ -36,6 +36,7 @@
 /**/leader_controller:
   ros__parameters:
     mode: adaptive                # adaptive (reversible law) | paper (as printed) | fixed (mu_hat = 1)
+                                  # | open_loop (drive the reference velocities, no tracking)
     k0: 0.9                       # [reading] paper lists "k1 = 0.9, k2 = 10, k3 = 5"
     k10: 10.0
     k20: 5.0
@@ -52,4 +53,40 @@
     wheel_radius_m: 0.05
     half_track_m: 0.10
     reference_timeout_s: 0.5      # stop the robot when the reference is older than this
+    cmd_vel_stamped: false
+
+/**/observer_node:
+  ros__parameters:
+    rate_hz: 50.0
+    # Paper: Theta_i = I3, alpha1 = 800, beta1 = 20, alpha2 = 250, beta2 = 20. Integrated exactly,
+    # so any gain is stable at any rate (explicit Euler diverges at these gains and 50 Hz).
+    theta: 1.0
+    alpha1: 800.0
+    beta1: 20.0
+    alpha2: 250.0
+    beta2: 20.0
+    neighbours: ""                # comma-separated in-neighbours whose estimates this one hears
+    leader: ""                    # the leader's name when this follower is pinned (a_i0 = 1)
+    neighbour_timeout_s: 0.5      # a source silent this long drops out of the sums
+    world_frame: world
+
+/**/follower_node:
+  ros__parameters:
+    mode: adaptive                # adaptive | fixed (mu_hat = 1)
+    k1: 0.9                       # paper Part 2 follower gains
+    k2: 1.6
+    k3: 5.0
+    # [reading] the paper gives no follower slip update; beta chosen like the leader's
+    adaptation_gain_left: 1.0
+    adaptation_gain_right: 1.0
+    slip_min: 0.5
+    slip_max: 5.0
+    initial_slip_estimate: 1.0
+    offset_x_m: 0.0               # desired position relative to the leader [m]
+    offset_y_m: 0.0
+    offset_frame: world           # world (paper: the shape keeps its orientation) | leader
+    zoh_compensation: true
+    wheel_radius_m: 0.05
+    half_track_m: 0.10
+    estimate_timeout_s: 0.5       # stop the robot when the leader estimate is older than this
     cmd_vel_stamped: false

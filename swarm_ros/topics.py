@@ -13,7 +13,9 @@ SLIP_ESTIMATE = "slip_estimate"  # geometry_msgs/Vector3Stamped: x = mu_hat_left
 SLIP_TRUE = "slip_true"  # geometry_msgs/Vector3Stamped: the sim's true (mu_left, mu_right)
 TRACKING_ERROR = "tracking_error"  # geometry_msgs/Vector3Stamped: x_e, y_e, theta_e (leader)
 LEADER_ESTIMATE = "leader_estimate"  # follower's estimate of the leader's state
-FORMATION_ERROR = "formation_error"  # follower's x_e, y_e, theta_e
+FORMATION_ERROR = "formation_error"  # follower's x_e, y_e, theta_e to its target
+FORMATION_OFFSET = "formation_offset"  # follower's offset in use, world frame (x, y)
+ESTIMATE_TYPE = "sensor_msgs/msg/JointState"
 
 ODOM_TYPE = "nav_msgs/msg/Odometry"
 VECTOR_TYPE = "geometry_msgs/msg/Vector3Stamped"

@@ -187,7 +187,7 @@ def test_graph_realises_the_sampled_data_law_of_the_reference_model(leader_run) 
     model = simulate_leader(leader.reference.profile, leader.reference.initial_pose,
                             leader.initial_pose, gains, LeaderMode.ADAPTIVE,
                             WheelGeometry(0.05, 0.10, 200.0), 60.0, ConstantSlip(*leader.slip),
-                            control_period_s=1 / topo.rate_hz, prediction_s=0.5 / topo.rate_hz)
+                            control_period_s=1 / topo.rate_hz, zoh_compensation=True)
     odom = load_series(bag)["/leader/odom"]
     np.testing.assert_allclose(odom[:, 0], model.time_s, atol=1e-9)
     gap = np.hypot(*(odom[:, 1:3] - model.pose[:, :2]).T)

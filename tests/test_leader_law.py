@@ -103,14 +103,14 @@ def test_slip_estimate_converges_to_the_true_slip_at_the_node_rate() -> None:
     """At 50 Hz, as the nodes run, with the shipped gains and ZOH compensation."""
     run = simulate_leader(PAPER_REFERENCE, START_REF, START_ROBOT, shipped_gains(),
                           LeaderMode.ADAPTIVE, GEOMETRY, 60.0, SLIP, control_period_s=0.02,
-                          prediction_s=0.01)
+                          zoh_compensation=True)
     late = run.time_s >= 20.0
     np.testing.assert_allclose(run.slip_estimate[late], 1.5, rtol=0.02)
     assert run.rmse_m <= 0.05
 
 
 def test_fixed_mode_does_not_adapt_and_tracks_worse() -> None:
-    common = dict(control_period_s=0.02, prediction_s=0.01)
+    common = dict(control_period_s=0.02, zoh_compensation=True)
     fixed = simulate_leader(PAPER_REFERENCE, START_REF, START_ROBOT, shipped_gains(),
                             LeaderMode.FIXED, GEOMETRY, 30.0, SLIP, **common)
     adaptive = simulate_leader(PAPER_REFERENCE, START_REF, START_ROBOT, shipped_gains(),

@@ -1,0 +1,181 @@
+"""``follower_node``: holds follower i's place in the formation (SPEC 4), a thin rclpy wrapper.
+
+Uses only its own ``odom`` and its own observer's ``leader_estimate``. Each odometry message is
+answered once an estimate at least as recent has arrived (the estimate is carried back to the
+odometry's stamp), so the step does not depend on message order; with the graph's tick timing the
+two have equal stamps. An estimate older than ``estimate_timeout_s`` stops the robot (zero twist,
+said once): the documented safe mode of a follower cut off from the leader.
+
+Parameters ``offset_x_m``, ``offset_y_m``, ``offset_frame``, ``mode`` and the gains can be set while
+it runs (``swarm formation``); bad values are refused by the set-parameters callback.
+Publishes ``cmd_vel``, ``slip_estimate``, ``formation_error`` (x_e, y_e, theta_e to the target) and
+``formation_offset`` (the offset in use, in the world frame, so that bags judge formation changes).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from formation_core.follower import (
+    FollowerGains,
+    FollowerMode,
+    OffsetFrame,
+    follower_law,
+    formation_target,
+)
+from formation_core.kinematics import WheelGeometry, compensated_twist, unicycle_step
+from formation_core.leader import tracking_error, update_slip_estimate
+from formation_core.observer import LeaderEstimate
+from swarm_ros import convert, params, qos, topics
+from swarm_ros.runtime import Throttle, spin
+
+MAX_STEP_S = 0.1
+LIVE = ("offset_x_m", "offset_y_m", "offset_frame", "mode", "k1", "k2", "k3",
+        "adaptation_gain_left", "adaptation_gain_right")
+
+
+class FollowerNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__(params.FOLLOWER, **kwargs)
+        p = params.declare(self, params.FOLLOWER)
+        self._p = dict(p)
+        self._apply(p)
+        self._geometry = WheelGeometry(p["wheel_radius_m"], p["half_track_m"])
+        self._zoh = bool(p["zoh_compensation"])
+        self._timeout_s = float(p["estimate_timeout_s"])
+        self._stamped = bool(p["cmd_vel_stamped"])
+        initial = 1.0 if self._mode is FollowerMode.FIXED else p["initial_slip_estimate"]
+        self.slip_estimate = np.full(2, float(initial))
+        self._estimate: LeaderEstimate | None = None
+        self._pending: tuple[float, np.ndarray, float, float] | None = None
+        self._last_step_s: float | None = None
+        self._period_s = 0.0
+        self._holding = False
+        self._warn = Throttle(self.get_logger().warning)
+        self.add_on_set_parameters_callback(self._on_set)
+
+        self._cmd_pub = self.create_publisher(
+            TwistStamped if self._stamped else Twist, topics.CMD_VEL, qos.STATE
+        )
+        self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_ESTIMATE, qos.STATE)
+        self._error_pub = self.create_publisher(Vector3Stamped, topics.FORMATION_ERROR, qos.STATE)
+        self._offset_pub = self.create_publisher(Vector3Stamped, topics.FORMATION_OFFSET,
+                                                 qos.STATE)
+        self.create_subscription(JointState, topics.LEADER_ESTIMATE, self._on_estimate, qos.STATE)
+        self.create_subscription(Odometry, topics.ODOM, self._on_odom, qos.STATE)
+
+    # -- parameters -----------------------------------------------------------------------
+
+    def _apply(self, p: dict) -> None:
+        self._gains = FollowerGains.from_params(p)
+        self._mode = FollowerMode(p["mode"])
+        self._offset = (float(p["offset_x_m"]), float(p["offset_y_m"]))
+        self._frame = OffsetFrame(p["offset_frame"])
+
+    def _on_set(self, changes: list) -> SetParametersResult:
+        proposed = dict(self._p)
+        for change in changes:
+            if change.name not in LIVE and change.name in self._p:
+                if change.value != self._p[change.name]:
+                    return SetParametersResult(successful=False,
+                                               reason=f"{change.name} cannot change while running")
+            proposed[change.name] = change.value
+        try:
+            for key in ("offset_x_m", "offset_y_m", "k1", "k2", "k3", "adaptation_gain_left",
+                        "adaptation_gain_right"):
+                if not math.isfinite(float(proposed[key])):
+                    raise ValueError(f"{key} must be finite, got {proposed[key]!r}")
+            previous_mode = self._mode
+            self._apply(proposed)
+        except (ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        if self._mode is FollowerMode.FIXED and previous_mode is not FollowerMode.FIXED:
+            self.slip_estimate = np.ones(2)
+        self._p = proposed
+        return SetParametersResult(successful=True)
+
+    # -- callbacks ------------------------------------------------------------------------
+
+    def _on_estimate(self, msg: JointState) -> None:
+        est = convert.leader_estimate(msg)
+        if est is None or not convert.all_finite(est.as_array(), est.pose_rate):
+            self._warn("ignoring a malformed or non-finite leader estimate")
+            return
+        self._estimate = est
+        self._try_step()
+
+    def _on_odom(self, msg: Odometry) -> None:
+        t_ns, pose, v, w = convert.odometry_state(msg)
+        t = t_ns / convert.NS_PER_S
+        if not convert.all_finite(pose, v, w):
+            self._warn("non-finite odometry: stopping")
+            self._publish_command(t_ns, 0.0, 0.0)
+            return
+        est = self._estimate
+        if est is None or t - est.stamp_s > self._timeout_s:
+            if est is not None and not self._holding:
+                self.get_logger().warning(
+                    "no fresh leader estimate: stopping (safe mode) until one arrives")
+                self._holding = True
+            self._publish_command(t_ns, 0.0, 0.0)
+            self._pending = None
+            self._last_step_s = None
+            return
+        self._pending = (t, pose, v, w)
+        self._try_step()
+
+    def _try_step(self) -> None:
+        if self._pending is None or self._estimate is None:
+            return
+        t, pose, v, w = self._pending
+        if self._estimate.stamp_s < t:
+            return  # the estimate for this instant is on its way
+        self._pending = None
+        if self._holding:
+            self.get_logger().info("leader estimate back: holding formation again")
+            self._holding = False
+        self._step(t, pose, v, w, self._estimate.carried_to(t))
+
+    def _step(self, t: float, pose: np.ndarray, v: float, w: float, est: LeaderEstimate) -> None:
+        t_ns = int(round(t * convert.NS_PER_S))
+        dt = 0.0
+        if self._last_step_s is not None:
+            dt = t - self._last_step_s
+            if 0.0 < dt <= MAX_STEP_S:
+                self._period_s = dt
+        self._last_step_s = t
+        target = formation_target(est, self._offset, self._frame)
+        tpose = np.asarray(target.pose)
+        error = tracking_error(pose, tpose)
+        horizon = 0.5 * self._period_s if self._zoh else 0.0
+        law_error = error if horizon <= 0.0 else tracking_error(
+            unicycle_step(pose, v, w, horizon),
+            unicycle_step(tpose, target.v, target.omega, horizon))
+        cmd = follower_law(law_error, target.v, target.omega, self._gains, self._mode,
+                           self._geometry.half_track_m)
+        v_cmd, w_cmd = compensated_twist(cmd.v_desired, cmd.omega_desired, self.slip_estimate,
+                                         self._geometry)
+        if not convert.all_finite(v_cmd, w_cmd, cmd.slip_rate):
+            self._warn("law produced a non-finite command: stopping")
+            self._publish_command(t_ns, 0.0, 0.0)
+            return
+        self._publish_command(t_ns, v_cmd, w_cmd)
+        self._slip_pub.publish(convert.vector3(t_ns, self.slip_estimate))
+        self._error_pub.publish(convert.vector3(t_ns, error))
+        self._offset_pub.publish(convert.vector3(t_ns, target.offset_world))
+        if self._mode is not FollowerMode.FIXED and 0.0 < dt <= MAX_STEP_S:
+            self.slip_estimate = update_slip_estimate(self.slip_estimate, cmd.slip_rate, dt,
+                                                      self._gains.slip_bounds)
+
+    def _publish_command(self, t_ns: int, v: float, w: float) -> None:
+        self._cmd_pub.publish(convert.twist(v, w, self._stamped, t_ns))
+
+
+def main(args: list[str] | None = None) -> None:
+    spin(FollowerNode, args)

@@ -1,0 +1,160 @@
+"""Follower formation control with per-wheel slip adaptation (SPEC 4; paper section 3.3).
+
+Follower i drives to the formation target built from its observer's estimate of the leader
+(p_hat, v_hat, omega_hat) and its offset Delta_i. With the target pose (x_t, y_t, theta_t) moving
+like a unicycle at (v_t, omega_t) and the error in the follower's body frame
+
+    x_e, y_e = R(-theta_i) (p_t - p_i),   theta_e = wrap(theta_t - theta_i),
+    zeta = sqrt(1 + x_e^2 + y_e^2),
+
+the law is
+
+    v_d     = v_t cos(theta_e) + k1 x_e
+    omega_d = omega_t + k2 v_t y_e / zeta + k2 k3 sin(theta_e)
+
+and V_i = zeta - 1 + (2/k2) sin^2(theta_e / 2) gives V_i' = -k1 x_e^2 / zeta - k3 sin^2(theta_e)
+for either sign of v_t. **[reading]** The paper gives no slip update for the followers; the one
+here is derived from V_i as the leader's is from V1 (v and omega enter V_i' through
+-(x_e/zeta) v and -(sin(theta_e)/k2) omega):
+
+    mu_hat_1' = beta_1 [ (x_e/zeta) (v_d - R omega_d)/2 + (sin(theta_e)/k2) (omega_d - v_d/R)/2 ]
+    mu_hat_2' = beta_2 [ (x_e/zeta) (v_d + R omega_d)/2 + (sin(theta_e)/k2) (omega_d + v_d/R)/2 ]
+
+so that V_i + sum_k (mu_k - mu_hat_k)^2 / (2 beta_k mu_k) has the same derivative as V_i.
+
+Offsets: in the paper they are fixed in the world (``world`` frame: the target is p_hat + Delta and
+moves exactly like the leader). In the ``leader`` frame (beyond the paper) the offset turns with
+the leader, p_t = p_hat + R(theta_hat) Delta; the target then moves at
+p_t' = v_hat e(theta_hat) + omega_hat J R(theta_hat) Delta, which is tracked as a unicycle whose
+heading is the direction of p_t' (the one closer to theta_hat) and whose turn rate is the rate of
+that direction, from p_t''. Near a standstill of the target the leader's own heading is used.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from formation_core.angles import wrap_angle
+from formation_core.observer import LeaderEstimate
+
+STANDSTILL_M_S = 1e-3  # below this target speed the leader-frame target keeps the leader heading
+
+
+class FollowerMode(str, Enum):
+    ADAPTIVE = "adaptive"
+    FIXED = "fixed"
+
+
+class OffsetFrame(str, Enum):
+    WORLD = "world"
+    LEADER = "leader"
+
+
+@dataclass(frozen=True)
+class FollowerGains:
+    """k1 [1/s], k2, k3 > 0 (paper: 0.9, 1.6, 5); adaptation_gain (beta_1, beta_2); slip_bounds."""
+
+    k1: float
+    k2: float
+    k3: float
+    adaptation_gain: tuple[float, float]
+    slip_bounds: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        for name in ("k1", "k2", "k3"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if min(self.adaptation_gain) <= 0.0:
+            raise ValueError(f"adaptation_gain must be > 0, got {self.adaptation_gain!r}")
+        low, high = self.slip_bounds
+        if not 0.0 < low < high:
+            raise ValueError(f"slip_bounds must satisfy 0 < low < high, got {self.slip_bounds!r}")
+
+    @classmethod
+    def from_params(cls, p: Mapping[str, Any]) -> FollowerGains:
+        """From ``follower_node`` parameters (names as in defaults.yaml)."""
+        return cls(
+            k1=float(p["k1"]), k2=float(p["k2"]), k3=float(p["k3"]),
+            adaptation_gain=(float(p["adaptation_gain_left"]), float(p["adaptation_gain_right"])),
+            slip_bounds=(float(p["slip_min"]), float(p["slip_max"])),
+        )
+
+
+@dataclass(frozen=True)
+class FormationTarget:
+    """Where follower i should be: pose (x, y, theta) moving at (v, omega)."""
+
+    pose: tuple[float, float, float]
+    v: float
+    omega: float
+    offset_world: tuple[float, float]  # the offset actually applied, in the world frame
+
+
+@dataclass(frozen=True)
+class FollowerCommand:
+    v_desired: float
+    omega_desired: float
+    slip_rate: NDArray[np.float64]
+    lyapunov: float
+    lyapunov_rate: float
+
+
+def formation_target(
+    estimate: LeaderEstimate, offset: ArrayLike, frame: OffsetFrame = OffsetFrame.WORLD
+) -> FormationTarget:
+    """The target of a follower with ``offset`` (dx, dy) [m] from the estimated leader."""
+    x, y, th = estimate.pose
+    dx, dy = (float(c) for c in np.asarray(offset, dtype=float))
+    if frame is OffsetFrame.WORLD:
+        return FormationTarget((x + dx, y + dy, th), estimate.v, estimate.omega, (dx, dy))
+    c, s = np.cos(th), np.sin(th)
+    rx, ry = c * dx - s * dy, s * dx + c * dy  # R(theta) Delta
+    v, w = estimate.v, estimate.omega
+    heading = np.array([c, s])
+    # p_t' and p_t'' of the rigidly attached point
+    vel = v * heading + w * np.array([-ry, rx])
+    acc = (estimate.v_rate * heading + v * w * np.array([-s, c])
+           + estimate.omega_rate * np.array([-ry, rx]) - w * w * np.array([rx, ry]))
+    speed_sq = float(vel @ vel)
+    if speed_sq < STANDSTILL_M_S**2:
+        return FormationTarget((x + rx, y + ry, th), 0.0, w, (rx, ry))
+    direction = float(np.arctan2(vel[1], vel[0]))
+    sign = 1.0
+    if abs(wrap_angle(direction - th)) > np.pi / 2:  # moving backwards: keep facing like the leader
+        direction, sign = float(wrap_angle(direction + np.pi)), -1.0
+    turn = float((vel[0] * acc[1] - vel[1] * acc[0]) / speed_sq)
+    return FormationTarget((x + rx, y + ry, direction), sign * np.sqrt(speed_sq), turn, (rx, ry))
+
+
+def follower_law(
+    error: ArrayLike,
+    v_target: float,
+    omega_target: float,
+    gains: FollowerGains,
+    mode: FollowerMode,
+    half_track_m: float,
+) -> FollowerCommand:
+    """Evaluate the follower law at error (x_e, y_e, theta_e) for a target moving at (v, omega)."""
+    x, y, th = (float(c) for c in np.asarray(error, dtype=float))
+    zeta = np.sqrt(1.0 + x * x + y * y)
+    sin_th = np.sin(th)
+    v_d = v_target * np.cos(th) + gains.k1 * x
+    w_d = omega_target + gains.k2 * v_target * y / zeta + gains.k2 * gains.k3 * sin_th
+    if mode is FollowerMode.FIXED:
+        slip_rate = np.zeros(2)
+    else:
+        big_r = half_track_m
+        lin, ang = x / zeta, sin_th / gains.k2
+        beta = np.asarray(gains.adaptation_gain, dtype=float)
+        slip_rate = beta * np.array([
+            lin * (v_d - big_r * w_d) / 2.0 + ang * (w_d - v_d / big_r) / 2.0,
+            lin * (v_d + big_r * w_d) / 2.0 + ang * (w_d + v_d / big_r) / 2.0,
+        ])
+    lyap = zeta - 1.0 + (2.0 / gains.k2) * np.sin(0.5 * th) ** 2
+    lyap_rate = -gains.k1 * x * x / zeta - gains.k3 * sin_th * sin_th
+    return FollowerCommand(float(v_d), float(w_d), slip_rate, float(lyap), float(lyap_rate))

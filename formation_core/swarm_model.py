@@ -1,0 +1,291 @@
+"""The whole swarm in numpy, tick by tick, with exactly the timing of the ROS graph.
+
+This is the reference model of the nodes (tests compare the graph's bags against it) and the
+starting point of batch studies. One tick of period h at t_k = k h, as in the graph:
+
+1. every plant has integrated [t_{k-1}, t_k] under its held command and reports odometry at t_k
+   (pose, and the twist of that last interval); the reference robot is at t_k;
+2. every observer steps to t_k from what it heard stamped t_{k-1} (neighbours' estimates, the
+   leader's odometry if pinned; the leader's acceleration is the difference of its last two);
+   an observer that has heard nothing yet waits, and starts from the mean of what it hears;
+3. every controller answers odometry(t_k) with a command held over [t_k, t_{k+1}], evaluated half
+   a period ahead when ZOH compensation is on (not on its first step, whose period it cannot
+   know yet), and from its second step on updates its slip estimate with the period that ended.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from formation_core.follower import (
+    FollowerGains,
+    FollowerMode,
+    OffsetFrame,
+    follower_law,
+    formation_target,
+)
+from formation_core.kinematics import (
+    ConstantSlip,
+    PlantState,
+    SlipField,
+    WheelGeometry,
+    body_to_wheels,
+    clamp_wheel_speeds,
+    compensated_twist,
+    integrate_plant,
+    unicycle_step,
+)
+from formation_core.leader import (
+    LeaderGains,
+    LeaderMode,
+    lateral_weight,
+    leader_law,
+    lyapunov_v2,
+    tracking_error,
+)
+from formation_core.observer import (
+    LeaderEstimate,
+    ObserverGains,
+    from_leader_state,
+    initial_estimate,
+    observer_step,
+)
+from formation_core.profiles import VelocityProfile, integrate_reference
+from formation_core.topology import Role, Topology
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """One robot of the model; ``leader_*`` or ``follower_*``/``observer_*`` apply by role."""
+
+    name: str
+    role: Role
+    initial_pose: tuple[float, float, float]
+    geometry: WheelGeometry
+    slip: SlipField
+    zoh_compensation: bool = True
+    initial_slip_estimate: float = 1.0
+    leader_gains: LeaderGains | None = None
+    leader_mode: LeaderMode = LeaderMode.ADAPTIVE
+    follower_gains: FollowerGains | None = None
+    follower_mode: FollowerMode = FollowerMode.ADAPTIVE
+    offset: tuple[float, float] = (0.0, 0.0)
+    offset_frame: OffsetFrame = OffsetFrame.WORLD
+    observer_gains: ObserverGains | None = None
+
+
+@dataclass(frozen=True)
+class SwarmConfig:
+    robots: tuple[RobotConfig, ...]
+    edges: tuple[tuple[str, str], ...]  # (j, i): i hears j
+    reference_profile: VelocityProfile | None
+    reference_pose: tuple[float, float, float]
+    rate_hz: float = 50.0
+    plant_substep_s: float = 1e-3
+
+
+@dataclass
+class SwarmRun:
+    """Sampled run: arrays indexed [tick, robot, ...] in ``names`` order (leader first)."""
+
+    names: list[str]
+    time_s: FloatArray
+    pose: FloatArray  # (n, R, 3)
+    twist: FloatArray  # (n, R, 2): v, omega of the interval that ended at t_k
+    slip_estimate: FloatArray  # (n, R, 2)
+    estimate: FloatArray  # (n, R, 5): x, y, theta, v, omega (NaN before an observer starts)
+    offset_world: FloatArray  # (n, R, 2)
+    reference_pose: FloatArray  # (n, 3)
+    reference_velocity: FloatArray  # (n, 2)
+    lyapunov_v2: FloatArray  # (n,) of the leader
+    lyapunov_v1_rate: FloatArray  # (n,)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def config_from_topology(
+    topology: Topology, node_defaults: Mapping[str, Mapping[str, Any]]
+) -> SwarmConfig:
+    """A model of ``topology`` with every parameter as its nodes would have it.
+
+    ``node_defaults`` maps ``leader``, ``follower`` and ``observer`` to their parameter defaults
+    (the topology's overrides are applied on top, as the bringup does for the nodes).
+    """
+    robots = []
+    observer_params = {**node_defaults["observer"], **dict(topology.observer)}
+    for r in topology.robots:
+        kind = r.role.value
+        params = {**node_defaults[kind], **r.controller_overrides}
+        common = dict(
+            name=r.name, role=r.role, initial_pose=r.initial_pose, geometry=r.wheel,
+            slip=ConstantSlip(*r.slip), zoh_compensation=bool(params["zoh_compensation"]),
+            initial_slip_estimate=float(params["initial_slip_estimate"]),
+        )
+        if r.role is Role.LEADER:
+            robots.append(RobotConfig(**common, leader_gains=LeaderGains.from_params(params),
+                                      leader_mode=LeaderMode(params["mode"])))
+        else:
+            assert r.offset is not None
+            robots.append(RobotConfig(
+                **common, follower_gains=FollowerGains.from_params(params),
+                follower_mode=FollowerMode(params["mode"]), offset=r.offset,
+                offset_frame=OffsetFrame(params["offset_frame"]),
+                observer_gains=ObserverGains.from_params(observer_params),
+            ))
+    ref = topology.leader.reference
+    return SwarmConfig(
+        tuple(robots), topology.edges, ref.profile if ref else None,
+        ref.initial_pose if ref else topology.leader.initial_pose, topology.rate_hz,
+    )
+
+
+def simulate_swarm(config: SwarmConfig, duration_s: float) -> SwarmRun:
+    """Run the model for ``duration_s``; see the module docstring for the timing."""
+    h = 1.0 / config.rate_hz
+    n = int(round(duration_s * config.rate_hz)) + 1
+    robots = list(config.robots)
+    leader_index = next(k for k, r in enumerate(robots) if r.role is Role.LEADER)
+    robots.insert(0, robots.pop(leader_index))
+    names = [r.name for r in robots]
+    index = {name: k for k, name in enumerate(names)}
+    leader = robots[0]
+    count = len(robots)
+
+    states = [PlantState(np.asarray(r.initial_pose, dtype=float), 0.0) for r in robots]
+    mu_hat = np.array([[1.0, 1.0] if _unit_slip(r) else [r.initial_slip_estimate] * 2
+                       for r in robots])
+    wheels = np.zeros((count, 2))
+    stepped = [False] * count  # whether each controller has answered an odometry before
+    estimates: list[LeaderEstimate | None] = [None] * count
+    heard_by = {k: [(1.0, index[j]) for j, i in config.edges if index[i] == k]
+                for k in range(1, count)}
+    ref_pose = np.asarray(config.reference_pose, dtype=float)
+    prev_leader_twist: tuple[float, float] | None = None
+    leader_odom_prev: LeaderEstimate | None = None
+
+    out_pose = np.empty((n, count, 3))
+    out_twist = np.empty((n, count, 2))
+    out_mu = np.empty((n, count, 2))
+    out_est = np.full((n, count, 5), np.nan)
+    out_off = np.zeros((n, count, 2))
+    out_ref = np.empty((n, 3))
+    out_refvel = np.zeros((n, 2))
+    out_v2 = np.full(n, np.nan)
+    out_v1r = np.full(n, np.nan)
+
+    for k in range(n):
+        t = k * h
+        if k > 0:
+            for r_i, r in enumerate(robots):
+                states[r_i] = integrate_plant(states[r_i], wheels[r_i], r.slip, r.geometry, t,
+                                              config.plant_substep_s)
+            if config.reference_profile is not None:
+                ref_pose = integrate_reference(ref_pose, config.reference_profile, t - h, t)
+        out_pose[k] = [s.pose for s in states]
+        out_twist[k] = [(s.v, s.omega) for s in states]
+        out_ref[k] = ref_pose
+
+        # 2. observers step to t from what was stamped t - h
+        leader_state_prev = leader_odom_prev
+        new_estimates = list(estimates)
+        for f in range(1, count):
+            heard = [(w, estimates[j]) for w, j in heard_by[f] if j != 0 and estimates[j] is not None
+                     and estimates[j].stamp_s <= t - 0.5 * h]
+            if any(j == 0 for _, j in heard_by[f]) and leader_state_prev is not None:
+                heard.append((1.0, leader_state_prev))
+            current = estimates[f]
+            gains = robots[f].observer_gains
+            assert gains is not None
+            if current is None:
+                if heard:
+                    new_estimates[f] = initial_estimate(heard, t)
+            else:
+                new_estimates[f] = observer_step(current, heard, gains, t)
+        estimates = new_estimates
+        for f in range(1, count):
+            e = estimates[f]
+            if e is not None:
+                out_est[k, f] = e.as_array()
+        # the leader's odometry at t, as pinned observers will hear it next tick
+        lv, lw = states[0].v, states[0].omega
+        rates = ((0.0, 0.0) if prev_leader_twist is None else
+                 ((lv - prev_leader_twist[0]) / h, (lw - prev_leader_twist[1]) / h))
+        leader_odom_prev = from_leader_state(t, states[0].pose, lv, lw, *rates)
+        prev_leader_twist = (lv, lw)
+
+        # 3. controllers
+        out_mu[k] = mu_hat
+        for r_i, r in enumerate(robots):
+            s = states[r_i]
+            horizon = 0.5 * h if (r.zoh_compensation and stepped[r_i]) else 0.0
+            if r.role is Role.LEADER:
+                v_d, w_d, rate = _leader_step(r, s, ref_pose, config.reference_profile, t, h,
+                                              horizon, mu_hat[0], out_v2, out_v1r, out_refvel, k)
+            else:
+                est = estimates[r_i]
+                if est is None:
+                    wheels[r_i] = 0.0
+                    continue
+                target = formation_target(est, r.offset, r.offset_frame)
+                out_off[k, r_i] = target.offset_world
+                tpose = np.asarray(target.pose)
+                if horizon > 0.0:
+                    err = tracking_error(unicycle_step(s.pose, s.v, s.omega, horizon),
+                                         unicycle_step(tpose, target.v, target.omega, horizon))
+                else:
+                    err = tracking_error(s.pose, tpose)
+                assert r.follower_gains is not None
+                cmd = follower_law(err, target.v, target.omega, r.follower_gains, r.follower_mode,
+                                   r.geometry.half_track_m)
+                v_d, w_d, rate = cmd.v_desired, cmd.omega_desired, cmd.slip_rate
+            v_cmd, w_cmd = compensated_twist(v_d, w_d, mu_hat[r_i], r.geometry)
+            wheels[r_i], _ = clamp_wheel_speeds(body_to_wheels(v_cmd, w_cmd, r.geometry),
+                                                r.geometry.max_wheel_speed_rad_s)
+            adapt = stepped[r_i]
+            stepped[r_i] = True
+            if adapt and not _fixed(r):
+                bounds = (r.leader_gains or r.follower_gains).slip_bounds  # type: ignore[union-attr]
+                mu_hat[r_i] = np.clip(mu_hat[r_i] + h * rate, *bounds)
+    return SwarmRun(names, np.arange(n) * h, out_pose, out_twist, out_mu, out_est, out_off,
+                    out_ref, out_refvel, out_v2, out_v1r)
+
+
+def _unit_slip(r: RobotConfig) -> bool:
+    """``fixed`` modes believe mu = 1 (the baseline); open loop keeps its initial estimate."""
+    if r.role is Role.LEADER:
+        return r.leader_mode is LeaderMode.FIXED
+    return r.follower_mode is FollowerMode.FIXED
+
+
+def _fixed(r: RobotConfig) -> bool:
+    if r.role is Role.LEADER:
+        return r.leader_mode in (LeaderMode.FIXED, LeaderMode.OPEN_LOOP)
+    return r.follower_mode is FollowerMode.FIXED
+
+
+def _leader_step(r, s, ref_pose, profile, t, h, horizon, mu_hat, out_v2, out_v1r, out_refvel, k):
+    """The leader's command at tick k (and its Lyapunov bookkeeping)."""
+    if profile is None:
+        return 0.0, 0.0, np.zeros(2)
+    v_r, w_r, _, _ = profile.evaluate(t)
+    out_refvel[k] = (v_r, w_r)
+    # as the node: v_r' is the backward difference of the last two reference samples
+    v_r_dot = 0.0 if k == 0 else (v_r - out_refvel[k - 1, 0]) / h
+    if r.leader_mode is LeaderMode.OPEN_LOOP:
+        return v_r, w_r, np.zeros(2)
+    gains = r.leader_gains
+    err = tracking_error(s.pose, ref_pose)
+    mu_true = r.slip.ratios(t, s.pose[0], s.pose[1])
+    kappa = lateral_weight(v_r, v_r_dot, gains, r.leader_mode)[0]
+    out_v2[k] = lyapunov_v2(err, kappa, mu_hat, mu_true, gains.adaptation_gain)
+    if horizon > 0.0:
+        err = tracking_error(unicycle_step(s.pose, s.v, s.omega, horizon),
+                             unicycle_step(ref_pose, v_r, w_r, horizon))
+    cmd = leader_law(err, v_r, w_r, v_r_dot, gains, r.leader_mode, r.geometry.half_track_m)
+    out_v1r[k] = cmd.lyapunov_v1_rate
+    return cmd.v_desired, cmd.omega_desired, cmd.slip_rate

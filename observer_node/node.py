@@ -1,0 +1,125 @@
+"""``observer_node``: follower i's distributed estimate of the leader's state (SPEC 3).
+
+Hears only its in-neighbours' ``/<j>/leader_estimate`` and, when pinned, the leader's
+``/<leader>/odom``; publishes ``leader_estimate`` (sensor_msgs/JointState: x, y, theta, v, omega
+with their rates) once per period of simulated time, stamped with the tick.
+
+At tick t_k it steps from what it heard stamped no later than t_{k-1} (so the result does not
+depend on which of this tick's messages happened to arrive first), each input carried to the time
+of use along its rates (formation_core.observer). A source silent for ``neighbour_timeout_s``
+drops out of the sums (logged once) and comes back when it speaks again. With no live source the
+observer stops publishing: downstream controllers then time out into their safe stop.
+"""
+from __future__ import annotations
+
+from collections import deque
+
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from formation_core.observer import (
+    LeaderEstimate,
+    ObserverGains,
+    from_leader_state,
+    initial_estimate,
+    observer_step,
+)
+from swarm_ros import convert, params, qos, topics
+from swarm_ros.runtime import Throttle, spin
+
+HISTORY = 8
+
+
+class ObserverNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__(params.OBSERVER, **kwargs)
+        p = params.declare(self, params.OBSERVER)
+        self._gains = ObserverGains.from_params(p)
+        self._period_ns = int(round(convert.NS_PER_S / p["rate_hz"]))
+        self._timeout_s = float(p["neighbour_timeout_s"])
+        self._frame = p["world_frame"]
+        self.neighbours = [n for n in (s.strip() for s in p["neighbours"].split(",")) if n]
+        self.leader = p["leader"].strip()
+        self._heard: dict[str, deque[LeaderEstimate]] = {}
+        self._silent: set[str] = set()
+        self._last_leader_twist: tuple[float, float, float] | None = None
+        self.estimate: LeaderEstimate | None = None
+        self._next_ns = 0
+        self._now_ns = -1
+        self._warn = Throttle(self.get_logger().warning)
+
+        self._pub = self.create_publisher(JointState, topics.LEADER_ESTIMATE, qos.STATE)
+        for j in self.neighbours:
+            self._heard[j] = deque(maxlen=HISTORY)
+            self.create_subscription(
+                JointState, topics.qualified(j, topics.LEADER_ESTIMATE),
+                lambda msg, j=j: self._on_neighbour(j, msg), qos.STATE,
+            )
+        if self.leader:
+            self._heard[self.leader] = deque(maxlen=HISTORY)
+            self.create_subscription(Odometry, topics.qualified(self.leader, topics.ODOM),
+                                     self._on_leader, qos.STATE)
+        self.create_subscription(Clock, topics.CLOCK, self._on_clock, qos.CLOCK_TICKS)
+
+    def _on_neighbour(self, name: str, msg: JointState) -> None:
+        est = convert.leader_estimate(msg)
+        if est is None or not convert.all_finite(est.as_array(), est.pose_rate, est.v_rate,
+                                                 est.omega_rate):
+            self._warn(f"ignoring a malformed or non-finite estimate from {name}")
+            return
+        self._heard[name].append(est)
+
+    def _on_leader(self, msg: Odometry) -> None:
+        t_ns, pose, v, w = convert.odometry_state(msg)
+        if not convert.all_finite(pose, v, w):
+            self._warn(f"ignoring non-finite odometry of the leader {self.leader}")
+            return
+        t = t_ns / convert.NS_PER_S
+        rates = (0.0, 0.0)
+        last = self._last_leader_twist
+        if last is not None and t > last[0]:
+            rates = ((v - last[1]) / (t - last[0]), (w - last[2]) / (t - last[0]))
+        self._last_leader_twist = (t, v, w)
+        self._heard[self.leader].append(from_leader_state(t, pose, v, w, *rates))
+
+    def _on_clock(self, msg: Clock) -> None:
+        now_ns = convert.stamp_ns(msg.clock)
+        if now_ns <= self._now_ns:
+            return
+        self._now_ns = now_ns
+        if now_ns < self._next_ns:
+            return
+        while self._next_ns <= now_ns:
+            self._next_ns += self._period_ns
+        self._step(now_ns / convert.NS_PER_S)
+
+    def _step(self, t: float) -> None:
+        cutoff = t - 0.5 * self._period_ns / convert.NS_PER_S
+        heard = []
+        for name, history in self._heard.items():
+            usable = [e for e in history if e.stamp_s <= cutoff]
+            alive = bool(usable) and t - usable[-1].stamp_s <= self._timeout_s
+            if alive:
+                heard.append((1.0, usable[-1]))
+                if name in self._silent:
+                    self._silent.discard(name)
+                    self.get_logger().info(f"{name} speaks again: back in the sums")
+            elif usable and name not in self._silent:
+                self._silent.add(name)
+                self.get_logger().warning(
+                    f"{name} silent for more than {self._timeout_s:.2f} s: dropped from the sums")
+        if not heard:
+            if self.estimate is not None:
+                self._warn("no live source: not publishing an estimate")
+            return
+        if self.estimate is None or t - self.estimate.stamp_s > self._timeout_s:
+            self.estimate = initial_estimate(heard, t)  # first tick, or back from isolation
+        else:
+            self.estimate = observer_step(self.estimate, heard, self._gains, t)
+        self._pub.publish(convert.leader_estimate_msg(self.estimate, self._frame))
+
+
+def main(args: list[str] | None = None) -> None:
+    spin(ObserverNode, args)
