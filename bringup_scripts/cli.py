@@ -13,9 +13,11 @@ def _run(args: argparse.Namespace) -> int:
     from bringup_scripts.run import RunOptions, run
 
     options = RunOptions(
-        duration_s=args.duration, out_dir=Path(args.out), speed=args.speed,
+        duration_s=args.duration, out_dir=Path(args.out),
+        speed=args.speed if args.speed is not None else 1.0,
         process_per_node=args.process_per_node, quiet=args.quiet, domain_id=args.domain_id,
-        run_name=args.name,
+        run_name=args.name, lockstep=args.lockstep, speed_given=args.speed is not None,
+        executor=args.executor,
     )
     result = run(args.topology, options)
     if not args.quiet:
@@ -35,6 +37,38 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check(args: argparse.Namespace) -> int:
+    from bringup_scripts import check, topology_file
+
+    topology = topology_file.load(args.topology)
+    print(check.describe(topology, str(topology_file.resolve(args.topology))))
+    return 0
+
+
+def _formation(args: argparse.Namespace) -> int:
+    from bringup_scripts import formation, topology_file
+
+    topology = topology_file.load(args.topology)
+    offsets = formation.shape_offsets(topology, args.shape)
+    results = formation.apply(topology, offsets, args.frame, args.domain_id)
+    for name, outcome in results.items():
+        dx, dy = offsets[name]
+        print(f"{name}: offset ({dx:+.2f}, {dy:+.2f}) m: {outcome}")
+    return 0 if all(v == "ok" for v in results.values()) else 1
+
+
+def _tables(args: argparse.Namespace) -> int:
+    from bringup_scripts import tables
+
+    base = args.domain_id if args.domain_id is not None else tables.default_domain()
+    say = (lambda _: None) if args.quiet else (lambda line: print(line, file=sys.stderr))
+    text = tables.tables(args.topology, Path(args.out), args.duration, args.speed, args.jobs,
+                         base, say)
+    print(text)
+    print(f"written to {Path(args.out) / 'tables.md'}", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarm", description="Slip-adaptive distributed formation control on ROS 2 Jazzy."
@@ -46,12 +80,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: file)")
     p.add_argument("--out", default="runs", help="directory for the run's bag (default: runs)")
     p.add_argument("--name", default=None, help="bag directory name (default: <topology>_<time>)")
-    p.add_argument("--speed", type=float, default=1.0, help="clock speed, x real time")
+    p.add_argument("--speed", type=float, default=None,
+                   help="clock speed, x real time (default 1; with --lockstep: as fast as it goes)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="advance the clock only when every robot has answered the last tick: "
+                        "reproducible, never falls behind")
+    p.add_argument("--executor", choices=("events", "single"), default="events",
+                   help="rclpy executor of every process (default: EventsExecutor)")
     p.add_argument("--process-per-node", action="store_true", help="one OS process per node")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: env)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.set_defaults(func=_run)
+
+    p = sub.add_parser("check", help="validate a topology file and show who hears whom")
+    p.add_argument("topology")
+    p.set_defaults(func=_check)
+
+    p = sub.add_parser("formation", help="change the formation of a running swarm")
+    p.add_argument("shape", help="a formation of the topology file, 'initial', or 'line'")
+    p.add_argument("--topology", required=True, help="the topology the swarm was started with")
+    p.add_argument("--frame", choices=("world", "leader"), default=None,
+                   help="also switch the offsets' frame")
+    p.add_argument("--domain-id", type=int, default=None)
+    p.set_defaults(func=_formation)
+
+    p = sub.add_parser("tables", help="regenerate the paper's Tables 1 and 2 through the graph")
+    p.add_argument("--topology", default="triangle.yaml")
+    p.add_argument("--duration", type=float, default=60.0)
+    p.add_argument("--speed", type=float, default=1.0)
+    p.add_argument("--jobs", type=int, default=2, help="runs in parallel (own DDS domain each)")
+    p.add_argument("--out", default="runs/tables")
+    p.add_argument("--domain-id", type=int, default=None, help="first of 8 consecutive domains")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_tables)
 
     p = sub.add_parser("report", help="print the metrics of a recorded bag")
     p.add_argument("bag", help="bag directory (metadata.yaml + .mcap)")
@@ -63,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from bringup_scripts.bag import BagError
+    from bringup_scripts.formation import FormationError
     from bringup_scripts.report import ReportError
     from bringup_scripts.run import RunError
     from swarm_ros.dds import DdsConfigError
@@ -72,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     except (TopologyError, BagError, ReportError, DdsConfigError) as exc:
         print(f"swarm: error: {exc}", file=sys.stderr)
         return 2
-    except RunError as exc:
+    except (RunError, FormationError) as exc:
         print(f"swarm: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

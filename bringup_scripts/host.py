@@ -42,6 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--robots", default="", help="comma-separated robot names (default all)")
     parser.add_argument("--node-index", type=int, default=-1, help="host only this planned node")
     parser.add_argument("--match-timeout", type=float, default=15.0)
+    parser.add_argument("--executor", choices=("events", "single"), default="events",
+                        help="rclpy.experimental.EventsExecutor (default) or SingleThreadedExecutor")
     args = parser.parse_args(argv)
     try:
         topology = topology_file.load(args.topology)
@@ -70,7 +72,12 @@ def main(argv: list[str] | None = None) -> int:
 
     context = Context()
     rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    executor = SingleThreadedExecutor(context=context)
+    if args.executor == "events":
+        from rclpy.experimental import EventsExecutor
+
+        executor = EventsExecutor(context=context)
+    else:
+        executor = SingleThreadedExecutor(context=context)
     classes = node_classes()
     nodes = []
     try:

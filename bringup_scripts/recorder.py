@@ -42,6 +42,7 @@ class Recorder(Node):
         writer: BagWriter,
         expected: dict[str, str],
         log_time_ns: Callable[[], int] | None = None,
+        on_message: Callable[[str, bytes], None] | None = None,
         discovery_period_s: float = 0.5,
         flush_period_s: float = 0.5,
         **kwargs: Any,
@@ -49,6 +50,7 @@ class Recorder(Node):
         super().__init__("swarm_recorder", **kwargs)
         self._writer = writer
         self._now_ns = log_time_ns or time.time_ns
+        self._on_message = on_message
         self._expected = dict(expected)
         self._subs: dict[str, Any] = {}
         self._registered: set[str] = set()
@@ -90,6 +92,8 @@ class Recorder(Node):
                 self._register(topic, msgtype)
             self._writer.write(topic, self._now_ns(), data)
             self.received += 1
+            if self._on_message is not None:
+                self._on_message(topic, data)
 
         self._subs[topic] = self.create_subscription(
             message_class(msgtype), topic, on_message, profile, raw=True

@@ -6,29 +6,33 @@ host processes (one for all by default, or one per node). Order of a run:
 1. start the recorder and the clock (paused at t = 0), then the host process(es);
 2. wait, bounded, until every host reports READY, every expected topic reaches the recorder and
    every plant hears the clock;
-3. advance the clock until ``duration``; a SIGINT/SIGTERM ends the run early at the current tick;
+3. advance the clock until ``duration`` (paced by the wall clock, or in lockstep: each tick once
+   every robot's controller has answered the last one); a SIGINT/SIGTERM ends the run early;
 4. stop the clock (nothing new is published), drain the recorder, stop the hosts, close the bag;
 5. compute the metrics from the bag alone and print them.
 """
 from __future__ import annotations
 
 import datetime as _dt
+import math
 import signal
+import struct
 import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from bringup_scripts import plan, topology_file
 from bringup_scripts.bag import BagWriter
-from swarm_ros import convert, dds
+from swarm_ros import convert, dds, topics
 
 READY_TIMEOUT_S = 30.0
 DRAIN_QUIET_S = 0.3
 DRAIN_MAX_S = 3.0
 HOST_STOP_TIMEOUT_S = 5.0
+LOCKSTEP_TIMEOUT_S = 2.0  # wall time a robot may take to answer one tick before it is given up
 
 
 class RunError(RuntimeError):
@@ -44,7 +48,9 @@ class RunOptions:
     quiet: bool = False
     domain_id: int | None = None
     run_name: str | None = None
-    overrides: dict[str, str] = field(default_factory=dict)
+    lockstep: bool = False
+    speed_given: bool = False
+    executor: str = "events"
 
 
 @dataclass
@@ -81,6 +87,7 @@ def run(topology_path: str, options: RunOptions) -> RunResult:
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
 
     from bringup_scripts.recorder import Recorder
     from sim_robot.clock import SimClock
@@ -89,8 +96,10 @@ def run(topology_path: str, options: RunOptions) -> RunResult:
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     context = Context()
     rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    executor = SingleThreadedExecutor(context=context)
+    executor = (EventsExecutor(context=context) if options.executor == "events"
+                else SingleThreadedExecutor(context=context))
     hosts: list[_Host] = []
+    barrier = _Barrier([topics.qualified(r.name, topics.SLIP_ESTIMATE) for r in topology.robots])
     writer = BagWriter(bag_dir)
     clock = recorder = None
     wall_start = time.monotonic()
@@ -98,23 +107,48 @@ def run(topology_path: str, options: RunOptions) -> RunResult:
         # One /clock tick per control period: the plant publishes odometry on the tick and the
         # controllers answer before the next one, so commands apply with no simulated delay.
         step_ns = int(round(convert.NS_PER_S / topology.rate_hz))
-        clock = SimClock(step_ns, options.speed, context=context)
-        recorder = Recorder(writer, expected, log_time_ns=lambda: clock.now_ns, context=context)
+        pace = options.speed if (options.speed_given or not options.lockstep) else math.inf
+        clock = SimClock(step_ns, pace, lockstep=options.lockstep, context=context)
+        duration_ns = int(round(duration_s * convert.NS_PER_S))
+
+        def on_message(topic: str, data: bytes) -> None:
+            # lockstep: the answer that completes a tick releases the next one at once
+            if barrier.heard(topic, data) and options.lockstep and clock.now_ns < duration_ns \
+                    and not stop.is_set() and barrier.answered(clock.now_ns) \
+                    and clock.may_advance():
+                clock.advance()
+
+        recorder = Recorder(writer, expected, log_time_ns=lambda: clock.now_ns,
+                            on_message=on_message, context=context)
         executor.add_node(clock)
         executor.add_node(recorder)
         commands = ([[str(path), "--node-index", str(k)] for k in range(len(launches))]
                     if options.process_per_node else [[str(path)]])
+        commands = [[*c, "--executor", options.executor] for c in commands]
         hosts = [_Host(args, bag_dir) for args in commands]
         _say(options, f"swarm: {topology.name}: {len(launches)} nodes in {len(hosts)} process(es), "
                       f"recording to {bag_dir}")
         _wait_ready(executor, hosts, recorder, clock, clock_listeners, stop)
         recorder.register_expected()
         clock.start()
-        duration_ns = int(round(duration_s * convert.NS_PER_S))
         sim_start_wall = time.monotonic()
         next_report = sim_start_wall + 1.0
+        tick_wall = time.monotonic()
         while clock.now_ns < duration_ns and not stop.is_set():
-            executor.spin_once(timeout_sec=0.05)
+            before = clock.now_ns
+            executor.spin_once(timeout_sec=0.01 if options.lockstep else 0.05)
+            if options.lockstep:
+                if clock.now_ns != before:
+                    tick_wall = time.monotonic()
+                elif barrier.answered(clock.now_ns) and clock.may_advance():
+                    clock.advance()  # the speed cap held it back, or the run just started
+                    tick_wall = time.monotonic()
+                elif time.monotonic() - tick_wall > LOCKSTEP_TIMEOUT_S:
+                    for topic in barrier.give_up(clock.now_ns):
+                        _say(options, f"swarm: {topic} did not answer t = "
+                                      f"{clock.now_ns / convert.NS_PER_S:.2f} s within "
+                                      f"{LOCKSTEP_TIMEOUT_S:.0f} s: no longer waited for")
+                    tick_wall = time.monotonic()
             for host in hosts:
                 host.check()
             if time.monotonic() >= next_report:
@@ -138,6 +172,34 @@ def run(topology_path: str, options: RunOptions) -> RunResult:
         rclpy.try_shutdown(context=context)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+class _Barrier:
+    """Lockstep bookkeeping: the latest stamp each controller has answered (``slip_estimate`` is
+    published, stamped with the odometry's time, on every answer)."""
+
+    def __init__(self, answer_topics: list[str]) -> None:
+        self._latest = {t: -1 for t in answer_topics}
+        self._given_up: set[str] = set()
+
+    def heard(self, topic: str, data: bytes) -> bool:
+        """Note an answer; True when ``topic`` is one of the controllers' answer topics."""
+        if topic not in self._latest or len(data) < 12:
+            return False
+        sec, nanosec = struct.unpack_from("<iI", data, 4)  # CDR LE header, then the stamp
+        stamp = sec * convert.NS_PER_S + nanosec
+        if stamp > self._latest[topic]:
+            self._latest[topic] = stamp
+            self._given_up.discard(topic)  # it answers again: wait for it again
+        return True
+
+    def answered(self, now_ns: int) -> bool:
+        return all(s >= now_ns for t, s in self._latest.items() if t not in self._given_up)
+
+    def give_up(self, now_ns: int) -> list[str]:
+        late = [t for t, s in self._latest.items() if s < now_ns and t not in self._given_up]
+        self._given_up.update(late)
+        return late
 
 
 class _Host:

@@ -1,10 +1,13 @@
 """``follower_node``: holds follower i's place in the formation (SPEC 4), a thin rclpy wrapper.
 
 Uses only its own ``odom`` and its own observer's ``leader_estimate``. Each odometry message is
-answered once an estimate at least as recent has arrived (the estimate is carried back to the
-odometry's stamp), so the step does not depend on message order; with the graph's tick timing the
-two have equal stamps. An estimate older than ``estimate_timeout_s`` stops the robot (zero twist,
-said once): the documented safe mode of a follower cut off from the leader.
+answered by the first estimate at least as recent and at most one estimate interval newer (carried
+back to the odometry's stamp), so the step does not depend on message order; with the graph's tick
+timing the two have equal stamps, and a driver's off-tick odometry waits at most one interval.
+Safe mode: an estimate older than ``estimate_timeout_s``, or the observer's "no estimate" marker,
+stops the robot (zero twist, said once) until an estimate arrives again. Every answer, a stop
+included, publishes ``slip_estimate`` stamped with the odometry's time (the lockstep clock's
+"answered").
 
 Parameters ``offset_x_m``, ``offset_y_m``, ``offset_frame``, ``mode`` and the gains can be set while
 it runs (``swarm formation``); bad values are refused by the set-parameters callback.
@@ -53,6 +56,8 @@ class FollowerNode(Node):
         initial = 1.0 if self._mode is FollowerMode.FIXED else p["initial_slip_estimate"]
         self.slip_estimate = np.full(2, float(initial))
         self._estimate: LeaderEstimate | None = None
+        self._estimate_interval_s = 0.0  # how far back an estimate may answer an odometry
+        self._no_estimate_s = -math.inf  # latest tick the observer said it had no estimate
         self._pending: tuple[float, np.ndarray, float, float] | None = None
         self._last_step_s: float | None = None
         self._period_s = 0.0
@@ -81,10 +86,10 @@ class FollowerNode(Node):
     def _on_set(self, changes: list) -> SetParametersResult:
         proposed = dict(self._p)
         for change in changes:
-            if change.name not in LIVE and change.name in self._p:
-                if change.value != self._p[change.name]:
-                    return SetParametersResult(successful=False,
-                                               reason=f"{change.name} cannot change while running")
+            if (change.name not in LIVE and change.name in self._p
+                    and change.value != self._p[change.name]):
+                return SetParametersResult(successful=False,
+                                           reason=f"{change.name} cannot change while running")
             proposed[change.name] = change.value
         try:
             for key in ("offset_x_m", "offset_y_m", "k1", "k2", "k3", "adaptation_gain_left",
@@ -103,10 +108,16 @@ class FollowerNode(Node):
     # -- callbacks ------------------------------------------------------------------------
 
     def _on_estimate(self, msg: JointState) -> None:
+        if convert.is_no_estimate(msg):  # the observer knows nothing at this tick: hold still
+            self._no_estimate_s = convert.stamp_ns(msg.header.stamp) / convert.NS_PER_S
+            self._try_step()
+            return
         est = convert.leader_estimate(msg)
         if est is None or not convert.all_finite(est.as_array(), est.pose_rate):
             self._warn("ignoring a malformed or non-finite leader estimate")
             return
+        if self._estimate is not None and est.stamp_s > self._estimate.stamp_s:
+            self._estimate_interval_s = est.stamp_s - self._estimate.stamp_s
         self._estimate = est
         self._try_step()
 
@@ -115,27 +126,45 @@ class FollowerNode(Node):
         t = t_ns / convert.NS_PER_S
         if not convert.all_finite(pose, v, w):
             self._warn("non-finite odometry: stopping")
-            self._publish_command(t_ns, 0.0, 0.0)
-            return
-        est = self._estimate
-        if est is None or t - est.stamp_s > self._timeout_s:
-            if est is not None and not self._holding:
-                self.get_logger().warning(
-                    "no fresh leader estimate: stopping (safe mode) until one arrives")
-                self._holding = True
-            self._publish_command(t_ns, 0.0, 0.0)
-            self._pending = None
-            self._last_step_s = None
+            self._hold(t_ns, False)
             return
         self._pending = (t, pose, v, w)
-        self._try_step()
+        est = self._estimate
+        if est is not None and t - est.stamp_s > self._timeout_s:
+            self._hold(t_ns, True)
+            return
+        self._try_step()  # before the first estimate the odometry waits (the robot stands still)
+
+    def _hold(self, t_ns: int, say: bool) -> None:
+        """Answer the pending odometry with a stop: the safe mode of a follower cut off from the
+        leader (no estimate, or a stale one)."""
+        if say and not self._holding:
+            self.get_logger().warning(
+                "no fresh leader estimate: stopping (safe mode) until one arrives")
+            self._holding = True
+        self._pending = None
+        self._last_step_s = None
+        self._publish_command(t_ns, 0.0, 0.0)
+        self._slip_pub.publish(convert.vector3(t_ns, self.slip_estimate))
 
     def _try_step(self) -> None:
-        if self._pending is None or self._estimate is None:
+        if self._pending is None:
             return
         t, pose, v, w = self._pending
-        if self._estimate.stamp_s < t:
+        est_s = self._estimate.stamp_s if self._estimate is not None else -math.inf
+        if self._no_estimate_s >= t and self._no_estimate_s > est_s:
+            self._hold(int(round(t * convert.NS_PER_S)), self._estimate is not None)
+            self._estimate = None
+            return
+        if self._estimate is None:
+            return
+        lead = self._estimate.stamp_s - t
+        if lead < 0.0:
             return  # the estimate for this instant is on its way
+        if lead > self._estimate_interval_s + 1e-9:
+            # an odometry from before the estimates began: nothing to answer it with
+            self._hold(int(round(t * convert.NS_PER_S)), False)
+            return
         self._pending = None
         if self._holding:
             self.get_logger().info("leader estimate back: holding formation again")
@@ -163,7 +192,7 @@ class FollowerNode(Node):
                                          self._geometry)
         if not convert.all_finite(v_cmd, w_cmd, cmd.slip_rate):
             self._warn("law produced a non-finite command: stopping")
-            self._publish_command(t_ns, 0.0, 0.0)
+            self._hold(t_ns, False)
             return
         self._publish_command(t_ns, v_cmd, w_cmd)
         self._slip_pub.publish(convert.vector3(t_ns, self.slip_estimate))

@@ -187,7 +187,6 @@ def observer_step(
     diff = np.array([np.asarray(e.pose) - p_i for e in now])
     diff[:, 2] = wrap_angle(diff[:, 2])
     p_bar = p_i + weights @ diff / d
-    p_bar_rate = weights @ np.array([e.pose_rate for e in now]) / d
     v_bar = float(weights @ np.array([e.v for e in now]) / d)
     v_bar_rate = float(weights @ np.array([e.v_rate for e in now]) / d)
     w_bar = float(weights @ np.array([e.omega for e in now]) / d)

@@ -78,6 +78,7 @@ class RobotConfig:
     offset: tuple[float, float] = (0.0, 0.0)
     offset_frame: OffsetFrame = OffsetFrame.WORLD
     observer_gains: ObserverGains | None = None
+    leader_weight: float = 1.0  # a_i0 of a pinned observer
 
 
 @dataclass(frozen=True)
@@ -136,6 +137,7 @@ def config_from_topology(
                 follower_mode=FollowerMode(params["mode"]), offset=r.offset,
                 offset_frame=OffsetFrame(params["offset_frame"]),
                 observer_gains=ObserverGains.from_params(observer_params),
+                leader_weight=float(observer_params["leader_weight"]),
             ))
     ref = topology.leader.reference
     return SwarmConfig(
@@ -153,7 +155,6 @@ def simulate_swarm(config: SwarmConfig, duration_s: float) -> SwarmRun:
     robots.insert(0, robots.pop(leader_index))
     names = [r.name for r in robots]
     index = {name: k for k, name in enumerate(names)}
-    leader = robots[0]
     count = len(robots)
 
     states = [PlantState(np.asarray(r.initial_pose, dtype=float), 0.0) for r in robots]
@@ -197,7 +198,7 @@ def simulate_swarm(config: SwarmConfig, duration_s: float) -> SwarmRun:
             heard = [(w, estimates[j]) for w, j in heard_by[f] if j != 0 and estimates[j] is not None
                      and estimates[j].stamp_s <= t - 0.5 * h]
             if any(j == 0 for _, j in heard_by[f]) and leader_state_prev is not None:
-                heard.append((1.0, leader_state_prev))
+                heard.append((robots[f].leader_weight, leader_state_prev))
             current = estimates[f]
             gains = robots[f].observer_gains
             assert gains is not None

@@ -1,13 +1,16 @@
 """``leader_controller``: the leader's adaptive trajectory tracker (SPEC 2), a thin rclpy wrapper.
 
-Event-driven: every ``odom`` message runs one control step.
-- The latest ``reference`` is carried to the odometry's stamp along its own arc (v_r, omega_r held),
-  so the law sees reference and robot at the same instant whatever order the messages came in.
+Event-driven: every ``odom`` message is answered by one control step, taken once a ``reference``
+at least as recent (and at most one reference interval newer) is in; the reference is carried to
+the odometry's stamp along its own arc (v_r, omega_r held), so the step does not depend on the
+order in which the two arrived. Every answer, a stop included, publishes ``slip_estimate`` stamped
+with the odometry's time: the lockstep clock counts those as "answered".
 - With ``zoh_compensation`` the law is evaluated half a control period ahead: the command is held
   for one period, so its effect is centred there (robot predicted by its measured twist).
 - v_r' (needed by the reversible law) is the finite difference of successive references.
 Publishes ``cmd_vel`` (slip-compensated twist), ``slip_estimate`` and ``tracking_error``.
-A stale or missing reference, or non-finite input, stops the robot (zero twist) and says so once.
+A stale or missing reference, or non-finite input, stops the robot (zero twist) and says so
+(throttled).
 """
 from __future__ import annotations
 
@@ -49,7 +52,8 @@ class LeaderController(Node):
         self.slip_estimate = np.full(2, float(initial))
 
         self._reference: tuple[int, np.ndarray, float, float] | None = None
-        self._pending_odom: Odometry | None = None  # odometry that came before any reference
+        self._pending: tuple[int, np.ndarray, float, float] | None = None  # unanswered odometry
+        self._reference_interval_ns = 0
         self._v_r_dot = 0.0
         self._last_odom_ns: int | None = None
         self._period_s = 0.0
@@ -71,27 +75,49 @@ class LeaderController(Node):
         if self._reference is not None and t_ns > self._reference[0]:
             dt = (t_ns - self._reference[0]) / convert.NS_PER_S
             self._v_r_dot = (v - self._reference[2]) / dt
+            self._reference_interval_ns = t_ns - self._reference[0]
         self._reference = (t_ns, pose, v, w)
-        if self._pending_odom is not None:
-            pending, self._pending_odom = self._pending_odom, None
-            self._on_odom(pending)
+        self._try_step()
 
     def _on_odom(self, msg: Odometry) -> None:
         t_ns, pose, v, w = convert.odometry_state(msg)
         if not convert.all_finite(pose, v, w):
-            self._warn("non-finite odometry: stopping")
-            self._publish_command(t_ns, 0.0, 0.0)
+            self._stop(t_ns, "non-finite odometry: stopping")
             return
         ref = self._reference
-        if ref is None and self._pending_odom is None:
-            self._pending_odom = msg  # the first reference is on its way: answer when it lands
-            return
-        if ref is None or abs(t_ns - ref[0]) > self._timeout_ns:
-            self._warn("no fresh reference: stopping")
-            self._publish_command(t_ns, 0.0, 0.0)
+        age_ns = t_ns - (ref[0] if ref is not None else 0)
+        if age_ns > self._timeout_ns:
+            self._stop(t_ns, "no fresh reference: stopping")
+            self._pending = None
             self._last_odom_ns = None
             return
-        ref_t, ref_pose, v_r, w_r = ref
+        self._pending = (t_ns, pose, v, w)
+        self._try_step()
+
+    def _try_step(self) -> None:
+        """Answer the pending odometry once a reference at least as recent is in (at most one
+        reference interval newer), so the step does not depend on message order."""
+        if self._pending is None or self._reference is None:
+            return
+        t_ns, pose, v, w = self._pending
+        lead_ns = self._reference[0] - t_ns
+        if lead_ns < 0:
+            return  # this instant's reference is on its way
+        self._pending = None
+        if lead_ns > self._reference_interval_ns:
+            self._stop(t_ns, "odometry from before the reference began: holding still")
+            return
+        self._step(t_ns, pose, v, w)
+
+    def _stop(self, t_ns: int, reason: str) -> None:
+        """Answer an odometry with a zero twist (and the unchanged slip estimate)."""
+        self._warn(reason)
+        self._publish_command(t_ns, 0.0, 0.0)
+        self._slip_pub.publish(convert.vector3(t_ns, self.slip_estimate))
+
+    def _step(self, t_ns: int, pose: np.ndarray, v: float, w: float) -> None:
+        assert self._reference is not None
+        ref_t, ref_pose, v_r, w_r = self._reference
         dt = 0.0
         if self._last_odom_ns is not None:
             dt = (t_ns - self._last_odom_ns) / convert.NS_PER_S
@@ -119,8 +145,7 @@ class LeaderController(Node):
             cmd.v_desired, cmd.omega_desired, self.slip_estimate, self._geometry
         )
         if not convert.all_finite(v_cmd, w_cmd, cmd.slip_rate):
-            self._warn("law produced a non-finite command: stopping")
-            self._publish_command(t_ns, 0.0, 0.0)
+            self._stop(t_ns, "law produced a non-finite command: stopping")
             return
         self._publish_command(t_ns, v_cmd, w_cmd)
         self._slip_pub.publish(convert.vector3(t_ns, self.slip_estimate))

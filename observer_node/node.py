@@ -2,13 +2,16 @@
 
 Hears only its in-neighbours' ``/<j>/leader_estimate`` and, when pinned, the leader's
 ``/<leader>/odom``; publishes ``leader_estimate`` (sensor_msgs/JointState: x, y, theta, v, omega
-with their rates) once per period of simulated time, stamped with the tick.
+with their rates) once per period of simulated time, stamped with the tick. When it has no
+estimate (before anything was heard, or with every source silent) it publishes the same message
+with no joints: "no estimate at this tick", which lets its follower hold still at once and its
+neighbours drop it from their sums.
 
-At tick t_k it steps from what it heard stamped no later than t_{k-1} (so the result does not
-depend on which of this tick's messages happened to arrive first), each input carried to the time
-of use along its rates (formation_core.observer). A source silent for ``neighbour_timeout_s``
-drops out of the sums (logged once) and comes back when it speaks again. With no live source the
-observer stops publishing: downstream controllers then time out into their safe stop.
+At tick t_k it steps from what it heard stamped no later than t_{k-1}, each input carried to the
+time of use along its rates (formation_core.observer). It waits until every live source's t_{k-1}
+message is in (at the latest until the next tick), so the result does not depend on the order in
+which messages arrive. A source silent for ``neighbour_timeout_s`` drops out of the sums (logged
+once) and comes back when it speaks again.
 """
 from __future__ import annotations
 
@@ -42,7 +45,12 @@ class ObserverNode(Node):
         self._frame = p["world_frame"]
         self.neighbours = [n for n in (s.strip() for s in p["neighbours"].split(",")) if n]
         self.leader = p["leader"].strip()
+        self._weights = {j: 1.0 for j in self.neighbours}
+        if self.leader:
+            self._weights[self.leader] = float(p["leader_weight"])
         self._heard: dict[str, deque[LeaderEstimate]] = {}
+        self._spoke: dict[str, float] = {}  # latest stamp from each source, estimate or not
+        self._due_s: float | None = None  # a tick whose step waits for a source
         self._silent: set[str] = set()
         self._last_leader_twist: tuple[float, float, float] | None = None
         self.estimate: LeaderEstimate | None = None
@@ -64,12 +72,18 @@ class ObserverNode(Node):
         self.create_subscription(Clock, topics.CLOCK, self._on_clock, qos.CLOCK_TICKS)
 
     def _on_neighbour(self, name: str, msg: JointState) -> None:
+        if convert.is_no_estimate(msg):
+            self._spoke[name] = convert.stamp_ns(msg.header.stamp) / convert.NS_PER_S
+            self._try_step()
+            return
         est = convert.leader_estimate(msg)
         if est is None or not convert.all_finite(est.as_array(), est.pose_rate, est.v_rate,
                                                  est.omega_rate):
             self._warn(f"ignoring a malformed or non-finite estimate from {name}")
             return
         self._heard[name].append(est)
+        self._spoke[name] = est.stamp_s
+        self._try_step()
 
     def _on_leader(self, msg: Odometry) -> None:
         t_ns, pose, v, w = convert.odometry_state(msg)
@@ -83,6 +97,8 @@ class ObserverNode(Node):
             rates = ((v - last[1]) / (t - last[0]), (w - last[2]) / (t - last[0]))
         self._last_leader_twist = (t, v, w)
         self._heard[self.leader].append(from_leader_state(t, pose, v, w, *rates))
+        self._spoke[self.leader] = t
+        self._try_step()
 
     def _on_clock(self, msg: Clock) -> None:
         now_ns = convert.stamp_ns(msg.clock)
@@ -93,7 +109,21 @@ class ObserverNode(Node):
             return
         while self._next_ns <= now_ns:
             self._next_ns += self._period_ns
-        self._step(now_ns / convert.NS_PER_S)
+        if self._due_s is not None:
+            self._step(self._due_s)  # a source never delivered: step with what there is
+        self._due_s = now_ns / convert.NS_PER_S
+        self._try_step()
+
+    def _try_step(self) -> None:
+        """Step the due tick once every live source has spoken for the previous one."""
+        if self._due_s is None:
+            return
+        previous = self._due_s - self._period_ns / convert.NS_PER_S
+        waiting = [name for name, stamp in self._spoke.items()
+                   if self._due_s - stamp <= self._timeout_s and stamp < previous - 1e-9]
+        if not waiting:
+            due, self._due_s = self._due_s, None
+            self._step(due)
 
     def _step(self, t: float) -> None:
         cutoff = t - 0.5 * self._period_ns / convert.NS_PER_S
@@ -102,7 +132,7 @@ class ObserverNode(Node):
             usable = [e for e in history if e.stamp_s <= cutoff]
             alive = bool(usable) and t - usable[-1].stamp_s <= self._timeout_s
             if alive:
-                heard.append((1.0, usable[-1]))
+                heard.append((self._weights[name], usable[-1]))
                 if name in self._silent:
                     self._silent.discard(name)
                     self.get_logger().info(f"{name} speaks again: back in the sums")
@@ -110,9 +140,11 @@ class ObserverNode(Node):
                 self._silent.add(name)
                 self.get_logger().warning(
                     f"{name} silent for more than {self._timeout_s:.2f} s: dropped from the sums")
+        t_ns = int(round(t * convert.NS_PER_S))
         if not heard:
             if self.estimate is not None:
-                self._warn("no live source: not publishing an estimate")
+                self._warn("no live source: publishing no estimate")
+            self._pub.publish(convert.no_estimate_msg(t_ns, self._frame))
             return
         if self.estimate is None or t - self.estimate.stamp_s > self._timeout_s:
             self.estimate = initial_estimate(heard, t)  # first tick, or back from isolation

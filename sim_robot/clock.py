@@ -1,10 +1,18 @@
 """The simulation clock: publishes ``/clock`` in fixed steps of simulated time.
 
-Simulated time advances by ``step_ns`` per tick; ticks are paced at ``speed`` times real time
-by a wall timer. A late tick is never made up by a burst of ticks (controllers answer each tick
-before the next one): when the machine cannot keep up, simulated time slows down, never skips.
+Two pacings:
+
+- **real time** (default): a wall timer publishes one step every ``step / speed`` seconds. A late
+  tick is never made up by a burst (controllers answer each tick before the next): when the
+  machine cannot keep up, simulated time slows down, it never skips.
+- **lockstep**: no timer; the owner calls :meth:`advance` once every robot has answered the current
+  tick, so no run ever falls behind or depends on machine load. ``speed`` then only caps the pace
+  (``inf``: as fast as the graph answers).
 """
 from __future__ import annotations
+
+import math
+import time
 
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -13,14 +21,19 @@ from swarm_ros import convert, qos, topics
 
 
 class SimClock(Node):
-    def __init__(self, step_ns: int, speed: float, **kwargs) -> None:
+    def __init__(self, step_ns: int, speed: float, lockstep: bool = False, **kwargs) -> None:
         super().__init__("sim_clock", **kwargs)
         self._step_ns = int(step_ns)
+        self._speed = float(speed)
         self._pub = self.create_publisher(Clock, topics.CLOCK, qos.CLOCK_PUBLISHER)
         self.now_ns = 0
         self.ticks = 0
+        self.lockstep = lockstep
         self._running = False
-        self._timer = self.create_timer(self._step_ns / convert.NS_PER_S / speed, self._tick)
+        self._wall_start = 0.0
+        self._timer = None
+        if not lockstep:
+            self._timer = self.create_timer(self._step_ns / convert.NS_PER_S / speed, self._tick)
 
     def clock_subscribers(self) -> int:
         """How many subscriptions to /clock are matched (every plant and time source)."""
@@ -29,16 +42,33 @@ class SimClock(Node):
     def start(self) -> None:
         """Publish t = 0 and start advancing."""
         self._running = True
-        self._timer.reset()  # the first step is one whole period after t = 0, not a timer phase
+        self._wall_start = time.monotonic()
+        if self._timer is not None:
+            self._timer.reset()  # the first step is one whole period after t = 0
         self._pub.publish(Clock(clock=convert.to_stamp(self.now_ns)))
 
     def stop(self) -> None:
         self._running = False
-        self._timer.cancel()
+        if self._timer is not None:
+            self._timer.cancel()
+
+    def may_advance(self) -> bool:
+        """Lockstep: whether the speed cap allows the next step now."""
+        if not math.isfinite(self._speed):
+            return True
+        due = (self.now_ns + self._step_ns) / convert.NS_PER_S / self._speed
+        return time.monotonic() - self._wall_start >= due
+
+    def advance(self) -> None:
+        """Publish the next step (lockstep pacing)."""
+        if self._running:
+            self._publish_next()
 
     def _tick(self) -> None:
-        if not self._running:
-            return
+        if self._running:
+            self._publish_next()
+
+    def _publish_next(self) -> None:
         self.now_ns += self._step_ns
         self.ticks += 1
         self._pub.publish(Clock(clock=convert.to_stamp(self.now_ns)))

@@ -7,8 +7,10 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
+from sensor_msgs.msg import JointState
 
 from formation_core.angles import quaternion_from_yaw, yaw_from_quaternion
+from formation_core.observer import LeaderEstimate
 
 NS_PER_S = 1_000_000_000
 
@@ -81,14 +83,12 @@ def all_finite(*values: Any) -> bool:
 ESTIMATE_FIELDS = ("x", "y", "theta", "v", "omega")
 
 
-def leader_estimate_msg(estimate: Any, frame_id: str) -> Any:
+def leader_estimate_msg(estimate: LeaderEstimate, frame_id: str) -> JointState:
     """A :class:`formation_core.observer.LeaderEstimate` as sensor_msgs/JointState.
 
     ``name`` = x, y, theta, v, omega; ``position`` = their values; ``velocity`` = their time
     derivatives (x', y', theta' of the pose, v', omega'): named, stamped, standard.
     """
-    from sensor_msgs.msg import JointState
-
     msg = JointState()
     msg.header.stamp = to_stamp(int(round(estimate.stamp_s * NS_PER_S)))
     msg.header.frame_id = frame_id
@@ -99,10 +99,20 @@ def leader_estimate_msg(estimate: Any, frame_id: str) -> Any:
     return msg
 
 
-def leader_estimate(msg: Any) -> Any:
-    """sensor_msgs/JointState -> LeaderEstimate (None when the layout is not ours)."""
-    from formation_core.observer import LeaderEstimate
+def no_estimate_msg(t_ns: int, frame_id: str) -> JointState:
+    """The per-tick "I have no estimate" marker: a stamped JointState with no joints."""
+    msg = JointState()
+    msg.header.stamp = to_stamp(t_ns)
+    msg.header.frame_id = frame_id
+    return msg
 
+
+def is_no_estimate(msg: JointState) -> bool:
+    return not msg.name and not msg.position and not msg.velocity
+
+
+def leader_estimate(msg: JointState) -> LeaderEstimate | None:
+    """sensor_msgs/JointState -> LeaderEstimate (None when the layout is not ours)."""
     if list(msg.name) != list(ESTIMATE_FIELDS) or len(msg.position) != 5 or len(msg.velocity) != 5:
         return None
     p, r = [float(c) for c in msg.position], [float(c) for c in msg.velocity]

@@ -66,7 +66,12 @@
     alpha2: 250.0
     beta2: 20.0
     neighbours: ""                # comma-separated in-neighbours whose estimates this one hears
-    leader: ""                    # the leader's name when this follower is pinned (a_i0 = 1)
+    leader: ""                    # the leader's name when this follower is pinned
+    # Weight a_i0 of the leader's own state in a pinned observer's sums. The paper has 1; 10
+    # (beyond the paper) keeps H positive definite and lets the freshest information dominate
+    # the neighbours' older estimates: on rectangle.yaml it cuts the observer's v error from
+    # 0.068 to 0.016 m/s RMS (docs/observer.md).
+    leader_weight: 10.0
     neighbour_timeout_s: 0.5      # a source silent this long drops out of the sums
     world_frame: world
 
@@ -76,9 +81,11 @@
     k1: 0.9                       # paper Part 2 follower gains
     k2: 1.6
     k3: 5.0
-    # [reading] the paper gives no follower slip update; beta chosen like the leader's
-    adaptation_gain_left: 1.0
-    adaptation_gain_right: 1.0
+    # [reading] the paper gives no follower slip update (derivation: formation_core/follower.py).
+    # beta = 3: triangle.yaml pooled formation RMSE over 10-30 s is 0.073 / 0.028 / 0.015 / 0.025 m
+    # at beta = 0.5 / 1 / 3 / 10 (numpy reference model, docs/observer.md).
+    adaptation_gain_left: 3.0
+    adaptation_gain_right: 3.0
     slip_min: 0.5
     slip_max: 5.0
     initial_slip_estimate: 1.0

@@ -1,0 +1,86 @@
+"""``swarm formation``: change the formation of a running swarm through the followers' parameters.
+
+Each follower's ``offset_x_m``, ``offset_y_m`` (and optionally ``offset_frame``) are set through its
+``set_parameters`` service in one call per follower; the followers re-converge without a restart.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from formation_core.topology import Topology
+from swarm_ros import dds, params
+
+SERVICE_TIMEOUT_S = 10.0
+BUILTIN_SPACING_M = 0.4
+
+
+class FormationError(RuntimeError):
+    """The formation could not be applied; one line."""
+
+
+def shape_offsets(topology: Topology, shape: str) -> dict[str, tuple[float, float]]:
+    """Offsets of ``shape``: the topology's own shapes, ``initial``, or the built-in ``line``
+    (followers in file order, 0.4 m apart, straight behind the leader)."""
+    try:
+        return topology.formation(shape)
+    except KeyError:
+        pass
+    if shape == "line":
+        return {r.name: (-BUILTIN_SPACING_M * (k + 1), 0.0) for k, r in enumerate(topology.followers)}
+    known = ["initial", "line"] + [n for n, _ in topology.formations]
+    raise FormationError(f"unknown formation {shape!r} (known: {', '.join(sorted(set(known)))})")
+
+
+def apply(topology: Topology, offsets: dict[str, tuple[float, float]], frame: str | None = None,
+          domain_id: int | None = None) -> dict[str, str]:
+    """Set the offsets on the running followers; returns follower -> 'ok' or the refusal."""
+    dds.configure(domain_id)
+    import rclpy
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParametersAtomically
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    node = rclpy.create_node("swarm_formation", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    results: dict[str, str] = {}
+    try:
+        calls: dict[str, Any] = {}
+        for name, (dx, dy) in offsets.items():
+            client = node.create_client(SetParametersAtomically,
+                                        f"/{name}/{params.FOLLOWER}/set_parameters_atomically")
+            values = [("offset_x_m", float(dx)), ("offset_y_m", float(dy))]
+            request = SetParametersAtomically.Request()
+            request.parameters = [
+                Parameter(name=k, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                       double_value=v)) for k, v in values]
+            if frame is not None:
+                request.parameters.append(Parameter(name="offset_frame", value=ParameterValue(
+                    type=ParameterType.PARAMETER_STRING, string_value=frame)))
+            calls[name] = (client, request)
+        deadline = time.monotonic() + SERVICE_TIMEOUT_S
+        futures = {}
+        for name, (client, request) in calls.items():
+            while not client.service_is_ready():
+                if time.monotonic() > deadline:
+                    raise FormationError(f"follower {name} is not running (no /{name}/"
+                                         f"{params.FOLLOWER}/set_parameters_atomically service)")
+                executor.spin_once(timeout_sec=0.05)
+            futures[name] = client.call_async(request)
+        while any(not f.done() for f in futures.values()):
+            if time.monotonic() > deadline:
+                raise FormationError("followers did not answer within "
+                                     f"{SERVICE_TIMEOUT_S:.0f} s")
+            executor.spin_once(timeout_sec=0.05)
+        for name, future in futures.items():
+            result = future.result().result
+            results[name] = "ok" if result.successful else (result.reason or "refused")
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return results

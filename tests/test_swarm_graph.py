@@ -1,0 +1,191 @@
+"""The paper's swarm through the real ROS graph, judged from its bags (issue: observers and
+formation controllers over neighbour topics)."""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from conftest import REPO, swarm
+
+from bringup_scripts import topology_file
+from bringup_scripts.report import compute, load_series
+from swarm_ros import dds
+
+pytestmark = pytest.mark.graph
+
+
+def run_json(topology: str | Path, duration: float, out: Path, name: str, domain: int) -> dict:
+    proc = swarm("run", str(topology), "--duration", str(duration), "--out", str(out), "--name",
+                 name, "--json", "--quiet", domain=domain)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout)
+
+
+def test_triangle_converges_observers_and_formation(tmp_path: Path, domain_id: int) -> None:
+    m = run_json("triangle.yaml", 30, tmp_path, "triangle", domain_id)
+    print(json.dumps({k: m[k] for k in ("formation_rmse_m", "formation_rmse_after_10s_m",
+                                        "follower_rmse_m", "observer_error")}, indent=1))
+    assert m["followers"] == ["f1", "f2", "f3"]
+    for f, obs in m["observer_error"].items():
+        assert obs["position_m_rms_after_2s"] <= 0.03, f
+        assert obs["v_m_s_rms_after_2s"] <= 0.03, f
+        assert obs["omega_rad_s_rms_after_2s"] <= 0.03, f
+    assert m["formation_rmse_after_10s_m"] <= 0.05
+    # the followers' slip estimates found the true 1.5
+    for f in ("f1", "f2", "f3"):
+        assert m["slip_estimate"][f]["left"] == pytest.approx(1.5, rel=0.05)
+
+
+@pytest.mark.parametrize("name", ["rectangle", "pentagon", "wedge8"])
+def test_other_shapes_converge(tmp_path: Path, domain_id: int, name: str) -> None:
+    m = run_json(f"{name}.yaml", 20, tmp_path, name, domain_id)
+    print(name, "formation RMSE after 10 s:", m["formation_rmse_after_10s_m"],
+          "observer v RMS:", {f: round(o["v_m_s_rms_after_2s"], 4)
+                              for f, o in m["observer_error"].items()})
+    assert len(m["followers"]) == len(topology_file.load(f"{name}.yaml").followers)
+    assert m["formation_rmse_after_10s_m"] <= 0.05
+    series = load_series(tmp_path / name)
+    lodom = series["/leader/odom"]
+    for f in m["followers"]:  # every follower ends within 5 cm of its slot
+        odom, off = series[f"/{f}/odom"], series[f"/{f}/formation_offset"]
+        gap = np.hypot(*(lodom[-1, 1:3] + off[-1, 1:3] - odom[-1, 1:3]))
+        assert gap < 0.05, f"{f} ends {gap:.3f} m from its slot"
+
+
+def test_adaptive_beats_fixed_at_severe_slip(tmp_path: Path, domain_id: int) -> None:
+    from bringup_scripts.tables import variant
+
+    source = topology_file.resolve("triangle.yaml")
+    results = {}
+    for mode in ("adaptive", "fixed"):
+        path = tmp_path / f"severe_{mode}.yaml"
+        path.write_text(yaml.safe_dump(variant(source, (1.7, 2.0), mode)))
+        results[mode] = run_json(path, 20, tmp_path, f"severe_{mode}", domain_id)
+    adaptive, fixed = (results[m]["formation_rmse_after_10s_m"] for m in ("adaptive", "fixed"))
+    print(f"severe slip, formation RMSE after 10 s: adaptive {adaptive:.4f} m, fixed {fixed:.4f} m")
+    assert adaptive < 0.5 * fixed
+    assert results["adaptive"]["leader_rmse_m"] < results["fixed"]["leader_rmse_m"]
+
+
+def _graph_of(domain: int, deadline_s: float = 20.0) -> dict[str, set[str]]:
+    """Topics each /<robot>/observer_node subscribes to, read from the live ROS graph."""
+    import rclpy
+    from rclpy.context import Context
+
+    dds.configure(domain)
+    context = Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("graph_probe", context=context)
+    try:
+        deadline = time.monotonic() + deadline_s
+        wanted = {"/f1", "/f2", "/f3"}
+        while True:
+            found = {ns for name, ns in node.get_node_names_and_namespaces()
+                     if name == "observer_node"}
+            subs = {ns: {t for t, _ in node.get_subscriber_names_and_types_by_node(
+                "observer_node", ns)} for ns in found & wanted}
+            if found >= wanted and all(len(v) >= 2 for v in subs.values()):
+                leader_subscribers = {
+                    (i.node_namespace, i.node_name)
+                    for i in node.get_subscriptions_info_by_topic("/leader/odom")}
+                return {**subs, "leader_odom": {f"{ns}/{n}" for ns, n in leader_subscribers}}
+            assert time.monotonic() < deadline, f"observers not in the graph: {found}"
+            time.sleep(0.1)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def test_observers_subscribe_to_exactly_their_in_neighbours(tmp_path: Path, domain_id: int) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bringup_scripts.cli", "run", "triangle.yaml", "--duration", "15",
+         "--out", str(tmp_path), "--name", "probe", "--quiet"],
+        env=dds.environment(domain_id), cwd=REPO, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True)
+    try:
+        graph = _graph_of(domain_id)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=60)
+    topo = topology_file.load("triangle.yaml")
+    for f in ("f1", "f2", "f3"):
+        expected = {f"/{j}/leader_estimate" for j in topo.in_neighbours(f)} | {"/clock"}
+        if topo.pinned(f):
+            expected.add("/leader/odom")
+        assert graph[f"/{f}"] == expected, f
+    observers = {n for n in graph["leader_odom"] if n.endswith("/observer_node")}
+    assert observers == {"/f1/observer_node"}  # only the pinned follower reads the leader
+
+
+def test_formation_switch_at_runtime_reconverges(tmp_path: Path, domain_id: int) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bringup_scripts.cli", "run", "triangle.yaml", "--duration", "45",
+         "--out", str(tmp_path), "--name", "switch"],
+        env=dds.environment(domain_id), cwd=REPO, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stderr is not None
+        deadline = time.monotonic() + 90
+        for line in proc.stderr:
+            if "t =" in line and float(line.split("t =")[1].split()[0]) >= 12.0:
+                break
+            assert time.monotonic() < deadline
+        switched = swarm("formation", "line", "--topology", "triangle.yaml", domain=domain_id,
+                         timeout=60)
+        assert switched.returncode == 0, switched.stderr
+        assert switched.stdout.count(": ok") == 3
+        proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0
+    series = load_series(tmp_path / "switch")
+    lodom = series["/leader/odom"]
+    line = topology_file.load("triangle.yaml").formation("line")
+    switch_times = []
+    for f in ("f1", "f2", "f3"):
+        off = series[f"/{f}/formation_offset"]
+        changed = np.flatnonzero(np.abs(off[:, 1] - line[f][0]) < 1e-9)
+        assert changed.size, f"{f} never took the line offset"
+        switch_times.append(off[changed[0], 0])
+        np.testing.assert_allclose(off[changed[0]:, 1:3], [line[f]] * (len(off) - changed[0]))
+    t_switch = min(switch_times)
+    assert max(switch_times) - t_switch <= 0.1  # one command, all followers within a few ticks
+    phase1 = compute(tmp_path / "switch")
+    print("switch at", t_switch, "followers", phase1["follower_rmse_m"])
+    for f in ("f1", "f2", "f3"):
+        odom, off = series[f"/{f}/odom"], series[f"/{f}/formation_offset"]
+        t = odom[:, 0]
+        lead = np.column_stack([np.interp(t, lodom[:, 0], lodom[:, c]) for c in (1, 2)])
+        slot = np.column_stack([np.interp(t, off[:, 0], off[:, c]) for c in (1, 2)])
+        err = np.hypot(*(lead + slot - odom[:, 1:3]).T)
+        before = err[(t >= 10.0) & (t < t_switch)]
+        after = err[t >= t_switch + 20.0]
+        assert np.sqrt(np.mean(before**2)) <= 0.05, f"{f} before the switch"
+        assert np.sqrt(np.mean(after**2)) <= 0.05, f"{f} after the switch"
+        assert err[(t > t_switch) & (t < t_switch + 1.0)].max() > 0.2  # the new slot was far away
+
+
+def test_swarm_check_prints_the_graph_and_h(domain_id: int) -> None:
+    out = swarm("check", "rectangle.yaml", domain=domain_id, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "f1     hears leader (pinned), f2, f3" in out.stdout
+    assert "eigenvalues of H" in out.stdout and "(positive definite)" in out.stdout
+
+
+def test_swarm_check_rejects_an_unreachable_follower(tmp_path: Path, domain_id: int) -> None:
+    text = topology_file.resolve("triangle.yaml").read_text().replace("  - leader -> f1\n", "")
+    path = tmp_path / "cut.yaml"
+    path.write_text(text)
+    out = swarm("check", str(path), domain=domain_id, timeout=60)
+    assert out.returncode == 2
+    assert out.stderr.strip() == (f"swarm: error: {path}: edges: no directed path from the leader "
+                                  f"'leader' to f1, f2, f3 (got 3 edges)")
