@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/swarm run leader.yaml --out runs
+	$(BIN)/swarm run triangle.yaml --out runs
 
 test: $(STAMP)
 	$(BIN)/python -m pytest $(PYTEST_ARGS)

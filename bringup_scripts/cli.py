@@ -69,6 +69,14 @@ def _tables(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    from bringup_scripts import bench
+
+    if args.what == "observer":
+        print(bench.observer_study(args.hops, tuple(args.rates), args.duration))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarm", description="Slip-adaptive distributed formation control on ROS 2 Jazzy."
@@ -108,12 +116,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("tables", help="regenerate the paper's Tables 1 and 2 through the graph")
     p.add_argument("--topology", default="triangle.yaml")
     p.add_argument("--duration", type=float, default=60.0)
-    p.add_argument("--speed", type=float, default=1.0)
+    p.add_argument("--speed", type=float, default=None, help="cap on the lockstep pace, x real time")
     p.add_argument("--jobs", type=int, default=2, help="runs in parallel (own DDS domain each)")
     p.add_argument("--out", default="runs/tables")
     p.add_argument("--domain-id", type=int, default=None, help="first of 8 consecutive domains")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_tables)
+
+    p = sub.add_parser("bench", help="print measured figures (observer study, ...)")
+    p.add_argument("what", choices=("observer",))
+    p.add_argument("--hops", type=int, default=5)
+    p.add_argument("--rates", type=float, nargs="+", default=[50.0, 100.0, 200.0])
+    p.add_argument("--duration", type=float, default=30.0)
+    p.set_defaults(func=_bench)
 
     p = sub.add_parser("report", help="print the metrics of a recorded bag")
     p.add_argument("bag", help="bag directory (metadata.yaml + .mcap)")

@@ -1,7 +1,8 @@
 """``swarm tables``: the paper's Tables 1 and 2 regenerated through the ROS graph.
 
 For each slip level of SPEC 5 and each of adaptive / fixed (every robot in that mode), the
-scenario runs through the real nodes, is recorded, and both RMSEs are computed from its bag:
+scenario runs through the real nodes in lockstep (reproducible), is recorded, and both RMSEs are
+computed from its bag:
 Table 1 the leader's tracking RMSE, Table 2 the pooled formation RMSE of the followers.
 """
 from __future__ import annotations
@@ -47,8 +48,8 @@ def run_one(source: Path, level: str, mode: str, out_dir: Path, duration: float,
     topo_path.write_text(yaml.safe_dump(variant(source, SLIP_LEVELS[level], mode)))
     proc = subprocess.run(
         [sys.executable, "-m", "bringup_scripts.cli", "run", str(topo_path), "--duration",
-         str(duration), "--speed", str(speed), "--out", str(out_dir), "--name", name, "--json",
-         "--quiet", "--domain-id", str(domain_id)],
+         str(duration), "--lockstep", *(["--speed", str(speed)] if speed else []), "--out",
+         str(out_dir), "--name", name, "--json", "--quiet", "--domain-id", str(domain_id)],
         env=dds.environment(domain_id), capture_output=True, text=True,
     )
     if proc.returncode != 0:

@@ -166,12 +166,17 @@ def observer_step(
     heard: Sequence[tuple[float, LeaderEstimate]],
     gains: ObserverGains,
     t_s: float,
+    delay_aware: bool = True,
 ) -> LeaderEstimate:
     """Advance follower i's estimate from its stamp to ``t_s``.
 
     ``heard`` holds (weight a_ij or a_i0, estimate) for every in-neighbour that is alive (and the
     leader's state if pinned), each stamped at or before ``estimate.stamp_s``; they are carried
-    forward linearly over the step. With nothing heard the estimate coasts along its own rates.
+    forward along their rates over the step. With nothing heard the estimate coasts.
+
+    ``delay_aware=False`` is the printed observer, still integrated exactly: inputs are held at
+    their stamped values (no carry) and v, omega get no rate feedforward. It is the baseline of
+    docs/observer.md.
     """
     t0 = estimate.stamp_s
     h = t_s - t0
@@ -179,6 +184,8 @@ def observer_step(
         return estimate
     if not heard:
         return estimate.carried_to(t_s)
+    if not delay_aware:
+        return _printed_exact_step(estimate, heard, gains, t_s)
     weights = np.array([w for w, _ in heard], dtype=float)
     d = float(weights.sum())
     now = [e.carried_to(t0) for _, e in heard]
@@ -212,6 +219,41 @@ def observer_step(
         t_s, (float(pose[0]), float(pose[1]), float(wrap_angle(pose[2]))),
         (float(pose_rate[0]), float(pose_rate[1]), float(pose_rate[2])),
         v_bar + h * v_bar_rate + e_v, v_rate, w_bar + h * w_bar_rate + e_w, w_rate,
+    )
+
+
+def _printed_exact_step(
+    estimate: LeaderEstimate,
+    heard: Sequence[tuple[float, LeaderEstimate]],
+    gains: ObserverGains,
+    t_s: float,
+) -> LeaderEstimate:
+    """SPEC 3 as printed with every input held over the step, integrated in closed form."""
+    h = t_s - estimate.stamp_s
+    weights = np.array([w for w, _ in heard], dtype=float)
+    d = float(weights.sum())
+    p_i = np.asarray(estimate.pose)
+    diff = np.array([np.asarray(e.pose) - p_i for _, e in heard])
+    diff[:, 2] = wrap_angle(diff[:, 2])
+    p_bar = p_i + weights @ diff / d
+    p_bar_rate = weights @ np.array([e.pose_rate for _, e in heard]) / d
+    decay = np.exp(-gains.theta * h)
+    # e' = -Theta e + pbar' with pbar held: e(h) = e0 exp(-Theta h) + pbar'/Theta (1 - exp(-Theta h))
+    e_p = p_i - p_bar
+    e_p[2] = wrap_angle(e_p[2])
+    e_end = e_p * decay + p_bar_rate / gains.theta * (1.0 - decay)
+    pose = p_bar + e_end
+    pose_rate = p_bar_rate - gains.theta * e_end
+    v_bar = float(weights @ np.array([e.v for _, e in heard]) / d)
+    w_bar = float(weights @ np.array([e.omega for _, e in heard]) / d)
+    e_v = _decay_saturated(estimate.v - v_bar, gains.alpha1 * d, gains.beta1, d, h)
+    e_w = _decay_saturated(estimate.omega - w_bar, gains.alpha2 * d, gains.beta2, d, h)
+    v_rate = -gains.alpha1 * d * e_v - gains.beta1 * float(np.clip(d * e_v, -1, 1))
+    w_rate = -gains.alpha2 * d * e_w - gains.beta2 * float(np.clip(d * e_w, -1, 1))
+    return LeaderEstimate(
+        t_s, (float(pose[0]), float(pose[1]), float(wrap_angle(pose[2]))),
+        (float(pose_rate[0]), float(pose_rate[1]), float(pose_rate[2])),
+        v_bar + e_v, v_rate, w_bar + e_w, w_rate,
     )
 
 

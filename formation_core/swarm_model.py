@@ -79,6 +79,7 @@ class RobotConfig:
     offset_frame: OffsetFrame = OffsetFrame.WORLD
     observer_gains: ObserverGains | None = None
     leader_weight: float = 1.0  # a_i0 of a pinned observer
+    delay_aware: bool = True  # False: the printed observer (inputs held, no v/omega feedforward)
 
 
 @dataclass(frozen=True)
@@ -138,6 +139,7 @@ def config_from_topology(
                 offset_frame=OffsetFrame(params["offset_frame"]),
                 observer_gains=ObserverGains.from_params(observer_params),
                 leader_weight=float(observer_params["leader_weight"]),
+                delay_aware=bool(observer_params["delay_aware"]),
             ))
     ref = topology.leader.reference
     return SwarmConfig(
@@ -206,7 +208,8 @@ def simulate_swarm(config: SwarmConfig, duration_s: float) -> SwarmRun:
                 if heard:
                     new_estimates[f] = initial_estimate(heard, t)
             else:
-                new_estimates[f] = observer_step(current, heard, gains, t)
+                new_estimates[f] = observer_step(current, heard, gains, t,
+                                                 robots[f].delay_aware)
         estimates = new_estimates
         for f in range(1, count):
             e = estimates[f]

@@ -42,6 +42,7 @@ class ObserverNode(Node):
         self._gains = ObserverGains.from_params(p)
         self._period_ns = int(round(convert.NS_PER_S / p["rate_hz"]))
         self._timeout_s = float(p["neighbour_timeout_s"])
+        self._delay_aware = bool(p["delay_aware"])
         self._frame = p["world_frame"]
         self.neighbours = [n for n in (s.strip() for s in p["neighbours"].split(",")) if n]
         self.leader = p["leader"].strip()
@@ -149,7 +150,7 @@ class ObserverNode(Node):
         if self.estimate is None or t - self.estimate.stamp_s > self._timeout_s:
             self.estimate = initial_estimate(heard, t)  # first tick, or back from isolation
         else:
-            self.estimate = observer_step(self.estimate, heard, self._gains, t)
+            self.estimate = observer_step(self.estimate, heard, self._gains, t, self._delay_aware)
         self._pub.publish(convert.leader_estimate_msg(self.estimate, self._frame))
 
 

@@ -72,6 +72,9 @@
     # the neighbours' older estimates: on rectangle.yaml it cuts the observer's v error from
     # 0.068 to 0.016 m/s RMS (docs/observer.md).
     leader_weight: 10.0
+    # true: inputs carried from their stamps along their rates, v/omega rate feedforward (beyond
+    # the paper); false: the printed observer with inputs held over a step (docs/observer.md).
+    delay_aware: true
     neighbour_timeout_s: 0.5      # a source silent this long drops out of the sums
     world_frame: world
 

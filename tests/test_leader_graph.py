@@ -88,7 +88,7 @@ def test_paper_and_fixed_modes_run_and_report_their_rmse(
     source = topology_file.resolve("leader.yaml").read_text()
     topo = tmp_path / f"leader_{mode}.yaml"
     topo.write_text(source.replace("mode: adaptive", f"mode: {mode}"))
-    proc = swarm("run", str(topo), "--duration", "30", "--speed", "2", "--out", str(tmp_path),
+    proc = swarm("run", str(topo), "--duration", "30", "--lockstep", "--out", str(tmp_path),
                  "--name", mode, "--json", "--quiet", domain=domain_id)
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads(proc.stdout)

@@ -22,8 +22,9 @@ pytestmark = pytest.mark.graph
 
 
 def run_json(topology: str | Path, duration: float, out: Path, name: str, domain: int) -> dict:
+    """A lockstep run (reproducible, never behind) and its metrics from the bag."""
     proc = swarm("run", str(topology), "--duration", str(duration), "--out", str(out), "--name",
-                 name, "--json", "--quiet", domain=domain)
+                 name, "--json", "--quiet", "--lockstep", domain=domain)
     assert proc.returncode == 0, proc.stderr
     return json.loads(proc.stdout)
 
@@ -153,7 +154,7 @@ def test_formation_switch_at_runtime_reconverges(tmp_path: Path, domain_id: int)
     switch_times = []
     for f in ("f1", "f2", "f3"):
         off = series[f"/{f}/formation_offset"]
-        changed = np.flatnonzero(np.abs(off[:, 1] - line[f][0]) < 1e-9)
+        changed = np.flatnonzero(np.all(np.abs(off[:, 1:3] - line[f]) < 1e-9, axis=1))
         assert changed.size, f"{f} never took the line offset"
         switch_times.append(off[changed[0], 0])
         np.testing.assert_allclose(off[changed[0]:, 1:3], [line[f]] * (len(off) - changed[0]))
@@ -171,7 +172,8 @@ def test_formation_switch_at_runtime_reconverges(tmp_path: Path, domain_id: int)
         after = err[t >= t_switch + 20.0]
         assert np.sqrt(np.mean(before**2)) <= 0.05, f"{f} before the switch"
         assert np.sqrt(np.mean(after**2)) <= 0.05, f"{f} after the switch"
-        assert err[(t > t_switch) & (t < t_switch + 1.0)].max() > 0.2  # the new slot was far away
+        jump = np.hypot(*(np.asarray(line[f]) - off[0, 1:3]))  # how far the slot moved
+        assert err[(t > t_switch) & (t < t_switch + 1.0)].max() > 0.8 * jump
 
 
 def test_swarm_check_prints_the_graph_and_h(domain_id: int) -> None:
@@ -189,3 +191,26 @@ def test_swarm_check_rejects_an_unreachable_follower(tmp_path: Path, domain_id: 
     assert out.returncode == 2
     assert out.stderr.strip() == (f"swarm: error: {path}: edges: no directed path from the leader "
                                   f"'leader' to f1, f2, f3 (got 3 edges)")
+
+
+def test_lockstep_reproduces_the_numpy_model_exactly(tmp_path: Path, domain_id: int) -> None:
+    """Through the full graph in lockstep, every pose equals the reference model's."""
+    from formation_core.swarm_model import config_from_topology, simulate_swarm
+    from swarm_ros.params import node_defaults
+
+    m = run_json("triangle.yaml", 10, tmp_path, "lock", domain_id)
+    topo = topology_file.load("triangle.yaml")
+    defaults = {"leader": node_defaults("leader_controller"),
+                "follower": node_defaults("follower_node"),
+                "observer": node_defaults("observer_node")}
+    model = simulate_swarm(config_from_topology(topo, defaults), 10.0)
+    series = load_series(tmp_path / "lock")
+    for k, name in enumerate(model.names):
+        odom = series[f"/{name}/odom"]
+        assert len(odom) == len(model.time_s)
+        np.testing.assert_allclose(odom[:, 1:4], model.pose[:, k], atol=1e-9, err_msg=name)
+    late = model.time_s >= 2.0
+    est = series["/f3/leader_estimate"]
+    np.testing.assert_allclose(est[:, 1:6], model.estimate[-len(est):, 3], atol=1e-9)
+    assert m["duration_s"] == pytest.approx(10.0)
+    assert late.any()
