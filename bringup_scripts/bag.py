@@ -459,6 +459,26 @@ def read_messages(bag_dir: Path | str,
                              deserialize(msg.data, schema.name))
 
 
+@dataclass(frozen=True)
+class RawMessage:
+    """One message as recorded: CDR bytes, ready to publish again (replay)."""
+
+    topic: str
+    msgtype: str
+    log_time_ns: int
+    data: bytes
+
+
+def read_raw(bag_dir: Path | str, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
+    """Yield the serialized messages of ``topics`` (all if None) in log-time order."""
+    summary = _summary(bag_dir)
+    wanted = None if topics is None else set(topics)
+    with open(_mcap_path(Path(bag_dir)), "rb") as f:
+        for schema, channel, msg in _iter_log_order(f, summary, wanted):
+            if schema is not None:
+                yield RawMessage(channel.topic, schema.name, msg.log_time, bytes(msg.data))
+
+
 def _iter_log_order(f: BinaryIO, summary: Summary,
                     wanted: set[str] | None) -> Iterator[tuple[Schema | None, Channel, Message]]:
     """Log-time ordered (schema, channel, message) triples.

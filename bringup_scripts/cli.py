@@ -17,7 +17,9 @@ def _run(args: argparse.Namespace) -> int:
         speed=args.speed if args.speed is not None else 1.0,
         process_per_node=args.process_per_node, quiet=args.quiet, domain_id=args.domain_id,
         run_name=args.name, lockstep=args.lockstep, speed_given=args.speed is not None,
-        executor=args.executor,
+        executor=args.executor, external_clock=args.external_clock,
+        robots=set(args.robots.split(",")) if args.robots else None,
+        foxglove_port=args.foxglove,
     )
     result = run(args.topology, options)
     if not args.quiet:
@@ -27,6 +29,42 @@ def _run(args: argparse.Namespace) -> int:
     metrics = report.compute(result.bag_dir)
     print(report.to_json(metrics) if args.json else report.format_text(metrics))
     return 130 if result.interrupted else 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from bringup_scripts.replay import ReplayOptions, parse_remaps, replay
+
+    options = ReplayOptions(rate=args.rate, topics=args.topics or (), exclude=args.exclude or (),
+                            remap=parse_remaps(args.remap or []), loop=args.loop,
+                            clock=args.clock, domain_id=args.domain_id, delay_s=args.delay)
+    import signal as _signal
+    import threading
+
+    stop = threading.Event()
+    for sig in (_signal.SIGINT, _signal.SIGTERM):
+        _signal.signal(sig, lambda *_: stop.set())
+    count = replay(args.bag, options, stop)
+    if not args.quiet:
+        print(f"swarm: replayed {count} messages from {args.bag}", file=sys.stderr)
+    return 130 if stop.is_set() else 0
+
+
+def _record(args: argparse.Namespace) -> int:
+    from bringup_scripts.record import record
+
+    count, path = record(Path(args.bag), args.topics or None, args.domain_id, args.sim_time,
+                         quiet=args.quiet)
+    if not args.quiet:
+        print(f"swarm: recorded {count} messages to {path}", file=sys.stderr)
+    return 0
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from bringup_scripts.bag import recover_bag
+
+    count = recover_bag(Path(args.bag))
+    print(f"swarm: {args.bag}: {count} messages readable")
+    return 0
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -95,6 +133,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "reproducible, never falls behind")
     p.add_argument("--executor", choices=("events", "single"), default="events",
                    help="rclpy executor of every process (default: EventsExecutor)")
+    p.add_argument("--robots", default=None,
+                   help="comma-separated robots to start here (default: all); the others are "
+                        "expected from other hosts, drivers or a replay")
+    p.add_argument("--external-clock", action="store_true",
+                   help="follow a /clock published elsewhere (another bringup, a replay)")
+    p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve the run over the Foxglove WebSocket protocol on 127.0.0.1:PORT")
     p.add_argument("--process-per-node", action="store_true", help="one OS process per node")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: env)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
@@ -130,6 +175,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=30.0)
     p.set_defaults(func=_bench)
 
+    p = sub.add_parser("replay", help="publish a recorded bag again with its timing")
+    p.add_argument("bag")
+    p.add_argument("--rate", type=float, default=1.0, help="playback speed, x recorded")
+    p.add_argument("--topics", nargs="+", help="only these topics (names or glob patterns)")
+    p.add_argument("--exclude", nargs="+", help="not these topics (names or glob patterns)")
+    p.add_argument("--remap", nargs="+", metavar="FROM:=TO", help="publish FROM as TO")
+    p.add_argument("--loop", action="store_true", help="start again at the end")
+    p.add_argument("--clock", action="store_true",
+                   help="publish a fresh /clock from the playback time (not the recorded one)")
+    p.add_argument("--delay", type=float, default=0.5,
+                   help="seconds to wait once every topic has a subscriber (default 0.5)")
+    p.add_argument("--domain-id", type=int, default=None)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_replay)
+
+    p = sub.add_parser("record", help="record topics of a running ROS graph until Ctrl-C")
+    p.add_argument("bag", help="bag directory to create")
+    p.add_argument("--topics", nargs="+", help="only these topics (default: every topic)")
+    p.add_argument("--sim-time", action="store_true", help="log times from /clock, not the wall")
+    p.add_argument("--domain-id", type=int, default=None)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_record)
+
+    p = sub.add_parser("recover", help="make a bag whose recorder was killed readable again")
+    p.add_argument("bag")
+    p.set_defaults(func=_recover)
+
     p = sub.add_parser("report", help="print the metrics of a recorded bag")
     p.add_argument("bag", help="bag directory (metadata.yaml + .mcap)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
@@ -141,13 +213,14 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from bringup_scripts.bag import BagError
     from bringup_scripts.formation import FormationError
+    from bringup_scripts.replay import ReplayError
     from bringup_scripts.report import ReportError
     from bringup_scripts.run import RunError
     from swarm_ros.dds import DdsConfigError
 
     try:
         return int(args.func(args))
-    except (TopologyError, BagError, ReportError, DdsConfigError) as exc:
+    except (TopologyError, BagError, ReportError, DdsConfigError, ReplayError) as exc:
         print(f"swarm: error: {exc}", file=sys.stderr)
         return 2
     except (RunError, FormationError) as exc:

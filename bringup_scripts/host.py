@@ -42,6 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--robots", default="", help="comma-separated robot names (default all)")
     parser.add_argument("--node-index", type=int, default=-1, help="host only this planned node")
     parser.add_argument("--match-timeout", type=float, default=15.0)
+    parser.add_argument("--external-clock", action="store_true",
+                        help="do not wait for a /clock publisher before READY")
     parser.add_argument("--executor", choices=("events", "single"), default="events",
                         help="rclpy.experimental.EventsExecutor (default) or SingleThreadedExecutor")
     args = parser.parse_args(argv)
@@ -88,12 +90,18 @@ def main(argv: list[str] | None = None) -> int:
             )
             nodes.append(node)
             executor.add_node(node)
+        # inputs from robots hosted elsewhere (another host, a driver, a replay) and the clock of
+        # an external source may come later: only our own robots' topics are waited for
+        foreign = {f"/{r.name}/" for r in topology.robots if robots is not None
+                   and r.name not in robots}
         deadline = time.monotonic() + args.match_timeout
         while not stop["flag"]:
             unmatched = [
                 f"{node.get_namespace()}/{node.get_name()}: {sub.topic_name}"
                 for node in nodes for sub in node.subscriptions
                 if sub.get_publisher_count() == 0
+                and not (args.external_clock and sub.topic_name == "/clock")
+                and not any(sub.topic_name.startswith(prefix) for prefix in foreign)
             ]
             if not unmatched:
                 break

@@ -84,10 +84,16 @@ def _launch(kind: str, robot: str, values: dict[str, Any]) -> NodeLaunch:
     return NodeLaunch(kind, robot, tuple(sorted(coerced.items())))
 
 
-def recorded_topics(topology: Topology) -> dict[str, str]:
-    """Every topic a run of ``topology`` publishes, with its type: what the recorder expects."""
-    out = {topics.CLOCK: "rosgraph_msgs/msg/Clock"}
+def recorded_topics(
+    topology: Topology, robots: set[str] | None = None, with_clock: bool = True
+) -> dict[str, str]:
+    """Every topic a run of ``topology`` (its ``robots`` part) publishes, with its type: what the
+    recorder expects from the start. Topics of robots hosted elsewhere are recorded as they
+    appear."""
+    out = {topics.CLOCK: "rosgraph_msgs/msg/Clock"} if with_clock else {}
     for robot in topology.robots:
+        if robots is not None and robot.name not in robots:
+            continue
         name = robot.name
         stamped = bool(robot.controller_overrides.get("cmd_vel_stamped", False))
         out[topics.qualified(name, topics.ODOM)] = topics.ODOM_TYPE

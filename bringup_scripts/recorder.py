@@ -45,12 +45,14 @@ class Recorder(Node):
         on_message: Callable[[str, bytes], None] | None = None,
         discovery_period_s: float = 0.5,
         flush_period_s: float = 0.5,
+        only: set[str] | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__("swarm_recorder", **kwargs)
         self._writer = writer
         self._now_ns = log_time_ns or time.time_ns
         self._on_message = on_message
+        self._only = only
         self._expected = dict(expected)
         self._subs: dict[str, Any] = {}
         self._registered: set[str] = set()
@@ -102,6 +104,8 @@ class Recorder(Node):
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
             if topic in self._subs or topic in IGNORED_TOPICS or len(types) != 1:
+                continue
+            if self._only is not None and topic not in self._only:
                 continue
             info = self.get_publishers_info_by_topic(topic)
             if not info:

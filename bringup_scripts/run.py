@@ -21,11 +21,14 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from bringup_scripts import plan, topology_file
 from bringup_scripts.bag import BagWriter
+from formation_core.topology import Topology
 from swarm_ros import convert, dds, topics
 
 READY_TIMEOUT_S = 30.0
@@ -33,6 +36,8 @@ DRAIN_QUIET_S = 0.3
 DRAIN_MAX_S = 3.0
 HOST_STOP_TIMEOUT_S = 5.0
 LOCKSTEP_TIMEOUT_S = 2.0  # wall time a robot may take to answer one tick before it is given up
+EXTERNAL_IDLE_S = 5.0  # an external /clock silent this long (wall time) ends the run
+EXTERNAL_START_S = 60.0  # ... and one that never starts
 
 
 class RunError(RuntimeError):
@@ -51,6 +56,9 @@ class RunOptions:
     lockstep: bool = False
     speed_given: bool = False
     executor: str = "events"
+    robots: set[str] | None = None  # host only these robots (a swarm spread over processes)
+    external_clock: bool = False  # follow a /clock published elsewhere (replay, another host)
+    foxglove_port: int | None = None
 
 
 @dataclass
@@ -68,110 +76,273 @@ def _say(options: RunOptions, text: str) -> None:
 
 
 def run(topology_path: str, options: RunOptions) -> RunResult:
+    """Run a topology (or the ``options.robots`` part of it) and record it; see the module doc."""
     topology = topology_file.load(topology_path)
-    path = topology_file.resolve(topology_path)
     duration_s = options.duration_s if options.duration_s is not None else topology.duration_s
     if not duration_s > 0:
         raise RunError(f"--duration must be > 0, got {duration_s}")
     if not options.speed > 0:
         raise RunError(f"--speed must be > 0, got {options.speed}")
-    stamp = _dt.datetime.now().strftime("%Y%m%d_%H%M%S")
-    bag_dir = Path(options.out_dir) / (options.run_name or f"{topology.name}_{stamp}")
-    expected = plan.recorded_topics(topology)
-    launches = plan.plan_nodes(topology)
-    # every node's time source hears /clock, and so do the plants and reference robots themselves
-    clock_listeners = len(launches) + sum(
-        n.kind in ("sim_robot", "reference_robot", "observer_node") for n in launches)
+    if options.robots is not None:
+        unknown = sorted(options.robots - {r.name for r in topology.robots})
+        if unknown:
+            raise RunError(f"--robots: {unknown[0]!r} is not a robot of {topology.name} "
+                           f"(robots: {', '.join(r.name for r in topology.robots)})")
+    if options.lockstep and options.external_clock:
+        raise RunError("--lockstep needs the supervisor's own clock, not --external-clock")
+    supervisor = _Supervisor(topology, topology_file.resolve(topology_path), duration_s, options)
+    return supervisor.run()
 
-    dds.configure(options.domain_id)
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.experimental import EventsExecutor
 
-    from bringup_scripts.recorder import Recorder
-    from sim_robot.clock import SimClock
+class _Supervisor:
+    """Clock, recorder and host processes of one run."""
 
-    stop = threading.Event()
-    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-    context = Context()
-    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    executor = (EventsExecutor(context=context) if options.executor == "events"
-                else SingleThreadedExecutor(context=context))
-    hosts: list[_Host] = []
-    barrier = _Barrier([topics.qualified(r.name, topics.SLIP_ESTIMATE) for r in topology.robots])
-    writer = BagWriter(bag_dir)
-    clock = recorder = None
-    wall_start = time.monotonic()
-    try:
-        # One /clock tick per control period: the plant publishes odometry on the tick and the
-        # controllers answer before the next one, so commands apply with no simulated delay.
-        step_ns = int(round(convert.NS_PER_S / topology.rate_hz))
-        pace = options.speed if (options.speed_given or not options.lockstep) else math.inf
-        clock = SimClock(step_ns, pace, lockstep=options.lockstep, context=context)
-        duration_ns = int(round(duration_s * convert.NS_PER_S))
+    def __init__(self, topology: Topology, path: Path, duration_s: float,
+                 options: RunOptions) -> None:
+        self.topology, self.path, self.options = topology, path, options
+        self.duration_ns = int(round(duration_s * convert.NS_PER_S))
+        stamp = _dt.datetime.now().strftime("%Y%m%d_%H%M%S")
+        self.bag_dir = Path(options.out_dir) / (options.run_name or f"{topology.name}_{stamp}")
+        self.robots = options.robots
+        self.launches = plan.plan_nodes(topology, self.robots)
+        # subscribe to every topic of the swarm from the start (also those of robots hosted
+        # elsewhere), but wait only for ours (and for the clock only when it is ours)
+        self.expected = plan.recorded_topics(topology)
+        self.optional = set(self.expected) - set(plan.recorded_topics(
+            topology, self.robots, with_clock=not options.external_clock))
+        hosted = [r.name for r in topology.robots if self.robots is None or r.name in self.robots]
+        self.barrier = _Barrier([topics.qualified(r, topics.SLIP_ESTIMATE) for r in hosted])
+        self.progress = _Progress(topology, hosted)
+        self.stop = threading.Event()
+        self.now_ns = 0  # simulated time: our clock's, or the last external /clock
+        self.clock_seen = False
+        self._clock_started_wall = 0.0
+        self._last_clock_wall = 0.0
+        self.clock: Any = None
+        self.hooks: list[Callable[[str, bytes], None]] = []  # more readers of every message
+        self.closers: list[Callable[[], None]] = []
 
-        def on_message(topic: str, data: bytes) -> None:
-            # lockstep: the answer that completes a tick releases the next one at once
-            if barrier.heard(topic, data) and options.lockstep and clock.now_ns < duration_ns \
-                    and not stop.is_set() and barrier.answered(clock.now_ns) \
-                    and clock.may_advance():
-                clock.advance()
+    # -- main sequence -----------------------------------------------------------------------
 
-        recorder = Recorder(writer, expected, log_time_ns=lambda: clock.now_ns,
-                            on_message=on_message, context=context)
-        executor.add_node(clock)
-        executor.add_node(recorder)
-        commands = ([[str(path), "--node-index", str(k)] for k in range(len(launches))]
-                    if options.process_per_node else [[str(path)]])
-        commands = [[*c, "--executor", options.executor] for c in commands]
-        hosts = [_Host(args, bag_dir) for args in commands]
-        _say(options, f"swarm: {topology.name}: {len(launches)} nodes in {len(hosts)} process(es), "
-                      f"recording to {bag_dir}")
-        _wait_ready(executor, hosts, recorder, clock, clock_listeners, stop)
-        recorder.register_expected()
-        clock.start()
-        sim_start_wall = time.monotonic()
-        next_report = sim_start_wall + 1.0
-        tick_wall = time.monotonic()
-        while clock.now_ns < duration_ns and not stop.is_set():
-            before = clock.now_ns
-            executor.spin_once(timeout_sec=0.01 if options.lockstep else 0.05)
-            if options.lockstep:
-                if clock.now_ns != before:
-                    tick_wall = time.monotonic()
-                elif barrier.answered(clock.now_ns) and clock.may_advance():
-                    clock.advance()  # the speed cap held it back, or the run just started
-                    tick_wall = time.monotonic()
-                elif time.monotonic() - tick_wall > LOCKSTEP_TIMEOUT_S:
-                    for topic in barrier.give_up(clock.now_ns):
-                        _say(options, f"swarm: {topic} did not answer t = "
-                                      f"{clock.now_ns / convert.NS_PER_S:.2f} s within "
-                                      f"{LOCKSTEP_TIMEOUT_S:.0f} s: no longer waited for")
-                    tick_wall = time.monotonic()
+    def run(self) -> RunResult:
+        options = self.options
+        dds.configure(options.domain_id)
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.experimental import EventsExecutor
+
+        from bringup_scripts.recorder import Recorder
+        from sim_robot.clock import SimClock
+
+        previous = {s: signal.signal(s, lambda *_: self.stop.set())
+                    for s in (signal.SIGINT, signal.SIGTERM)}
+        context = Context()
+        rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        executor = (EventsExecutor(context=context) if options.executor == "events"
+                    else SingleThreadedExecutor(context=context))
+        hosts: list[_Host] = []
+        nodes: list[Any] = []
+        writer = BagWriter(self.bag_dir)
+        wall_start = time.monotonic()
+        recorder = None
+        try:
+            if not options.external_clock:
+                # One /clock tick per control period: the plants publish odometry on the tick and
+                # the controllers answer before the next one, so commands apply with no delay.
+                step_ns = int(round(convert.NS_PER_S / self.topology.rate_hz))
+                pace = (options.speed if (options.speed_given or not options.lockstep)
+                        else math.inf)
+                self.clock = SimClock(step_ns, pace, lockstep=options.lockstep, context=context)
+                nodes.append(self.clock)
+            recorder = Recorder(writer, self.expected, log_time_ns=lambda: self.now_ns,
+                                on_message=self._on_message, context=context)
+            nodes.append(recorder)
+            nodes.extend(self._extra_nodes(context))
+            for node in nodes:
+                executor.add_node(node)
+            hosts = self._start_hosts()
+            _say(options, f"swarm: {self.topology.name}: {len(self.launches)} nodes in "
+                          f"{len(hosts)} process(es), recording to {self.bag_dir}"
+                          + (" (external clock)" if options.external_clock else "")
+                          + (" (lockstep)" if options.lockstep else ""))
+            self._wait_ready(executor, hosts, recorder)
+            recorder.register_expected()
+            if self.clock is not None:
+                self.clock.start()
+            else:
+                _say(options, "swarm: ready, waiting for the external /clock")
+            self._loop(executor, hosts, recorder)
+            if self.clock is not None:
+                self.clock.stop()
+            _drain(executor, recorder)
+            return RunResult(self.bag_dir, self.now_ns / convert.NS_PER_S,
+                             time.monotonic() - wall_start, self.stop.is_set(), recorder.received)
+        finally:
+            for host in hosts:
+                host.stop()
+            writer.close()
+            executor.shutdown()
+            for node in nodes:
+                node.destroy_node()
+            for close in self.closers:
+                close()
+            rclpy.try_shutdown(context=context)
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+    def _extra_nodes(self, context: Any) -> list[Any]:
+        """Nodes beyond clock and recorder: with ``--foxglove``, the marker publisher, and the
+        Foxglove WebSocket server fed from the recorder's hot path (raw CDR, no decoding)."""
+        if self.options.foxglove_port is None:
+            return []
+        from bringup_scripts.live_view import FoxgloveBridge, LiveView, bridge_topics
+
+        bridge = FoxgloveBridge(port=self.options.foxglove_port)
+        self.closers.append(bridge.close)
+        bridge.add_topics(bridge_topics(self.topology))
+        self.hooks.append(lambda topic, data: bridge.forward(topic, data, self.now_ns))
+        _say(self.options, f"swarm: Foxglove live view on {bridge.url} (open it in Foxglove, "
+                           f"layout: docs/foxglove_layout.json)")
+        return [LiveView(self.topology, context=context)]
+
+    def _start_hosts(self) -> list[_Host]:
+        options = self.options
+        base = [str(self.path), "--executor", options.executor]
+        if options.external_clock:
+            base.append("--external-clock")
+        if self.robots is not None:
+            base += ["--robots", ",".join(sorted(self.robots))]
+        if options.process_per_node:
+            commands = [[*base, "--node-index", str(k)] for k in range(len(self.launches))]
+        else:
+            commands = [base]
+        return [_Host(args, self.bag_dir) for args in commands]
+
+    def _wait_ready(self, executor: Any, hosts: list[_Host], recorder: Any) -> None:
+        # every node's time source hears /clock, and so do plants, reference robots, observers
+        listeners = len(self.launches) + sum(
+            n.kind in ("sim_robot", "reference_robot", "observer_node") for n in self.launches)
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while not self.stop.is_set():
             for host in hosts:
                 host.check()
-            if time.monotonic() >= next_report:
+            missing = [t for t in recorder.unmatched() if t not in self.optional]
+            heard = self.clock.clock_subscribers() if self.clock is not None else listeners
+            if all(h.ready.is_set() for h in hosts) and not missing and heard >= listeners:
+                return
+            if time.monotonic() > deadline:
+                waiting = [h.name for h in hosts if not h.ready.is_set()]
+                what = (f"hosts {waiting} not ready" if waiting else
+                        f"no publisher for {missing[0]}" if missing else
+                        f"{heard}/{listeners} subscriptions hear the clock")
+                raise RunError(f"swarm did not come up within {READY_TIMEOUT_S:.0f} s: {what}")
+            executor.spin_once(timeout_sec=0.02)
+        raise RunError("interrupted before the swarm came up")
+
+    def _loop(self, executor: Any, hosts: list[_Host], recorder: Any) -> None:
+        options = self.options
+        started = time.monotonic()
+        next_report = started + 1.0
+        if self.clock is None:
+            next_report = math.inf
+        last_progress_wall = started
+        while self.now_ns < self.duration_ns and not self.stop.is_set():
+            before = self.now_ns
+            executor.spin_once(timeout_sec=0.01 if options.lockstep else 0.05)
+            now = time.monotonic()
+            if self.now_ns != before:
+                last_progress_wall = now
+            elif options.lockstep and self.barrier.answered(self.now_ns) and \
+                    self.clock.may_advance():
+                self.clock.advance()  # the speed cap held it back, or the run just started
+                self.now_ns = self.clock.now_ns
+            elif options.lockstep and now - last_progress_wall > LOCKSTEP_TIMEOUT_S:
+                for topic in self.barrier.give_up(self.now_ns):
+                    _say(options, f"swarm: {topic} did not answer t = "
+                                  f"{self.now_ns / convert.NS_PER_S:.2f} s within "
+                                  f"{LOCKSTEP_TIMEOUT_S:.0f} s: no longer waited for")
+                last_progress_wall = now
+            elif options.external_clock and now - max(self._last_clock_wall, started) > (
+                    EXTERNAL_IDLE_S if self.clock_seen else EXTERNAL_START_S):
+                what = "stopped" if self.clock_seen else "never started"
+                _say(options, f"swarm: the external /clock {what} for "
+                              f"{now - max(self._last_clock_wall, started):.0f} s: ending the run "
+                              f"at t = {self.now_ns / convert.NS_PER_S:.2f} s")
+                break
+            for host in hosts:
+                host.check()
+            if next_report == math.inf and self.clock_seen:  # an external clock just started
+                started, next_report = self._clock_started_wall, now + 1.0
+            if now >= next_report:
                 next_report += 1.0
-                sim_s = clock.now_ns / convert.NS_PER_S
-                rtf = sim_s / max(time.monotonic() - sim_start_wall, 1e-9)
-                _say(options, f"  t = {sim_s:6.1f} s / {duration_s:.0f} s   "
-                              f"real-time factor {rtf:4.2f}   {recorder.received} msgs")
-        clock.stop()
-        _drain(executor, recorder)
-        return RunResult(bag_dir, clock.now_ns / convert.NS_PER_S, time.monotonic() - wall_start,
-                         stop.is_set(), recorder.received)
-    finally:
-        for host in hosts:
-            host.stop()
-        writer.close()
-        executor.shutdown()
-        for node in (clock, recorder):
-            if node is not None:
-                node.destroy_node()
-        rclpy.try_shutdown(context=context)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+                sim_s = self.now_ns / convert.NS_PER_S
+                rtf = sim_s / max(now - started, 1e-9)
+                _say(options, f"  t = {sim_s:6.1f} s / {self.duration_ns / convert.NS_PER_S:.0f} s"
+                              f"   real-time factor {rtf:4.2f}   {recorder.received} msgs"
+                              f"{self.progress.describe()}")
+
+    # -- message hook (the recorder's hot path) --------------------------------------------------
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        if self.clock is None:
+            if topic == topics.CLOCK and len(data) >= 12:
+                sec, nanosec = struct.unpack_from("<iI", data, 4)
+                self.now_ns = max(self.now_ns, sec * convert.NS_PER_S + nanosec)
+                self._last_clock_wall = time.monotonic()
+                if not self.clock_seen:
+                    self.clock_seen = True
+                    self._clock_started_wall = self._last_clock_wall
+        else:
+            self.now_ns = self.clock.now_ns
+        self.progress.heard(topic, data)
+        for hook in self.hooks:
+            hook(topic, data)
+        # lockstep: the answer that completes a tick releases the next one at once
+        if self.barrier.heard(topic, data) and self.options.lockstep \
+                and self.now_ns < self.duration_ns and not self.stop.is_set() \
+                and self.barrier.answered(self.now_ns) and self.clock.may_advance():
+            self.clock.advance()
+            self.now_ns = self.clock.now_ns
+
+
+class _Progress:
+    """The current pooled formation error for the progress line (latest raw messages, decoded
+    once a second)."""
+
+    def __init__(self, topology: Topology, hosted: list[str]) -> None:
+        self.leader = topology.leader.name
+        self.followers = [r.name for r in topology.followers if r.name in hosted]
+        self._latest: dict[str, bytes] = {}
+        self._watch = {topics.qualified(self.leader, topics.ODOM)} | {
+            topics.qualified(f, name) for f in self.followers
+            for name in (topics.ODOM, topics.FORMATION_OFFSET)}
+
+    def heard(self, topic: str, data: bytes) -> None:
+        if topic in self._watch:
+            self._latest[topic] = data
+
+    def describe(self) -> str:
+        from geometry_msgs.msg import Vector3Stamped
+        from nav_msgs.msg import Odometry
+        from rclpy.serialization import deserialize_message
+
+        lead = self._latest.get(topics.qualified(self.leader, topics.ODOM))
+        if lead is None or not self.followers:
+            return ""
+        p0 = deserialize_message(lead, Odometry).pose.pose.position
+        errors = []
+        for f in self.followers:
+            odom = self._latest.get(topics.qualified(f, topics.ODOM))
+            off = self._latest.get(topics.qualified(f, topics.FORMATION_OFFSET))
+            if odom is None or off is None:
+                continue
+            p = deserialize_message(odom, Odometry).pose.pose.position
+            d = deserialize_message(off, Vector3Stamped).vector
+            errors.append(math.hypot(p0.x + d.x - p.x, p0.y + d.y - p.y))
+        if not errors:
+            return ""
+        return f"   formation error {math.sqrt(sum(e * e for e in errors) / len(errors)):.3f} m"
 
 
 class _Barrier:
@@ -245,25 +416,6 @@ class _Host:
                 self.proc.kill()
                 self.proc.wait(HOST_STOP_TIMEOUT_S)
         self._log.close()
-
-
-def _wait_ready(executor, hosts, recorder, clock, clock_listeners, stop) -> None:
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while not stop.is_set():
-        for host in hosts:
-            host.check()
-        missing = recorder.unmatched()
-        listeners = clock.clock_subscribers()
-        if all(h.ready.is_set() for h in hosts) and not missing and listeners >= clock_listeners:
-            return
-        if time.monotonic() > deadline:
-            waiting = [h.name for h in hosts if not h.ready.is_set()]
-            what = (f"hosts {waiting} not ready" if waiting else
-                    f"no publisher for {missing[0]}" if missing else
-                    f"{listeners}/{clock_listeners} plants hear the clock")
-            raise RunError(f"swarm did not come up within {READY_TIMEOUT_S:.0f} s: {what}")
-        executor.spin_once(timeout_sec=0.02)
-    raise RunError("interrupted before the swarm came up")
 
 
 def _drain(executor, recorder) -> None:

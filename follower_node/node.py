@@ -116,7 +116,9 @@ class FollowerNode(Node):
         if est is None or not convert.all_finite(est.as_array(), est.pose_rate):
             self._warn("ignoring a malformed or non-finite leader estimate")
             return
-        if self._estimate is not None and est.stamp_s > self._estimate.stamp_s:
+        if self._estimate is not None:
+            if est.stamp_s <= self._estimate.stamp_s:
+                return  # an older or repeated estimate (out-of-order delivery): keep the newest
             self._estimate_interval_s = est.stamp_s - self._estimate.stamp_s
         self._estimate = est
         self._try_step()

@@ -72,7 +72,9 @@ class LeaderController(Node):
         if not convert.all_finite(pose, v, w):
             self._warn("ignoring non-finite reference")
             return
-        if self._reference is not None and t_ns > self._reference[0]:
+        if self._reference is not None:
+            if t_ns <= self._reference[0]:
+                return  # an older or repeated reference (out-of-order delivery): keep the newest
             dt = (t_ns - self._reference[0]) / convert.NS_PER_S
             self._v_r_dot = (v - self._reference[2]) / dt
             self._reference_interval_ns = t_ns - self._reference[0]

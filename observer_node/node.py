@@ -15,6 +15,7 @@ once) and comes back when it speaks again.
 """
 from __future__ import annotations
 
+import math
 from collections import deque
 
 from nav_msgs.msg import Odometry
@@ -53,7 +54,6 @@ class ObserverNode(Node):
         self._spoke: dict[str, float] = {}  # latest stamp from each source, estimate or not
         self._due_s: float | None = None  # a tick whose step waits for a source
         self._silent: set[str] = set()
-        self._last_leader_twist: tuple[float, float, float] | None = None
         self.estimate: LeaderEstimate | None = None
         self._next_ns = 0
         self._now_ns = -1
@@ -82,9 +82,7 @@ class ObserverNode(Node):
                                                  est.omega_rate):
             self._warn(f"ignoring a malformed or non-finite estimate from {name}")
             return
-        self._heard[name].append(est)
-        self._spoke[name] = est.stamp_s
-        self._try_step()
+        self._remember(name, est)
 
     def _on_leader(self, msg: Odometry) -> None:
         t_ns, pose, v, w = convert.odometry_state(msg)
@@ -92,13 +90,26 @@ class ObserverNode(Node):
             self._warn(f"ignoring non-finite odometry of the leader {self.leader}")
             return
         t = t_ns / convert.NS_PER_S
+        history = self._heard[self.leader]
+        older = [e for e in history if e.stamp_s < t]
         rates = (0.0, 0.0)
-        last = self._last_leader_twist
-        if last is not None and t > last[0]:
-            rates = ((v - last[1]) / (t - last[0]), (w - last[2]) / (t - last[0]))
-        self._last_leader_twist = (t, v, w)
-        self._heard[self.leader].append(from_leader_state(t, pose, v, w, *rates))
-        self._spoke[self.leader] = t
+        if older:  # the leader's acceleration: difference with the previous odometry by stamp
+            last = older[-1]
+            dt = t - last.stamp_s
+            rates = ((v - last.v) / dt, (w - last.omega) / dt)
+        self._remember(self.leader, from_leader_state(t, pose, v, w, *rates))
+
+    def _remember(self, name: str, est: LeaderEstimate) -> None:
+        """Keep each source's recent messages in stamp order (they may arrive out of order)."""
+        history = self._heard[name]
+        if any(e.stamp_s == est.stamp_s for e in history):
+            return  # a duplicate
+        history.append(est)
+        if len(history) > 1 and history[-2].stamp_s > est.stamp_s:
+            ordered = sorted(history, key=lambda e: e.stamp_s)
+            history.clear()
+            history.extend(ordered)
+        self._spoke[name] = max(self._spoke.get(name, -math.inf), est.stamp_s)
         self._try_step()
 
     def _on_clock(self, msg: Clock) -> None:

@@ -53,3 +53,11 @@ def _apply(env: MutableMapping[str, str], domain_id: int | None) -> None:
         if not 0 <= domain_id <= MAX_DOMAIN_ID:
             raise DdsConfigError(f"ROS_DOMAIN_ID must be in 0..{MAX_DOMAIN_ID}, got {domain_id}")
         env["ROS_DOMAIN_ID"] = str(domain_id)
+
+
+def test_domains(pid: int, size: int = 10) -> range:
+    """A block of ``size`` domain ids for one test process (``pid``): two test runs on one
+    machine get different blocks unless their pids collide modulo the number of blocks."""
+    blocks = (MAX_DOMAIN_ID - 1) // size
+    first = 1 + size * (pid % blocks)
+    return range(first, first + size)

@@ -16,10 +16,10 @@ import pytest
 from swarm_ros import dds
 
 REPO = Path(__file__).resolve().parents[1]
-# Domains 1..230 are split in blocks of 10: a run owns one block for its graph tests.
-_BLOCK = 1 + 10 * (os.getpid() % 23)
-_DOMAINS = itertools.cycle(range(_BLOCK, _BLOCK + 10))
-dds.configure(_BLOCK)
+# Domains are split in blocks of 10: a run owns one block for its graph tests.
+_BLOCK = dds.test_domains(os.getpid())
+_DOMAINS = itertools.cycle(_BLOCK)
+dds.configure(_BLOCK[0])
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:

@@ -29,8 +29,9 @@ def run_json(topology: str | Path, duration: float, out: Path, name: str, domain
     return json.loads(proc.stdout)
 
 
-def test_triangle_converges_observers_and_formation(tmp_path: Path, domain_id: int) -> None:
-    m = run_json("triangle.yaml", 30, tmp_path, "triangle", domain_id)
+def test_triangle_converges_observers_and_formation(swarm_run) -> None:
+    run = swarm_run("triangle.yaml", duration=30)  # the users' fixture (bringup_scripts.testing)
+    m = run.metrics
     print(json.dumps({k: m[k] for k in ("formation_rmse_m", "formation_rmse_after_10s_m",
                                         "follower_rmse_m", "observer_error")}, indent=1))
     assert m["followers"] == ["f1", "f2", "f3"]
@@ -39,25 +40,24 @@ def test_triangle_converges_observers_and_formation(tmp_path: Path, domain_id: i
         assert obs["v_m_s_rms_after_2s"] <= 0.03, f
         assert obs["omega_rad_s_rms_after_2s"] <= 0.03, f
     assert m["formation_rmse_after_10s_m"] <= 0.05
-    # the followers' slip estimates found the true 1.5
     for f in ("f1", "f2", "f3"):
-        assert m["slip_estimate"][f]["left"] == pytest.approx(1.5, rel=0.05)
+        assert run.formation_error(f, after=10).max() < 0.05  # every sample, not only the RMS
+        # the followers' slip estimates found the true 1.5
+        assert run.slip_estimate(f) == pytest.approx((1.5, 1.5), rel=0.05)
 
 
 @pytest.mark.parametrize("name", ["rectangle", "pentagon", "wedge8"])
-def test_other_shapes_converge(tmp_path: Path, domain_id: int, name: str) -> None:
-    m = run_json(f"{name}.yaml", 20, tmp_path, name, domain_id)
+def test_other_shapes_converge(swarm_run, name: str) -> None:
+    run = swarm_run(f"{name}.yaml", duration=20)
+    m = run.metrics
     print(name, "formation RMSE after 10 s:", m["formation_rmse_after_10s_m"],
           "observer v RMS:", {f: round(o["v_m_s_rms_after_2s"], 4)
                               for f, o in m["observer_error"].items()})
     assert len(m["followers"]) == len(topology_file.load(f"{name}.yaml").followers)
     assert m["formation_rmse_after_10s_m"] <= 0.05
-    series = load_series(tmp_path / name)
-    lodom = series["/leader/odom"]
-    for f in m["followers"]:  # every follower ends within 5 cm of its slot
-        odom, off = series[f"/{f}/odom"], series[f"/{f}/formation_offset"]
-        gap = np.hypot(*(lodom[-1, 1:3] + off[-1, 1:3] - odom[-1, 1:3]))
-        assert gap < 0.05, f"{f} ends {gap:.3f} m from its slot"
+    for f in m["followers"]:  # every follower spends its last 5 s within 5 cm of its slot
+        worst = run.formation_error(f, after=15).max()
+        assert worst < 0.05, f"{f} strays {worst:.3f} m from its slot after 15 s"
 
 
 def test_adaptive_beats_fixed_at_severe_slip(tmp_path: Path, domain_id: int) -> None:
@@ -127,15 +127,16 @@ def test_observers_subscribe_to_exactly_their_in_neighbours(tmp_path: Path, doma
 
 def test_formation_switch_at_runtime_reconverges(tmp_path: Path, domain_id: int) -> None:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "bringup_scripts.cli", "run", "triangle.yaml", "--duration", "45",
-         "--out", str(tmp_path), "--name", "switch"],
+        # lockstep paced at 2x real time: the outcome does not depend on the machine's load
+        [sys.executable, "-m", "bringup_scripts.cli", "run", "triangle.yaml", "--duration", "50",
+         "--lockstep", "--speed", "2", "--out", str(tmp_path), "--name", "switch"],
         env=dds.environment(domain_id), cwd=REPO, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stderr is not None
         deadline = time.monotonic() + 90
         for line in proc.stderr:
-            if "t =" in line and float(line.split("t =")[1].split()[0]) >= 12.0:
+            if "t =" in line and float(line.split("t =")[1].split()[0]) >= 20.0:
                 break
             assert time.monotonic() < deadline
         switched = swarm("formation", "line", "--topology", "triangle.yaml", domain=domain_id,
@@ -168,7 +169,7 @@ def test_formation_switch_at_runtime_reconverges(tmp_path: Path, domain_id: int)
         lead = np.column_stack([np.interp(t, lodom[:, 0], lodom[:, c]) for c in (1, 2)])
         slot = np.column_stack([np.interp(t, off[:, 0], off[:, c]) for c in (1, 2)])
         err = np.hypot(*(lead + slot - odom[:, 1:3]).T)
-        before = err[(t >= 10.0) & (t < t_switch)]
+        before = err[(t >= 12.0) & (t < t_switch)]
         after = err[t >= t_switch + 20.0]
         assert np.sqrt(np.mean(before**2)) <= 0.05, f"{f} before the switch"
         assert np.sqrt(np.mean(after**2)) <= 0.05, f"{f} after the switch"
