@@ -16,7 +16,13 @@ import pytest
 from conftest import REPO, swarm
 from rosbags.highlevel import AnyReader
 
-from bringup_scripts.bag import bag_message_counts, read_messages, read_raw, recover_bag
+from bringup_scripts.bag import (
+    BagError,
+    bag_message_counts,
+    read_messages,
+    read_raw,
+    recover_bag,
+)
 from swarm_ros import dds
 
 pytestmark = pytest.mark.graph
@@ -121,7 +127,7 @@ def test_sigkill_loses_at_most_one_second(tmp_path: Path, domain_id: int) -> Non
             if p.poll() is None:
                 p.kill()
                 p.wait()
-    with pytest.raises(Exception):
+    with pytest.raises(BagError, match="recover"):
         bag_message_counts(bag)  # no summary: the file was cut
     recovered = recover_bag(bag)
     seq = recorded_sequence(bag)
