@@ -67,11 +67,35 @@ def _recover(args: argparse.Namespace) -> int:
     return 0
 
 
+def _golden(args: argparse.Namespace) -> int:
+    from bringup_scripts import golden
+
+    if args.refresh:
+        for path in golden.refresh(args.domain_id):
+            print(f"wrote {path}")
+        return 0
+    import tempfile
+
+    failures = 0
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in golden.SCENARIOS:
+            fresh = golden.record(name, Path(tmp), args.domain_id)
+            diffs = golden.differences(golden.GOLDEN_DIR / name, fresh)
+            print(f"{name}: " + ("identical to its golden bag" if not diffs else "; ".join(diffs)))
+            failures += bool(diffs)
+    return 1 if failures else 0
+
+
 def _report(args: argparse.Namespace) -> int:
     from bringup_scripts import report
 
     metrics = report.compute(Path(args.bag))
     print(report.to_json(metrics) if args.json else report.format_text(metrics))
+    if args.plots:
+        from bringup_scripts import plots
+
+        for path in plots.write_figures(Path(args.bag), Path(args.plots)):
+            print(f"wrote {path}", file=sys.stderr)
     return 0
 
 
@@ -202,9 +226,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("bag")
     p.set_defaults(func=_recover)
 
+    p = sub.add_parser("golden", help="compare fresh lockstep runs with bags/golden (or refresh)")
+    p.add_argument("--refresh", action="store_true", help="re-record the golden bags on purpose")
+    p.add_argument("--domain-id", type=int, default=None)
+    p.set_defaults(func=_golden)
+
     p = sub.add_parser("report", help="print the metrics of a recorded bag")
     p.add_argument("bag", help="bag directory (metadata.yaml + .mcap)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    p.add_argument("--plots", metavar="OUT_DIR", default=None,
+                   help="also write the paper-style figures (PNG) and summary.md there")
     p.set_defaults(func=_report)
     return parser
 
