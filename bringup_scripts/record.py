@@ -29,7 +29,7 @@ def record(bag_dir: Path, only: list[str] | None, domain_id: int | None, sim_tim
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
 
-    from bringup_scripts.recorder import Recorder
+    from bringup_scripts.recorder import Recorder, drain
 
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -57,15 +57,7 @@ def record(bag_dir: Path, only: list[str] | None, domain_id: int | None, sim_tim
         print("RECORDING", flush=True)  # for scripts and tests: the recorder is up
         while not stop.is_set():
             executor.spin_once(timeout_sec=0.1)
-        # drain: what was delivered before the signal is still in the readers' queues
-        end = time.monotonic() + DRAIN_MAX_S
-        last, quiet_since = recorder.received, time.monotonic()
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.02)
-            if recorder.received != last:
-                last, quiet_since = recorder.received, time.monotonic()
-            elif time.monotonic() - quiet_since >= DRAIN_QUIET_S:
-                break
+        drain(executor, recorder, DRAIN_QUIET_S, DRAIN_MAX_S)
         return recorder.received, bag_dir
     finally:
         executor.shutdown()

@@ -124,3 +124,16 @@ def _rihs01(type_hash: object) -> str:
     if getattr(type_hash, "version", 0) != 1 or not any(value):
         return ""
     return "RIHS01_" + value.hex()
+
+
+def drain(executor: Any, recorder: Recorder, quiet_s: float = 0.3, max_s: float = 3.0) -> None:
+    """Spin until ``recorder`` has heard nothing new for ``quiet_s`` (at most ``max_s``): what
+    was delivered before a stop is still in the readers' queues and gets written."""
+    end = time.monotonic() + max_s
+    last, quiet_since = recorder.received, time.monotonic()
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.02)
+        if recorder.received != last:
+            last, quiet_since = recorder.received, time.monotonic()
+        elif time.monotonic() - quiet_since >= quiet_s:
+            return

@@ -132,7 +132,7 @@ class _Supervisor:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.experimental import EventsExecutor
 
-        from bringup_scripts.recorder import Recorder
+        from bringup_scripts.recorder import Recorder, drain
         from sim_robot.clock import SimClock
 
         previous = {s: signal.signal(s, lambda *_: self.stop.set())
@@ -175,7 +175,7 @@ class _Supervisor:
             self._loop(executor, hosts, recorder)
             if self.clock is not None:
                 self.clock.stop()
-            _drain(executor, recorder)
+            drain(executor, recorder, DRAIN_QUIET_S, DRAIN_MAX_S)
             return RunResult(self.bag_dir, self.now_ns / convert.NS_PER_S,
                              time.monotonic() - wall_start, self.stop.is_set(), recorder.received)
         finally:
@@ -416,15 +416,3 @@ class _Host:
                 self.proc.kill()
                 self.proc.wait(HOST_STOP_TIMEOUT_S)
         self._log.close()
-
-
-def _drain(executor, recorder) -> None:
-    """Spin until the recorder has heard nothing new for DRAIN_QUIET_S (at most DRAIN_MAX_S)."""
-    end = time.monotonic() + DRAIN_MAX_S
-    last_count, quiet_since = recorder.received, time.monotonic()
-    while time.monotonic() < end:
-        executor.spin_once(timeout_sec=0.02)
-        if recorder.received != last_count:
-            last_count, quiet_since = recorder.received, time.monotonic()
-        elif time.monotonic() - quiet_since >= DRAIN_QUIET_S:
-            return

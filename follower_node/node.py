@@ -25,6 +25,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from formation_core.adaptation import update_slip_estimate
 from formation_core.follower import (
     FollowerGains,
     FollowerMode,
@@ -33,7 +34,7 @@ from formation_core.follower import (
     formation_target,
 )
 from formation_core.kinematics import WheelGeometry, compensated_twist, unicycle_step
-from formation_core.leader import tracking_error, update_slip_estimate
+from formation_core.leader import tracking_error
 from formation_core.observer import LeaderEstimate
 from swarm_ros import convert, params, qos, topics
 from swarm_ros.runtime import Throttle, spin

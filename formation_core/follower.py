@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from formation_core.adaptation import check_adaptation
 from formation_core.angles import wrap_angle
 from formation_core.observer import LeaderEstimate
 
@@ -69,11 +70,7 @@ class FollowerGains:
         for name in ("k1", "k2", "k3"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
-        if min(self.adaptation_gain) <= 0.0:
-            raise ValueError(f"adaptation_gain must be > 0, got {self.adaptation_gain!r}")
-        low, high = self.slip_bounds
-        if not 0.0 < low < high:
-            raise ValueError(f"slip_bounds must satisfy 0 < low < high, got {self.slip_bounds!r}")
+        check_adaptation(self.adaptation_gain, self.slip_bounds)
 
     @classmethod
     def from_params(cls, p: Mapping[str, Any]) -> FollowerGains:

@@ -49,7 +49,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from formation_core.adaptation import check_adaptation, update_slip_estimate
 from formation_core.angles import wrap_angle
+
+__all__ = ["LeaderCommand", "LeaderGains", "LeaderMode", "lateral_weight", "leader_law",
+           "lyapunov_v2", "tracking_error", "update_slip_estimate"]
 
 
 class LeaderMode(str, Enum):
@@ -87,11 +91,7 @@ class LeaderGains:
         for name in ("k10", "k20", "reverse_smoothing_m_s"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
-        if min(self.adaptation_gain) <= 0.0:
-            raise ValueError(f"adaptation_gain must be > 0, got {self.adaptation_gain!r}")
-        low, high = self.slip_bounds
-        if not 0.0 < low < high:
-            raise ValueError(f"slip_bounds must satisfy 0 < low < high, got {self.slip_bounds!r}")
+        check_adaptation(self.adaptation_gain, self.slip_bounds)
 
     @classmethod
     def from_params(cls, p: Mapping[str, Any]) -> LeaderGains:
@@ -216,15 +216,3 @@ def lyapunov_v2(
     beta = np.asarray(adaptation_gain, dtype=float)
     return float(0.5 * x * x + 0.5 * y * y + np.sqrt(1.0 + phi * phi)
                  + np.sum(tilde * tilde / (2.0 * beta * mu)))
-
-
-def update_slip_estimate(
-    slip_estimate: ArrayLike, slip_rate: ArrayLike, dt: float, bounds: tuple[float, float]
-) -> NDArray[np.float64]:
-    """One step of the slip update with projection onto ``bounds``.
-
-    Clipping the Euler step is the discrete projection operator: it never moves the estimate away
-    from a true slip that lies inside the bounds, so V2 keeps its non-increasing property.
-    """
-    stepped = np.asarray(slip_estimate, dtype=float) + dt * np.asarray(slip_rate, dtype=float)
-    return np.clip(stepped, bounds[0], bounds[1])

@@ -117,6 +117,14 @@ def from_leader_state(
                           omega, omega_rate)
 
 
+def _mean_pose(weights: FloatArray, estimates: Sequence[LeaderEstimate],
+               around: FloatArray) -> FloatArray:
+    """Weighted mean pose, headings averaged as wrapped differences from ``around``."""
+    diff = np.array([np.asarray(e.pose) - around for e in estimates])
+    diff[:, 2] = wrap_angle(diff[:, 2])
+    return around + weights @ diff / float(weights.sum())
+
+
 def initial_estimate(heard: Sequence[tuple[float, LeaderEstimate]], t_s: float) -> LeaderEstimate:
     """A first estimate: the weighted mean of what is heard, carried to ``t_s``.
 
@@ -126,10 +134,7 @@ def initial_estimate(heard: Sequence[tuple[float, LeaderEstimate]], t_s: float) 
     weights = np.array([w for w, _ in heard], dtype=float)
     d = float(weights.sum())
     now = [e.carried_to(t_s) for _, e in heard]
-    ref = np.asarray(now[0].pose)
-    diff = np.array([np.asarray(e.pose) - ref for e in now])
-    diff[:, 2] = wrap_angle(diff[:, 2])
-    pose = ref + weights @ diff / d
+    pose = _mean_pose(weights, now, np.asarray(now[0].pose))
     rate = weights @ np.array([e.pose_rate for e in now]) / d
     mean = {k: float(weights @ np.array([getattr(e, k) for e in now]) / d)
             for k in ("v", "v_rate", "omega", "omega_rate")}
@@ -191,9 +196,7 @@ def observer_step(
     now = [e.carried_to(t0) for _, e in heard]
     p_i = np.asarray(estimate.pose)
     # weighted means, angles as wrapped differences around our own heading
-    diff = np.array([np.asarray(e.pose) - p_i for e in now])
-    diff[:, 2] = wrap_angle(diff[:, 2])
-    p_bar = p_i + weights @ diff / d
+    p_bar = _mean_pose(weights, now, p_i)
     v_bar = float(weights @ np.array([e.v for e in now]) / d)
     v_bar_rate = float(weights @ np.array([e.v_rate for e in now]) / d)
     w_bar = float(weights @ np.array([e.omega for e in now]) / d)
@@ -201,9 +204,7 @@ def observer_step(
 
     # where the (second-order carried) neighbour mean is at the end of the step
     later = [e.carried_to(t_s) for _, e in heard]
-    diff_end = np.array([np.asarray(e.pose) - p_bar for e in later])
-    diff_end[:, 2] = wrap_angle(diff_end[:, 2])
-    p_bar_end = p_bar + weights @ diff_end / d
+    p_bar_end = _mean_pose(weights, later, p_bar)
     p_bar_rate_end = weights @ np.array([e.pose_rate for e in later]) / d
     decay = np.exp(-gains.theta * h)
     e_p = p_i - p_bar
@@ -233,9 +234,7 @@ def _printed_exact_step(
     weights = np.array([w for w, _ in heard], dtype=float)
     d = float(weights.sum())
     p_i = np.asarray(estimate.pose)
-    diff = np.array([np.asarray(e.pose) - p_i for _, e in heard])
-    diff[:, 2] = wrap_angle(diff[:, 2])
-    p_bar = p_i + weights @ diff / d
+    p_bar = _mean_pose(weights, [e for _, e in heard], p_i)
     p_bar_rate = weights @ np.array([e.pose_rate for _, e in heard]) / d
     decay = np.exp(-gains.theta * h)
     # e' = -Theta e + pbar' with pbar held: e(h) = e0 exp(-Theta h) + pbar'/Theta (1 - exp(-Theta h))
@@ -271,9 +270,7 @@ def euler_step_printed(
     weights = np.array([w for w, _ in heard], dtype=float)
     d = float(weights.sum())
     p_i = np.asarray(estimate.pose)
-    diff = np.array([np.asarray(e.pose) - p_i for _, e in heard])
-    diff[:, 2] = wrap_angle(diff[:, 2])
-    e_q = -(weights @ diff)
+    e_q = d * (p_i - _mean_pose(weights, [e for _, e in heard], p_i))  # sum_j a_ij (p_i - p_j)
     p_rate = (-gains.theta * e_q + weights @ np.array([e.pose_rate for _, e in heard])) / d
     e_v = float(d * estimate.v - weights @ np.array([e.v for _, e in heard]))
     e_w = float(d * estimate.omega - weights @ np.array([e.omega for _, e in heard]))

@@ -19,14 +19,9 @@ from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
+from formation_core.adaptation import update_slip_estimate
 from formation_core.kinematics import WheelGeometry, compensated_twist, unicycle_step
-from formation_core.leader import (
-    LeaderGains,
-    LeaderMode,
-    leader_law,
-    tracking_error,
-    update_slip_estimate,
-)
+from formation_core.leader import LeaderGains, LeaderMode, leader_law, tracking_error
 from swarm_ros import convert, params, qos, topics
 from swarm_ros.runtime import Throttle, spin
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from formation_core.adaptation import update_slip_estimate
 from formation_core.follower import (
     FollowerGains,
     FollowerMode,
@@ -20,7 +21,7 @@ from formation_core.kinematics import (
     integrate_plant,
     unicycle_step,
 )
-from formation_core.leader import tracking_error, update_slip_estimate
+from formation_core.leader import tracking_error
 from formation_core.observer import from_leader_state
 from formation_core.profiles import ProfileKind, VelocityProfile, integrate_reference
 from swarm_ros.params import FOLLOWER, node_defaults
