@@ -44,6 +44,7 @@ def describe(topology: Topology, source: str) -> str:
     if topology.formations:
         lines.append("  formations: " + ", ".join(["initial"] + [n for n, _ in topology.formations]))
     h = topology.pinning_matrix()
+    eig: np.ndarray
     if topology.is_undirected():
         eig = np.linalg.eigvalsh(h)
         lines.append("  eigenvalues of H = L + diag(a_i0): " + ", ".join(f"{e:.4f}" for e in eig)

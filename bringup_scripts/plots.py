@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import matplotlib
 
@@ -20,6 +20,7 @@ matplotlib.use("Agg")  # files only, never a window
 import matplotlib.pyplot as plt  # noqa: E402 - after the backend is chosen
 import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.colors import ListedColormap  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
@@ -37,9 +38,18 @@ LEADER_COLOUR = "black"
 REFERENCE_STYLE: dict[str, Any] = {"color": "0.45", "linestyle": "--", "linewidth": 1.6,
                                    "label": "reference $R_r$"}
 SNAPSHOTS = 4  # formation slots are drawn at this many instants
+
+
+def _listed_colours(name: str) -> tuple[Any, ...]:
+    """The colours of the listed colormap ``name`` (a tuple of RGB tuples; the stubs say only
+    Colormap and ArrayLike)."""
+    cmap = cast(ListedColormap, matplotlib.colormaps[name])
+    return cast(tuple[Any, ...], cmap.colors)
+
+
 # tab10 without its grey (grey is the reference's), then tab20 for very large swarms
-_PALETTE = [c for i, c in enumerate(matplotlib.colormaps["tab10"].colors) if i != 7]
-_PALETTE += list(matplotlib.colormaps["tab20"].colors[1::2])
+_PALETTE = [c for i, c in enumerate(_listed_colours("tab10")) if i != 7]
+_PALETTE += list(_listed_colours("tab20")[1::2])
 
 
 @dataclass
@@ -98,6 +108,14 @@ def load_run(bag_dir: Path | str) -> Run:
                load_commands(bag_dir, robots))
 
 
+def _known(run: Run, robot: str | None, name: str) -> np.ndarray:
+    """Series of ``/<robot>/<name>`` where the bag is known to have it (every robot's odometry,
+    the topic a robot was selected by with :meth:`Run.having`)."""
+    rows = run.get(robot, name)
+    assert rows is not None
+    return rows
+
+
 # --------------------------------------------------------------------------------- derived data
 def _inside(t: np.ndarray, span: np.ndarray) -> np.ndarray:
     """``t`` restricted to the time range of the rows ``span``."""
@@ -144,7 +162,7 @@ def formation_errors(run: Run) -> FormationErrors | None:
     per: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     terms: list[tuple[np.ndarray, np.ndarray]] = []
     for f in run.having(topics.FORMATION_OFFSET, run.followers):
-        odom, offsets = run.get(f, topics.ODOM), run.get(f, topics.FORMATION_OFFSET)
+        odom, offsets = _known(run, f, topics.ODOM), _known(run, f, topics.FORMATION_OFFSET)
         t = _inside(odom[:, 0], lodom)
         own = metrics.resample(t, odom[:, 0], odom[:, 1:4], angle_columns=(2,))
         off = metrics.resample(t, offsets[:, 0], offsets[:, 1:3])
@@ -170,10 +188,11 @@ def _at(rows: np.ndarray, t: float) -> np.ndarray:
 
 def formation_slots(run: Run, t: float) -> dict[str, np.ndarray]:
     """The leader's position and each follower's slot p_0 + Delta_i at time ``t``."""
-    p0 = _at(run.get(run.leader, topics.ODOM), t)
+    assert run.leader is not None
+    p0 = _at(_known(run, run.leader, topics.ODOM), t)
     slots = {run.leader: p0}
     for f in run.having(topics.FORMATION_OFFSET, run.followers):
-        slots[f] = p0 + _at(run.get(f, topics.FORMATION_OFFSET), t)
+        slots[f] = p0 + _at(_known(run, f, topics.FORMATION_OFFSET), t)
     return slots
 
 
@@ -218,7 +237,7 @@ def _style(ax: Axes, ylabel: str, *, xlabel: str = "t [s]", title: str | None = 
     ax.grid(True, which="major", alpha=0.4)
 
 
-def _bottom_labels_only(axes: Sequence[Axes], used: int, ncols: int = 1) -> None:
+def _bottom_labels_only(axes: Iterable[Axes], used: int, ncols: int = 1) -> None:
     """A grid sharing x whose first ``used`` axes hold plots: hide the rest, and put the time tick
     labels and label on the lowest plot of each column only."""
     for i, ax in enumerate(axes):
@@ -230,7 +249,7 @@ def _bottom_labels_only(axes: Sequence[Axes], used: int, ncols: int = 1) -> None
             ax.xaxis.set_tick_params(labelbottom=True)
 
 
-def _legend(fig: Figure, axes: Sequence[Axes], extra: Sequence[Any] = ()) -> None:
+def _legend(fig: Figure, axes: Iterable[Axes], extra: Sequence[Any] = ()) -> None:
     """One legend for the whole figure, outside on the right, each label once."""
     seen: dict[str, Any] = {}
     for ax in axes:
@@ -265,7 +284,7 @@ def fig_trajectories(run: Run) -> Figure | None:
     if ref is not None:
         ax.plot(ref[:, 1], ref[:, 2], zorder=4, **REFERENCE_STYLE)
     for robot in run.robots:
-        odom, colour = run.get(robot, topics.ODOM), run.colours[robot]
+        odom, colour = _known(run, robot, topics.ODOM), run.colours[robot]
         _plot_robot(ax, run, robot, odom[:, 1], odom[:, 2], zorder=3)
         ax.plot(*odom[0, 1:3], "o", ms=8, mfc="white", mec=colour, mew=2, zorder=8)
         ax.plot(*odom[-1, 1:3], ">", ms=8, color=colour, mec="white", mew=0.8, zorder=8)
@@ -283,7 +302,9 @@ def _draw_snapshots(ax: Axes, run: Run) -> list[Any]:
     """At SNAPSHOTS instants spread over the run: the formation's outline (leader and slots),
     each slot p_0 + Delta_i as a hollow square and each robot's actual position as a dot.
     Returns the legend handles."""
-    lodom = run.get(run.leader, topics.ODOM)
+    leader = run.leader
+    assert leader is not None
+    lodom = _known(run, leader, topics.ODOM)
     shades = matplotlib.colormaps["Purples"](np.linspace(0.55, 1.0, SNAPSHOTS))
     handles: list[Any] = [Line2D([], [], ls="", marker="s", ms=9, mfc="none", mec="k", mew=1.6,
                                  label="slot $p_0 + \\Delta_i$ at $t_k$"),
@@ -296,10 +317,10 @@ def _draw_snapshots(ax: Axes, run: Run) -> list[Any]:
             if robot != run.leader:
                 ax.plot(*p, "s", ms=9, mfc="none", mec=run.colours[robot], mew=1.6, zorder=6)
         for robot in run.robots:
-            ax.plot(*_at(run.get(robot, topics.ODOM), float(tk)), "o", ms=5, color=run.colours[robot],
+            ax.plot(*_at(_known(run, robot, topics.ODOM), float(tk)), "o", ms=5, color=run.colours[robot],
                     mec="white", mew=0.6, zorder=7)
-        ax.annotate(f"{tk:.1f} s", slots[run.leader], xytext=(8, -14), textcoords="offset points",
-                    fontsize=9, fontweight="bold", color=shade, zorder=9,
+        ax.annotate(f"{tk:.1f} s", cast(tuple[float, float], slots[leader]), xytext=(8, -14),
+                    textcoords="offset points", fontsize=9, fontweight="bold", color=shade, zorder=9,
                     bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8})
         handles.append(Patch(fc=(*shade[:3], 0.10), ec=shade, lw=1.6, label=f"formation at t = {tk:.1f} s"))
     return handles
@@ -331,7 +352,7 @@ def fig_tracking_error(run: Run) -> Figure | None:
 
 def fig_velocities(run: Run) -> Figure | None:
     """v and omega of every robot (odometry twist) and of R_r."""
-    rows = {r: run.get(r, topics.ODOM)[:, [0, 4, 5]] for r in run.robots}
+    rows = {r: _known(run, r, topics.ODOM)[:, [0, 4, 5]] for r in run.robots}
     return _twist_figure(run, "Velocities (odometry twist)", rows, run.get(run.leader, topics.REFERENCE))
 
 
@@ -370,7 +391,7 @@ def fig_slip(run: Run) -> Figure | None:
     fig, axes = _figure("Wheel slip ratio: estimate vs truth", nrows, ncols, sharey=True,
                         size=(11.0 if ncols > 1 else 10.0, 2.5 * nrows + 1.3))
     for ax, robot in zip(axes, robots, strict=False):
-        est, true = run.get(robot, topics.SLIP_ESTIMATE), run.get(robot, topics.SLIP_TRUE)
+        est, true = _known(run, robot, topics.SLIP_ESTIMATE), run.get(robot, topics.SLIP_TRUE)
         colour = run.colours[robot]
         ax.plot(est[:, 0], est[:, 1], color=colour, lw=1.8)
         ax.plot(est[:, 0], est[:, 2], color=colour, lw=1.8, ls="-.", alpha=0.75)
@@ -391,7 +412,7 @@ def fig_slip(run: Run) -> Figure | None:
 
 def fig_observer_errors(run: Run) -> Figure | None:
     """Per follower, the distributed observer's errors on the leader's position, v and omega."""
-    errors = {f: e for f in run.followers if (e := observer_errors(run, f)) is not None}
+    errors = {f: err for f in run.followers if (err := observer_errors(run, f)) is not None}
     if not errors:
         return None
     fig, axes = _figure("Observer errors on the leader's state", 3,
@@ -481,7 +502,7 @@ def _key_metrics(result: dict[str, Any]) -> list[tuple[str, str]]:
 
 def _follower_rows(result: dict[str, Any]) -> list[tuple[str, ...]]:
     """Per follower: formation RMSE (all, after 10 s), 5 cm settling time, observer RMS after 2 s."""
-    rows = []
+    rows: list[tuple[str, ...]] = []
     for f, rmse in result.get("follower_rmse_m", {}).items():
         obs = result["observer_error"][f]
         rows.append((f, _fmt(rmse), _fmt(result["follower_rmse_after_10s_m"][f]),
@@ -492,7 +513,7 @@ def _follower_rows(result: dict[str, Any]) -> list[tuple[str, ...]]:
 
 def _slip_rows(result: dict[str, Any]) -> list[tuple[str, ...]]:
     """Per robot: final slip estimate and truth per wheel, 2 % settling time."""
-    rows = []
+    rows: list[tuple[str, ...]] = []
     for robot, est in result["slip_estimate"].items():
         true = result["slip_true"].get(robot, {})
         rows.append((robot, _fmt(est["left"], 3), _fmt(est["right"], 3), _fmt(true.get("left"), 3),

@@ -129,15 +129,16 @@ def _play_once(bag_dir, chosen, pubs, clock_pub, options, stop, on_published) ->
 
     count = 0
     first: int | None = None
-    start = time.monotonic()
+    start = 0.0
     next_clock_ns: int | None = None
     period_ns = int(options.clock_period_s * convert.NS_PER_S)
     for msg in read_raw(bag_dir, chosen):
         if stop.is_set():
             break
-        if first is None:
+        if first is None:  # the schedule starts with the first message, not with opening the bag
             first = msg.log_time_ns
             next_clock_ns = first
+            start = time.monotonic()
         if clock_pub is not None and next_clock_ns is not None:
             while next_clock_ns <= msg.log_time_ns:  # fresh /clock up to this message's time
                 _sleep_until(start + (next_clock_ns - first) / convert.NS_PER_S / options.rate, stop)

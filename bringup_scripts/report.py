@@ -86,6 +86,7 @@ def compute(bag_dir: Path | str) -> dict[str, Any]:
             truth = metrics.resample(est[:, 0], true[:, 0], true[:, 1:3])
             rel = np.max(np.abs(est[:, 1:3] / truth - 1.0), axis=1)
             result["slip_settling_time_s"][robot] = metrics.settling_time(est[:, 0], rel, SLIP_BAND)
+    leader: str | None
     if leaders:
         leader = leaders[0]
         odom = series[topics.qualified(leader, topics.ODOM)]

@@ -122,7 +122,7 @@ def formation_target(
         return FormationTarget((x + rx, y + ry, th), 0.0, w, (rx, ry))
     direction = float(np.arctan2(vel[1], vel[0]))
     sign = 1.0
-    if abs(wrap_angle(direction - th)) > np.pi / 2:  # moving backwards: keep facing like the leader
+    if abs(float(wrap_angle(direction - th))) > np.pi / 2:  # moving backwards: keep facing like the leader
         direction, sign = float(wrap_angle(direction + np.pi)), -1.0
     turn = float((vel[0] * acc[1] - vel[1] * acc[0]) / speed_sq)
     return FormationTarget((x + rx, y + ry, direction), sign * np.sqrt(speed_sq), turn, (rx, ry))

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -123,7 +123,7 @@ def config_from_topology(
     for r in topology.robots:
         kind = r.role.value
         params = {**node_defaults[kind], **r.controller_overrides}
-        common = dict(
+        common: dict[str, Any] = dict(
             name=r.name, role=r.role, initial_pose=r.initial_pose, geometry=r.wheel,
             slip=ConstantSlip(*r.slip), zoh_compensation=bool(params["zoh_compensation"]),
             initial_slip_estimate=float(params["initial_slip_estimate"]),
@@ -197,8 +197,11 @@ def simulate_swarm(config: SwarmConfig, duration_s: float) -> SwarmRun:
         leader_state_prev = leader_odom_prev
         new_estimates = list(estimates)
         for f in range(1, count):
-            heard = [(w, estimates[j]) for w, j in heard_by[f] if j != 0 and estimates[j] is not None
-                     and estimates[j].stamp_s <= t - 0.5 * h]
+            heard: list[tuple[float, LeaderEstimate]] = []
+            for w, j in heard_by[f]:
+                e_j = estimates[j]
+                if j != 0 and e_j is not None and e_j.stamp_s <= t - 0.5 * h:
+                    heard.append((w, e_j))
             if any(j == 0 for _, j in heard_by[f]) and leader_state_prev is not None:
                 heard.append((robots[f].leader_weight, leader_state_prev))
             current = estimates[f]
@@ -255,7 +258,7 @@ def simulate_swarm(config: SwarmConfig, duration_s: float) -> SwarmRun:
             if adapt and not _fixed(r):
                 bounds = (r.leader_gains or r.follower_gains).slip_bounds  # type: ignore[union-attr]
                 mu_hat[r_i] = np.clip(mu_hat[r_i] + h * rate, *bounds)
-    return SwarmRun(names, np.arange(n) * h, out_pose, out_twist, out_mu, out_est, out_off,
+    return SwarmRun(names, cast(FloatArray, np.arange(n) * h), out_pose, out_twist, out_mu, out_est, out_off,
                     out_ref, out_refvel, out_v2, out_v1r)
 
 

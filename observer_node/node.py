@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from functools import partial
 
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -64,7 +65,7 @@ class ObserverNode(Node):
             self._heard[j] = deque(maxlen=HISTORY)
             self.create_subscription(
                 JointState, topics.qualified(j, topics.LEADER_ESTIMATE),
-                lambda msg, j=j: self._on_neighbour(j, msg), qos.STATE,
+                partial(self._on_neighbour, j), qos.STATE,
             )
         if self.leader:
             self._heard[self.leader] = deque(maxlen=HISTORY)

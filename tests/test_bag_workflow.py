@@ -184,6 +184,9 @@ def test_replay_keeps_the_recorded_timing(recorded_triangle: Path, domain_id: in
         rclpy.try_shutdown(context=context)
     got = np.array(arrivals[:len(recorded)])
     assert len(got) == len(recorded)
+    # the first messages of a stream may land together while the new publisher is matched by the
+    # subscriber's executor; judge the timing from the 10th message on
+    got, recorded = got[10:], recorded[10:]
     expected_spacing = np.diff(recorded) / rate
     spacing = np.diff(got)
     print(f"rate {rate}: median spacing {np.median(spacing) * 1e3:.2f} ms "
