@@ -194,3 +194,15 @@ def test_graph_realises_the_sampled_data_law_of_the_reference_model(leader_run) 
     print(f"graph vs model: median {np.median(gap):.2e} m, max {gap.max():.2e} m")
     assert np.median(gap) < 1e-3
     assert metrics["leader_rmse_m"] == pytest.approx(model.rmse_m, rel=0.1)
+
+
+def test_one_process_per_node_runs_the_same_scenario(tmp_path: Path, domain_id: int) -> None:
+    proc = swarm("run", "leader.yaml", "--duration", "10", "--lockstep", "--process-per-node",
+                 "--out", str(tmp_path), "--name", "split", "--json", "--quiet", domain=domain_id)
+    assert proc.returncode == 0, proc.stderr
+    logs = sorted(p.name for p in (tmp_path / "split.logs").glob("*.log"))
+    assert logs == ["host_0.log", "host_1.log", "host_2.log"]  # sim, reference, controller
+    from bringup_scripts.golden import GOLDEN_DIR, differences
+
+    # three processes, same lockstep result as the one-process golden run
+    assert differences(GOLDEN_DIR / "leader", tmp_path / "split", atol=1e-6) == []

@@ -80,6 +80,8 @@ BAD = [
     (SWARM.replace("name: f2", "name: f1"), "robots[2].name", "duplicate robot name"),
     (SWARM.replace("role: follower, initial_pose: [-0.2", "role: leader, initial_pose: [-0.2")
      .replace(", offset: [-0.4, 0.1]", ""), "robots", "exactly one robot with role: leader"),
+    (SWARM.replace("role: leader,", "role: follower, offset: [0, 0],"), "robots",
+     "exactly one robot with role: leader"),
     (SWARM.replace("f3 -> f1]", "f3 -> f9]"), "edges[3]", "unknown robot 'f9'"),
     (SWARM.replace("f3 -> f1]", "f3 -> f3]"), "edges[3]", "self-loop"),
     (SWARM.replace("edges: [leader -> f1, ", "edges: ["), "edges", "no directed path from the leader"),

@@ -1,0 +1,77 @@
+"""The observer node in a real rclpy context: a silent neighbour drops out and comes back."""
+from __future__ import annotations
+
+import time
+
+import pytest
+from rclpy.parameter import Parameter
+
+from formation_core.observer import from_leader_state
+from swarm_ros import convert
+
+pytestmark = pytest.mark.graph
+
+
+def test_silent_neighbour_drops_out_of_the_sums_and_comes_back(domain_id: int) -> None:
+    import rclpy
+    from nav_msgs.msg import Odometry
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    from observer_node.node import ObserverNode
+
+    context = Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    observer = ObserverNode(namespace="f1", context=context, parameter_overrides=[
+        Parameter("neighbours", value="f3"), Parameter("leader", value="leader"),
+        Parameter("neighbour_timeout_s", value=0.5)])
+    feeder = rclpy.create_node("feeder", context=context)
+    clock = feeder.create_publisher(Clock, "/clock", 100)
+    leader = feeder.create_publisher(Odometry, "/leader/odom", 100)
+    neighbour = feeder.create_publisher(JointState, "/f3/leader_estimate", 100)
+    got: list[JointState] = []
+    feeder.create_subscription(JointState, "/f1/leader_estimate", got.append, 100)
+    for node in (observer, feeder):
+        executor.add_node(node)
+    try:
+        deadline = time.monotonic() + 20
+        while (leader.get_subscription_count() == 0 or neighbour.get_subscription_count() == 0
+               or clock.get_subscription_count() == 0):
+            assert time.monotonic() < deadline, "the observer never subscribed"
+            executor.spin_once(timeout_sec=0.05)
+
+        def tick(k: int, neighbour_speaks: bool) -> None:
+            t = k * 0.02
+            t_ns = int(round(t * 1e9))
+            state = from_leader_state(t, (t, 0.0, 0.0), 1.0, 0.0)
+            leader.publish(convert.odometry(t_ns, state.pose, 1.0, 0.0, "world", "leader"))
+            if neighbour_speaks:  # f3 claims the leader is 1 m to the left of where it is
+                wrong = from_leader_state(t, (t, 1.0, 0.0), 1.0, 0.0)
+                neighbour.publish(convert.leader_estimate_msg(wrong, "world"))
+            for _ in range(8):
+                executor.spin_once(timeout_sec=0.002)
+            clock.publish(Clock(clock=convert.to_stamp(t_ns + 20_000_000)))
+            for _ in range(8):
+                executor.spin_once(timeout_sec=0.002)
+
+        for k in range(50):  # 1 s: both sources speak; f3's wrong estimate pulls y off zero
+            tick(k, True)
+        pulled = got[-1].position[1]
+        assert pulled > 0.01
+        for k in range(50, 150):  # 2 s of silence from f3: it drops out, y returns to the leader
+            tick(k, False)
+        assert "f3" in observer._silent
+        assert abs(got[-1].position[1]) < 0.5 * pulled
+        for k in range(150, 200):  # f3 speaks again: back in the sums
+            tick(k, True)
+        assert "f3" not in observer._silent
+        assert got[-1].position[1] > 0.01
+        assert all(len(m.name) == 5 for m in got)  # an estimate at every tick, never "none"
+    finally:
+        executor.shutdown()
+        observer.destroy_node()
+        feeder.destroy_node()
+        rclpy.try_shutdown(context=context)
