@@ -63,14 +63,14 @@ def apply(topology: Topology, offsets: dict[str, tuple[float, float]], frame: st
                     type=ParameterType.PARAMETER_STRING, string_value=frame)))
             calls[name] = (client, request)
         deadline = time.monotonic() + SERVICE_TIMEOUT_S
-        futures = {}
-        for name, (client, request) in calls.items():
+        for name, (client, _) in calls.items():  # every follower found first ...
             while not client.service_is_ready():
                 if time.monotonic() > deadline:
                     raise FormationError(f"follower {name} is not running (no /{name}/"
                                          f"{params.FOLLOWER}/set_parameters_atomically service)")
                 executor.spin_once(timeout_sec=0.05)
-            futures[name] = client.call_async(request)
+        # ... then all requests at once, so that the followers switch within a tick or two
+        futures = {name: client.call_async(request) for name, (client, request) in calls.items()}
         while any(not f.done() for f in futures.values()):
             if time.monotonic() > deadline:
                 raise FormationError("followers did not answer within "
