@@ -127,9 +127,11 @@ def test_observers_subscribe_to_exactly_their_in_neighbours(tmp_path: Path, doma
 
 def test_formation_switch_at_runtime_reconverges(tmp_path: Path, domain_id: int) -> None:
     proc = subprocess.Popen(
-        # lockstep paced at 2x real time: the outcome does not depend on the machine's load
-        [sys.executable, "-m", "bringup_scripts.cli", "run", "triangle.yaml", "--duration", "50",
-         "--lockstep", "--speed", "2", "--out", str(tmp_path), "--name", "switch"],
+        # lockstep paced at real time: the control does not depend on the machine's load, and
+        # the switch (a separate process, seconds of wall time to discover the followers) lands
+        # a few seconds of simulated time after it is asked for
+        [sys.executable, "-m", "bringup_scripts.cli", "run", "triangle.yaml", "--duration", "60",
+         "--lockstep", "--speed", "1", "--out", str(tmp_path), "--name", "switch"],
         env=dds.environment(domain_id), cwd=REPO, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True)
     try:
@@ -143,7 +145,7 @@ def test_formation_switch_at_runtime_reconverges(tmp_path: Path, domain_id: int)
                          timeout=60)
         assert switched.returncode == 0, switched.stderr
         assert switched.stdout.count(": ok") == 3
-        proc.communicate(timeout=120)
+        proc.communicate(timeout=180)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -161,6 +163,7 @@ def test_formation_switch_at_runtime_reconverges(tmp_path: Path, domain_id: int)
         np.testing.assert_allclose(off[changed[0]:, 1:3], [line[f]] * (len(off) - changed[0]))
     t_switch = min(switch_times)
     assert max(switch_times) - t_switch <= 0.1  # one command, all followers within a few ticks
+    assert t_switch <= 35.0, f"the switch came late (t = {t_switch:.1f} s): nothing left to judge"
     phase1 = compute(tmp_path / "switch")
     print("switch at", t_switch, "followers", phase1["follower_rmse_m"])
     for f in ("f1", "f2", "f3"):
