@@ -17,7 +17,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from bringup_scripts.bag import BagWriter, qos_profile_yaml
 
 IGNORED_TOPICS = frozenset({"/parameter_events"})
-RECORD_DEPTH = 1000
+# Reader history per topic: bursts wait here while the recorder writes. Measured with
+# tests/tools/seq_publisher.py into `swarm record`: depth 1000 lost 2.6 % at 10k msgs/s; depth 20000
+# loses nothing at 10k msgs/s sustained for 10 s, and costs no memory until it is used (the
+# triangle's supervisor peaks at 91 MB RSS either way).
+RECORD_DEPTH = 20000
 
 
 def message_class(msgtype: str) -> type:
