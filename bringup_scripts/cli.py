@@ -32,11 +32,12 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from bringup_scripts.replay import ReplayOptions, parse_remaps, replay
+    from bringup_scripts.replay import ReplayOptions, parse_remaps, parse_wait_for, replay
 
     options = ReplayOptions(rate=args.rate, topics=args.topics or (), exclude=args.exclude or (),
                             remap=parse_remaps(args.remap or []), loop=args.loop,
-                            clock=args.clock, domain_id=args.domain_id, delay_s=args.delay)
+                            clock=args.clock, domain_id=args.domain_id, delay_s=args.delay,
+                            min_subscribers=parse_wait_for(args.wait_for or []))
     import signal as _signal
     import threading
 
@@ -208,6 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loop", action="store_true", help="start again at the end")
     p.add_argument("--clock", action="store_true",
                    help="publish a fresh /clock from the playback time (not the recorded one)")
+    p.add_argument("--wait-for", nargs="+", metavar="TOPIC=N",
+                   help="start only once TOPIC has N subscribers (default: one per topic)")
     p.add_argument("--delay", type=float, default=0.5,
                    help="seconds to wait once every topic has a subscriber (default 0.5)")
     p.add_argument("--domain-id", type=int, default=None)

@@ -9,7 +9,6 @@ bag is recoverable (``swarm recover``) up to the last flush, at most ``flush_per
 from __future__ import annotations
 
 import signal
-import struct
 import sys
 import threading
 import time
@@ -37,9 +36,9 @@ def record(bag_dir: Path, only: list[str] | None, domain_id: int | None, sim_tim
     sim_now = {"ns": 0}
 
     def on_message(topic: str, data: bytes) -> None:
-        if topic == topics.CLOCK and len(data) >= 12:
-            sec, nanosec = struct.unpack_from("<iI", data, 4)
-            sim_now["ns"] = sec * convert.NS_PER_S + nanosec
+        stamp = convert.raw_stamp_ns(data) if topic == topics.CLOCK else None
+        if stamp is not None:
+            sim_now["ns"] = stamp
 
     clock = (lambda: sim_now["ns"]) if sim_time else time.time_ns
     writer = BagWriter(bag_dir, flush_period_s=flush_period_s)

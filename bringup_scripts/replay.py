@@ -38,6 +38,7 @@ class ReplayOptions:
     domain_id: int | None = None
     wait_for_subscribers: bool = True
     delay_s: float = 0.5  # after every topic has a subscriber, so that all of them match
+    min_subscribers: dict[str, int] = field(default_factory=dict)  # topic -> how many to await
 
 
 def parse_remaps(items: Sequence[str]) -> dict[str, str]:
@@ -47,6 +48,16 @@ def parse_remaps(items: Sequence[str]) -> dict[str, str]:
         if not sep or not source or not target:
             raise ReplayError(f"--remap {item!r}: expected FROM:=TO")
         out[source] = target
+    return out
+
+
+def parse_wait_for(items: Sequence[str]) -> dict[str, int]:
+    out = {}
+    for item in items:
+        topic, sep, count = item.rpartition("=")
+        if not sep or not topic or not count.isdigit():
+            raise ReplayError(f"--wait-for {item!r}: expected TOPIC=N")
+        out[topic] = int(count)
     return out
 
 
@@ -101,7 +112,8 @@ def replay(bag_dir: str | Path, options: ReplayOptions,
                 for t, ty in chosen.items()}
         clock_pub = node.create_publisher(Clock, topics.CLOCK, qos) if options.clock else None
         if options.wait_for_subscribers:
-            _wait_for_subscribers(list(pubs.values()), stop)
+            _wait_for_subscribers({t: (p, options.min_subscribers.get(t, 1))
+                                   for t, p in pubs.items()}, stop)
         stop.wait(options.delay_s)
         while not stop.is_set():
             published += _play_once(bag_dir, chosen, pubs, clock_pub, options, stop, on_published)
@@ -113,13 +125,14 @@ def replay(bag_dir: str | Path, options: ReplayOptions,
     return published
 
 
-def _wait_for_subscribers(pubs: list, stop: threading.Event) -> None:
-    """Wait (bounded) until every replayed topic has a subscriber: the first messages of a replay
+def _wait_for_subscribers(pubs: dict, stop: threading.Event) -> None:
+    """Wait (bounded) until every replayed topic has its subscribers (``--wait-for TOPIC=N``,
+    else one): the first messages of a replay
     are not lost to discovery. Like rosbag2's ``--delay``, ``delay_s`` then lets the other
     subscribers of the same topics match too."""
     deadline = time.monotonic() + START_MATCH_TIMEOUT_S
     while not stop.is_set() and time.monotonic() < deadline:
-        if all(p.get_subscription_count() > 0 for p in pubs):
+        if all(p.get_subscription_count() >= n for p, n in pubs.values()):
             return
         time.sleep(0.02)
 

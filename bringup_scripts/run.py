@@ -16,7 +16,6 @@ from __future__ import annotations
 import datetime as _dt
 import math
 import signal
-import struct
 import subprocess
 import sys
 import threading
@@ -286,9 +285,9 @@ class _Supervisor:
 
     def _on_message(self, topic: str, data: bytes) -> None:
         if self.clock is None:
-            if topic == topics.CLOCK and len(data) >= 12:
-                sec, nanosec = struct.unpack_from("<iI", data, 4)
-                self.now_ns = max(self.now_ns, sec * convert.NS_PER_S + nanosec)
+            stamp = convert.raw_stamp_ns(data) if topic == topics.CLOCK else None
+            if stamp is not None:
+                self.now_ns = max(self.now_ns, stamp)
                 self._last_clock_wall = time.monotonic()
                 if not self.clock_seen:
                     self.clock_seen = True
@@ -355,10 +354,9 @@ class _Barrier:
 
     def heard(self, topic: str, data: bytes) -> bool:
         """Note an answer; True when ``topic`` is one of the controllers' answer topics."""
-        if topic not in self._latest or len(data) < 12:
+        stamp = convert.raw_stamp_ns(data) if topic in self._latest else None
+        if stamp is None:
             return False
-        sec, nanosec = struct.unpack_from("<iI", data, 4)  # CDR LE header, then the stamp
-        stamp = sec * convert.NS_PER_S + nanosec
         if stamp > self._latest[topic]:
             self._latest[topic] = stamp
             self._given_up.discard(topic)  # it answers again: wait for it again

@@ -1,6 +1,7 @@
 """Message <-> array conversions (the only module that knows message field layouts)."""
 from __future__ import annotations
 
+import struct
 from typing import Any
 
 import numpy as np
@@ -17,6 +18,16 @@ NS_PER_S = 1_000_000_000
 
 def stamp_ns(stamp: Time) -> int:
     return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
+
+
+def raw_stamp_ns(data: bytes) -> int | None:
+    """The leading stamp [ns] of a serialized (CDR, little endian) message whose first field is a
+    builtin_interfaces/Time: every std_msgs/Header message, and rosgraph_msgs/Clock. None when
+    ``data`` is too short. Lets the recorder's hot path read stamps without deserialising."""
+    if len(data) < 12:
+        return None
+    sec, nanosec = struct.unpack_from("<iI", data, 4)  # 4-byte encapsulation header first
+    return int(sec) * NS_PER_S + int(nanosec)
 
 
 def to_stamp(t_ns: int) -> Time:

@@ -209,8 +209,9 @@ def test_recorded_leader_replayed_into_live_followers(recorded_triangle: Path, t
             if "waiting for the external /clock" in line:
                 break
             assert time.monotonic() < deadline, "the live followers never came up"
+        # the leader's odometry is heard by f1's observer and by the live run's recorder
         replayed = swarm("replay", str(recorded_triangle), "--topics", "/clock", "/leader/odom",
-                         domain=domain_id, timeout=120)
+                         "--wait-for", "/leader/odom=2", domain=domain_id, timeout=120)
         assert replayed.returncode == 0, replayed.stderr
         out, _ = live.communicate(timeout=120)
     finally:
