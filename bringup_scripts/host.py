@@ -13,7 +13,7 @@ import sys
 import time
 
 from bringup_scripts import plan, topology_file
-from formation_core.topology import TopologyError
+from formation_core.topology import REMAPPABLE, TopologyError
 from swarm_ros import dds
 
 READY = "READY"
@@ -86,14 +86,19 @@ def main(argv: list[str] | None = None) -> int:
         for launch in launches:
             overrides = [Parameter(k, value=v) for k, v in launch.parameters]
             node = classes[launch.kind](
-                namespace=launch.robot, context=context, parameter_overrides=overrides
+                namespace=launch.robot, context=context, parameter_overrides=overrides,
+                cli_args=launch.ros_arguments() or None,
             )
             nodes.append(node)
             executor.add_node(node)
         # inputs from robots hosted elsewhere (another host, a driver, a replay) and the clock of
         # an external source may come later: only our own robots' topics are waited for
+        # (the supervisor waits for external drivers, with their own time-out and error)
         foreign = {f"/{r.name}/" for r in topology.robots if robots is not None
                    and r.name not in robots}
+        external = set(plan.external_topics(topology)) | {
+            r.topic(name) for r in topology.robots if robots is not None and r.name not in robots
+            for name in REMAPPABLE}
         deadline = time.monotonic() + args.match_timeout
         while not stop["flag"]:
             unmatched = [
@@ -102,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
                 if sub.get_publisher_count() == 0
                 and not (args.external_clock and sub.topic_name == "/clock")
                 and not any(sub.topic_name.startswith(prefix) for prefix in foreign)
+                and sub.topic_name not in external
             ]
             if not unmatched:
                 break

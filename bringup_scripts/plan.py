@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from formation_core.topology import Role, Topology
+from formation_core.topology import Driver, Role, Topology
 from swarm_ros import params, topics
 
 
@@ -17,21 +17,45 @@ class NodeLaunch:
     kind: str  # sim_robot, reference_robot, leader_controller, ...
     robot: str  # namespace
     parameters: tuple[tuple[str, Any], ...]
+    remaps: tuple[tuple[str, str], ...] = ()  # ROS remapping rules (absolute from, absolute to)
 
     @property
     def label(self) -> str:
         return f"/{self.robot}/{self.kind}"
 
+    def ros_arguments(self) -> list[str]:
+        """The node's ``cli_args``: its remapping rules, as ``ros2 run ... --ros-args -r`` takes them."""
+        if not self.remaps:
+            return []
+        args = ["--ros-args"]
+        for source, target in self.remaps:
+            args += ["-r", f"{source}:={target}"]
+        return args
+
+
+def remap_rules(topology: Topology) -> tuple[tuple[str, str], ...]:
+    """Every remapped topic of the swarm as (default name, actual name): applied to every node, so
+    that, e.g., an observer hearing the leader finds the leader's remapped odometry too."""
+    return tuple((f"/{r.name}/{key}", target) for r in topology.robots for key, target in r.remaps)
+
+
+def external_topics(topology: Topology, robots: set[str] | None = None) -> dict[str, tuple[str, str]]:
+    """The odometry topic of every external-driver robot (of ``robots``): topic -> (robot, what)."""
+    return {r.topic(topics.ODOM): (r.name, "odometry") for r in topology.robots
+            if r.driver is Driver.EXTERNAL and (robots is None or r.name in robots)}
+
 
 def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeLaunch]:
     """The nodes of ``topology`` (only those of ``robots`` when given)."""
     out: list[NodeLaunch] = []
+    remaps = remap_rules(topology)
     for robot in topology.robots:
         if robots is not None and robot.name not in robots:
             continue
         wheel = {"wheel_radius_m": robot.wheel.radius_m, "half_track_m": robot.wheel.half_track_m}
         x, y, th = robot.initial_pose
-        stamped = bool(robot.controller_overrides.get("cmd_vel_stamped", False))
+        stamped = robot.cmd_vel_stamped
+        command = {"cmd_vel_stamped": stamped}
         sim = {
             "cmd_vel_stamped": stamped,
             **wheel,
@@ -43,7 +67,8 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
             "initial_y_m": y,
             "initial_theta_rad": th,
         }
-        out.append(_launch(params.SIM_ROBOT, robot.name, sim))
+        if robot.driver is Driver.SIM:
+            out.append(_launch(params.SIM_ROBOT, robot.name, sim))
         if robot.role is Role.LEADER:
             if robot.reference is not None:
                 ref = robot.reference
@@ -56,7 +81,7 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
                     "initial_x_m": rx, "initial_y_m": ry, "initial_theta_rad": rth,
                 }))
             out.append(_launch(params.LEADER_CONTROLLER, robot.name,
-                               {**wheel, **robot.controller_overrides}))
+                               {**wheel, **robot.controller_overrides, **command}))
         else:
             assert robot.offset is not None
             leader = topology.leader.name
@@ -67,10 +92,10 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
                 "leader": leader if topology.pinned(robot.name) else "",
             }))
             out.append(_launch(params.FOLLOWER, robot.name, {
-                **wheel, **robot.controller_overrides,
+                **wheel, **robot.controller_overrides, **command,
                 "offset_x_m": robot.offset[0], "offset_y_m": robot.offset[1],
             }))
-    return out
+    return [NodeLaunch(n.kind, n.robot, n.parameters, remaps) for n in out]
 
 
 def _launch(kind: str, robot: str, values: dict[str, Any]) -> NodeLaunch:
@@ -95,10 +120,11 @@ def recorded_topics(
         if robots is not None and robot.name not in robots:
             continue
         name = robot.name
-        stamped = bool(robot.controller_overrides.get("cmd_vel_stamped", False))
-        out[topics.qualified(name, topics.ODOM)] = topics.ODOM_TYPE
-        out[topics.qualified(name, topics.SLIP_TRUE)] = topics.VECTOR_TYPE
-        out[topics.qualified(name, topics.CMD_VEL)] = topics.cmd_vel_type(stamped)
+        out[robot.topic(topics.ODOM)] = topics.ODOM_TYPE
+        if robot.driver is Driver.SIM:
+            out[topics.qualified(name, topics.SLIP_TRUE)] = topics.VECTOR_TYPE
+            out[topics.qualified(name, topics.WHEEL_ODOM)] = topics.ODOM_TYPE
+        out[robot.topic(topics.CMD_VEL)] = topics.cmd_vel_type(robot.cmd_vel_stamped)
         out[topics.qualified(name, topics.SLIP_ESTIMATE)] = topics.VECTOR_TYPE
         if robot.role is Role.LEADER:
             out[topics.qualified(name, topics.TRACKING_ERROR)] = topics.VECTOR_TYPE

@@ -53,7 +53,26 @@ def load_series(bag_dir: Path) -> dict[str, np.ndarray]:
     for topic, values in rows.items():
         arr = np.array(values)
         out[topic] = arr[np.argsort(arr[:, 0], kind="stable")]
+    for default, actual in remapped_topics(bag_dir).items():
+        if actual in out and default not in out:
+            out[default] = out.pop(actual)
     return out
+
+
+def remapped_topics(bag_dir: Path) -> dict[str, str]:
+    """``/<robot>/odom`` (and ``cmd_vel``) -> the topic it was remapped to in the run, from the
+    topology copy ``swarm run`` keeps in the bag (none: every topic has its default name)."""
+    from bringup_scripts import run, topology_file
+    from formation_core.topology import TopologyError
+
+    copy = Path(bag_dir) / run.TOPOLOGY_COPY
+    if not copy.is_file():
+        return {}
+    try:
+        topology = topology_file.load(copy)
+    except TopologyError:
+        return {}
+    return {f"/{r.name}/{key}": target for r in topology.robots for key, target in r.remaps}
 
 
 def robots_in(series: dict[str, np.ndarray]) -> list[str]:

@@ -27,6 +27,7 @@ from typing import Any
 
 from bringup_scripts import plan, topology_file
 from bringup_scripts.bag import BagWriter
+from bringup_scripts.drivers import DriverError, ExternalDrivers
 from formation_core.topology import Topology
 from swarm_ros import convert, dds, topics
 
@@ -37,6 +38,7 @@ HOST_STOP_TIMEOUT_S = 5.0
 LOCKSTEP_TIMEOUT_S = 2.0  # wall time a robot may take to answer one tick before it is given up
 EXTERNAL_IDLE_S = 5.0  # an external /clock silent this long (wall time) ends the run
 EXTERNAL_START_S = 60.0  # ... and one that never starts
+TOPOLOGY_COPY = "swarm_topology.yaml"  # the run's topology file, kept beside the bag's files
 
 
 class RunError(RuntimeError):
@@ -112,6 +114,10 @@ class _Supervisor:
         hosted = [r.name for r in topology.robots if self.robots is None or r.name in self.robots]
         self.barrier = _Barrier([topics.qualified(r, topics.SLIP_ESTIMATE) for r in hosted])
         self.progress = _Progress(topology, hosted)
+        wall_rate = 0.0 if options.lockstep or options.external_clock else \
+            topology.rate_hz * options.speed
+        self.drivers = ExternalDrivers(topology, self.robots, wall_rate,
+                                       lambda text: _say(options, text))
         self.stop = threading.Event()
         self.now_ns = 0  # simulated time: our clock's, or the last external /clock
         self.clock_seen = False
@@ -143,6 +149,8 @@ class _Supervisor:
         hosts: list[_Host] = []
         nodes: list[Any] = []
         writer = BagWriter(self.bag_dir)
+        # the bag describes itself: remapped topics (external drivers) are found through this copy
+        (self.bag_dir / TOPOLOGY_COPY).write_bytes(self.path.read_bytes())
         wall_start = time.monotonic()
         recorder = None
         try:
@@ -171,12 +179,15 @@ class _Supervisor:
                 self.clock.start()
             else:
                 _say(options, "swarm: ready, waiting for the external /clock")
+            self.drivers.clock_started()
             self._loop(executor, hosts, recorder)
             if self.clock is not None:
                 self.clock.stop()
             drain(executor, recorder, DRAIN_QUIET_S, DRAIN_MAX_S)
             return RunResult(self.bag_dir, self.now_ns / convert.NS_PER_S,
                              time.monotonic() - wall_start, self.stop.is_set(), recorder.received)
+        except DriverError as exc:
+            raise RunError(str(exc)) from None
         finally:
             for host in hosts:
                 host.stop()
@@ -222,13 +233,24 @@ class _Supervisor:
         # every node's time source hears /clock, and so do plants, reference robots, observers
         listeners = len(self.launches) + sum(
             n.kind in ("sim_robot", "reference_robot", "observer_node") for n in self.launches)
-        deadline = time.monotonic() + READY_TIMEOUT_S
+        options = self.options
+        since = time.monotonic()
+        deadline = since + READY_TIMEOUT_S
+        external = self.drivers.odometry_topics
+        told = False
         while not self.stop.is_set():
             for host in hosts:
                 host.check()
-            missing = [t for t in recorder.unmatched() if t not in self.optional]
+            missing = [t for t in recorder.unmatched() if t not in self.optional | external]
             heard = self.clock.clock_subscribers() if self.clock is not None else listeners
-            if all(h.ready.is_set() for h in hosts) and not missing and heard >= listeners:
+            drivers = self.drivers.pending(recorder, since)
+            if drivers and not told:
+                told = True
+                _say(options, f"swarm: waiting for the external driver(s) of {', '.join(drivers)}")
+            if drivers:
+                deadline = max(deadline, time.monotonic() + 1.0)  # their own time-out applies
+            if all(h.ready.is_set() for h in hosts) and not missing and heard >= listeners \
+                    and not drivers:
                 return
             if time.monotonic() > deadline:
                 waiting = [h.name for h in hosts if not h.ready.is_set()]
@@ -271,6 +293,7 @@ class _Supervisor:
                 break
             for host in hosts:
                 host.check()
+            self.drivers.check_running(now)
             if next_report == math.inf and self.clock_seen:  # an external clock just started
                 started, next_report = self._clock_started_wall, now + 1.0
             if now >= next_report:
@@ -295,6 +318,11 @@ class _Supervisor:
         else:
             self.now_ns = self.clock.now_ns
         self.progress.heard(topic, data)
+        if topic in self.drivers.watches:
+            from nav_msgs.msg import Odometry
+            from rclpy.serialization import deserialize_message
+
+            self.drivers.heard(topic, deserialize_message(data, Odometry))
         for hook in self.hooks:
             hook(topic, data)
         # lockstep: the answer that completes a tick releases the next one at once
@@ -312,10 +340,10 @@ class _Progress:
     def __init__(self, topology: Topology, hosted: list[str]) -> None:
         self.leader = topology.leader.name
         self.followers = [r.name for r in topology.followers if r.name in hosted]
+        self._odom = {r.name: r.topic(topics.ODOM) for r in topology.robots}
         self._latest: dict[str, bytes] = {}
-        self._watch = {topics.qualified(self.leader, topics.ODOM)} | {
-            topics.qualified(f, name) for f in self.followers
-            for name in (topics.ODOM, topics.FORMATION_OFFSET)}
+        self._watch = {self._odom[self.leader]} | {self._odom[f] for f in self.followers} | {
+            topics.qualified(f, topics.FORMATION_OFFSET) for f in self.followers}
 
     def heard(self, topic: str, data: bytes) -> None:
         if topic in self._watch:
@@ -326,13 +354,13 @@ class _Progress:
         from nav_msgs.msg import Odometry
         from rclpy.serialization import deserialize_message
 
-        lead = self._latest.get(topics.qualified(self.leader, topics.ODOM))
+        lead = self._latest.get(self._odom[self.leader])
         if lead is None or not self.followers:
             return ""
         p0 = deserialize_message(lead, Odometry).pose.pose.position
         errors = []
         for f in self.followers:
-            odom = self._latest.get(topics.qualified(f, topics.ODOM))
+            odom = self._latest.get(self._odom[f])
             off = self._latest.get(topics.qualified(f, topics.FORMATION_OFFSET))
             if odom is None or off is None:
                 continue

@@ -29,6 +29,12 @@ File format (see ``bringup_scripts/topologies/*.yaml``)::
         role: follower
         initial_pose: [-0.2, 0.5, 0.087]
         offset: [-0.4, 0.1]        # desired position relative to the leader [m]
+        driver: external           # sim (default) | external: a real robot's driver (docs/drivers.md)
+        topics:                    # optional remaps; relative names are in the robot's namespace
+          odom: driver/odom        # where the pose the laws use comes from (default odom)
+          cmd_vel: driver/cmd_vel  # where commands go (default cmd_vel)
+        cmd_vel_type: twist_stamped  # twist (default) | twist_stamped
+        driver_timeout_s: 20       # bounded wait for an external driver's first odometry
     edges:                         # "j -> i": i hears j's estimate; "a -- b" both ways
       - leader -> f1
       - f1 -- f2
@@ -51,6 +57,10 @@ from formation_core.kinematics import WheelGeometry
 from formation_core.profiles import ProfileKind, VelocityProfile
 
 NAME_PATTERN = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+# a ROS 2 topic name, absolute or relative to the robot's namespace (no substitutions)
+TOPIC_PATTERN = re.compile(r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
+REMAPPABLE = ("odom", "cmd_vel")  # the topics a driver may publish or take under other names
+DEFAULT_DRIVER_TIMEOUT_S = 20.0
 EDGE_PATTERN = re.compile(r"^\s*(\S+)\s*(->|--|<-)\s*(\S+)\s*$")
 
 
@@ -61,6 +71,11 @@ class TopologyError(ValueError):
 class Role(str, Enum):
     LEADER = "leader"
     FOLLOWER = "follower"
+
+
+class Driver(str, Enum):
+    SIM = "sim"  # bringup starts sim_robot for it
+    EXTERNAL = "external"  # a driver started elsewhere (a real robot, another simulator)
 
 
 @dataclass(frozen=True)
@@ -83,10 +98,19 @@ class RobotSpec:
     offset: tuple[float, float] | None = None
     controller: tuple[tuple[str, Any], ...] = ()
     reference: ReferenceSpec | None = None
+    driver: Driver = Driver.SIM
+    # remapped topics: (odom | cmd_vel, absolute name), only those that differ from the default
+    remaps: tuple[tuple[str, str], ...] = ()
+    cmd_vel_stamped: bool = False
+    driver_timeout_s: float = DEFAULT_DRIVER_TIMEOUT_S
 
     @property
     def controller_overrides(self) -> dict[str, Any]:
         return dict(self.controller)
+
+    def topic(self, name: str) -> str:
+        """The absolute name of this robot's topic ``name`` (remapped where the file says so)."""
+        return dict(self.remaps).get(name, f"/{self.name}/{name}")
 
 
 @dataclass(frozen=True)
@@ -349,9 +373,54 @@ def _robot(
             fields.fail("offset", "the leader has no formation offset", fields.data["offset"])
         if "reference" in fields.data:
             reference = _reference(fields.section("reference"))
+    driver_raw = fields.text("driver", default=Driver.SIM.value)
+    try:
+        driver = Driver(driver_raw)
+    except ValueError:
+        fields.fail("driver", "must be sim or external", driver_raw)
+    remaps = _remaps(fields.section("topics"), name)
+    stamped = _cmd_vel_type(fields, controller)
+    controller.pop("cmd_vel_stamped", None)
+    timeout = fields.number("driver_timeout_s", default=DEFAULT_DRIVER_TIMEOUT_S, positive=True)
+    if "driver_timeout_s" in fields.data and driver is not Driver.EXTERNAL:
+        fields.fail("driver_timeout_s", "only a robot with driver: external waits for a driver",
+                    fields.data["driver_timeout_s"])
     fields.done()
     return RobotSpec(name, role, pose, slip, wheel, offset, tuple(sorted(controller.items())),
-                     reference)
+                     reference, driver, remaps, stamped, timeout)
+
+
+def _remaps(section: _Fields, robot: str) -> tuple[tuple[str, str], ...]:
+    out = []
+    for key in sorted(section.data, key=str):
+        if key not in REMAPPABLE:
+            section.fail(str(key), f"not a remappable topic (remappable: {', '.join(REMAPPABLE)})",
+                         key)
+        value = section.text(key)
+        if not TOPIC_PATTERN.match(value):
+            section.fail(key, "must be a ROS topic name like driver/odom or /mocap/r1/odom", value)
+        absolute = value if value.startswith("/") else f"/{robot}/{value}"
+        if absolute != f"/{robot}/{key}":
+            out.append((str(key), absolute))
+    section.done()
+    if len({topic for _, topic in out}) < len(out):
+        section.fail(out[0][0], "odom and cmd_vel must be different topics", dict(out))
+    return tuple(out)
+
+
+def _cmd_vel_type(fields: _Fields, controller: dict[str, Any]) -> bool:
+    """Whether commands are TwistStamped: ``cmd_vel_type`` (or the older ``cmd_vel_stamped``
+    controller parameter; both given must agree)."""
+    legacy = controller.get("cmd_vel_stamped")
+    if "cmd_vel_type" not in fields.data:
+        return bool(legacy)
+    kind = fields.text("cmd_vel_type")
+    if kind not in ("twist", "twist_stamped"):
+        fields.fail("cmd_vel_type", "must be twist or twist_stamped", kind)
+    stamped = kind == "twist_stamped"
+    if legacy is not None and bool(legacy) != stamped:
+        fields.fail("cmd_vel_type", "contradicts controller.cmd_vel_stamped", kind)
+    return stamped
 
 
 def _reference(fields: _Fields) -> ReferenceSpec:

@@ -3,8 +3,13 @@
 Topics (relative to the robot's namespace):
 - subscribes ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``cmd_vel_stamped``) and
   ``/clock`` (every tick: the plant integrates up to each tick's time);
-- publishes ``odom`` (nav_msgs/Odometry at ``odom_rate_hz``: ground-truth pose in ``world_frame``,
-  actual body twist in ``<robot>/base_link``) and ``slip_true`` (the true slip ratios).
+- publishes, at ``odom_rate_hz``,
+  ``odom`` (nav_msgs/Odometry: the localization-grade pose in ``world_frame`` and the actual body
+  twist in ``<robot>/base_link``: what motion capture or a localization filter gives a real robot,
+  and what the laws use),
+  ``wheel_odom`` (nav_msgs/Odometry: encoder odometry, dead-reckoned from the wheel speeds as
+  spun with the no-slip model, in ``<robot>/odom``: what a real driver's encoders give; it cannot
+  see slip and drifts, see docs/drivers.md) and ``slip_true`` (the true slip ratios).
 
 A command is turned into wheel speeds by the no-slip inverse, limited to
 ``max_wheel_speed_rad_s`` (both wheels scaled alike, keeping the curvature), and applied from the
@@ -31,6 +36,8 @@ from formation_core.kinematics import (
 from swarm_ros import convert, params, qos, topics
 from swarm_ros.runtime import Throttle, spin
 
+NO_SLIP = ConstantSlip(1.0, 1.0)
+
 
 class SimRobot(Node):
     def __init__(self, slip_field: SlipField | None = None, **kwargs) -> None:
@@ -50,6 +57,9 @@ class SimRobot(Node):
 
         pose0 = np.array([p["initial_x_m"], p["initial_y_m"], p["initial_theta_rad"]])
         self._state = PlantState(pose=pose0, time_s=0.0)
+        # encoder odometry starts at the origin of the robot's own odom frame (REP-105)
+        self._encoder = PlantState(pose=np.zeros(3), time_s=0.0)
+        self._odom_frame = f"{robot}/odom"
         self._now_ns: int | None = None
         self._next_odom_ns = 0
         self._wheels = np.zeros(2)
@@ -59,6 +69,7 @@ class SimRobot(Node):
         self._warn_bad = Throttle(self.get_logger().warning)
 
         self._odom_pub = self.create_publisher(Odometry, topics.ODOM, qos.STATE)
+        self._wheel_odom_pub = self.create_publisher(Odometry, topics.WHEEL_ODOM, qos.STATE)
         self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_TRUE, qos.STATE)
         self.create_subscription(
             TwistStamped if self._stamped else Twist, topics.CMD_VEL, self._on_command, qos.STATE
@@ -104,15 +115,23 @@ class SimRobot(Node):
     # -- helpers ---------------------------------------------------------------------------
 
     def _advance(self, t_ns: int) -> None:
+        until_s = t_ns / convert.NS_PER_S
         self._state = integrate_plant(
-            self._state, self._wheels, self._slip, self._geometry, t_ns / convert.NS_PER_S,
-            self._substep_s,
+            self._state, self._wheels, self._slip, self._geometry, until_s, self._substep_s,
+        )
+        # the encoders count the wheels' turns: slip is invisible to them (mu = 1)
+        self._encoder = integrate_plant(
+            self._encoder, self._wheels, NO_SLIP, self._geometry, until_s, until_s + 1.0,
         )
 
     def _publish(self, t_ns: int) -> None:
         s = self._state
         self._odom_pub.publish(
             convert.odometry(t_ns, s.pose, s.v, s.omega, self._frame, self._child_frame)
+        )
+        e = self._encoder
+        self._wheel_odom_pub.publish(
+            convert.odometry(t_ns, e.pose, e.v, e.omega, self._odom_frame, self._child_frame)
         )
         mu = self._slip.ratios(s.time_s, s.pose[0], s.pose[1])
         self._slip_pub.publish(convert.vector3(t_ns, mu))

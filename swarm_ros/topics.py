@@ -6,7 +6,8 @@ Nodes run in the robot's namespace and use the relative names; tools that see th
 from __future__ import annotations
 
 CLOCK = "/clock"
-ODOM = "odom"  # nav_msgs/Odometry: pose in the world frame, twist in base_link
+ODOM = "odom"  # nav_msgs/Odometry: the localization-grade pose the laws use (world frame)
+WHEEL_ODOM = "wheel_odom"  # nav_msgs/Odometry: encoder dead reckoning (<robot>/odom frame), sim
 CMD_VEL = "cmd_vel"  # geometry_msgs/Twist (TwistStamped by parameter)
 REFERENCE = "reference"  # nav_msgs/Odometry of the virtual reference robot (leader only)
 SLIP_ESTIMATE = "slip_estimate"  # geometry_msgs/Vector3Stamped: x = mu_hat_left, y = mu_hat_right

@@ -1,0 +1,166 @@
+"""The driver contract, enforced: what bringup checks of a robot with ``driver: external``.
+
+docs/drivers.md states the contract for people; this module checks it on the live graph, so a
+driver that breaks it gets one line naming the robot, the topic and the fix instead of a swarm
+that silently does not move. Checked while the swarm comes up (bounded by the robot's
+``driver_timeout_s``):
+
+- a publisher of the robot's odometry topic, of type nav_msgs/msg/Odometry, offering RELIABLE
+  (the controllers and the recorder subscribe reliably; a best-effort publisher never matches);
+- a subscriber (other than the recorder) of its command topic, of the type the topology names
+  (``cmd_vel_type``: Twist or TwistStamped; Jazzy's diff_drive_controller takes TwistStamped);
+
+and once the clock runs:
+
+- a first odometry message within ``driver_timeout_s`` (wall time), then messages at least at
+  ``MIN_RATE_FRACTION`` of the swarm's rate (a warning, once, if slower);
+- every odometry message: finite pose and twist, ``header.frame_id`` the world frame (warning).
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from formation_core.topology import Driver, Topology
+from swarm_ros import params, topics
+
+MIN_RATE_FRACTION = 0.8  # an external odometry slower than this fraction of rate_hz is reported
+RATE_WINDOW_S = 2.0  # judged over windows of this wall time, from the first message on
+WORLD_FRAME = params.node_defaults(params.SIM_ROBOT)["world_frame"]
+
+
+class DriverError(RuntimeError):
+    """An external driver that breaks the contract; the message is one line."""
+
+
+@dataclass
+class _Watch:
+    robot: str
+    odom: str
+    cmd_vel: str
+    cmd_type: str
+    timeout_s: float
+    first_s: float | None = None
+    count: int = 0
+    window_start_s: float = 0.0
+    window_count: int = 0
+    warned: set[str] = field(default_factory=set)
+
+
+class ExternalDrivers:
+    """The external-driver robots a bringup hosts the controllers of, and their checks."""
+
+    def __init__(self, topology: Topology, robots: set[str] | None, rate_hz: float,
+                 say: Callable[[str], None]) -> None:
+        self.rate_hz = rate_hz
+        self._say = say
+        self.watches = {
+            r.topic(topics.ODOM): _Watch(r.name, r.topic(topics.ODOM), r.topic(topics.CMD_VEL),
+                                         topics.cmd_vel_type(r.cmd_vel_stamped), r.driver_timeout_s)
+            for r in topology.robots
+            if r.driver is Driver.EXTERNAL and (robots is None or r.name in robots)
+        }
+        self._clock_started_s: float | None = None
+
+    @property
+    def odometry_topics(self) -> set[str]:
+        return set(self.watches)
+
+    # -- while the swarm comes up ------------------------------------------------------------
+
+    def pending(self, node: Any, since_s: float, now_s: float | None = None) -> list[str]:
+        """Robots whose driver is not up yet (none: all are). Raises :class:`DriverError` for a
+        driver that is up but wrong, or one that did not come up within its time-out."""
+        now_s = time.monotonic() if now_s is None else now_s
+        waiting = []
+        for w in self.watches.values():
+            problem = self._graph_problem(node, w)
+            if problem is None:
+                continue
+            if problem.startswith("!") or now_s - since_s > w.timeout_s:
+                raise DriverError(f"robot {w.robot} (driver: external): {problem.lstrip('!')}"
+                                  + ("" if problem.startswith("!") else
+                                     f" within {w.timeout_s:g} s (driver_timeout_s)"))
+            waiting.append(w.robot)
+        return waiting
+
+    def _graph_problem(self, node: Any, w: _Watch) -> str | None:
+        from rclpy.qos import ReliabilityPolicy
+
+        pubs = node.get_publishers_info_by_topic(w.odom)
+        if not pubs:
+            return (f"no publisher of {w.odom} ({topics.ODOM_TYPE}): start its driver, or point "
+                    f"topics.odom of the topology at the driver's odometry")
+        for info in pubs:
+            if info.topic_type != topics.ODOM_TYPE:
+                return f"!{w.odom} is published as {info.topic_type}, the contract needs {topics.ODOM_TYPE}"
+            if info.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
+                return (f"!{w.odom} is published best effort by {info.node_name}: the contract needs "
+                        f"RELIABLE odometry (the controllers and the recorder subscribe reliably)")
+        subs = [i for i in node.get_subscriptions_info_by_topic(w.cmd_vel)
+                if i.node_name != node.get_name()]
+        if not subs:
+            return (f"nothing subscribes {w.cmd_vel}: start its driver, or point topics.cmd_vel of "
+                    f"the topology at the driver's command input")
+        for info in subs:
+            if info.topic_type != w.cmd_type:
+                other = "twist_stamped" if info.topic_type.endswith("TwistStamped") else "twist"
+                return (f"!its driver subscribes {w.cmd_vel} as {info.topic_type} but the topology "
+                        f"sends {w.cmd_type}: set cmd_vel_type: {other}")
+        return None
+
+    # -- once the clock runs ---------------------------------------------------------------------
+
+    def clock_started(self, now_s: float | None = None) -> None:
+        self._clock_started_s = time.monotonic() if now_s is None else now_s
+
+    def heard(self, topic: str, msg: Any, now_s: float | None = None) -> None:
+        """Note one odometry message of an external driver (decoded)."""
+        w = self.watches.get(topic)
+        if w is None:
+            return
+        now_s = time.monotonic() if now_s is None else now_s
+        if w.first_s is None:
+            w.first_s = w.window_start_s = now_s
+        w.count += 1
+        w.window_count += 1
+        p, q, tw = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
+        values = (p.x, p.y, q.z, q.w, tw.linear.x, tw.angular.z)
+        if not all(math.isfinite(v) for v in values):
+            self._warn_once(w, "finite", f"robot {w.robot}: non-finite odometry on {w.odom} "
+                                         f"(the controllers stop the robot on it)")
+        if msg.header.frame_id != WORLD_FRAME:
+            self._warn_once(w, "frame", f"robot {w.robot}: {w.odom} has frame_id "
+                                        f"{msg.header.frame_id!r}, the swarm's world frame is "
+                                        f"{WORLD_FRAME!r}: poses of different robots must share it")
+
+    def check_running(self, now_s: float | None = None) -> None:
+        """Raise :class:`DriverError` for a driver that never sent odometry; warn (once) for one
+        that sends it too slowly."""
+        if self._clock_started_s is None:
+            return
+        now_s = time.monotonic() if now_s is None else now_s
+        for w in self.watches.values():
+            if w.first_s is None:
+                if now_s - self._clock_started_s > w.timeout_s:
+                    raise DriverError(
+                        f"robot {w.robot} (driver: external): {w.odom} has a publisher but no "
+                        f"message came in {w.timeout_s:g} s after the clock started (does the "
+                        f"driver run on the swarm's /clock with use_sim_time?)")
+                continue
+            span = now_s - w.window_start_s
+            if span >= RATE_WINDOW_S:
+                rate = w.window_count / span
+                if rate < MIN_RATE_FRACTION * self.rate_hz:
+                    self._warn_once(w, "rate", f"robot {w.robot}: {w.odom} arrives at {rate:.1f} Hz "
+                                               f"(wall), below {MIN_RATE_FRACTION:.0%} of the swarm's "
+                                               f"{self.rate_hz:g} Hz")
+                w.window_start_s, w.window_count = now_s, 0
+
+    def _warn_once(self, w: _Watch, key: str, text: str) -> None:
+        if key not in w.warned:
+            w.warned.add(key)
+            self._say(f"swarm: warning: {text}")
