@@ -9,6 +9,11 @@ calls :func:`configure` (or gets :func:`environment` when spawned) before rclpy 
 
 A user running one swarm over several hosts sets ``SWARM_DDS_PROFILE`` to their own Fast DDS
 profile (initial peers or a discovery server); then the project leaves discovery to that profile.
+
+DDS-Security (SROS2 enclaves) cannot be had with the PyPI Jazzy wheels: Fast DDS and
+rmw_fastrtps are built without it (docs/security.md). Asking for it (``SWARM_DDS_SECURITY``, or
+``ROS_SECURITY_ENABLE=true``, which would fail in every node or, Permissive without an enclave,
+run unsecured) raises :class:`DdsConfigError` instead of running a swarm that is not secure.
 """
 from __future__ import annotations
 
@@ -18,6 +23,7 @@ from pathlib import Path
 
 LOOPBACK_PROFILE = Path(__file__).with_name("localhost.xml")
 USER_PROFILE_VARIABLE = "SWARM_DDS_PROFILE"
+SECURITY_VARIABLE = "SWARM_DDS_SECURITY"
 MAX_DOMAIN_ID = 232  # Fast DDS port arithmetic on Linux
 
 
@@ -38,6 +44,7 @@ def configure(domain_id: int | None = None) -> None:
 
 
 def _apply(env: MutableMapping[str, str], domain_id: int | None) -> None:
+    _refuse_security(env)
     user_profile = env.get(USER_PROFILE_VARIABLE, "")
     if user_profile:
         if not Path(user_profile).is_file():
@@ -53,6 +60,16 @@ def _apply(env: MutableMapping[str, str], domain_id: int | None) -> None:
         if not 0 <= domain_id <= MAX_DOMAIN_ID:
             raise DdsConfigError(f"ROS_DOMAIN_ID must be in 0..{MAX_DOMAIN_ID}, got {domain_id}")
         env["ROS_DOMAIN_ID"] = str(domain_id)
+
+
+def _refuse_security(env: Mapping[str, str]) -> None:
+    asked = [f"{SECURITY_VARIABLE}={env[SECURITY_VARIABLE]}"] if env.get(SECURITY_VARIABLE) else []
+    if env.get("ROS_SECURITY_ENABLE") == "true":  # rcl's own test: exactly "true"
+        asked.append("ROS_SECURITY_ENABLE=true")
+    if asked:
+        raise DdsConfigError(f"{', '.join(asked)}: DDS-Security is not available: the Fast DDS and "
+                             "rmw_fastrtps of the PyPI Jazzy wheels are built without it "
+                             "(HAVE_SECURITY 0); see docs/security.md")
 
 
 def test_domains(pid: int, size: int = 10) -> range:
