@@ -112,7 +112,11 @@ class _Supervisor:
         self.optional = set(self.expected) - set(plan.recorded_topics(
             topology, self.robots, with_clock=not options.external_clock))
         hosted = [r.name for r in topology.robots if self.robots is None or r.name in self.robots]
-        self.barrier = _Barrier([topics.qualified(r, topics.SLIP_ESTIMATE) for r in hosted])
+        # lockstep waits for every controller of the swarm, also those hosted by other bringups
+        # (a swarm spread over hosts runs in lockstep on the clock's host); one that does not
+        # answer within LOCKSTEP_TIMEOUT_S is no longer waited for until it answers again
+        self.barrier = _Barrier([topics.qualified(r.name, topics.SLIP_ESTIMATE)
+                                 for r in topology.robots])
         self.progress = _Progress(topology, hosted)
         wall_rate = 0.0 if options.lockstep or options.external_clock else \
             topology.rate_hz * options.speed
