@@ -140,6 +140,14 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _dds_profile(args: argparse.Namespace) -> int:
+    from swarm_ros import dds
+
+    peers = [a.strip() for a in args.peers.split(",") if a.strip()]
+    print(dds.peers_profile(args.interface, peers, shared_memory=not args.no_shared_memory), end="")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarm", description="Slip-adaptive distributed formation control on ROS 2 Jazzy."
@@ -233,6 +241,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--refresh", action="store_true", help="re-record the golden bags on purpose")
     p.add_argument("--domain-id", type=int, default=None)
     p.set_defaults(func=_golden)
+
+    p = sub.add_parser("dds-profile",
+                       help="write the Fast DDS profile of one host of a multi-host swarm")
+    p.add_argument("--interface", required=True, help="this host's address on the swarm's network")
+    p.add_argument("--peers", required=True, help="comma-separated addresses of the other hosts")
+    p.add_argument("--no-shared-memory", action="store_true",
+                   help="UDP only, also between this host's processes")
+    p.set_defaults(func=_dds_profile)
 
     p = sub.add_parser("report", help="print the metrics of a recorded bag")
     p.add_argument("bag", help="bag directory (metadata.yaml + .mcap)")

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import REPO, swarm
 
 from bringup_scripts import plan, report, topology_file
-from conftest import REPO, swarm
 from formation_core.topology import Driver, TopologyError
 from swarm_ros import dds
 

@@ -18,8 +18,8 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import REPO, swarm
 
-from conftest import REPO
 from swarm_ros import dds
 
 ADDRESSES = ("10.77.0.1", "10.77.0.2")
@@ -64,7 +64,10 @@ def two_hosts():
 def host_env(tmp_path: Path, side: int, domain: int) -> dict[str, str]:
     me, other = ADDRESSES[side], ADDRESSES[1 - side]
     profile = tmp_path / f"host{side}.xml"
-    profile.write_text(dds.peers_profile(me, [other], shared_memory=False))
+    made = swarm("dds-profile", "--interface", me, "--peers", other, "--no-shared-memory",
+                 domain=domain)
+    assert made.returncode == 0, made.stderr
+    profile.write_text(made.stdout)
     base = {k: v for k, v in os.environ.items()
             if k not in ("FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
     base[dds.USER_PROFILE_VARIABLE] = str(profile)
@@ -115,3 +118,10 @@ def test_two_bringups_on_two_hosts_form_one_swarm(two_hosts, tmp_path: Path,
     assert b["formation_rmse_after_10s_m"] <= 0.1
     for f, obs in b["observer_error"].items():
         assert obs["position_m_rms_after_2s"] <= 0.05, f
+
+
+def test_dds_profile_refuses_a_bad_address_in_one_line(domain_id: int) -> None:
+    made = swarm("dds-profile", "--interface", "10.0.0.1", "--peers", "10.0.0.2,host-b",
+                 domain=domain_id)
+    assert made.returncode == 2
+    assert made.stderr.strip() == "swarm: error: not an IPv4 address: 'host-b'"
