@@ -15,7 +15,8 @@ def _run(args: argparse.Namespace) -> int:
     options = RunOptions(
         duration_s=args.duration, out_dir=Path(args.out),
         speed=args.speed if args.speed is not None else 1.0,
-        process_per_node=args.process_per_node, quiet=args.quiet, domain_id=args.domain_id,
+        process_per_node=args.process_per_node,
+        robots_per_process=args.robots_per_process, quiet=args.quiet, domain_id=args.domain_id,
         run_name=args.name, lockstep=args.lockstep, speed_given=args.speed is not None,
         executor=args.executor, external_clock=args.external_clock,
         robots=set(args.robots.split(",")) if args.robots else None,
@@ -174,6 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
                    help="serve the run over the Foxglove WebSocket protocol on 127.0.0.1:PORT")
     p.add_argument("--process-per-node", action="store_true", help="one OS process per node")
+    p.add_argument("--robots-per-process", type=int, default=0, metavar="K",
+                   help="host the robots' nodes in processes of K robots each (default: one "
+                        "process for all); 1 = a process per robot, which can fail alone")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: env)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")

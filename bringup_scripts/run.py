@@ -51,6 +51,7 @@ class RunOptions:
     out_dir: Path = Path("runs")
     speed: float = 1.0
     process_per_node: bool = False
+    robots_per_process: int = 0  # > 0: host the robots in groups of this many per process
     quiet: bool = False
     domain_id: int | None = None
     run_name: str | None = None
@@ -89,6 +90,8 @@ def run(topology_path: str, options: RunOptions) -> RunResult:
         if unknown:
             raise RunError(f"--robots: {unknown[0]!r} is not a robot of {topology.name} "
                            f"(robots: {', '.join(r.name for r in topology.robots)})")
+    if options.robots_per_process < 0:
+        raise RunError(f"--robots-per-process must be >= 1, got {options.robots_per_process}")
     if options.lockstep and options.external_clock:
         raise RunError("--lockstep needs the supervisor's own clock, not --external-clock")
     supervisor = _Supervisor(topology, topology_file.resolve(topology_path), duration_s, options)
@@ -225,12 +228,17 @@ class _Supervisor:
         base = [str(self.path), "--executor", options.executor]
         if options.external_clock:
             base.append("--external-clock")
-        if self.robots is not None:
-            base += ["--robots", ",".join(sorted(self.robots))]
+        hosted = [r.name for r in self.topology.robots
+                  if self.robots is None or r.name in self.robots]
+        mine = [] if self.robots is None else ["--robots", ",".join(hosted)]
         if options.process_per_node:
-            commands = [[*base, "--node-index", str(k)] for k in range(len(self.launches))]
+            commands = [[*base, *mine, "--node-index", str(k)] for k in range(len(self.launches))]
+        elif options.robots_per_process > 0:
+            k = options.robots_per_process
+            commands = [[*base, "--robots", ",".join(hosted[i:i + k])]
+                        for i in range(0, len(hosted), k)]
         else:
-            commands = [base]
+            commands = [[*base, *mine]]
         return [_Host(args, self.bag_dir) for args in commands]
 
     def _wait_ready(self, executor: Any, hosts: list[_Host], recorder: Any) -> None:
@@ -409,7 +417,9 @@ class _Host:
     def __init__(self, args: list[str], bag_dir: Path) -> None:
         log_dir = bag_dir.parent / f"{bag_dir.name}.logs"
         log_dir.mkdir(parents=True, exist_ok=True)
-        self.name = "host" + ("_" + args[-1] if "--node-index" in args else "")
+        self.name = "host" + ("_" + args[-1] if "--node-index" in args else "") + (
+            "_" + args[args.index("--robots") + 1].replace(",", "_") if "--robots" in args
+            and "--node-index" not in args else "")
         self.log_path = log_dir / f"{self.name}.log"
         self._log = self.log_path.open("wb")
         self.proc = subprocess.Popen(
