@@ -15,21 +15,38 @@ from __future__ import annotations
 
 import contextlib
 import os
+import queue
+import struct
 import threading
 import time
-from collections.abc import Iterable, Iterator
+import zlib
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, BinaryIO
 
 import yaml
-from mcap.data_stream import ReadDataStream
+from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Message, Schema
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.summary import Summary
-from mcap.writer import CompressionType, Writer
+from mcap.writer import MCAP0_MAGIC, CompressionType
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 __all__ = ["BagError", "BagMessage", "BagWriter", "bag_message_counts", "bag_topics",
@@ -98,6 +115,277 @@ def _atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+# One Message record's fixed part: opcode, record length, channel id, sequence, log time, publish time.
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_MESSAGE_FIELDS = 2 + 4 + 8 + 8
+_INDEX_HEAD = struct.Struct("<BQHI")  # MessageIndex: opcode, record length, channel id, bytes
+_QUEUED_JOBS = 64  # chunks waiting for the file thread before writers block (16 MiB at 256 KiB)
+
+
+def _compressor(kind: CompressionType) -> tuple[str, Callable[[bytearray], bytes] | None]:
+    if kind == CompressionType.ZSTD:
+        import zstandard
+
+        return "zstd", zstandard.ZstdCompressor().compress  # level 3, as zstandard.compress
+    if kind == CompressionType.LZ4:
+        import lz4.frame
+
+        return "lz4", lz4.frame.compress
+    return "", None
+
+
+def _record(record: Any) -> bytes:
+    builder = RecordBuilder()
+    record.write(builder)
+    return builder.end()
+
+
+class _McapFile:
+    """The MCAP writing a bag needs: record for record what ``mcap.writer.Writer`` writes with
+    its defaults (chunks holding schemas, channels and messages; a message index per channel
+    after each chunk; a summary repeating schemas and channels, with statistics, chunk, attachment
+    and metadata indexes and summary offsets; CRCs of chunks and summary), but faster where a
+    recorder needs it:
+
+    - a message costs one ``struct.pack`` into the open chunk, not mcap's dozens of Python calls
+      (12 us a message, which capped the recorder);
+    - with ``background``, one file thread compresses, checksums, writes and fsyncs finished
+      chunks (zstandard and zlib release the GIL), so neither the work nor a slow disk stalls
+      the thread that takes messages from DDS. Its errors surface at the next call.
+
+    Other records are written by mcap's own record classes. Not thread-safe: :class:`BagWriter`
+    holds its lock around every call.
+    """
+
+    def __init__(self, stream: BinaryIO, chunk_size: int, compression: CompressionType,
+                 background: bool) -> None:
+        self._stream = stream
+        self._offset = 0  # file thread only, like everything below that touches the stream
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._chunk_size = chunk_size
+        self._compression, self._compress = _compressor(compression)
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._counts: dict[int, int] = {}
+        self._message_count = 0
+        self._start_ns = self._end_ns = 0
+        # the open chunk: its records, and per channel [log time, offset, log time, offset, ...]
+        self._buf = bytearray()
+        self._index: dict[int, list[int]] = {}
+        self._chunk_messages = 0
+        self._chunk_start_ns = self._chunk_end_ns = 0
+        self._error: BaseException | None = None
+        self._jobs: queue.Queue[Callable[[], None] | None] | None = None
+        self._thread: threading.Thread | None = None
+        if background:
+            self._jobs = queue.Queue(maxsize=_QUEUED_JOBS)
+            self._thread = threading.Thread(target=self._work, name="bag-file", daemon=True)
+            self._thread.start()
+
+    # -- the file thread ---------------------------------------------------------------------
+    def _work(self) -> None:
+        assert self._jobs is not None
+        while True:
+            job = self._jobs.get()
+            try:
+                if job is None:
+                    return
+                if self._error is None:
+                    job()
+            except BaseException as exc:  # noqa: BLE001 - kept and raised in the caller
+                self._error = exc
+            finally:
+                self._jobs.task_done()
+
+    def _submit(self, job: Callable[[], None]) -> None:
+        self._raise_error()
+        if self._jobs is None:
+            job()
+        else:
+            self._jobs.put(job)
+
+    def _raise_error(self) -> None:
+        if self._error is not None:
+            raise BagError(f"writing the bag failed: {self._error}") from None
+
+    def wait(self) -> None:
+        """Return once every submitted job is done (raise what failed)."""
+        if self._jobs is not None:
+            self._jobs.join()
+        self._raise_error()
+
+    def stop(self) -> None:
+        """End the file thread (after its queued jobs); idempotent."""
+        if self._thread is not None and self._jobs is not None:
+            self._jobs.put(None)
+            self._thread.join()
+            self._thread = None
+
+    def _emit(self, data: bytes | bytearray) -> None:
+        self._stream.write(data)
+        self._offset += len(data)
+
+    # -- records -------------------------------------------------------------------------------
+    def start(self, profile: str, library: str) -> None:
+        header = MCAP0_MAGIC + _record(Header(profile, library))
+        self._submit(lambda: self._emit(header))
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        schema = Schema(id=len(self._schemas) + 1, data=data, encoding=encoding, name=name)
+        self._schemas.append(schema)
+        self._buf += _record(schema)
+        self._maybe_finish_chunk()
+        return schema.id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
+                         metadata: dict[str, str]) -> int:
+        channel = Channel(id=len(self._channels) + 1, topic=topic,
+                          message_encoding=message_encoding, schema_id=schema_id,
+                          metadata=metadata)
+        self._channels.append(channel)
+        self._buf += _record(channel)
+        self._maybe_finish_chunk()
+        return channel.id
+
+    def add_messages(self, channel_id: int, sequence: int,
+                     messages: Iterable[tuple[int, int, bytes]]) -> None:
+        """Append ``(log_time, publish_time, data)`` messages of one channel, numbered from
+        ``sequence``. A chunk is finished as soon as it exceeds ``chunk_size``."""
+        pack, limit = _MESSAGE_HEAD.pack, self._chunk_size
+        buf, index = self._buf, self._index.setdefault(channel_id, [])
+        lo, hi = (self._chunk_start_ns, self._chunk_end_ns) if self._chunk_messages else (-1, 0)
+        n = 0
+        for log_ns, publish_ns, data in messages:
+            index.append(log_ns)
+            index.append(len(buf))
+            buf += pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), channel_id,
+                        (sequence + n) & 0xFFFFFFFF, log_ns, publish_ns)
+            buf += data
+            n += 1
+            if log_ns < lo or lo < 0:
+                lo = log_ns
+            if log_ns > hi:
+                hi = log_ns
+            if len(buf) > limit:
+                self._account(channel_id, n, lo, hi)
+                sequence, n = sequence + n, 0
+                self.finish_chunk()
+                buf, index = self._buf, self._index.setdefault(channel_id, [])
+                lo, hi = -1, 0
+        if n:
+            self._account(channel_id, n, lo, hi)
+
+    def _account(self, channel_id: int, n: int, lo: int, hi: int) -> None:
+        self._chunk_start_ns, self._chunk_end_ns = lo, hi
+        self._chunk_messages += n
+        self._start_ns = lo if self._message_count == 0 else min(self._start_ns, lo)
+        self._end_ns = max(self._end_ns, hi)
+        self._message_count += n
+        self._counts[channel_id] = self._counts.get(channel_id, 0) + n
+
+    def _maybe_finish_chunk(self) -> None:
+        if len(self._buf) > self._chunk_size:
+            self.finish_chunk()
+
+    def finish_chunk(self) -> None:
+        """Hand the open chunk (if it holds a message) to the file thread."""
+        if not self._chunk_messages:
+            return
+        sealed = (self._buf, self._index, self._chunk_start_ns, self._chunk_end_ns)
+        self._buf, self._index, self._chunk_messages = bytearray(), {}, 0
+        self._submit(lambda: self._write_chunk(*sealed))
+
+    def _write_chunk(self, data: bytearray, index: dict[int, list[int]], start_ns: int,
+                     end_ns: int) -> None:
+        compressed = self._compress(data) if self._compress is not None else bytes(data)
+        chunk_start = self._offset
+        self._emit(_record(Chunk(
+            compression=self._compression, data=compressed, message_start_time=start_ns,
+            message_end_time=end_ns, uncompressed_crc=zlib.crc32(data),
+            uncompressed_size=len(data))))
+        chunk_length = self._offset - chunk_start
+        offsets: dict[int, int] = {}
+        records = bytearray()
+        for channel_id, entries in index.items():
+            if not entries:
+                continue
+            offsets[channel_id] = self._offset + len(records)
+            size = 8 * len(entries)
+            records += _INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 6 + size, channel_id, size)
+            records += struct.pack(f"<{len(entries)}Q", *entries)
+        self._emit(records)
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=start_ns, message_end_time=end_ns, chunk_start_offset=chunk_start,
+            chunk_length=chunk_length, message_index_offsets=offsets,
+            message_index_length=len(records), compression=self._compression,
+            compressed_size=len(compressed), uncompressed_size=len(data)))
+
+    def flush(self, then: Callable[[], None] | None = None) -> None:
+        """Finish the open chunk (if it holds a message), flush the file to the OS and fsync it,
+        then call ``then`` (in the file thread)."""
+        self.finish_chunk()
+
+        def sync() -> None:
+            self._stream.flush()
+            os.fsync(self._stream.fileno())
+            if then is not None:
+                then()
+
+        self._submit(sync)
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        record = _record(Metadata(name=name, metadata=data))
+
+        def write() -> None:
+            self._metadata_indexes.append(MetadataIndex(offset=self._offset, length=len(record),
+                                                        name=name))
+            self._emit(record)
+
+        self._submit(write)
+
+    def finish(self) -> None:
+        """Last chunk, data end, summary, footer and the closing magic."""
+        self.finish_chunk()
+        schemas, channels, counts = list(self._schemas), list(self._channels), dict(self._counts)
+        count, start_ns, end_ns = self._message_count, self._start_ns, self._end_ns
+
+        def write() -> None:
+            self._emit(_record(DataEnd(0)))
+            summary_start = self._offset
+            statistics = Statistics(
+                attachment_count=0, channel_count=len(channels), channel_message_counts=counts,
+                chunk_count=len(self._chunk_indexes), message_count=count,
+                message_end_time=end_ns, message_start_time=start_ns,
+                metadata_count=len(self._metadata_indexes), schema_count=len(schemas))
+            groups: list[tuple[Opcode, Sequence[Any]]] = [
+                (Opcode.SCHEMA, schemas), (Opcode.CHANNEL, channels),
+                (Opcode.STATISTICS, [statistics]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
+                (Opcode.ATTACHMENT_INDEX, []), (Opcode.METADATA_INDEX, self._metadata_indexes)]
+            builder = RecordBuilder()
+            offsets = []
+            for opcode, records in groups:
+                group_start = builder.count
+                for record in records:
+                    record.write(builder)
+                offsets.append(SummaryOffset(group_opcode=opcode,
+                                             group_start=summary_start + group_start,
+                                             group_length=builder.count - group_start))
+            summary_offset_start = summary_start + builder.count
+            for offset in offsets:
+                offset.write(builder)
+            summary = builder.end()
+            crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start,
+                                         summary_offset_start), zlib.crc32(summary))
+            self._emit(summary)
+            self._emit(_record(Footer(summary_start=summary_start,
+                                      summary_offset_start=summary_offset_start,
+                                      summary_crc=crc)))
+            self._emit(MCAP0_MAGIC)
+
+        self._submit(write)
+
+
 @dataclass
 class _Topic:
     msgtype: str
@@ -120,8 +408,10 @@ class BagWriter:
         Uncompressed bytes after which a chunk is finished regardless of time.
     flush_period_s : float
         Max wall time between chunk finalisation + fsync. Checked in :meth:`write`;
-        call :meth:`flush` from a timer to also cover idle periods. Thread-safe: one
-        lock serialises :meth:`write`, :meth:`flush` and :meth:`close`.
+        call :meth:`flush` (``wait=False`` from a timer) to also cover idle periods.
+        Thread-safe: one lock serialises :meth:`write`, :meth:`flush` and :meth:`close`.
+        Finished chunks are compressed, written and fsynced by a file thread of the
+        writer, so :meth:`write` never waits for the disk (unless 64 chunks are queued).
     """
 
     def __init__(self, bag_dir: Path | str, *, chunk_size: int = 256 * 1024,
@@ -143,9 +433,9 @@ class BagWriter:
         self._count = self._flushed_count = 0
         self._closed = False
         self._file = open(mcap_path, "wb")  # noqa: SIM115 - lives until close()
-        self._mcap = Writer(self._file, chunk_size=chunk_size, compression=_pick_compression())
-        # mcap >= 1.6 (pinned in pyproject.toml): Writer.flush() finishes the open chunk.
-        self._finish_chunk = self._mcap.flush
+        # a live recording writes from a file thread; a recovery, all at once, need not
+        self._mcap = _McapFile(self._file, chunk_size, _pick_compression(),
+                               background=state == "provisional")
         self._mcap.start(profile="ros2", library=LIBRARY)
         self._last_flush = time.monotonic()
         if state == "provisional":
@@ -207,36 +497,50 @@ class BagWriter:
         """Append one CDR message (with its 4-byte encapsulation header), as rclpy's
         ``raw=True`` subscriptions deliver it. BagError on unknown topic, negative time,
         or a closed writer. ``publish_time_ns`` defaults to ``log_time_ns``."""
+        publish = log_time_ns if publish_time_ns is None else publish_time_ns
+        self._append(topic, ((log_time_ns, publish, data),), log_time_ns, log_time_ns)
+
+    def write_batch(self, topic: str, messages: Sequence[tuple[int, bytes]]) -> None:
+        """Append ``(log_time_ns, data)`` messages of one topic (publish time = log time) under
+        one lock: what the recorder takes from a reader at once. Errors as :meth:`write`."""
+        if messages:
+            times = [t for t, _ in messages]
+            self._append(topic, [(t, t, d) for t, d in messages], min(times), max(times))
+
+    def _append(self, topic: str, messages: Sequence[tuple[int, int, bytes]], lo: int,
+                hi: int) -> None:
         with self._lock:
             self._check_open()
             info = self._topics.get(topic)
             if info is None:
                 raise BagError(f"write to unregistered topic {topic}")
-            if log_time_ns < 0:
-                raise BagError(f"negative log time {log_time_ns} on {topic}")
-            self._mcap.add_message(
-                channel_id=info.channel_id, log_time=log_time_ns, data=data,
-                publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
-                sequence=info.count & 0xFFFFFFFF)
-            info.count += 1
-            self._count += 1
+            if lo < 0:
+                raise BagError(f"negative log time {lo} on {topic}")
+            self._mcap.add_messages(info.channel_id, info.count, messages)
+            info.count += len(messages)
+            self._count += len(messages)
             first, last = info.first_ns, info.last_ns
-            info.first_ns = log_time_ns if first is None else min(first, log_time_ns)
-            info.last_ns = log_time_ns if last is None else max(last, log_time_ns)
+            info.first_ns = lo if first is None else min(first, lo)
+            info.last_ns = hi if last is None else max(last, hi)
             if time.monotonic() - self._last_flush >= self.flush_period_s:
                 self._flush_locked()
 
-    def flush(self) -> None:
-        """Finish the open chunk and push it to the OS (and disk: ``fsync``)."""
+    def flush(self, wait: bool = True) -> None:
+        """Finish the open chunk and push it to the OS and the disk (``fsync``); with
+        ``wait=False``, return at once (:attr:`flushed_message_count` tells when it is done)."""
         with self._lock:
             if not self._closed:
                 self._flush_locked()
+        if wait:
+            self._mcap.wait()
 
     def _flush_locked(self) -> None:
-        self._finish_chunk()
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._flushed_count = self._count
+        count = self._count
+
+        def done() -> None:
+            self._flushed_count = max(self._flushed_count, count)
+
+        self._mcap.flush(then=done)
         self._last_flush = time.monotonic()
 
     def _check_open(self) -> None:
@@ -289,13 +593,16 @@ class BagWriter:
     def _finish_file(self, state: str) -> None:
         self._closed = True
         self._state = state
-        self._finish_chunk()
-        # like rosbag2_storage_mcap: the bag metadata is also embedded as a "rosbag2" record
-        self._mcap.add_metadata("rosbag2", {"serialized_metadata": _dump(self._metadata())})
-        self._mcap.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
+        try:
+            self._mcap.finish_chunk()
+            # like rosbag2_storage_mcap: the bag metadata is also embedded as a "rosbag2" record
+            self._mcap.add_metadata("rosbag2", {"serialized_metadata": _dump(self._metadata())})
+            self._mcap.finish()
+            self._mcap.flush()
+            self._mcap.wait()
+        finally:
+            self._mcap.stop()
+            self._file.close()
 
     def close(self) -> None:
         """Write summary + indexes, close the MCAP and write the final metadata.yaml."""

@@ -3,10 +3,25 @@
 Subscribes with ``raw=True`` (no deserialisation), to the topics the plan expects from the start
 and to any other topic that appears later (graph polled every ``discovery_period_s``).
 QoS follows the publishers, like rosbag2: reliable unless some publisher is best effort.
+
+Messages are taken in batches: when a reader has one message ready, every message already
+waiting in it is taken at once (``take_message`` in a loop, up to ``MAX_BATCH``) and written with
+one :meth:`BagWriter.write_batch`. Two ways to run:
+
+- in the caller's executor (default): the subscription callback takes the batch, so the hook
+  ``on_message`` runs in the executor's thread, message by message and in order, as the
+  supervisor of ``swarm run`` needs (its lockstep clock advances from the hook);
+- ``reader_thread=True``: a thread of the recorder waits on its readers with a wait set and takes
+  from them, so the executor only runs the discovery and flush timers; ``on_message`` then runs in
+  that thread. About 25 % less CPU a message and not slowed by other callbacks of the executor
+  (measured with ``swarm bench recorder``); for a recorder in its own process (``swarm record``).
+
+Zero drops at high rates also needs DDS room for bursts: see ``swarm bench recorder``.
 """
 from __future__ import annotations
 
 import importlib
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -14,7 +29,7 @@ from typing import Any
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from bringup_scripts.bag import BagWriter, qos_profile_yaml
+from bringup_scripts.bag import BagError, BagWriter, qos_profile_yaml
 
 IGNORED_TOPICS = frozenset({"/parameter_events"})
 # Reader history per topic: bursts wait here while the recorder writes. Measured with
@@ -22,6 +37,15 @@ IGNORED_TOPICS = frozenset({"/parameter_events"})
 # loses nothing at 10k msgs/s sustained for 10 s, and costs no memory until it is used (the
 # triangle's supervisor peaks at 91 MB RSS either way).
 RECORD_DEPTH = 20000
+# Most messages taken from one reader in one go: bounds how long one busy topic holds the
+# executor (about 5 ms) before the other callbacks run.
+MAX_BATCH = 1000
+# Reader thread: after a round that took at least NAP_AFTER messages (a busy graph), sleep
+# NAP_S so that the next round finds a batch rather than one message (each wake-up costs
+# about as much as taking a message); a quiet graph is served at once.
+NAP_AFTER = 64
+NAP_S = 0.001
+WAIT_TIMEOUT_NS = 50_000_000  # reader thread: how often it looks for new readers or a stop
 
 
 def message_class(msgtype: str) -> type:
@@ -41,6 +65,22 @@ def offered_qos_yaml(profile: QoSProfile) -> str:
 
 
 class Recorder(Node):
+    """Record every (expected or discovered) topic into ``writer``; see the module doc.
+
+    Parameters
+    ----------
+    writer : BagWriter
+        The bag; the caller closes it after :meth:`destroy_node` (or after :func:`drain`).
+    expected : dict
+        topic -> type subscribed from the start (reliable).
+    log_time_ns : callable, optional
+        The log time of a message, read as it is taken (default: wall clock).
+    on_message : callable, optional
+        ``(topic, cdr_bytes)`` for every message, after its log time is read.
+    reader_thread : bool
+        Take messages in a thread of the recorder instead of the executor's callbacks.
+    """
+
     def __init__(
         self,
         writer: BagWriter,
@@ -50,6 +90,7 @@ class Recorder(Node):
         discovery_period_s: float = 0.5,
         flush_period_s: float = 0.5,
         only: set[str] | None = None,
+        reader_thread: bool = False,
         **kwargs: Any,
     ) -> None:
         super().__init__("swarm_recorder", **kwargs)
@@ -61,10 +102,21 @@ class Recorder(Node):
         self._subs: dict[str, Any] = {}
         self._registered: set[str] = set()
         self.received = 0
+        # reader thread: the readers live on a node no executor knows, so only the thread takes
+        self._reader_node: Node | None = None
+        self._readers: tuple[tuple[str, str, Any], ...] = ()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.reader_error: BaseException | None = None
+        if reader_thread:
+            self._reader_node = Node("swarm_recorder_reader", **kwargs)
         for topic, msgtype in self._expected.items():
             self._subscribe(topic, msgtype, reliable=True)
         self.create_timer(discovery_period_s, self._discover)
-        self.create_timer(flush_period_s, self._writer.flush)
+        self.create_timer(flush_period_s, lambda: self._writer.flush(wait=False))
+        if reader_thread:
+            self._thread = threading.Thread(target=self._read, name="recorder-reader", daemon=True)
+            self._thread.start()
 
     def unmatched(self) -> list[str]:
         """Expected topics with no publisher matched yet."""
@@ -92,18 +144,92 @@ class Recorder(Node):
             reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
             durability=DurabilityPolicy.VOLATILE,
         )
+        if self._reader_node is not None:
+            sub = self._reader_node.create_subscription(
+                message_class(msgtype), topic, lambda _: None, profile, raw=True)
+            self._subs[topic] = sub
+            self._readers = (*self._readers, (topic, msgtype, sub))  # one atomic swap
+            return
 
         def on_message(data: bytes, topic: str = topic) -> None:
-            if topic not in self._registered:
-                self._register(topic, msgtype)
-            self._writer.write(topic, self._now_ns(), data)
-            self.received += 1
-            if self._on_message is not None:
-                self._on_message(topic, data)
+            self._record(topic, msgtype, self._subs[topic], data)
 
         self._subs[topic] = self.create_subscription(
             message_class(msgtype), topic, on_message, profile, raw=True
         )
+
+    def _record(self, topic: str, msgtype: str, sub: Any, first: bytes | None) -> int:
+        """Take ``first`` (if given) and what else waits in ``sub`` (up to MAX_BATCH), write it as
+        one batch; returns how many."""
+        now, hook = self._now_ns, self._on_message
+        batch: list[tuple[int, bytes]] = []
+        try:
+            if first is not None:
+                batch.append((now(), first))
+                if hook is not None:
+                    hook(topic, first)
+            with sub.handle:
+                take, kind = sub.handle.take_message, sub.msg_type
+                while len(batch) < MAX_BATCH:
+                    taken = take(kind, True)
+                    if taken is None:
+                        break
+                    batch.append((now(), taken[0]))
+                    if hook is not None:
+                        hook(topic, taken[0])
+        finally:
+            if batch:
+                if topic not in self._registered:
+                    self._register(topic, msgtype)
+                self._writer.write_batch(topic, batch)
+                self.received += len(batch)
+        return len(batch)
+
+    def _read(self) -> None:
+        """The reader thread: wait on every reader, take what is there, nap when busy."""
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        context = self.context.handle
+        wait_set, size = None, -1
+        try:
+            while not self._stop.is_set():
+                readers = self._readers
+                if len(readers) != size:
+                    size = len(readers)
+                    wait_set = _rclpy.WaitSet(size, 0, 0, 0, 0, 0, context)
+                if not readers or wait_set is None:
+                    self._stop.wait(WAIT_TIMEOUT_NS / 1e9)
+                    continue
+                wait_set.clear_entities()
+                for _, _, sub in readers:
+                    wait_set.add_subscription(sub.handle)
+                wait_set.wait(WAIT_TIMEOUT_NS)
+                taken = 0
+                for topic, msgtype, sub in readers:
+                    taken += self._record(topic, msgtype, sub, None)
+                if taken >= NAP_AFTER:
+                    time.sleep(NAP_S)
+        except BagError as exc:
+            if not self._stop.is_set():  # a write after close() at shutdown is not an error
+                self.reader_error = exc
+                self.get_logger().error(f"recorder stopped: {exc}")
+        except BaseException as exc:  # noqa: BLE001 - reported, the owner decides
+            self.reader_error = exc
+            self.get_logger().error(f"recorder stopped: {exc!r}")
+
+    def stop_reader(self) -> None:
+        """Stop the reader thread (it writes what it took first); idempotent."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+
+    def destroy_node(self) -> None:
+        self.stop_reader()
+        if self._reader_node is not None:
+            self._reader_node.destroy_node()
+            self._reader_node = None
+        super().destroy_node()
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
