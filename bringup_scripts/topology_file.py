@@ -1,14 +1,24 @@
-"""Reading topology files from disk (the parsing itself is the pure ``formation_core.topology``)."""
+"""Reading topology files from disk (the parsing itself is the pure ``formation_core.topology``).
+
+Reading is bounded in time and memory: a file over :data:`MAX_BYTES` is refused unread; YAML is
+parsed by libyaml (PyYAML's C loader: about 10x faster than the pure-Python one, and it refuses
+nesting beyond 1000 levels, where the Python scanner's cost grows with depth per token); aliases are
+never expanded (messages show values through a bounded repr, so an alias bomb costs nothing); and
+nesting too deep for the constructor is one error line like any other.
+"""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import yaml
 
-from formation_core.topology import Topology, TopologyError, parse_topology
+from formation_core.topology import Topology, TopologyError, parse_topology, show
 from swarm_ros import params
 
 SHIPPED = Path(__file__).with_name("topologies")
+MAX_BYTES = 256 * 1024  # the shipped topologies are 1-2 kB; a 1000-robot swarm is about 150 kB
+_SAFE_LOADER: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when PyYAML has it
 
 NODE_KINDS = {
     "leader": params.LEADER_CONTROLLER,
@@ -17,14 +27,40 @@ NODE_KINDS = {
 }
 
 
+class _Loader(_SAFE_LOADER):
+    """PyYAML's safe loader, refusing a key given twice in one mapping (PyYAML keeps the last one
+    silently, so a second ``robots:`` would replace the first without a word)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                continue  # "<<: *base": merged keys may be overridden, that is the point
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                duplicate = key in seen
+                seen.add(key)
+            except TypeError:
+                continue  # unhashable: the base class says so
+            if duplicate:
+                raise yaml.constructor.ConstructorError(
+                    "while constructing a mapping", node.start_mark,
+                    f"duplicate key {show(key)}", key_node.start_mark)
+        return super().construct_mapping(node, deep=deep)
+
+
 def resolve(name_or_path: str | Path) -> Path:
     """A path as given, or the shipped topology of that file name (``triangle.yaml``)."""
     path = Path(name_or_path)
-    if path.is_file():
-        return path
-    shipped = SHIPPED / path.name
-    if shipped.is_file() and not path.parent.parts:
-        return shipped
+    try:
+        if path.is_file():
+            return path
+        shipped = SHIPPED / path.name
+        if shipped.is_file() and not path.parent.parts:
+            return shipped
+    except (OSError, ValueError) as exc:  # a name too long for the file system, a NUL byte
+        raise TopologyError(f"{show(str(name_or_path))}: cannot read ({exc.__class__.__name__}: "
+                            f"{getattr(exc, 'strerror', None) or exc})") from None
     raise TopologyError(f"{name_or_path}: no such topology file (shipped: {', '.join(shipped_names())})")
 
 
@@ -32,17 +68,45 @@ def shipped_names() -> list[str]:
     return sorted(p.name for p in SHIPPED.glob("*.yaml"))
 
 
+def _yaml_problem(exc: yaml.YAMLError) -> tuple[str, str]:
+    """(where, what) of a YAML error, each on one line."""
+    mark = getattr(exc, "problem_mark", None)
+    if mark is not None:
+        where = f"line {mark.line + 1}, column {mark.column + 1}"
+    elif isinstance(exc, yaml.reader.ReaderError):
+        where = f"character {exc.position + 1}"
+    else:
+        where = "?"
+    parts = [getattr(exc, "context", None), getattr(exc, "problem", None)]
+    if isinstance(exc, yaml.reader.ReaderError):
+        parts = [str(exc).splitlines()[0]]
+    what = ", ".join(p for p in parts if p) or str(exc).splitlines()[0]
+    what = " ".join(what.split())  # no newline, tab or run of spaces inside the line
+    return where, what[:200]
+
+
 def load(name_or_path: str | Path) -> Topology:
     """Read, parse and validate a topology file; every problem is one ``TopologyError`` line."""
     path = resolve(name_or_path)
     try:
-        data = yaml.safe_load(path.read_text())
+        with path.open("rb") as f:
+            raw = f.read(MAX_BYTES + 1)
+        if len(raw) > MAX_BYTES:
+            raise TopologyError(f"{path}: too large for a topology file (over {MAX_BYTES} bytes)")
+        text = raw.decode("utf-8")
+        data = yaml.load(text, Loader=_Loader)  # a safe loader: no Python tags
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "?"
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise TopologyError(f"{path}: {where}: not valid YAML ({problem})") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise TopologyError(f"{path}: cannot read ({exc})") from None
+        where, what = _yaml_problem(exc)
+        raise TopologyError(f"{path}: {where}: not valid YAML ({what})") from None
+    except RecursionError:
+        raise TopologyError(f"{path}: not valid YAML (exceeded maximum nesting depth)") from None
+    except UnicodeDecodeError as exc:
+        raise TopologyError(f"{path}: cannot read (not UTF-8: {exc.reason} at byte {exc.start})"
+                            ) from None
+    except OSError as exc:
+        raise TopologyError(f"{path}: cannot read ({exc.strerror or exc})") from None
     defaults = {kind: params.node_defaults(node) for kind, node in NODE_KINDS.items()}
-    return parse_topology(data, str(path), defaults)
+    try:
+        return parse_topology(data, str(path), defaults)
+    except RecursionError:  # only a structure nested deeper than any topology
+        raise TopologyError(f"{path}: exceeded maximum nesting depth") from None

@@ -40,11 +40,19 @@ File format (see ``bringup_scripts/topologies/*.yaml``)::
       - f1 -- f2
     formations:                    # named shapes for `swarm formation NAME` at runtime
       line: {f1: [-0.4, 0.0], f2: [-0.8, 0.0]}
+
+Beyond types: every number is finite and within +-1e6, ``rate_hz`` is at most 1000, names are
+short words (a robot's is a ROS namespace, the topology's names its run directory), enum-valued
+node parameters (``mode``, ``offset_frame``) take one of their values, timeouts are > 0, and the
+node parameters the topology sets itself (an observer's ``rate_hz``, ``neighbours``, ``leader``; a
+follower's ``offset_x_m``, ``offset_y_m``) cannot be overridden. Values in messages go through a
+bounded repr, so that one line stays one short line whatever the file holds.
 """
 from __future__ import annotations
 
 import math
 import re
+import reprlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
@@ -53,10 +61,32 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from formation_core.follower import FollowerMode, OffsetFrame
 from formation_core.kinematics import WheelGeometry
+from formation_core.leader import LeaderMode
 from formation_core.profiles import ProfileKind, VelocityProfile
 
 NAME_PATTERN = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+MAX_NAME_LENGTH = 64  # robot names become ROS namespaces (rcl refuses names beyond ~240 characters)
+# the topology's name names its run directory: a plain word, never a path
+TOPOLOGY_NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+MAX_TOPIC_LENGTH = 128
+MAX_MAGNITUDE = 1e6  # no length, time, gain or speed of a swarm comes near this
+MAX_RATE_HZ = 1000.0  # one /clock tick per control period: periods below 1 ms are not a robot
+# node parameters that must be > 0 (timeouts, rates, lengths and slip ratios)
+POSITIVE_PARAMETERS = frozenset({"wheel_radius_m", "half_track_m", "slip_min", "slip_max",
+                                 "initial_slip_estimate"})
+POSITIVE_SUFFIXES = ("_s", "_hz")
+# node parameters whose values are names of an Enum
+CHOICE_PARAMETERS: Mapping[str, Mapping[str, type[Enum]]] = {
+    "leader": {"mode": LeaderMode},
+    "follower": {"mode": FollowerMode, "offset_frame": OffsetFrame},
+}
+# node parameters the topology itself sets: an override would be silently replaced
+TOPOLOGY_PARAMETERS: Mapping[str, Mapping[str, str]] = {
+    "observer": {"rate_hz": "the top-level rate_hz", "neighbours": "edges", "leader": "edges"},
+    "follower": {"offset_x_m": "the robot's offset", "offset_y_m": "the robot's offset"},
+}
 # a ROS 2 topic name, absolute or relative to the robot's namespace (no substitutions)
 TOPIC_PATTERN = re.compile(r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
 REMAPPABLE = ("odom", "cmd_vel")  # the topics a driver may publish or take under other names
@@ -66,6 +96,29 @@ EDGE_PATTERN = re.compile(r"^\s*(\S+)\s*(->|--|<-)\s*(\S+)\s*$")
 
 class TopologyError(ValueError):
     """A topology file that cannot describe a swarm; the message is one line."""
+
+
+def _short_repr() -> reprlib.Repr:
+    short = reprlib.Repr()
+    short.maxlevel, short.maxstring, short.maxother = 2, 60, 60
+    short.maxlist = short.maxtuple = short.maxdict = short.maxset = 5
+    return short
+
+
+_SHORT = _short_repr()
+
+
+def show(value: Any) -> str:
+    """A bounded, one-line repr for messages: time and length stay small whatever ``value`` is (a
+    YAML alias bomb expands to 10^9 strings under plain repr)."""
+    return _SHORT.repr(value)
+
+
+def _key_text(key: Any) -> str:
+    """A mapping key as a field path element: as written when it is a short printable string."""
+    if isinstance(key, str) and key.isprintable() and 0 < len(key) <= MAX_NAME_LENGTH:
+        return key
+    return show(key)
 
 
 class Role(str, Enum):
@@ -192,17 +245,22 @@ def parse_topology(
     stem = source.rsplit("/", 1)[-1].rsplit(".", 1)[0]
     name = top.text("name", default=stem)
     description = top.text("description", default="")
+    if "name" in top.data and not TOPOLOGY_NAME_PATTERN.match(name):
+        top.fail("name", "must be a word of up to 64 letters, digits, '_', '.' or '-' (it names the "
+                 "run's directory)", name)
     duration = top.number("duration_s", default=60.0, positive=True)
     rate = top.number("rate_hz", default=50.0, positive=True)
+    if rate > MAX_RATE_HZ:
+        top.fail("rate_hz", f"must be <= {MAX_RATE_HZ:g} (one clock tick per control period)", rate)
     defaults = top.section("defaults")
     default_slip = _slip(defaults.section("slip"), (1.0, 1.0))
     default_wheel = _wheel(defaults.section("wheel"), None, source)
     default_overrides = {
-        kind: _overrides(defaults.section(kind), node_defaults.get(kind, {}))
+        kind: _overrides(defaults.section(kind), node_defaults.get(kind, {}), kind)
         for kind in ("leader", "follower")
     }
     defaults.done()
-    observer = _overrides(top.section("observer"), node_defaults.get("observer", {}))
+    observer = _overrides(top.section("observer"), node_defaults.get("observer", {}), "observer")
 
     robots_raw = top.get("robots", required=True)
     if not isinstance(robots_raw, list) or not robots_raw:
@@ -242,15 +300,17 @@ class _Fields:
         if data is None:
             data = {}
         if not isinstance(data, Mapping):
-            raise TopologyError(f"{source}: {path or 'top level'}: must be a mapping (got {data!r})")
+            raise TopologyError(
+                f"{source}: {path or 'top level'}: must be a mapping (got {show(data)})")
         self.data: Mapping[Any, Any] = data
         self.used: set[str] = set()
 
-    def where(self, key: str) -> str:
-        return f"{self.path}.{key}" if self.path else key
+    def where(self, key: Any) -> str:
+        text = _key_text(key)
+        return f"{self.path}.{text}" if self.path else text
 
-    def fail(self, key: str, problem: str, value: Any) -> None:
-        raise TopologyError(f"{self.source}: {self.where(key)}: {problem} (got {value!r})")
+    def fail(self, key: Any, problem: str, value: Any) -> None:
+        raise TopologyError(f"{self.source}: {self.where(key)}: {problem} (got {show(value)})")
 
     def get(self, key: str, required: bool = False, default: Any = None) -> Any:
         self.used.add(key)
@@ -261,6 +321,7 @@ class _Fields:
         return self.data[key]
 
     def number(self, key: str, default: float | None = None, positive: bool = False) -> float:
+        """A finite number within +-MAX_MAGNITUDE (> 0 with ``positive``)."""
         value = self.get(key, required=default is None, default=default)
         return _as_number(value, positive, lambda p, v: self.fail(key, p, v))
 
@@ -274,7 +335,7 @@ class _Fields:
         return _Fields(self.get(key, default={}), self.where(key), self.source)
 
     def done(self) -> None:
-        unknown = sorted(str(k) for k in self.data if k not in self.used)
+        unknown = sorted((k for k in self.data if k not in self.used), key=str)
         if unknown:
             self.fail(unknown[0], "unknown key", unknown[0])
 
@@ -282,8 +343,10 @@ class _Fields:
 def _as_number(value: Any, positive: bool, fail: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         fail("must be a number", value)
-    if not math.isfinite(value):
+    if isinstance(value, float) and not math.isfinite(value):
         fail("must be finite", value)
+    if not -MAX_MAGNITUDE <= value <= MAX_MAGNITUDE:  # also a 400-digit int, which float() refuses
+        fail(f"must be between {-MAX_MAGNITUDE:g} and {MAX_MAGNITUDE:g}", value)
     if positive and not value > 0:
         fail("must be > 0", value)
     return float(value)
@@ -323,19 +386,29 @@ def _wheel(section: _Fields, fallback: WheelGeometry | None, source: str) -> Whe
     return geometry
 
 
-def _overrides(section: _Fields, allowed: Mapping[str, Any]) -> tuple[tuple[str, Any], ...]:
+def _overrides(
+    section: _Fields, allowed: Mapping[str, Any], kind: str
+) -> tuple[tuple[str, Any], ...]:
+    """Parameter overrides of node ``kind``: known names, the defaults' types, sane values."""
     out = []
+    managed = TOPOLOGY_PARAMETERS.get(kind, {})
+    choices = CHOICE_PARAMETERS.get(kind, {})
     for key in sorted(section.data, key=str):
         if key not in allowed:
-            section.fail(str(key), f"unknown parameter (known: {', '.join(sorted(allowed))})", key)
+            section.fail(key, f"unknown parameter (known: {', '.join(sorted(allowed))})", key)
+        if key in managed:
+            section.fail(key, f"set by the topology (give {managed[key]} instead)", section.get(key))
         value, default = section.get(key), allowed[key]
         if isinstance(default, bool):
             if not isinstance(value, bool):
                 section.fail(key, "must be true or false", value)
         elif isinstance(default, (int, float)):
-            value = _as_number(value, False, lambda p, v, k=key: section.fail(k, p, v))
+            positive = key in POSITIVE_PARAMETERS or key.endswith(POSITIVE_SUFFIXES)
+            value = _as_number(value, positive, lambda p, v, k=key: section.fail(k, p, v))
         elif isinstance(default, str) and not isinstance(value, str):
             section.fail(key, "must be a string", value)
+        if key in choices and value not in {c.value for c in choices[key]}:
+            section.fail(key, f"must be one of {', '.join(c.value for c in choices[key])}", value)
         out.append((str(key), value))
     return tuple(out)
 
@@ -351,6 +424,8 @@ def _robot(
     name = fields.text("name")
     if not NAME_PATTERN.match(name):
         fields.fail("name", "must start with a letter and use only letters, digits and _", name)
+    if len(name) > MAX_NAME_LENGTH:
+        fields.fail("name", f"must be at most {MAX_NAME_LENGTH} characters (a ROS namespace)", name)
     role_raw = fields.text("role")
     try:
         role = Role(role_raw)
@@ -361,7 +436,7 @@ def _robot(
     wheel = _wheel(fields.section("wheel"), default_wheel, source)
     kind = role.value
     controller = dict(default_overrides[kind])
-    controller.update(_overrides(fields.section("controller"), node_defaults.get(kind, {})))
+    controller.update(_overrides(fields.section("controller"), node_defaults.get(kind, {}), kind))
     offset = None
     reference = None
     if role is Role.FOLLOWER:
@@ -394,9 +469,10 @@ def _remaps(section: _Fields, robot: str) -> tuple[tuple[str, str], ...]:
     out = []
     for key in sorted(section.data, key=str):
         if key not in REMAPPABLE:
-            section.fail(str(key), f"not a remappable topic (remappable: {', '.join(REMAPPABLE)})",
-                         key)
+            section.fail(key, f"not a remappable topic (remappable: {', '.join(REMAPPABLE)})", key)
         value = section.text(key)
+        if len(value) > MAX_TOPIC_LENGTH:
+            section.fail(key, f"must be at most {MAX_TOPIC_LENGTH} characters", value)
         if not TOPIC_PATTERN.match(value):
             section.fail(key, "must be a ROS topic name like driver/odom or /mocap/r1/odom", value)
         absolute = value if value.startswith("/") else f"/{robot}/{value}"
@@ -455,12 +531,12 @@ def _formations(fields: _Fields, followers: set[str]) -> tuple:
     shapes = []
     for shape in sorted(fields.data, key=str):
         if not isinstance(shape, str) or not NAME_PATTERN.match(shape) or shape == "initial":
-            fields.fail(str(shape), "a formation name must be a word other than 'initial'", shape)
+            fields.fail(shape, "a formation name must be a word other than 'initial'", shape)
         section = fields.section(shape)
         offsets = []
         for robot in sorted(section.data, key=str):
             if robot not in followers:
-                section.fail(str(robot), "not a follower of this topology", robot)
+                section.fail(robot, "not a follower of this topology", robot)
             offsets.append((robot, _offset(section.get(robot), section, robot)))
         if not offsets:
             fields.fail(shape, "a formation needs at least one follower offset", {})
@@ -481,7 +557,7 @@ def _edges(top: _Fields, names: set[str], leader: str) -> tuple[tuple[str, str],
         a, arrow, b = match.groups()  # type: ignore[union-attr]
         for end in (a, b):
             if end not in names:
-                top.fail(key, f"unknown robot {end!r}", text)
+                top.fail(key, f"unknown robot {show(end)}", text)
         if a == b:
             top.fail(key, "self-loop: a robot cannot hear itself", text)
         pairs = {"->": [(a, b)], "<-": [(b, a)], "--": [(a, b), (b, a)]}[arrow]

@@ -1,0 +1,1 @@
+# an empty file -> expect: robots: missing required field

@@ -1,0 +1,3 @@
+# a list at top level -> expect: top level: must be a mapping
+- robots
+- edges

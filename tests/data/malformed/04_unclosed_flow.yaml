@@ -1,0 +1,2 @@
+# YAML syntax: an unclosed flow sequence -> expect: not valid YAML
+robots: [{name: leader, role: leader

@@ -1,0 +1,2 @@
+# robots: null -> expect: robots: must be a non-empty list
+robots: ~

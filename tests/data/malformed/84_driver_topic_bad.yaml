@@ -1,0 +1,6 @@
+# a remapped topic that is not a ROS name -> expect: must be a ROS topic name
+robots:
+  - {name: leader, role: leader, initial_pose: [0.1, 0.3, 0.0]}
+  - {name: f1, role: follower, initial_pose: [-0.2, 0.5, 0.0], offset: [-0.4, 0.1], driver: external, topics: {odom: 'my odom!'}}
+  - {name: f2, role: follower, initial_pose: [-0.1, -0.3, 0.0], offset: [-0.8, -0.3]}
+edges: [leader -> f1, f1 -> f2]
