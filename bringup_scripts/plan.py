@@ -5,6 +5,7 @@ read it. The single mapping from topology fields to node parameters.
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from typing import Any
 
@@ -62,6 +63,16 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
             "max_wheel_speed_rad_s": robot.wheel.max_wheel_speed_rad_s,
             "slip_left": robot.slip[0],
             "slip_right": robot.slip[1],
+            "slip_ramp": "" if robot.slip_ramp is None else json.dumps([
+                robot.slip_ramp.left, robot.slip_ramp.right, robot.slip_ramp.start_s,
+                robot.slip_ramp.duration_s]),
+            "slip_patches": json.dumps([[*p.x, *p.y, p.left, p.right]
+                                        for p in topology.slip_patches]) if topology.slip_patches
+            else "",
+            "pose_noise_m": robot.sensing.pose_noise_m,
+            "heading_noise_rad": robot.sensing.heading_noise_rad,
+            "measurement_delay_s": robot.sensing.delay_s,
+            "noise_seed": robot.sensing.seed,
             "odom_rate_hz": topology.rate_hz,
             "initial_x_m": x,
             "initial_y_m": y,
@@ -103,7 +114,8 @@ def _launch(kind: str, robot: str, values: dict[str, Any]) -> NodeLaunch:
     unknown = sorted(set(values) - set(known))
     if unknown:
         raise ValueError(f"plan for {kind} sets undeclared parameters {unknown}")
-    coerced = {k: (float(v) if isinstance(known[k], float) and not isinstance(v, bool) else v)
+    coerced = {k: (float(v) if isinstance(known[k], (int, float)) and not isinstance(known[k], bool)
+                   and not isinstance(v, bool) else v)
                for k, v in values.items()}
     coerced["use_sim_time"] = True
     return NodeLaunch(kind, robot, tuple(sorted(coerced.items())))

@@ -54,7 +54,7 @@ import math
 import re
 import reprlib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Any
 
@@ -91,6 +91,7 @@ TOPOLOGY_PARAMETERS: Mapping[str, Mapping[str, str]] = {
 TOPIC_PATTERN = re.compile(r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
 REMAPPABLE = ("odom", "cmd_vel")  # the topics a driver may publish or take under other names
 DEFAULT_DRIVER_TIMEOUT_S = 20.0
+MAX_FAULT_DELAY_S = 5.0  # longest sensing or link delay a file may ask for
 EDGE_PATTERN = re.compile(r"^\s*(\S+)\s*(->|--|<-)\s*(\S+)\s*$")
 
 
@@ -140,6 +141,52 @@ class ReferenceSpec:
 
 
 @dataclass(frozen=True)
+class SlipRamp:
+    """The robot's own slip moves linearly to (left, right) over [start_s, start_s + duration_s]."""
+
+    left: float
+    right: float
+    start_s: float
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class SlipPatch:
+    """A rectangle of the world with its own per-wheel slip, for every robot inside it."""
+
+    name: str
+    x: tuple[float, float]
+    y: tuple[float, float]
+    left: float
+    right: float
+
+
+@dataclass(frozen=True)
+class Sensing:
+    """What the localization source of a simulated robot gets wrong: Gaussian pose noise and a
+    measurement delay (the pose published at t is the one of t - delay_s, stamped t)."""
+
+    pose_noise_m: float = 0.0
+    heading_noise_rad: float = 0.0
+    delay_s: float = 0.0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class LinkFault:
+    """Faults of one communication link (a neighbour's estimate as its receiver gets it)."""
+
+    drop: float = 0.0  # probability that a message is lost
+    delay_s: float = 0.0  # added latency
+    outages: tuple[tuple[float, float], ...] = ()  # (start_s, duration_s): nothing gets through
+    seed: int = 0
+
+    @property
+    def is_perfect(self) -> bool:
+        return self.drop == 0.0 and self.delay_s == 0.0 and not self.outages
+
+
+@dataclass(frozen=True)
 class RobotSpec:
     """One robot of the swarm. Lengths in m, angles in rad."""
 
@@ -156,6 +203,8 @@ class RobotSpec:
     remaps: tuple[tuple[str, str], ...] = ()
     cmd_vel_stamped: bool = False
     driver_timeout_s: float = DEFAULT_DRIVER_TIMEOUT_S
+    slip_ramp: SlipRamp | None = None
+    sensing: Sensing = Sensing()
 
     @property
     def controller_overrides(self) -> dict[str, Any]:
@@ -181,6 +230,13 @@ class Topology:
     formations: tuple[tuple[str, tuple[tuple[str, tuple[float, float]], ...]], ...] = field(
         default=()
     )
+    slip_patches: tuple[SlipPatch, ...] = ()
+    links: tuple[tuple[tuple[str, str], LinkFault], ...] = ()  # every edge with a fault
+    safety: tuple[tuple[str, Any], ...] | None = None  # safety_filter parameters; None: off
+
+    def link(self, j: str, i: str) -> LinkFault:
+        """The faults of the link on which ``i`` hears ``j`` (perfect unless the file says)."""
+        return dict(self.links).get((j, i), LinkFault())
 
     def formation(self, name: str) -> dict[str, tuple[float, float]]:
         """Offsets of the named shape (``initial``: the robots' own offsets)."""
@@ -254,6 +310,8 @@ def parse_topology(
         top.fail("rate_hz", f"must be <= {MAX_RATE_HZ:g} (one clock tick per control period)", rate)
     defaults = top.section("defaults")
     default_slip = _slip(defaults.section("slip"), (1.0, 1.0))
+    default_ramp = _slip_ramp(defaults.section("slip"))
+    default_sensing = _sensing(defaults.section("sensing"), Sensing())
     default_wheel = _wheel(defaults.section("wheel"), None, source)
     default_overrides = {
         kind: _overrides(defaults.section(kind), node_defaults.get(kind, {}), kind)
@@ -272,6 +330,8 @@ def parse_topology(
             _Fields(raw, f"robots[{k}]", source), default_slip, default_wheel, default_overrides,
             node_defaults, source,
         )
+        robot = _robot_faults(_Fields(raw, f"robots[{k}]", source), robot, default_ramp,
+                              default_sensing)
         if robot.name in seen:
             top.fail(f"robots[{k}].name", "duplicate robot name", robot.name)
         seen.add(robot.name)
@@ -283,8 +343,13 @@ def parse_topology(
     edges = _edges(top, seen, leaders[0])
     followers = {r.name for r in robots if r.role is Role.FOLLOWER}
     formations = _formations(top.section("formations"), followers)
+    patches = _slip_patches(top)
+    links = _links(top.section("links"), edges)
+    safety = (_overrides(top.section("safety"), node_defaults.get("safety", {}), "safety")
+              if "safety" in top.data else None)
     top.done()
-    topo = Topology(name, description, duration, rate, tuple(robots), edges, observer, formations)
+    topo = Topology(name, description, duration, rate, tuple(robots), edges, observer, formations,
+                    patches, links, safety)
     _check_reachable(topo, source)
     return topo
 
@@ -371,8 +436,124 @@ def _pose(value: Any, where: _Fields, key: str) -> tuple[float, float, float]:
 def _slip(section: _Fields, fallback: tuple[float, float]) -> tuple[float, float]:
     left = section.number("left", default=fallback[0], positive=True)
     right = section.number("right", default=fallback[1], positive=True)
+    section.get("ramp")  # read by _slip_ramp
     section.done()
     return left, right
+
+
+def _slip_ramp(section: _Fields) -> SlipRamp | None:
+    if "ramp" not in section.data:
+        return None
+    ramp = section.section("ramp")
+    value = SlipRamp(ramp.number("left", positive=True), ramp.number("right", positive=True),
+                     ramp.number("start_s"), ramp.number("duration_s", default=0.0))
+    if value.start_s < 0 or value.duration_s < 0:
+        ramp.fail("start_s", "start_s and duration_s must be >= 0",
+                  (value.start_s, value.duration_s))
+    ramp.done()
+    return value
+
+
+def _sensing(section: _Fields, base: Sensing) -> Sensing:
+    def nonneg(key: str, default: float) -> float:
+        value = section.number(key, default=default)
+        if value < 0:
+            section.fail(key, "must be >= 0", value)
+        return value
+
+    value = Sensing(nonneg("pose_noise_m", base.pose_noise_m),
+                    nonneg("heading_noise_rad", base.heading_noise_rad),
+                    nonneg("delay_s", base.delay_s), _seed(section, base.seed))
+    if value.delay_s > MAX_FAULT_DELAY_S:
+        section.fail("delay_s", f"must be <= {MAX_FAULT_DELAY_S:g} s", value.delay_s)
+    section.done()
+    return value
+
+
+def _seed(section: _Fields, default: int) -> int:
+    value = section.get("seed", default=default)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        section.fail("seed", "must be an integer >= 0", value)
+    return int(value)
+
+
+def _robot_faults(fields: _Fields, robot: RobotSpec, default_ramp: SlipRamp | None,
+                  default_sensing: Sensing) -> RobotSpec:
+    """The robot's slip ramp and sensing faults (its other fields are read by _robot)."""
+    ramp = _slip_ramp(fields.section("slip")) or default_ramp
+    sensing = _sensing(fields.section("sensing"), default_sensing)
+    return replace(robot, slip_ramp=ramp, sensing=sensing)
+
+
+def _slip_patches(top: _Fields) -> tuple[SlipPatch, ...]:
+    raw = top.get("slip_patches", default=[])
+    if not isinstance(raw, list):
+        top.fail("slip_patches", "must be a list of {x: [min, max], y: [min, max], left, right}",
+                 raw)
+    out = []
+    for k, item in enumerate(raw):
+        patch = _Fields(item, f"slip_patches[{k}]", top.source)
+        out.append(SlipPatch(patch.text("name", default=f"patch{k}"), _span(patch, "x"),
+                             _span(patch, "y"), patch.number("left", positive=True),
+                             patch.number("right", positive=True)))
+        patch.done()
+    return tuple(out)
+
+
+def _span(fields: _Fields, key: str) -> tuple[float, float]:
+    value = fields.get(key, required=True)
+    if not (isinstance(value, list) and len(value) == 2):
+        fields.fail(key, "must be [min, max]", value)
+    lo, hi = (_as_number(v, False, lambda p, v: fields.fail(key, p, v)) for v in value)
+    if not lo < hi:
+        fields.fail(key, "must be [min, max] with min < max", value)
+    return lo, hi
+
+
+def _link_fault(section: _Fields, base: LinkFault) -> LinkFault:
+    drop = section.number("drop", default=base.drop)
+    if not 0.0 <= drop <= 1.0:
+        section.fail("drop", "must be a probability in [0, 1]", drop)
+    delay = section.number("delay_s", default=base.delay_s)
+    if not 0.0 <= delay <= MAX_FAULT_DELAY_S:
+        section.fail("delay_s", f"must be in [0, {MAX_FAULT_DELAY_S:g}] s", delay)
+    outages = base.outages
+    if "outages" in section.data:
+        raw = section.get("outages")
+        if not isinstance(raw, list):
+            section.fail("outages", "must be a list of {start_s, duration_s}", raw)
+        items = []
+        for k, item in enumerate(raw):
+            o = _Fields(item, section.where(f"outages[{k}]"), section.source)
+            start, length = o.number("start_s"), o.number("duration_s", positive=True)
+            if start < 0:
+                o.fail("start_s", "must be >= 0", start)
+            o.done()
+            items.append((start, length))
+        outages = tuple(items)
+    value = LinkFault(drop, delay, outages, _seed(section, base.seed))
+    return value
+
+
+def _links(section: _Fields, edges: tuple[tuple[str, str], ...]) -> tuple:
+    """``links: {drop, delay_s, outages, seed, edges: {"j -> i": {...}}}``: the top-level values
+    apply to every edge, ``edges`` overrides single ones."""
+    per_edge = section.section("edges")
+    base = _link_fault(section, LinkFault())
+    section.done()
+    out = {edge: base for edge in edges} if not base.is_perfect else {}
+    for key in sorted(per_edge.data, key=str):
+        match = EDGE_PATTERN.match(key) if isinstance(key, str) else None
+        if match is None or match.group(2) != "->":
+            per_edge.fail(str(key), "must name one edge as 'j -> i'", key)
+        edge = (match.group(1), match.group(3))  # type: ignore[union-attr]
+        if edge not in edges:
+            per_edge.fail(key, "not an edge of this topology", key)
+        edge_fields = per_edge.section(key)
+        out[edge] = _link_fault(edge_fields, base)
+        edge_fields.done()
+    per_edge.done()
+    return tuple(sorted((e, f) for e, f in out.items() if not f.is_perfect))
 
 
 def _wheel(section: _Fields, fallback: WheelGeometry | None, source: str) -> WheelGeometry:
@@ -460,6 +641,7 @@ def _robot(
     if "driver_timeout_s" in fields.data and driver is not Driver.EXTERNAL:
         fields.fail("driver_timeout_s", "only a robot with driver: external waits for a driver",
                     fields.data["driver_timeout_s"])
+    fields.get("sensing")  # read by _robot_faults
     fields.done()
     return RobotSpec(name, role, pose, slip, wheel, offset, tuple(sorted(controller.items())),
                      reference, driver, remaps, stamped, timeout)

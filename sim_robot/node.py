@@ -11,12 +11,20 @@ Topics (relative to the robot's namespace):
   spun with the no-slip model, in ``<robot>/odom``: what a real driver's encoders give; it cannot
   see slip and drifts, see docs/drivers.md) and ``slip_true`` (the true slip ratios).
 
+Slip may vary in time and space (``slip_ramp``, ``slip_patches``: see formation_core/slip.py),
+and the published pose may be noisy and late (``pose_noise_m``, ``heading_noise_rad``,
+``measurement_delay_s``: the pose of t - delay, stamped t, as a localization source that does not
+know its own latency); ``wheel_odom`` and ``slip_true`` are always exact and current.
+
 A command is turned into wheel speeds by the no-slip inverse, limited to
 ``max_wheel_speed_rad_s`` (both wheels scaled alike, keeping the curvature), and applied from the
 moment it arrives until the next one; after ``command_timeout_s`` without a command the wheels stop.
 Non-finite commands are ignored and counted.
 """
 from __future__ import annotations
+
+import collections
+import math
 
 import numpy as np
 from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
@@ -33,6 +41,7 @@ from formation_core.kinematics import (
     clamp_wheel_speeds,
     integrate_plant,
 )
+from formation_core.slip import slip_field as varying_slip
 from swarm_ros import convert, params, qos, topics
 from swarm_ros.runtime import Throttle, spin
 
@@ -46,8 +55,15 @@ class SimRobot(Node):
         self._geometry = WheelGeometry(
             p["wheel_radius_m"], p["half_track_m"], p["max_wheel_speed_rad_s"]
         )
-        self._slip = slip_field or ConstantSlip(p["slip_left"], p["slip_right"])
-        self._substep_s = p["max_substep_s"]
+        self._slip = slip_field or varying_slip(
+            p["slip_left"], p["slip_right"], p["slip_ramp"], p["slip_patches"])
+        # constant slip and constant wheel speeds: one exact arc per interval is exact
+        self._substep_s = (math.inf if isinstance(self._slip, ConstantSlip)
+                           else p["max_substep_s"])
+        self._noise = (p["pose_noise_m"], p["heading_noise_rad"])
+        self._rng = np.random.default_rng(int(p["noise_seed"]))
+        self._delay_ns = int(round(p["measurement_delay_s"] * convert.NS_PER_S))
+        self._history: collections.deque = collections.deque()  # (t_ns, pose, v, omega)
         self._timeout_ns = int(p["command_timeout_s"] * convert.NS_PER_S)
         self._period_ns = int(round(convert.NS_PER_S / p["odom_rate_hz"]))
         self._frame = p["world_frame"]
@@ -126,8 +142,9 @@ class SimRobot(Node):
 
     def _publish(self, t_ns: int) -> None:
         s = self._state
+        pose, v, omega = self._measured(t_ns)
         self._odom_pub.publish(
-            convert.odometry(t_ns, s.pose, s.v, s.omega, self._frame, self._child_frame)
+            convert.odometry(t_ns, pose, v, omega, self._frame, self._child_frame)
         )
         e = self._encoder
         self._wheel_odom_pub.publish(
@@ -135,6 +152,22 @@ class SimRobot(Node):
         )
         mu = self._slip.ratios(s.time_s, s.pose[0], s.pose[1])
         self._slip_pub.publish(convert.vector3(t_ns, mu))
+
+
+    def _measured(self, t_ns: int) -> tuple[np.ndarray, float, float]:
+        """The pose and twist the localization source reports at ``t_ns``: the true ones, or
+        those of ``t_ns - delay``, plus noise."""
+        s = self._state
+        pose, v, omega = s.pose, s.v, s.omega
+        if self._delay_ns > 0:
+            self._history.append((t_ns, s.pose.copy(), s.v, s.omega))
+            while len(self._history) > 1 and self._history[1][0] <= t_ns - self._delay_ns:
+                self._history.popleft()
+            _, pose, v, omega = self._history[0]  # the newest state at least delay old
+        if self._noise[0] > 0.0 or self._noise[1] > 0.0:
+            pose = pose + self._rng.normal(0.0, 1.0, 3) * (self._noise[0], self._noise[0],
+                                                           self._noise[1])
+        return pose, v, omega
 
 
 def main(args: list[str] | None = None) -> None:

@@ -8,6 +8,12 @@
     max_wheel_speed_rad_s: 200.0  # clamp on |u_k|; 200 rad/s * 0.05 m = 10 m/s
     slip_left: 1.0                # true slip ratio mu_1 (wheel 1 = left) [reading]
     slip_right: 1.0               # true slip ratio mu_2 (wheel 2 = right)
+    slip_ramp: ""                 # JSON [left, right, start_s, duration_s]: slip ramps to these
+    slip_patches: ""              # JSON [[x0, x1, y0, y1, left, right], ...]: regions of own slip
+    pose_noise_m: 0.0             # std of Gaussian noise on the published x and y
+    heading_noise_rad: 0.0        # std of Gaussian noise on the published heading
+    measurement_delay_s: 0.0      # the pose published at t is the one of t - delay (stamped t)
+    noise_seed: 0                 # seed of the noise (a run is reproducible)
     odom_rate_hz: 50.0
     max_substep_s: 0.001          # internal integration step (finer than the control rate)
     command_timeout_s: 0.5        # stop the robot after this long without a command
