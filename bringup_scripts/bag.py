@@ -253,10 +253,12 @@ class _McapFile:
         """Append ``(log_time, publish_time, data)`` messages of one channel, numbered from
         ``sequence``. A chunk is finished as soon as it exceeds ``chunk_size``."""
         pack, limit = _MESSAGE_HEAD.pack, self._chunk_size
-        buf, index = self._buf, self._index.setdefault(channel_id, [])
+        buf, index = self._buf, None
         lo, hi = (self._chunk_start_ns, self._chunk_end_ns) if self._chunk_messages else (-1, 0)
         n = 0
         for log_ns, publish_ns, data in messages:
+            if index is None:  # the channel's index in this chunk starts with its first message
+                index = self._index.setdefault(channel_id, [])
             index.append(log_ns)
             index.append(len(buf))
             buf += pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), channel_id,
@@ -271,7 +273,7 @@ class _McapFile:
                 self._account(channel_id, n, lo, hi)
                 sequence, n = sequence + n, 0
                 self.finish_chunk()
-                buf, index = self._buf, self._index.setdefault(channel_id, [])
+                buf, index = self._buf, None
                 lo, hi = -1, 0
         if n:
             self._account(channel_id, n, lo, hi)

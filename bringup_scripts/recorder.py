@@ -79,6 +79,8 @@ class Recorder(Node):
         ``(topic, cdr_bytes)`` for every message, after its log time is read.
     reader_thread : bool
         Take messages in a thread of the recorder instead of the executor's callbacks.
+    history_depth : int
+        Reader history per topic (``swarm bench recorder`` undersizes it to show drops).
     """
 
     def __init__(
@@ -91,6 +93,7 @@ class Recorder(Node):
         flush_period_s: float = 0.5,
         only: set[str] | None = None,
         reader_thread: bool = False,
+        history_depth: int = RECORD_DEPTH,
         **kwargs: Any,
     ) -> None:
         super().__init__("swarm_recorder", **kwargs)
@@ -99,6 +102,7 @@ class Recorder(Node):
         self._on_message = on_message
         self._only = only
         self._expected = dict(expected)
+        self._depth = int(history_depth)
         self._subs: dict[str, Any] = {}
         self._registered: set[str] = set()
         self.received = 0
@@ -140,7 +144,7 @@ class Recorder(Node):
     def _subscribe(self, topic: str, msgtype: str, reliable: bool) -> None:
         profile = QoSProfile(
             history=HistoryPolicy.KEEP_LAST,
-            depth=RECORD_DEPTH,
+            depth=self._depth,
             reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
             durability=DurabilityPolicy.VOLATILE,
         )
