@@ -1,0 +1,149 @@
+"""``swarm bench recorder``: the smoke mode records every message (and says so), an undersized reader
+history loses messages (and the bench says that too), and the fast MCAP path writes what mcap's
+own writer writes, byte for byte."""
+from __future__ import annotations
+
+import random
+import re
+import struct
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import REPO
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+from rosbags.highlevel import AnyReader
+
+from bringup_scripts import bench_recorder
+from bringup_scripts.bag import _McapFile, bag_message_counts, read_messages
+from swarm_ros import dds
+
+SMOKE_MESSAGES = int(bench_recorder.SMOKE["rate"] * bench_recorder.SMOKE["seconds"])
+
+
+def bench(*args: str, domain: int, timeout: float = 180.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "bringup_scripts.bench_recorder", *args,
+                           "--domain-id", str(domain)], env=dds.environment(domain), cwd=REPO,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def figure(pattern: str, text: str) -> float:
+    match = re.search(pattern, text, re.MULTILINE)
+    assert match, f"no {pattern!r} in:\n{text}"
+    return float(match.group(1))
+
+
+@pytest.mark.graph
+def test_smoke_records_every_message_once(tmp_path: Path, domain_id: int) -> None:
+    bag = tmp_path / "bag"
+    out = bench("--smoke", "--keep", str(bag), domain=domain_id)
+    print(out.stdout, out.stderr)
+    assert out.returncode == 0, out.stderr
+    text = out.stdout
+    offered = figure(r"^offered:\s+(\d+) msgs", text)
+    assert offered == SMOKE_MESSAGES
+    offered_rate = figure(r"^offered:.* = (\d+) msgs/s", text)
+    assert 0.7 * bench_recorder.SMOKE["rate"] < offered_rate < 1.3 * bench_recorder.SMOKE["rate"]
+    assert figure(r"^recorded:\s+(\d+) msgs", text) == SMOKE_MESSAGES
+    assert 0.7 * offered_rate < figure(r"^recorded:.* = (\d+) msgs/s", text) < 1.3 * offered_rate
+    assert figure(r"^drops:\s+(\d+)", text) == 0
+    assert figure(r"duplicates (\d+)", text) == 0
+    assert 0.8 * bench_recorder.SMOKE["seconds"] < figure(r"^duration:\s+([\d.]+) s", text) < 10
+    recorder_cores = figure(r"^CPU:\s+recorder ([\d.]+) cores", text)
+    assert 0 < recorder_cores < 4  # a real figure, of at most a few cores
+    assert figure(r"publishers ([\d.]+) cores", text) > 0
+    # one rosbag2-layout MCAP that an independent reader and ours both read in full
+    counts = bag_message_counts(bag)
+    assert len(counts) == bench_recorder.SMOKE["topics"]
+    assert sum(counts.values()) == SMOKE_MESSAGES
+    with AnyReader([bag]) as reader:
+        assert reader.message_count == SMOKE_MESSAGES
+        assert {c.msgtype for c in reader.connections} == {bench_recorder.MSGTYPE}
+    keys = {(m.message.header.stamp.nanosec, m.message.header.stamp.sec)
+            for m in read_messages(bag)}
+    share = SMOKE_MESSAGES // bench_recorder.SMOKE["publishers"]
+    assert keys == {(p, s) for p in range(bench_recorder.SMOKE["publishers"]) for s in range(share)}
+
+
+@pytest.mark.graph
+def test_undersized_history_drops_and_the_smoke_fails(domain_id: int) -> None:
+    # history 1 and bursts of 10 messages a publisher every 20 ms: a reader keeps only the last of
+    # a burst it has not taken yet
+    out = bench("--smoke", "--history", "1", "--tick-ms", "20", domain=domain_id)
+    print(out.stdout, out.stderr)
+    assert out.returncode == 1, out.stderr
+    drops = figure(r"^drops:\s+(\d+)", out.stdout)
+    recorded = figure(r"^recorded:\s+(\d+) msgs", out.stdout)
+    assert drops > 0 and recorded + drops == SMOKE_MESSAGES
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--topics", "1", "--publishers", "2"], "--topics (1) must be >= --publishers (2)"),
+    (["--rate", "0"], "--rate must be > 0"),
+    (["--history", "0"], "--history must be >= 1"),
+])
+def test_bad_input_is_one_line(args: list[str], message: str) -> None:
+    out = bench(*args, domain=1, timeout=60.0)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("swarm: error: ") and message in lines[0]
+
+
+def test_topics_and_shares_cover_every_message() -> None:
+    config = bench_recorder.BenchConfig(rate=1001, seconds=1, publishers=3, topics=7, domain_id=1)
+    assert sum(config.share(p) for p in range(3)) == config.count == 1001
+    owned = [config.topic_names(p) for p in range(3)]
+    assert sorted(t for names in owned for t in names) == config.topic_names()
+    assert [len(names) for names in owned] == [3, 2, 2]
+
+
+# ----------------------------------------------------------- the fast MCAP path, byte for byte
+def _drive(w: Any, fast: bool, batches: list[list[tuple[int, int, bytes]]]) -> None:
+    w.start(profile="ros2", library="test")
+    schema = w.register_schema(name="a/msg/B", encoding="ros2msg", data=b"int32 x")
+    channels = [w.register_channel(topic=f"/t{k}", message_encoding="cdr",
+                                   schema_id=schema, metadata={"k": str(k)}) for k in range(3)]
+    sequence = [0, 0, 0]
+    for i, batch in enumerate(batches):
+        k = i % 3
+        if fast:
+            w.add_messages(channels[k], sequence[k], batch)
+        else:
+            for n, (log, pub, data) in enumerate(batch):
+                w.add_message(channel_id=channels[k], log_time=log, data=data,
+                              publish_time=pub, sequence=sequence[k] + n)
+        sequence[k] += len(batch)
+        if i == len(batches) // 2:
+            w.flush()
+    w.add_metadata("rosbag2", {"serialized_metadata": "x: 1"})
+    w.finish()
+
+
+@pytest.mark.parametrize("compression", [CompressionType.ZSTD, CompressionType.LZ4,
+                                         CompressionType.NONE])
+@pytest.mark.parametrize("background", [False, True])
+def test_fast_mcap_path_writes_what_mcap_writes(tmp_path: Path, compression: CompressionType,
+                                                background: bool) -> None:
+    rng = random.Random(7)
+    t = 1_700_000_000_000_000_000
+    batches = []
+    for _ in range(300):  # batches of 1..40 messages, times not always increasing, many chunks
+        batch = []
+        for _ in range(rng.randint(1, 40)):
+            t += rng.randint(-3, 1000)
+            batch.append((t, t + 5, struct.pack("<I", rng.getrandbits(32)) * rng.randint(1, 200)))
+        batches.append(batch)
+    with open(tmp_path / "mcap.mcap", "wb") as f:
+        _drive(Writer(f, chunk_size=32 * 1024, compression=compression), False, batches)
+    with open(tmp_path / "fast.mcap", "wb") as f:
+        fast = _McapFile(f, 32 * 1024, compression, background=background)
+        _drive(fast, True, batches)
+        fast.wait()
+        fast.stop()
+    with open(tmp_path / "mcap.mcap", "rb") as f:
+        statistics = make_reader(f).get_summary().statistics
+    assert statistics.chunk_count > 10 and statistics.message_count == sum(map(len, batches))
+    assert (tmp_path / "fast.mcap").read_bytes() == (tmp_path / "mcap.mcap").read_bytes()
