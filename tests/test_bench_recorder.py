@@ -22,6 +22,7 @@ from bringup_scripts.bag import _McapFile, bag_message_counts, read_messages
 from swarm_ros import dds
 
 SMOKE_MESSAGES = int(bench_recorder.SMOKE["rate"] * bench_recorder.SMOKE["seconds"])
+SMOKE_PUBLISHERS = int(bench_recorder.SMOKE["publishers"])
 
 
 def bench(*args: str, domain: int, timeout: float = 180.0) -> subprocess.CompletedProcess:
@@ -64,8 +65,8 @@ def test_smoke_records_every_message_once(tmp_path: Path, domain_id: int) -> Non
         assert {c.msgtype for c in reader.connections} == {bench_recorder.MSGTYPE}
     keys = {(m.message.header.stamp.nanosec, m.message.header.stamp.sec)
             for m in read_messages(bag)}
-    share = SMOKE_MESSAGES // bench_recorder.SMOKE["publishers"]
-    assert keys == {(p, s) for p in range(bench_recorder.SMOKE["publishers"]) for s in range(share)}
+    share = SMOKE_MESSAGES // SMOKE_PUBLISHERS
+    assert keys == {(p, s) for p in range(SMOKE_PUBLISHERS) for s in range(share)}
 
 
 @pytest.mark.graph
@@ -144,6 +145,8 @@ def test_fast_mcap_path_writes_what_mcap_writes(tmp_path: Path, compression: Com
         fast.wait()
         fast.stop()
     with open(tmp_path / "mcap.mcap", "rb") as f:
-        statistics = make_reader(f).get_summary().statistics
+        summary = make_reader(f).get_summary()
+    statistics = summary.statistics if summary is not None else None
+    assert statistics is not None
     assert statistics.chunk_count > 10 and statistics.message_count == sum(map(len, batches))
     assert (tmp_path / "fast.mcap").read_bytes() == (tmp_path / "mcap.mcap").read_bytes()
