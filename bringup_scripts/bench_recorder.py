@@ -123,6 +123,7 @@ class BenchResult:
     drops: int
     duplicates: int
     recorder_cpu_cores: float
+    recorder_cpu_us: float  # recorder CPU per recorded message
     publisher_cpu_cores: float
     recorder_error: str
     load_before: tuple[float, float, float]
@@ -256,6 +257,7 @@ def run_bench(config: BenchConfig) -> BenchResult:
             backlog_s=max(0.0, ((last_ns or 0) - last_publish_ns) / 1e9),
             drops=len(expected - seen), duplicates=duplicates,
             recorder_cpu_cores=rec_cpu / max(rec["active_s"], 1e-9),
+            recorder_cpu_us=1e6 * rec_cpu / max(recorded, 1),
             publisher_cpu_cores=sum(r["cpu_s"] / max(r["elapsed_s"], 1e-9) for r in reports),
             recorder_error=rec.get("error", ""), load_before=load_before, load_after=load_after)
     finally:
@@ -281,7 +283,8 @@ def format_result(config: BenchConfig, r: BenchResult) -> str:
         f"log time; backlog after the last publish {r.backlog_s:.2f} s",
         f"drops:    {r.drops} ({loss:.3f} %), duplicates {r.duplicates}",
         f"duration: {r.publish_s:.2f} s publishing",
-        f"CPU:      recorder {r.recorder_cpu_cores:.2f} cores, publishers "
+        f"CPU:      recorder {r.recorder_cpu_cores:.2f} cores ({r.recorder_cpu_us:.1f} us a "
+        f"message), publishers "
         f"{r.publisher_cpu_cores:.2f} cores; load average {_load(r.load_before)} before, "
         f"{_load(r.load_after)} after ({os.cpu_count()} cores)",
     ]
@@ -290,7 +293,8 @@ def format_result(config: BenchConfig, r: BenchResult) -> str:
     lines.append(
         f"| {config.rate:g} | {config.publishers} x {config.topics // config.publishers}"
         f"{'+' if config.topics % config.publishers else ''} | {config.seconds:g} s | {mode} | "
-        f"{r.offered_rate:.0f} | {r.recorded_rate:.0f} | {r.drops} | {r.recorder_cpu_cores:.2f} | "
+        f"{r.offered_rate:.0f} | {r.recorded_rate:.0f} | {r.drops} | {r.recorder_cpu_cores:.2f} "
+        f"({r.recorder_cpu_us:.1f} us/msg) | "
         f"{r.publisher_cpu_cores:.2f} | {r.load_before[0]:.1f} / {r.load_after[0]:.1f} |")
     return "\n".join(lines)
 
@@ -387,7 +391,7 @@ def _recorder_main(bag: str, topic_list: str, reader_thread: bool, history: int 
     from rclpy.experimental import EventsExecutor
 
     from bringup_scripts.bag import BagWriter
-    from bringup_scripts.recorder import RECORD_DEPTH, Recorder, drain
+    from bringup_scripts.recorder import Recorder, drain
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us with STOP
     commands = _stdin_lines()
@@ -398,11 +402,13 @@ def _recorder_main(bag: str, topic_list: str, reader_thread: bool, history: int 
     executor = EventsExecutor(context=context)
     recorder = None
     try:
+        options: dict[str, Any] = {}  # only what is asked, so older recorders run too
+        if reader_thread:
+            options["reader_thread"] = True
+        if history is not None:
+            options["history_depth"] = history
         recorder = Recorder(writer, dict.fromkeys(topic_names, MSGTYPE), discovery_period_s=0.2,
-                            flush_period_s=0.5, only=set(topic_names),
-                            reader_thread=reader_thread,
-                            history_depth=RECORD_DEPTH if history is None else history,
-                            context=context)
+                            flush_period_s=0.5, only=set(topic_names), context=context, **options)
         executor.add_node(recorder)
         print("RECORDING", flush=True)
         matched = going = False
@@ -425,7 +431,11 @@ def _recorder_main(bag: str, topic_list: str, reader_thread: bool, history: int 
         drain(executor, recorder, DRAIN_QUIET_S, DRAIN_MAX_S)
         if recorder.received != last_count:
             t_last, cpu_last = time.monotonic() - DRAIN_QUIET_S, time.process_time()
-        error = recorder.reader_error
+        error = getattr(recorder, "reader_error", None)
+        if os.environ.get("BENCH_THREADS"):
+            sys.path.insert(0, "/tmp/rb")
+            import threads
+            threads.dump()
         print("RESULT " + json.dumps({
             "received": recorder.received, "cpu_go_s": cpu_go, "cpu_s": cpu_last,
             "active_s": max(t_last - t_go, 0.0), "error": "" if error is None else repr(error)}),

@@ -40,10 +40,9 @@ RECORD_DEPTH = 20000
 # Most messages taken from one reader in one go: bounds how long one busy topic holds the
 # executor (about 5 ms) before the other callbacks run.
 MAX_BATCH = 1000
-# Reader thread: after a round that took at least NAP_AFTER messages (a busy graph), sleep
-# NAP_S so that the next round finds a batch rather than one message (each wake-up costs
-# about as much as taking a message); a quiet graph is served at once.
-NAP_AFTER = 64
+# Reader thread: after a round that took messages, sleep NAP_S so that the next round finds
+# batches rather than single messages (a wake-up costs more than taking a message). The wait
+# shows in no log time: with the wall clock these are the DDS arrival times.
 NAP_S = 0.001
 WAIT_TIMEOUT_NS = 50_000_000  # reader thread: how often it looks for new readers or a stop
 
@@ -74,7 +73,9 @@ class Recorder(Node):
     expected : dict
         topic -> type subscribed from the start (reliable).
     log_time_ns : callable, optional
-        The log time of a message, read as it is taken (default: wall clock).
+        The log time of a message, read as it is taken (default: the wall clock). With the
+        reader thread, the wall clock (None or ``time.time_ns``) is the time the message arrived
+        in DDS (its ``received_timestamp``), which the thread's naps do not shift.
     on_message : callable, optional
         ``(topic, cdr_bytes)`` for every message, after its log time is read.
     reader_thread : bool
@@ -99,6 +100,8 @@ class Recorder(Node):
         super().__init__("swarm_recorder", **kwargs)
         self._writer = writer
         self._now_ns = log_time_ns or time.time_ns
+        # in the reader thread, the wall clock is read by DDS as messages arrive
+        self._arrival_times = reader_thread and log_time_ns in (None, time.time_ns)
         self._on_message = on_message
         self._only = only
         self._expected = dict(expected)
@@ -163,9 +166,9 @@ class Recorder(Node):
         )
 
     def _record(self, topic: str, msgtype: str, sub: Any, first: bytes | None) -> int:
-        """Take ``first`` (if given) and what else waits in ``sub`` (up to MAX_BATCH), write it as
-        one batch; returns how many."""
-        now, hook = self._now_ns, self._on_message
+        """Take ``first`` (if given: the executor took it) and what else waits in ``sub`` (up to
+        MAX_BATCH), write it as one batch; returns how many."""
+        now, hook, arrival = self._now_ns, self._on_message, self._arrival_times
         batch: list[tuple[int, bytes]] = []
         try:
             if first is not None:
@@ -178,9 +181,10 @@ class Recorder(Node):
                     taken = take(kind, True)
                     if taken is None:
                         break
-                    batch.append((now(), taken[0]))
+                    data, info = taken
+                    batch.append(((arrival and info.get("received_timestamp")) or now(), data))
                     if hook is not None:
-                        hook(topic, taken[0])
+                        hook(topic, data)
         finally:
             if batch:
                 if topic not in self._registered:
@@ -194,13 +198,15 @@ class Recorder(Node):
         from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
         context = self.context.handle
-        wait_set, size = None, -1
+        wait_set: Any = None
+        readers: tuple[tuple[str, str, Any], ...] = ()
+        by_pointer: dict[int, tuple[str, str, Any]] = {}
         try:
             while not self._stop.is_set():
-                readers = self._readers
-                if len(readers) != size:
-                    size = len(readers)
-                    wait_set = _rclpy.WaitSet(size, 0, 0, 0, 0, 0, context)
+                if self._readers is not readers:
+                    readers = self._readers
+                    wait_set = _rclpy.WaitSet(len(readers), 0, 0, 0, 0, 0, context)
+                    by_pointer = {reader[2].handle.pointer: reader for reader in readers}
                 if not readers or wait_set is None:
                     self._stop.wait(WAIT_TIMEOUT_NS / 1e9)
                     continue
@@ -209,9 +215,10 @@ class Recorder(Node):
                     wait_set.add_subscription(sub.handle)
                 wait_set.wait(WAIT_TIMEOUT_NS)
                 taken = 0
-                for topic, msgtype, sub in readers:
+                for pointer in wait_set.get_ready_entities("subscription"):
+                    topic, msgtype, sub = by_pointer[pointer]
                     taken += self._record(topic, msgtype, sub, None)
-                if taken >= NAP_AFTER:
+                if taken:
                     time.sleep(NAP_S)
         except BagError as exc:
             if not self._stop.is_set():  # a write after close() at shutdown is not an error

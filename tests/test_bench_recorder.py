@@ -38,9 +38,10 @@ def figure(pattern: str, text: str) -> float:
 
 
 @pytest.mark.graph
-def test_smoke_records_every_message_once(tmp_path: Path, domain_id: int) -> None:
+@pytest.mark.parametrize("mode", [[], ["--reader-thread"]], ids=["executor", "reader_thread"])
+def test_smoke_records_every_message_once(tmp_path: Path, domain_id: int, mode: list[str]) -> None:
     bag = tmp_path / "bag"
-    out = bench("--smoke", "--keep", str(bag), domain=domain_id)
+    out = bench("--smoke", "--keep", str(bag), *mode, domain=domain_id)
     print(out.stdout, out.stderr)
     assert out.returncode == 0, out.stderr
     text = out.stdout
