@@ -432,10 +432,6 @@ def _recorder_main(bag: str, topic_list: str, reader_thread: bool, history: int 
         if recorder.received != last_count:
             t_last, cpu_last = time.monotonic() - DRAIN_QUIET_S, time.process_time()
         error = getattr(recorder, "reader_error", None)
-        if os.environ.get("BENCH_THREADS"):
-            sys.path.insert(0, "/tmp/rb")
-            import threads
-            threads.dump()
         print("RESULT " + json.dumps({
             "received": recorder.received, "cpu_go_s": cpu_go, "cpu_s": cpu_last,
             "active_s": max(t_last - t_go, 0.0), "error": "" if error is None else repr(error)}),
