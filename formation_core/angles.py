@@ -1,20 +1,38 @@
-"""Angle helpers shared by every law."""
+"""Angle helpers shared by every law, and the few array helpers that let a law take either one
+robot (scalars, as the nodes call it) or a batch (arrays with leading dimensions, as
+:mod:`formation_core.batch` calls it) through one implementation."""
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+Real = float | FloatArray  # an argument of a law: a float for one robot, an array over a batch
+# A result of a law: a float for one robot, an array over a batch. Typed Any so that one robot's
+# callers (the nodes) keep using it as the float it is for them.
+RealResult = Any
+
+_TWO_PI = 2.0 * np.pi
 
 
 def wrap_angle(angle: ArrayLike) -> NDArray[np.float64] | float:
     """Wrap ``angle`` [rad] to the interval (-pi, pi].
 
-    Works element-wise on arrays and returns a float for a scalar input.
+    Works element-wise on arrays and returns a float for a scalar input. The result is
+    ``pi - mod(pi - angle, 2 pi)`` for every element; on arrays the ``mod`` (slow in numpy) is
+    evaluated only where ``pi - angle`` is outside [0, 2 pi), where it would return its argument
+    unchanged, so both paths give the same bits.
     """
     a = np.asarray(angle, dtype=float)
-    wrapped = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
-    if wrapped.ndim == 0:
-        return float(wrapped)
-    return wrapped
+    if a.ndim == 0:
+        return float(np.pi - np.mod(np.pi - a, _TWO_PI))
+    reduced = np.subtract(np.pi, a)
+    outside = ~((reduced >= 0.0) & (reduced < _TWO_PI))
+    if outside.any():
+        np.mod(reduced, _TWO_PI, out=reduced, where=outside)
+    return np.subtract(np.pi, reduced, out=reduced)
 
 
 def yaw_from_quaternion(qz: float, qw: float, qx: float = 0.0, qy: float = 0.0) -> float:
@@ -26,3 +44,84 @@ def quaternion_from_yaw(yaw: float) -> tuple[float, float, float, float]:
     """Unit quaternion (x, y, z, w) of a rotation by ``yaw`` [rad] about z."""
     half = 0.5 * float(yaw)
     return 0.0, 0.0, float(np.sin(half)), float(np.cos(half))
+
+
+def real(value: ArrayLike) -> RealResult:
+    """``value`` as a float when it is a scalar (one robot), as an array otherwise (a batch)."""
+    if isinstance(value, float):
+        return float(value)
+    a = np.asarray(value, dtype=float)
+    return float(a) if a.ndim == 0 else a
+
+
+def components(values: ArrayLike) -> tuple[RealResult, ...]:
+    """The entries of the last axis of ``values``: k floats for a vector (one robot), k arrays
+    of shape (...) for shape (..., k) (a batch)."""
+    a = np.asarray(values, dtype=float)
+    if a.ndim == 1:
+        return tuple(a.tolist())
+    return tuple(a[..., c] for c in range(a.shape[-1]))
+
+
+def is_batch(value: object) -> bool:
+    """Whether ``value`` is a batch (an array of at least one dimension) rather than a scalar."""
+    return isinstance(value, np.ndarray) and value.ndim > 0
+
+
+def select(condition: object, if_true: ArrayLike, if_false: ArrayLike) -> RealResult:
+    """``if_true`` where ``condition`` holds, else ``if_false``: an ``if`` for one robot,
+    ``np.where`` over a batch (both values are then computed everywhere)."""
+    if is_batch(condition):
+        return np.where(condition, if_true, if_false)  # type: ignore[call-overload]
+    return real(if_true if condition else if_false)
+
+
+def stack_last(*parts: ArrayLike) -> FloatArray:
+    """Scalars into a vector, or arrays (broadcast to one shape) along a new last axis:
+    (...) x k -> (..., k).
+
+    A batch's result is stored component by component (each ``result[..., c]`` is contiguous,
+    laid out in memory like the first array part), which is what the laws read: they take their
+    inputs apart by component.
+    """
+    arrays = [p for p in parts if isinstance(p, np.ndarray) and p.ndim > 0]
+    if not arrays:
+        return np.array(parts, dtype=float)
+    shape = np.broadcast_shapes(*(np.shape(p) for p in parts))
+    template = arrays[0] if arrays[0].shape == shape else np.empty(shape)
+    axes = sorted(range(len(shape)), key=lambda a: -template.strides[a])  # outermost in memory first
+    buffer = np.empty((len(parts), *(shape[a] for a in axes)))
+    out = buffer.transpose(0, *(1 + int(i) for i in np.argsort(axes)))
+    for c, p in enumerate(parts):
+        out[c] = p
+    return np.moveaxis(out, 0, -1)
+
+
+def weighted_sum(weights: ArrayLike, values: ArrayLike, source_axis: int) -> FloatArray:
+    """sum_s w_s x_s over the source axis of ``values`` (``-1`` for scalars per source, ``-2`` for
+    vectors per source); ``weights`` has the source axis last.
+
+    One robot's sum (1-D weights, no batch dimensions) is the matrix product, as it always was
+    (BLAS, fused multiply-adds); a batch's is accumulated source by source, so a batch's sums
+    may differ from one robot's in the last bit.
+    """
+    w = np.asarray(weights, dtype=float)
+    x = np.asarray(values, dtype=float)
+    if w.ndim == 1 and x.ndim == (1 if source_axis == -1 else 2):
+        return np.asarray(w @ x)
+    xs = np.moveaxis(x, source_axis, 0)
+    ws = np.moveaxis(w, -1, 0)
+    if source_axis == -2:
+        ws = ws[..., None]
+    total = ws[0] * xs[0]
+    for k in range(1, xs.shape[0]):
+        total = total + ws[k] * xs[k]
+    return total
+
+
+def dot_last(a: ArrayLike, b: ArrayLike) -> RealResult:
+    """a . b over the last axis: the BLAS dot product for two vectors, as for one robot before."""
+    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if x.ndim == 1 and y.ndim == 1:
+        return float(x @ y)
+    return np.sum(x * y, axis=-1)

@@ -40,7 +40,16 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from formation_core.adaptation import check_adaptation
-from formation_core.angles import wrap_angle
+from formation_core.angles import (
+    Real,
+    RealResult,
+    components,
+    dot_last,
+    real,
+    select,
+    stack_last,
+    wrap_angle,
+)
 from formation_core.observer import LeaderEstimate
 
 STANDSTILL_M_S = 1e-3  # below this target speed the leader-frame target keeps the leader heading
@@ -94,64 +103,80 @@ class FormationTarget:
 
 @dataclass(frozen=True)
 class FollowerCommand:
-    v_desired: float
-    omega_desired: float
+    """Output of the follower law (arrays over a batch's leading dimensions)."""
+
+    v_desired: RealResult
+    omega_desired: RealResult
     slip_rate: NDArray[np.float64]
-    lyapunov: float
-    lyapunov_rate: float
+    lyapunov: RealResult
+    lyapunov_rate: RealResult
 
 
 def formation_target(
     estimate: LeaderEstimate, offset: ArrayLike, frame: OffsetFrame = OffsetFrame.WORLD
 ) -> FormationTarget:
     """The target of a follower with ``offset`` (dx, dy) [m] from the estimated leader."""
-    x, y, th = estimate.pose
-    dx, dy = (float(c) for c in np.asarray(offset, dtype=float))
+    dx, dy = components(offset)
+    x, y, th, v, w, ox, oy = target_of(*estimate.pose, estimate.v, estimate.omega, estimate.v_rate,
+                                       estimate.omega_rate, dx, dy, frame)
+    return FormationTarget((float(x), float(y), float(th)), float(v), float(w), (float(ox), float(oy)))
+
+
+def target_of(
+    x: Real, y: Real, th: Real, v: Real, omega: Real, v_rate: Real, omega_rate: Real,
+    dx: Real, dy: Real, frame: OffsetFrame,
+) -> tuple[RealResult, ...]:
+    """:func:`formation_target` on arrays (a batch) or floats: from the estimated leader state
+    (x, y, theta, v, omega and the rates of v and omega) and the offset (dx, dy), the target
+    (x_t, y_t, theta_t, v_t, omega_t) and the offset applied in the world frame."""
     if frame is OffsetFrame.WORLD:
-        return FormationTarget((x + dx, y + dy, th), estimate.v, estimate.omega, (dx, dy))
+        return x + dx, y + dy, th, v, omega, dx, dy
     c, s = np.cos(th), np.sin(th)
     rx, ry = c * dx - s * dy, s * dx + c * dy  # R(theta) Delta
-    v, w = estimate.v, estimate.omega
-    heading = np.array([c, s])
+    w = omega
     # p_t' and p_t'' of the rigidly attached point
-    vel = v * heading + w * np.array([-ry, rx])
-    acc = (estimate.v_rate * heading + v * w * np.array([-s, c])
-           + estimate.omega_rate * np.array([-ry, rx]) - w * w * np.array([rx, ry]))
-    speed_sq = float(vel @ vel)
-    if speed_sq < STANDSTILL_M_S**2:
-        return FormationTarget((x + rx, y + ry, th), 0.0, w, (rx, ry))
-    direction = float(np.arctan2(vel[1], vel[0]))
-    sign = 1.0
-    if abs(float(wrap_angle(direction - th))) > np.pi / 2:  # moving backwards: keep facing like the leader
-        direction, sign = float(wrap_angle(direction + np.pi)), -1.0
-    turn = float((vel[0] * acc[1] - vel[1] * acc[0]) / speed_sq)
-    return FormationTarget((x + rx, y + ry, direction), sign * np.sqrt(speed_sq), turn, (rx, ry))
+    vel_x, vel_y = v * c + w * (-ry), v * s + w * rx
+    acc_x = v_rate * c + v * w * (-s) + omega_rate * (-ry) - w * w * rx
+    acc_y = v_rate * s + v * w * c + omega_rate * rx - w * w * ry
+    speed_sq = dot_last(stack_last(vel_x, vel_y), stack_last(vel_x, vel_y))
+    standstill = speed_sq < STANDSTILL_M_S**2
+    direction = np.arctan2(vel_y, vel_x)
+    # moving backwards: keep facing like the leader
+    backwards = np.abs(wrap_angle(direction - th)) > np.pi / 2
+    direction = select(backwards, wrap_angle(direction + np.pi), direction)
+    sign = select(backwards, -1.0, 1.0)
+    turn = (vel_x * acc_y - vel_y * acc_x) / select(standstill, 1.0, speed_sq)
+    return (x + rx, y + ry, select(standstill, th, direction),
+            select(standstill, 0.0, sign * np.sqrt(speed_sq)), select(standstill, w, turn), rx, ry)
 
 
 def follower_law(
     error: ArrayLike,
-    v_target: float,
-    omega_target: float,
+    v_target: Real,
+    omega_target: Real,
     gains: FollowerGains,
     mode: FollowerMode,
     half_track_m: float,
 ) -> FollowerCommand:
-    """Evaluate the follower law at error (x_e, y_e, theta_e) for a target moving at (v, omega)."""
-    x, y, th = (float(c) for c in np.asarray(error, dtype=float))
+    """Evaluate the follower law at error (x_e, y_e, theta_e) for a target moving at (v, omega).
+
+    A batch passes errors (..., 3) and target velocities of shape (...).
+    """
+    x, y, th = components(error)
     zeta = np.sqrt(1.0 + x * x + y * y)
     sin_th = np.sin(th)
     v_d = v_target * np.cos(th) + gains.k1 * x
     w_d = omega_target + gains.k2 * v_target * y / zeta + gains.k2 * gains.k3 * sin_th
     if mode is FollowerMode.FIXED:
-        slip_rate = np.zeros(2)
+        slip_rate = np.zeros(np.shape(v_d) + (2,))
     else:
         big_r = half_track_m
         lin, ang = x / zeta, sin_th / gains.k2
         beta = np.asarray(gains.adaptation_gain, dtype=float)
-        slip_rate = beta * np.array([
+        slip_rate = beta * stack_last(
             lin * (v_d - big_r * w_d) / 2.0 + ang * (w_d - v_d / big_r) / 2.0,
             lin * (v_d + big_r * w_d) / 2.0 + ang * (w_d + v_d / big_r) / 2.0,
-        ])
+        )
     lyap = zeta - 1.0 + (2.0 / gains.k2) * np.sin(0.5 * th) ** 2
     lyap_rate = -gains.k1 * x * x / zeta - gains.k3 * sin_th * sin_th
-    return FollowerCommand(float(v_d), float(w_d), slip_rate, float(lyap), float(lyap_rate))
+    return FollowerCommand(real(v_d), real(w_d), slip_rate, real(lyap), real(lyap_rate))

@@ -9,15 +9,23 @@ motion (1 = no slip, > 1 = the wheel spins more than it rolls). The body velocit
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from formation_core.angles import wrap_angle
-
-FloatArray = NDArray[np.float64]
+from formation_core.angles import (
+    FloatArray,
+    Real,
+    RealResult,
+    components,
+    is_batch,
+    real,
+    stack_last,
+    wrap_angle,
+)
 
 
 class KinematicsError(ValueError):
@@ -44,28 +52,32 @@ class WheelGeometry:
                 raise KinematicsError(f"{name} must be > 0, got {value!r}")
 
 
-def body_to_wheels(v: float, omega: float, geometry: WheelGeometry) -> FloatArray:
-    """No-slip inverse: wheel speeds (u_1, u_2) [rad/s] that give (v [m/s], omega [rad/s])."""
+def body_to_wheels(v: Real, omega: Real, geometry: WheelGeometry) -> FloatArray:
+    """No-slip inverse: wheel speeds (u_1, u_2) [rad/s] that give (v [m/s], omega [rad/s]).
+
+    Scalars give shape (2,); arrays of shape (...) give (..., 2).
+    """
     r, big_r = geometry.radius_m, geometry.half_track_m
-    return np.array([(v - big_r * omega) / r, (v + big_r * omega) / r])
+    return stack_last((v - big_r * omega) / r, (v + big_r * omega) / r)
 
 
 def wheels_to_body(
     wheel_speeds: ArrayLike, geometry: WheelGeometry, slip_ratios: ArrayLike = (1.0, 1.0)
-) -> tuple[float, float]:
-    """Body velocities (v [m/s], omega [rad/s]) of wheel speeds ``(u_1, u_2)`` under slip ``mu``."""
+) -> tuple[RealResult, RealResult]:
+    """Body velocities (v [m/s], omega [rad/s]) of wheel speeds ``(u_1, u_2)`` under slip ``mu``.
+
+    Wheel speeds and slip ratios have the wheel axis last; leading dimensions broadcast.
+    """
     u = np.asarray(wheel_speeds, dtype=float)
     mu = np.asarray(slip_ratios, dtype=float)
-    rolled = u / mu
+    left, right = components(u / mu)
     r, big_r = geometry.radius_m, geometry.half_track_m
-    v = 0.5 * r * (rolled[0] + rolled[1])
-    omega = 0.5 * r / big_r * (rolled[1] - rolled[0])
-    return float(v), float(omega)
+    return real(0.5 * r * (left + right)), real(0.5 * r / big_r * (right - left))
 
 
 def compensated_twist(
-    v_desired: float, omega_desired: float, slip_estimate: ArrayLike, geometry: WheelGeometry
-) -> tuple[float, float]:
+    v_desired: Real, omega_desired: Real, slip_estimate: ArrayLike, geometry: WheelGeometry
+) -> tuple[RealResult, RealResult]:
     """Twist that carries the slip-compensated wheel commands ``u_k = mu_hat_k * nominal_k``.
 
     The plant maps a twist back to wheel speeds with the same r and R (the no-slip inverse),
@@ -77,36 +89,59 @@ def compensated_twist(
     return wheels_to_body(wheels, geometry)
 
 
-def clamp_wheel_speeds(wheel_speeds: ArrayLike, limit_rad_s: float) -> tuple[FloatArray, bool]:
+def clamp_wheel_speeds(
+    wheel_speeds: ArrayLike, limit_rad_s: Real
+) -> tuple[FloatArray, bool | NDArray[np.bool_]]:
     """Scale both wheel speeds by one factor so that neither exceeds ``limit_rad_s``.
 
     Scaling both (rather than clipping each) keeps the path curvature the controller asked for.
-    Returns the limited speeds and whether a limit was applied.
+    Returns the limited speeds and whether a limit was applied (per robot for a batch, whose
+    wheel axis is last).
     """
     u = np.asarray(wheel_speeds, dtype=float)
-    peak = float(np.max(np.abs(u)))
-    if peak <= limit_rad_s:
-        return u.copy(), False
-    return u * (limit_rad_s / peak), True
+    peak = np.max(np.abs(u), axis=-1)
+    if u.ndim == 1:
+        if peak <= limit_rad_s:
+            return u.copy(), False
+        return u * (limit_rad_s / peak), True
+    limited = ~(peak <= limit_rad_s)
+    scale = np.where(limited, limit_rad_s / np.where(limited, peak, 1.0), 1.0)
+    return u * scale[..., None], limited
 
 
-def unicycle_step(pose: ArrayLike, v: float, omega: float, dt: float) -> FloatArray:
+def _arc(x: Real, y: Real, theta: Real, end: Real, radius: Real) -> tuple[RealResult, RealResult]:
+    """Position after turning from heading ``theta`` to ``end`` on a circle of signed radius."""
+    return x + radius * (np.sin(end) - np.sin(theta)), y - radius * (np.cos(end) - np.cos(theta))
+
+
+def _segment(x: Real, y: Real, mid: Real, length: Real) -> tuple[RealResult, RealResult]:
+    """Position after a straight ``length`` at heading ``mid``: the arc's second-order series."""
+    return x + length * np.cos(mid), y + length * np.sin(mid)
+
+
+def unicycle_step(pose: ArrayLike, v: Real, omega: Real, dt: Real) -> FloatArray:
     """Exact pose after ``dt`` [s] at constant (v, omega): an arc, or a segment when omega = 0.
 
-    pose is (x [m], y [m], theta [rad]); the returned theta is wrapped to (-pi, pi].
+    pose is (x [m], y [m], theta [rad]), or (..., 3) for a batch with v, omega and dt
+    broadcasting over the leading dimensions; the returned theta is wrapped to (-pi, pi].
+    Where |omega dt| < 1e-9 the segment at the mid heading is used: the series of the arc,
+    exact to machine precision at that size.
     """
-    x, y, theta = (float(c) for c in np.asarray(pose, dtype=float))
+    x, y, theta = components(pose)
     dtheta = omega * dt
-    if abs(dtheta) < 1e-9:
-        # Second-order series of the arc: exact to machine precision at this size.
-        mid = theta + 0.5 * dtheta
-        x += v * dt * np.cos(mid)
-        y += v * dt * np.sin(mid)
-    else:
-        radius = v / omega
-        x += radius * (np.sin(theta + dtheta) - np.sin(theta))
-        y -= radius * (np.cos(theta + dtheta) - np.cos(theta))
-    return np.array([x, y, wrap_angle(theta + dtheta)])
+    end = theta + dtheta
+    series = np.abs(dtheta) < 1e-9
+    if not is_batch(series):
+        if series:
+            x, y = _segment(x, y, theta + 0.5 * dtheta, v * dt)
+        else:
+            x, y = _arc(x, y, theta, end, v / omega)
+        return np.array([x, y, wrap_angle(end)])
+    new_x, new_y = _arc(x, y, theta, end, v / np.where(series, 1.0, omega))
+    if series.any():
+        seg_x, seg_y = _segment(x, y, theta + 0.5 * dtheta, v * dt)
+        new_x, new_y = np.where(series, seg_x, new_x), np.where(series, seg_y, new_y)
+    return stack_last(new_x, new_y, wrap_angle(end))
 
 
 class SlipField(Protocol):
@@ -162,17 +197,39 @@ def integrate_plant(
     its start and the pose moves along the exact arc, so the result is exact whenever the slip is
     constant over a substep. Returns a new state; ``state`` is not modified.
     """
-    pose = np.array(state.pose, dtype=float)
-    t = state.time_s
-    v, omega = state.v, state.omega
-    remaining = until_s - t
+    pose, v, omega = integrate_pose(
+        np.array(state.pose, dtype=float), state.v, state.omega, wheel_speeds, slip.ratios,
+        geometry, state.time_s, until_s, max_substep_s,
+    )
+    time_s = until_s if until_s - state.time_s > 0.0 else state.time_s
+    return PlantState(pose=pose, time_s=time_s, v=float(v), omega=float(omega))
+
+
+def integrate_pose(
+    pose: FloatArray,
+    v: Real,
+    omega: Real,
+    wheel_speeds: ArrayLike,
+    slip_ratios: Callable[[float, Any, Any], ArrayLike],
+    geometry: WheelGeometry,
+    from_s: float,
+    until_s: float,
+    max_substep_s: float,
+) -> tuple[FloatArray, RealResult, RealResult]:
+    """The plant's integrator on arrays: poses (..., 3), wheel speeds and slip ratios (..., 2).
+
+    Returns the pose at ``until_s`` and the (v, omega) of the last substep; with nothing to
+    integrate, the inputs. ``slip_ratios(t, x, y)`` gives the true slip at a substep's start.
+    """
+    remaining = until_s - from_s
     if remaining <= 0.0:
-        return PlantState(pose=pose, time_s=t, v=v, omega=omega)
+        return pose, v, omega
     steps = max(1, int(np.ceil(remaining / max_substep_s - 1e-12)))
     dt = remaining / steps
+    t = from_s
     for _ in range(steps):
-        mu = slip.ratios(t, pose[0], pose[1])
+        mu = slip_ratios(t, pose[..., 0], pose[..., 1])
         v, omega = wheels_to_body(wheel_speeds, geometry, mu)
         pose = unicycle_step(pose, v, omega, dt)
         t += dt
-    return PlantState(pose=pose, time_s=until_s, v=v, omega=omega)
+    return pose, v, omega

@@ -50,7 +50,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from formation_core.adaptation import check_adaptation, update_slip_estimate
-from formation_core.angles import wrap_angle
+from formation_core.angles import Real, RealResult, components, real, stack_last, wrap_angle
 
 __all__ = ["LeaderCommand", "LeaderGains", "LeaderMode", "lateral_weight", "leader_law",
            "lyapunov_v2", "tracking_error", "update_slip_estimate"]
@@ -106,48 +106,51 @@ class LeaderGains:
 
 @dataclass(frozen=True)
 class LeaderCommand:
-    """Output of one evaluation of the leader law.
+    """Output of one evaluation of the leader law (arrays over a batch's leading dimensions).
 
     v_desired, omega_desired [m/s, rad/s]: the slip-free law (eq. 30 with kappa).
-    slip_rate (2,) [1/s]: d mu_hat / dt of eq. 37 (zero in ``fixed`` mode).
+    slip_rate (2,) [1/s]: d mu_hat / dt of eq. 37 (zero in ``fixed`` mode); (..., 2) for a batch.
     kappa: the lateral weight used (k0 in ``paper`` mode).
     lyapunov_v1: V1 at this error.
     lyapunov_v1_rate: the slip-free V1' promised by the proof.
     """
 
-    v_desired: float
-    omega_desired: float
+    v_desired: RealResult
+    omega_desired: RealResult
     slip_rate: NDArray[np.float64]
-    kappa: float
-    lyapunov_v1: float
-    lyapunov_v1_rate: float
+    kappa: RealResult
+    lyapunov_v1: RealResult
+    lyapunov_v1_rate: RealResult
 
 
 def tracking_error(pose: ArrayLike, reference_pose: ArrayLike) -> NDArray[np.float64]:
-    """(x_e, y_e, theta_e) of SPEC 2: the reference seen from the robot's body frame."""
-    x0, y0, th0 = np.asarray(pose, dtype=float)
-    xr, yr, thr = np.asarray(reference_pose, dtype=float)
+    """(x_e, y_e, theta_e) of SPEC 2: the reference seen from the robot's body frame.
+
+    Poses are (x, y, theta), or (..., 3) for a batch (leading dimensions broadcast).
+    """
+    x0, y0, th0 = components(pose)
+    xr, yr, thr = components(reference_pose)
     c, s = np.cos(th0), np.sin(th0)
     dx, dy = xr - x0, yr - y0
-    return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_angle(thr - th0)])
+    return stack_last(c * dx + s * dy, -s * dx + c * dy, wrap_angle(thr - th0))
 
 
 def lateral_weight(
-    v_r: float, v_r_dot: float, gains: LeaderGains, mode: LeaderMode
-) -> tuple[float, float]:
+    v_r: Real, v_r_dot: Real, gains: LeaderGains, mode: LeaderMode
+) -> tuple[RealResult, RealResult]:
     """kappa and kappa' for the mode: constant k0 as printed, k0 tanh(v_r/eps) otherwise."""
     if mode is LeaderMode.PAPER:
         return gains.k0, 0.0
     eps = gains.reverse_smoothing_m_s
     t = np.tanh(v_r / eps)
-    return float(gains.k0 * t), float(gains.k0 * (1.0 - t * t) * v_r_dot / eps)
+    return real(gains.k0 * t), real(gains.k0 * (1.0 - t * t) * v_r_dot / eps)
 
 
 def leader_law(
     error: ArrayLike,
-    v_r: float,
-    omega_r: float,
-    v_r_dot: float,
+    v_r: Real,
+    omega_r: Real,
+    v_r_dot: Real,
     gains: LeaderGains,
     mode: LeaderMode,
     half_track_m: float,
@@ -155,64 +158,64 @@ def leader_law(
     """Evaluate the leader law at tracking error ``error`` = (x_e, y_e, theta_e).
 
     v_r [m/s], omega_r [rad/s], v_r_dot [m/s^2] describe the reference; v_r_dot only matters in
-    the reversible modes. ``half_track_m`` is R, needed by the per-wheel slip update.
+    the reversible modes. ``half_track_m`` is R, needed by the per-wheel slip update. A batch
+    passes errors (..., 3) and reference values that broadcast over the leading dimensions.
     """
-    x, y, th = (float(c) for c in np.asarray(error, dtype=float))
+    x, y, th = components(error)
     kappa, kappa_dot = lateral_weight(v_r, v_r_dot, gains, mode)
     zeta1 = np.sqrt(1.0 + x * x + y * y)
     zeta2_sq = 1.0 + x * x + (1.0 + kappa * kappa) * y * y
     alpha = np.arctan(kappa * y / zeta1)
     phi = th + alpha
     zeta3 = np.sqrt(1.0 + phi * phi)
+    cos_th, sin_th = np.cos(th), np.sin(th)
     # phi0 = (sin th + sin alpha) / Phi = sinc(Phi/2) cos((th - alpha)/2): smooth through Phi = 0.
     phi0 = np.sinc(phi / (2.0 * np.pi)) * np.cos(0.5 * (th - alpha))
-    m0 = kappa * v_r * (np.sin(th) * (1.0 + x * x) - x * y * np.cos(th)) / (zeta1 * zeta2_sq)
+    m0 = kappa * v_r * (sin_th * (1.0 + x * x) - x * y * cos_th) / (zeta1 * zeta2_sq)
     alpha_explicit_rate = kappa_dot * y * zeta1 / zeta2_sq
     a_coef = 1.0 - kappa * y * phi / (zeta1 * zeta2_sq * zeta3)
     c_coef = 1.0 + kappa * zeta1 * x / zeta2_sq
-    v_d = (v_r * np.cos(th) + gains.k10 * x) / a_coef
+    v_d = (v_r * cos_th + gains.k10 * x) / a_coef
     w_d = (
         omega_r + m0 + alpha_explicit_rate + zeta3 * v_r * phi0 * y + gains.k20 * phi
     ) / c_coef
 
     if mode is LeaderMode.FIXED:
-        slip_rate = np.zeros(2)
+        slip_rate = np.zeros(np.shape(v_d) + (2,))
     else:
         big_r = half_track_m
         lin = a_coef * x
         ang = (phi / zeta3) * c_coef
         beta = np.asarray(gains.adaptation_gain, dtype=float)
-        slip_rate = beta * np.array(
-            [
-                lin * (v_d - big_r * w_d) / 2.0 + ang * (w_d - v_d / big_r) / 2.0,
-                lin * (v_d + big_r * w_d) / 2.0 + ang * (w_d + v_d / big_r) / 2.0,
-            ]
+        slip_rate = beta * stack_last(
+            lin * (v_d - big_r * w_d) / 2.0 + ang * (w_d - v_d / big_r) / 2.0,
+            lin * (v_d + big_r * w_d) / 2.0 + ang * (w_d + v_d / big_r) / 2.0,
         )
     v1 = 0.5 * x * x + 0.5 * y * y + zeta3
     v1_rate = -gains.k10 * x * x - v_r * y * np.sin(alpha) - gains.k20 * phi * phi / zeta3
     return LeaderCommand(
-        v_desired=float(v_d),
-        omega_desired=float(w_d),
+        v_desired=real(v_d),
+        omega_desired=real(w_d),
         slip_rate=slip_rate,
         kappa=kappa,
-        lyapunov_v1=float(v1),
-        lyapunov_v1_rate=float(v1_rate),
+        lyapunov_v1=real(v1),
+        lyapunov_v1_rate=real(v1_rate),
     )
 
 
 def lyapunov_v2(
     error: ArrayLike,
-    kappa: float,
+    kappa: Real,
     slip_estimate: ArrayLike,
     slip_true: ArrayLike,
     adaptation_gain: ArrayLike,
-) -> float:
+) -> RealResult:
     """V2 = x_e^2/2 + y_e^2/2 + zeta3 + sum_k (mu_k - mu_hat_k)^2 / (2 beta_k mu_k)."""
-    x, y, th = (float(c) for c in np.asarray(error, dtype=float))
+    x, y, th = components(error)
     alpha = np.arctan(kappa * y / np.sqrt(1.0 + x * x + y * y))
     phi = th + alpha
     mu = np.asarray(slip_true, dtype=float)
     tilde = mu - np.asarray(slip_estimate, dtype=float)
     beta = np.asarray(adaptation_gain, dtype=float)
-    return float(0.5 * x * x + 0.5 * y * y + np.sqrt(1.0 + phi * phi)
-                 + np.sum(tilde * tilde / (2.0 * beta * mu)))
+    return real(0.5 * x * x + 0.5 * y * y + np.sqrt(1.0 + phi * phi)
+                + np.sum(tilde * tilde / (2.0 * beta * mu), axis=-1))

@@ -14,9 +14,9 @@ def rmse(errors: ArrayLike) -> float:
 
 
 def position_error(xy: ArrayLike, xy_ref: ArrayLike) -> FloatArray:
-    """|p - p_ref| row by row for (n, 2) arrays [m]."""
+    """|p - p_ref| row by row for (n, 2) arrays [m] (or (..., 2): the last axis is x, y)."""
     d = np.asarray(xy, dtype=float) - np.asarray(xy_ref, dtype=float)
-    return np.hypot(d[:, 0], d[:, 1])
+    return np.hypot(d[..., 0], d[..., 1])
 
 
 def resample(

@@ -28,14 +28,22 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-from formation_core.angles import wrap_angle
-
-FloatArray = NDArray[np.float64]
+from formation_core.angles import (
+    FloatArray,
+    Real,
+    RealResult,
+    components,
+    is_batch,
+    select,
+    stack_last,
+    weighted_sum,
+    wrap_angle,
+)
 
 
 @dataclass(frozen=True)
@@ -63,6 +71,19 @@ class ObserverGains:
                    float(p["beta2"]))
 
 
+class EstimateArrays(NamedTuple):
+    """Estimates (or leader states) as arrays, for one robot or a batch: pose (..., 3),
+    pose_rate (..., 3), and v, v_rate, omega, omega_rate (...). A stack of sources has its source
+    axis just before the last axis of the poses and last in the scalars."""
+
+    pose: FloatArray
+    pose_rate: FloatArray
+    v: FloatArray
+    v_rate: FloatArray
+    omega: FloatArray
+    omega_rate: FloatArray
+
+
 @dataclass(frozen=True)
 class LeaderEstimate:
     """A stamped estimate of the leader's state with its time derivatives.
@@ -82,9 +103,7 @@ class LeaderEstimate:
     @property
     def pose_acceleration(self) -> FloatArray:
         """p'' of a unicycle at this state: (v' c - v w s, v' s + v w c, w') [m/s^2, rad/s^2]."""
-        c, s = np.cos(self.pose[2]), np.sin(self.pose[2])
-        vw = self.v * self.omega
-        return np.array([self.v_rate * c - vw * s, self.v_rate * s + vw * c, self.omega_rate])
+        return pose_acceleration(self.arrays())
 
     def carried_to(self, t_s: float) -> LeaderEstimate:
         """This estimate carried to ``t_s``: second order in pose (with the unicycle's p''),
@@ -92,19 +111,53 @@ class LeaderEstimate:
         h = t_s - self.stamp_s
         if h == 0.0:
             return self
-        acc = self.pose_acceleration
-        p = np.asarray(self.pose) + h * np.asarray(self.pose_rate) + 0.5 * h * h * acc
-        rate = np.asarray(self.pose_rate) + h * acc
-        return LeaderEstimate(
-            t_s, (float(p[0]), float(p[1]), float(wrap_angle(p[2]))),
-            (float(rate[0]), float(rate[1]), float(rate[2])),
-            self.v + h * self.v_rate, self.v_rate, self.omega + h * self.omega_rate,
-            self.omega_rate,
-        )
+        return LeaderEstimate.from_arrays(t_s, carry(self.arrays(), h))
 
     def as_array(self) -> FloatArray:
         """(x, y, theta, v, omega)."""
         return np.array([*self.pose, self.v, self.omega])
+
+    def arrays(self) -> EstimateArrays:
+        """This estimate as :class:`EstimateArrays` (no leading dimensions)."""
+        return EstimateArrays(np.asarray(self.pose), np.asarray(self.pose_rate), *(
+            np.asarray(c) for c in (self.v, self.v_rate, self.omega, self.omega_rate)))
+
+    @staticmethod
+    def from_arrays(stamp_s: float, e: EstimateArrays) -> LeaderEstimate:
+        """The estimate of arrays without leading dimensions (heading already wrapped)."""
+        p, r = e.pose, e.pose_rate
+        return LeaderEstimate(
+            stamp_s, (float(p[0]), float(p[1]), float(p[2])),
+            (float(r[0]), float(r[1]), float(r[2])), float(e.v), float(e.v_rate),
+            float(e.omega), float(e.omega_rate),
+        )
+
+
+def stack_sources(estimates: Sequence[LeaderEstimate]) -> EstimateArrays:
+    """Estimates stacked along a source axis."""
+    return EstimateArrays(*(np.array([getattr(e, k) for e in estimates], dtype=float)
+                            for k in EstimateArrays._fields))
+
+
+def pose_acceleration(e: EstimateArrays) -> FloatArray:
+    """p'' of a unicycle in state ``e``: (v' c - v w s, v' s + v w c, w'), shape (..., 3)."""
+    heading = e.pose[..., 2]
+    c, s = np.cos(heading), np.sin(heading)
+    vw = e.v * e.omega
+    return stack_last(e.v_rate * c - vw * s, e.v_rate * s + vw * c, e.omega_rate)
+
+
+def carry(e: EstimateArrays, h: float) -> EstimateArrays:
+    """Estimates carried forward by ``h`` [s]: second order in pose, first in v and omega.
+
+    The heading of the pose is wrapped to (-pi, pi].
+    """
+    acc = pose_acceleration(e)
+    p = e.pose + h * e.pose_rate + 0.5 * h * h * acc
+    return EstimateArrays(
+        stack_last(p[..., 0], p[..., 1], wrap_angle(p[..., 2])), e.pose_rate + h * acc,
+        e.v + h * e.v_rate, e.v_rate, e.omega + h * e.omega_rate, e.omega_rate,
+    )
 
 
 def from_leader_state(
@@ -112,17 +165,41 @@ def from_leader_state(
     omega_rate: float = 0.0,
 ) -> LeaderEstimate:
     """The leader's own state (odometry) in estimate form: p' = (v cos th, v sin th, omega)."""
-    x, y, th = (float(c) for c in np.asarray(pose, dtype=float))
+    x, y, th = components(pose)
     return LeaderEstimate(stamp_s, (x, y, th), (v * np.cos(th), v * np.sin(th), omega), v, v_rate,
                           omega, omega_rate)
 
 
-def _mean_pose(weights: FloatArray, estimates: Sequence[LeaderEstimate],
-               around: FloatArray) -> FloatArray:
-    """Weighted mean pose, headings averaged as wrapped differences from ``around``."""
-    diff = np.array([np.asarray(e.pose) - around for e in estimates])
-    diff[:, 2] = wrap_angle(diff[:, 2])
-    return around + weights @ diff / float(weights.sum())
+def leader_state(pose: ArrayLike, v: Real, omega: Real, v_rate: Real, omega_rate: Real
+                 ) -> EstimateArrays:
+    """:func:`from_leader_state` on arrays (a batch of leaders): poses (..., 3)."""
+    p = np.asarray(pose, dtype=float)
+    th = p[..., 2]
+    return EstimateArrays(p, stack_last(v * np.cos(th), v * np.sin(th), omega), *(
+        np.asarray(c, dtype=float) for c in (v, v_rate, omega, omega_rate)))
+
+
+def _per_robot(d: FloatArray) -> FloatArray:
+    """``d`` ready to divide vectors (..., k): a batch's d (...) gains a last axis."""
+    return d[..., None] if is_batch(d) else d
+
+
+def _mean_pose(weights: FloatArray, poses: FloatArray, around: FloatArray,
+               d: FloatArray) -> FloatArray:
+    """Weighted mean pose of the sources (..., S, 3), headings averaged as wrapped differences
+    from ``around`` (..., 3); ``d`` is the sum of the weights."""
+    diff = poses - (around[..., None, :] if is_batch(d) else around)
+    diff[..., 2] = wrap_angle(diff[..., 2])
+    return around + weighted_sum(weights, diff, -2) / _per_robot(d)
+
+
+def _mean(weights: FloatArray, values: FloatArray, d: FloatArray) -> FloatArray:
+    """Weighted mean of scalars per source (..., S)."""
+    return weighted_sum(weights, values, -1) / d
+
+
+def _wrapped(pose: FloatArray) -> FloatArray:
+    return stack_last(pose[..., 0], pose[..., 1], wrap_angle(pose[..., 2]))
 
 
 def initial_estimate(heard: Sequence[tuple[float, LeaderEstimate]], t_s: float) -> LeaderEstimate:
@@ -132,20 +209,24 @@ def initial_estimate(heard: Sequence[tuple[float, LeaderEstimate]], t_s: float) 
     paper's observer spends its first seconds on.
     """
     weights = np.array([w for w, _ in heard], dtype=float)
-    d = float(weights.sum())
     now = [e.carried_to(t_s) for _, e in heard]
-    pose = _mean_pose(weights, now, np.asarray(now[0].pose))
-    rate = weights @ np.array([e.pose_rate for e in now]) / d
-    mean = {k: float(weights @ np.array([getattr(e, k) for e in now]) / d)
-            for k in ("v", "v_rate", "omega", "omega_rate")}
-    return LeaderEstimate(
-        t_s, (float(pose[0]), float(pose[1]), float(wrap_angle(pose[2]))),
-        (float(rate[0]), float(rate[1]), float(rate[2])), mean["v"], mean["v_rate"],
-        mean["omega"], mean["omega_rate"],
+    return LeaderEstimate.from_arrays(
+        t_s, initial_update(weights, stack_sources(now), np.asarray(now[0].pose)))
+
+
+def initial_update(weights: FloatArray, now: EstimateArrays, around: FloatArray) -> EstimateArrays:
+    """:func:`initial_estimate` on arrays: the weighted mean of sources already carried to the
+    time of the estimate; headings are averaged around ``around`` (the first source's)."""
+    d = weights.sum(axis=-1)
+    pose = _mean_pose(weights, now.pose, around, d)
+    return EstimateArrays(
+        _wrapped(pose), weighted_sum(weights, now.pose_rate, -2) / _per_robot(d),
+        _mean(weights, now.v, d), _mean(weights, now.v_rate, d), _mean(weights, now.omega, d),
+        _mean(weights, now.omega_rate, d),
     )
 
 
-def _decay_saturated(e0: float, a: float, b: float, d: float, h: float) -> float:
+def _decay_saturated(e0: Real, a: Real, b: float, d: Real, h: float) -> RealResult:
     """Exact solution at time h of e' = -a e - b sat(d e) (a > 0, b >= 0, d > 0) from e(0) = e0.
 
     Outside the band |d e| <= 1 the equation is affine, e' = -a e - b s (s = sign e), with
@@ -154,16 +235,19 @@ def _decay_saturated(e0: float, a: float, b: float, d: float, h: float) -> float
     """
     if h <= 0.0:
         return e0
-    if abs(d * e0) <= 1.0:
-        return e0 * np.exp(-(a + b * d) * h)
-    s = np.sign(e0)
-    offset = b * s / a
-    edge = s / d  # where the trajectory enters the band
-    # time to reach the edge: (e0 + offset) exp(-a t) - offset = edge
-    t_edge = np.log((e0 + offset) / (edge + offset)) / a
-    if t_edge >= h:
-        return float((e0 + offset) * np.exp(-a * h) - offset)
-    return float(edge * np.exp(-(a + b * d) * (h - t_edge)))
+    inside = np.abs(d * e0) <= 1.0
+    linear = e0 * np.exp(-(a + b * d) * h)
+    if np.all(inside):
+        return linear
+    with np.errstate(divide="ignore", invalid="ignore"):  # a batch's rows inside the band
+        s = np.sign(e0)
+        offset = b * s / a
+        edge = s / d  # where the trajectory enters the band
+        # time to reach the edge: (e0 + offset) exp(-a t) - offset = edge
+        t_edge = np.log((e0 + offset) / (edge + offset)) / a
+        affine = (e0 + offset) * np.exp(-a * h) - offset
+        entered = edge * np.exp(-(a + b * d) * (h - t_edge))
+    return select(inside, linear, select(t_edge >= h, affine, entered))
 
 
 def observer_step(
@@ -189,71 +273,80 @@ def observer_step(
         return estimate
     if not heard:
         return estimate.carried_to(t_s)
-    if not delay_aware:
-        return _printed_exact_step(estimate, heard, gains, t_s)
     weights = np.array([w for w, _ in heard], dtype=float)
-    d = float(weights.sum())
-    now = [e.carried_to(t0) for _, e in heard]
-    p_i = np.asarray(estimate.pose)
+    if not delay_aware:
+        return LeaderEstimate.from_arrays(t_s, printed_update(
+            estimate.arrays(), weights, stack_sources([e for _, e in heard]), gains, h))
+    now = stack_sources([e.carried_to(t0) for _, e in heard])
+    later = stack_sources([e.carried_to(t_s) for _, e in heard])
+    return LeaderEstimate.from_arrays(t_s, observer_update(estimate.arrays(), weights, now, later,
+                                                           gains, h))
+
+
+def observer_update(
+    own: EstimateArrays,
+    weights: FloatArray,
+    now: EstimateArrays,
+    later: EstimateArrays,
+    gains: ObserverGains,
+    h: float,
+) -> EstimateArrays:
+    """:func:`observer_step` (delay-aware) on arrays: one step of ``h`` > 0 from estimates ``own``
+    given the sources at the step's start (``now``) and carried to its end (``later``), with
+    weights of the source axis last (zero for a source not heard)."""
+    d = weights.sum(axis=-1)
+    p_i = own.pose
     # weighted means, angles as wrapped differences around our own heading
-    p_bar = _mean_pose(weights, now, p_i)
-    v_bar = float(weights @ np.array([e.v for e in now]) / d)
-    v_bar_rate = float(weights @ np.array([e.v_rate for e in now]) / d)
-    w_bar = float(weights @ np.array([e.omega for e in now]) / d)
-    w_bar_rate = float(weights @ np.array([e.omega_rate for e in now]) / d)
+    p_bar = _mean_pose(weights, now.pose, p_i, d)
+    v_bar = _mean(weights, now.v, d)
+    v_bar_rate = _mean(weights, now.v_rate, d)
+    w_bar = _mean(weights, now.omega, d)
+    w_bar_rate = _mean(weights, now.omega_rate, d)
 
     # where the (second-order carried) neighbour mean is at the end of the step
-    later = [e.carried_to(t_s) for _, e in heard]
-    p_bar_end = _mean_pose(weights, later, p_bar)
-    p_bar_rate_end = weights @ np.array([e.pose_rate for e in later]) / d
+    p_bar_end = _mean_pose(weights, later.pose, p_bar, d)
+    p_bar_rate_end = weighted_sum(weights, later.pose_rate, -2) / _per_robot(d)
     decay = np.exp(-gains.theta * h)
     e_p = p_i - p_bar
-    e_p[2] = wrap_angle(e_p[2])
+    e_p[..., 2] = wrap_angle(e_p[..., 2])
     pose = p_bar_end + decay * e_p
     pose_rate = p_bar_rate_end - gains.theta * decay * e_p
 
-    e_v = _decay_saturated(estimate.v - v_bar, gains.alpha1 * d, gains.beta1, d, h)
-    e_w = _decay_saturated(estimate.omega - w_bar, gains.alpha2 * d, gains.beta2, d, h)
-    v_rate = v_bar_rate - gains.alpha1 * d * e_v - gains.beta1 * float(np.clip(d * e_v, -1, 1))
-    w_rate = w_bar_rate - gains.alpha2 * d * e_w - gains.beta2 * float(np.clip(d * e_w, -1, 1))
-    return LeaderEstimate(
-        t_s, (float(pose[0]), float(pose[1]), float(wrap_angle(pose[2]))),
-        (float(pose_rate[0]), float(pose_rate[1]), float(pose_rate[2])),
-        v_bar + h * v_bar_rate + e_v, v_rate, w_bar + h * w_bar_rate + e_w, w_rate,
-    )
+    e_v = _decay_saturated(own.v - v_bar, gains.alpha1 * d, gains.beta1, d, h)
+    e_w = _decay_saturated(own.omega - w_bar, gains.alpha2 * d, gains.beta2, d, h)
+    v_rate = v_bar_rate - gains.alpha1 * d * e_v - gains.beta1 * np.clip(d * e_v, -1, 1)
+    w_rate = w_bar_rate - gains.alpha2 * d * e_w - gains.beta2 * np.clip(d * e_w, -1, 1)
+    return EstimateArrays(_wrapped(pose), pose_rate, v_bar + h * v_bar_rate + e_v, v_rate,
+                          w_bar + h * w_bar_rate + e_w, w_rate)
 
 
-def _printed_exact_step(
-    estimate: LeaderEstimate,
-    heard: Sequence[tuple[float, LeaderEstimate]],
+def printed_update(
+    own: EstimateArrays,
+    weights: FloatArray,
+    heard: EstimateArrays,
     gains: ObserverGains,
-    t_s: float,
-) -> LeaderEstimate:
-    """SPEC 3 as printed with every input held over the step, integrated in closed form."""
-    h = t_s - estimate.stamp_s
-    weights = np.array([w for w, _ in heard], dtype=float)
-    d = float(weights.sum())
-    p_i = np.asarray(estimate.pose)
-    p_bar = _mean_pose(weights, [e for _, e in heard], p_i)
-    p_bar_rate = weights @ np.array([e.pose_rate for _, e in heard]) / d
+    h: float,
+) -> EstimateArrays:
+    """SPEC 3 as printed with every input held over the step, integrated in closed form (the
+    ``delay_aware=False`` step of :func:`observer_step`), on arrays."""
+    d = weights.sum(axis=-1)
+    p_i = own.pose
+    p_bar = _mean_pose(weights, heard.pose, p_i, d)
+    p_bar_rate = weighted_sum(weights, heard.pose_rate, -2) / _per_robot(d)
     decay = np.exp(-gains.theta * h)
     # e' = -Theta e + pbar' with pbar held: e(h) = e0 exp(-Theta h) + pbar'/Theta (1 - exp(-Theta h))
     e_p = p_i - p_bar
-    e_p[2] = wrap_angle(e_p[2])
+    e_p[..., 2] = wrap_angle(e_p[..., 2])
     e_end = e_p * decay + p_bar_rate / gains.theta * (1.0 - decay)
     pose = p_bar + e_end
     pose_rate = p_bar_rate - gains.theta * e_end
-    v_bar = float(weights @ np.array([e.v for _, e in heard]) / d)
-    w_bar = float(weights @ np.array([e.omega for _, e in heard]) / d)
-    e_v = _decay_saturated(estimate.v - v_bar, gains.alpha1 * d, gains.beta1, d, h)
-    e_w = _decay_saturated(estimate.omega - w_bar, gains.alpha2 * d, gains.beta2, d, h)
-    v_rate = -gains.alpha1 * d * e_v - gains.beta1 * float(np.clip(d * e_v, -1, 1))
-    w_rate = -gains.alpha2 * d * e_w - gains.beta2 * float(np.clip(d * e_w, -1, 1))
-    return LeaderEstimate(
-        t_s, (float(pose[0]), float(pose[1]), float(wrap_angle(pose[2]))),
-        (float(pose_rate[0]), float(pose_rate[1]), float(pose_rate[2])),
-        v_bar + e_v, v_rate, w_bar + e_w, w_rate,
-    )
+    v_bar = _mean(weights, heard.v, d)
+    w_bar = _mean(weights, heard.omega, d)
+    e_v = _decay_saturated(own.v - v_bar, gains.alpha1 * d, gains.beta1, d, h)
+    e_w = _decay_saturated(own.omega - w_bar, gains.alpha2 * d, gains.beta2, d, h)
+    v_rate = -gains.alpha1 * d * e_v - gains.beta1 * np.clip(d * e_v, -1, 1)
+    w_rate = -gains.alpha2 * d * e_w - gains.beta2 * np.clip(d * e_w, -1, 1)
+    return EstimateArrays(_wrapped(pose), pose_rate, v_bar + e_v, v_rate, w_bar + e_w, w_rate)
 
 
 def euler_step_printed(
@@ -270,7 +363,8 @@ def euler_step_printed(
     weights = np.array([w for w, _ in heard], dtype=float)
     d = float(weights.sum())
     p_i = np.asarray(estimate.pose)
-    e_q = d * (p_i - _mean_pose(weights, [e for _, e in heard], p_i))  # sum_j a_ij (p_i - p_j)
+    poses = np.array([e.pose for _, e in heard], dtype=float)
+    e_q = d * (p_i - _mean_pose(weights, poses, p_i, weights.sum()))  # sum_j a_ij (p_i - p_j)
     p_rate = (-gains.theta * e_q + weights @ np.array([e.pose_rate for _, e in heard])) / d
     e_v = float(d * estimate.v - weights @ np.array([e.v for _, e in heard]))
     e_w = float(d * estimate.omega - weights @ np.array([e.omega for _, e in heard]))
