@@ -1,0 +1,79 @@
+"""The fault layer of a communication link: what a receiver gets of a neighbour's messages.
+
+The observer of follower i passes every message of in-neighbour j through the channel of link
+j -> i (configured in the topology's ``links``: drop probability, added delay, outage windows,
+seed). A message is lost with probability ``drop`` or when it is sent during an outage; otherwise
+it is delivered ``delay_s`` later, on the receiver's simulated time. Pure and seeded, so a lockstep
+run with faults is as reproducible as one without.
+
+The receiver learns *that* j spoke at a stamp at once (:meth:`LinkChannel.offer` returns), and
+*what* it said only when the message is due: the observer then never waits for a message that
+the link lost or holds back, exactly as in real time, where it steps at its tick with whatever has
+arrived.
+"""
+from __future__ import annotations
+
+import json
+import zlib
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class LinkChannel:
+    drop: float = 0.0
+    delay_s: float = 0.0
+    outages: tuple[tuple[float, float], ...] = ()
+    seed: int = 0
+    name: str = ""  # the link, e.g. "f1->f2": with the seed, it picks the random stream
+    sent: int = 0
+    lost: int = 0
+    _queue: deque = field(default_factory=deque)
+    _rng: Any = None
+
+    def __post_init__(self) -> None:
+        self._rng = np.random.default_rng([self.seed, zlib.crc32(self.name.encode())])
+
+    def in_outage(self, now_s: float) -> bool:
+        return any(start <= now_s < start + length for start, length in self.outages)
+
+    def offer(self, payload: Any, now_s: float) -> bool:
+        """A message sent at ``now_s`` (receiver's time); False when the link loses it."""
+        self.sent += 1
+        lost = self.in_outage(now_s) or (self.drop > 0.0 and self._rng.random() < self.drop)
+        if lost:
+            self.lost += 1
+            return False
+        self._queue.append((now_s + self.delay_s, payload))
+        return True
+
+    def due(self, now_s: float) -> list[Any]:
+        """The messages whose delivery time has come, in the order they were sent."""
+        out = []
+        while self._queue and self._queue[0][0] <= now_s + 1e-9:
+            out.append(self._queue.popleft()[1])
+        return out
+
+
+def channels(spec: str, receiver: str) -> dict[str, LinkChannel]:
+    """Channels of ``receiver`` from the observer parameter ``link_faults``: JSON
+    ``{"j": [drop, delay_s, [[start_s, duration_s], ...], seed], ...}`` (empty: perfect links)."""
+    if not spec:
+        return {}
+    out = {}
+    for source, (drop, delay, outages, seed) in json.loads(spec).items():
+        out[source] = LinkChannel(float(drop), float(delay),
+                                  tuple((float(a), float(b)) for a, b in outages), int(seed),
+                                  f"{source}->{receiver}")
+    return out
+
+
+def encode(faults: dict[str, Any]) -> str:
+    """The ``link_faults`` parameter for a receiver: ``faults`` maps a source to its LinkFault."""
+    if not faults:
+        return ""
+    return json.dumps({j: [f.drop, f.delay_s, [list(o) for o in f.outages], f.seed]
+                       for j, f in sorted(faults.items())})

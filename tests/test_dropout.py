@@ -1,0 +1,55 @@
+"""Issue 7 item 4: a follower's process is killed mid-run and restarted.
+
+On the triangle (leader -> f1 -> f2 -> f3 -> f1), killing f2's software cuts f3 off from the
+leader; f1 keeps its path. Judged from the bags of a nominal run and a run with
+``--kill f2@10 --respawn 3`` (both lockstep, so the two are comparable tick by tick).
+"""
+from __future__ import annotations
+
+import concurrent.futures
+from pathlib import Path
+
+import numpy as np
+
+from bringup_scripts.testing import run_swarm
+
+KILL_S, RESPAWN_S, DURATION_S = 10.0, 3.0, 32.0
+
+
+def test_killed_follower_cut_off_neighbour_holds_and_both_rejoin(tmp_path: Path,
+                                                                 domain_id: int) -> None:
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        nominal_f = pool.submit(run_swarm, "triangle.yaml", tmp_path, DURATION_S,
+                                name="nominal", domain_id=domain_id)
+        faulty_f = pool.submit(run_swarm, "triangle.yaml", tmp_path, DURATION_S, name="dropout",
+                               domain_id=domain_id + 1 if domain_id < 231 else domain_id - 1,
+                               extra=("--kill", f"f2@{KILL_S:g}", "--respawn", f"{RESPAWN_S:g}"))
+        nominal, faulty = nominal_f.result(), faulty_f.result()
+
+    # f1 still hears the leader: it keeps formation while f2 is gone (issue: <= 2x nominal)
+    window = {"after": KILL_S, "until": KILL_S + RESPAWN_S + 5.0}
+    f1_nominal = float(np.sqrt(np.mean(nominal.formation_error("f1", **window) ** 2)))
+    f1_faulty = float(np.sqrt(np.mean(faulty.formation_error("f1", **window) ** 2)))
+    print(f"f1 formation RMSE while f2 is down: {f1_faulty:.4f} m (nominal {f1_nominal:.4f} m)")
+    assert f1_faulty <= 2.0 * max(f1_nominal, 0.005)
+
+    # f3 hears only f2: cut off, it stops (safe mode) and says so
+    f3 = faulty.series["/f3/odom"]
+    held = (f3[:, 0] > KILL_S + 1.0) & (f3[:, 0] < KILL_S + RESPAWN_S)
+    assert held.any() and np.max(np.abs(f3[held, 4])) < 1e-9  # v = 0 while cut off
+    log = (tmp_path / "dropout.logs" / "host_f3_controllers.log").read_text()
+    assert "no fresh leader estimate: stopping (safe mode)" in log
+    assert "f2 silent for more than" in log
+
+    # f2 was really gone, and came back
+    f2_answers = faulty.series["/f2/slip_estimate"][:, 0]
+    gap = np.diff(f2_answers).max()
+    print(f"f2 silent for {gap:.2f} s of simulated time")
+    assert gap >= RESPAWN_S - 0.1
+    assert (tmp_path / "dropout.logs" / "host_f2_controllers.restart1.log").exists()
+
+    # both rejoin and converge again
+    for f in ("f2", "f3"):
+        final = faulty.formation_error(f, after=DURATION_S - 2.0)
+        print(f"{f}: formation error over the last 2 s <= {final.max():.3f} m")
+        assert final.max() < 0.1
