@@ -59,3 +59,101 @@ def observer_study(hops: int = 5, rates: tuple[float, ...] = (50.0, 100.0, 200.0
             cells = [f"{p:.4f} m, {v:.4f} m/s, {w:.4f} rad/s" for p, v, w in errs]
             lines.append(f"| {rate:g} Hz | {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+# ``swarm bench batch``: throughput of the batch core (formation_core/batch.py) on one core.
+
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+BATCH_SIZES = (1, 10, 100, 1000, 4000, 16000)
+SMOKE_SIZES = (1, 8, 64)
+THROUGHPUT_TARGET = 1e7  # robot-steps/s on one core (issue 6)
+
+
+def single_threaded_env() -> dict[str, str]:
+    """The environment for a benchmark child: every BLAS/OpenMP pool at one thread."""
+    import os
+
+    return {**os.environ, **{name: "1" for name in THREAD_VARIABLES}}
+
+
+def is_single_threaded() -> bool:
+    import os
+
+    return all(os.environ.get(name) == "1" for name in THREAD_VARIABLES)
+
+
+def pin_to_one_core(cpu: int | None = None) -> int:
+    """Pin this process to one CPU (the first it may use, unless ``cpu`` is given); return it."""
+    import os
+
+    allowed = sorted(os.sched_getaffinity(0))
+    chosen = allowed[0] if cpu is None else cpu
+    if chosen not in allowed:
+        raise ValueError(f"--cpu {chosen}: this process may use CPUs {allowed}")
+    os.sched_setaffinity(0, {chosen})
+    return chosen
+
+
+def libm_sin_ns(size: int = 200_000) -> float:
+    """numpy float64 sin cost per element [ns] here, on headings in (-pi, pi]."""
+    import time
+
+    angles = np.random.default_rng(0).uniform(-np.pi, np.pi, size)
+    out = np.empty_like(angles)
+    best = float("inf")
+    for _ in range(5):
+        start = time.perf_counter()
+        np.sin(angles, out=out)
+        best = min(best, time.perf_counter() - start)
+    return best / size * 1e9
+
+
+def batch_throughput(sizes: tuple[int, ...], duration_s: float, topology: str = "triangle.yaml",
+                     repeats: int = 2) -> list[dict[str, Any]]:
+    """Robot-steps per second of :func:`formation_core.batch.simulate_batch` for each batch
+    size (best of ``repeats``); a robot-step is one robot advanced by one control period
+    (plant, observer, controller, metrics), counted as runs x robots x periods."""
+    import time
+
+    from bringup_scripts import topology_file
+    from formation_core.batch import runs_of, simulate_batch
+
+    defaults = {kind: params.node_defaults(node) for kind, node in NODE_KINDS.items()}
+    config = config_from_topology(topology_file.load(topology), defaults)
+    rows = []
+    for size in sizes:
+        runs = runs_of(config, size)
+        cpu = wall = float("inf")
+        steps = 0
+        for _ in range(repeats):
+            wall0, cpu0 = time.perf_counter(), time.process_time()
+            steps = simulate_batch(runs, duration_s).robot_steps
+            cpu = min(cpu, time.process_time() - cpu0)
+            wall = min(wall, time.perf_counter() - wall0)
+        rows.append({"runs": size, "robots": size * len(runs.names), "robot_steps": steps,
+                     "cpu_s": cpu, "wall_s": wall, "per_s_cpu": steps / cpu, "per_s_wall": steps / wall})
+    return rows
+
+
+def batch_bench(sizes: tuple[int, ...], duration_s: float, cpu: int | None = None,
+                topology: str = "triangle.yaml") -> str:
+    """The ``swarm bench batch`` report: pins to one core, measures, formats."""
+    import os
+
+    core = pin_to_one_core(cpu)
+    rows = batch_throughput(sizes, duration_s, topology)
+    threads = ", ".join(f"{v}={os.environ.get(v, 'unset')}" for v in THREAD_VARIABLES)
+    lines = [f"Batch core throughput on {topology}, {duration_s:g} s simulated per run, "
+             f"pinned to CPU {core}, {threads}",
+             "",
+             "| runs | robots | robot-steps | CPU time | wall time | robot-steps/s (CPU) "
+             "| robot-steps/s (wall) |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['runs']:d} | {r['robots']:d} | {r['robot_steps']:d} | {r['cpu_s']:.3f} s "
+                     f"| {r['wall_s']:.3f} s | {r['per_s_cpu']:.3g} | {r['per_s_wall']:.3g} |")
+    best = max(r["per_s_cpu"] for r in rows)
+    verdict = "met" if best >= THROUGHPUT_TARGET else "not met"
+    lines += ["", f"best: {best:.3g} robot-steps/s (CPU time); target {THROUGHPUT_TARGET:.0e}: {verdict}",
+              f"numpy float64 sin here: {libm_sin_ns():.1f} ns per element (libm, one element at a "
+              "time; the laws evaluate about 20 sines and cosines per robot-step)"]
+    return "\n".join(lines)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -124,8 +125,27 @@ def _formation(args: argparse.Namespace) -> int:
 def _tables(args: argparse.Namespace) -> int:
     from bringup_scripts import tables
 
-    base = args.domain_id if args.domain_id is not None else tables.default_domain()
     say = (lambda _: None) if args.quiet else (lambda line: print(line, file=sys.stderr))
+    if not args.fast and (args.runs is not None or args.seed is not None):
+        print("swarm: error: --runs and --seed need --fast", file=sys.stderr)
+        return 2
+    if args.fast:
+        import time
+
+        from formation_core.batch import BatchError
+
+        start = time.perf_counter()
+        try:
+            text = tables.fast_tables(args.topology, args.duration, args.runs or 1, args.seed or 0,
+                                      Path(args.out))
+        except BatchError as exc:
+            print(f"swarm: error: {exc}", file=sys.stderr)
+            return 2
+        print(text)
+        say(f"computed in {time.perf_counter() - start:.1f} s, written to "
+            f"{Path(args.out) / 'tables_fast.md'}")
+        return 0
+    base = args.domain_id if args.domain_id is not None else tables.default_domain()
     text = tables.tables(args.topology, Path(args.out), args.duration, args.speed, args.jobs,
                          base, say)
     print(text)
@@ -137,8 +157,47 @@ def _bench(args: argparse.Namespace) -> int:
     from bringup_scripts import bench
 
     if args.what == "observer":
-        print(bench.observer_study(args.hops, tuple(args.rates), args.duration))
+        duration = 30.0 if args.duration is None else args.duration
+        print(bench.observer_study(args.hops, tuple(args.rates), duration))
+        return 0
+    if not bench.is_single_threaded():  # thread pools are sized at import: measure in a fresh process
+        import subprocess
+
+        flags = ["--smoke"] if args.smoke else []
+        for name in ("runs", "duration", "cpu"):
+            if getattr(args, name) is not None:
+                flags += [f"--{name}", str(getattr(args, name))]
+        return subprocess.run([sys.executable, "-m", "bringup_scripts.cli", "bench", "batch", *flags],
+                              env=bench.single_threaded_env()).returncode
+    sizes = (args.runs,) if args.runs is not None else (
+        bench.SMOKE_SIZES if args.smoke else bench.BATCH_SIZES)
+    duration = args.duration if args.duration is not None else (0.5 if args.smoke else 5.0)
+    try:
+        print(bench.batch_bench(sizes, duration, args.cpu))
+    except ValueError as exc:  # a CPU this process may not use
+        print(f"swarm: error: {exc}", file=sys.stderr)
+        return 2
     return 0
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a number > 0")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be an integer >= 1")
+    return value
 
 
 def _dds_profile(args: argparse.Namespace) -> int:
@@ -197,19 +256,33 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("tables", help="regenerate the paper's Tables 1 and 2 through the graph")
     p.add_argument("--topology", default="triangle.yaml")
-    p.add_argument("--duration", type=float, default=60.0)
+    p.add_argument("--duration", type=_positive_float, default=60.0)
     p.add_argument("--speed", type=float, default=None, help="cap on the lockstep pace, x real time")
     p.add_argument("--jobs", type=int, default=2, help="runs in parallel (own DDS domain each)")
     p.add_argument("--out", default="runs/tables")
     p.add_argument("--domain-id", type=int, default=None, help="first of 8 consecutive domains")
+    p.add_argument("--fast", action="store_true",
+                   help="compute the tables with the numpy batch core (no ROS), in seconds")
+    p.add_argument("--runs", type=_positive_int, default=None, metavar="K",
+                   help="with --fast: K Monte Carlo runs per cell (initial poses and slip "
+                        "perturbed), mean +- std (default 1: the nominal scenario)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="with --fast --runs K: the Monte Carlo seed (default 0)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_tables)
 
-    p = sub.add_parser("bench", help="print measured figures (observer study, ...)")
-    p.add_argument("what", choices=("observer",))
+    p = sub.add_parser("bench", help="print measured figures (observer study, batch core, ...)")
+    p.add_argument("what", choices=("observer", "batch"))
     p.add_argument("--hops", type=int, default=5)
     p.add_argument("--rates", type=float, nargs="+", default=[50.0, 100.0, 200.0])
-    p.add_argument("--duration", type=float, default=30.0)
+    p.add_argument("--duration", type=_positive_float, default=None,
+                   help="simulated seconds per run (observer: 30; batch: 5, --smoke 0.5)")
+    p.add_argument("--runs", type=_positive_int, default=None, metavar="B",
+                   help="batch: measure this batch size only (default: a few sizes)")
+    p.add_argument("--smoke", action="store_true",
+                   help="batch: small batches and a short run, to check that it works")
+    p.add_argument("--cpu", type=int, default=None,
+                   help="batch: the CPU to pin to (default: the first one allowed)")
     p.set_defaults(func=_bench)
 
     p = sub.add_parser("replay", help="publish a recorded bag again with its timing")

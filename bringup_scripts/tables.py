@@ -4,6 +4,10 @@ For each slip level of SPEC 5 and each of adaptive / fixed (every robot in that 
 scenario runs through the real nodes in lockstep (reproducible), is recorded, and both RMSEs are
 computed from its bag:
 Table 1 the leader's tracking RMSE, Table 2 the pooled formation RMSE of the followers.
+
+``swarm tables --fast`` computes the same tables with the batch core (formation_core/batch.py):
+all slip levels x modes in one batch, no ROS, in seconds; ``--runs K`` adds K Monte Carlo seeds
+per cell (initial poses and slip perturbed) and gives mean +- std.
 """
 from __future__ import annotations
 
@@ -84,17 +88,24 @@ def tables(topology: str, out_dir: Path, duration: float, speed: float, jobs: in
     return text
 
 
-def render(results: dict[tuple[str, str], dict[str, Any]], source: str, duration: float) -> str:
+def render(results: dict[tuple[str, str], dict[str, Any]], source: str, duration: float,
+           how: str | None = None, spread: dict[tuple[str, str], dict[str, Any]] | None = None) -> str:
+    """The tables as markdown; ``spread`` (std per cell) is shown as mean +- std."""
+    def cell(level: str, mode: str, key: str) -> str:
+        value = f"{results[(level, mode)].get(key):.4f}"
+        return value if spread is None else f"{value} ± {spread[(level, mode)].get(key):.4f}"
+
     def row(level: str, key: str, paper: dict[str, tuple[float, float]]) -> str:
-        fixed, adaptive = (results[(level, m)].get(key) for m in MODES)
+        fixed, adaptive = (cell(level, m, key) for m in MODES)
         s = SLIP_LEVELS[level]
         return (f"| {level} ({s[0]:g}, {s[1]:g}) | {paper[level][0]:.2f} | {paper[level][1]:.2f} "
-                f"| {fixed:.4f} | {adaptive:.4f} |")
+                f"| {fixed} | {adaptive} |")
 
     head = ("| slip level (left, right) | paper non-adaptive | paper adaptive | ours fixed "
             "| ours adaptive |\n|---|---|---|---|---|")
-    out = [f"Tables 1 and 2 of the paper, regenerated through the ROS graph on {source} "
-           f"({duration:g} s per run; RMSE in m, computed from each run's bag).", "",
+    how = how or (f"regenerated through the ROS graph on {source} ({duration:g} s per run; RMSE "
+                  "in m, computed from each run's bag)")
+    out = [f"Tables 1 and 2 of the paper, {how}.", "",
            "Table 1: leader tracking RMSE", "", head]
     out += [row(level, "leader_rmse_m", PAPER_TRACKING) for level in SLIP_LEVELS]
     out += ["", "Table 2: pooled formation RMSE of the followers", "", head]
@@ -106,3 +117,60 @@ def render(results: dict[tuple[str, str], dict[str, Any]], source: str, duration
 
 def default_domain() -> int:
     return int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
+
+
+METRIC_KEYS = ("leader_rmse_m", "formation_rmse_m", "formation_rmse_after_10s_m")
+# Monte Carlo perturbation of --fast --runs K: initial position and heading noise, relative slip noise
+MC_POSE_SIGMA_M = 0.05
+MC_HEADING_SIGMA_DEG = 5.0
+MC_SLIP_SIGMA = 0.02
+
+
+def fast_tables(topology: str, duration: float, samples: int = 1, seed: int = 0,
+                out_dir: Path | None = None) -> str:
+    """The tables from the batch core: every slip level x mode in one batch (``samples`` Monte
+    Carlo copies of each, see :func:`formation_core.batch.monte_carlo`, when > 1)."""
+    import numpy as np
+
+    from bringup_scripts.report import LATE_START_S
+    from formation_core.batch import monte_carlo, runs_of, simulate_batch
+    from formation_core.swarm_model import config_from_topology
+
+    source = topology_file.resolve(topology)
+    config = config_from_topology(topology_file.load(source), node_defaults())
+    cases = [(level, mode) for level in SLIP_LEVELS for mode in MODES]
+    robots = len(config.robots)
+    slip = np.array([[SLIP_LEVELS[level]] * robots for level, _ in cases])
+    adaptive = np.array([[mode == "adaptive"] * robots for _, mode in cases])
+    runs = runs_of(config, len(cases), slip=slip, adaptive=adaptive)
+    if samples > 1:
+        runs = monte_carlo(runs, samples, seed, MC_POSE_SIGMA_M, float(np.radians(MC_HEADING_SIGMA_DEG)),
+                           MC_SLIP_SIGMA)
+    result = simulate_batch(runs, duration, late_start_s=LATE_START_S)
+    results, spread = {}, {}
+    for c, case in enumerate(cases):
+        rows = slice(c * samples, (c + 1) * samples)
+        values = {key: getattr(result, key)[rows] for key in METRIC_KEYS}
+        results[case] = {key: float(np.mean(v)) for key, v in values.items()}
+        spread[case] = {key: float(np.std(v)) for key, v in values.items()}
+    how = (f"computed by the batch core (formation_core/batch.py, numpy, no ROS) on {source.name} "
+           f"({duration:g} s per run; RMSE in m")
+    how += (f"; mean ± std over {samples} Monte Carlo runs per cell, seed {seed}: initial "
+            f"positions and headings + N(0, ({MC_POSE_SIGMA_M * 100:g} cm)^2), N(0, "
+            f"({MC_HEADING_SIGMA_DEG:g}°)^2), slip x (1 + N(0, {MC_SLIP_SIGMA * 100:g} %^2)))"
+            if samples > 1 else ")")
+    text = render(results, source.name, duration, how, spread if samples > 1 else None)
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "tables_fast.md").write_text(text)
+        (out_dir / "tables_fast.json").write_text(json.dumps(
+            {f"{lv}/{md}": {**results[(lv, md)], **({f"{k}_std": spread[(lv, md)][k] for k in METRIC_KEYS}
+                                                    if samples > 1 else {})}
+             for lv, md in cases}, indent=2))
+    return text
+
+
+def node_defaults() -> dict[str, dict[str, Any]]:
+    from swarm_ros import params
+
+    return {kind: params.node_defaults(node) for kind, node in topology_file.NODE_KINDS.items()}
