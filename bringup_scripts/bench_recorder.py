@@ -14,8 +14,9 @@ bag is read back and every message is accounted for. Every process gets its DDS 
 - Offered: what the publishers sent over the time they took (a publisher that cannot keep the
   pace falls behind: the offered rate then says so). A reliable writer here never blocks: when
   the recorder or the transport falls behind, messages are lost, not delayed.
-- Recorded: messages in the bag over the span of their log times; "backlog" is how long after the
-  last publish the recorder took the last message.
+- Recorded: distinct messages in the bag over the time from the first publish to the last message
+  the recorder took (so a recorder that falls behind and catches up later shows a lower rate);
+  "backlog" is how long after the last publish it took the last message.
 - CPU: cores used by the recorder process (from the start of publishing to its last message) and
   by the publishers (while publishing), with the load averages of the machine before and after.
 
@@ -117,8 +118,8 @@ class BenchResult:
     publish_s: float
     publishers_acked: bool
     recorded: int  # distinct bench messages in the bag
-    recorded_rate: float  # recorded / span of their log times
-    span_s: float
+    recorded_rate: float  # recorded / recording_s
+    recording_s: float  # first publish to the last message taken
     backlog_s: float
     drops: int
     duplicates: int
@@ -221,6 +222,8 @@ def run_bench(config: BenchConfig) -> BenchResult:
         for pub in publishers:
             pub.expect("READY", deadline)
         recorder.expect("MATCHED", deadline)
+        # one start for every process: CLOCK_MONOTONIC is system-wide; CPU of the recorder from here
+        go_monotonic, cpu_go = time.monotonic(), recorder.cpu_s()
         for child in (recorder, *publishers):
             child.send("GO")
         end = time.monotonic() + 3 * config.seconds + 30.0 + ACK_TIMEOUT_S
@@ -230,7 +233,7 @@ def run_bench(config: BenchConfig) -> BenchResult:
         recorder.proc.wait(timeout=30.0)
         load_after = os.getloadavg()
         seen: set[tuple[int, int]] = set()
-        duplicates, first_ns, last_ns = 0, None, None
+        duplicates = 0
         try:
             for m in read_raw(bag):
                 seq, publisher = STAMP.unpack_from(m.data, 4)
@@ -238,25 +241,22 @@ def run_bench(config: BenchConfig) -> BenchResult:
                 if key in seen:
                     duplicates += 1
                 seen.add(key)
-                first_ns = m.log_time_ns if first_ns is None else first_ns
-                last_ns = m.log_time_ns
         except BagError as exc:
             raise BenchError(f"the recorded bag is unreadable: {exc}") from None
         expected = {(p, s) for p in range(config.publishers) for s in range(config.share(p))}
         recorded = len(seen & expected)
-        span_s = (last_ns - first_ns) / 1e9 if first_ns is not None and last_ns is not None else 0.0
+        recording_s = max(rec["last_monotonic"] - go_monotonic, 0.0)
         publish_s = max(r["elapsed_s"] for r in reports)
         sent = sum(r["sent"] for r in reports)
-        last_publish_ns = max(r["last_ns"] for r in reports)
-        rec_cpu = rec["cpu_s"] - rec["cpu_go_s"]
+        last_publish = max(r["end_monotonic"] for r in reports)
+        rec_cpu = rec["cpu_s"] - cpu_go
         return BenchResult(
             offered=sent, offered_rate=sent / publish_s if publish_s > 0 else 0.0,
             publish_s=publish_s, publishers_acked=all(r["acked"] for r in reports),
-            recorded=recorded, recorded_rate=recorded / span_s if span_s > 0 else 0.0,
-            span_s=span_s,
-            backlog_s=max(0.0, ((last_ns or 0) - last_publish_ns) / 1e9),
+            recorded=recorded, recorded_rate=recorded / recording_s if recording_s > 0 else 0.0,
+            recording_s=recording_s, backlog_s=max(0.0, rec["last_monotonic"] - last_publish),
             drops=len(expected - seen), duplicates=duplicates,
-            recorder_cpu_cores=rec_cpu / max(rec["active_s"], 1e-9),
+            recorder_cpu_cores=rec_cpu / max(recording_s, 1e-9),
             recorder_cpu_us=1e6 * rec_cpu / max(recorded, 1),
             publisher_cpu_cores=sum(r["cpu_s"] / max(r["elapsed_s"], 1e-9) for r in reports),
             recorder_error=rec.get("error", ""), load_before=load_before, load_after=load_after)
@@ -279,8 +279,8 @@ def format_result(config: BenchConfig, r: BenchResult) -> str:
         f"{profile.name}",
         f"offered:  {r.offered} msgs in {r.publish_s:.2f} s = {r.offered_rate:.0f} msgs/s"
         + ("" if r.publishers_acked else "  (not every message was acknowledged)"),
-        f"recorded: {r.recorded} msgs = {r.recorded_rate:.0f} msgs/s over {r.span_s:.2f} s of "
-        f"log time; backlog after the last publish {r.backlog_s:.2f} s",
+        f"recorded: {r.recorded} msgs in {r.recording_s:.2f} s = {r.recorded_rate:.0f} msgs/s; "
+        f"the last taken {r.backlog_s:.2f} s after the last publish",
         f"drops:    {r.drops} ({loss:.3f} %), duplicates {r.duplicates}",
         f"duration: {r.publish_s:.2f} s publishing",
         f"CPU:      recorder {r.recorder_cpu_cores:.2f} cores ({r.recorder_cpu_us:.1f} us a "
@@ -374,10 +374,10 @@ def _publisher_main(publisher: int, topic_list: str, count: int, rate: float,
             if sent < count:
                 time.sleep(pause)
         elapsed, cpu = time.monotonic() - t0, time.process_time() - cpu0
-        last_ns = time.time_ns()
+        end_monotonic = time.monotonic()  # CLOCK_MONOTONIC: one clock for all processes
         acked = all(p.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S)) for p in pubs)
         print("RESULT " + json.dumps({"sent": sent, "elapsed_s": elapsed, "cpu_s": cpu,
-                                      "last_ns": last_ns, "acked": acked}), flush=True)
+                                      "end_monotonic": end_monotonic, "acked": acked}), flush=True)
         return 0
     finally:
         node.destroy_node()
@@ -412,7 +412,7 @@ def _recorder_main(bag: str, topic_list: str, reader_thread: bool, history: int 
         executor.add_node(recorder)
         print("RECORDING", flush=True)
         matched = going = False
-        cpu_go = t_go = t_last = cpu_last = 0.0
+        t_last = cpu_last = 0.0
         last_count = 0
         while True:
             executor.spin_once(timeout_sec=0.02)
@@ -422,7 +422,7 @@ def _recorder_main(bag: str, topic_list: str, reader_thread: bool, history: int 
             with contextlib.suppress(queue.Empty):
                 command = commands.get_nowait()
                 if command == "GO":
-                    going, t_go, cpu_go = True, time.monotonic(), time.process_time()
+                    going = True
                 elif command in ("STOP", "EOF"):
                     break
             if going and recorder.received != last_count:
@@ -433,8 +433,8 @@ def _recorder_main(bag: str, topic_list: str, reader_thread: bool, history: int 
             t_last, cpu_last = time.monotonic() - DRAIN_QUIET_S, time.process_time()
         error = getattr(recorder, "reader_error", None)
         print("RESULT " + json.dumps({
-            "received": recorder.received, "cpu_go_s": cpu_go, "cpu_s": cpu_last,
-            "active_s": max(t_last - t_go, 0.0), "error": "" if error is None else repr(error)}),
+            "received": recorder.received, "cpu_s": cpu_last, "last_monotonic": t_last,
+            "error": "" if error is None else repr(error)}),
             flush=True)
         return 0
     finally:
