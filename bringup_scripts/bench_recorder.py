@@ -129,6 +129,8 @@ class BenchResult:
     recorder_error: str
     load_before: tuple[float, float, float]
     load_after: tuple[float, float, float]
+    idle_pct: float  # of the machine's CPU time while publishing (/proc/stat)
+    steal_pct: float  # taken by the hypervisor for other machines
 
 
 # ------------------------------------------------------------------------- the parent
@@ -223,11 +225,12 @@ def run_bench(config: BenchConfig) -> BenchResult:
             pub.expect("READY", deadline)
         recorder.expect("MATCHED", deadline)
         # one start for every process: CLOCK_MONOTONIC is system-wide; CPU of the recorder from here
-        go_monotonic, cpu_go = time.monotonic(), recorder.cpu_s()
+        go_monotonic, cpu_go, stat_go = time.monotonic(), recorder.cpu_s(), _cpu_stat()
         for child in (recorder, *publishers):
             child.send("GO")
         end = time.monotonic() + 3 * config.seconds + 30.0 + ACK_TIMEOUT_S
         reports = [json.loads(pub.expect("RESULT", end)) for pub in publishers]
+        idle_pct, steal_pct = _idle_steal(stat_go, _cpu_stat())
         recorder.send("STOP")
         rec = json.loads(recorder.expect("RESULT", time.monotonic() + DRAIN_MAX_S + 30.0))
         recorder.proc.wait(timeout=30.0)
@@ -259,11 +262,29 @@ def run_bench(config: BenchConfig) -> BenchResult:
             recorder_cpu_cores=rec_cpu / max(recording_s, 1e-9),
             recorder_cpu_us=1e6 * rec_cpu / max(recorded, 1),
             publisher_cpu_cores=sum(r["cpu_s"] / max(r["elapsed_s"], 1e-9) for r in reports),
-            recorder_error=rec.get("error", ""), load_before=load_before, load_after=load_after)
+            recorder_error=rec.get("error", ""), load_before=load_before, load_after=load_after,
+            idle_pct=idle_pct, steal_pct=steal_pct)
     finally:
         for child in children:
             child.stop()
         shutil.rmtree(work, ignore_errors=True)
+
+
+def _cpu_stat() -> list[int]:
+    """The machine's CPU time counters (first line of /proc/stat), [] where there is none."""
+    try:
+        return [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    except (OSError, ValueError, IndexError):
+        return []
+
+
+def _idle_steal(before: list[int], after: list[int]) -> tuple[float, float]:
+    """Percent of CPU time idle (idle + iowait) and stolen between two /proc/stat samples."""
+    if len(before) < 8 or len(after) < 8:
+        return float("nan"), float("nan")
+    delta = [b - a for a, b in zip(before[:8], after[:8], strict=True)]
+    total = max(sum(delta), 1)
+    return 100.0 * (delta[3] + delta[4]) / total, 100.0 * delta[7] / total
 
 
 def format_result(config: BenchConfig, r: BenchResult) -> str:
@@ -286,7 +307,8 @@ def format_result(config: BenchConfig, r: BenchResult) -> str:
         f"CPU:      recorder {r.recorder_cpu_cores:.2f} cores ({r.recorder_cpu_us:.1f} us a "
         f"message), publishers "
         f"{r.publisher_cpu_cores:.2f} cores; load average {_load(r.load_before)} before, "
-        f"{_load(r.load_after)} after ({os.cpu_count()} cores)",
+        f"{_load(r.load_after)} after ({os.cpu_count()} cores); while publishing the machine was "
+        f"{r.idle_pct:.0f} % idle, {r.steal_pct:.0f} % stolen by the hypervisor",
     ]
     if r.recorder_error:
         lines.append(f"recorder error: {r.recorder_error}")
@@ -295,7 +317,8 @@ def format_result(config: BenchConfig, r: BenchResult) -> str:
         f"{'+' if config.topics % config.publishers else ''} | {config.seconds:g} s | {mode} | "
         f"{r.offered_rate:.0f} | {r.recorded_rate:.0f} | {r.drops} | {r.recorder_cpu_cores:.2f} "
         f"({r.recorder_cpu_us:.1f} us/msg) | "
-        f"{r.publisher_cpu_cores:.2f} | {r.load_before[0]:.1f} / {r.load_after[0]:.1f} |")
+        f"{r.publisher_cpu_cores:.2f} | {r.load_before[0]:.1f} / {r.load_after[0]:.1f}, "
+        f"{r.idle_pct:.0f} % idle, {r.steal_pct:.0f} % steal |")
     return "\n".join(lines)
 
 
