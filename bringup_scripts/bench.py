@@ -4,9 +4,14 @@
 rate, printed observer (inputs held over a step) against the delay-aware one, on a chain
 leader -> f1 -> ... -> fN following the paper's Part 2 leader, in the numpy reference model (which
 the graph reproduces exactly in lockstep).
+
+``swarm bench batch``: robot-steps per second of the batch core (formation_core/batch.py) on one
+core, for a few batch sizes (``--smoke``: small ones, so that CI keeps it working).
 """
 from __future__ import annotations
 
+import os
+import time
 from typing import Any
 
 import numpy as np
@@ -67,25 +72,20 @@ THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"
 BATCH_SIZES = (1, 10, 100, 1000, 4000, 16000)
 SMOKE_SIZES = (1, 8, 64)
 THROUGHPUT_TARGET = 1e7  # robot-steps/s on one core (issue 6)
+TRIG_PER_ROBOT_STEP = 18.8  # sin + cos elements per robot-step on triangle.yaml, counted (docs/batch.md)
 
 
 def single_threaded_env() -> dict[str, str]:
     """The environment for a benchmark child: every BLAS/OpenMP pool at one thread."""
-    import os
-
     return {**os.environ, **{name: "1" for name in THREAD_VARIABLES}}
 
 
 def is_single_threaded() -> bool:
-    import os
-
     return all(os.environ.get(name) == "1" for name in THREAD_VARIABLES)
 
 
 def pin_to_one_core(cpu: int | None = None) -> int:
     """Pin this process to one CPU (the first it may use, unless ``cpu`` is given); return it."""
-    import os
-
     allowed = sorted(os.sched_getaffinity(0))
     chosen = allowed[0] if cpu is None else cpu
     if chosen not in allowed:
@@ -95,16 +95,14 @@ def pin_to_one_core(cpu: int | None = None) -> int:
 
 
 def libm_sin_ns(size: int = 200_000) -> float:
-    """numpy float64 sin cost per element [ns] here, on headings in (-pi, pi]."""
-    import time
-
+    """numpy float64 sin cost per element [ns] here (CPU time), on headings in (-pi, pi]."""
     angles = np.random.default_rng(0).uniform(-np.pi, np.pi, size)
     out = np.empty_like(angles)
     best = float("inf")
     for _ in range(5):
-        start = time.perf_counter()
+        start = time.process_time()
         np.sin(angles, out=out)
-        best = min(best, time.perf_counter() - start)
+        best = min(best, time.process_time() - start)
     return best / size * 1e9
 
 
@@ -113,8 +111,6 @@ def batch_throughput(sizes: tuple[int, ...], duration_s: float, topology: str = 
     """Robot-steps per second of :func:`formation_core.batch.simulate_batch` for each batch
     size (best of ``repeats``); a robot-step is one robot advanced by one control period
     (plant, observer, controller, metrics), counted as runs x robots x periods."""
-    import time
-
     from bringup_scripts import topology_file
     from formation_core.batch import runs_of, simulate_batch
 
@@ -138,8 +134,6 @@ def batch_throughput(sizes: tuple[int, ...], duration_s: float, topology: str = 
 def batch_bench(sizes: tuple[int, ...], duration_s: float, cpu: int | None = None,
                 topology: str = "triangle.yaml") -> str:
     """The ``swarm bench batch`` report: pins to one core, measures, formats."""
-    import os
-
     core = pin_to_one_core(cpu)
     rows = batch_throughput(sizes, duration_s, topology)
     threads = ", ".join(f"{v}={os.environ.get(v, 'unset')}" for v in THREAD_VARIABLES)
@@ -153,7 +147,9 @@ def batch_bench(sizes: tuple[int, ...], duration_s: float, cpu: int | None = Non
                      f"| {r['wall_s']:.3f} s | {r['per_s_cpu']:.3g} | {r['per_s_wall']:.3g} |")
     best = max(r["per_s_cpu"] for r in rows)
     verdict = "met" if best >= THROUGHPUT_TARGET else "not met"
+    sin_ns = libm_sin_ns()
     lines += ["", f"best: {best:.3g} robot-steps/s (CPU time); target {THROUGHPUT_TARGET:.0e}: {verdict}",
-              f"numpy float64 sin here: {libm_sin_ns():.1f} ns per element (libm, one element at a "
-              "time; the laws evaluate about 20 sines and cosines per robot-step)"]
+              f"numpy float64 sin here: {sin_ns:.1f} ns per element (libm, one element at a time); at "
+              f"{TRIG_PER_ROBOT_STEP} sines and cosines per robot-step (triangle.yaml, docs/batch.md) "
+              f"they alone allow at most {1e9 / (TRIG_PER_ROBOT_STEP * sin_ns):.2g} robot-steps/s"]
     return "\n".join(lines)

@@ -171,7 +171,7 @@ def _bench(args: argparse.Namespace) -> int:
                               env=bench.single_threaded_env()).returncode
     sizes = (args.runs,) if args.runs is not None else (
         bench.SMOKE_SIZES if args.smoke else bench.BATCH_SIZES)
-    duration = args.duration if args.duration is not None else (0.5 if args.smoke else 5.0)
+    duration = args.duration if args.duration is not None else (0.5 if args.smoke else 2.0)
     try:
         print(bench.batch_bench(sizes, duration, args.cpu))
     except ValueError as exc:  # a CPU this process may not use
@@ -276,7 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hops", type=int, default=5)
     p.add_argument("--rates", type=float, nargs="+", default=[50.0, 100.0, 200.0])
     p.add_argument("--duration", type=_positive_float, default=None,
-                   help="simulated seconds per run (observer: 30; batch: 5, --smoke 0.5)")
+                   help="simulated seconds per run (observer: 30; batch: 2, --smoke 0.5)")
     p.add_argument("--runs", type=_positive_int, default=None, metavar="B",
                    help="batch: measure this batch size only (default: a few sizes)")
     p.add_argument("--smoke", action="store_true",

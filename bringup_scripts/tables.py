@@ -155,9 +155,9 @@ def fast_tables(topology: str, duration: float, samples: int = 1, seed: int = 0,
         spread[case] = {key: float(np.std(v)) for key, v in values.items()}
     how = (f"computed by the batch core (formation_core/batch.py, numpy, no ROS) on {source.name} "
            f"({duration:g} s per run; RMSE in m")
-    how += (f"; mean ± std over {samples} Monte Carlo runs per cell, seed {seed}: initial "
-            f"positions and headings + N(0, ({MC_POSE_SIGMA_M * 100:g} cm)^2), N(0, "
-            f"({MC_HEADING_SIGMA_DEG:g}°)^2), slip x (1 + N(0, {MC_SLIP_SIGMA * 100:g} %^2)))"
+    how += (f"; mean ± std over {samples} Monte Carlo runs per cell, seed {seed}: every robot's "
+            f"initial position + N(0, ({MC_POSE_SIGMA_M * 100:g} cm)²) per axis, heading + N(0, "
+            f"({MC_HEADING_SIGMA_DEG:g}°)²), slip ratios × (1 + N(0, ({MC_SLIP_SIGMA * 100:g} %)²)))"
             if samples > 1 else ")")
     text = render(results, source.name, duration, how, spread if samples > 1 else None)
     if out_dir is not None:
