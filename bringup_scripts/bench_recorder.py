@@ -12,7 +12,7 @@ bag is read back and every message is accounted for. Every process gets its DDS 
   the sequence number (sec) and the publisher (nanosec), so that drops and duplicates are counted
   per publisher from the bag itself.
 - Offered: what the publishers sent over the time they took (a publisher that cannot keep the
-  pace falls behind: the offered rate then says so). A reliable writer here never blocks: when
+  pace falls behind: the offered rate then says so; after 2 S + 5 s it stops short). A reliable writer here never blocks: when
   the recorder or the transport falls behind, messages are lost, not delayed.
 - Recorded: distinct messages in the bag over the time from the first publish to the last message
   the recorder took (so a recorder that falls behind and catches up later shows a lower rate);
@@ -74,6 +74,11 @@ class BenchConfig:
     history: int | None = None  # recorder's reader history per topic; None: the recorder's own
     tick_ms: float = TICK_MS
     keep: Path | None = None  # keep the bag here
+
+    @property
+    def limit_s(self) -> float:
+        """Publishers stop here even if they could not send their share (an overloaded machine)."""
+        return 2 * self.seconds + 5.0
 
     @property
     def count(self) -> int:
@@ -218,7 +223,8 @@ def run_bench(config: BenchConfig) -> BenchResult:
         for p in range(config.publishers):
             publishers.append(_Child(f"publisher {p}", [
                 "publisher", str(p), ",".join(config.topic_names(p)), str(config.share(p)),
-                repr(config.rate / config.publishers), repr(config.tick_ms / 1e3)],
+                repr(config.rate / config.publishers), repr(config.tick_ms / 1e3),
+                repr(config.limit_s)],
                 config.domain_id))
         children += publishers
         for pub in publishers:
@@ -228,7 +234,7 @@ def run_bench(config: BenchConfig) -> BenchResult:
         go_monotonic, cpu_go, stat_go = time.monotonic(), recorder.cpu_s(), _cpu_stat()
         for child in (recorder, *publishers):
             child.send("GO")
-        end = time.monotonic() + 3 * config.seconds + 30.0 + ACK_TIMEOUT_S
+        end = time.monotonic() + config.limit_s + ACK_TIMEOUT_S + 30.0
         reports = [json.loads(pub.expect("RESULT", end)) for pub in publishers]
         idle_pct, steal_pct = _idle_steal(stat_go, _cpu_stat())
         recorder.send("STOP")
@@ -246,7 +252,7 @@ def run_bench(config: BenchConfig) -> BenchResult:
                 seen.add(key)
         except BagError as exc:
             raise BenchError(f"the recorded bag is unreadable: {exc}") from None
-        expected = {(p, s) for p in range(config.publishers) for s in range(config.share(p))}
+        expected = {(p, s) for p, r in enumerate(reports) for s in range(r["sent"])}
         recorded = len(seen & expected)
         recording_s = max(rec["last_monotonic"] - go_monotonic, 0.0)
         publish_s = max(r["elapsed_s"] for r in reports)
@@ -299,7 +305,9 @@ def format_result(config: BenchConfig, r: BenchResult) -> str:
         f"recorder: {mode}, history {history}; DDS domain {config.domain_id}, profile "
         f"{profile.name}",
         f"offered:  {r.offered} msgs in {r.publish_s:.2f} s = {r.offered_rate:.0f} msgs/s"
-        + ("" if r.publishers_acked else "  (not every message was acknowledged)"),
+        + ("" if r.publishers_acked else "  (not every message was acknowledged)")
+        + ("" if r.offered == config.count else
+           f"  (the publishers could not keep the pace: stopped at {config.limit_s:g} s)"),
         f"recorded: {r.recorded} msgs in {r.recording_s:.2f} s = {r.recorded_rate:.0f} msgs/s; "
         f"the last taken {r.backlog_s:.2f} s after the last publish",
         f"drops:    {r.drops} ({loss:.3f} %), duplicates {r.duplicates}",
@@ -359,8 +367,8 @@ def _pool(publisher: int) -> list[bytearray]:
     return pool
 
 
-def _publisher_main(publisher: int, topic_list: str, count: int, rate: float,
-                    tick_s: float) -> int:
+def _publisher_main(publisher: int, topic_list: str, count: int, rate: float, tick_s: float,
+                    limit_s: float) -> int:
     dds.configure()  # the parent's environment already holds the domain
     import rclpy
     from nav_msgs.msg import Odometry
@@ -386,7 +394,7 @@ def _publisher_main(publisher: int, topic_list: str, count: int, rate: float,
         n_pubs, pack, sent = len(pubs), STAMP.pack_into, 0
         publish = [p.publish for p in pubs]
         cpu0, t0 = time.process_time(), time.monotonic()
-        while sent < count:
+        while sent < count and time.monotonic() - t0 < limit_s:
             due = min(count, int((time.monotonic() - t0) * rate) + 1)
             while sent < due:
                 buf = pool[sent % POOL_SIZE]
@@ -531,9 +539,9 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["publisher"] and len(argv) == 6:
+    if argv[:1] == ["publisher"] and len(argv) == 7:
         return _publisher_main(int(argv[1]), argv[2], int(argv[3]), float(argv[4]),
-                               float(argv[5]))
+                               float(argv[5]), float(argv[6]))
     if argv[:1] == ["recorder"] and len(argv) >= 3:
         extra = argparse.ArgumentParser(prog="bench_recorder recorder")
         extra.add_argument("--reader-thread", action="store_true")
