@@ -1,0 +1,688 @@
+"""``swarm bench scale``: the real ROS graph at 50 Hz in real time, for N robots.
+
+For each size N and graph (chain, ring, random sparse), a topology of a leader and N - 1 followers
+is generated, written to a YAML file and run with ``swarm run`` in a subprocess (own DDS domain,
+robots grouped K per host process), while this process measures it from outside:
+
+- a **probe** node (its own rclpy context, SingleThreadedExecutor: the only executor of this rclpy
+  that passes ``MessageInfo`` to callbacks) subscribes to ``/clock`` and to the ``odom`` and
+  ``cmd_vel`` of a few robots, and keeps the DDS timestamps of every sample: the writer's
+  ``source_timestamp`` (wall clock when it was published) and the reader's ``received_timestamp``
+  (wall clock when it reached this process's DDS reader). Neither depends on when the probe's
+  Python callback runs, so a loaded probe does not bias them;
+- a **sampler** thread reads ``/proc`` of the supervisor and its children (the host processes)
+  every :data:`SAMPLE_PERIOD_S`: utime + stime and VmRSS.
+
+Figures (see :func:`clock_figures`, :func:`latency_figures`), over the ticking window (first to
+last ``/clock`` the probe received):
+
+- **RTF**: simulated time / wall time between the first and the last tick received;
+- **deadline misses**: ticks that reached the probe more than one period after their slot in the
+  schedule ``t0 + k / rate`` (``t0`` the earliest phase any tick shows). The clock never bursts to
+  catch up, so once it has lost a tick every later tick stays late: this counts every tick that
+  was more than one period behind real time;
+- **CPU per robot**: utime + stime of every process of the run, gained over the window, / wall
+  time of the window / N (100 % = one core);
+- **RSS per robot**: the largest sum of VmRSS over the processes seen while the clock ticked / N;
+- **odometry-to-command latency**: per probed robot, the writer's timestamp of each ``cmd_vel``
+  minus that of the ``odom`` it answers (the latest one before it); the first simulated second
+  (followers wait for their first estimate) is left out. An ``odom`` followed by the next one with
+  no command in between counts as *unanswered* (answer later than one period, or none).
+
+``uptime``'s load average is recorded with every figure: the machine is shared.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import random
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from swarm_ros import dds, topics
+
+GRAPHS = ("chain", "ring", "random")
+SIZES = (4, 8, 16, 32, 64)
+SMOKE_SIZES = (4,)
+SMOKE_GRAPHS = ("chain",)
+SMOKE_DURATION_S = 3.0
+RATE_HZ = 50.0
+DOMAINS = range(200, 216)  # this benchmark's DDS domains: one per run, in turn
+MAX_PROCESSES = 16  # host processes at most (the ~32 DDS participants a host's discovery reaches)
+SPACING_M = 0.6  # grid of formation slots: distance between neighbouring slots
+GRID_COLUMNS = 8
+PROBE_ROBOTS = 6  # robots whose odometry and commands the probe hears
+WARMUP_S = 1.0  # simulated seconds left out of the latency figures
+SAMPLE_PERIOD_S = 0.25
+# wall time from starting `swarm run` to the first tick: the supervisor registers every topic in
+# the bag before the clock starts, at a cost that grows with the square of the topic count
+# (metadata.yaml rewritten per topic): about 4 min of CPU at 32 robots, 10 at 64
+START_TIMEOUT_BASE_S = 120.0
+START_TIMEOUT_PER_ROBOT2_S = 0.5
+WALL_SLACK_S = 1.0  # a run still ticking this long after its wall time is interrupted
+END_GRACE_S = 180.0  # wall time after the last tick for the run to write its report and exit
+CLOCK_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
+
+
+class BenchError(RuntimeError):
+    """Bad benchmark input or a run that could not be measured; the message is one line."""
+
+
+# -- topologies -------------------------------------------------------------------------------
+
+def follower_names(n: int) -> list[str]:
+    return [f"f{k}" for k in range(1, n)]
+
+
+def graph_edges(graph: str, n: int, seed: int = 0) -> list[str]:
+    """Edges of a leader and ``n - 1`` followers, each with a directed path from the leader.
+
+    - ``chain``: leader -> f1 -> f2 -> ... (``n - 1`` hops to the last);
+    - ``ring``: leader -> f1 and an undirected ring f1 -- f2 -- ... -- f(n-1) -- f1;
+    - ``random``: a random recursive tree (each follower hears the leader or one follower with a
+      lower index, uniformly: every follower is reachable) plus ``max(1, (n - 1) // 4)`` extra
+      directed edges between followers; sparse (about 1.25 in-neighbours per follower).
+    """
+    if graph not in GRAPHS:
+        raise BenchError(f"unknown graph {graph!r} (graphs: {', '.join(GRAPHS)})")
+    if n < 2:
+        raise BenchError(f"a swarm needs a leader and at least one follower: N = {n}")
+    f = follower_names(n)
+    if graph == "chain":
+        return ["leader -> f1"] + [f"{a} -> {b}" for a, b in zip(f, f[1:], strict=False)]
+    if graph == "ring":
+        ring = [f"{a} -- {b}" for a, b in zip(f, f[1:], strict=False)]
+        if len(f) >= 3:
+            ring.append(f"{f[-1]} -- {f[0]}")
+        return ["leader -> f1", *ring]
+    rng = random.Random(seed * 1000 + n)
+    pairs = [(rng.choice(["leader", *f[:k]]), f[k]) for k in range(len(f))]
+    present = set(pairs)
+    extra = max(1, len(f) // 4) if len(f) >= 2 else 0
+    tries = 0
+    while extra > 0 and tries < 1000:
+        tries += 1
+        j, i = rng.sample(f, 2)
+        if (j, i) not in present:
+            present.add((j, i))
+            pairs.append((j, i))
+            extra -= 1
+    return [f"{j} -> {i}" for j, i in pairs]
+
+
+def slot_offsets(n: int) -> dict[str, tuple[float, float]]:
+    """Formation slots of the followers on a grid behind the leader (x < 0), rows of
+    :data:`GRID_COLUMNS` centred on the leader's line, :data:`SPACING_M` apart."""
+    out = {}
+    for k, name in enumerate(follower_names(n)):
+        row, col = divmod(k, GRID_COLUMNS)
+        columns = min(GRID_COLUMNS, n - 1 - row * GRID_COLUMNS)
+        out[name] = (round(-SPACING_M * (row + 1), 6),
+                     round(SPACING_M * (col - (columns - 1) / 2), 6))
+    return out
+
+
+def topology_data(graph: str, n: int, seed: int = 0, rate_hz: float = RATE_HZ) -> dict[str, Any]:
+    """The topology file (as a dict) of ``graph`` with ``n`` robots: the paper's Part 2 leader
+    (triangle reference, slip 1.5) and every follower starting in its slot."""
+    offsets = slot_offsets(n)
+    robots: list[dict[str, Any]] = [{
+        "name": "leader", "role": "leader", "initial_pose": [0.0, 0.0, 0.0],
+        "reference": {"initial_pose": [0.0, 0.0, 0.0],
+                      "profile": {"type": "triangle", "v_amp": 1.0, "w_amp": 1.0}}}]
+    robots += [{"name": name, "role": "follower", "initial_pose": [dx, dy, 0.0],
+                "offset": [dx, dy]} for name, (dx, dy) in offsets.items()]
+    return {"name": f"{graph}{n}", "duration_s": 20, "rate_hz": rate_hz,
+            "defaults": {"slip": {"left": 1.5, "right": 1.5}},
+            "robots": robots, "edges": graph_edges(graph, n, seed)}
+
+
+def write_topology(graph: str, n: int, directory: Path, seed: int = 0) -> Path:
+    path = Path(directory) / f"{graph}{n}.yaml"
+    dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)  # libyaml when PyYAML has it
+    path.write_text(yaml.dump(topology_data(graph, n, seed), Dumper=dumper, sort_keys=False))
+    return path
+
+
+def auto_processes() -> int:
+    """Host processes of a run when K is automatic: two per CPU, at most :data:`MAX_PROCESSES`.
+    More processes than that cost memory (about 35 MB each before any node), start-up time
+    (16 processes importing rclpy at once need more than the run's 30 s to be ready on a loaded
+    2-CPU machine) and DDS discovery traffic, and cannot run more at once."""
+    return max(1, min(MAX_PROCESSES, 2 * (os.cpu_count() or 1)))
+
+
+def auto_robots_per_process(n: int, processes: int | None = None) -> int:
+    """The smallest K that keeps the host processes at most ``processes`` (default
+    :func:`auto_processes`)."""
+    return max(1, math.ceil(n / (processes or auto_processes())))
+
+
+def probed_robots(n: int, count: int = PROBE_ROBOTS) -> list[str]:
+    """The leader and followers spread evenly over the indices (the last one included)."""
+    names = ["leader", *follower_names(n)]
+    if count >= n:
+        return names
+    picks = sorted({round(k * (n - 1) / (count - 1)) for k in range(count)})
+    return [names[k] for k in picks]
+
+
+# -- figures (pure) ---------------------------------------------------------------------------
+
+def percentile(values: Sequence[float], q: float) -> float:
+    """The ``q``-th percentile (0..100, linear interpolation); NaN without values."""
+    if not values:
+        return math.nan
+    ordered = sorted(values)
+    pos = (len(ordered) - 1) * q / 100.0
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(ordered) - 1)
+    return ordered[lo] + (ordered[hi] - ordered[lo]) * (pos - lo)
+
+
+def clock_figures(ticks: Sequence[tuple[int, int]], rate_hz: float) -> dict[str, float]:
+    """RTF and deadline misses from ``(stamp_ns, wall_ns)`` of each ``/clock`` tick.
+
+    A tick is due one period (of wall time) after the previous one; a **miss** is a tick more
+    than one period late on that schedule (a gap of more than two periods: a control period lost,
+    never made up since the clock does not burst). Each stall counts once; the lateness a stall
+    leaves behind shows in the RTF. Ticks are taken from the first after t = 0 (the clock
+    publishes t = 0 when it starts and the first step one period later).
+    """
+    period_ns = 1e9 / rate_hz
+    seen: dict[int, int] = {}
+    for stamp, wall in ticks:
+        if stamp > 0 and stamp not in seen:
+            seen[stamp] = wall
+    if len(seen) < 2:
+        return {"ticks": float(len(seen)), "rtf": math.nan, "miss_pct": math.nan,
+                "max_gap_ms": math.nan, "sim_s": math.nan, "wall_s": math.nan}
+    stamps = sorted(seen)
+    sim_ns = stamps[-1] - stamps[0]
+    wall_ns = seen[stamps[-1]] - seen[stamps[0]]
+    gaps = [seen[b] - seen[a] for a, b in zip(stamps, stamps[1:], strict=False)]
+    misses = sum(1 for gap in gaps if gap > 2 * period_ns)
+    return {"ticks": float(len(stamps)), "rtf": sim_ns / wall_ns if wall_ns > 0 else math.nan,
+            "miss_pct": 100.0 * misses / len(gaps), "max_gap_ms": max(gaps) / 1e6,
+            "sim_s": sim_ns / 1e9, "wall_s": wall_ns / 1e9}
+
+
+def latency_figures(odom_ns: Sequence[int], cmd_ns: Sequence[int], since_ns: int = 0,
+                    until_ns: int | None = None) -> tuple[list[float], int, int]:
+    """Odometry-to-command latencies [ms] of one robot from the writers' timestamps of its
+    ``odom`` and ``cmd_vel`` samples: each command answers the latest odometry before it; an
+    odometry followed by the next with no command in between is unanswered. Only odometry
+    published in ``[since_ns, until_ns]`` counts. Returns (latencies, answered, unanswered)."""
+    events = sorted([(t, 0) for t in odom_ns] + [(t, 1) for t in cmd_ns])
+    latencies: list[float] = []
+    unanswered = 0
+    pending: int | None = None
+    for t, kind in events:
+        if kind == 0:
+            if pending is not None:
+                unanswered += 1
+            inside = t >= since_ns and (until_ns is None or t <= until_ns)
+            pending = t if inside else None
+        elif pending is not None:
+            latencies.append((t - pending) / 1e6)
+            pending = None
+    return latencies, len(latencies), unanswered
+
+
+# -- measuring a run --------------------------------------------------------------------------
+
+def _keep(out: list[int], _data: bytes, info: dict) -> None:
+    out.append(info["source_timestamp"])
+
+
+class _Probe:
+    """``/clock`` and a few robots' ``odom``/``cmd_vel`` with their DDS timestamps, spun in a
+    thread of this process (own context, so runs in different domains do not meet)."""
+
+    def __init__(self, domain: int, robots: list[str]) -> None:
+        import rclpy
+        from geometry_msgs.msg import Twist
+        from nav_msgs.msg import Odometry
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rosgraph_msgs.msg import Clock
+
+        self._rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain,
+                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("bench_scale_probe", context=self.context)
+        deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200,
+                          reliability=ReliabilityPolicy.RELIABLE)
+        self.ticks: list[tuple[int, int, int]] = []  # (stamp, published, received) [ns]
+        self.odom: dict[str, list[int]] = {r: [] for r in robots}  # source timestamps [ns]
+        self.cmd: dict[str, list[int]] = {r: [] for r in robots}
+        # two-argument callbacks get the MessageInfo (rclpy inspects the signature; its type
+        # hints know only the one-argument form)
+        subscribe: Any = self.node.create_subscription
+        subscribe(Clock, topics.CLOCK, self._on_clock, deep, raw=True)
+        for r in robots:
+            subscribe(Odometry, topics.qualified(r, topics.ODOM), partial(_keep, self.odom[r]),
+                      deep, raw=True)
+            subscribe(Twist, topics.qualified(r, topics.CMD_VEL), partial(_keep, self.cmd[r]),
+                      deep, raw=True)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _on_clock(self, data: bytes, info: dict) -> None:
+        from swarm_ros.convert import raw_stamp_ns
+
+        stamp = raw_stamp_ns(data)
+        if stamp is not None:
+            self.ticks.append((stamp, info["source_timestamp"], info["received_timestamp"]))
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    try:
+        for task in os.listdir(f"/proc/{pid}/task"):
+            text = Path(f"/proc/{pid}/task/{task}/children").read_text()
+            out += [int(c) for c in text.split()]
+    except OSError:
+        pass
+    return out
+
+
+def _process_tree(root: int) -> list[int]:
+    pids, todo = [], [root]
+    while todo:
+        pid = todo.pop()
+        pids.append(pid)
+        todo += _children(pid)
+    return pids
+
+
+def _cpu_rss(pid: int) -> tuple[int, int] | None:
+    """(utime + stime [clock ticks], VmRSS [kB]) of a live process, None if it is gone."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) ": field 3 onwards
+    cpu = int(fields[11]) + int(fields[12])  # utime, stime: fields 14 and 15 of proc(5)
+    match = re.search(r"^VmRSS:\s+(\d+)\s+kB", status, re.M)
+    return cpu, int(match.group(1)) if match else 0
+
+
+@dataclass
+class _Sample:
+    wall_ns: int
+    cpu: dict[int, int]  # pid -> clock ticks
+    rss_kb: dict[int, int]
+
+
+class _Sampler:
+    def __init__(self, root: int) -> None:
+        self.root = root
+        self.samples: list[_Sample] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            cpu, rss = {}, {}
+            for pid in _process_tree(self.root):
+                got = _cpu_rss(pid)
+                if got is not None:
+                    cpu[pid], rss[pid] = got
+            if cpu:
+                self.samples.append(_Sample(time.time_ns(), cpu, rss))
+            self._stop.wait(SAMPLE_PERIOD_S)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+
+    def figures(self, start_ns: int, end_ns: int, robots: int) -> dict[str, float]:
+        """CPU [% of a core] and peak RSS [MB] per robot between two wall times."""
+        inside = [s for s in self.samples if start_ns <= s.wall_ns <= end_ns]
+        if len(inside) < 2:
+            return {"cpu_pct_per_robot": math.nan, "cpu_pct_supervisor": math.nan,
+                "rss_mb_per_robot": math.nan,
+                    "rss_mb_supervisor": math.nan, "processes": math.nan}
+        first, last = inside[0], inside[-1]
+        gained = sum(last.cpu[p] - first.cpu.get(p, 0) for p in last.cpu)
+        wall_s = (last.wall_ns - first.wall_ns) / 1e9
+        peak = max(sum(s.rss_kb.values()) for s in inside)
+        supervisor = last.cpu.get(self.root, 0) - first.cpu.get(self.root, 0)
+        return {"cpu_pct_per_robot": 100.0 * gained / CLOCK_TICKS_PER_S / wall_s / robots,
+                "cpu_pct_supervisor": 100.0 * supervisor / CLOCK_TICKS_PER_S / wall_s,
+                "rss_mb_per_robot": peak / 1024.0 / robots,
+                "rss_mb_supervisor": max(s.rss_kb.get(self.root, 0) for s in inside) / 1024.0,
+                "processes": float(max(len(s.cpu) for s in inside))}
+
+
+@dataclass
+class CaseResult:
+    graph: str
+    robots: int
+    robots_per_process: int
+    host_processes: int
+    executor: str
+    duration_s: float
+    domain: int
+    load_before: tuple[float, float, float]
+    load_after: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    rtf: float = math.nan
+    miss_pct: float = math.nan
+    max_gap_ms: float = math.nan
+    miss_pct_arrival: float = math.nan  # misses by the ticks' arrival at the probe
+    ticks: float = math.nan
+    cpu_pct_per_robot: float = math.nan
+    cpu_pct_supervisor: float = math.nan  # the clock, the recorder, the run's own bookkeeping
+    rss_mb_per_robot: float = math.nan
+    rss_mb_supervisor: float = math.nan
+    latency_p50_ms: float = math.nan
+    latency_p99_ms: float = math.nan
+    latency_max_ms: float = math.nan
+    answered: int = 0
+    unanswered: int = 0
+    probed: list[str] = field(default_factory=list)
+    progress_rtf: float = math.nan  # the run's own last progress line
+    formation_rmse_m: float = math.nan
+    cpu_ms_per_robot_tick: float = math.nan  # CPU time per robot per tick: load-independent
+    leader_rmse_m: float = math.nan
+    startup_s: float = math.nan  # wall time from starting `swarm run` to its first tick
+    interrupted: bool = False  # slower than real time: ended after the wall time, by SIGINT
+    error: str = ""
+
+
+def case_name(graph: str, n: int, k: int, executor: str) -> str:
+    return f"{graph}{n}_k{k}_{executor}"
+
+
+def run_case(graph: str, n: int, executor: str, duration_s: float, domain: int,
+             robots_per_process: int, work_dir: Path, seed: int = 0,
+             say: Any = None) -> CaseResult:
+    """Run one topology through ``swarm run`` and measure it (see the module doc)."""
+    k = robots_per_process or auto_robots_per_process(n)
+    path = write_topology(graph, n, work_dir, seed)
+    result = CaseResult(graph, n, k, math.ceil(n / k), executor, duration_s, domain,
+                        os.getloadavg())
+    probed = probed_robots(n)
+    result.probed = probed
+    probe = _Probe(domain, probed)
+    name = case_name(graph, n, k, executor)
+    cmd = [sys.executable, "-m", "bringup_scripts.cli", "run", str(path),
+           "--duration", f"{duration_s:g}", "--robots-per-process", str(k), "--executor", executor,
+           "--out", str(work_dir), "--name", name, "--domain-id", str(domain), "--json"]
+    log_path = work_dir / f"{name}.stderr"
+    with log_path.open("w") as log:
+        launched_ns = time.time_ns()
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log, text=True,
+                                env=dds.environment(domain), cwd=Path(__file__).resolve().parents[1])
+        sampler = _Sampler(proc.pid)
+        try:
+            stdout, interrupted = _wait_run(proc, probe, duration_s, start_timeout_s(n))
+        finally:
+            sampler.close()
+            probe.close()
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    result.load_after = os.getloadavg()
+    stderr = log_path.read_text(errors="replace")
+    result.interrupted = interrupted
+    if proc.returncode != 0 and not (interrupted and proc.returncode == 130):
+        lines = [ln for ln in stderr.splitlines() if ln.strip()]
+        errors = [ln for ln in lines if "error" in ln.lower()]
+        result.error = (errors or lines or [f"exit code {proc.returncode}"])[-1].strip()
+        return result
+    clock = clock_figures([(s, p) for s, p, _ in probe.ticks], RATE_HZ)
+    result.rtf, result.miss_pct, result.max_gap_ms, result.ticks = (
+        clock["rtf"], clock["miss_pct"], clock["max_gap_ms"], clock["ticks"])
+    result.miss_pct_arrival = clock_figures([(s, a) for s, _, a in probe.ticks], RATE_HZ)["miss_pct"]
+    arrivals = [p for s, p, _ in probe.ticks if s > 0]
+    if len(arrivals) < 2:
+        result.error = f"the probe heard {len(arrivals)} ticks of /clock"
+        return result
+    start_ns, end_ns = min(arrivals), max(arrivals)
+    result.startup_s = (start_ns - launched_ns) / 1e9
+    for key, value in sampler.figures(start_ns, end_ns, n).items():
+        if key != "processes":
+            setattr(result, key, value)
+    since = start_ns + int(WARMUP_S * 1e9 / max(clock["rtf"], 1e-3))
+    latencies: list[float] = []
+    for r in probed:
+        lat, answered, unanswered = latency_figures(probe.odom[r], probe.cmd[r], since, end_ns)
+        latencies += lat
+        result.answered += answered
+        result.unanswered += unanswered
+    result.latency_p50_ms = percentile(latencies, 50)
+    result.latency_p99_ms = percentile(latencies, 99)
+    result.latency_max_ms = max(latencies) if latencies else math.nan
+    rtfs = re.findall(r"real-time factor\s+([0-9.]+)", stderr)
+    if rtfs:
+        result.progress_rtf = float(rtfs[-1])
+    with contextlib.suppress(ValueError, TypeError):
+        report = json.loads(stdout)
+        result.formation_rmse_m = float(report.get("formation_rmse_m", math.nan))
+        result.leader_rmse_m = float(report.get("leader_rmse_m", math.nan))
+    if math.isfinite(result.cpu_pct_per_robot) and clock["wall_s"] > 0:
+        ticks_per_s = clock["ticks"] / clock["wall_s"]
+        result.cpu_ms_per_robot_tick = 10.0 * result.cpu_pct_per_robot / ticks_per_s
+    if say is not None:
+        say(f"  {graph} N={n} K={k} {executor}: RTF {result.rtf:.3f}, misses "
+            f"{result.miss_pct:.1f} %, latency p50 {result.latency_p50_ms:.2f} ms "
+            f"p99 {result.latency_p99_ms:.2f} ms, RSS {result.rss_mb_per_robot:.1f} MB/robot")
+    return result
+
+
+def start_timeout_s(n: int) -> float:
+    return START_TIMEOUT_BASE_S + START_TIMEOUT_PER_ROBOT2_S * n * n
+
+
+def _wait_run(proc: subprocess.Popen, probe: _Probe, duration_s: float,
+              start_timeout: float) -> tuple[str, bool]:
+    """Wait (bounded) for the run to tick for ``duration_s`` of wall time, then for it to exit.
+
+    The run is given ``duration_s`` of simulated time: at a real-time factor of 1 it ends on its
+    own; a slower one is ended by SIGINT (``swarm run`` then stops the clock, drains, closes the
+    bag and reports) once ``duration_s`` of wall time has passed since the first tick. Returns
+    the run's stdout (the report's JSON) and whether it was interrupted."""
+    started = time.monotonic()
+    while not probe.ticks:
+        if proc.poll() is not None:
+            return proc.communicate()[0], False
+        if time.monotonic() - started > start_timeout:
+            proc.terminate()
+            raise BenchError(f"no /clock within {start_timeout:.0f} s of starting the run")
+        time.sleep(0.05)
+    ticking = time.monotonic()
+    interrupted = False
+    while proc.poll() is None and time.monotonic() - ticking < duration_s + WALL_SLACK_S:
+        time.sleep(0.05)
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        interrupted = True
+    try:
+        stdout, _ = proc.communicate(timeout=END_GRACE_S)
+    except subprocess.TimeoutExpired:
+        proc.terminate()
+        raise BenchError(f"the run did not end within {END_GRACE_S:.0f} s of its last tick") from None
+    return stdout, interrupted
+
+
+# -- output -----------------------------------------------------------------------------------
+
+def _fmt(value: float, digits: int) -> str:
+    return "-" if not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+def markdown_table(results: list[CaseResult]) -> str:
+    lines = ["| graph | N | K (host procs) | executor | RTF | deadline misses | CPU / robot | "
+             "CPU / robot-tick | RSS / robot | latency p50 | latency p99 | unanswered | "
+             "formation RMSE | first tick after | load (1 min) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        head = (f"| {r.graph} | {r.robots} | {r.robots_per_process} ({r.host_processes}) | "
+                f"{r.executor} |")
+        if r.error:
+            lines.append(f"{head} failed: {r.error} |" + " |" * 10
+                         + f" {r.load_before[0]:.2f} |")
+            continue
+        share = r.unanswered / max(r.answered + r.unanswered, 1)
+        lines.append(
+            f"{head} {_fmt(r.rtf, 3)} | {_fmt(r.miss_pct, 1)} % | "
+            f"{_fmt(r.cpu_pct_per_robot, 1)} % | {_fmt(r.cpu_ms_per_robot_tick, 2)} ms | "
+            f"{_fmt(r.rss_mb_per_robot, 1)} MB | "
+            f"{_fmt(r.latency_p50_ms, 2)} ms | {_fmt(r.latency_p99_ms, 2)} ms | "
+            f"{_fmt(100 * share, 1)} % | {_fmt(r.formation_rmse_m, 3)} m | "
+            f"{_fmt(r.startup_s, 0)} s | {r.load_before[0]:.2f} -> {r.load_after[0]:.2f} |")
+    return "\n".join(lines)
+
+
+def to_json(results: list[CaseResult]) -> str:
+    def clean(value: Any) -> Any:
+        if isinstance(value, float) and not math.isfinite(value):
+            return None
+        if isinstance(value, (list, tuple)):
+            return [clean(v) for v in value]
+        return value
+
+    rows = [{k: clean(v) for k, v in asdict(r).items()} for r in results]
+    return json.dumps({"rate_hz": RATE_HZ, "cpus": os.cpu_count(), "results": rows}, indent=2)
+
+
+# -- command line -----------------------------------------------------------------------------
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--sizes", type=int, nargs="+", default=list(SIZES), metavar="N",
+                        help="robots per swarm, the leader included (default 4 8 16 32 64)")
+    parser.add_argument("--graphs", nargs="+", default=list(GRAPHS), choices=GRAPHS,
+                        help="communication graphs (default: all)")
+    parser.add_argument("--executors", nargs="+", default=["events"], choices=("events", "single"),
+                        help="rclpy executor of the run's processes; several: one run each")
+    parser.add_argument("--duration", type=float, default=20.0,
+                        help="simulated seconds per run, at real-time pace (default 20)")
+    parser.add_argument("--robots-per-process", type=int, nargs="+", default=[0], metavar="K",
+                        help=f"robots per host process; several: one run each (default 0: the "
+                             f"smallest K with at most {auto_processes()} processes, two per CPU)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random graphs")
+    parser.add_argument("--domain-id", type=int, default=None,
+                        help=f"one DDS domain for every run (default: {DOMAINS[0]}-{DOMAINS[-1]} "
+                             "in turn)")
+    parser.add_argument("--keep", default=None, metavar="DIR",
+                        help="keep topologies, bags and logs in DIR (default: a tmp dir, removed)")
+    parser.add_argument("--smoke", action="store_true",
+                        help=f"CI smoke: N = {SMOKE_SIZES[0]}, {', '.join(SMOKE_GRAPHS)}, "
+                             f"{SMOKE_DURATION_S:g} s")
+    parser.add_argument("--json", action="store_true", help="print the results as JSON")
+    parser.add_argument("--save", default=None, metavar="FILE",
+                        help="also write the results as JSON to FILE, after every run")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def run(args: argparse.Namespace) -> int:
+    sizes, graphs, duration = args.sizes, args.graphs, args.duration
+    if args.smoke:
+        sizes, graphs, duration = list(SMOKE_SIZES), list(SMOKE_GRAPHS), SMOKE_DURATION_S
+    problems = [f"--sizes: N must be >= 2, got {n}" for n in sizes if n < 2]
+    if not duration > 0 or not math.isfinite(duration):
+        problems.append(f"--duration must be > 0, got {duration}")
+    problems += [f"--robots-per-process must be >= 1 (0: automatic), got {k}"
+                 for k in args.robots_per_process if k < 0]
+    if args.domain_id is not None and not 0 <= args.domain_id <= dds.MAX_DOMAIN_ID:
+        problems.append(f"--domain-id must be in 0..{dds.MAX_DOMAIN_ID}, got {args.domain_id}")
+    if problems:
+        print(f"swarm: error: {problems[0]}", file=sys.stderr)
+        return 2
+    say = (lambda _: None) if args.quiet else (lambda text: print(text, file=sys.stderr,
+                                                                   flush=True))
+    dds.configure(args.domain_id)
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)  # the runs are stopped in `finally`
+    interrupted = False
+    work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_scale_"))
+    work.mkdir(parents=True, exist_ok=True)
+    results: list[CaseResult] = []
+    try:
+        cases = [(n, g, k, e) for n in sizes for g in graphs for k in args.robots_per_process
+                 for e in args.executors]
+        for index, (n, graph, k_asked, executor) in enumerate(cases):
+            k = k_asked or auto_robots_per_process(n)
+            domain = args.domain_id if args.domain_id is not None else \
+                DOMAINS[index % len(DOMAINS)]
+            say(f"swarm bench scale [{index + 1}/{len(cases)}]: {graph} N={n} K={k}, {executor}, "
+                f"{duration:g} s (domain {domain}, load {os.getloadavg()[0]:.2f})")
+            try:
+                result = run_case(graph, n, executor, duration, domain, k, work, args.seed, say)
+            except BenchError as exc:
+                result = CaseResult(graph, n, k, math.ceil(n / k), executor, duration, domain,
+                                    os.getloadavg(), error=str(exc))
+            if result.error:
+                say(f"  failed: {result.error}")
+            results.append(result)
+            if args.save:
+                Path(args.save).write_text(to_json(results) + "\n")
+            if not args.keep:
+                for bag in work.glob(f"{case_name(graph, n, k, executor)}*"):
+                    if bag.is_dir():
+                        shutil.rmtree(bag, ignore_errors=True)
+    except KeyboardInterrupt:
+        interrupted = True
+        say("swarm bench scale: interrupted")
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        if not args.keep:
+            shutil.rmtree(work, ignore_errors=True)
+    if args.json:
+        print(to_json(results))
+    else:
+        print(f"Scale: real ROS graph at {RATE_HZ:g} Hz, real time, {duration:g} s simulated per "
+              f"run, {os.cpu_count()} CPUs\n")
+        print(markdown_table(results))
+    if interrupted:
+        return 130
+    return 1 if any(r.error for r in results) else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="swarm bench scale", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
