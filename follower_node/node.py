@@ -8,6 +8,8 @@ Safe mode: an estimate older than ``estimate_timeout_s``, or the observer's "no 
 stops the robot (zero twist, said once) until an estimate arrives again. Every answer, a stop
 included, publishes ``slip_estimate`` stamped with the odometry's time (the lockstep clock's
 "answered").
+Bad input (a non-finite or absurd value, a malformed estimate, a stamp far ahead of the node's
+clock) is said (throttled) and ignored; a bad odometry value stops the robot.
 
 Parameters ``offset_x_m``, ``offset_y_m``, ``offset_frame``, ``mode`` and the gains can be set while
 it runs (``swarm formation``); bad values are refused by the set-parameters callback.
@@ -108,14 +110,22 @@ class FollowerNode(Node):
 
     # -- callbacks ------------------------------------------------------------------------
 
+    def _clock_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
     def _on_estimate(self, msg: JointState) -> None:
+        problem = convert.stamp_problem(msg.header.stamp, self._clock_ns())
+        if problem is not None:  # taken, it would hold every true estimate back as older
+            self._warn(f"ignoring a leader estimate: {problem}")
+            return
         if convert.is_no_estimate(msg):  # the observer knows nothing at this tick: hold still
             self._no_estimate_s = convert.stamp_ns(msg.header.stamp) / convert.NS_PER_S
             self._try_step()
             return
         est = convert.leader_estimate(msg)
-        if est is None or not convert.all_finite(est.as_array(), est.pose_rate):
-            self._warn("ignoring a malformed or non-finite leader estimate")
+        if est is None or not convert.all_plausible(est.as_array(), est.pose_rate, est.v_rate,
+                                                    est.omega_rate):
+            self._warn("ignoring a malformed, non-finite or absurd leader estimate")
             return
         if self._estimate is not None:
             if est.stamp_s <= self._estimate.stamp_s:
@@ -127,8 +137,12 @@ class FollowerNode(Node):
     def _on_odom(self, msg: Odometry) -> None:
         t_ns, pose, v, w = convert.odometry_state(msg)
         t = t_ns / convert.NS_PER_S
-        if not convert.all_finite(pose, v, w):
-            self._warn("non-finite odometry: stopping")
+        problem = convert.stamp_problem(msg.header.stamp, self._clock_ns())
+        if problem is not None:  # no answer: an answer stamped so would stand for a tick to come
+            self._warn(f"ignoring an odometry: {problem}")
+            return
+        if not convert.all_plausible(pose, v, w):
+            self._warn("non-finite or absurd odometry: stopping")
             self._hold(t_ns, False)
             return
         self._pending = (t, pose, v, w)

@@ -9,8 +9,8 @@ with the odometry's time: the lockstep clock counts those as "answered".
   for one period, so its effect is centred there (robot predicted by its measured twist).
 - v_r' (needed by the reversible law) is the finite difference of successive references.
 Publishes ``cmd_vel`` (slip-compensated twist), ``slip_estimate`` and ``tracking_error``.
-A stale or missing reference, or non-finite input, stops the robot (zero twist) and says so
-(throttled).
+A stale or missing reference, or non-finite or absurd input, stops the robot (zero twist) and says
+so (throttled); a message stamped far ahead of the node's clock is ignored (said, throttled).
 """
 from __future__ import annotations
 
@@ -62,10 +62,14 @@ class LeaderController(Node):
         self.create_subscription(Odometry, topics.REFERENCE, self._on_reference, qos.STATE)
         self.create_subscription(Odometry, topics.ODOM, self._on_odom, qos.STATE)
 
+    def _clock_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
     def _on_reference(self, msg: Odometry) -> None:
         t_ns, pose, v, w = convert.odometry_state(msg)
-        if not convert.all_finite(pose, v, w):
-            self._warn("ignoring non-finite reference")
+        problem = convert.input_problem(msg.header.stamp, self._clock_ns(), pose, v, w)
+        if problem is not None:
+            self._warn(f"ignoring a reference: {problem}")
             return
         if self._reference is not None:
             if t_ns <= self._reference[0]:
@@ -78,8 +82,12 @@ class LeaderController(Node):
 
     def _on_odom(self, msg: Odometry) -> None:
         t_ns, pose, v, w = convert.odometry_state(msg)
-        if not convert.all_finite(pose, v, w):
-            self._stop(t_ns, "non-finite odometry: stopping")
+        problem = convert.stamp_problem(msg.header.stamp, self._clock_ns())
+        if problem is not None:  # no answer: an answer stamped so would stand for a tick to come
+            self._warn(f"ignoring an odometry: {problem}")
+            return
+        if not convert.all_plausible(pose, v, w):
+            self._stop(t_ns, "non-finite or absurd odometry: stopping")
             return
         ref = self._reference
         age_ns = t_ns - (ref[0] if ref is not None else 0)

@@ -2,6 +2,8 @@
 
 Integrates the velocity profile given by parameters (the paper's Part 1 profile by default) on every
 ``/clock`` tick and publishes nav_msgs/Odometry (pose; twist = v_r, omega_r) at ``rate_hz``.
+A tick with an invalid stamp, or more than a second ahead of the last one, is a glitch: ignored and
+said (throttled); a backwards tick is ignored.
 """
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ from rosgraph_msgs.msg import Clock
 
 from formation_core.profiles import ProfileKind, VelocityProfile, integrate_reference
 from swarm_ros import convert, params, qos, topics
-from swarm_ros.runtime import spin
+from swarm_ros.runtime import Throttle, spin
 
 
 class ReferenceRobot(Node):
@@ -30,10 +32,15 @@ class ReferenceRobot(Node):
         self._frame = p["world_frame"]
         robot = self.get_namespace().strip("/")
         self._child = f"{robot}/reference" if robot else "reference"
+        self._warn = Throttle(self.get_logger().warning)
         self._pub = self.create_publisher(Odometry, topics.REFERENCE, qos.STATE)
         self.create_subscription(Clock, topics.CLOCK, self._on_clock, qos.CLOCK_TICKS)
 
     def _on_clock(self, msg: Clock) -> None:
+        problem = convert.clock_problem(msg.clock, self._t_ns)
+        if problem is not None:  # integrating up to it would take hours of 1 ms substeps
+            self._warn(f"ignoring a /clock tick: {problem}")
+            return
         now_ns = convert.stamp_ns(msg.clock)
         if now_ns < self._t_ns:
             return
@@ -44,8 +51,7 @@ class ReferenceRobot(Node):
         if now_ns >= self._next_ns:
             v, w, _, _ = self._profile.evaluate(now_ns / convert.NS_PER_S)
             self._pub.publish(convert.odometry(now_ns, self._pose, v, w, self._frame, self._child))
-            while self._next_ns <= now_ns:
-                self._next_ns += self._period_ns
+            self._next_ns = (now_ns // self._period_ns + 1) * self._period_ns  # next multiple
 
 
 def main(args: list[str] | None = None) -> None:

@@ -11,7 +11,9 @@ At tick t_k it steps from what it heard stamped no later than t_{k-1}, each inpu
 time of use along its rates (formation_core.observer). It waits until every live source's t_{k-1}
 message is in (at the latest until the next tick), so the result does not depend on the order in
 which messages arrive. A source silent for ``neighbour_timeout_s`` drops out of the sums (logged
-once) and comes back when it speaks again.
+once) and comes back when it speaks again. Bad input (malformed, non-finite or absurd, stamped far
+ahead of the clock, a /clock tick jumping over a second ahead) is said (throttled) and ignored; a
+non-finite step result is never published (the estimate restarts from the sources).
 """
 from __future__ import annotations
 
@@ -74,21 +76,26 @@ class ObserverNode(Node):
         self.create_subscription(Clock, topics.CLOCK, self._on_clock, qos.CLOCK_TICKS)
 
     def _on_neighbour(self, name: str, msg: JointState) -> None:
+        problem = convert.stamp_problem(msg.header.stamp, self._now_ns)
+        if problem is not None:  # taken, it would stand for ticks to come
+            self._warn(f"ignoring an estimate from {name}: {problem}")
+            return
         if convert.is_no_estimate(msg):
             self._spoke[name] = convert.stamp_ns(msg.header.stamp) / convert.NS_PER_S
             self._try_step()
             return
         est = convert.leader_estimate(msg)
-        if est is None or not convert.all_finite(est.as_array(), est.pose_rate, est.v_rate,
-                                                 est.omega_rate):
-            self._warn(f"ignoring a malformed or non-finite estimate from {name}")
+        if est is None or not convert.all_plausible(est.as_array(), est.pose_rate, est.v_rate,
+                                                    est.omega_rate):
+            self._warn(f"ignoring a malformed, non-finite or absurd estimate from {name}")
             return
         self._remember(name, est)
 
     def _on_leader(self, msg: Odometry) -> None:
         t_ns, pose, v, w = convert.odometry_state(msg)
-        if not convert.all_finite(pose, v, w):
-            self._warn(f"ignoring non-finite odometry of the leader {self.leader}")
+        problem = convert.input_problem(msg.header.stamp, self._now_ns, pose, v, w)
+        if problem is not None:
+            self._warn(f"ignoring an odometry of the leader {self.leader}: {problem}")
             return
         t = t_ns / convert.NS_PER_S
         history = self._heard[self.leader]
@@ -114,14 +121,17 @@ class ObserverNode(Node):
         self._try_step()
 
     def _on_clock(self, msg: Clock) -> None:
+        problem = convert.clock_problem(msg.clock, self._now_ns)
+        if problem is not None:
+            self._warn(f"ignoring a /clock tick: {problem}")
+            return
         now_ns = convert.stamp_ns(msg.clock)
         if now_ns <= self._now_ns:
             return
         self._now_ns = now_ns
         if now_ns < self._next_ns:
             return
-        while self._next_ns <= now_ns:
-            self._next_ns += self._period_ns
+        self._next_ns = (now_ns // self._period_ns + 1) * self._period_ns  # next multiple
         if self._due_s is not None:
             self._step(self._due_s)  # a source never delivered: step with what there is
         self._due_s = now_ns / convert.NS_PER_S
@@ -160,9 +170,16 @@ class ObserverNode(Node):
             self._pub.publish(convert.no_estimate_msg(t_ns, self._frame))
             return
         if self.estimate is None or t - self.estimate.stamp_s > self._timeout_s:
-            self.estimate = initial_estimate(heard, t)  # first tick, or back from isolation
+            estimate = initial_estimate(heard, t)  # first tick, or back from isolation
         else:
-            self.estimate = observer_step(self.estimate, heard, self._gains, t, self._delay_aware)
+            estimate = observer_step(self.estimate, heard, self._gains, t, self._delay_aware)
+        e = estimate
+        if not convert.all_finite(e.as_array(), e.pose_rate, e.v_rate, e.omega_rate):
+            self._warn("the observer step gave a non-finite estimate: restarting from the sources")
+            self.estimate = None
+            self._pub.publish(convert.no_estimate_msg(t_ns, self._frame))
+            return
+        self.estimate = estimate
         self._pub.publish(convert.leader_estimate_msg(self.estimate, self._frame))
 
 

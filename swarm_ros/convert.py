@@ -1,6 +1,7 @@
 """Message <-> array conversions (the only module that knows message field layouts)."""
 from __future__ import annotations
 
+import math
 import struct
 from typing import Any
 
@@ -14,6 +15,15 @@ from formation_core.angles import quaternion_from_yaw, yaw_from_quaternion
 from formation_core.observer import LeaderEstimate
 
 NS_PER_S = 1_000_000_000
+# Plausibility of what a node hears (bad input: said once, throttled, and ignored or answered by a
+# stop). No pose [m], speed, rate or slip of a swarm comes near MAX_INPUT (the topology files'
+# bound too); a message stamped more than MAX_STAMP_LEAD_NS ahead of the receiver's clock, or a
+# /clock tick more than MAX_CLOCK_JUMP_NS ahead of the last one, is a glitch: taken, it would hold
+# every later (true) message back as "older", and a plant or reference would integrate up to it
+# (hours of 1 ms substeps for a far-future stamp).
+MAX_INPUT = 1e6
+MAX_STAMP_LEAD_NS = 10 * NS_PER_S
+MAX_CLOCK_JUMP_NS = 1 * NS_PER_S
 
 
 def stamp_ns(stamp: Time) -> int:
@@ -34,10 +44,45 @@ def to_stamp(t_ns: int) -> Time:
     return Time(sec=int(t_ns // NS_PER_S), nanosec=int(t_ns % NS_PER_S))
 
 
+def stamp_problem(stamp: Time, now_ns: int | None = None) -> str | None:
+    """Why ``stamp`` cannot be a time of the swarm's clock (None: it can): negative, nanosec not
+    below 1e9, or (given the receiver's ``now_ns``) more than MAX_STAMP_LEAD_NS ahead of it."""
+    if stamp.sec < 0 or stamp.nanosec >= NS_PER_S:
+        return f"invalid stamp (sec={stamp.sec}, nanosec={stamp.nanosec})"
+    if now_ns is not None and stamp_ns(stamp) > max(now_ns, 0) + MAX_STAMP_LEAD_NS:
+        return (f"stamp {stamp_ns(stamp) / NS_PER_S:.3f} s is more than "
+                f"{MAX_STAMP_LEAD_NS / NS_PER_S:g} s ahead of the clock ({now_ns / NS_PER_S:.3f} s)")
+    return None
+
+
+def clock_problem(stamp: Time, last_ns: int) -> str | None:
+    """Why a /clock tick is a glitch (None: it is not): an invalid stamp, or a jump of more than
+    MAX_CLOCK_JUMP_NS ahead of ``last_ns`` (the last tick taken; 0 before the first)."""
+    problem = stamp_problem(stamp)
+    if problem is None and stamp_ns(stamp) - max(last_ns, 0) > MAX_CLOCK_JUMP_NS:
+        problem = (f"clock jumped from {max(last_ns, 0) / NS_PER_S:.3f} s to "
+                   f"{stamp_ns(stamp) / NS_PER_S:.3f} s (more than "
+                   f"{MAX_CLOCK_JUMP_NS / NS_PER_S:g} s in one tick)")
+    return problem
+
+
+def _yaw(q: Any) -> float:
+    """Yaw of an orientation quaternion; NaN when it has no direction (zero-length, non-finite).
+    A non-unit quaternion is normalised first (a unit one is used as it is, bit for bit)."""
+    n2 = q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w
+    if not (math.isfinite(n2) and n2 > 1e-12):
+        return math.nan
+    if abs(n2 - 1.0) > 1e-9:
+        s = 1.0 / math.sqrt(n2)
+        return yaw_from_quaternion(q.z * s, q.w * s, q.x * s, q.y * s)
+    return yaw_from_quaternion(q.z, q.w, q.x, q.y)
+
+
 def odometry_state(msg: Odometry) -> tuple[int, np.ndarray, float, float]:
-    """(stamp [ns], pose (x, y, theta), v [m/s], omega [rad/s]) of an odometry message."""
-    p, q = msg.pose.pose.position, msg.pose.pose.orientation
-    pose = np.array([p.x, p.y, yaw_from_quaternion(q.z, q.w, q.x, q.y)])
+    """(stamp [ns], pose (x, y, theta), v [m/s], omega [rad/s]) of an odometry message; theta is
+    NaN when the orientation is no rotation (a zero-length or non-finite quaternion)."""
+    p = msg.pose.pose.position
+    pose = np.array([p.x, p.y, _yaw(msg.pose.pose.orientation)])
     return stamp_ns(msg.header.stamp), pose, float(msg.twist.twist.linear.x), float(
         msg.twist.twist.angular.z
     )
@@ -89,6 +134,19 @@ def vector3(t_ns: int, values: Any, frame_id: str = "") -> Vector3Stamped:
 def all_finite(*values: Any) -> bool:
     """True when every number in ``values`` (scalars or arrays) is finite."""
     return all(bool(np.all(np.isfinite(np.asarray(v, dtype=float)))) for v in values)
+
+
+def all_plausible(*values: Any) -> bool:
+    """True when every number in ``values`` is finite and within +-MAX_INPUT (what a node takes
+    from a message; 1e300 is as bad as NaN: the laws would turn it into inf or saturate on it)."""
+    return all(bool(np.all(np.abs(np.asarray(v, dtype=float)) <= MAX_INPUT)) for v in values)
+
+
+def input_problem(stamp: Time, now_ns: int | None, *values: Any) -> str | None:
+    """Why a message with ``stamp`` and ``values`` is bad input (None: it is good)."""
+    if not all_plausible(*values):
+        return f"non-finite or absurd values (beyond +-{MAX_INPUT:g})"
+    return stamp_problem(stamp, now_ns)
 
 
 ESTIMATE_FIELDS = ("x", "y", "theta", "v", "omega")

@@ -308,3 +308,496 @@ def test_fuzzed_topology_text_loads_or_fails_with_one_line(tmp_path_factory: Any
         assert_one_line(exc, str(path))
         return
     assert_usable(topo)
+
+
+# -- Part B: NaN, inf and absurd values on every input topic of every node -------------------
+#
+# Each (node, input) case runs in a fresh interpreter (this file as a script, see the bottom):
+# rclpy gets a context of its own there, a hang is caught by a watchdog instead of freezing the
+# test run, and the node's log is counted at the rclpy logger.
+
+PERIOD_NS = 20_000_000
+TICKS_GOOD_BEFORE, TICKS_BAD, TICKS_GOOD_AFTER = 20, 120, 20
+BAD_PER_TICK = 2
+NAN, INF = math.nan, math.inf
+ABSURD = (NAN, INF, -INF, 1e300, -1e300)
+FAR_FUTURE_SEC, FAR_PAST_SEC = 2**31 - 1, -(2**31)
+HANG_S = 20.0
+
+# (node kind, bad input): what each node hears. sim_robot's results are in SIM_XFAIL below.
+CASES = [
+    ("sim_robot", "cmd_vel"), ("sim_robot", "cmd_vel_stamped"), ("sim_robot", "clock"),
+    ("reference_robot", "clock"),
+    ("leader_controller", "odom"), ("leader_controller", "reference"),
+    ("observer_node", "leader_odom"), ("observer_node", "neighbour_estimate"),
+    ("observer_node", "clock"),
+    ("follower_node", "odom"), ("follower_node", "leader_estimate"),
+]
+
+
+def _leader_pose(t: float) -> tuple[float, float, float]:
+    """A straight run at 0.5 m/s, heading 0.3 rad: what every good message describes."""
+    return 0.5 * t * math.cos(0.3), 0.5 * t * math.sin(0.3), 0.3
+
+
+def _set_stamp(msg: Any, sec: int, nanosec: int = 0) -> Any:
+    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+    return msg
+
+
+def _stamp_corruptions() -> list[tuple[str, Any]]:
+    return [("stamp far future", lambda m: _set_stamp(m, FAR_FUTURE_SEC)),
+            ("stamp far past", lambda m: _set_stamp(m, FAR_PAST_SEC)),
+            ("stamp zero", lambda m: _set_stamp(m, 0)),
+            ("stamp +1e6 s", lambda m: _set_stamp(m, m.header.stamp.sec + 1_000_000,
+                                                  m.header.stamp.nanosec)),
+            ("nanosec not normalised", lambda m: _set_stamp(m, m.header.stamp.sec, 4_200_000_000))]
+
+
+def _odometry_corruptions() -> list[tuple[str, Any]]:
+    def setter(path: str, value: float) -> Any:
+        def corrupt(msg: Any) -> Any:
+            *parents, leaf = path.split(".")
+            target = msg
+            for p in parents:
+                target = getattr(target, p)
+            setattr(target, leaf, value)
+            return msg
+        return corrupt
+
+    def quaternion(x: float, y: float, z: float, w: float, scale: float = 1.0) -> Any:
+        def corrupt(msg: Any) -> Any:
+            q = msg.pose.pose.orientation
+            if scale != 1.0:
+                x_, y_, z_, w_ = (c * scale for c in (q.x, q.y, q.z, q.w))
+            else:
+                x_, y_, z_, w_ = x, y, z, w
+            q.x, q.y, q.z, q.w = x_, y_, z_, w_
+            return msg
+        return corrupt
+
+    def covariance(msg: Any) -> Any:  # valid: nothing in the swarm reads covariance
+        msg.pose.covariance = [NAN] * 36
+        msg.twist.covariance = [INF] * 36
+        return msg
+
+    out = [(f"{path}={v}", setter(path, v)) for v in ABSURD for path in (
+        "pose.pose.position.x", "pose.pose.position.y", "pose.pose.orientation.z",
+        "pose.pose.orientation.w", "twist.twist.linear.x", "twist.twist.angular.z")]
+    out += [("zero-length quaternion", quaternion(0.0, 0.0, 0.0, 0.0)),
+            ("quaternion 1e-200", quaternion(0.0, 0.0, 1e-200, 1e-200)),
+            ("negative quaternion (same rotation)", quaternion(0, 0, 0, 0, scale=-1.0)),
+            ("quaternion scaled by 3", quaternion(0, 0, 0, 0, scale=3.0)),
+            ("NaN covariance only", covariance)]
+    return out + _stamp_corruptions()
+
+
+def _twist_corruptions(stamped: bool) -> list[tuple[str, Any]]:
+    def setter(field: str, value: float) -> Any:
+        def corrupt(msg: Any) -> Any:
+            twist = msg.twist if stamped else msg
+            vector, component = field.split(".")
+            setattr(getattr(twist, vector), component, value)
+            return msg
+        return corrupt
+
+    out = [(f"{f}={v}", setter(f, v)) for v in (*ABSURD, 1.7e308, -1.7e308, 5e-324)
+           for f in ("linear.x", "angular.z")]
+    out += [("linear.y=nan (unused)", setter("linear.y", NAN)),
+            ("angular.x=inf (unused)", setter("angular.x", INF))]
+    return out + (_stamp_corruptions() if stamped else [])
+
+
+def _estimate_corruptions() -> list[tuple[str, Any]]:
+    def position(i: int, value: float) -> Any:
+        def corrupt(msg: Any) -> Any:
+            p = list(msg.position)
+            p[i] = value
+            msg.position = p
+            return msg
+        return corrupt
+
+    def velocity(i: int, value: float) -> Any:
+        def corrupt(msg: Any) -> Any:
+            r = list(msg.velocity)
+            r[i] = value
+            msg.velocity = r
+            return msg
+        return corrupt
+
+    def fields(**changes: Any) -> Any:
+        def corrupt(msg: Any) -> Any:
+            for key, value in changes.items():
+                setattr(msg, key, value)
+            return msg
+        return corrupt
+
+    out = [(f"position[{i}]={v}", position(i, v)) for v in ABSURD for i in range(5)]
+    out += [(f"velocity[{i}]={v}", velocity(i, v)) for v in ABSURD for i in range(5)]
+    out += [("4 names", fields(name=["x", "y", "theta", "v"])),
+            ("names reordered", fields(name=["y", "x", "theta", "v", "omega"])),
+            ("unknown names", fields(name=["a", "b", "c", "d", "e"])),
+            ("4 positions", fields(position=[0.0, 0.0, 0.0, 0.0])),
+            ("no velocities", fields(velocity=[])),
+            ("7 velocities", fields(velocity=[0.0] * 7)),
+            ("names only", fields(position=[], velocity=[])),
+            ("NaN effort (unused)", fields(effort=[NAN] * 5))]
+    return out + _stamp_corruptions()
+
+
+def _clock_corruptions() -> list[tuple[str, Any]]:
+    from builtin_interfaces.msg import Time
+
+    def at(sec: Any, nanosec: Any = None) -> Any:
+        def make(now_ns: int) -> Any:
+            s = sec(now_ns) if callable(sec) else sec
+            n = nanosec if nanosec is not None else 0
+            return Time(sec=int(s), nanosec=int(n))
+        return make
+
+    return [("far future", at(FAR_FUTURE_SEC)), ("far past", at(FAR_PAST_SEC)),
+            ("jump +1e6 s", at(lambda t: t // 10**9 + 1_000_000)),
+            ("jump +11 s", at(lambda t: t // 10**9 + 11)),
+            ("nanosec not normalised", at(lambda t: t // 10**9, 4_200_000_000)),
+            ("back to zero", at(0))]
+
+
+def non_finite_fields(msg: Any, prefix: str = "") -> list[str]:
+    """Every float field of a ROS message (recursively, arrays included) that is not finite."""
+    import array
+
+    import numpy as np
+
+    bad = []
+    for name in msg.get_fields_and_field_types():
+        value, path = getattr(msg, name), f"{prefix}{name}"
+        if isinstance(value, float):
+            if not math.isfinite(value):
+                bad.append(f"{path}={value}")
+        elif hasattr(value, "get_fields_and_field_types"):
+            bad += non_finite_fields(value, path + ".")
+        elif isinstance(value, (list, tuple, array.array, np.ndarray)):
+            for i, item in enumerate(value):
+                if isinstance(item, (float, np.floating)) and not math.isfinite(item):
+                    bad.append(f"{path}[{i}]={item}")
+                elif hasattr(item, "get_fields_and_field_types"):
+                    bad += non_finite_fields(item, f"{path}[{i}].")
+    return bad
+
+
+def harness(kind: str, case: str) -> dict[str, Any]:
+    """Start node ``kind`` alone, feed it good messages with bad ones interleaved on input
+    ``case``, and report what it published and logged. Runs in its own interpreter."""
+    import os
+    import threading
+
+    import rclpy
+    from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
+    from nav_msgs.msg import Odometry
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    from formation_core.observer import from_leader_state
+    from swarm_ros import convert, qos
+
+    progress: dict[str, Any] = {"t": time.monotonic(), "doing": "start"}
+
+    def watchdog() -> None:
+        while True:
+            time.sleep(1.0)
+            if time.monotonic() - progress["t"] > HANG_S:
+                print(json_line({"hung": True, "doing": progress["doing"]}), flush=True)
+                os._exit(3)
+
+    threading.Thread(target=watchdog, daemon=True).start()
+
+    sim_time = Parameter("use_sim_time", value=True)
+    make: Any
+    if kind == "sim_robot":
+        from sim_robot.node import SimRobot as make  # noqa: N813
+        ns, params = "r1", [Parameter("cmd_vel_stamped", value=case == "cmd_vel_stamped")]
+        outputs = {"/r1/odom": Odometry, "/r1/wheel_odom": Odometry, "/r1/slip_true": Vector3Stamped}
+    elif kind == "reference_robot":
+        from leader_controller.reference_node import ReferenceRobot as make  # noqa: N813
+        ns, params = "leader", []
+        outputs = {"/leader/reference": Odometry}
+    elif kind == "leader_controller":
+        from leader_controller.node import LeaderController as make  # noqa: N813
+        ns, params = "leader", [sim_time]
+        outputs = {"/leader/cmd_vel": Twist, "/leader/slip_estimate": Vector3Stamped,
+                   "/leader/tracking_error": Vector3Stamped}
+    elif kind == "observer_node":
+        from observer_node.node import ObserverNode as make  # noqa: N813
+        ns = "f1"
+        params = [Parameter("neighbours", value="f3"), Parameter("leader", value="leader")]
+        outputs = {"/f1/leader_estimate": JointState}
+    else:
+        from follower_node.node import FollowerNode as make  # noqa: N813
+        ns = "f1"
+        params = [sim_time, Parameter("offset_x_m", value=-0.4), Parameter("offset_y_m", value=0.1)]
+        outputs = {"/f1/cmd_vel": Twist, "/f1/slip_estimate": Vector3Stamped,
+                   "/f1/formation_error": Vector3Stamped, "/f1/formation_offset": Vector3Stamped}
+
+    context = Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    node = make(namespace=ns, context=context, parameter_overrides=params)
+    feeder = rclpy.create_node("bad_input_feeder", context=context)
+    received: dict[str, list[Any]] = {topic: [] for topic in outputs}
+    for topic, msg_type in outputs.items():
+        feeder.create_subscription(msg_type, topic, received[topic].append, 1000)
+    clock = feeder.create_publisher(Clock, "/clock", qos.CLOCK_PUBLISHER)
+
+    # good messages of tick t, per input topic: (topic, type, factory(t_ns) -> message)
+    def odom_of(pose: tuple[float, float, float], child: str) -> Any:
+        return lambda t_ns: convert.odometry(t_ns, pose_at(pose, t_ns), 0.5, 0.0, "world", child)
+
+    def pose_at(offset: tuple[float, float, float], t_ns: int) -> tuple[float, float, float]:
+        x, y, th = _leader_pose(t_ns / 1e9)
+        return x + offset[0], y + offset[1], th + offset[2]
+
+    def estimate_of(offset: tuple[float, float, float]) -> Any:
+        return lambda t_ns: convert.leader_estimate_msg(
+            from_leader_state(t_ns / 1e9, pose_at(offset, t_ns), 0.5, 0.0), "world")
+
+    inputs: dict[str, tuple[str, Any, Any]] = {}
+    if kind == "sim_robot":
+        cmd_type = TwistStamped if case == "cmd_vel_stamped" else Twist
+        inputs["cmd_vel_stamped" if cmd_type is TwistStamped else "cmd_vel"] = (
+            "/r1/cmd_vel", cmd_type, lambda t_ns: convert.twist(0.5, 0.2, cmd_type is TwistStamped,
+                                                                 t_ns))
+    elif kind == "leader_controller":
+        inputs["reference"] = ("/leader/reference", Odometry, odom_of((0, 0, 0), "leader/reference"))
+        inputs["odom"] = ("/leader/odom", Odometry, odom_of((0.05, -0.03, 0.02), "leader/base_link"))
+    elif kind == "observer_node":
+        inputs["leader_odom"] = ("/leader/odom", Odometry, odom_of((0, 0, 0), "leader/base_link"))
+        inputs["neighbour_estimate"] = ("/f3/leader_estimate", JointState,
+                                        estimate_of((0.01, 0.0, 0.0)))
+    elif kind == "follower_node":
+        inputs["leader_estimate"] = ("/f1/leader_estimate", JointState, estimate_of((0, 0, 0)))
+        inputs["odom"] = ("/f1/odom", Odometry, odom_of((-0.37, 0.08, 0.05), "f1/base_link"))
+    pubs = {name: feeder.create_publisher(msg_type, topic, qos.STATE)
+            for name, (topic, msg_type, _) in inputs.items()}
+    corruptions: list[tuple[str, Any]] = {
+        "clock": [], "cmd_vel": _twist_corruptions(False), "cmd_vel_stamped": _twist_corruptions(True),
+        "odom": _odometry_corruptions(), "reference": _odometry_corruptions(),
+        "leader_odom": _odometry_corruptions(), "neighbour_estimate": _estimate_corruptions(),
+        "leader_estimate": _estimate_corruptions(),
+    }[case]
+    clock_corruptions = _clock_corruptions() if case == "clock" else []
+
+    for node_ in (node, feeder):
+        executor.add_node(node_)
+    labels: list[str] = []
+    try:
+        deadline = time.monotonic() + 30
+        waiting = [*pubs.values(), clock]
+        while (any(p.get_subscription_count() == 0 for p in waiting)
+               or any(feeder.count_publishers(t) == 0 for t in outputs)):
+            assert time.monotonic() < deadline, "the node never matched its topics"
+            executor.spin_once(timeout_sec=0.05)
+
+        def spin() -> None:
+            for _ in range(6):
+                executor.spin_once(timeout_sec=0.002)
+
+        total = TICKS_GOOD_BEFORE + TICKS_BAD + TICKS_GOOD_AFTER
+        final_from: dict[str, int] = {}
+        bad = 0
+        start = time.monotonic()
+        for k in range(total):
+            t_ns = k * PERIOD_NS
+            in_bad_phase = TICKS_GOOD_BEFORE <= k < TICKS_GOOD_BEFORE + TICKS_BAD
+            if k == TICKS_GOOD_BEFORE + TICKS_BAD:
+                final_from = {topic: len(msgs) for topic, msgs in received.items()}
+            progress.update(t=time.monotonic(), doing=f"tick {k}")
+            clock.publish(Clock(clock=convert.to_stamp(t_ns)))
+            sent: list[str] = []  # the bad messages of this tick, to name what hung a node
+            if in_bad_phase and clock_corruptions:
+                for _ in range(BAD_PER_TICK):
+                    label, make_stamp = clock_corruptions[bad % len(clock_corruptions)]
+                    clock.publish(Clock(clock=make_stamp(t_ns)))
+                    sent.append(f"clock {label}")
+                    bad += 1
+            progress["doing"] = f"tick {k}: {sent}"
+            spin()
+            for name, (_, _, good) in inputs.items():
+                corrupting = in_bad_phase and name == case
+                n, j = len(corruptions), k - TICKS_GOOD_BEFORE
+                # a corrupted copy of this tick's message just before the good one and another just
+                # after it (same stamp): over n ticks every corruption comes on both sides
+                for side in ("before", "after"):
+                    if side == "after":
+                        pubs[name].publish(good(t_ns))
+                    if not corrupting:
+                        continue
+                    label, corrupt = corruptions[(j + (n // 2 if side == "after" else 0)) % n]
+                    pubs[name].publish(corrupt(good(t_ns)))
+                    sent.append(f"{case} {label} [{side} the good one]")
+                    bad += 1
+            progress["doing"] = f"tick {k}: {sent}"
+            labels += [label.split(" [")[0] for label in sent]
+            spin()
+        clock.publish(Clock(clock=convert.to_stamp(total * PERIOD_NS)))
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.01)
+        last_tick_ns = (total - 1) * PERIOD_NS
+        result = {"kind": kind, "case": case, "hung": False, "bad_sent": bad,
+                  "wall_s": time.monotonic() - start, "logger": node.get_logger().name,
+                  "labels": sorted(set(labels)),
+                  "outputs": {t: len(m) for t, m in received.items()},
+                  "final": {t: len(m) - final_from.get(t, 0) for t, m in received.items()},
+                  "nonfinite": sorted({f"{t}: {f}" for t, msgs in received.items()
+                                       for m in msgs for f in non_finite_fields(m)})[:20],
+                  "liveness": _liveness(kind, received, final_from, last_tick_ns),
+                  "rejected_commands": getattr(node, "rejected_commands", None)}
+        return result
+    finally:
+        progress.update(t=time.monotonic() + 1e6)  # teardown is not watched
+        executor.shutdown()
+        node.destroy_node()
+        feeder.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def _liveness(kind: str, received: dict[str, list[Any]], final_from: dict[str, int],
+              last_tick_ns: int) -> dict[str, Any]:
+    """What the node did in the last, all-good ticks: the proof that it is still working."""
+    from swarm_ros import convert
+
+    def final(topic: str) -> list[Any]:
+        return received[topic][final_from.get(topic, 0):]
+
+    def last_stamp(topic: str) -> int | None:
+        msgs = final(topic)
+        return convert.stamp_ns(msgs[-1].header.stamp) if msgs else None
+
+    if kind == "sim_robot":
+        xs = [m.pose.pose.position.x for m in final("/r1/odom")]
+        return {"odom stamped at the last tick": (last_stamp("/r1/odom") or -1) >= last_tick_ns,
+                "moving": len(xs) > 1 and all(map(math.isfinite, xs)) and xs[-1] != xs[0]}
+    if kind == "reference_robot":
+        return {"reference stamped at the last tick": (last_stamp("/leader/reference") or -1)
+                >= last_tick_ns}
+    if kind == "observer_node":
+        msgs = final("/f1/leader_estimate")
+        return {"estimates in the last ticks": len(msgs) >= 10,
+                "all with 5 joints": bool(msgs) and all(len(m.position) == 5 for m in msgs),
+                "stamped at the last tick": (last_stamp("/f1/leader_estimate") or -1)
+                >= last_tick_ns}
+    robot = "leader" if kind == "leader_controller" else "f1"
+    commands = final(f"/{robot}/cmd_vel")
+    return {"commands in the last ticks": len(commands) >= 10,
+            "last command drives": bool(commands) and abs(commands[-1].linear.x) > 0.1,
+            "slip_estimate at the last odometry": last_stamp(f"/{robot}/slip_estimate")
+            == last_tick_ns}
+
+
+def json_line(data: dict[str, Any]) -> str:
+    import json
+
+    return "RESULT " + json.dumps(data)
+
+
+def run_harness(kind: str, case: str, domain: int) -> dict[str, Any]:
+    import json
+
+    from swarm_ros import dds
+
+    proc = subprocess.run([sys.executable, __file__, kind, case, str(domain)], cwd=REPO,
+                          env=dds.environment(domain), capture_output=True, text=True, timeout=300)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
+    assert lines, f"no result (exit {proc.returncode}):\n{proc.stderr[-3000:]}"
+    result = json.loads(lines[-1][len("RESULT "):])
+    if not result["hung"]:  # rcutils writes "[WARN] [<time>] [<logger>]: <message>" to stderr
+        said = re.compile(r"^\[(WARN|ERROR|FATAL)\] \[[0-9.]+\] \[" + re.escape(result["logger"])
+                          + r"\]: (.*)$")
+        result["warnings"] = [m[2] for m in map(said.match, proc.stderr.splitlines()) if m]
+    return result
+
+
+def test_odometry_without_a_direction_has_no_heading() -> None:
+    """A zero-length or non-finite quaternion gives theta NaN (so every node refuses it); a scaled
+    or negated one is the rotation it stands for; a unit one is used bit for bit."""
+    from formation_core.angles import quaternion_from_yaw, yaw_from_quaternion
+    from swarm_ros import convert
+
+    msg = convert.odometry(20_000_000, (1.0, 2.0, 0.7), 0.5, 0.1, "world", "r/base_link")
+    q = msg.pose.pose.orientation
+    assert convert.odometry_state(msg)[1][2] == yaw_from_quaternion(q.z, q.w, q.x, q.y)
+    for scale in (3.0, -1.0, 1e-3):
+        q.x, q.y, q.z, q.w = (scale * c for c in quaternion_from_yaw(0.7))
+        assert convert.odometry_state(msg)[1][2] == pytest.approx(0.7, abs=1e-12)
+    for bad in ((0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1e-200, 1e-200), (0.0, 0.0, NAN, 1.0),
+                (0.0, 0.0, 1e300, 1e300)):
+        q.x, q.y, q.z, q.w = bad
+        assert math.isnan(convert.odometry_state(msg)[1][2])
+
+
+def test_stamps_and_clock_ticks_that_cannot_be_the_swarms_time() -> None:
+    from builtin_interfaces.msg import Time
+
+    from swarm_ros import convert
+
+    assert convert.stamp_problem(Time(sec=3, nanosec=5)) is None
+    assert "invalid stamp" in str(convert.stamp_problem(Time(sec=-1)))
+    assert "invalid stamp" in str(convert.stamp_problem(Time(sec=3, nanosec=1_000_000_000)))
+    assert convert.stamp_problem(Time(sec=12), now_ns=2 * 10**9) is None
+    assert "ahead of the clock" in str(convert.stamp_problem(Time(sec=13), now_ns=2 * 10**9))
+    assert convert.clock_problem(Time(sec=1), last_ns=0) is None
+    assert "jumped" in str(convert.clock_problem(Time(sec=2, nanosec=1), last_ns=10**9 - 1))
+    assert convert.clock_problem(Time(sec=0), last_ns=5 * 10**9) is None  # backwards: not a jump
+    assert convert.all_plausible(1e6, -1e6, [0.0, 3.0]) and not convert.all_plausible(1.0, 1e7)
+    assert not convert.all_plausible([0.0, NAN]) and not convert.all_plausible(-INF)
+
+
+# sim_robot is another engineer's file: its failures are recorded here, strictly, with the fix
+# (measured with the fix applied to a copy: all three pass). Remove an entry once the fix is in.
+_SIM_COMMAND_FIX = ("sim_robot publishes NaN odometry for ever after cmd_vel with |v| or |omega| "
+                    "near 1.7e308: the wheel speeds overflow to inf and the clamp makes them NaN. "
+                    "Fix: in SimRobot._on_command use convert.all_plausible(v, omega) instead of "
+                    "convert.all_finite(v, omega)")
+SIM_XFAIL: dict[str, str] = {
+    "cmd_vel": _SIM_COMMAND_FIX,
+    "cmd_vel_stamped": _SIM_COMMAND_FIX,
+    "clock": "sim_robot hangs on a far-future /clock tick (it integrates up to it in 1 ms substeps, "
+             "and steps its next-odometry time one period at a time). Fix: at the top of "
+             "SimRobot._on_clock, `problem = convert.clock_problem(msg.clock, self._now_ns or 0)`; "
+             "if problem: self._warn_bad(f'ignoring a /clock tick: {problem}'); return; and replace "
+             "the `while self._next_odom_ns <= now_ns` loop by `self._next_odom_ns = "
+             "(now_ns // self._period_ns + 1) * self._period_ns`",
+}
+
+
+def _case_param(kind: str, case: str) -> Any:
+    marks = []
+    if kind == "sim_robot" and case in SIM_XFAIL:
+        marks.append(pytest.mark.xfail(strict=True, reason=SIM_XFAIL[case]))
+    return pytest.param(kind, case, marks=marks, id=f"{kind}-{case}")
+
+
+@pytest.mark.graph
+@pytest.mark.parametrize("kind,case", [_case_param(k, c) for k, c in CASES])
+def test_bad_messages_on_every_input_never_crash_or_leak_non_finite_values(
+    kind: str, case: str, domain_id: int
+) -> None:
+    result = run_harness(kind, case, domain_id)
+    print(f"{kind} {case}: {result['bad_sent']} bad messages ({len(result['labels'])} kinds), "
+          f"outputs {result['outputs']}, {len(result['warnings'])} warnings: {result['warnings']}")
+    assert not result["hung"], f"the node hung on: {result['doing']}"
+    assert result["bad_sent"] >= 200
+    assert result["nonfinite"] == [], "published non-finite values"
+    assert all(result["liveness"].values()), result["liveness"]
+    # it says so, throttled: one line per 5 s of wall time at most (the runs take 10-30 s)
+    assert 1 <= len(result["warnings"]) <= 2 + result["wall_s"] / 5.0, result["warnings"]
+
+
+if __name__ == "__main__":  # one harness case: python tests/test_bad_input.py KIND CASE DOMAIN
+    from swarm_ros import dds as _dds
+
+    _dds.configure(int(sys.argv[3]))  # importing conftest picked a domain of its own
+    print(json_line(harness(sys.argv[1], sys.argv[2])), flush=True)
