@@ -90,17 +90,19 @@ def test_the_real_cli_process_exits_2_with_one_line(name: str, domain_id: int) -
 
 
 MEASURE = ("import resource, sys; from bringup_scripts.cli import main; code = main(sys.argv[1:]); "
-           "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(code)")
+           "u = resource.getrusage(resource.RUSAGE_SELF); "
+           "print(u.ru_maxrss, u.ru_utime + u.ru_stime); sys.exit(code)")
 
 
 def measured_check(path: Path, domain: int) -> tuple[subprocess.CompletedProcess, float, float]:
-    """``swarm check path`` in a fresh interpreter: (result, wall time [s], peak RSS [MB])."""
+    """``swarm check path`` in a fresh interpreter: (result, CPU time [s], peak RSS [MB]). CPU
+    time rather than wall time: the machine running the tests may be loaded."""
     from swarm_ros import dds
 
-    start = time.monotonic()
     out = subprocess.run([sys.executable, "-c", MEASURE, "check", str(path)], cwd=REPO,
-                         env=dds.environment(domain), capture_output=True, text=True, timeout=120)
-    return out, time.monotonic() - start, int(out.stdout.split()[-1]) / 1024
+                         env=dds.environment(domain), capture_output=True, text=True, timeout=300)
+    rss_kb, cpu_s = out.stdout.split()[-2:]
+    return out, float(cpu_s), int(rss_kb) / 1024
 
 
 def test_anchor_bomb_and_huge_files_are_bounded_in_time_and_memory(tmp_path: Path,
@@ -116,12 +118,14 @@ def test_anchor_bomb_and_huge_files_are_bounded_in_time_and_memory(tmp_path: Pat
     cases = [(CORPUS_DIR / "14_billion_laughs.yaml", "robots[0]: must be a mapping"),
              (ten_mb, "too large for a topology file"),
              (costly, "robots[0]: must be a mapping")]
-    baseline, _, base_mb = measured_check(topology_file.SHIPPED / "triangle.yaml", domain_id)
+    baseline, base_cpu, base_mb = measured_check(topology_file.SHIPPED / "triangle.yaml", domain_id)
     assert baseline.returncode == 0
     for path, fragment in cases:
-        out, wall, peak_mb = measured_check(path, domain_id)
+        out, cpu, peak_mb = measured_check(path, domain_id)
+        print(f"{path.name}: {cpu:.2f} s CPU, {peak_mb:.0f} MB (swarm check triangle.yaml: "
+              f"{base_cpu:.2f} s, {base_mb:.0f} MB)")
         assert out.returncode == 2 and fragment in out.stderr and len(out.stderr.splitlines()) == 1
-        assert wall < 30.0, (path.name, wall)  # about 0.5 s, 2 s for `costly`, on an idle machine
+        assert cpu < base_cpu + 8.0, (path.name, cpu)  # the bomb cost 13 s before the fix
         assert peak_mb < base_mb + 150, (path.name, peak_mb, base_mb)  # expanded: gigabytes
 
 
