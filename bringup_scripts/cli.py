@@ -17,7 +17,8 @@ def _run(args: argparse.Namespace) -> int:
         duration_s=args.duration, out_dir=Path(args.out),
         speed=args.speed if args.speed is not None else 1.0,
         process_per_node=args.process_per_node,
-        robots_per_process=args.robots_per_process, quiet=args.quiet, domain_id=args.domain_id,
+        robots_per_process=args.robots_per_process, separate_sim=args.separate_sim,
+        kills=tuple(args.kill or ()), respawn_s=args.respawn, quiet=args.quiet, domain_id=args.domain_id,
         run_name=args.name, lockstep=args.lockstep, speed_given=args.speed is not None,
         executor=args.executor, external_clock=args.external_clock,
         robots=set(args.robots.split(",")) if args.robots else None,
@@ -200,6 +201,17 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _kill_spec(text: str) -> tuple[str, float]:
+    robot, sep, at = text.partition("@")
+    try:
+        value = float(at)
+    except ValueError:
+        value = math.nan
+    if not sep or not robot or not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be ROBOT@T, e.g. f2@10")
+    return robot, value
+
+
 def _dds_profile(args: argparse.Namespace) -> int:
     from swarm_ros import dds
 
@@ -237,6 +249,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robots-per-process", type=int, default=0, metavar="K",
                    help="host the robots' nodes in processes of K robots each (default: one "
                         "process for all); 1 = a process per robot, which can fail alone")
+    p.add_argument("--separate-sim", action="store_true",
+                   help="run the plants (sim_robot) in a process of their own, apart from the "
+                        "robots' software")
+    p.add_argument("--kill", type=_kill_spec, action="append", metavar="ROBOT@T",
+                   help="fault injection: SIGKILL ROBOT's software process at simulated time T "
+                        "(implies --separate-sim and a process per robot); repeatable")
+    p.add_argument("--respawn", type=float, default=None, metavar="S",
+                   help="restart a robot process that died, S simulated seconds later")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: env)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")

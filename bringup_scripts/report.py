@@ -56,6 +56,13 @@ def load_series(bag_dir: Path) -> dict[str, np.ndarray]:
     for default, actual in remapped_topics(bag_dir).items():
         if actual in out and default not in out:
             out[default] = out.pop(actual)
+    # a sim with noisy or late sensing also recorded the truth: metrics judge the truth, and
+    # what the controllers saw stays available as <robot>/odom_measured
+    for topic in [t for t in out if t.endswith("/" + topics.GROUND_TRUTH)]:
+        robot_odom = topic[:-len(topics.GROUND_TRUTH)] + topics.ODOM
+        if robot_odom in out:
+            out[robot_odom[:-len(topics.ODOM)] + "odom_measured"] = out[robot_odom]
+        out[robot_odom] = out.pop(topic)
     return out
 
 

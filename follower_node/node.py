@@ -27,7 +27,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from formation_core.adaptation import update_slip_estimate
+from formation_core.adaptation import adapts_at, update_slip_estimate
 from formation_core.follower import (
     FollowerGains,
     FollowerMode,
@@ -56,6 +56,7 @@ class FollowerNode(Node):
         self._zoh = bool(p["zoh_compensation"])
         self._timeout_s = float(p["estimate_timeout_s"])
         self._stamped = bool(p["cmd_vel_stamped"])
+        self._adapt_max_error_m = float(p["adaptation_max_error_m"])
         initial = 1.0 if self._mode is FollowerMode.FIXED else p["initial_slip_estimate"]
         self.slip_estimate = np.full(2, float(initial))
         self._estimate: LeaderEstimate | None = None
@@ -215,7 +216,8 @@ class FollowerNode(Node):
         self._slip_pub.publish(convert.vector3(t_ns, self.slip_estimate))
         self._error_pub.publish(convert.vector3(t_ns, error))
         self._offset_pub.publish(convert.vector3(t_ns, target.offset_world))
-        if self._mode is not FollowerMode.FIXED and 0.0 < dt <= MAX_STEP_S:
+        if self._mode is not FollowerMode.FIXED and 0.0 < dt <= MAX_STEP_S and \
+                adapts_at(error, self._adapt_max_error_m):
             self.slip_estimate = update_slip_estimate(self.slip_estimate, cmd.slip_rate, dt,
                                                       self._gains.slip_bounds)
 

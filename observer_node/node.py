@@ -14,6 +14,10 @@ which messages arrive. A source silent for ``neighbour_timeout_s`` drops out of 
 once) and comes back when it speaks again. Bad input (malformed, non-finite or absurd, stamped far
 ahead of the clock, a /clock tick jumping over a second ahead) is said (throttled) and ignored; a
 non-finite step result is never published (the estimate restarts from the sources).
+
+With ``link_faults`` (the topology's ``links``), every source's messages pass through a simulated
+lossy, late link first (swarm_ros/links.py): lost ones never arrive, late ones arrive on a later
+tick and are carried forward from their own stamps like any other.
 """
 from __future__ import annotations
 
@@ -33,7 +37,7 @@ from formation_core.observer import (
     initial_estimate,
     observer_step,
 )
-from swarm_ros import convert, params, qos, topics
+from swarm_ros import convert, links, params, qos, topics
 from swarm_ros.runtime import Throttle, spin
 
 HISTORY = 8
@@ -61,6 +65,8 @@ class ObserverNode(Node):
         self._next_ns = 0
         self._now_ns = -1
         self._warn = Throttle(self.get_logger().warning)
+        self.links = links.channels(p["link_faults"], self.get_namespace().strip("/"))
+        self._releasing = False
 
         self._pub = self.create_publisher(JointState, topics.LEADER_ESTIMATE, qos.STATE)
         for j in self.neighbours:
@@ -75,10 +81,38 @@ class ObserverNode(Node):
                                      self._on_leader, qos.STATE)
         self.create_subscription(Clock, topics.CLOCK, self._on_clock, qos.CLOCK_TICKS)
 
+    def _through_link(self, name: str, msg: JointState | Odometry, stamp_ns: int) -> bool:
+        """Whether ``msg`` goes on now; a faulty link keeps it (or loses it) and says only that
+        ``name`` spoke at ``stamp_ns``, so that the step does not wait for it."""
+        link = self.links.get(name)
+        if link is None or self._releasing:
+            return True
+        link.offer(msg, max(self._now_ns, 0) / convert.NS_PER_S)
+        self._spoke[name] = max(self._spoke.get(name, -math.inf), stamp_ns / convert.NS_PER_S)
+        self._release()
+        self._try_step()
+        return False
+
+    def _release(self) -> None:
+        """Deliver what the faulty links hold and is due at the current tick."""
+        now_s = max(self._now_ns, 0) / convert.NS_PER_S
+        for name, link in self.links.items():
+            for msg in link.due(now_s):
+                self._releasing = True
+                try:
+                    if name == self.leader:
+                        self._on_leader(msg)
+                    else:
+                        self._on_neighbour(name, msg)
+                finally:
+                    self._releasing = False
+
     def _on_neighbour(self, name: str, msg: JointState) -> None:
         problem = convert.stamp_problem(msg.header.stamp, self._now_ns)
         if problem is not None:  # taken, it would stand for ticks to come
             self._warn(f"ignoring an estimate from {name}: {problem}")
+            return
+        if not self._through_link(name, msg, convert.stamp_ns(msg.header.stamp)):
             return
         if convert.is_no_estimate(msg):
             self._spoke[name] = convert.stamp_ns(msg.header.stamp) / convert.NS_PER_S
@@ -96,6 +130,8 @@ class ObserverNode(Node):
         problem = convert.input_problem(msg.header.stamp, self._now_ns, pose, v, w)
         if problem is not None:
             self._warn(f"ignoring an odometry of the leader {self.leader}: {problem}")
+            return
+        if not self._through_link(self.leader, msg, t_ns):
             return
         t = t_ns / convert.NS_PER_S
         history = self._heard[self.leader]
@@ -135,15 +171,19 @@ class ObserverNode(Node):
         if self._due_s is not None:
             self._step(self._due_s)  # a source never delivered: step with what there is
         self._due_s = now_ns / convert.NS_PER_S
+        self._release()
         self._try_step()
 
     def _try_step(self) -> None:
         """Step the due tick once every live source has spoken for the previous one."""
         if self._due_s is None:
             return
-        previous = self._due_s - self._period_ns / convert.NS_PER_S
+        period = self._period_ns / convert.NS_PER_S
+        previous = self._due_s - period
+        # waited for: a source that spoke for the tick before (one that missed a tick, dead or
+        # cut off, is used while it is fresh but not waited for: lockstep never stalls on it)
         waiting = [name for name, stamp in self._spoke.items()
-                   if self._due_s - stamp <= self._timeout_s and stamp < previous - 1e-9]
+                   if previous - period - 1e-9 <= stamp < previous - 1e-9]
         if not waiting:
             due, self._due_s = self._due_s, None
             self._step(due)

@@ -14,7 +14,8 @@ Topics (relative to the robot's namespace):
 Slip may vary in time and space (``slip_ramp``, ``slip_patches``: see formation_core/slip.py),
 and the published pose may be noisy and late (``pose_noise_m``, ``heading_noise_rad``,
 ``measurement_delay_s``: the pose of t - delay, stamped t, as a localization source that does not
-know its own latency); ``wheel_odom`` and ``slip_true`` are always exact and current.
+know its own latency); then the exact pose goes out on ``ground_truth`` too, which the metrics
+use and no controller reads. ``wheel_odom`` and ``slip_true`` are always exact and current.
 
 A command is turned into wheel speeds by the no-slip inverse, limited to
 ``max_wheel_speed_rad_s`` (both wheels scaled alike, keeping the curvature), and applied from the
@@ -86,6 +87,9 @@ class SimRobot(Node):
 
         self._odom_pub = self.create_publisher(Odometry, topics.ODOM, qos.STATE)
         self._wheel_odom_pub = self.create_publisher(Odometry, topics.WHEEL_ODOM, qos.STATE)
+        # with imperfect sensing, the truth goes out separately (for metrics, never for control)
+        self._truth_pub = (self.create_publisher(Odometry, topics.GROUND_TRUTH, qos.STATE)
+                           if self._delay_ns > 0 or any(self._noise) else None)
         self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_TRUE, qos.STATE)
         self.create_subscription(
             TwistStamped if self._stamped else Twist, topics.CMD_VEL, self._on_command, qos.STATE
@@ -146,6 +150,9 @@ class SimRobot(Node):
         self._odom_pub.publish(
             convert.odometry(t_ns, pose, v, omega, self._frame, self._child_frame)
         )
+        if self._truth_pub is not None:
+            self._truth_pub.publish(
+                convert.odometry(t_ns, s.pose, s.v, s.omega, self._frame, self._child_frame))
         e = self._encoder
         self._wheel_odom_pub.publish(
             convert.odometry(t_ns, e.pose, e.v, e.omega, self._odom_frame, self._child_frame)
