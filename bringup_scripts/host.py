@@ -24,6 +24,7 @@ def node_classes() -> dict[str, type]:
     from leader_controller.node import LeaderController
     from leader_controller.reference_node import ReferenceRobot
     from observer_node.node import ObserverNode
+    from safety_filter.node import SafetyFilter
     from sim_robot.node import SimRobot
     from swarm_ros import params
 
@@ -33,6 +34,7 @@ def node_classes() -> dict[str, type]:
         params.LEADER_CONTROLLER: LeaderController,
         params.OBSERVER: ObserverNode,
         params.FOLLOWER: FollowerNode,
+        params.SAFETY_FILTER: SafetyFilter,
     }
 
 

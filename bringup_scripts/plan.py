@@ -50,6 +50,7 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
     """The nodes of ``topology`` (only those of ``robots`` when given)."""
     out: list[NodeLaunch] = []
     remaps = remap_rules(topology)
+    filtered = filtered_robots(topology)
     for robot in topology.robots:
         if robots is not None and robot.name not in robots:
             continue
@@ -80,6 +81,13 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
         }
         if robot.driver is Driver.SIM:
             out.append(_launch(params.SIM_ROBOT, robot.name, sim))
+        if robot.name in filtered:
+            out.append(_launch(params.SAFETY_FILTER, robot.name, {
+                **dict(topology.safety or ()), **wheel, **command,
+                "robots": ",".join(n for n in filtered if n != robot.name),
+                "uncooperative": ",".join(r.name for r in topology.robots if r.name not in filtered),
+                "frame_robot": topology.leader.name,
+            }))
         if robot.role is Role.LEADER:
             if robot.reference is not None:
                 ref = robot.reference
@@ -106,7 +114,25 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
                 **wheel, **robot.controller_overrides, **command,
                 "offset_x_m": robot.offset[0], "offset_y_m": robot.offset[1],
             }))
-    return [NodeLaunch(n.kind, n.robot, n.parameters, remaps) for n in out]
+    # a filtered robot's controller commands the filter, which commands the plant (the first
+    # matching rule wins, so this one goes before the swarm's)
+    nominal = {name: ((topics.qualified(name, topics.CMD_VEL),
+                       topics.qualified(name, topics.CMD_VEL_NOMINAL)),) for name in filtered}
+    return [NodeLaunch(n.kind, n.robot, n.parameters,
+                       nominal[n.robot] + remaps if n.kind in CONTROLLERS and n.robot in nominal
+                       else remaps) for n in out]
+
+
+CONTROLLERS = (params.LEADER_CONTROLLER, params.FOLLOWER)
+
+
+def filtered_robots(topology: Topology) -> list[str]:
+    """The robots whose commands pass a safety filter: every simulated follower when the topology
+    has a ``safety:`` section. The leader keeps to its reference (the formation's), and it and any
+    external driver's robot are avoided by the filtered robots alone."""
+    if topology.safety is None:
+        return []
+    return [r.name for r in topology.robots if r.driver is Driver.SIM and r.role is Role.FOLLOWER]
 
 
 def _launch(kind: str, robot: str, values: dict[str, Any]) -> NodeLaunch:
@@ -146,4 +172,8 @@ def recorded_topics(
             out[topics.qualified(name, topics.LEADER_ESTIMATE)] = topics.ESTIMATE_TYPE
             out[topics.qualified(name, topics.FORMATION_ERROR)] = topics.VECTOR_TYPE
             out[topics.qualified(name, topics.FORMATION_OFFSET)] = topics.VECTOR_TYPE
+        if name in filtered_robots(topology):
+            out[topics.qualified(name, topics.CMD_VEL_NOMINAL)] = topics.cmd_vel_type(
+                robot.cmd_vel_stamped)
+            out[topics.qualified(name, topics.SAFETY)] = topics.VECTOR_TYPE
     return out

@@ -118,8 +118,11 @@ class _Supervisor:
         # lockstep waits for every controller of the swarm, also those hosted by other bringups
         # (a swarm spread over hosts runs in lockstep on the clock's host); one that does not
         # answer within LOCKSTEP_TIMEOUT_S is no longer waited for until it answers again
+        # (and for every safety filter: the filtered command is what reaches the plant)
         self.barrier = _Barrier([topics.qualified(r.name, topics.SLIP_ESTIMATE)
-                                 for r in topology.robots])
+                                 for r in topology.robots]
+                                + [topics.qualified(name, topics.SAFETY)
+                                   for name in plan.filtered_robots(topology)])
         self.progress = _Progress(topology, hosted)
         wall_rate = 0.0 if options.lockstep or options.external_clock else \
             topology.rate_hz * options.speed

@@ -13,6 +13,7 @@ from typing import Any
 
 import yaml
 
+from formation_core import safety
 from formation_core.topology import Topology, TopologyError, parse_topology, show
 from swarm_ros import params
 
@@ -24,6 +25,7 @@ NODE_KINDS = {
     "leader": params.LEADER_CONTROLLER,
     "follower": params.FOLLOWER,
     "observer": params.OBSERVER,
+    "safety": params.SAFETY_FILTER,
 }
 
 
@@ -107,6 +109,12 @@ def load(name_or_path: str | Path) -> Topology:
         raise TopologyError(f"{path}: cannot read ({exc.strerror or exc})") from None
     defaults = {kind: params.node_defaults(node) for kind, node in NODE_KINDS.items()}
     try:
-        return parse_topology(data, str(path), defaults)
+        topology = parse_topology(data, str(path), defaults)
     except RecursionError:  # only a structure nested deeper than any topology
         raise TopologyError(f"{path}: exceeded maximum nesting depth") from None
+    if topology.safety is not None:
+        try:
+            safety.check_overrides(topology.safety, topology.rate_hz)
+        except safety.SafetyError as exc:
+            raise TopologyError(f"{path}: safety: {exc}") from None
+    return topology

@@ -80,11 +80,12 @@ class SafetyParams:
     sensing_radius_m (float) [m]: neighbours farther (centre to centre) are not constrained;
         must exceed d + 2 l (the look-ahead separation D).
     keep_right (float) [1]: deadlock breaking. When ``u_nom`` violates constraints, their total
-        violation (m/s of approach removed) times ``keep_right`` is added to ``u_nom`` at right
-        angles to its right before the projection: two robots meeting head-on pass each other on
-        the right instead of stopping nose to nose, and a ring of robots all bound for its
-        centre turns into a roundabout. 0: the plain projection. Safety does not depend on it
-        (the constraints are the same), only liveness.
+        violation (m/s of approach removed by filtered neighbours, at most |u_nom|) times
+        ``keep_right`` is added to ``u_nom`` at right angles to its right before the
+        projection: two robots meeting head-on pass each other on the right instead of stopping
+        nose to nose, and a ring of robots all bound for its centre turns into a roundabout.
+        0: the plain projection. Safety does not depend on it (the constraints are the same),
+        only liveness.
     """
 
     min_separation_m: float = 0.3
@@ -147,8 +148,10 @@ class Neighbour:
 class FilterResult:
     """The filtered command and what the filter did.
 
-    v, omega: the command [m/s, rad/s] (the nominal one, unchanged, when ``active == 0``).
-    active: how many constraints bind at the solution (0, 1 or 2).
+    v, omega: the command [m/s, rad/s] (the nominal one, unchanged, when ``violated == 0``).
+    violated: how many constraints the nominal command violates (the filter acts iff > 0).
+    active: how many constraints bind at the answer (0, 1 or 2; 0 with ``violated > 0`` when the
+        keep-right turn alone made the command safe).
     correction_m_s: |u - u_nom| of the look-ahead point.
     min_distance_m: centre distance to the nearest neighbour given (inf without neighbours).
     feasible: False when no command met every constraint (only possible with some h < 0 or an
@@ -158,6 +161,7 @@ class FilterResult:
 
     v: float
     omega: float
+    violated: int
     active: int
     correction_m_s: float
     min_distance_m: float
@@ -196,10 +200,10 @@ def frame_velocity(pose: ArrayLike, v: float) -> FloatArray:
 
 def constraints(
     pose: ArrayLike, neighbours: Sequence[Neighbour], frame: ArrayLike, params: SafetyParams
-) -> tuple[FloatArray, FloatArray, FloatArray]:
+) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.bool_]]:
     """The half-planes ``A u >= b`` on robot i's look-ahead velocity, one per neighbour within the
-    sensing radius (centre to centre), and those neighbours' h values: (A (m, 2), b (m,),
-    h (m,))."""
+    sensing radius (centre to centre), those neighbours' h values and which of them cooperate:
+    (A (m, 2), b (m,), h (m,), cooperative (m,))."""
     ahead, big_d = params.lookahead_m, params.lookahead_separation_m
     p = np.asarray(pose, dtype=float)
     others = np.reshape(np.array([n.pose for n in neighbours], dtype=float), (-1, 3))
@@ -215,9 +219,10 @@ def constraints(
     w = np.asarray(frame, dtype=float)
     relative = np.array([w if n.cooperative else lookahead_velocity(n.pose[2], n.v, n.omega, ahead)
                          for n in chosen], dtype=float).reshape(-1, 2)
-    share = np.array([0.5 if n.cooperative else 1.0 for n in chosen], dtype=float)
+    cooperative = np.array([n.cooperative for n in chosen], dtype=bool)
+    share = np.where(cooperative, 0.5, 1.0)
     b = -share * params.gamma * h + np.einsum("ij,ij->i", A, relative)
-    return A, b, h
+    return A, b, h, cooperative
 
 
 def project(u_nom: ArrayLike, A: ArrayLike, b: ArrayLike) -> tuple[FloatArray, tuple[int, ...], bool]:
@@ -246,11 +251,14 @@ def project(u_nom: ArrayLike, A: ArrayLike, b: ArrayLike) -> tuple[FloatArray, t
     return best[0], best[1], False
 
 
-def _feasible(A: FloatArray, b: FloatArray, points: FloatArray) -> NDArray[np.bool_]:
-    """Which of ``points`` (c, 2) meet every constraint, to rounding."""
+def _feasible(A: FloatArray, b: FloatArray, points: FloatArray, per_constraint: bool = False
+              ) -> NDArray[np.bool_]:
+    """Which of ``points`` (c, 2) meet every constraint, to rounding ((c, m) with
+    ``per_constraint``: which constraints each meets)."""
     slack = points @ A.T - b
     scale = 1.0 + np.abs(b) + np.linalg.norm(points, axis=1)[:, None] * np.linalg.norm(A, axis=1)
-    return np.all(slack >= -_FEASIBILITY_RTOL * scale, axis=1)
+    ok = slack >= -_FEASIBILITY_RTOL * scale
+    return ok if per_constraint else np.all(ok, axis=1)
 
 
 def _cheapest(u0: FloatArray, A: FloatArray, b: FloatArray
@@ -318,23 +326,24 @@ def safety_filter(
     ahead = params.lookahead_m
     others = np.reshape(np.array([n.pose for n in neighbours], dtype=float), (-1, 3))
     nearest = float(np.min(np.hypot(others[:, 0] - p[0], others[:, 1] - p[1]), initial=np.inf))
-    A, b, _ = constraints(p, neighbours, frame, params)
+    A, b, _, cooperative = constraints(p, neighbours, frame, params)
     u_nom = lookahead_velocity(p[2], v_nom, omega_nom, ahead)
+    violated = ~_feasible(A, b, u_nom[None, :], per_constraint=True)[0]
+    if not violated.any():
+        return FilterResult(float(v_nom), float(omega_nom), 0, 0, 0.0, nearest, True, len(b))
     target = u_nom
-    if params.keep_right > 0.0 and len(b):
-        norms = np.linalg.norm(A, axis=1)
-        violation = np.maximum((b - A @ u_nom) / norms, 0.0)  # m/s of approach, per neighbour
-        speed = float(np.hypot(*u_nom))
-        if np.any(violation > 0.0) and speed > 0.0:
-            # turn right of the nominal direction by keep_right x the approach speed removed
-            target = u_nom + params.keep_right * float(violation.sum()) / speed * np.array(
-                [u_nom[1], -u_nom[0]])
+    speed = float(np.hypot(*u_nom))
+    if params.keep_right > 0.0 and speed > 0.0 and cooperative.any():
+        # turn right of the nominal direction by keep_right x the approach speed removed by the
+        # filtered neighbours (one that does not filter moves on by itself: no deadlock)
+        removed = float(np.sum(np.maximum((b - A @ u_nom) / np.linalg.norm(A, axis=1), 0.0),
+                               where=cooperative))
+        turn = params.keep_right * min(removed, speed)  # at most keep_right x the nominal speed
+        target = u_nom + turn / speed * np.array([u_nom[1], -u_nom[0]])
     u, active, feasible = project(target, A, b)
-    if not active and feasible and target is u_nom:
-        return FilterResult(float(v_nom), float(omega_nom), 0, 0.0, nearest, True, len(b))
     v_out, w_out = body_velocity(p[2], u, ahead)
-    return FilterResult(float(v_out), float(w_out), len(active), float(np.hypot(*(u - u_nom))), nearest,
-                        feasible, len(b))
+    return FilterResult(float(v_out), float(w_out), int(violated.sum()), len(active),
+                        float(np.hypot(*(u - u_nom))), nearest, feasible, len(b))
 
 
 def expected_twist(
@@ -352,6 +361,52 @@ def command_twist(
     """The slip-compensated command that gives the motion (v, omega) under slip mu_hat."""
     v_cmd, w_cmd = compensated_twist(v, omega, slip_estimate, geometry)
     return float(v_cmd), float(w_cmd)
+
+
+RESPONSE_FORGETTING = 0.9  # per sample: the measured response averages over ~10 control periods
+RESPONSE_EXCITATION = 10.0  # [(rad/s)^2] least weighted sum of squared wheel commands to trust it
+
+
+@dataclass(frozen=True)
+class WheelResponse:
+    """What each wheel actually rolls per commanded wheel speed (1/mu under slip mu), measured.
+
+    The filter's guarantee is about the robot's actual motion, so it should not rest on the
+    controller's slip estimate having converged (an adaptive law starts far off, and reads a
+    filtered command's effect as slip). Each control period compares the wheel speeds commanded
+    over the last period, ``c = body_to_wheels(command)``, with those the odometry's twist shows
+    the wheels rolled, ``a = body_to_wheels(v, omega)``: per wheel the least-squares ratio
+    ``sum c a / sum c^2`` with forgetting :data:`RESPONSE_FORGETTING`, trusted once
+    ``sum c^2 >= RESPONSE_EXCITATION`` and within [0.1, 10] (else the caller's fallback, the
+    controller's mu_hat).
+    """
+
+    cc: tuple[float, float] = (0.0, 0.0)
+    ca: tuple[float, float] = (0.0, 0.0)
+
+    def updated(self, commanded: ArrayLike, rolled: ArrayLike) -> WheelResponse:
+        c, a = np.asarray(commanded, dtype=float), np.asarray(rolled, dtype=float)
+        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(a))):
+            return self
+        cc = RESPONSE_FORGETTING * np.asarray(self.cc) + c * c
+        ca = RESPONSE_FORGETTING * np.asarray(self.ca) + c * a
+        return WheelResponse((float(cc[0]), float(cc[1])), (float(ca[0]), float(ca[1])))
+
+    def slip(self, fallback: ArrayLike) -> FloatArray:
+        """The effective slip ratio per wheel (1 / response) where measured and positive, else
+        ``fallback``."""
+        cc, ca = np.asarray(self.cc), np.asarray(self.ca)
+        out = np.asarray(fallback, dtype=float).copy()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            measured = cc / ca
+        good = (cc >= RESPONSE_EXCITATION) & (measured >= 0.1) & (measured <= 10.0)
+        out[good] = measured[good]
+        return out
+
+
+def wheel_speeds(v: float, omega: float, geometry: WheelGeometry) -> FloatArray:
+    """The no-slip wheel speeds (u_1, u_2) [rad/s] of a body twist."""
+    return np.asarray(body_to_wheels(v, omega, geometry), dtype=float)
 
 
 def step_deviation_bound(u: ArrayLike, omega: ArrayLike, dt: float) -> FloatArray:

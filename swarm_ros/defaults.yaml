@@ -106,3 +106,21 @@
     half_track_m: 0.10
     estimate_timeout_s: 0.5       # stop the robot when the leader estimate is older than this
     cmd_vel_stamped: false
+
+/**/safety_filter:
+  ros__parameters:
+    # A CBF on look-ahead points (formation_core/safety.py, docs/safety.md); on when the topology
+    # has a `safety:` section. The guarantee: centres never closer than min_separation_m (less a
+    # discretisation bound of a few mm at 50 Hz).
+    min_separation_m: 0.3         # d: least centre-to-centre distance (robots are ~0.25 m wide)
+    lookahead_m: 0.05             # l: the controlled point ahead of the centre; costs 2 l of margin
+    gamma: 5.0                    # [1/s] h' >= -gamma h; at most the control rate (gamma dt <= 1)
+    sensing_radius_m: 2.0         # robots farther away are not constrained
+    keep_right: 1.0               # deadlock breaking: turn right by this x the approach removed
+    neighbour_timeout_s: 0.5      # a robot silent this long is taken at its last pose
+    robots: ""                    # set by the topology: the other robots running this filter
+    uncooperative: ""             # set by the topology: robots without one (avoided alone)
+    frame_robot: ""               # set by the topology: whose velocity is the split's frame
+    wheel_radius_m: 0.05
+    half_track_m: 0.10
+    cmd_vel_stamped: false

@@ -15,6 +15,7 @@ REFERENCE_ROBOT = "reference_robot"
 LEADER_CONTROLLER = "leader_controller"
 OBSERVER = "observer_node"
 FOLLOWER = "follower_node"
+SAFETY_FILTER = "safety_filter"
 
 # Physical constants of a robot: read-only once the node runs.
 READ_ONLY = frozenset({"wheel_radius_m", "half_track_m", "world_frame", "cmd_vel_stamped"})

@@ -29,3 +29,10 @@ def qualified(robot: str, name: str) -> str:
 
 def cmd_vel_type(stamped: bool) -> str:
     return "geometry_msgs/msg/TwistStamped" if stamped else "geometry_msgs/msg/Twist"
+
+
+# the safety filter (between a controller and its plant, when the topology asks for one)
+CMD_VEL_NOMINAL = "cmd_vel_nominal"  # the controller's command before the filter (cmd_vel's type)
+SAFETY = "safety"  # geometry_msgs/Vector3Stamped: x = nearest robot [m] (-1: none), y = constraints
+#                    acting (violated by the nominal command), z = |u - u_nom| [m/s]; stamped with
+#                    the odometry time it answers

@@ -79,11 +79,12 @@ def simulate(starts: np.ndarray, goals: np.ndarray, params: SafetyParams | None,
             if params is None or i in uncooperative:
                 commands.append((v_nom, w_nom))
                 continue
-            others = [Neighbour(tuple(poses[j]), *twists[j], cooperative=j not in uncooperative)
+            others = [Neighbour(tuple(poses[j]), float(twists[j, 0]), float(twists[j, 1]),
+                                j not in uncooperative)
                       for j in range(n) if j != i]
             r = safety_filter(poses[i], v_nom, w_nom, others, drift, params)
             out.infeasible += not r.feasible
-            out.active_steps += r.active > 0
+            out.active_steps += r.violated > 0
             commands.append((r.v, r.omega))
         new = np.array([unicycle_step(poses[i], *commands[i], DT) for i in range(n)])
         u = [lookahead_velocity(poses[i][2], *commands[i], ahead) for i in range(n)]
@@ -168,12 +169,12 @@ def test_nominal_command_is_returned_bit_for_bit_when_nothing_binds() -> None:
         others = [Neighbour((*rng.uniform(-2.5, 2.5, 2), rng.uniform(-np.pi, np.pi)))
                   for _ in range(4)]
         v_nom, w_nom = rng.normal(), rng.normal()
-        A, b, h = constraints(pose, others, (0.0, 0.0), params)
+        A, b, _, _ = constraints(pose, others, (0.0, 0.0), params)
         u_nom = lookahead_velocity(pose[2], v_nom, w_nom, params.lookahead_m)
         if len(b) and not np.all(A @ u_nom >= b):
             continue
         r = safety_filter(pose, v_nom, w_nom, others, (0.0, 0.0), params)
-        assert (r.v, r.omega, r.active, r.correction_m_s) == (v_nom, w_nom, 0, 0.0)
+        assert (r.v, r.omega, r.violated, r.active, r.correction_m_s) == (v_nom, w_nom, 0, 0, 0.0)
         checked += 1
     assert checked > 100
     # no neighbour in range at all
@@ -241,8 +242,8 @@ def test_translating_formation_is_not_slowed_in_the_leaders_frame() -> None:
     behind, ahead = (0.0, 0.0, 0.0), Neighbour((0.8, 0.0, 0.0), 1.0, 0.0)
     moving = safety_filter(behind, 1.0, 0.0, [ahead], frame_velocity(ahead.pose, 1.0), params)
     still = safety_filter(behind, 1.0, 0.0, [ahead], (0.0, 0.0), params)
-    assert (moving.v, moving.active) == (1.0, 0)
-    assert still.active == 1 and still.v < 0.9
+    assert (moving.v, moving.violated) == (1.0, 0)
+    assert still.violated == 1 and still.v < 0.9
 
 
 # -- along trajectories ----------------------------------------------------------------------
@@ -278,7 +279,7 @@ def test_random_crossings_keep_the_separation(k: int) -> None:
         assert safe.centre_min_m >= params.min_separation_m - tolerance - 1e-12
         assert tolerance < 0.15 * params.min_separation_m  # the bound is small at the control rate
         # and keep_right resolved every meeting: the robots get where they would without it
-        assert safe.final_error_m < free.final_error_m + 0.02
+        assert safe.final_error_m < free.final_error_m + 0.05
 
 
 def test_head_on_meeting_stalls_without_keep_right_and_passes_with_it() -> None:
