@@ -12,8 +12,9 @@ bag is read back and every message is accounted for. Every process gets its DDS 
   the sequence number (sec) and the publisher (nanosec), so that drops and duplicates are counted
   per publisher from the bag itself.
 - Offered: what the publishers sent over the time they took (a publisher that cannot keep the
-  pace falls behind: the offered rate then says so; after 2 S + 5 s it stops short). A reliable writer here never blocks: when
-  the recorder or the transport falls behind, messages are lost, not delayed.
+  pace falls behind: the offered rate then says so; after 2 S + 5 s it stops short). A reliable
+  writer here never blocks: when the recorder or the transport falls behind, messages are lost,
+  not delayed.
 - Recorded: distinct messages in the bag over the time from the first publish to the last message
   the recorder took (so a recorder that falls behind and catches up later shows a lower rate);
   "backlog" is how long after the last publish it took the last message.
@@ -421,7 +422,7 @@ def _recorder_main(bag: str, topic_list: str, reader_thread: bool, history: int 
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
 
-    from bringup_scripts.bag import BagWriter
+    from bringup_scripts.bag import BagError, BagWriter
     from bringup_scripts.recorder import Recorder, drain
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us with STOP
@@ -459,10 +460,13 @@ def _recorder_main(bag: str, topic_list: str, reader_thread: bool, history: int 
             if going and recorder.received != last_count:
                 last_count, t_last, cpu_last = recorder.received, time.monotonic(), \
                     time.process_time()
-        drain(executor, recorder, DRAIN_QUIET_S, DRAIN_MAX_S)
+        error: Exception | None = None
+        try:
+            drain(executor, recorder, DRAIN_QUIET_S, DRAIN_MAX_S)
+        except BagError as exc:  # the reader thread stopped on an error
+            error = exc
         if recorder.received != last_count:
             t_last, cpu_last = time.monotonic() - DRAIN_QUIET_S, time.process_time()
-        error = getattr(recorder, "reader_error", None)
         print("RESULT " + json.dumps({
             "received": recorder.received, "cpu_s": cpu_last, "last_monotonic": t_last,
             "error": "" if error is None else repr(error)}),

@@ -269,7 +269,8 @@ def _rihs01(type_hash: object) -> str:
 
 def drain(executor: Any, recorder: Recorder, quiet_s: float = 0.3, max_s: float = 3.0) -> None:
     """Spin until ``recorder`` has heard nothing new for ``quiet_s`` (at most ``max_s``): what
-    was delivered before a stop is still in the readers' queues and gets written."""
+    was delivered before a stop is still in the readers' queues and gets written. Raises
+    BagError if the reader thread had stopped on an error."""
     end = time.monotonic() + max_s
     last, quiet_since = recorder.received, time.monotonic()
     while time.monotonic() < end:
@@ -277,4 +278,7 @@ def drain(executor: Any, recorder: Recorder, quiet_s: float = 0.3, max_s: float 
         if recorder.received != last:
             last, quiet_since = recorder.received, time.monotonic()
         elif time.monotonic() - quiet_since >= quiet_s:
-            return
+            break
+    error = recorder.reader_error  # the reader thread stopped early: say so, once
+    if error is not None:
+        raise error if isinstance(error, BagError) else BagError(f"recording stopped: {error!r}")

@@ -152,3 +152,71 @@ def test_fast_mcap_path_writes_what_mcap_writes(tmp_path: Path, compression: Com
     assert statistics is not None
     assert statistics.chunk_count > 10 and statistics.message_count == sum(map(len, batches))
     assert (tmp_path / "fast.mcap").read_bytes() == (tmp_path / "mcap.mcap").read_bytes()
+
+
+# ----------------------------------------------------------- the recorder's reader thread
+@pytest.mark.graph
+def test_reader_thread_records_then_reports_a_failed_write(tmp_path: Path, domain_id: int) -> None:
+    """Messages taken by the reader thread land in the bag with DDS arrival times, even when they
+    are taken at once; a write that fails in that thread (here: the bag closed under it) surfaces
+    from drain() as BagError."""
+    import threading
+    import time
+
+    import rclpy
+    from nav_msgs.msg import Odometry
+    from rclpy.context import Context
+    from rclpy.experimental import EventsExecutor
+
+    from bringup_scripts.bag import BagError, BagWriter
+    from bringup_scripts.recorder import Recorder, drain
+    from swarm_ros import qos
+
+    dds.configure(domain_id)
+    writer = BagWriter(tmp_path / "bag")
+    context = Context()
+    rclpy.init(context=context)
+    executor = EventsExecutor(context=context)
+    nodes: list[Any] = []
+    release = threading.Event()
+
+    def hold_the_first(topic: str, data: bytes) -> None:  # runs in the reader thread
+        release.wait(timeout=10.0)
+
+    try:
+        recorder = Recorder(writer, {"/odom": bench_recorder.MSGTYPE}, reader_thread=True,
+                            on_message=hold_the_first, context=context)
+        talker = rclpy.create_node("talker", context=context)
+        nodes += [recorder, talker]
+        executor.add_node(recorder)
+        pub = talker.create_publisher(Odometry, "/odom", qos.STATE)
+        deadline = time.monotonic() + 20.0
+        while recorder.unmatched() or pub.get_subscription_count() == 0:
+            assert time.monotonic() < deadline, "no match"
+            executor.spin_once(timeout_sec=0.02)
+        sent_ns = []
+        for _ in range(50):  # the thread takes the first, holds, then takes the rest at once
+            sent_ns.append(time.time_ns())
+            pub.publish(Odometry())
+            time.sleep(0.002)
+        release.set()
+        while recorder.received < 50:
+            assert time.monotonic() < deadline, f"only {recorder.received} of 50 taken"
+            executor.spin_once(timeout_sec=0.02)
+        drain(executor, recorder, quiet_s=0.1, max_s=2.0)  # nothing wrong yet
+        writer.close()
+        logged = [m.log_time_ns for m in read_messages(tmp_path / "bag")]
+        assert len(logged) == 50
+        # arrival times, not take times: each after its publish, spread like the publishes
+        assert all(t >= s for s, t in zip(sent_ns, logged, strict=True))
+        # (all but the first were taken in one batch: their take times would be microseconds apart)
+        assert logged[-1] - logged[1] > 0.5 * (sent_ns[-1] - sent_ns[1])
+        pub.publish(Odometry())  # taken by the thread, written to a closed bag
+        with pytest.raises(BagError, match="closed"):
+            drain(executor, recorder, quiet_s=0.3, max_s=5.0)
+    finally:
+        executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        writer.close()
