@@ -43,6 +43,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("topology")
     parser.add_argument("--robots", default="", help="comma-separated robot names (default all)")
     parser.add_argument("--node-index", type=int, default=-1, help="host only this planned node")
+    parser.add_argument("--param", action="append", default=[], metavar="ROBOT:NAME=VALUE",
+                        help="override a parameter of ROBOT's nodes that declare it (a float)")
+    parser.add_argument("--kinds", choices=("all", "sims", "controllers"), default="all",
+                        help="host only the plants (the simulated world) or only the robots' "
+                             "software (everything but sim_robot)")
     parser.add_argument("--match-timeout", type=float, default=15.0)
     parser.add_argument("--external-clock", action="store_true",
                         help="do not wait for a /clock publisher before READY")
@@ -58,6 +63,14 @@ def main(argv: list[str] | None = None) -> int:
     launches = plan.plan_nodes(topology, robots)
     if args.node_index >= 0:
         launches = [launches[args.node_index]]
+    for spec in args.param:
+        robot, _, assignment = spec.partition(":")
+        key, _, value = assignment.partition("=")
+        launches = [plan.NodeLaunch(n.kind, n.robot, tuple(
+            (k, float(value) if k == key else v) for k, v in n.parameters), n.remaps)
+            if n.robot == robot else n for n in launches]
+    if args.kinds != "all":
+        launches = [n for n in launches if (n.kind == "sim_robot") == (args.kinds == "sims")]
 
     dds.configure()
     import rclpy

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from formation_core.topology import Driver, Role, Topology
-from swarm_ros import params, topics
+from swarm_ros import links, params, topics
 
 
 @dataclass(frozen=True)
@@ -109,6 +109,8 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
                 "rate_hz": topology.rate_hz,
                 "neighbours": ",".join(topology.in_neighbours(robot.name)),
                 "leader": leader if topology.pinned(robot.name) else "",
+                "link_faults": links.encode({j: f for (j, i), f in topology.links
+                                             if i == robot.name}),
             }))
             out.append(_launch(params.FOLLOWER, robot.name, {
                 **wheel, **robot.controller_overrides, **command,
@@ -162,6 +164,9 @@ def recorded_topics(
         if robot.driver is Driver.SIM:
             out[topics.qualified(name, topics.SLIP_TRUE)] = topics.VECTOR_TYPE
             out[topics.qualified(name, topics.WHEEL_ODOM)] = topics.ODOM_TYPE
+            sensing = robot.sensing
+            if sensing.pose_noise_m or sensing.heading_noise_rad or sensing.delay_s:
+                out[topics.qualified(name, topics.GROUND_TRUTH)] = topics.ODOM_TYPE
         out[robot.topic(topics.CMD_VEL)] = topics.cmd_vel_type(robot.cmd_vel_stamped)
         out[topics.qualified(name, topics.SLIP_ESTIMATE)] = topics.VECTOR_TYPE
         if robot.role is Role.LEADER:

@@ -38,7 +38,8 @@ HOST_STOP_TIMEOUT_S = 5.0
 LOCKSTEP_TIMEOUT_S = 2.0  # wall time a robot may take to answer one tick before it is given up
 EXTERNAL_IDLE_S = 5.0  # an external /clock silent this long (wall time) ends the run
 EXTERNAL_START_S = 60.0  # ... and one that never starts
-TOPOLOGY_COPY = "swarm_topology.yaml"  # the run's topology file, kept beside the bag's files
+TOPOLOGY_COPY = "swarm_topology.yaml"
+SLIP_SUFFIX = "/" + topics.SLIP_ESTIMATE  # the run's topology file, kept beside the bag's files
 
 
 class RunError(RuntimeError):
@@ -52,6 +53,9 @@ class RunOptions:
     speed: float = 1.0
     process_per_node: bool = False
     robots_per_process: int = 0  # > 0: host the robots in groups of this many per process
+    separate_sim: bool = False  # the plants in a process of their own (the simulated world)
+    kills: tuple[tuple[str, float], ...] = ()  # (robot, simulated time): SIGKILL its process
+    respawn_s: float | None = None  # restart a dead robot process after this long (simulated)
     quiet: bool = False
     domain_id: int | None = None
     run_name: str | None = None
@@ -90,6 +94,18 @@ def run(topology_path: str, options: RunOptions) -> RunResult:
         if unknown:
             raise RunError(f"--robots: {unknown[0]!r} is not a robot of {topology.name} "
                            f"(robots: {', '.join(r.name for r in topology.robots)})")
+    names = {r.name for r in topology.robots}
+    for robot, at in options.kills:
+        if robot not in names:
+            raise RunError(f"--kill {robot}@{at:g}: no robot {robot!r} in {topology.name}")
+        if options.robots is not None and robot not in options.robots:
+            raise RunError(f"--kill {robot}@{at:g}: {robot} is not hosted here (--robots)")
+    if options.kills or options.respawn_s is not None:
+        # a robot's software must be a process of its own, apart from the plants it drives
+        options.separate_sim = True
+        options.robots_per_process = options.robots_per_process or 1
+    if options.respawn_s is not None and not options.respawn_s >= 0:
+        raise RunError(f"--respawn must be >= 0 s, got {options.respawn_s}")
     if options.robots_per_process < 0:
         raise RunError(f"--robots-per-process must be >= 1, got {options.robots_per_process}")
     if options.lockstep and options.external_clock:
@@ -136,6 +152,9 @@ class _Supervisor:
         self.clock: Any = None
         self.hooks: list[Callable[[str, bytes], None]] = []  # more readers of every message
         self.closers: list[Callable[[], None]] = []
+        self._killed: set[tuple[str, float]] = set()
+        self._restarting: list[_Host] = []  # lockstep holds the clock until these are READY
+        self._last_slip: dict[str, bytes] = {}  # latest slip_estimate of each robot (raw)
 
     # -- main sequence -----------------------------------------------------------------------
 
@@ -238,11 +257,68 @@ class _Supervisor:
             commands = [[*base, *mine, "--node-index", str(k)] for k in range(len(self.launches))]
         elif options.robots_per_process > 0:
             k = options.robots_per_process
-            commands = [[*base, "--robots", ",".join(hosted[i:i + k])]
+            kinds = ["--kinds", "controllers"] if options.separate_sim else []
+            commands = [[*base, "--robots", ",".join(hosted[i:i + k]), *kinds]
                         for i in range(0, len(hosted), k)]
+            if options.separate_sim:
+                commands.insert(0, [*base, *mine, "--kinds", "sims"])
         else:
             commands = [[*base, *mine]]
         return [_Host(args, self.bag_dir) for args in commands]
+
+    def _check_hosts(self, hosts: list[_Host]) -> None:
+        """A dead host ends the run, except a robot's own software process (``--kill``, or a
+        crash with ``--robots-per-process``): the rest of the swarm runs on without it, and with
+        ``--respawn`` it is started again."""
+        options = self.options
+        for k, host in enumerate(hosts):
+            code = host.proc.poll()
+            if code is None:
+                continue
+            alone = host.robots and "sims" not in host.args and len(hosts) > 1 and \
+                (options.robots_per_process > 0 or options.process_per_node)
+            if not alone:
+                host.check()  # raises
+            if host.died_ns is None:
+                host.died_ns = self.now_ns
+                _say(options, f"swarm: {host.name} ({', '.join(host.robots)}) exited with code "
+                              f"{code} at t = {self.now_ns / convert.NS_PER_S:.2f} s: the swarm runs "
+                              "on without it" + ("" if options.respawn_s is None else
+                                                 f", restarting it in {options.respawn_s:g} s"))
+            if options.respawn_s is not None and \
+                    self.now_ns - host.died_ns >= options.respawn_s * convert.NS_PER_S:
+                host.stop()  # closes its log
+                hosts[k] = _Host(self._restored(host), self.bag_dir, restart=host.restarts + 1)
+                self._restarting.append(hosts[k])
+                _say(options, f"swarm: restarted {host.name} at t = "
+                              f"{self.now_ns / convert.NS_PER_S:.2f} s")
+
+    def _restored(self, host: _Host) -> list[str]:
+        """The dead host's arguments, with each robot's last slip estimate as its initial one:
+        what it had learned survives the crash (a real robot would persist it the same way)."""
+        from geometry_msgs.msg import Vector3Stamped
+        from rclpy.serialization import deserialize_message
+
+        args = [a for k, a in enumerate(host.args)
+                if a != "--param" and (k == 0 or host.args[k - 1] != "--param")]
+        for robot in host.robots:
+            raw = self._last_slip.get(topics.qualified(robot, topics.SLIP_ESTIMATE))
+            if raw is not None:
+                mu = deserialize_message(raw, Vector3Stamped).vector
+                args += ["--param", f"{robot}:initial_slip_estimate={(mu.x + mu.y) / 2:.6f}"]
+        return args
+
+    def _apply_kills(self, hosts: list[_Host]) -> None:
+        for robot, at in self.options.kills:
+            key = (robot, at)
+            if key in self._killed or self.now_ns < at * convert.NS_PER_S:
+                continue
+            self._killed.add(key)
+            for host in hosts:
+                if robot in host.robots and "sims" not in host.args and host.proc.poll() is None:
+                    host.proc.kill()
+                    _say(self.options, f"swarm: killed {host.name} (SIGKILL) at t = "
+                                       f"{self.now_ns / convert.NS_PER_S:.2f} s (--kill {robot}@{at:g})")
 
     def _wait_ready(self, executor: Any, hosts: list[_Host], recorder: Any) -> None:
         # every node's time source hears /clock, and so do plants, reference robots, observers
@@ -290,7 +366,7 @@ class _Supervisor:
             if self.now_ns != before:
                 last_progress_wall = now
             elif options.lockstep and self.barrier.answered(self.now_ns) and \
-                    self.clock.may_advance():
+                    self.clock.may_advance() and not self._restarting:
                 self.clock.advance()  # the speed cap held it back, or the run just started
                 self.now_ns = self.clock.now_ns
             elif options.lockstep and now - last_progress_wall > LOCKSTEP_TIMEOUT_S:
@@ -306,8 +382,10 @@ class _Supervisor:
                               f"{now - max(self._last_clock_wall, started):.0f} s: ending the run "
                               f"at t = {self.now_ns / convert.NS_PER_S:.2f} s")
                 break
-            for host in hosts:
-                host.check()
+            self._apply_kills(hosts)
+            self._check_hosts(hosts)
+            self._restarting = [h for h in self._restarting
+                                if not h.ready.is_set() and h.proc.poll() is None]
             self.drivers.check_running(now)
             if next_report == math.inf and self.clock_seen:  # an external clock just started
                 started, next_report = self._clock_started_wall, now + 1.0
@@ -333,6 +411,8 @@ class _Supervisor:
         else:
             self.now_ns = self.clock.now_ns
         self.progress.heard(topic, data)
+        if topic.endswith(SLIP_SUFFIX):
+            self._last_slip[topic] = data
         if topic in self.drivers.watches:
             from nav_msgs.msg import Odometry
             from rclpy.serialization import deserialize_message
@@ -343,7 +423,8 @@ class _Supervisor:
         # lockstep: the answer that completes a tick releases the next one at once
         if self.barrier.heard(topic, data) and self.options.lockstep \
                 and self.now_ns < self.duration_ns and not self.stop.is_set() \
-                and self.barrier.answered(self.now_ns) and self.clock.may_advance():
+                and self.barrier.answered(self.now_ns) and self.clock.may_advance() \
+                and not self._restarting:
             self.clock.advance()
             self.now_ns = self.clock.now_ns
 
@@ -417,13 +498,19 @@ class _Barrier:
 class _Host:
     """One host process; its stderr goes to ``<bag>/logs``, its stdout says READY."""
 
-    def __init__(self, args: list[str], bag_dir: Path) -> None:
+    def __init__(self, args: list[str], bag_dir: Path, restart: int = 0) -> None:
         log_dir = bag_dir.parent / f"{bag_dir.name}.logs"
         log_dir.mkdir(parents=True, exist_ok=True)
+        self.args, self.restarts = args, restart
+        self.robots = args[args.index("--robots") + 1].split(",") if "--robots" in args else []
+        self.died_ns: int | None = None
         self.name = "host" + ("_" + args[-1] if "--node-index" in args else "") + (
             "_" + args[args.index("--robots") + 1].replace(",", "_") if "--robots" in args
             and "--node-index" not in args else "")
-        self.log_path = log_dir / f"{self.name}.log"
+        if "--kinds" in args:
+            self.name += "_" + args[args.index("--kinds") + 1]
+        self.log_path = log_dir / (f"{self.name}.log" if not restart else
+                                   f"{self.name}.restart{restart}.log")
         self._log = self.log_path.open("wb")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "bringup_scripts.host", *args],

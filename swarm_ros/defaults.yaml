@@ -63,6 +63,7 @@
 
 /**/observer_node:
   ros__parameters:
+    link_faults: ""               # JSON {source: [drop, delay_s, [[start_s, duration_s]], seed]}: links
     rate_hz: 50.0
     # Paper: Theta_i = I3, alpha1 = 800, beta1 = 20, alpha2 = 250, beta2 = 20. Integrated exactly,
     # so any gain is stable at any rate (explicit Euler diverges at these gains and 50 Hz).
@@ -95,6 +96,7 @@
     # at beta = 0.5 / 1 / 3 / 10 (numpy reference model, docs/observer.md).
     adaptation_gain_left: 3.0
     adaptation_gain_right: 3.0
+    adaptation_max_error_m: 1.0   # beyond the paper: no adaptation while |e| exceeds this (0: off)
     slip_min: 0.5
     slip_max: 5.0
     initial_slip_estimate: 1.0

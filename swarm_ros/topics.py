@@ -7,6 +7,7 @@ from __future__ import annotations
 
 CLOCK = "/clock"
 ODOM = "odom"  # nav_msgs/Odometry: the localization-grade pose the laws use (world frame)
+GROUND_TRUTH = "ground_truth"  # nav_msgs/Odometry: the exact pose, when odom is noisy or late (sim)
 WHEEL_ODOM = "wheel_odom"  # nav_msgs/Odometry: encoder dead reckoning (<robot>/odom frame), sim
 CMD_VEL = "cmd_vel"  # geometry_msgs/Twist (TwistStamped by parameter)
 REFERENCE = "reference"  # nav_msgs/Odometry of the virtual reference robot (leader only)
