@@ -89,7 +89,7 @@ def resettling(bag: SwarmBag, robot: str) -> list[tuple[float, float | None]]:
     est = series[topics.qualified(robot, topics.SLIP_ESTIMATE)]
     jumps = np.flatnonzero(np.any(np.abs(np.diff(true[:, 1:3], axis=0)) > 1e-9, axis=1)) + 1
     bounds = [0, *jumps.tolist(), len(true)]
-    out = []
+    out: list[tuple[float, float | None]] = []
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
         t0 = true[a, 0]
         t1 = true[b, 0] if b < len(true) else np.inf

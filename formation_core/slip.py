@@ -61,4 +61,4 @@ def slip_field(left: float, right: float, ramp_json: str = "", patches_json: str
         raise ValueError(f"slip_ramp must be [left, right, start_s, duration_s], got {ramp_json}")
     if any(len(p) != 6 for p in patches):
         raise ValueError(f"slip_patches must be [[x0, x1, y0, y1, left, right], ...], got {patches_json}")
-    return VaryingSlip(left, right, ramp, patches)  # type: ignore[arg-type]
+    return VaryingSlip(left, right, ramp, patches)
