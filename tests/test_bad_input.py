@@ -466,23 +466,30 @@ def _clock_corruptions() -> list[tuple[str, Any]]:
             ("back to zero", at(0))]
 
 
+ABSURD_OUTPUT = 1e6  # no pose, speed, error or slip the nodes publish comes near this
+
+
 def non_finite_fields(msg: Any, prefix: str = "") -> list[str]:
-    """Every float field of a ROS message (recursively, arrays included) that is not finite."""
+    """Every float field of a ROS message (recursively, arrays included) that is not finite, or
+    absurd (beyond +-ABSURD_OUTPUT: a finite 1e9 m/s command is no better than NaN)."""
     import array
 
     import numpy as np
+
+    def bad_number(x: Any) -> bool:
+        return isinstance(x, (float, np.floating)) and not abs(x) <= ABSURD_OUTPUT
 
     bad = []
     for name in msg.get_fields_and_field_types():
         value, path = getattr(msg, name), f"{prefix}{name}"
         if isinstance(value, float):
-            if not math.isfinite(value):
+            if bad_number(value):
                 bad.append(f"{path}={value}")
         elif hasattr(value, "get_fields_and_field_types"):
             bad += non_finite_fields(value, path + ".")
         elif isinstance(value, (list, tuple, array.array, np.ndarray)):
             for i, item in enumerate(value):
-                if isinstance(item, (float, np.floating)) and not math.isfinite(item):
+                if bad_number(item):
                     bad.append(f"{path}[{i}]={item}")
                 elif hasattr(item, "get_fields_and_field_types"):
                     bad += non_finite_fields(item, f"{path}[{i}].")
@@ -794,7 +801,7 @@ def test_bad_messages_on_every_input_never_crash_or_leak_non_finite_values(
           f"outputs {result['outputs']}, {len(result['warnings'])} warnings: {result['warnings']}")
     assert not result["hung"], f"the node hung on: {result['doing']}"
     assert result["bad_sent"] >= 200
-    assert result["nonfinite"] == [], "published non-finite values"
+    assert result["nonfinite"] == [], "published non-finite or absurd values"
     assert all(result["liveness"].values()), result["liveness"]
     # it says so, throttled: one line per 5 s of wall time at most (the runs take 10-30 s)
     assert 1 <= len(result["warnings"]) <= 2 + result["wall_s"] / 5.0, result["warnings"]
