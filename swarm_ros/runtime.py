@@ -23,6 +23,11 @@ def spin(node_factory: Callable[..., Any], args: list[str] | None = None) -> Non
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # a callback caught mid-flight by Ctrl-C (its clock or handles already gone) is part of
+        # an orderly shutdown, not an error; anything else is
+        if rclpy.ok():
+            raise
     finally:
         executor.shutdown()
         if node is not None:

@@ -35,6 +35,7 @@ NODE_EXECUTABLES = {  # package -> executables installed in lib/<package>/, as `
     "leader_controller": ("leader_controller", "reference_robot"),
     "observer_node": ("observer_node",),
     "follower_node": ("follower_node",),
+    "safety_filter": ("safety_filter",),
 }
 PACKAGES = (*LIBRARIES, *NODE_EXECUTABLES, "bringup_scripts")
 # Variables of the test's own process that a user's fresh shell would not have.

@@ -1,0 +1,21 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>safety_filter</name>
+  <version>0.1.0</version>
+  <description>Collision safety filter (control barrier function) between a robot's controller and its plant.</description>
+  <maintainer email="maintainers@slipswarm.dev">slipswarm maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>formation_core</exec_depend>
+  <exec_depend>swarm_ros</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
