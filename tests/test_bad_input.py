@@ -477,7 +477,7 @@ def non_finite_fields(msg: Any, prefix: str = "") -> list[str]:
     import numpy as np
 
     def bad_number(x: Any) -> bool:
-        return isinstance(x, (float, np.floating)) and not abs(x) <= ABSURD_OUTPUT
+        return isinstance(x, (float, np.floating)) and not abs(float(x)) <= ABSURD_OUTPUT
 
     bad = []
     for name in msg.get_fields_and_field_types():
