@@ -70,11 +70,15 @@ GRID_COLUMNS = 8
 PROBE_ROBOTS = 6  # robots whose odometry and commands the probe hears
 WARMUP_S = 1.0  # simulated seconds left out of the latency figures
 SAMPLE_PERIOD_S = 0.25
-# wall time from starting `swarm run` to the first tick: the supervisor registers every topic in
-# the bag before the clock starts, at a cost that grows with the square of the topic count
-# (metadata.yaml rewritten per topic): about 4 min of CPU at 32 robots, 10 at 64
+# wall time from starting `swarm run` to the first tick. With --stock-startup the supervisor
+# registers every topic in the bag before the clock starts at a cost that grows with the square
+# of the topic count (metadata.yaml rewritten per topic): minutes of CPU at 32 robots
 START_TIMEOUT_BASE_S = 120.0
 START_TIMEOUT_PER_ROBOT2_S = 0.5
+# the run's own bound on its hosts coming up (run.READY_TIMEOUT_S, 30 s) is raised to this in the
+# supervisor this benchmark starts: 4 processes of 16 robots need longer on a loaded machine
+READY_TIMEOUT_BASE_S = 60.0
+READY_TIMEOUT_PER_ROBOT_S = 2.0
 WALL_SLACK_S = 1.0  # a run still ticking this long after its wall time is interrupted
 END_GRACE_S = 180.0  # wall time after the last tick for the run to write its report and exit
 CLOCK_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
@@ -431,7 +435,7 @@ def case_name(graph: str, n: int, k: int, executor: str) -> str:
 
 def run_case(graph: str, n: int, executor: str, duration_s: float, domain: int,
              robots_per_process: int, work_dir: Path, seed: int = 0,
-             say: Any = None) -> CaseResult:
+             say: Any = None, stock_startup: bool = False) -> CaseResult:
     """Run one topology through ``swarm run`` and measure it (see the module doc)."""
     k = robots_per_process or auto_robots_per_process(n)
     path = write_topology(graph, n, work_dir, seed)
@@ -441,7 +445,10 @@ def run_case(graph: str, n: int, executor: str, duration_s: float, domain: int,
     result.probed = probed
     probe = _Probe(domain, probed)
     name = case_name(graph, n, k, executor)
-    cmd = [sys.executable, "-m", "bringup_scripts.cli", "run", str(path),
+    ready_s = READY_TIMEOUT_BASE_S + READY_TIMEOUT_PER_ROBOT_S * n
+    runner = ["bringup_scripts.cli"] if stock_startup else [
+        "bringup_scripts.bench_scale", SUPERVISE_FLAG, f"{ready_s:g}"]
+    cmd = [sys.executable, "-m", *runner, "run", str(path),
            "--duration", f"{duration_s:g}", "--robots-per-process", str(k), "--executor", executor,
            "--out", str(work_dir), "--name", name, "--domain-id", str(domain), "--json"]
     log_path = work_dir / f"{name}.stderr"
@@ -582,6 +589,21 @@ def to_json(results: list[CaseResult]) -> str:
     return json.dumps({"rate_hz": RATE_HZ, "cpus": os.cpu_count(), "results": rows}, indent=2)
 
 
+def from_json(text: str) -> list[CaseResult]:
+    """Results written by :func:`to_json` (``--save``), for printing them again."""
+    try:
+        rows = json.loads(text)["results"]
+        out = []
+        for row in rows:
+            values: dict[str, Any] = {k: (math.nan if v is None else v) for k, v in row.items()}
+            for key in ("load_before", "load_after"):
+                values[key] = tuple(math.nan if v is None else float(v) for v in values[key])
+            out.append(CaseResult(**values))
+        return out
+    except (ValueError, KeyError, TypeError) as exc:
+        raise BenchError(f"not a results file of swarm bench scale: {exc}") from None
+
+
 # -- command line -----------------------------------------------------------------------------
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -609,9 +631,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--save", default=None, metavar="FILE",
                         help="also write the results as JSON to FILE, after every run")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    parser.add_argument("--stock-startup", action="store_true",
+                        help="start the runs exactly as `swarm run` does: without it the "
+                             "supervisor writes the bag's metadata once for all topics registered "
+                             "before the first tick (not once per topic) and gives its hosts "
+                             f"{READY_TIMEOUT_BASE_S:g} s + {READY_TIMEOUT_PER_ROBOT_S:g} s per "
+                             "robot to come up; the ticking run is the same either way")
+    parser.add_argument("--show", default=None, metavar="FILE",
+                        help="print the results saved in FILE (--save) as a table; run nothing")
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.show:
+        try:
+            shown = from_json(Path(args.show).read_text())
+        except (OSError, BenchError) as exc:
+            print(f"swarm: error: {args.show}: {exc}", file=sys.stderr)
+            return 2
+        print(to_json(shown) if args.json else markdown_table(shown))
+        return 0
     sizes, graphs, duration = args.sizes, args.graphs, args.duration
     if args.smoke:
         sizes, graphs, duration = list(SMOKE_SIZES), list(SMOKE_GRAPHS), SMOKE_DURATION_S
@@ -647,7 +685,8 @@ def run(args: argparse.Namespace) -> int:
             say(f"swarm bench scale [{index + 1}/{len(cases)}]: {graph} N={n} K={k}, {executor}, "
                 f"{duration:g} s (domain {domain}, load {os.getloadavg()[0]:.2f})")
             try:
-                result = run_case(graph, n, executor, duration, domain, k, work, args.seed, say)
+                result = run_case(graph, n, executor, duration, domain, k, work, args.seed, say,
+                                  args.stock_startup)
             except BenchError as exc:
                 result = CaseResult(graph, n, k, math.ceil(n / k), executor, duration, domain,
                                     os.getloadavg(), error=str(exc))
@@ -678,7 +717,49 @@ def run(args: argparse.Namespace) -> int:
     return 1 if any(r.error for r in results) else 0
 
 
+SUPERVISE_FLAG = "--supervise-with-ready-timeout"
+
+
+def supervise(ready_timeout_s: float, run_argv: list[str]) -> int:
+    """``swarm run`` (``run_argv``) as this benchmark starts it: the same supervisor, clock,
+    recorder and hosts, with two start-up costs that are not what is measured taken out:
+
+    - the bag's ``metadata.yaml`` is written once after the expected topics are registered,
+      rather than rewritten (every topic's QoS parsed again by PyYAML) at each of them: O(topics)
+      instead of O(topics^2), about 35 s of CPU at 128 topics, minutes at the 260 of 32 robots;
+    - the run's hosts get ``ready_timeout_s`` (not 30 s) to come up.
+
+    Nothing changes once the clock ticks. If the code these rely on has changed shape, the run
+    starts stock (and says so)."""
+    from bringup_scripts import cli, recorder
+    from bringup_scripts import run as run_module
+
+    run_module.READY_TIMEOUT_S = max(run_module.READY_TIMEOUT_S, ready_timeout_s)
+    original = getattr(recorder.Recorder, "register_expected", None)
+    if original is None or not hasattr(recorder.BagWriter, "_write_metadata"):
+        print("bench_scale: the recorder changed shape: starting the run stock", file=sys.stderr)
+        return cli.main(run_argv)
+
+    def register_expected(self: Any) -> None:
+        writer = getattr(self, "_writer", None)
+        if writer is None:
+            original(self)
+            return
+        writer._write_metadata = lambda: None  # instance attribute: shadows the method
+        try:
+            original(self)
+        finally:
+            del writer._write_metadata
+            writer._write_metadata()
+
+    recorder.Recorder.register_expected = register_expected  # type: ignore[method-assign]
+    return cli.main(run_argv)
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == [SUPERVISE_FLAG]:
+        return supervise(float(argv[1]), argv[2:])
     parser = argparse.ArgumentParser(prog="swarm bench scale", description=__doc__.splitlines()[0])
     add_arguments(parser)
     return run(parser.parse_args(argv))

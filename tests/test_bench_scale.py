@@ -164,3 +164,20 @@ def test_smoke_run_prints_plausible_figures(domain_id: int) -> None:
     assert 0.0 < row["cpu_pct_per_robot"] < 200.0
     assert 10.0 < row["rss_mb_per_robot"] < 2000.0  # a Python process with rclpy is > 30 MB
     assert row["probed"] == ["leader", "f1", "f2", "f3"]
+
+
+def test_saved_results_print_again() -> None:
+    done = bench_scale.CaseResult("ring", 16, 4, 4, "events", 20.0, 200, (1.0, 2.0, 3.0),
+                                  rtf=0.5, latency_p50_ms=1.25, answered=9, unanswered=1)
+    failed = bench_scale.CaseResult("chain", 64, 16, 4, "single", 20.0, 201, (4.0, 5.0, 6.0),
+                                    error="swarm did not come up within 30 s")
+    again = bench_scale.from_json(bench_scale.to_json([done, failed]))
+    assert [r.graph for r in again] == ["ring", "chain"]
+    assert again[0].rtf == 0.5 and math.isnan(again[0].miss_pct)
+    assert again[0].load_before == (1.0, 2.0, 3.0)
+    table = bench_scale.markdown_table(again)
+    assert "| ring | 16 | 4 (4) | events | 0.500 |" in table and "1.25 ms" in table
+    assert "10.0 %" in table  # unanswered: 1 of 10
+    assert "failed: swarm did not come up within 30 s" in table
+    with pytest.raises(bench_scale.BenchError, match="not a results file"):
+        bench_scale.from_json('{"results": [{"graph": "ring"}]}')
