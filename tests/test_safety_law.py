@@ -318,3 +318,22 @@ def test_bad_parameters_are_one_clear_error(bad: dict, message: str) -> None:
     with pytest.raises(SafetyError) as err:
         check_overrides(bad.items(), 50.0)
     assert str(err.value) == message
+
+
+def test_wheel_response_measures_the_true_slip_and_falls_back_without_excitation() -> None:
+    from formation_core.kinematics import wheels_to_body
+    from formation_core.safety import WheelResponse, wheel_speeds
+
+    geometry = WheelGeometry(0.05, 0.10)
+    mu = np.array([1.5, 1.9])
+    rng = np.random.default_rng(5)
+    response = WheelResponse()
+    assert np.array_equal(response.slip([1.2, 1.3]), [1.2, 1.3])  # nothing measured yet
+    for _ in range(5):
+        command = wheel_speeds(rng.uniform(0.2, 1.0), rng.uniform(-2, 2), geometry)
+        v, w = wheels_to_body(command, geometry, mu)  # what the odometry's twist shows
+        response = response.updated(command, wheel_speeds(v, w, geometry))
+    np.testing.assert_allclose(response.slip([1.0, 1.0]), mu, rtol=1e-12)
+    # a robot standing still teaches nothing: the fallback (the controller's mu_hat) is used
+    still = WheelResponse().updated([0.01, -0.01], [0.0, 0.0])
+    assert np.array_equal(still.slip([1.4, 1.6]), [1.4, 1.6])
