@@ -99,6 +99,10 @@ class SimRobot(Node):
     # -- callbacks -------------------------------------------------------------------------
 
     def _on_clock(self, msg: Clock) -> None:
+        problem = convert.clock_problem(msg.clock, -1 if self._now_ns is None else self._now_ns)
+        if problem:
+            self._warn_bad(f"ignoring a /clock tick: {problem}")
+            return
         now_ns = convert.stamp_ns(msg.clock)
         if self._now_ns is not None and now_ns <= self._now_ns:
             return  # a repeated or backwards tick: the plant never integrates backwards
@@ -113,12 +117,11 @@ class SimRobot(Node):
         self._advance(now_ns)
         if now_ns >= self._next_odom_ns:
             self._publish(now_ns)
-            while self._next_odom_ns <= now_ns:
-                self._next_odom_ns += self._period_ns
+            self._next_odom_ns = (now_ns // self._period_ns + 1) * self._period_ns
 
     def _on_command(self, msg: Twist | TwistStamped) -> None:
         v, omega = convert.twist_values(msg)
-        if not convert.all_finite(v, omega):
+        if not convert.all_plausible(v, omega):
             self.rejected_commands += 1
             self._warn_bad(f"ignoring non-finite cmd_vel (v={v}, omega={omega})")
             return

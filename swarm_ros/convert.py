@@ -57,9 +57,10 @@ def stamp_problem(stamp: Time, now_ns: int | None = None) -> str | None:
 
 def clock_problem(stamp: Time, last_ns: int) -> str | None:
     """Why a /clock tick is a glitch (None: it is not): an invalid stamp, or a jump of more than
-    MAX_CLOCK_JUMP_NS ahead of ``last_ns`` (the last tick taken; 0 before the first)."""
+    MAX_CLOCK_JUMP_NS ahead of ``last_ns`` (the last tick taken; negative before the first: a
+    node that starts, or restarts, on a running clock takes its first tick whatever its time)."""
     problem = stamp_problem(stamp)
-    if problem is None and stamp_ns(stamp) - max(last_ns, 0) > MAX_CLOCK_JUMP_NS:
+    if problem is None and last_ns >= 0 and stamp_ns(stamp) - last_ns > MAX_CLOCK_JUMP_NS:
         problem = (f"clock jumped from {max(last_ns, 0) / NS_PER_S:.3f} s to "
                    f"{stamp_ns(stamp) / NS_PER_S:.3f} s (more than "
                    f"{MAX_CLOCK_JUMP_NS / NS_PER_S:g} s in one tick)")

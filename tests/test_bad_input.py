@@ -762,26 +762,12 @@ def test_stamps_and_clock_ticks_that_cannot_be_the_swarms_time() -> None:
     assert convert.clock_problem(Time(sec=1), last_ns=0) is None
     assert "jumped" in str(convert.clock_problem(Time(sec=2, nanosec=1), last_ns=10**9 - 1))
     assert convert.clock_problem(Time(sec=0), last_ns=5 * 10**9) is None  # backwards: not a jump
+    assert convert.clock_problem(Time(sec=13), last_ns=-1) is None  # a first tick (a restart)
     assert convert.all_plausible(1e6, -1e6, [0.0, 3.0]) and not convert.all_plausible(1.0, 1e7)
     assert not convert.all_plausible([0.0, NAN]) and not convert.all_plausible(-INF)
 
 
-# sim_robot is another engineer's file: its failures are recorded here, strictly, with the fix
-# (measured with the fix applied to a copy: all three pass). Remove an entry once the fix is in.
-_SIM_COMMAND_FIX = ("sim_robot publishes NaN odometry for ever after cmd_vel with |v| or |omega| "
-                    "near 1.7e308: the wheel speeds overflow to inf and the clamp makes them NaN. "
-                    "Fix: in SimRobot._on_command use convert.all_plausible(v, omega) instead of "
-                    "convert.all_finite(v, omega)")
-SIM_XFAIL: dict[str, str] = {
-    "cmd_vel": _SIM_COMMAND_FIX,
-    "cmd_vel_stamped": _SIM_COMMAND_FIX,
-    "clock": "sim_robot hangs on a far-future /clock tick (it integrates up to it in 1 ms substeps, "
-             "and steps its next-odometry time one period at a time). Fix: at the top of "
-             "SimRobot._on_clock, `problem = convert.clock_problem(msg.clock, self._now_ns or 0)`; "
-             "if problem: self._warn_bad(f'ignoring a /clock tick: {problem}'); return; and replace "
-             "the `while self._next_odom_ns <= now_ns` loop by `self._next_odom_ns = "
-             "(now_ns // self._period_ns + 1) * self._period_ns`",
-}
+SIM_XFAIL: dict[str, str] = {}  # every node passes every case
 
 
 def _case_param(kind: str, case: str) -> Any:
