@@ -1,11 +1,11 @@
-# Collisions (issue 7): f1 and f2 start on each other's side of the formation, so that on the
-# way to its slot f1 crosses the leader's path (without a filter it passes 0.11 m from the
-# leader's centre) and f2 crosses f1's. The safety filter keeps every two robots' centres at
+# Collisions (issue 7): f1 and f2 start on each other's side of the formation, so that their
+# paths to their slots cross, and f1's crosses the leader's (without a filter f1 passes 0.11 m
+# from the leader's centre at t = 2.1 s). The safety filter keeps every two robots' centres at
 # least min_separation_m apart (a control barrier function on look-ahead points, docs/safety.md);
 # the followers filter, the leader keeps to its reference and is given way to.
 # Links as in triangle.yaml; every wheel slips (1.5).
 name: crossing
-description: Followers cross the leader's and each other's paths to their slots; safety filter, d = 0.3 m.
+description: Followers cross to their slots, f1 through the leader's path; safety filter, d = 0.3 m.
 duration_s: 30
 rate_hz: 50
 defaults:
