@@ -115,6 +115,7 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
             out.append(_launch(params.FOLLOWER, robot.name, {
                 **wheel, **robot.controller_overrides, **command,
                 "offset_x_m": robot.offset[0], "offset_y_m": robot.offset[1],
+                "safety_filtered": robot.name in filtered_robots(topology),
             }))
     # a filtered robot's controller commands the filter, which commands the plant (the first
     # matching rule wins, so this one goes before the swarm's)

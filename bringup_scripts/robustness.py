@@ -131,8 +131,8 @@ def patches_study(out: Path, duration: float, jobs: int, domain: int) -> str:
 
 # -- sensing -----------------------------------------------------------------------------------
 
-NOISES = (0.0, 0.005, 0.02)
-SENSING_DELAYS = (0.0, 0.02, 0.1)
+NOISES = (0.0, 0.01)
+SENSING_DELAYS = (0.0, 0.1)
 
 
 def sensing_study(out: Path, duration: float, jobs: int, domain: int) -> str:

@@ -78,6 +78,11 @@ class FollowerNode(Node):
                                                  qos.STATE)
         self.create_subscription(JointState, topics.LEADER_ESTIMATE, self._on_estimate, qos.STATE)
         self.create_subscription(Odometry, topics.ODOM, self._on_odom, qos.STATE)
+        # anti-windup: on a tick where the safety filter changed the command, the plant did not do
+        # what the law asked, and the gap is not slip: the estimate is not updated from it
+        self._filter_acted_ns = -1
+        if p["safety_filtered"]:
+            self.create_subscription(Vector3Stamped, topics.SAFETY, self._on_safety, qos.STATE)
 
     # -- parameters -----------------------------------------------------------------------
 
@@ -134,6 +139,10 @@ class FollowerNode(Node):
             self._estimate_interval_s = est.stamp_s - self._estimate.stamp_s
         self._estimate = est
         self._try_step()
+
+    def _on_safety(self, msg: Vector3Stamped) -> None:
+        if msg.vector.y > 0:
+            self._filter_acted_ns = max(self._filter_acted_ns, convert.stamp_ns(msg.header.stamp))
 
     def _on_odom(self, msg: Odometry) -> None:
         t_ns, pose, v, w = convert.odometry_state(msg)
@@ -217,7 +226,8 @@ class FollowerNode(Node):
         self._error_pub.publish(convert.vector3(t_ns, error))
         self._offset_pub.publish(convert.vector3(t_ns, target.offset_world))
         if self._mode is not FollowerMode.FIXED and 0.0 < dt <= MAX_STEP_S and \
-                adapts_at(error, self._adapt_max_error_m):
+                adapts_at(error, self._adapt_max_error_m) and \
+                self._filter_acted_ns < t_ns - int(round(dt * convert.NS_PER_S)):
             self.slip_estimate = update_slip_estimate(self.slip_estimate, cmd.slip_rate, dt,
                                                       self._gains.slip_bounds)
 

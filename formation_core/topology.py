@@ -85,7 +85,8 @@ CHOICE_PARAMETERS: Mapping[str, Mapping[str, type[Enum]]] = {
 # node parameters the topology itself sets: an override would be silently replaced
 TOPOLOGY_PARAMETERS: Mapping[str, Mapping[str, str]] = {
     "observer": {"rate_hz": "the top-level rate_hz", "neighbours": "edges", "leader": "edges"},
-    "follower": {"offset_x_m": "the robot's offset", "offset_y_m": "the robot's offset"},
+    "follower": {"offset_x_m": "the robot's offset", "offset_y_m": "the robot's offset",
+                 "safety_filtered": "the safety section"},
 }
 # a ROS 2 topic name, absolute or relative to the robot's namespace (no substitutions)
 TOPIC_PATTERN = re.compile(r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")

@@ -97,6 +97,7 @@
     adaptation_gain_left: 3.0
     adaptation_gain_right: 3.0
     adaptation_max_error_m: 1.0   # beyond the paper: no adaptation while |e| exceeds this (0: off)
+    safety_filtered: false        # a safety filter sits before the plant: no adaptation on ticks it acted
     slip_min: 0.5
     slip_max: 5.0
     initial_slip_estimate: 1.0
