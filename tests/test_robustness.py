@@ -106,5 +106,6 @@ def test_noisy_late_pose_is_what_controllers_see_and_truth_is_judged(tmp_path: P
     print("noise std", lagged.std(axis=0), "formation RMSE", bag.metrics["formation_rmse_m"])
     assert np.allclose(lagged.std(axis=0), 0.01, rtol=0.2)
     assert abs(lagged.mean()) < 0.003
-    assert bag.metrics["formation_rmse_after_10s_m"] is None or \
-        bag.metrics["formation_rmse_after_10s_m"] < 0.2
+    late = np.concatenate([bag.formation_error(f, after=7.0) for f in ("f1", "f2", "f3")])
+    print("formation RMSE over 7-10 s", float(np.sqrt(np.mean(late ** 2))))
+    assert np.sqrt(np.mean(late ** 2)) < 0.1  # 10 mm and 40 ms: the formation still forms
