@@ -363,11 +363,12 @@ def main(argv: list[str] | None = None) -> int:
     from bringup_scripts.replay import ReplayError
     from bringup_scripts.report import ReportError
     from bringup_scripts.run import RunError
+    from formation_core.batch import BatchError
     from swarm_ros.dds import DdsConfigError
 
     try:
         return int(args.func(args))
-    except (TopologyError, BagError, ReportError, DdsConfigError, ReplayError) as exc:
+    except (TopologyError, BagError, ReportError, DdsConfigError, ReplayError, BatchError) as exc:
         print(f"swarm: error: {exc}", file=sys.stderr)
         return 2
     except (RunError, FormationError) as exc:
