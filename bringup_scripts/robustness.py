@@ -59,23 +59,36 @@ LOSSES = (0.0, 0.1, 0.3, 0.5)
 DELAYS = (0.0, 0.1)
 
 
+def grid_table(title: str, corner: str, rows: tuple[float, ...], columns: tuple[float, ...],
+               row_label: Any, column_label: Any, cell: Any) -> str:
+    """A markdown table of one study over a grid: ``cell(row, column)`` gives each entry."""
+    lines = [title, "", f"| {corner} | " + " | ".join(column_label(c) for c in columns) + " |",
+             "|---|" + "---|" * len(columns)]
+    for r in rows:
+        lines.append(f"| {row_label(r)} | " + " | ".join(cell(r, c) for c in columns) + " |")
+    return "\n".join(lines)
+
+
+def _ms(d: float) -> str:
+    return f"{int(d * 1000)} ms"
+
+
 def links_study(out: Path, duration: float, jobs: int, domain: int, seed: int = 1) -> str:
-    variants = {f"loss{int(p * 100)}_delay{int(d * 1000)}":
-                variant("triangle.yaml", f"loss{int(p * 100)}_delay{int(d * 1000)}",
-                        {"links": {"drop": p, "delay_s": d, "seed": seed}} if p or d else {})
+    def name(d: float, p: float) -> str:
+        return f"loss{int(p * 100)}_delay{int(d * 1000)}"
+
+    variants = {name(d, p): variant("triangle.yaml", name(d, p),
+                                    {"links": {"drop": p, "delay_s": d, "seed": seed}} if p or d else {})
                 for d in DELAYS for p in LOSSES}
     bags = run_variants(variants, duration, out, jobs, domain)
-    lines = [f"Formation RMSE on triangle.yaml ({duration:g} s, lockstep, every link faulty alike; "
-             f"seed {seed}): pooled over the run / after 10 s", "",
-             "| delay \\ loss | " + " | ".join(f"{int(p * 100)} %" for p in LOSSES) + " |",
-             "|---|" + "---|" * len(LOSSES)]
-    for d in DELAYS:
-        cells = []
-        for p in LOSSES:
-            m = bags[f"loss{int(p * 100)}_delay{int(d * 1000)}"].metrics
-            cells.append(f"{m['formation_rmse_m']:.3f} / {m['formation_rmse_after_10s_m']:.3f} m")
-        lines.append(f"| {int(d * 1000)} ms | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+
+    def cell(d: float, p: float) -> str:
+        m = bags[name(d, p)].metrics
+        return f"{m['formation_rmse_m']:.3f} / {m['formation_rmse_after_10s_m']:.3f} m"
+
+    return grid_table(f"Formation RMSE on triangle.yaml ({duration:g} s, lockstep, every link faulty "
+                      f"alike; seed {seed}): pooled over the run / after 10 s", "delay \\ loss",
+                      DELAYS, LOSSES, _ms, lambda p: f"{int(p * 100)} %", cell)
 
 
 # -- slip patches --------------------------------------------------------------------------------
@@ -136,24 +149,22 @@ SENSING_DELAYS = (0.0, 0.1)
 
 
 def sensing_study(out: Path, duration: float, jobs: int, domain: int) -> str:
-    variants = {}
-    for d in SENSING_DELAYS:
-        for n in NOISES:
-            name = f"noise{int(n * 1000)}mm_delay{int(d * 1000)}ms"
-            sensing = {"pose_noise_m": n, "heading_noise_rad": 2 * n, "delay_s": d, "seed": 1}
-            variants[name] = variant("triangle.yaml", name, {}, {"sensing": sensing})
+    def name(d: float, n: float) -> str:
+        return f"noise{int(n * 1000)}mm_delay{int(d * 1000)}ms"
+
+    variants = {name(d, n): variant("triangle.yaml", name(d, n), {}, {"sensing": {
+        "pose_noise_m": n, "heading_noise_rad": 2 * n, "delay_s": d, "seed": 1}})
+        for d in SENSING_DELAYS for n in NOISES}
     bags = run_variants(variants, duration, out, jobs, domain)
-    lines = [f"triangle.yaml ({duration:g} s, lockstep) with every robot's pose noisy (std sigma in x "
-             "and y, 2 sigma rad in heading) and late: leader RMSE / formation RMSE after 10 s", "",
-             "| delay \\ sigma | " + " | ".join(f"{n * 1000:g} mm" for n in NOISES) + " |",
-             "|---|" + "---|" * len(NOISES)]
-    for d in SENSING_DELAYS:
-        cells = []
-        for n in NOISES:
-            m = bags[f"noise{int(n * 1000)}mm_delay{int(d * 1000)}ms"].metrics
-            cells.append(f"{m['leader_rmse_after_10s_m']:.3f} / {m['formation_rmse_after_10s_m']:.3f} m")
-        lines.append(f"| {int(d * 1000)} ms | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+
+    def cell(d: float, n: float) -> str:
+        m = bags[name(d, n)].metrics
+        return f"{m['leader_rmse_after_10s_m']:.3f} / {m['formation_rmse_after_10s_m']:.3f} m"
+
+    return grid_table(f"triangle.yaml ({duration:g} s, lockstep) with every robot's pose noisy (std "
+                      "sigma in x and y, 2 sigma rad in heading) and late: leader RMSE / formation "
+                      "RMSE after 10 s", "delay \\ sigma", SENSING_DELAYS, NOISES, _ms,
+                      lambda n: f"{n * 1000:g} mm", cell)
 
 
 STUDIES = {"links": links_study, "patches": patches_study, "sensing": sensing_study}
