@@ -2,38 +2,42 @@
 
 For each size N and graph (chain, ring, random sparse), a topology of a leader and N - 1 followers
 is generated, written to a YAML file and run with ``swarm run`` in a subprocess (own DDS domain,
-robots grouped K per host process), while this process measures it from outside:
+robots grouped K per host process) for a given wall time, while this process measures it from
+outside:
 
-- a **probe** node (its own rclpy context, SingleThreadedExecutor: the only executor of this rclpy
-  that passes ``MessageInfo`` to callbacks) subscribes to ``/clock`` and to the ``odom`` and
-  ``cmd_vel`` of a few robots, and keeps the DDS timestamps of every sample: the writer's
-  ``source_timestamp`` (wall clock when it was published) and the reader's ``received_timestamp``
-  (wall clock when it reached this process's DDS reader). Neither depends on when the probe's
-  Python callback runs, so a loaded probe does not bias them;
+- a **probe** node (its own rclpy context, SingleThreadedExecutor: the EventsExecutor of this
+  rclpy fails with ``SystemError`` on callbacks that take ``MessageInfo``) subscribes to
+  ``/clock`` and to the ``odom``, ``slip_estimate`` and ``cmd_vel`` of a few robots, and keeps the
+  DDS timestamps of every sample: the writer's ``source_timestamp`` (wall clock when it was
+  published) and the reader's ``received_timestamp``. Neither depends on when the probe's Python
+  callback runs, so a loaded probe does not bias them;
 - a **sampler** thread reads ``/proc`` of the supervisor and its children (the host processes)
   every :data:`SAMPLE_PERIOD_S`: utime + stime and VmRSS.
 
 Figures (see :func:`clock_figures`, :func:`latency_figures`), over the ticking window (first to
-last ``/clock`` the probe received):
+last ``/clock`` published):
 
-- **RTF**: simulated time / wall time between the first and the last tick received;
-- **deadline misses**: ticks that reached the probe more than one period after their slot in the
-  schedule ``t0 + k / rate`` (``t0`` the earliest phase any tick shows). The clock never bursts to
-  catch up, so once it has lost a tick every later tick stays late: this counts every tick that
-  was more than one period behind real time;
-- **CPU per robot**: utime + stime of every process of the run, gained over the window, / wall
-  time of the window / N (100 % = one core);
-- **RSS per robot**: the largest sum of VmRSS over the processes seen while the clock ticked / N;
-- **odometry-to-command latency**: per probed robot, the writer's timestamp of each ``cmd_vel``
-  minus that of the ``odom`` it answers (the latest one before it); the first simulated second
-  (followers wait for their first estimate) is left out. An ``odom`` followed by the next one with
-  no command in between counts as *unanswered* (answer later than one period, or none).
+- **RTF**: simulated time / wall time between the first and the last tick, by their publication
+  times (the run's own progress line says the same to two digits);
+- **deadline misses**: ticks published more than one period after they were due, a tick being due
+  one period after the previous one (a gap over two periods: a control period lost, since the
+  clock never bursts to catch up); also by arrival at the probe, in the JSON;
+- **CPU per robot**: utime + stime of every process of the run gained over the window / wall time
+  of the window / N (100 % = one core); and per robot-tick (ms of CPU per robot per tick), which
+  depends much less on how much of the machine the run got;
+- **RSS per robot**: the largest sum of VmRSS over the run's processes while the clock ticked / N;
+- **odometry-to-command latency**: per probed robot, publication of the ``cmd_vel`` answering an
+  odometry minus publication of that odometry (the answer is found by stamp: every controller
+  publishes ``slip_estimate`` stamped with the odometry's time right after its command); the first
+  simulated second (followers wait for their first estimate) is left out. An answer whose command
+  came after the robot's next odometry is **late** (the plant ran a period on the old command).
 
 ``uptime``'s load average is recorded with every figure: the machine is shared.
 """
 from __future__ import annotations
 
 import argparse
+import bisect
 import contextlib
 import json
 import math
@@ -227,26 +231,45 @@ def clock_figures(ticks: Sequence[tuple[int, int]], rate_hz: float) -> dict[str,
             "sim_s": sim_ns / 1e9, "wall_s": wall_ns / 1e9}
 
 
-def latency_figures(odom_ns: Sequence[int], cmd_ns: Sequence[int], since_ns: int = 0,
-                    until_ns: int | None = None) -> tuple[list[float], int, int]:
-    """Odometry-to-command latencies [ms] of one robot from the writers' timestamps of its
-    ``odom`` and ``cmd_vel`` samples: each command answers the latest odometry before it; an
-    odometry followed by the next with no command in between is unanswered. Only odometry
-    published in ``[since_ns, until_ns]`` counts. Returns (latencies, answered, unanswered)."""
-    events = sorted([(t, 0) for t in odom_ns] + [(t, 1) for t in cmd_ns])
-    latencies: list[float] = []
-    unanswered = 0
-    pending: int | None = None
-    for t, kind in events:
-        if kind == 0:
-            if pending is not None:
-                unanswered += 1
-            inside = t >= since_ns and (until_ns is None or t <= until_ns)
-            pending = t if inside else None
-        elif pending is not None:
-            latencies.append((t - pending) / 1e6)
-            pending = None
-    return latencies, len(latencies), unanswered
+@dataclass
+class LatencyFigures:
+    latencies_ms: list[float]
+    answered: int  # odometry messages answered by their robot's controller
+    late: int  # ... of which the command came after the robot's next odometry
+    unanswered: int  # no answer stamped with that odometry's time at all
+
+
+def latency_figures(odom: Sequence[tuple[int, int]], answers: Sequence[tuple[int, int]],
+                    cmd_ns: Sequence[int], since_ns: int = 0,
+                    until_ns: int | None = None) -> LatencyFigures:
+    """Odometry-to-command latencies of one robot, from the DDS writers' timestamps.
+
+    ``odom`` and ``answers`` are ``(stamp_ns, published_ns)`` of the robot's ``odom`` and
+    ``slip_estimate`` (every controller publishes it, stamped with the odometry's time, right
+    after the command that answers that odometry); ``cmd_ns`` the publication times of its
+    ``cmd_vel`` (unstamped). The command answering odometry ``t`` is the last ``cmd_vel``
+    published before the answer stamped ``t``; latency = its time - the odometry's. Only
+    odometry published in ``[since_ns, until_ns]`` counts."""
+    answered_at: dict[int, int] = {}
+    for stamp, published in answers:
+        answered_at.setdefault(stamp, published)
+    commands = sorted(cmd_ns)
+    ordered = sorted(dict(odom).items())
+    out = LatencyFigures([], 0, 0, 0)
+    for k, (stamp, published) in enumerate(ordered):
+        if published < since_ns or (until_ns is not None and published > until_ns):
+            continue
+        answer = answered_at.get(stamp)
+        if answer is None:
+            out.unanswered += 1
+            continue
+        before = bisect.bisect_right(commands, answer) - 1
+        command = commands[before] if before >= 0 and commands[before] >= published else answer
+        out.answered += 1
+        out.latencies_ms.append((command - published) / 1e6)
+        if k + 1 < len(ordered) and command > ordered[k + 1][1]:
+            out.late += 1
+    return out
 
 
 # -- measuring a run --------------------------------------------------------------------------
@@ -255,13 +278,21 @@ def _keep(out: list[int], _data: bytes, info: dict) -> None:
     out.append(info["source_timestamp"])
 
 
+def _keep_stamped(out: list[tuple[int, int]], data: bytes, info: dict) -> None:
+    from swarm_ros.convert import raw_stamp_ns
+
+    stamp = raw_stamp_ns(data)
+    if stamp is not None:
+        out.append((stamp, info["source_timestamp"]))
+
+
 class _Probe:
     """``/clock`` and a few robots' ``odom``/``cmd_vel`` with their DDS timestamps, spun in a
     thread of this process (own context, so runs in different domains do not meet)."""
 
     def __init__(self, domain: int, robots: list[str]) -> None:
         import rclpy
-        from geometry_msgs.msg import Twist
+        from geometry_msgs.msg import Twist, Vector3Stamped
         from nav_msgs.msg import Odometry
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -276,15 +307,19 @@ class _Probe:
         deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200,
                           reliability=ReliabilityPolicy.RELIABLE)
         self.ticks: list[tuple[int, int, int]] = []  # (stamp, published, received) [ns]
-        self.odom: dict[str, list[int]] = {r: [] for r in robots}  # source timestamps [ns]
+        # (stamp, published) of odometry and answers; publication times of commands [ns]
+        self.odom: dict[str, list[tuple[int, int]]] = {r: [] for r in robots}
+        self.answers: dict[str, list[tuple[int, int]]] = {r: [] for r in robots}
         self.cmd: dict[str, list[int]] = {r: [] for r in robots}
         # two-argument callbacks get the MessageInfo (rclpy inspects the signature; its type
         # hints know only the one-argument form)
         subscribe: Any = self.node.create_subscription
         subscribe(Clock, topics.CLOCK, self._on_clock, deep, raw=True)
         for r in robots:
-            subscribe(Odometry, topics.qualified(r, topics.ODOM), partial(_keep, self.odom[r]),
-                      deep, raw=True)
+            subscribe(Odometry, topics.qualified(r, topics.ODOM),
+                      partial(_keep_stamped, self.odom[r]), deep, raw=True)
+            subscribe(Vector3Stamped, topics.qualified(r, topics.SLIP_ESTIMATE),
+                      partial(_keep_stamped, self.answers[r]), deep, raw=True)
             subscribe(Twist, topics.qualified(r, topics.CMD_VEL), partial(_keep, self.cmd[r]),
                       deep, raw=True)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -418,6 +453,7 @@ class CaseResult:
     latency_p99_ms: float = math.nan
     latency_max_ms: float = math.nan
     answered: int = 0
+    late: int = 0  # answered after the robot's next odometry: a control period missed
     unanswered: int = 0
     probed: list[str] = field(default_factory=list)
     progress_rtf: float = math.nan  # the run's own last progress line
@@ -489,10 +525,11 @@ def run_case(graph: str, n: int, executor: str, duration_s: float, domain: int,
     since = start_ns + int(WARMUP_S * 1e9 / max(clock["rtf"], 1e-3))
     latencies: list[float] = []
     for r in probed:
-        lat, answered, unanswered = latency_figures(probe.odom[r], probe.cmd[r], since, end_ns)
-        latencies += lat
-        result.answered += answered
-        result.unanswered += unanswered
+        got = latency_figures(probe.odom[r], probe.answers[r], probe.cmd[r], since, end_ns)
+        latencies += got.latencies_ms
+        result.answered += got.answered
+        result.late += got.late
+        result.unanswered += got.unanswered
     result.latency_p50_ms = percentile(latencies, 50)
     result.latency_p99_ms = percentile(latencies, 99)
     result.latency_max_ms = max(latencies) if latencies else math.nan
@@ -556,7 +593,7 @@ def _fmt(value: float, digits: int) -> str:
 
 def markdown_table(results: list[CaseResult]) -> str:
     lines = ["| graph | N | K (host procs) | executor | RTF | deadline misses | CPU / robot | "
-             "CPU / robot-tick | RSS / robot | latency p50 | latency p99 | unanswered | "
+             "CPU / robot-tick | RSS / robot | latency p50 | latency p99 | late answers | "
              "formation RMSE | first tick after | load (1 min) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
@@ -566,7 +603,7 @@ def markdown_table(results: list[CaseResult]) -> str:
             lines.append(f"{head} failed: {r.error} |" + " |" * 10
                          + f" {r.load_before[0]:.2f} |")
             continue
-        share = r.unanswered / max(r.answered + r.unanswered, 1)
+        share = r.late / max(r.answered, 1)
         lines.append(
             f"{head} {_fmt(r.rtf, 3)} | {_fmt(r.miss_pct, 1)} % | "
             f"{_fmt(r.cpu_pct_per_robot, 1)} % | {_fmt(r.cpu_ms_per_robot_tick, 2)} ms | "

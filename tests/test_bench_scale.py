@@ -116,14 +116,20 @@ def test_clock_figures_on_time_and_with_stalls() -> None:
 
 def test_latency_pairs_each_command_with_the_odometry_it_answers() -> None:
     ms = 1_000_000
-    odom = [0, 20 * ms, 40 * ms, 60 * ms, 80 * ms]
-    cmd = [1 * ms, 21 * ms + ms // 2, 62 * ms, 63 * ms]  # no answer to 40 ms; 63: an extra one
-    latencies, answered, unanswered = bench_scale.latency_figures(odom, cmd)
-    assert latencies == pytest.approx([1.0, 1.5, 2.0])
-    assert (answered, unanswered) == (3, 1)
-    # odometry before the window is not counted (its command neither)
-    latencies, answered, _ = bench_scale.latency_figures(odom, cmd, since_ns=10 * ms)
-    assert latencies == pytest.approx([1.5, 2.0]) and answered == 2
+    odom = [(t * 20 * ms, t * 20 * ms + 5 * ms) for t in range(6)]  # published 5 ms after ticks
+    # answers (slip_estimate, stamped with the odometry's time) and the commands just before them
+    answers = [(0, 6 * ms + 10), (20 * ms, 26 * ms + ms // 2 + 10), (60 * ms, 87 * ms + 10),
+               (80 * ms, 86 * ms + 10)]  # 60 ms answered after the 80 ms odometry: late
+    cmd = [6 * ms, 26 * ms + ms // 2, 86 * ms, 87 * ms]
+    got = bench_scale.latency_figures(odom, answers, cmd)
+    assert got.latencies_ms == pytest.approx([1.0, 1.5, 22.0, 1.0])
+    assert (got.answered, got.late, got.unanswered) == (4, 1, 2)  # 40 ms and 100 ms: no answer
+    # odometry published outside the window is not counted
+    got = bench_scale.latency_figures(odom, answers, cmd, since_ns=10 * ms, until_ns=70 * ms)
+    assert got.latencies_ms == pytest.approx([1.5, 22.0]) and got.unanswered == 1
+    # an answer with no command published between the odometry and it: the answer's own time
+    got = bench_scale.latency_figures([(0, 5 * ms)], [(0, 7 * ms)], [4 * ms])
+    assert got.latencies_ms == pytest.approx([2.0])
     assert bench_scale.percentile([1.0, 2.0, 3.0, 4.0], 50) == pytest.approx(2.5)
     assert math.isnan(bench_scale.percentile([], 99))
 
@@ -160,7 +166,7 @@ def test_smoke_run_prints_plausible_figures(domain_id: int) -> None:
     assert row["ticks"] >= 2  # 3 s at 50 Hz is 150 ticks; an overloaded machine gives far fewer
     assert 0.0 <= row["miss_pct"] <= 100.0
     assert 0.0 < row["latency_p50_ms"] <= row["latency_p99_ms"] < 1000.0
-    assert row["answered"] > 0
+    assert row["answered"] > 0 and 0 <= row["late"] <= row["answered"]
     assert 0.0 < row["cpu_pct_per_robot"] < 200.0
     assert 10.0 < row["rss_mb_per_robot"] < 2000.0  # a Python process with rclpy is > 30 MB
     assert row["probed"] == ["leader", "f1", "f2", "f3"]
@@ -168,7 +174,7 @@ def test_smoke_run_prints_plausible_figures(domain_id: int) -> None:
 
 def test_saved_results_print_again() -> None:
     done = bench_scale.CaseResult("ring", 16, 4, 4, "events", 20.0, 200, (1.0, 2.0, 3.0),
-                                  rtf=0.5, latency_p50_ms=1.25, answered=9, unanswered=1)
+                                  rtf=0.5, latency_p50_ms=1.25, answered=10, late=1)
     failed = bench_scale.CaseResult("chain", 64, 16, 4, "single", 20.0, 201, (4.0, 5.0, 6.0),
                                     error="swarm did not come up within 30 s")
     again = bench_scale.from_json(bench_scale.to_json([done, failed]))
@@ -177,7 +183,7 @@ def test_saved_results_print_again() -> None:
     assert again[0].load_before == (1.0, 2.0, 3.0)
     table = bench_scale.markdown_table(again)
     assert "| ring | 16 | 4 (4) | events | 0.500 |" in table and "1.25 ms" in table
-    assert "10.0 %" in table  # unanswered: 1 of 10
+    assert "10.0 %" in table  # late answers: 1 of 10
     assert "failed: swarm did not come up within 30 s" in table
     with pytest.raises(bench_scale.BenchError, match="not a results file"):
         bench_scale.from_json('{"results": [{"graph": "ring"}]}')
