@@ -322,6 +322,7 @@ class _Probe:
                       partial(_keep_stamped, self.answers[r]), deep, raw=True)
             subscribe(Twist, topics.qualified(r, topics.CMD_VEL), partial(_keep, self.cmd[r]),
                       deep, raw=True)
+        self.clock_publishers = 0  # the most /clock publishers seen at once
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._stop = threading.Event()
@@ -336,8 +337,13 @@ class _Probe:
             self.ticks.append((stamp, info["source_timestamp"], info["received_timestamp"]))
 
     def _spin(self) -> None:
+        next_check = 0.0
         while not self._stop.is_set():
             self.executor.spin_once(timeout_sec=0.05)
+            if time.monotonic() >= next_check:  # a second clock: another run in this domain
+                next_check = time.monotonic() + 0.5
+                self.clock_publishers = max(self.clock_publishers,
+                                            self.node.count_publishers(topics.CLOCK))
 
     def close(self) -> None:
         self._stop.set()
@@ -461,6 +467,7 @@ class CaseResult:
     cpu_ms_per_robot_tick: float = math.nan  # CPU time per robot per tick: load-independent
     leader_rmse_m: float = math.nan
     startup_s: float = math.nan  # wall time from starting `swarm run` to its first tick
+    lockstep: bool = False  # run in lockstep: as fast as the graph answers, every tick complete
     interrupted: bool = False  # slower than real time: ended after the wall time, by SIGINT
     error: str = ""
 
@@ -471,12 +478,13 @@ def case_name(graph: str, n: int, k: int, executor: str) -> str:
 
 def run_case(graph: str, n: int, executor: str, duration_s: float, domain: int,
              robots_per_process: int, work_dir: Path, seed: int = 0,
-             say: Any = None, stock_startup: bool = False) -> CaseResult:
+             say: Any = None, stock_startup: bool = False,
+             lockstep: bool = False) -> CaseResult:
     """Run one topology through ``swarm run`` and measure it (see the module doc)."""
     k = robots_per_process or auto_robots_per_process(n)
     path = write_topology(graph, n, work_dir, seed)
     result = CaseResult(graph, n, k, math.ceil(n / k), executor, duration_s, domain,
-                        os.getloadavg())
+                        os.getloadavg(), lockstep=lockstep)
     probed = probed_robots(n)
     result.probed = probed
     probe = _Probe(domain, probed)
@@ -486,7 +494,8 @@ def run_case(graph: str, n: int, executor: str, duration_s: float, domain: int,
         "bringup_scripts.bench_scale", SUPERVISE_FLAG, f"{ready_s:g}"]
     cmd = [sys.executable, "-m", *runner, "run", str(path),
            "--duration", f"{duration_s:g}", "--robots-per-process", str(k), "--executor", executor,
-           "--out", str(work_dir), "--name", name, "--domain-id", str(domain), "--json"]
+           "--out", str(work_dir), "--name", name, "--domain-id", str(domain), "--json",
+           *(["--lockstep"] if lockstep else [])]
     log_path = work_dir / f"{name}.stderr"
     with log_path.open("w") as log:
         launched_ns = time.time_ns()
@@ -508,6 +517,10 @@ def run_case(graph: str, n: int, executor: str, duration_s: float, domain: int,
         lines = [ln for ln in stderr.splitlines() if ln.strip()]
         errors = [ln for ln in lines if "error" in ln.lower()]
         result.error = (errors or lines or [f"exit code {proc.returncode}"])[-1].strip()
+        return result
+    if probe.clock_publishers > 1:
+        result.error = (f"{probe.clock_publishers} /clock publishers in domain {domain}: another "
+                        "run shares it; figures discarded")
         return result
     clock = clock_figures([(s, p) for s, p, _ in probe.ticks], RATE_HZ)
     result.rtf, result.miss_pct, result.max_gap_ms, result.ticks = (
@@ -598,7 +611,7 @@ def markdown_table(results: list[CaseResult]) -> str:
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         head = (f"| {r.graph} | {r.robots} | {r.robots_per_process} ({r.host_processes}) | "
-                f"{r.executor} |")
+                f"{r.executor}{' (lockstep)' if r.lockstep else ''} |")
         if r.error:
             lines.append(f"{head} failed: {r.error} |" + " |" * 10
                          + f" {r.load_before[0]:.2f} |")
@@ -668,12 +681,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--save", default=None, metavar="FILE",
                         help="also write the results as JSON to FILE, after every run")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="run the swarms in lockstep (as fast as every robot answers each "
+                             "tick): the RTF is then the lockstep speed, and the CPU per "
+                             "robot-tick the cost of complete ticks (in real time an overloaded "
+                             "follower skips stale odometry); misses and latency mean little")
     parser.add_argument("--stock-startup", action="store_true",
                         help="start the runs exactly as `swarm run` does: without it the "
                              "supervisor writes the bag's metadata once for all topics registered "
                              "before the first tick (not once per topic) and gives its hosts "
                              f"{READY_TIMEOUT_BASE_S:g} s + {READY_TIMEOUT_PER_ROBOT_S:g} s per "
                              "robot to come up; the ticking run is the same either way")
+    parser.add_argument("--costs", action="store_true",
+                        help="print the CPU time of the pieces of a robot-tick (build, "
+                             "serialize, publish, deserialize a message; a plant step); run "
+                             "nothing else")
     parser.add_argument("--show", default=None, metavar="FILE",
                         help="print the results saved in FILE (--save) as a table; run nothing")
 
@@ -686,6 +708,13 @@ def run(args: argparse.Namespace) -> int:
             print(f"swarm: error: {args.show}: {exc}", file=sys.stderr)
             return 2
         print(to_json(shown) if args.json else markdown_table(shown))
+        return 0
+    if args.costs:
+        dds.configure(args.domain_id if args.domain_id is not None else DOMAINS[0])
+        print(f"CPU time per operation (this thread, load {os.getloadavg()[0]:.2f})\n")
+        print("| operation | CPU |\n|---|---|")
+        for label, us in operation_costs():
+            print(f"| {label} | {us:.1f} us |")
         return 0
     sizes, graphs, duration = args.sizes, args.graphs, args.duration
     if args.smoke:
@@ -723,10 +752,10 @@ def run(args: argparse.Namespace) -> int:
                 f"{duration:g} s (domain {domain}, load {os.getloadavg()[0]:.2f})")
             try:
                 result = run_case(graph, n, executor, duration, domain, k, work, args.seed, say,
-                                  args.stock_startup)
+                                  args.stock_startup, args.lockstep)
             except BenchError as exc:
                 result = CaseResult(graph, n, k, math.ceil(n / k), executor, duration, domain,
-                                    os.getloadavg(), error=str(exc))
+                                    os.getloadavg(), lockstep=args.lockstep, error=str(exc))
             if result.error:
                 say(f"  failed: {result.error}")
             results.append(result)
@@ -793,10 +822,82 @@ def supervise(ready_timeout_s: float, run_argv: list[str]) -> int:
     return cli.main(run_argv)
 
 
+PROFILE_FLAG = "--profile-host"
+
+
+def profile_host(out_path: str, host_argv: list[str]) -> int:
+    """``python -m bringup_scripts.host HOST_ARGS`` under cProfile with the main thread's CPU
+    time as the clock (wall time would count the executor's waits), written to ``out_path`` when
+    the host exits (SIGINT). Start it beside a ``swarm run --robots ...`` that hosts the rest."""
+    import cProfile
+    import runpy
+
+    profiler = cProfile.Profile(time.thread_time)
+    sys.argv = ["bringup_scripts.host", *host_argv]
+    profiler.enable()
+    try:
+        runpy.run_module("bringup_scripts.host", run_name="__main__")
+    except SystemExit:
+        pass
+    finally:
+        profiler.disable()
+        profiler.dump_stats(out_path)
+    return 0
+
+
+def operation_costs(repeats: int = 3000) -> list[tuple[str, float]]:
+    """CPU time [us] (this thread, no profiler) of the pieces a robot-tick is made of."""
+    import numpy as np
+    import rclpy
+    from nav_msgs.msg import Odometry
+    from rclpy.context import Context
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from formation_core.kinematics import ConstantSlip, PlantState, WheelGeometry, integrate_plant
+    from swarm_ros import convert, qos
+
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    node = rclpy.create_node("bench_scale_costs", context=context)
+    try:
+        pose = np.array([1.0, 2.0, 0.3])
+        odom = convert.odometry(10**9, pose, 0.5, 0.1, "world", "f1/base_link")
+        raw = serialize_message(odom)
+        publisher = node.create_publisher(Odometry, "/bench_scale_costs/odom", qos.STATE)
+        geometry = WheelGeometry(0.05, 0.10, 200.0)
+        plant = PlantState(pose=pose, time_s=0.0)
+        slip, wheels = ConstantSlip(1.5, 1.5), np.array([10.0, 11.0])
+        cases = [
+            ("build an Odometry (convert.odometry)",
+             lambda: convert.odometry(10**9, pose, 0.5, 0.1, "world", "f1/base_link")),
+            ("serialize an Odometry", lambda: serialize_message(odom)),
+            ("publish an Odometry (no subscriber)", lambda: publisher.publish(odom)),
+            ("deserialize an Odometry", lambda: deserialize_message(raw, Odometry)),
+            ("build a Vector3Stamped (convert.vector3)",
+             lambda: convert.vector3(10**9, (1.0, 2.0, 3.0))),
+            ("integrate one plant step (integrate_plant, 20 ms)",
+             lambda: integrate_plant(plant, wheels, slip, geometry, 0.02, 0.005)),
+        ]
+        out = []
+        for label, call in cases:
+            call()
+            start = time.thread_time()
+            for _ in range(repeats):
+                call()
+            out.append((label, (time.thread_time() - start) / repeats * 1e6))
+        return out
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == [SUPERVISE_FLAG]:
         return supervise(float(argv[1]), argv[2:])
+    if argv[:1] == [PROFILE_FLAG] and len(argv) >= 3:
+        dds.configure()
+        return profile_host(argv[1], argv[2:])
     parser = argparse.ArgumentParser(prog="swarm bench scale", description=__doc__.splitlines()[0])
     add_arguments(parser)
     return run(parser.parse_args(argv))
