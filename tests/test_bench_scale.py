@@ -187,3 +187,13 @@ def test_saved_results_print_again() -> None:
     assert "failed: swarm did not come up within 30 s" in table
     with pytest.raises(bench_scale.BenchError, match="not a results file"):
         bench_scale.from_json('{"results": [{"graph": "ring"}]}')
+
+
+def test_costs_prints_every_operation(domain_id: int) -> None:
+    done = _bench("--costs", "--domain-id", str(domain_id), domain=domain_id, timeout=60.0)
+    assert done.returncode == 0, done.stderr[-2000:]
+    rows = [line for line in done.stdout.splitlines() if line.startswith("| ") and " us |" in line]
+    assert len(rows) == 6
+    for row in rows:
+        value = float(row.rsplit("|", 2)[1].strip().removesuffix(" us"))
+        assert 0.1 < value < 100_000.0, row  # microseconds: a call takes more than 0.1 us
