@@ -196,8 +196,17 @@ class _Child:
             return float("nan")
 
     def stop(self) -> None:
+        """End the process, gently first: a killed DDS participant leaves its shared-memory
+        segment behind in /dev/shm."""
         if self.proc.poll() is None:
-            self.proc.kill()
+            with contextlib.suppress(OSError):
+                assert self.proc.stdin is not None
+                self.proc.stdin.close()  # EOF: the recorder stops, drains and closes its bag
+            self.proc.send_signal(signal.SIGINT)  # a publisher shuts rclpy down
+            try:
+                self.proc.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
         self.proc.wait()
 
 
