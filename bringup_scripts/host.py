@@ -1,12 +1,14 @@
 """A process hosting some of a swarm's nodes: ``python -m bringup_scripts.host TOPOLOGY ...``.
 
 Started by ``swarm run`` (one host for all nodes, or one per node). It creates its nodes in one
-rclpy context, waits (bounded) until each of their subscriptions hears a publisher, prints
-``READY`` on stdout, and spins until SIGINT/SIGTERM or until its parent process dies.
+rclpy context, with one ``/clock`` subscription for all of them (a clock hub), waits (bounded)
+until each of their subscriptions hears a publisher, prints ``READY`` on stdout, and spins until
+SIGINT/SIGTERM or until its parent process dies.
 """
 from __future__ import annotations
 
 import argparse
+import inspect
 import os
 import signal
 import sys
@@ -78,6 +80,8 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
+    from swarm_ros.ticks import ClockHub
+
     stop = {"flag": False}
 
     def request_stop(signum: int, frame: object) -> None:
@@ -98,12 +102,20 @@ def main(argv: list[str] | None = None) -> int:
     classes = node_classes()
     nodes = []
     try:
+        # one /clock subscription for the whole process (swarm_ros/ticks.py): the nodes' own
+        # time sources stay off (use_sim_time False) and the hub sets their clocks instead
+        hub_node = rclpy.create_node(f"clock_hub_{os.getpid()}", context=context)
+        nodes.append(hub_node)
+        executor.add_node(hub_node)
+        hub = ClockHub(hub_node)
         for launch in launches:
-            overrides = [Parameter(k, value=v) for k, v in launch.parameters]
-            node = classes[launch.kind](
-                namespace=launch.robot, context=context, parameter_overrides=overrides,
-                cli_args=launch.ros_arguments() or None,
-            )
+            overrides = [Parameter(k, value=False if k == "use_sim_time" else v)
+                         for k, v in launch.parameters]
+            cls = classes[launch.kind]
+            ticked = {"clock_hub": hub} if "clock_hub" in inspect.signature(cls).parameters else {}
+            node = cls(namespace=launch.robot, context=context, parameter_overrides=overrides,
+                       cli_args=launch.ros_arguments() or None, **ticked)
+            hub.attach(node)
             nodes.append(node)
             executor.add_node(node)
         # inputs from robots hosted elsewhere (another host, a driver, a replay) and the clock of

@@ -321,9 +321,9 @@ class _Supervisor:
                                        f"{self.now_ns / convert.NS_PER_S:.2f} s (--kill {robot}@{at:g})")
 
     def _wait_ready(self, executor: Any, hosts: list[_Host], recorder: Any) -> None:
-        # every node's time source hears /clock, and so do plants, reference robots, observers
-        listeners = len(self.launches) + sum(
-            n.kind in ("sim_robot", "reference_robot", "observer_node") for n in self.launches)
+        # each host hears /clock through its one clock hub (swarm_ros/ticks.py), which drives the
+        # time and the tick handlers of all its nodes
+        listeners = len(hosts)
         options = self.options
         since = time.monotonic()
         deadline = since + READY_TIMEOUT_S

@@ -13,12 +13,12 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from formation_core.profiles import ProfileKind, VelocityProfile, integrate_reference
-from swarm_ros import convert, params, qos, topics
+from swarm_ros import convert, params, qos, ticks, topics
 from swarm_ros.runtime import Throttle, spin
 
 
 class ReferenceRobot(Node):
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, clock_hub: ticks.ClockHub | None = None, **kwargs) -> None:
         super().__init__(params.REFERENCE_ROBOT, **kwargs)
         p = params.declare(self, params.REFERENCE_ROBOT)
         self._profile = VelocityProfile(
@@ -34,7 +34,7 @@ class ReferenceRobot(Node):
         self._child = f"{robot}/reference" if robot else "reference"
         self._warn = Throttle(self.get_logger().warning)
         self._pub = self.create_publisher(Odometry, topics.REFERENCE, qos.STATE)
-        self.create_subscription(Clock, topics.CLOCK, self._on_clock, qos.CLOCK_TICKS)
+        ticks.subscribe(self, self._on_clock, clock_hub)
 
     def _on_clock(self, msg: Clock) -> None:
         problem = convert.clock_problem(msg.clock, self._t_ns)

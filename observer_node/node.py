@@ -37,14 +37,14 @@ from formation_core.observer import (
     initial_estimate,
     observer_step,
 )
-from swarm_ros import convert, links, params, qos, topics
+from swarm_ros import convert, links, params, qos, ticks, topics
 from swarm_ros.runtime import Throttle, spin
 
 HISTORY = 8
 
 
 class ObserverNode(Node):
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, clock_hub: ticks.ClockHub | None = None, **kwargs) -> None:
         super().__init__(params.OBSERVER, **kwargs)
         p = params.declare(self, params.OBSERVER)
         self._gains = ObserverGains.from_params(p)
@@ -79,7 +79,7 @@ class ObserverNode(Node):
             self._heard[self.leader] = deque(maxlen=HISTORY)
             self.create_subscription(Odometry, topics.qualified(self.leader, topics.ODOM),
                                      self._on_leader, qos.STATE)
-        self.create_subscription(Clock, topics.CLOCK, self._on_clock, qos.CLOCK_TICKS)
+        ticks.subscribe(self, self._on_clock, clock_hub)
 
     def _through_link(self, name: str, msg: JointState | Odometry, stamp_ns: int) -> bool:
         """Whether ``msg`` goes on now; a faulty link keeps it (or loses it) and says only that

@@ -43,14 +43,15 @@ from formation_core.kinematics import (
     integrate_plant,
 )
 from formation_core.slip import slip_field as varying_slip
-from swarm_ros import convert, params, qos, topics
+from swarm_ros import convert, params, qos, ticks, topics
 from swarm_ros.runtime import Throttle, spin
 
 NO_SLIP = ConstantSlip(1.0, 1.0)
 
 
 class SimRobot(Node):
-    def __init__(self, slip_field: SlipField | None = None, **kwargs) -> None:
+    def __init__(self, slip_field: SlipField | None = None,
+                 clock_hub: ticks.ClockHub | None = None, **kwargs) -> None:
         super().__init__(params.SIM_ROBOT, **kwargs)
         p = params.declare(self, params.SIM_ROBOT)
         self._geometry = WheelGeometry(
@@ -94,7 +95,7 @@ class SimRobot(Node):
         self.create_subscription(
             TwistStamped if self._stamped else Twist, topics.CMD_VEL, self._on_command, qos.STATE
         )
-        self.create_subscription(Clock, topics.CLOCK, self._on_clock, qos.CLOCK_TICKS)
+        ticks.subscribe(self, self._on_clock, clock_hub)
 
     # -- callbacks -------------------------------------------------------------------------
 

@@ -92,11 +92,13 @@ def _graph_of(domain: int, deadline_s: float = 20.0) -> dict[str, set[str]]:
                      if name == "observer_node"}
             subs = {ns: {t for t, _ in node.get_subscriber_names_and_types_by_node(
                 "observer_node", ns)} for ns in found & wanted}
-            if found >= wanted and all(len(v) >= 2 for v in subs.values()):
-                leader_subscribers = {
-                    (i.node_namespace, i.node_name)
-                    for i in node.get_subscriptions_info_by_topic("/leader/odom")}
-                return {**subs, "leader_odom": {f"{ns}/{n}" for ns, n in leader_subscribers}}
+            if found >= wanted and all(subs.values()):
+                def subscribers(topic: str) -> set[str]:
+                    return {f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                            for i in node.get_subscriptions_info_by_topic(topic)}
+
+                return {**subs, "leader_odom": subscribers("/leader/odom"),
+                        "clock": subscribers("/clock")}
             assert time.monotonic() < deadline, f"observers not in the graph: {found}"
             time.sleep(0.1)
     finally:
@@ -117,12 +119,16 @@ def test_observers_subscribe_to_exactly_their_in_neighbours(tmp_path: Path, doma
         proc.communicate(timeout=60)
     topo = topology_file.load("triangle.yaml")
     for f in ("f1", "f2", "f3"):
-        expected = {f"/{j}/leader_estimate" for j in topo.in_neighbours(f)} | {"/clock"}
+        expected = {f"/{j}/leader_estimate" for j in topo.in_neighbours(f)}
         if topo.pinned(f):
             expected.add("/leader/odom")
         assert graph[f"/{f}"] == expected, f
     observers = {n for n in graph["leader_odom"] if n.endswith("/observer_node")}
     assert observers == {"/f1/observer_node"}  # only the pinned follower reads the leader
+    # every node of the swarm's host hears /clock through its one clock hub (swarm_ros/ticks.py);
+    # the supervisor's recorder records it
+    hubs = {n for n in graph["clock"] if n.startswith("/clock_hub_")}
+    assert len(hubs) == 1 and graph["clock"] - hubs == {"/swarm_recorder"}, graph["clock"]
 
 
 def test_formation_switch_at_runtime_reconverges(tmp_path: Path, domain_id: int) -> None:

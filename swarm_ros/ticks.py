@@ -1,0 +1,61 @@
+"""``/clock`` ticks for the nodes of one process: one subscription instead of two per node.
+
+A node on simulated time normally hears ``/clock`` twice: its time source subscribes to keep
+``get_clock()`` current, and the plants, reference robots and observers subscribe again to act on
+every tick. In a process hosting a whole swarm that is about 20 deliveries of the same message per
+tick, each taken, decoded and dispatched by the executor on its own: the largest single share of
+a lockstep tick. A :class:`ClockHub` takes each tick once, sets the ROS time of every attached
+node's clock, then calls the nodes' tick handlers in the order they were added (a fixed order:
+lockstep runs stay reproducible).
+
+Nodes take a hub as an optional ``clock_hub`` argument and call :func:`subscribe` for their tick
+handler: alone (``ros2 run``, a node per process) they subscribe themselves, as before. A node
+attached to a hub must be created with ``use_sim_time`` False, or its own time source would
+subscribe too; the hub makes its clock follow ``/clock`` instead (``bringup_scripts.host`` does
+both).
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from rclpy.node import Node
+from rclpy.time_source import TimeSource
+from rosgraph_msgs.msg import Clock
+
+from swarm_ros import qos, topics
+
+TickHandler = Callable[[Clock], None]
+
+
+class ClockHub:
+    """The one ``/clock`` subscription of a process, owned by ``node`` (a node of its own)."""
+
+    def __init__(self, node: Node) -> None:
+        self._time_source = TimeSource()  # no node of its own: it never subscribes itself
+        self._time_source.ros_time_is_active = True
+        self._handlers: list[TickHandler] = []
+        self.subscription = node.create_subscription(Clock, topics.CLOCK, self._on_clock,
+                                                     qos.CLOCK_TICKS)
+
+    def attach(self, node: Node) -> None:
+        """Make ``node``'s clock follow ``/clock`` (the node was created with use_sim_time False)."""
+        self._time_source.attach_clock(node.get_clock())
+
+    def add(self, handler: TickHandler) -> None:
+        self._handlers.append(handler)
+
+    def _on_clock(self, msg: Clock) -> None:
+        # time first: a handler that publishes (or a callback it triggers) reads the new time
+        self._time_source.clock_callback(msg)
+        for handler in self._handlers:
+            handler(msg)
+
+
+def subscribe(node: Node, handler: TickHandler, hub: ClockHub | None) -> Any:
+    """Have ``handler`` called on every ``/clock`` tick: through ``hub`` when the process has
+    one, else by a subscription of ``node``'s own (returned)."""
+    if hub is not None:
+        hub.add(handler)
+        return None
+    return node.create_subscription(Clock, topics.CLOCK, handler, qos.CLOCK_TICKS)
