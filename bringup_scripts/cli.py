@@ -291,19 +291,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_tables)
 
-    p = sub.add_parser("bench", help="print measured figures (observer study, batch core, ...)")
-    p.add_argument("what", choices=("observer", "batch"))
-    p.add_argument("--hops", type=int, default=5)
-    p.add_argument("--rates", type=float, nargs="+", default=[50.0, 100.0, 200.0])
-    p.add_argument("--duration", type=_positive_float, default=None,
-                   help="simulated seconds per run (observer: 30; batch: 2, --smoke 0.5)")
-    p.add_argument("--runs", type=_positive_int, default=None, metavar="B",
-                   help="batch: measure this batch size only (default: a few sizes)")
-    p.add_argument("--smoke", action="store_true",
-                   help="batch: small batches and a short run, to check that it works")
-    p.add_argument("--cpu", type=int, default=None,
-                   help="batch: the CPU to pin to (default: the first one allowed)")
-    p.set_defaults(func=_bench)
+    p = sub.add_parser("bench", help="print measured figures (observer study, batch core, "
+                                     "scale of the graph, recorder throughput)")
+    benches = p.add_subparsers(dest="what", required=True, metavar="{observer,batch,scale,recorder}")
+    q = benches.add_parser("observer", help="observer error against hops and rates (numpy)")
+    q.add_argument("--hops", type=int, default=5)
+    q.add_argument("--rates", type=float, nargs="+", default=[50.0, 100.0, 200.0])
+    q.add_argument("--duration", type=_positive_float, default=None,
+                   help="simulated seconds per run (default 30)")
+    q.set_defaults(func=_bench)
+    q = benches.add_parser("batch", help="robot-steps/s of the batch core on one core")
+    q.add_argument("--duration", type=_positive_float, default=None,
+                   help="simulated seconds per run (default 2, --smoke 0.5)")
+    q.add_argument("--runs", type=_positive_int, default=None, metavar="B",
+                   help="measure this batch size only (default: a few sizes)")
+    q.add_argument("--smoke", action="store_true",
+                   help="small batches and a short run, to check that it works")
+    q.add_argument("--cpu", type=int, default=None,
+                   help="the CPU to pin to (default: the first one allowed)")
+    q.set_defaults(func=_bench)
+    from bringup_scripts import bench_recorder, bench_scale
+
+    q = benches.add_parser("scale", help="N robots through the real graph: RTF, misses, CPU, "
+                                         "RSS, latency (BENCHMARKS.md)")
+    bench_scale.add_arguments(q)
+    q.set_defaults(func=bench_scale.run)
+    q = benches.add_parser("recorder", help="sustained messages/s the recorder takes with no drop")
+    bench_recorder.add_arguments(q)
+    q.set_defaults(func=bench_recorder.run)
 
     p = sub.add_parser("replay", help="publish a recorded bag again with its timing")
     p.add_argument("bag")

@@ -132,14 +132,22 @@ def vector3(t_ns: int, values: Any, frame_id: str = "") -> Vector3Stamped:
     return msg
 
 
+def _scalars(values: tuple[Any, ...]) -> bool:
+    return all(type(v) is float or type(v) is int for v in values)
+
+
 def all_finite(*values: Any) -> bool:
     """True when every number in ``values`` (scalars or arrays) is finite."""
+    if _scalars(values):  # the per-message case, without numpy's per-call overhead
+        return all(math.isfinite(v) for v in values)
     return all(bool(np.all(np.isfinite(np.asarray(v, dtype=float)))) for v in values)
 
 
 def all_plausible(*values: Any) -> bool:
     """True when every number in ``values`` is finite and within +-MAX_INPUT (what a node takes
     from a message; 1e300 is as bad as NaN: the laws would turn it into inf or saturate on it)."""
+    if _scalars(values):  # NaN fails every comparison
+        return all(-MAX_INPUT <= v <= MAX_INPUT for v in values)
     return all(bool(np.all(np.abs(np.asarray(v, dtype=float)) <= MAX_INPUT)) for v in values)
 
 

@@ -135,7 +135,7 @@ def test_latency_pairs_each_command_with_the_odometry_it_answers() -> None:
 
 
 def _bench(*args: str, domain: int, timeout: float = 120.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "bringup_scripts.bench_scale", *args],
+    return subprocess.run([sys.executable, "-m", "bringup_scripts.cli", "bench", "scale", *args],
                           env=dds.environment(domain), cwd=REPO, capture_output=True, text=True,
                           timeout=timeout)
 
