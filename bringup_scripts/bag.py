@@ -106,6 +106,16 @@ def _dump(obj: Any) -> str:
     return yaml.dump(obj, Dumper=_Dumper, sort_keys=False, default_flow_style=False)
 
 
+def _parse_qos(text: str) -> Any:
+    """``offered_qos_profiles`` YAML parsed (None if it is not YAML); libyaml's parser if there."""
+    if not text:
+        return []
+    try:
+        return yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))  # noqa: S506
+    except yaml.YAMLError:
+        return None
+
+
 def _atomic_write(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", encoding="utf-8") as f:
@@ -393,6 +403,7 @@ class _Topic:
     msgtype: str
     channel_id: int
     qos_yaml: str
+    qos: list[Any]  # qos_yaml parsed once: metadata.yaml is dumped from it, often
     type_hash: str
     count: int = 0
     first_ns: int | None = None
@@ -434,6 +445,10 @@ class BagWriter:
         self._schemas: dict[str, int] = {}
         self._count = self._flushed_count = 0
         self._closed = False
+        # metadata.yaml behind the registered topics: held back inside deferred_metadata(), and
+        # written before any message of such a topic reaches the MCAP file
+        self._metadata_stale = False
+        self._defer_depth = 0
         self._file = open(mcap_path, "wb")  # noqa: SIM115 - lives until close()
         # a live recording writes from a file thread; a recovery, all at once, need not
         self._mcap = _McapFile(self._file, chunk_size, _pick_compression(),
@@ -448,6 +463,11 @@ class BagWriter:
     def add_topic(self, topic: str, msgtype: str, *, qos_profiles_yaml: str = "",
                   type_hash: str = "", msgdef: str | None = None) -> None:
         """Register ``topic`` with ROS type ``msgtype`` (e.g. ``nav_msgs/msg/Odometry``).
+
+        While the bag is provisional, metadata.yaml is rewritten to list the new topic before this
+        returns (after a SIGKILL, :func:`recover_bag` finds even a topic that never had a message
+        there); inside :meth:`deferred_metadata`, once for all the topics of the block. To
+        register many topics, use that (one rewrite, not one per topic: a rewrite costs O(topics)).
 
         Parameters
         ----------
@@ -477,10 +497,7 @@ class BagWriter:
                 type_hash = type_hash or _typestore().hash_rihs01(msgtype)
             except Exception as exc:  # rosbags raises several types for unknown msgtypes
                 raise BagError(f"unknown message type {msgtype!r} for {topic}: {exc}") from None
-            try:
-                qos = yaml.safe_load(qos_profiles_yaml) if qos_profiles_yaml else []
-            except yaml.YAMLError:
-                qos = None
+            qos = _parse_qos(qos_profiles_yaml)
             if not isinstance(qos, list):
                 raise BagError(f"qos_profiles_yaml for {topic} is not a YAML list")
             if msgtype not in self._schemas:
@@ -490,9 +507,35 @@ class BagWriter:
                 topic=topic, message_encoding="cdr", schema_id=self._schemas[msgtype],
                 metadata={"offered_qos_profiles": qos_profiles_yaml,
                           "topic_type_hash": type_hash})
-            self._topics[topic] = _Topic(msgtype, cid, qos_profiles_yaml, type_hash)
+            self._topics[topic] = _Topic(msgtype, cid, qos_profiles_yaml, qos, type_hash)
             if self._state == "provisional":
-                self._write_metadata()
+                self._metadata_stale = True
+                if not self._defer_depth:
+                    self._write_stale_metadata()
+
+    @contextlib.contextmanager
+    def deferred_metadata(self) -> Iterator[None]:
+        """Register many topics with one metadata.yaml rewrite: :meth:`add_topic` calls inside
+        the block (from any thread) leave it to the end of the block, which rewrites it once.
+
+        The crash-safety contract holds meanwhile: a message of a topic not yet listed makes
+        :meth:`write` / :meth:`write_batch` rewrite metadata.yaml first, so the file lists every
+        topic that can have messages in the MCAP before any of them is written. Nestable."""
+        with self._lock:
+            self._defer_depth += 1
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._defer_depth -= 1
+                if not self._defer_depth and not self._closed:
+                    self._write_stale_metadata()
+
+    def _write_stale_metadata(self) -> None:
+        """(Lock held.) Rewrite metadata.yaml if a topic was registered since the last write."""
+        if self._metadata_stale:
+            self._write_metadata()
+            self._metadata_stale = False
 
     def write(self, topic: str, log_time_ns: int, data: bytes,
               publish_time_ns: int | None = None) -> None:
@@ -518,6 +561,8 @@ class BagWriter:
                 raise BagError(f"write to unregistered topic {topic}")
             if lo < 0:
                 raise BagError(f"negative log time {lo} on {topic}")
+            if self._metadata_stale:  # the topic registered in a deferred_metadata() block
+                self._write_stale_metadata()
             self._mcap.add_messages(info.channel_id, info.count, messages)
             info.count += len(messages)
             self._count += len(messages)
@@ -578,7 +623,7 @@ class BagWriter:
             "topics_with_message_count": [
                 {"topic_metadata": {
                     "name": t, "type": i.msgtype, "serialization_format": "cdr",
-                    "offered_qos_profiles": yaml.safe_load(i.qos_yaml) if i.qos_yaml else [],
+                    "offered_qos_profiles": i.qos,
                     "type_description_hash": i.type_hash},
                  "message_count": i.count} for t, i in self._topics.items()],
             "compression_format": "", "compression_mode": "",

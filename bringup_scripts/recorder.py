@@ -131,10 +131,12 @@ class Recorder(Node):
 
     def register_expected(self) -> None:
         """Add every matched expected topic to the bag now (before the clock starts), so that the
-        work of writing schemas does not land on the first ticks of the run."""
-        for topic, msgtype in self._expected.items():
-            if topic not in self._registered and self._subs[topic].get_publisher_count() > 0:
-                self._register(topic, msgtype)
+        work of writing schemas does not land on the first ticks of the run. metadata.yaml is
+        rewritten once for all of them (:meth:`BagWriter.deferred_metadata`), not once a topic."""
+        with self._writer.deferred_metadata():
+            for topic, msgtype in self._expected.items():
+                if topic not in self._registered and self._subs[topic].get_publisher_count() > 0:
+                    self._register(topic, msgtype)
 
     def _register(self, topic: str, msgtype: str) -> None:
         """Add the topic to the bag at its first message, when its publishers are known."""

@@ -220,3 +220,49 @@ def test_reader_thread_records_then_reports_a_failed_write(tmp_path: Path, domai
             node.destroy_node()
         rclpy.try_shutdown(context=context)
         writer.close()
+
+
+# ----------------------------------------------------------- registering many topics at once
+def test_deferred_metadata_one_rewrite_and_the_crash_contract(tmp_path: Path,
+                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    """Inside deferred_metadata() add_topic leaves metadata.yaml alone (one rewrite at the end, so
+    registering N topics costs O(N)); a message of a topic registered in the block still finds it
+    listed in metadata.yaml before it reaches the MCAP; the parsed QoS is what metadata.yaml holds."""
+    import yaml
+
+    from bringup_scripts.bag import BagWriter, qos_profile_yaml
+
+    def listed() -> list[str]:
+        info = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())
+        return [t["topic_metadata"]["name"]
+                for t in info["rosbag2_bagfile_information"]["topics_with_message_count"]]
+
+    writer = BagWriter(tmp_path / "bag")
+    rewrites: list[list[str]] = []
+    original = writer._write_metadata
+
+    def counting() -> None:
+        original()
+        rewrites.append(listed())
+
+    monkeypatch.setattr(writer, "_write_metadata", counting)
+    writer.add_topic("/first", "geometry_msgs/msg/Twist")
+    assert rewrites == [["/first"]]  # outside a block: at once
+    with writer.deferred_metadata():
+        for k in range(20):
+            writer.add_topic(f"/t{k}", "geometry_msgs/msg/Twist",
+                             qos_profiles_yaml=qos_profile_yaml(depth=k + 1))
+        assert len(rewrites) == 1 and listed() == ["/first"]
+        writer.write("/t3", 1000, b"\x00\x01\x00\x00" + bytes(48))  # listed before it is written
+        assert len(rewrites) == 2 and "/t3" in listed()
+        writer.add_topic("/late", "nav_msgs/msg/Odometry")
+        assert len(rewrites) == 2
+    assert len(rewrites) == 3 and listed() == ["/first", *(f"/t{k}" for k in range(20)), "/late"]
+    with writer.deferred_metadata():
+        pass  # nothing registered: no rewrite
+    assert len(rewrites) == 3
+    writer.close()
+    info = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())
+    qos = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"]
+           for t in info["rosbag2_bagfile_information"]["topics_with_message_count"]}
+    assert qos["/t4"] == yaml.safe_load(qos_profile_yaml(depth=5)) and qos["/first"] == []
