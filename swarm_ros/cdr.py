@@ -1,0 +1,609 @@
+"""Pure-Python CDR codec for the few message types the stack publishes and hears on its hot path.
+
+Building an rclpy message and serialising it (or deserialising one) costs tens of microseconds per
+message; rclpy publishes raw bytes (``Publisher.publish(bytes)``) and hands raw bytes to a
+subscription created with ``raw=True``. This module turns the values :mod:`swarm_ros.convert`
+puts into (and takes out of) nav_msgs/Odometry, geometry_msgs/Twist(Stamped), Vector3Stamped,
+sensor_msgs/JointState and rosgraph_msgs/Clock straight into (and out of) those bytes, with
+:mod:`struct` and precompiled layouts, so a node can skip message objects altogether.
+
+The contract is the typed path, exactly:
+
+* an ``encode_*`` function returns what ``rclpy.serialization.serialize_message`` returns for the
+  message :mod:`swarm_ros.convert` builds from the same values: the same length and the same
+  bytes, except that alignment padding is zero here, where Fast DDS leaves whatever was in its
+  buffer. The length includes Fast DDS's size estimate's tail: it aligns to 8 after the count of
+  an *empty* float64 sequence although nothing follows, so a JointState's buffer ends with up to
+  4 bytes per empty sequence that no field uses (deserialisers ignore them);
+* a ``decode_*`` function gives what ``deserialize_message`` plus the :mod:`swarm_ros.convert`
+  accessor gives, bit for bit (theta through the same normalisation and NaN rules as
+  ``convert._yaw``). Decoded records carry ``sec`` and ``nanosec`` under those names, so
+  ``convert.stamp_problem`` / ``convert.stamp_ns`` take them as they take a Time.
+
+Layout (XCDR1 plain CDR, what rclpy and Fast DDS produce): a 4-byte encapsulation header (00 01 00
+00 = little endian), then the fields in order, each aligned to its size (float64 to 8) relative to
+the byte after the header; a string is a uint32 length that counts its NUL, its bytes and the NUL;
+a sequence is a uint32 count then its elements (aligned only when there is at least one).
+
+Only little-endian plain CDR is parsed here. Any other encapsulation (big endian, XCDR2, ...) is
+handed to ``rclpy.serialization.deserialize_message`` (imported on first use), whose message gives
+the same record. Malformed input (truncated, a length beyond the buffer, a string that is not
+NUL-terminated UTF-8 without inner NULs) raises :class:`CdrError`; rclpy would accept some of those
+strings (cut at an inner NUL, undecodable bytes replaced), so this codec is stricter, never
+different.
+"""
+from __future__ import annotations
+
+import importlib
+import math
+import struct
+from functools import lru_cache
+from typing import Any, NamedTuple
+
+from formation_core.angles import quaternion_from_yaw, yaw_from_quaternion
+from formation_core.observer import LeaderEstimate
+
+NS_PER_S = 1_000_000_000
+ESTIMATE_FIELDS = ("x", "y", "theta", "v", "omega")  # convert.ESTIMATE_FIELDS (no import: no rclpy)
+
+_HEADER = b"\x00\x01\x00\x00"  # CDR little endian, no options
+_STAMP = struct.Struct("<4siI")  # encapsulation header + builtin_interfaces/Time
+_STAMP_LEN = struct.Struct("<iII")  # Time + the length of the string that follows it (header.frame_id)
+_TIME = struct.Struct("<iI")
+_U32 = struct.Struct("<I")
+_TWIST = struct.Struct("<4sd32xd")  # linear (v, 0, 0), angular (0, 0, omega)
+_TWIST_BODY = struct.Struct("<d32xd")
+_VECTOR3 = struct.Struct("<3d")
+# From the 8-aligned start of an Odometry's pose: position (x, y, z), orientation (x, y, z, w),
+# pose covariance [36], twist linear (x, y, z), angular (x, y, z), twist covariance [36].
+_ODOMETRY_BODY = struct.Struct("<2d8x4d288xd32xd288x")
+_ODOMETRY_TAIL = "2d24x2d288xd32xd288x"  # the same, written: z, qx, qy (all 0.0) as zero bytes
+
+
+class CdrError(ValueError):
+    """A buffer that is not a valid serialized message of the expected type."""
+
+
+class OdometryData(NamedTuple):
+    """What a node takes from a nav_msgs/Odometry: the raw stamp, frames, planar state, and the
+    raw orientation quaternion (theta is ``convert._yaw`` of it: NaN when it has no direction)."""
+
+    sec: int
+    nanosec: int
+    frame_id: str
+    child_frame_id: str
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+    qx: float
+    qy: float
+    qz: float
+    qw: float
+
+    @property
+    def stamp_ns(self) -> int:
+        return self.sec * NS_PER_S + self.nanosec
+
+
+class TwistStampedData(NamedTuple):
+    """A geometry_msgs/TwistStamped's stamp, frame and (v, omega) = (linear.x, angular.z)."""
+
+    sec: int
+    nanosec: int
+    frame_id: str
+    v: float
+    omega: float
+
+    @property
+    def stamp_ns(self) -> int:
+        return self.sec * NS_PER_S + self.nanosec
+
+
+class Vector3StampedData(NamedTuple):
+    """A geometry_msgs/Vector3Stamped's stamp, frame and vector."""
+
+    sec: int
+    nanosec: int
+    frame_id: str
+    x: float
+    y: float
+    z: float
+
+    @property
+    def stamp_ns(self) -> int:
+        return self.sec * NS_PER_S + self.nanosec
+
+
+class JointStateData(NamedTuple):
+    """A sensor_msgs/JointState's stamp, frame and its four sequences."""
+
+    sec: int
+    nanosec: int
+    frame_id: str
+    names: list[str]
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    effort: tuple[float, ...]
+
+    @property
+    def stamp_ns(self) -> int:
+        return self.sec * NS_PER_S + self.nanosec
+
+
+# ---------------------------------------------------------------------------------------------
+# Encoding
+
+
+def _stamp(t_ns: int) -> tuple[int, int]:
+    """(sec, nanosec) as ``convert.to_stamp`` computes them (floor division and its remainder)."""
+    sec, nanosec = divmod(t_ns, NS_PER_S)
+    return int(sec), int(nanosec)
+
+
+def _string(text: str, offset: int) -> tuple[bytes, int]:
+    """A CDR string at absolute ``offset`` (its alignment padding first): (bytes, end offset).
+    Cut at its first NUL, as rclpy cuts it (it hands the text to C as a NUL-terminated string)."""
+    try:
+        raw = text.encode().split(b"\x00", 1)[0]
+    except UnicodeEncodeError as exc:
+        raise CdrError(f"string {text!r} is not encodable as UTF-8: {exc.reason}") from None
+    out = bytes(-offset & 3) + _U32.pack(len(raw) + 1) + raw + b"\x00"
+    return out, offset + len(out)
+
+
+def _count(count: int, offset: int) -> tuple[bytes, int]:
+    """A sequence count at absolute ``offset`` (its alignment padding first): (bytes, end)."""
+    out = bytes(-offset & 3) + _U32.pack(count)
+    return out, offset + len(out)
+
+
+def _align8(offset: int) -> int:
+    """The absolute offset at or after ``offset`` that is 8-aligned relative to the header's end."""
+    return offset + ((4 - offset) & 7)
+
+
+def _empty_double_sequences(offset: int, count: int) -> bytes:
+    """``count`` empty float64 sequences at ``offset``, with the size estimate's padding after
+    each count (zeros: the counts are zero too), as ``serialize_message`` returns them."""
+    end = offset
+    for _ in range(count):
+        end = _align8(end + (-end & 3) + 4)
+    return bytes(end - offset)
+
+
+@lru_cache(maxsize=256)
+def _odometry_layout(frame_id: str, child_frame_id: str) -> tuple[struct.Struct, bytes]:
+    """The Struct of an Odometry with these frames and its constant frame block (after the stamp,
+    through the padding before the pose)."""
+    head, end = _string(frame_id, 12)
+    child, end = _string(child_frame_id, end)
+    block = head + child + bytes(_align8(end) - end)
+    return struct.Struct(f"<4siI{len(block)}s{_ODOMETRY_TAIL}"), block
+
+
+def encode_odometry(t_ns: int, x: float, y: float, theta: float, v: float, omega: float,
+                    frame_id: str, child_frame_id: str) -> bytes:
+    """``serialize_message(convert.odometry(t_ns, (x, y, theta), v, omega, frame_id, child))``:
+    orientation from ``quaternion_from_yaw(theta)``, z, covariances and the other twist
+    components zero."""
+    layout, block = _odometry_layout(frame_id, child_frame_id)
+    sec, nanosec = _stamp(t_ns)
+    _, _, qz, qw = quaternion_from_yaw(float(theta))
+    try:
+        return layout.pack(_HEADER, sec, nanosec, block, x, y, qz, qw, v, omega)
+    except struct.error as exc:
+        raise CdrError(f"odometry not encodable: {exc}") from None
+
+
+@lru_cache(maxsize=256)
+def _stamped_struct(frame_id: str, tail: str) -> tuple[struct.Struct, bytes]:
+    """The Struct of a stamp, ``frame_id`` padded to 8-alignment and ``tail`` (a struct format),
+    and the constant frame block."""
+    head, end = _string(frame_id, 12)
+    block = head + bytes(_align8(end) - end)
+    return struct.Struct(f"<4siI{len(block)}s{tail}"), block
+
+
+def encode_vector3_stamped(t_ns: int, x: float, y: float, z: float, frame_id: str = "") -> bytes:
+    """``serialize_message(convert.vector3(t_ns, [x, y, z], frame_id))``."""
+    layout, block = _stamped_struct(frame_id, "3d")
+    sec, nanosec = _stamp(t_ns)
+    try:
+        return layout.pack(_HEADER, sec, nanosec, block, x, y, z)
+    except struct.error as exc:
+        raise CdrError(f"vector3 not encodable: {exc}") from None
+
+
+def encode_twist(v: float, omega: float) -> bytes:
+    """``serialize_message(convert.twist(v, omega, stamped=False))``."""
+    try:
+        return _TWIST.pack(_HEADER, v, omega)
+    except struct.error as exc:
+        raise CdrError(f"twist not encodable: {exc}") from None
+
+
+def encode_twist_stamped(t_ns: int, v: float, omega: float, frame_id: str) -> bytes:
+    """``serialize_message(convert.twist(v, omega, True, t_ns, frame_id))``."""
+    layout, block = _stamped_struct(frame_id, "d32xd")
+    sec, nanosec = _stamp(t_ns)
+    try:
+        return layout.pack(_HEADER, sec, nanosec, block, v, omega)
+    except struct.error as exc:
+        raise CdrError(f"twist not encodable: {exc}") from None
+
+
+@lru_cache(maxsize=256)
+def _estimate_layout(frame_id: str) -> tuple[struct.Struct, bytes, bytes]:
+    """The Struct of a leader estimate's JointState with this frame, its constant block (frame,
+    names, position count and padding) and the velocity count with its padding."""
+    block, end = _string(frame_id, 12)
+    raw, end = _count(len(ESTIMATE_FIELDS), end)
+    block += raw
+    for name in ESTIMATE_FIELDS:
+        raw, end = _string(name, end)
+        block += raw
+    raw, end = _count(5, end)  # position
+    block += raw + bytes(_align8(end) - end)
+    end = _align8(end) + 40  # five float64
+    velocity_count, end = _count(5, end)
+    velocity_count += bytes(_align8(end) - end)
+    tail = _empty_double_sequences(_align8(end) + 40, 1)  # effort
+    fmt = f"<4siI{len(block)}s5d{len(velocity_count)}s5d{len(tail)}x"
+    return struct.Struct(fmt), block, velocity_count
+
+
+def encode_leader_estimate(estimate: LeaderEstimate, frame_id: str) -> bytes:
+    """``serialize_message(convert.leader_estimate_msg(estimate, frame_id))``: names x, y, theta,
+    v, omega; position the values, velocity their rates; effort empty."""
+    layout, block, velocity_count = _estimate_layout(frame_id)
+    sec, nanosec = _stamp(int(round(estimate.stamp_s * NS_PER_S)))
+    p, r = estimate.pose, estimate.pose_rate
+    try:
+        return layout.pack(_HEADER, sec, nanosec, block, p[0], p[1], p[2], estimate.v,
+                           estimate.omega, velocity_count, r[0], r[1], r[2], estimate.v_rate,
+                           estimate.omega_rate)
+    except struct.error as exc:
+        raise CdrError(f"leader estimate not encodable: {exc}") from None
+
+
+@lru_cache(maxsize=256)
+def _no_estimate_layout(frame_id: str) -> tuple[struct.Struct, bytes]:
+    """The Struct of a no-estimate JointState with this frame and its constant block."""
+    block, end = _string(frame_id, 12)
+    names, end = _count(0, end)
+    block += names + _empty_double_sequences(end, 3)
+    return struct.Struct(f"<4siI{len(block)}s"), block
+
+
+def encode_no_estimate(t_ns: int, frame_id: str) -> bytes:
+    """``serialize_message(convert.no_estimate_msg(t_ns, frame_id))``: a JointState with no joints."""
+    layout, block = _no_estimate_layout(frame_id)
+    sec, nanosec = _stamp(t_ns)
+    try:
+        return layout.pack(_HEADER, sec, nanosec, block)
+    except struct.error as exc:
+        raise CdrError(f"no-estimate not encodable: {exc}") from None
+
+
+def encode_clock(t_ns: int) -> bytes:
+    """``serialize_message(rosgraph_msgs.msg.Clock(clock=convert.to_stamp(t_ns)))``."""
+    sec, nanosec = _stamp(t_ns)
+    try:
+        return _STAMP.pack(_HEADER, sec, nanosec)
+    except struct.error as exc:
+        raise CdrError(f"clock not encodable: {exc}") from None
+
+
+# ---------------------------------------------------------------------------------------------
+# Decoding
+
+
+# Strings already read (their raw bytes, NUL included -> text): frame ids and joint names repeat
+# on every message of a topic, so their checks and UTF-8 decoding are done once per string.
+_TEXTS: dict[bytes, str] = {}
+_TEXTS_MAX = 4096
+
+
+def _read_string(data: bytes, offset: int) -> tuple[str, int]:
+    """The CDR string whose length field is at absolute ``offset`` (4-aligned): (text, end)."""
+    (size,) = _U32.unpack_from(data, offset)
+    offset += 4
+    end = offset + size
+    raw = data[offset:end]
+    if len(raw) != size:
+        raise CdrError(f"string of {size} bytes at offset {offset} runs past the buffer's end "
+                       f"({len(data)} bytes)")
+    text = _TEXTS.get(raw)
+    if text is not None:
+        return text, end
+    if size == 0:  # not what a writer sends, but what Fast CDR reads as ""
+        return "", end
+    if raw[-1] != 0 or raw.find(0, 0, -1) >= 0:
+        raise CdrError(f"string at offset {offset} is not NUL-terminated or holds a NUL")
+    try:
+        text = raw[:-1].decode()
+    except UnicodeDecodeError as exc:
+        raise CdrError(f"string at offset {offset} is not UTF-8: {exc.reason}") from None
+    if len(_TEXTS) < _TEXTS_MAX:
+        _TEXTS[raw] = text
+    return text, end
+
+
+def _head(data: bytes) -> tuple[int, int, str, int]:
+    """A header-first message's (sec, nanosec, frame_id, offset after frame_id)."""
+    sec, nanosec, _ = _STAMP_LEN.unpack_from(data, 4)
+    frame_id, end = _read_string(data, 12)
+    return sec, nanosec, frame_id, end
+
+
+def _fallback(data: bytes, type_name: str) -> Any:
+    """The message rclpy deserialises from ``data`` (an encapsulation this module does not
+    parse), as ``type_name`` ("package/msg/Type")."""
+    from rclpy.serialization import deserialize_message
+
+    package, _, name = type_name.rpartition("/")
+    try:
+        return deserialize_message(data, getattr(importlib.import_module(package.replace("/", ".")),
+                                                 name))
+    except Exception as exc:  # rclpy's RMWError and friends: one type for the caller
+        raise CdrError(f"{type_name} (encapsulation {bytes(data[:4]).hex()}): "
+                       f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+
+
+def _plain(data: bytes) -> bool:
+    """Whether ``data`` is little-endian plain CDR (parsed here); raises when it has no header."""
+    if len(data) < 4:
+        raise CdrError(f"{len(data)} bytes: no encapsulation header")
+    return data[0] == 0 and data[1] == 1
+
+
+def _truncated(what: str, data: bytes) -> CdrError:
+    """The error of a buffer that ends before the last field of a ``what`` does."""
+    return CdrError(f"truncated {what} ({len(data)} bytes)")
+
+
+def _yaw(qx: float, qy: float, qz: float, qw: float) -> float:
+    """``convert._yaw``: NaN for a zero-length or non-finite quaternion, a non-unit one
+    normalised first, a unit one used as it is (the same operations, so the same bits)."""
+    n2 = qx * qx + qy * qy + qz * qz + qw * qw
+    if not (math.isfinite(n2) and n2 > 1e-12):
+        return math.nan
+    if abs(n2 - 1.0) > 1e-9:
+        s = 1.0 / math.sqrt(n2)
+        return yaw_from_quaternion(qz * s, qw * s, qx * s, qy * s)
+    return yaw_from_quaternion(qz, qw, qx, qy)
+
+
+def _odometry_data(sec: int, nanosec: int, frame_id: str, child: str, x: float, y: float,
+                   qx: float, qy: float, qz: float, qw: float, v: float, omega: float
+                   ) -> OdometryData:
+    """The record of an odometry's fields, theta from its quaternion (both decoding paths)."""
+    return OdometryData(sec, nanosec, frame_id, child, x, y, _yaw(qx, qy, qz, qw), v, omega,
+                        qx, qy, qz, qw)
+
+
+def decode_odometry(data: bytes) -> OdometryData:
+    """A serialized nav_msgs/Odometry -> :class:`OdometryData` (``convert.odometry_state``'s
+    values, bit for bit, and the raw stamp and quaternion)."""
+    if not isinstance(data, bytes):
+        data = bytes(data)
+    if not _plain(data):
+        m = _fallback(data, "nav_msgs/msg/Odometry")
+        p, q, t = m.pose.pose.position, m.pose.pose.orientation, m.twist.twist
+        return _odometry_data(m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id,
+                              m.child_frame_id, p.x, p.y, q.x, q.y, q.z, q.w, t.linear.x,
+                              t.angular.z)
+    try:
+        sec, nanosec, frame_id, end = _head(data)
+        child, end = _read_string(data, end + (-end & 3))
+        x, y, qx, qy, qz, qw, v, omega = _ODOMETRY_BODY.unpack_from(data, _align8(end))
+    except struct.error:
+        raise _truncated("Odometry", data) from None
+    return _odometry_data(sec, nanosec, frame_id, child, x, y, qx, qy, qz, qw, v, omega)
+
+
+def decode_twist(data: bytes) -> tuple[float, float]:
+    """A serialized geometry_msgs/Twist -> (v, omega) = (linear.x, angular.z)."""
+    if not isinstance(data, bytes):
+        data = bytes(data)
+    if not _plain(data):
+        m = _fallback(data, "geometry_msgs/msg/Twist")
+        return m.linear.x, m.angular.z
+    try:
+        return _TWIST_BODY.unpack_from(data, 4)
+    except struct.error:
+        raise _truncated("Twist", data) from None
+
+
+def decode_twist_stamped(data: bytes) -> TwistStampedData:
+    """A serialized geometry_msgs/TwistStamped -> stamp, frame, (v, omega)."""
+    if not isinstance(data, bytes):
+        data = bytes(data)
+    if not _plain(data):
+        m = _fallback(data, "geometry_msgs/msg/TwistStamped")
+        return TwistStampedData(m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id,
+                                m.twist.linear.x, m.twist.angular.z)
+    try:
+        sec, nanosec, frame_id, end = _head(data)
+        v, omega = _TWIST_BODY.unpack_from(data, _align8(end))
+    except struct.error:
+        raise _truncated("TwistStamped", data) from None
+    return TwistStampedData(sec, nanosec, frame_id, v, omega)
+
+
+def decode_vector3_stamped(data: bytes) -> Vector3StampedData:
+    """A serialized geometry_msgs/Vector3Stamped -> stamp, frame, x, y, z."""
+    if not isinstance(data, bytes):
+        data = bytes(data)
+    if not _plain(data):
+        m = _fallback(data, "geometry_msgs/msg/Vector3Stamped")
+        return Vector3StampedData(m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id,
+                                  m.vector.x, m.vector.y, m.vector.z)
+    try:
+        sec, nanosec, frame_id, end = _head(data)
+        x, y, z = _VECTOR3.unpack_from(data, _align8(end))
+    except struct.error:
+        raise _truncated("Vector3Stamped", data) from None
+    return Vector3StampedData(sec, nanosec, frame_id, x, y, z)
+
+
+def _read_doubles(data: bytes, offset: int) -> tuple[tuple[float, ...], int]:
+    """The float64 sequence whose count is at absolute ``offset`` (4-aligned): (values, end)."""
+    (count,) = _U32.unpack_from(data, offset)
+    offset += 4
+    if count == 0:
+        return (), offset
+    offset = _align8(offset)
+    if count > (len(data) - offset) // 8:
+        raise CdrError(f"sequence of {count} float64 at offset {offset} runs past the buffer's "
+                       f"end ({len(data)} bytes)")
+    return struct.unpack_from(f"<{count}d", data, offset), offset + 8 * count
+
+
+# A leader estimate's JointState after its frame id, from its (4-aligned) names count: the names
+# x, y, theta, v, omega (their padding skipped, whatever it holds), the position count, 5
+# positions, the velocity count, 5 velocities, the count of an empty effort. The padding before
+# the first position depends on where the names count lies (its offset mod 8 relative to the
+# header's end: the key). One unpack and a comparison spare the general parse of the message
+# every observer sends every tick.
+_NAMES_FORMAT = "I" + "".join(f"I{len(n) + 1}s{-(len(n) + 1) & 3}x" for n in ESTIMATE_FIELDS) + "I"
+_NAMES_VALUES = (len(ESTIMATE_FIELDS), *(v for n in ESTIMATE_FIELDS
+                                         for v in (len(n) + 1, n.encode() + b"\x00")), 5)
+_NAMES_END = len(_NAMES_VALUES)
+_ESTIMATE_BODY = {
+    misalign: struct.Struct(
+        f"<{_NAMES_FORMAT}{-(misalign + struct.calcsize('<' + _NAMES_FORMAT)) & 7}x5dI4x5dI")
+    for misalign in (0, 4)
+}
+
+
+def decode_joint_state(data: bytes) -> JointStateData:
+    """A serialized sensor_msgs/JointState -> stamp, frame, names, position, velocity, effort."""
+    if not isinstance(data, bytes):
+        data = bytes(data)
+    if not _plain(data):
+        m = _fallback(data, "sensor_msgs/msg/JointState")
+        return JointStateData(m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id,
+                              list(m.name), tuple(m.position), tuple(m.velocity), tuple(m.effort))
+    try:
+        sec, nanosec, frame_id, end = _head(data)
+        end += -end & 3
+        estimate = _ESTIMATE_BODY[(end - 4) & 4]
+        if len(data) >= end + estimate.size:
+            values = estimate.unpack_from(data, end)
+            if values[:_NAMES_END] == _NAMES_VALUES and values[-7] == 5 and values[-1] == 0:
+                return JointStateData(sec, nanosec, frame_id, list(ESTIMATE_FIELDS),
+                                      values[-12:-7], values[-6:-1], ())
+        (count,) = _U32.unpack_from(data, end)
+        end += 4
+        if count > (len(data) - end) // 4:  # every string takes at least its length field
+            raise CdrError(f"{count} names at offset {end} cannot fit in {len(data)} bytes")
+        names = []
+        for _ in range(count):
+            name, end = _read_string(data, end + (-end & 3))
+            names.append(name)
+        position, end = _read_doubles(data, end + (-end & 3))
+        velocity, end = _read_doubles(data, end)
+        effort, _ = _read_doubles(data, end)
+    except struct.error:
+        raise _truncated("JointState", data) from None
+    return JointStateData(sec, nanosec, frame_id, names, position, velocity, effort)
+
+
+def is_no_estimate(state: JointStateData) -> bool:
+    """``convert.is_no_estimate``: the per-tick "no estimate" marker (no joints)."""
+    return not state.names and not state.position and not state.velocity
+
+
+def leader_estimate(state: JointStateData) -> LeaderEstimate | None:
+    """``convert.leader_estimate``: the LeaderEstimate of a decoded JointState, None when its
+    layout is not ours (names other than x, y, theta, v, omega, or not 5 values and 5 rates)."""
+    p, r = state.position, state.velocity
+    if tuple(state.names) != ESTIMATE_FIELDS or len(p) != 5 or len(r) != 5:
+        return None
+    return LeaderEstimate(state.stamp_ns / NS_PER_S, (p[0], p[1], p[2]), (r[0], r[1], r[2]),
+                          p[3], r[3], p[4], r[4])
+
+
+def decode_leader_estimate(data: bytes) -> LeaderEstimate | None:
+    """``convert.leader_estimate(deserialize_message(data, JointState))``."""
+    return leader_estimate(decode_joint_state(data))
+
+
+def decode_clock(data: bytes) -> tuple[int, int]:
+    """A serialized rosgraph_msgs/Clock -> (sec, nanosec)."""
+    if not isinstance(data, bytes):
+        data = bytes(data)
+    if not _plain(data):
+        m = _fallback(data, "rosgraph_msgs/msg/Clock")
+        return m.clock.sec, m.clock.nanosec
+    try:
+        sec, nanosec = _TIME.unpack_from(data, 4)
+    except struct.error:
+        raise _truncated("Clock", data) from None
+    return sec, nanosec
+
+
+def benchmark(repeat: int = 20000) -> dict[str, tuple[float, float]]:
+    """Per-call time [us] of each codec function and of the rclpy path it replaces (message
+    built by :mod:`swarm_ros.convert` and serialised; deserialised and read by convert):
+    {name: (codec, rclpy)}. Printed by ``python -m swarm_ros.cdr``."""
+    import timeit
+
+    from rclpy.serialization import deserialize_message, serialize_message
+    from rosgraph_msgs.msg import Clock
+
+    from swarm_ros import convert
+
+    est = LeaderEstimate(12.5, (1.0, 2.0, 0.3), (0.1, 0.2, 0.01), 0.5, 0.0, 0.1, 0.0)
+    types = convert.Odometry, convert.Vector3Stamped, convert.Twist, convert.TwistStamped
+    odom, vec, tw = (serialize_message(m) for m in (
+        convert.odometry(123_456_789_012, (1.0, 2.0, 0.3), 0.5, 0.1, "odom", "robot_1/base"),
+        convert.vector3(123_456_789_012, [1.0, 2.0, 3.0], "robot_1"), convert.twist(0.5, 0.1, False)))
+    tws = serialize_message(convert.twist(0.5, 0.1, True, 123_456_789_012, "robot_1"))
+    js, clk = serialize_message(convert.leader_estimate_msg(est, "world")), encode_clock(12_345)
+    cases: dict[str, tuple[Any, Any]] = {
+        "encode_odometry": (
+            lambda: encode_odometry(123_456_789_012, 1.0, 2.0, 0.3, 0.5, 0.1, "odom", "robot_1/base"),
+            lambda: serialize_message(convert.odometry(123_456_789_012, (1.0, 2.0, 0.3), 0.5, 0.1,
+                                                       "odom", "robot_1/base"))),
+        "encode_vector3_stamped": (
+            lambda: encode_vector3_stamped(123_456_789_012, 1.0, 2.0, 3.0, "robot_1"),
+            lambda: serialize_message(convert.vector3(123_456_789_012, [1.0, 2.0, 3.0], "robot_1"))),
+        "encode_twist": (lambda: encode_twist(0.5, 0.1),
+                         lambda: serialize_message(convert.twist(0.5, 0.1, False))),
+        "encode_twist_stamped": (
+            lambda: encode_twist_stamped(123_456_789_012, 0.5, 0.1, "robot_1"),
+            lambda: serialize_message(convert.twist(0.5, 0.1, True, 123_456_789_012, "robot_1"))),
+        "encode_leader_estimate": (
+            lambda: encode_leader_estimate(est, "world"),
+            lambda: serialize_message(convert.leader_estimate_msg(est, "world"))),
+        "encode_no_estimate": (lambda: encode_no_estimate(123_456_789_012, "world"),
+                               lambda: serialize_message(convert.no_estimate_msg(123_456_789_012,
+                                                                                 "world"))),
+        "encode_clock": (lambda: encode_clock(123_456_789_012),
+                         lambda: serialize_message(Clock(clock=convert.to_stamp(123_456_789_012)))),
+        "decode_odometry": (lambda: decode_odometry(odom),
+                            lambda: convert.odometry_state(deserialize_message(odom, types[0]))),
+        "decode_vector3_stamped": (lambda: decode_vector3_stamped(vec),
+                                   lambda: deserialize_message(vec, types[1])),
+        "decode_twist": (lambda: decode_twist(tw),
+                         lambda: convert.twist_values(deserialize_message(tw, types[2]))),
+        "decode_twist_stamped": (lambda: decode_twist_stamped(tws),
+                                 lambda: convert.twist_values(deserialize_message(tws, types[3]))),
+        "decode_leader_estimate": (
+            lambda: decode_leader_estimate(js),
+            lambda: convert.leader_estimate(deserialize_message(js, convert.JointState))),
+        "decode_clock": (lambda: decode_clock(clk), lambda: deserialize_message(clk, Clock)),
+    }
+    def per_call(f: Any) -> float:
+        return min(timeit.repeat(f, number=repeat // 5, repeat=5)) / (repeat // 5) * 1e6
+
+    return {name: (per_call(ours), per_call(theirs)) for name, (ours, theirs) in cases.items()}
+
+
+if __name__ == "__main__":
+    for _name, (_ours, _theirs) in benchmark().items():
+        print(f"{_name:24s} {_ours:6.2f} us   rclpy path {_theirs:6.2f} us   x{_theirs / _ours:.0f}")
