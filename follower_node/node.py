@@ -38,7 +38,7 @@ from formation_core.follower import (
 from formation_core.kinematics import WheelGeometry, compensated_twist, unicycle_step
 from formation_core.leader import tracking_error
 from formation_core.observer import LeaderEstimate
-from swarm_ros import convert, params, qos, topics
+from swarm_ros import cdr, convert, params, qos, topics
 from swarm_ros.runtime import Throttle, spin
 
 MAX_STEP_S = 0.1
@@ -76,8 +76,10 @@ class FollowerNode(Node):
         self._error_pub = self.create_publisher(Vector3Stamped, topics.FORMATION_ERROR, qos.STATE)
         self._offset_pub = self.create_publisher(Vector3Stamped, topics.FORMATION_OFFSET,
                                                  qos.STATE)
-        self.create_subscription(JointState, topics.LEADER_ESTIMATE, self._on_estimate, qos.STATE)
-        self.create_subscription(Odometry, topics.ODOM, self._on_odom, qos.STATE)
+        # the hot path takes and gives raw CDR (swarm_ros/cdr.py): no message objects per tick
+        self.create_subscription(JointState, topics.LEADER_ESTIMATE, self._on_estimate, qos.STATE,
+                                 raw=True)
+        self.create_subscription(Odometry, topics.ODOM, self._on_odom, qos.STATE, raw=True)
         # anti-windup: on a tick where the safety filter changed the command, the plant did not do
         # what the law asked, and the gap is not slip: the estimate is not updated from it
         self._filter_acted_ns = -1
@@ -119,16 +121,19 @@ class FollowerNode(Node):
     def _clock_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
-    def _on_estimate(self, msg: JointState) -> None:
-        problem = convert.stamp_problem(msg.header.stamp, self._clock_ns())
+    def _on_estimate(self, data: bytes) -> None:
+        msg = convert.decoded(cdr.decode_joint_state, data, self._warn, "leader estimate")
+        if msg is None:
+            return
+        problem = convert.stamp_problem(msg, self._clock_ns())
         if problem is not None:  # taken, it would hold every true estimate back as older
             self._warn(f"ignoring a leader estimate: {problem}")
             return
-        if convert.is_no_estimate(msg):  # the observer knows nothing at this tick: hold still
-            self._no_estimate_s = convert.stamp_ns(msg.header.stamp) / convert.NS_PER_S
+        if cdr.is_no_estimate(msg):  # the observer knows nothing at this tick: hold still
+            self._no_estimate_s = msg.stamp_ns / convert.NS_PER_S
             self._try_step()
             return
-        est = convert.leader_estimate(msg)
+        est = cdr.leader_estimate(msg)
         if est is None or not convert.all_plausible(est.as_array(), est.pose_rate, est.v_rate,
                                                     est.omega_rate):
             self._warn("ignoring a malformed, non-finite or absurd leader estimate")
@@ -144,10 +149,13 @@ class FollowerNode(Node):
         if msg.vector.y > 0:
             self._filter_acted_ns = max(self._filter_acted_ns, convert.stamp_ns(msg.header.stamp))
 
-    def _on_odom(self, msg: Odometry) -> None:
-        t_ns, pose, v, w = convert.odometry_state(msg)
+    def _on_odom(self, data: bytes) -> None:
+        msg = convert.decoded(cdr.decode_odometry, data, self._warn, "odometry")
+        if msg is None:
+            return
+        t_ns, pose, v, w = convert.odometry_values(msg)
         t = t_ns / convert.NS_PER_S
-        problem = convert.stamp_problem(msg.header.stamp, self._clock_ns())
+        problem = convert.stamp_problem(msg, self._clock_ns())
         if problem is not None:  # no answer: an answer stamped so would stand for a tick to come
             self._warn(f"ignoring an odometry: {problem}")
             return
@@ -172,7 +180,7 @@ class FollowerNode(Node):
         self._pending = None
         self._last_step_s = None
         self._publish_command(t_ns, 0.0, 0.0)
-        self._slip_pub.publish(convert.vector3(t_ns, self.slip_estimate))
+        self._slip_pub.publish(convert.vector3_cdr(t_ns, self.slip_estimate))
 
     def _try_step(self) -> None:
         if self._pending is None:
@@ -222,9 +230,9 @@ class FollowerNode(Node):
             self._hold(t_ns, False)
             return
         self._publish_command(t_ns, v_cmd, w_cmd)
-        self._slip_pub.publish(convert.vector3(t_ns, self.slip_estimate))
-        self._error_pub.publish(convert.vector3(t_ns, error))
-        self._offset_pub.publish(convert.vector3(t_ns, target.offset_world))
+        self._slip_pub.publish(convert.vector3_cdr(t_ns, self.slip_estimate))
+        self._error_pub.publish(convert.vector3_cdr(t_ns, error))
+        self._offset_pub.publish(convert.vector3_cdr(t_ns, target.offset_world))
         if self._mode is not FollowerMode.FIXED and 0.0 < dt <= MAX_STEP_S and \
                 adapts_at(error, self._adapt_max_error_m) and \
                 self._filter_acted_ns < t_ns - int(round(dt * convert.NS_PER_S)):
@@ -232,7 +240,7 @@ class FollowerNode(Node):
                                                       self._gains.slip_bounds)
 
     def _publish_command(self, t_ns: int, v: float, w: float) -> None:
-        self._cmd_pub.publish(convert.twist(v, w, self._stamped, t_ns))
+        self._cmd_pub.publish(convert.twist_cdr(v, w, self._stamped, t_ns))
 
 
 def main(args: list[str] | None = None) -> None:

@@ -22,7 +22,7 @@ from rclpy.node import Node
 from formation_core.adaptation import update_slip_estimate
 from formation_core.kinematics import WheelGeometry, compensated_twist, unicycle_step
 from formation_core.leader import LeaderGains, LeaderMode, leader_law, tracking_error
-from swarm_ros import convert, params, qos, topics
+from swarm_ros import cdr, convert, params, qos, topics
 from swarm_ros.runtime import Throttle, spin
 
 MAX_STEP_S = 0.1  # a longer gap between odometry messages is not integrated into mu_hat
@@ -59,15 +59,20 @@ class LeaderController(Node):
         )
         self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_ESTIMATE, qos.STATE)
         self._error_pub = self.create_publisher(Vector3Stamped, topics.TRACKING_ERROR, qos.STATE)
-        self.create_subscription(Odometry, topics.REFERENCE, self._on_reference, qos.STATE)
-        self.create_subscription(Odometry, topics.ODOM, self._on_odom, qos.STATE)
+        # the hot path takes and gives raw CDR (swarm_ros/cdr.py): no message objects per tick
+        self.create_subscription(Odometry, topics.REFERENCE, self._on_reference, qos.STATE,
+                                 raw=True)
+        self.create_subscription(Odometry, topics.ODOM, self._on_odom, qos.STATE, raw=True)
 
     def _clock_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
-    def _on_reference(self, msg: Odometry) -> None:
-        t_ns, pose, v, w = convert.odometry_state(msg)
-        problem = convert.input_problem(msg.header.stamp, self._clock_ns(), pose, v, w)
+    def _on_reference(self, data: bytes) -> None:
+        msg = convert.decoded(cdr.decode_odometry, data, self._warn, "reference")
+        if msg is None:
+            return
+        t_ns, pose, v, w = convert.odometry_values(msg)
+        problem = convert.input_problem(msg, self._clock_ns(), pose, v, w)
         if problem is not None:
             self._warn(f"ignoring a reference: {problem}")
             return
@@ -80,9 +85,12 @@ class LeaderController(Node):
         self._reference = (t_ns, pose, v, w)
         self._try_step()
 
-    def _on_odom(self, msg: Odometry) -> None:
-        t_ns, pose, v, w = convert.odometry_state(msg)
-        problem = convert.stamp_problem(msg.header.stamp, self._clock_ns())
+    def _on_odom(self, data: bytes) -> None:
+        msg = convert.decoded(cdr.decode_odometry, data, self._warn, "odometry")
+        if msg is None:
+            return
+        t_ns, pose, v, w = convert.odometry_values(msg)
+        problem = convert.stamp_problem(msg, self._clock_ns())
         if problem is not None:  # no answer: an answer stamped so would stand for a tick to come
             self._warn(f"ignoring an odometry: {problem}")
             return
@@ -118,7 +126,7 @@ class LeaderController(Node):
         """Answer an odometry with a zero twist (and the unchanged slip estimate)."""
         self._warn(reason)
         self._publish_command(t_ns, 0.0, 0.0)
-        self._slip_pub.publish(convert.vector3(t_ns, self.slip_estimate))
+        self._slip_pub.publish(convert.vector3_cdr(t_ns, self.slip_estimate))
 
     def _step(self, t_ns: int, pose: np.ndarray, v: float, w: float) -> None:
         assert self._reference is not None
@@ -134,8 +142,8 @@ class LeaderController(Node):
         if self._mode is LeaderMode.OPEN_LOOP:  # drive the reference's velocities as they are
             v_cmd, w_cmd = compensated_twist(v_r, w_r, self.slip_estimate, self._geometry)
             self._publish_command(t_ns, v_cmd, w_cmd)
-            self._slip_pub.publish(convert.vector3(t_ns, self.slip_estimate))
-            self._error_pub.publish(convert.vector3(t_ns, error))
+            self._slip_pub.publish(convert.vector3_cdr(t_ns, self.slip_estimate))
+            self._error_pub.publish(convert.vector3_cdr(t_ns, error))
             return
         horizon = 0.5 * self._period_s if self._zoh else 0.0
         if horizon > 0.0:
@@ -153,15 +161,15 @@ class LeaderController(Node):
             self._stop(t_ns, "law produced a non-finite command: stopping")
             return
         self._publish_command(t_ns, v_cmd, w_cmd)
-        self._slip_pub.publish(convert.vector3(t_ns, self.slip_estimate))
-        self._error_pub.publish(convert.vector3(t_ns, error))
+        self._slip_pub.publish(convert.vector3_cdr(t_ns, self.slip_estimate))
+        self._error_pub.publish(convert.vector3_cdr(t_ns, error))
         if 0.0 < dt <= MAX_STEP_S and self._mode is not LeaderMode.FIXED:
             self.slip_estimate = update_slip_estimate(
                 self.slip_estimate, cmd.slip_rate, dt, self._gains.slip_bounds
             )
 
     def _publish_command(self, t_ns: int, v: float, w: float) -> None:
-        self._cmd_pub.publish(convert.twist(v, w, self._stamped, t_ns))
+        self._cmd_pub.publish(convert.twist_cdr(v, w, self._stamped, t_ns))
 
 
 def main(args: list[str] | None = None) -> None:

@@ -50,7 +50,8 @@ class ReferenceRobot(Node):
         self._t_ns = now_ns
         if now_ns >= self._next_ns:
             v, w, _, _ = self._profile.evaluate(now_ns / convert.NS_PER_S)
-            self._pub.publish(convert.odometry(now_ns, self._pose, v, w, self._frame, self._child))
+            self._pub.publish(convert.odometry_cdr(now_ns, self._pose, v, w, self._frame,
+                                                   self._child))
             self._next_ns = (now_ns // self._period_ns + 1) * self._period_ns  # next multiple
 
 

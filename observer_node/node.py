@@ -37,7 +37,7 @@ from formation_core.observer import (
     initial_estimate,
     observer_step,
 )
-from swarm_ros import convert, links, params, qos, ticks, topics
+from swarm_ros import cdr, convert, links, params, qos, ticks, topics
 from swarm_ros.runtime import Throttle, spin
 
 HISTORY = 8
@@ -71,17 +71,17 @@ class ObserverNode(Node):
         self._pub = self.create_publisher(JointState, topics.LEADER_ESTIMATE, qos.STATE)
         for j in self.neighbours:
             self._heard[j] = deque(maxlen=HISTORY)
-            self.create_subscription(
+            self.create_subscription(  # raw CDR (swarm_ros/cdr.py): no message objects
                 JointState, topics.qualified(j, topics.LEADER_ESTIMATE),
-                partial(self._on_neighbour, j), qos.STATE,
+                partial(self._on_neighbour, j), qos.STATE, raw=True,
             )
         if self.leader:
             self._heard[self.leader] = deque(maxlen=HISTORY)
             self.create_subscription(Odometry, topics.qualified(self.leader, topics.ODOM),
-                                     self._on_leader, qos.STATE)
+                                     self._on_leader, qos.STATE, raw=True)
         ticks.subscribe(self, self._on_clock, clock_hub)
 
-    def _through_link(self, name: str, msg: JointState | Odometry, stamp_ns: int) -> bool:
+    def _through_link(self, name: str, msg: bytes, stamp_ns: int) -> bool:
         """Whether ``msg`` goes on now; a faulty link keeps it (or loses it) and says only that
         ``name`` spoke at ``stamp_ns``, so that the step does not wait for it."""
         link = self.links.get(name)
@@ -107,31 +107,38 @@ class ObserverNode(Node):
                 finally:
                     self._releasing = False
 
-    def _on_neighbour(self, name: str, msg: JointState) -> None:
-        problem = convert.stamp_problem(msg.header.stamp, self._now_ns)
+    def _on_neighbour(self, name: str, data: bytes) -> None:
+        msg = convert.decoded(cdr.decode_joint_state, data, self._warn, f"estimate from {name}")
+        if msg is None:
+            return
+        problem = convert.stamp_problem(msg, self._now_ns)
         if problem is not None:  # taken, it would stand for ticks to come
             self._warn(f"ignoring an estimate from {name}: {problem}")
             return
-        if not self._through_link(name, msg, convert.stamp_ns(msg.header.stamp)):
+        if not self._through_link(name, data, msg.stamp_ns):
             return
-        if convert.is_no_estimate(msg):
-            self._spoke[name] = convert.stamp_ns(msg.header.stamp) / convert.NS_PER_S
+        if cdr.is_no_estimate(msg):
+            self._spoke[name] = msg.stamp_ns / convert.NS_PER_S
             self._try_step()
             return
-        est = convert.leader_estimate(msg)
+        est = cdr.leader_estimate(msg)
         if est is None or not convert.all_plausible(est.as_array(), est.pose_rate, est.v_rate,
                                                     est.omega_rate):
             self._warn(f"ignoring a malformed, non-finite or absurd estimate from {name}")
             return
         self._remember(name, est)
 
-    def _on_leader(self, msg: Odometry) -> None:
-        t_ns, pose, v, w = convert.odometry_state(msg)
-        problem = convert.input_problem(msg.header.stamp, self._now_ns, pose, v, w)
+    def _on_leader(self, data: bytes) -> None:
+        msg = convert.decoded(cdr.decode_odometry, data, self._warn,
+                              f"odometry of the leader {self.leader}")
+        if msg is None:
+            return
+        t_ns, pose, v, w = convert.odometry_values(msg)
+        problem = convert.input_problem(msg, self._now_ns, pose, v, w)
         if problem is not None:
             self._warn(f"ignoring an odometry of the leader {self.leader}: {problem}")
             return
-        if not self._through_link(self.leader, msg, t_ns):
+        if not self._through_link(self.leader, data, t_ns):
             return
         t = t_ns / convert.NS_PER_S
         history = self._heard[self.leader]
@@ -207,7 +214,7 @@ class ObserverNode(Node):
         if not heard:
             if self.estimate is not None:
                 self._warn("no live source: publishing no estimate")
-            self._pub.publish(convert.no_estimate_msg(t_ns, self._frame))
+            self._pub.publish(cdr.encode_no_estimate(t_ns, self._frame))
             return
         if self.estimate is None or t - self.estimate.stamp_s > self._timeout_s:
             estimate = initial_estimate(heard, t)  # first tick, or back from isolation
@@ -217,10 +224,10 @@ class ObserverNode(Node):
         if not convert.all_finite(e.as_array(), e.pose_rate, e.v_rate, e.omega_rate):
             self._warn("the observer step gave a non-finite estimate: restarting from the sources")
             self.estimate = None
-            self._pub.publish(convert.no_estimate_msg(t_ns, self._frame))
+            self._pub.publish(cdr.encode_no_estimate(t_ns, self._frame))
             return
         self.estimate = estimate
-        self._pub.publish(convert.leader_estimate_msg(self.estimate, self._frame))
+        self._pub.publish(cdr.encode_leader_estimate(self.estimate, self._frame))
 
 
 def main(args: list[str] | None = None) -> None:

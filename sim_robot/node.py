@@ -43,10 +43,15 @@ from formation_core.kinematics import (
     integrate_plant,
 )
 from formation_core.slip import slip_field as varying_slip
-from swarm_ros import convert, params, qos, ticks, topics
+from swarm_ros import cdr, convert, params, qos, ticks, topics
 from swarm_ros.runtime import Throttle, spin
 
 NO_SLIP = ConstantSlip(1.0, 1.0)
+
+
+def _command_values_stamped(data: bytes) -> tuple[float, float]:
+    m = cdr.decode_twist_stamped(data)
+    return m.v, m.omega
 
 
 class SimRobot(Node):
@@ -92,8 +97,10 @@ class SimRobot(Node):
         self._truth_pub = (self.create_publisher(Odometry, topics.GROUND_TRUTH, qos.STATE)
                            if self._delay_ns > 0 or any(self._noise) else None)
         self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_TRUE, qos.STATE)
+        # the hot path takes and gives raw CDR (swarm_ros/cdr.py): no message objects per tick
         self.create_subscription(
-            TwistStamped if self._stamped else Twist, topics.CMD_VEL, self._on_command, qos.STATE
+            TwistStamped if self._stamped else Twist, topics.CMD_VEL, self._on_command, qos.STATE,
+            raw=True,
         )
         ticks.subscribe(self, self._on_clock, clock_hub)
 
@@ -120,8 +127,13 @@ class SimRobot(Node):
             self._publish(now_ns)
             self._next_odom_ns = (now_ns // self._period_ns + 1) * self._period_ns
 
-    def _on_command(self, msg: Twist | TwistStamped) -> None:
-        v, omega = convert.twist_values(msg)
+    def _on_command(self, data: bytes) -> None:
+        command = convert.decoded(_command_values_stamped if self._stamped else cdr.decode_twist,
+                                  data, self._warn_bad, "cmd_vel")
+        if command is None:
+            self.rejected_commands += 1
+            return
+        v, omega = command
         if not convert.all_plausible(v, omega):
             self.rejected_commands += 1
             self._warn_bad(f"ignoring non-finite cmd_vel (v={v}, omega={omega})")
@@ -151,18 +163,17 @@ class SimRobot(Node):
     def _publish(self, t_ns: int) -> None:
         s = self._state
         pose, v, omega = self._measured(t_ns)
+        # raw CDR (swarm_ros/cdr.py): the same bytes as the messages, without building them
         self._odom_pub.publish(
-            convert.odometry(t_ns, pose, v, omega, self._frame, self._child_frame)
-        )
+            convert.odometry_cdr(t_ns, pose, v, omega, self._frame, self._child_frame))
         if self._truth_pub is not None:
             self._truth_pub.publish(
-                convert.odometry(t_ns, s.pose, s.v, s.omega, self._frame, self._child_frame))
+                convert.odometry_cdr(t_ns, s.pose, s.v, s.omega, self._frame, self._child_frame))
         e = self._encoder
         self._wheel_odom_pub.publish(
-            convert.odometry(t_ns, e.pose, e.v, e.omega, self._odom_frame, self._child_frame)
-        )
+            convert.odometry_cdr(t_ns, e.pose, e.v, e.omega, self._odom_frame, self._child_frame))
         mu = self._slip.ratios(s.time_s, s.pose[0], s.pose[1])
-        self._slip_pub.publish(convert.vector3(t_ns, mu))
+        self._slip_pub.publish(convert.vector3_cdr(t_ns, mu))
 
 
     def _measured(self, t_ns: int) -> tuple[np.ndarray, float, float]:

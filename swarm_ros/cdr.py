@@ -165,12 +165,12 @@ def _align8(offset: int) -> int:
 
 
 def _empty_double_sequences(offset: int, count: int) -> bytes:
-    """``count`` empty float64 sequences at ``offset``, with the size estimate's padding after
-    each count (zeros: the counts are zero too), as ``serialize_message`` returns them."""
-    end = offset
-    for _ in range(count):
-        end = _align8(end + (-end & 3) + 4)
-    return bytes(end - offset)
+    """``count`` empty float64 sequences at ``offset``: their zero counts, and no alignment for
+    the elements there are none of. That is what a typed publisher puts on the wire (and what
+    rosbags' exact-size reader takes); ``serialize_message`` returns up to 8 bytes more, because
+    it sizes its buffer by Fast DDS's estimate, which aligns for the missing elements."""
+    out, _ = _count(0, offset)
+    return out * count if len(out) == 4 else out + _U32.pack(0) * (count - 1)
 
 
 @lru_cache(maxsize=256)

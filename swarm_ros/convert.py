@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import math
 import struct
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -13,6 +14,9 @@ from sensor_msgs.msg import JointState
 
 from formation_core.angles import quaternion_from_yaw, yaw_from_quaternion
 from formation_core.observer import LeaderEstimate
+from swarm_ros import cdr
+
+T = TypeVar("T")
 
 NS_PER_S = 1_000_000_000
 # Plausibility of what a node hears (bad input: said once, throttled, and ignored or answered by a
@@ -89,6 +93,22 @@ def odometry_state(msg: Odometry) -> tuple[int, np.ndarray, float, float]:
     )
 
 
+def odometry_values(m: cdr.OdometryData) -> tuple[int, np.ndarray, float, float]:
+    """What :func:`odometry_state` gives, from an odometry decoded by :mod:`swarm_ros.cdr`."""
+    return m.stamp_ns, np.array((m.x, m.y, m.theta)), m.v, m.omega
+
+
+def decoded(decode: Callable[[bytes], T], data: bytes, warn: Callable[[str], Any],
+            what: str) -> T | None:
+    """``decode(data)``, or None after saying (through ``warn``) that ``what`` was malformed: the
+    nodes take their hot-path topics as raw CDR (:mod:`swarm_ros.cdr`)."""
+    try:
+        return decode(data)
+    except cdr.CdrError as exc:
+        warn(f"ignoring a malformed {what}: {exc}")
+        return None
+
+
 def odometry(t_ns: int, pose: Any, v: float, omega: float, frame_id: str, child: str) -> Odometry:
     msg = Odometry()
     msg.header.stamp = to_stamp(t_ns)
@@ -134,6 +154,28 @@ def vector3(t_ns: int, values: Any, frame_id: str = "") -> Vector3Stamped:
 
 def _scalars(values: tuple[Any, ...]) -> bool:
     return all(type(v) is float or type(v) is int for v in values)
+
+
+def vector3_cdr(t_ns: int, values: Any, frame_id: str = "") -> bytes:
+    """:func:`vector3` serialized (raw CDR, ready for ``Publisher.publish``), without the message
+    object: 1 us instead of about 30."""
+    c = [float(v) for v in values][:3]
+    c += [0.0] * (3 - len(c))
+    return cdr.encode_vector3_stamped(t_ns, c[0], c[1], c[2], frame_id)
+
+
+def twist_cdr(v: float, omega: float, stamped: bool, t_ns: int = 0, frame_id: str = "") -> bytes:
+    """:func:`twist` serialized (raw CDR)."""
+    if stamped:
+        return cdr.encode_twist_stamped(t_ns, float(v), float(omega), frame_id)
+    return cdr.encode_twist(float(v), float(omega))
+
+
+def odometry_cdr(t_ns: int, pose: Any, v: float, omega: float, frame_id: str,
+                 child: str) -> bytes:
+    """:func:`odometry` serialized (raw CDR)."""
+    return cdr.encode_odometry(t_ns, float(pose[0]), float(pose[1]), float(pose[2]), float(v),
+                               float(omega), frame_id, child)
 
 
 def all_finite(*values: Any) -> bool:

@@ -19,6 +19,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from rclpy.clock import ROSClock
 from rclpy.node import Node
 from rclpy.time_source import TimeSource
 from rosgraph_msgs.msg import Clock
@@ -40,7 +41,9 @@ class ClockHub:
 
     def attach(self, node: Node) -> None:
         """Make ``node``'s clock follow ``/clock`` (the node was created with use_sim_time False)."""
-        self._time_source.attach_clock(node.get_clock())
+        clock = node.get_clock()
+        assert isinstance(clock, ROSClock)  # a node's clock is ROS time unless told otherwise
+        self._time_source.attach_clock(clock)
 
     def add(self, handler: TickHandler) -> None:
         self._handlers.append(handler)

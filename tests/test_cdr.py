@@ -21,6 +21,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
@@ -33,6 +34,8 @@ FAST = settings(max_examples=150, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow])
 
 _PRIMITIVES = {"double": "d", "int32": "i", "uint32": "I"}
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
 def reference_cdr(msg: Any, big_endian: bool = False) -> tuple[bytes, set[int], int]:
@@ -88,14 +91,18 @@ def reference_cdr(msg: Any, big_endian: bool = False) -> tuple[bytes, set[int], 
 
 
 def assert_same_bytes(ours: bytes, msg: Any) -> None:
-    """``ours`` is ``serialize_message(msg)`` but for padding, which is zero in ``ours``."""
+    """``ours`` is what a typed publisher of ``msg`` sends: ``serialize_message(msg)`` but for
+    padding (zero in ``ours``) and for the bytes it adds after the last field (its buffer is
+    sized by Fast DDS's estimate, which aligns for the elements of a trailing empty float64
+    sequence; the wire, and rosbags' exact-size reader, have the data alone)."""
     theirs = serialize_message(msg)
     ref, padding, length = reference_cdr(msg)
     assert len(theirs) == length  # the oracle's idea of Fast DDS's length is right
-    assert len(ours) == len(theirs)
-    assert ours == ref + bytes(length - len(ref))
-    for i, (a, b) in enumerate(zip(ours, theirs, strict=True)):
-        assert a == b or i in padding or i >= len(ref), (i, ours.hex(), theirs.hex())
+    assert ours == ref
+    for i, (a, b) in enumerate(zip(ours, theirs, strict=False)):
+        assert a == b or i in padding, (i, ours.hex(), theirs.hex())
+    name = type(msg).__module__.split(".")[0] + "/msg/" + type(msg).__name__
+    TYPESTORE.deserialize_cdr(ours, name)  # exactly sized, or it raises
 
 
 def same(a: Any, b: Any) -> bool:
