@@ -152,10 +152,6 @@ def vector3(t_ns: int, values: Any, frame_id: str = "") -> Vector3Stamped:
     return msg
 
 
-def _scalars(values: tuple[Any, ...]) -> bool:
-    return all(type(v) is float or type(v) is int for v in values)
-
-
 def vector3_cdr(t_ns: int, values: Any, frame_id: str = "") -> bytes:
     """:func:`vector3` serialized (raw CDR, ready for ``Publisher.publish``), without the message
     object: 1 us instead of about 30."""
@@ -178,18 +174,39 @@ def odometry_cdr(t_ns: int, pose: Any, v: float, omega: float, frame_id: str,
                                float(omega), frame_id, child)
 
 
+_SMALL = 16  # arrays up to this size are checked as Python floats: numpy's per-call cost dominates
+
+
+def _numbers(values: tuple[Any, ...]) -> list[float] | None:
+    """``values`` (scalars, small float arrays, tuples of them) as one flat list of numbers, or
+    None when something is bigger or of another kind (then numpy checks it)."""
+    out: list[float] = []
+    for v in values:
+        if type(v) is float or type(v) is int:
+            out.append(v)
+        elif type(v) is np.ndarray and v.size <= _SMALL and v.dtype.kind in "fi":
+            out.extend(v.ravel().tolist())
+        elif type(v) is tuple and all(type(c) is float or type(c) is int for c in v):
+            out.extend(v)
+        else:
+            return None
+    return out
+
+
 def all_finite(*values: Any) -> bool:
     """True when every number in ``values`` (scalars or arrays) is finite."""
-    if _scalars(values):  # the per-message case, without numpy's per-call overhead
-        return all(math.isfinite(v) for v in values)
+    numbers = _numbers(values)
+    if numbers is not None:  # the per-message case, without numpy's per-call overhead
+        return all(math.isfinite(v) for v in numbers)
     return all(bool(np.all(np.isfinite(np.asarray(v, dtype=float)))) for v in values)
 
 
 def all_plausible(*values: Any) -> bool:
     """True when every number in ``values`` is finite and within +-MAX_INPUT (what a node takes
     from a message; 1e300 is as bad as NaN: the laws would turn it into inf or saturate on it)."""
-    if _scalars(values):  # NaN fails every comparison
-        return all(-MAX_INPUT <= v <= MAX_INPUT for v in values)
+    numbers = _numbers(values)
+    if numbers is not None:  # NaN fails every comparison
+        return all(-MAX_INPUT <= v <= MAX_INPUT for v in numbers)
     return all(bool(np.all(np.abs(np.asarray(v, dtype=float)) <= MAX_INPUT)) for v in values)
 
 
