@@ -13,6 +13,7 @@ chunk and rewrites a complete bag in place.
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import os
 import queue
@@ -23,6 +24,7 @@ import zlib
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
+from itertools import accumulate, chain, repeat
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -128,6 +130,15 @@ def _atomic_write(path: Path, text: str) -> None:
 # One Message record's fixed part: opcode, record length, channel id, sequence, log time, publish time.
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")
 _MESSAGE_FIELDS = 2 + 4 + 8 + 8
+_MESSAGE_RECORD = 1 + 8 + _MESSAGE_FIELDS  # bytes of a Message record besides its data
+_MESSAGE_FORMAT = "BQHIQQ{}s"  # a whole Message record, for data of {} bytes
+
+
+@lru_cache(maxsize=512)
+def _run_struct(size: int, n: int) -> struct.Struct:
+    """The Struct of ``n`` Message records whose data have ``size`` bytes each."""
+    return struct.Struct("<" + _MESSAGE_FORMAT.format(size) * n)
+
 _INDEX_HEAD = struct.Struct("<BQHI")  # MessageIndex: opcode, record length, channel id, bytes
 _QUEUED_JOBS = 64  # chunks waiting for the file thread before writers block (16 MiB at 256 KiB)
 
@@ -261,32 +272,71 @@ class _McapFile:
     def add_messages(self, channel_id: int, sequence: int,
                      messages: Iterable[tuple[int, int, bytes]]) -> None:
         """Append ``(log_time, publish_time, data)`` messages of one channel, numbered from
-        ``sequence``. A chunk is finished as soon as it exceeds ``chunk_size``."""
-        pack, limit = _MESSAGE_HEAD.pack, self._chunk_size
-        buf, index = self._buf, None
-        lo, hi = (self._chunk_start_ns, self._chunk_end_ns) if self._chunk_messages else (-1, 0)
-        n = 0
-        for log_ns, publish_ns, data in messages:
-            if index is None:  # the channel's index in this chunk starts with its first message
-                index = self._index.setdefault(channel_id, [])
-            index.append(log_ns)
-            index.append(len(buf))
-            buf += pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), channel_id,
-                        (sequence + n) & 0xFFFFFFFF, log_ns, publish_ns)
-            buf += data
-            n += 1
-            if log_ns < lo or lo < 0:
-                lo = log_ns
-            if log_ns > hi:
-                hi = log_ns
-            if len(buf) > limit:
-                self._account(channel_id, n, lo, hi)
-                sequence, n = sequence + n, 0
-                self.finish_chunk()
-                buf, index = self._buf, None
-                lo, hi = -1, 0
-        if n:
-            self._account(channel_id, n, lo, hi)
+        ``sequence``: :meth:`add_columns` with the three columns."""
+        rows = list(messages)
+        self.add_columns(channel_id, sequence, [m[0] for m in rows], [m[1] for m in rows],
+                         [m[2] for m in rows])
+
+    def add_columns(self, channel_id: int, sequence: int, log_times: Sequence[int],
+                    publish_times: Sequence[int], datas: Sequence[bytes],
+                    bounds: tuple[int, int] | None = None) -> None:
+        """Append the messages ``datas`` of one channel (their log and publish times alongside),
+        numbered from ``sequence``; ``bounds`` is (min, max) of ``log_times`` if the caller knows
+        it. A chunk is finished as soon as it exceeds ``chunk_size``, as ``mcap.writer.Writer``
+        does.
+
+        No Python code runs per message: the messages that go into the open chunk are packed,
+        headers and data, by one ``struct.pack`` (its format cached when they have one size, the
+        common case of a topic) fed by C iterators; their index entries likewise."""
+        n = len(datas)
+        if n == 0:
+            return
+        buf, limit = self._buf, self._chunk_size
+        start = len(buf)
+        lens = list(map(len, datas))
+        size = lens[0]
+        offsets: Sequence[int]
+        if lens.count(size) == n:  # one size: the common case
+            step = _MESSAGE_RECORD + size
+            # messages into this chunk: up to the first that takes it past the limit
+            m = n if start + (n - 1) * step <= limit else (
+                (limit - start) // step + 1 if start <= limit else 1)
+            fmt = _run_struct(size, m)
+            offsets = range(start, start + m * step, step)
+        else:
+            ends = list(accumulate(map(_MESSAGE_RECORD.__add__, lens), initial=start))
+            m = min(bisect.bisect_right(ends, limit, 1), n)
+            fmt = struct.Struct("<" + "".join(map(_MESSAGE_FORMAT.format, lens[:m])))
+            offsets = ends[:m]
+        rest: tuple[Sequence[int], Sequence[int], Sequence[bytes]] | None = None
+        if m < n:  # the rest goes into the next chunk(s)
+            rest = (log_times[m:], publish_times[m:], datas[m:])
+            log_times, publish_times, datas, lens = (log_times[:m], publish_times[:m],
+                                                      datas[:m], lens[:m])
+            bounds = None
+        seqs: Sequence[int] = range(sequence, sequence + m)
+        if sequence + m > 0x1_0000_0000:  # the uint32 sequence wraps (after 4e9 messages)
+            seqs = [s & 0xFFFFFFFF for s in seqs]
+        try:
+            records = fmt.pack(*chain.from_iterable(zip(
+                repeat(Opcode.MESSAGE), map(_MESSAGE_FIELDS.__add__, lens), repeat(channel_id),
+                seqs, log_times, publish_times, datas)))
+        except struct.error:  # data in another buffer type (memoryview, numpy) than bytes
+            records = fmt.pack(*chain.from_iterable(zip(
+                repeat(Opcode.MESSAGE), map(_MESSAGE_FIELDS.__add__, lens), repeat(channel_id),
+                seqs, log_times, publish_times, map(bytes, datas))))
+        buf += records
+        # the channel's index in this chunk: log time, offset of the record, per message
+        self._index.setdefault(channel_id, []).extend(
+            chain.from_iterable(zip(log_times, offsets, strict=True)))
+        lo, hi = bounds if bounds is not None else (min(log_times), max(log_times))
+        if self._chunk_messages:
+            lo, hi = min(lo, self._chunk_start_ns), max(hi, self._chunk_end_ns)
+        self._account(channel_id, m, lo, hi)
+        if len(buf) > limit:
+            self.finish_chunk()
+        if rest is not None:
+            self.add_columns(channel_id, sequence + m, *rest)
 
     def _account(self, channel_id: int, n: int, lo: int, hi: int) -> None:
         self._chunk_start_ns, self._chunk_end_ns = lo, hi
@@ -543,17 +593,28 @@ class BagWriter:
         ``raw=True`` subscriptions deliver it. BagError on unknown topic, negative time,
         or a closed writer. ``publish_time_ns`` defaults to ``log_time_ns``."""
         publish = log_time_ns if publish_time_ns is None else publish_time_ns
-        self._append(topic, ((log_time_ns, publish, data),), log_time_ns, log_time_ns)
+        self._append(topic, (log_time_ns,), (publish,), (data,))
 
     def write_batch(self, topic: str, messages: Sequence[tuple[int, bytes]]) -> None:
         """Append ``(log_time_ns, data)`` messages of one topic (publish time = log time) under
-        one lock: what the recorder takes from a reader at once. Errors as :meth:`write`."""
+        one lock. Errors as :meth:`write`."""
         if messages:
             times = [t for t, _ in messages]
-            self._append(topic, [(t, t, d) for t, d in messages], min(times), max(times))
+            self._append(topic, times, times, [d for _, d in messages])
 
-    def _append(self, topic: str, messages: Sequence[tuple[int, int, bytes]], lo: int,
-                hi: int) -> None:
+    def write_columns(self, topic: str, log_times_ns: Sequence[int],
+                      datas: Sequence[bytes]) -> None:
+        """Append the messages ``datas`` of one topic with their log times (publish time = log
+        time) under one lock: what the recorder takes from a reader at once, in the form that
+        costs no Python work per message. Errors as :meth:`write`."""
+        if len(log_times_ns) != len(datas):
+            raise BagError(f"{len(log_times_ns)} log times for {len(datas)} messages on {topic}")
+        if datas:
+            self._append(topic, log_times_ns, log_times_ns, datas)
+
+    def _append(self, topic: str, log_times: Sequence[int], publish_times: Sequence[int],
+                datas: Sequence[bytes]) -> None:
+        lo, hi = min(log_times), max(log_times)
         with self._lock:
             self._check_open()
             info = self._topics.get(topic)
@@ -563,9 +624,11 @@ class BagWriter:
                 raise BagError(f"negative log time {lo} on {topic}")
             if self._metadata_stale:  # the topic registered in a deferred_metadata() block
                 self._write_stale_metadata()
-            self._mcap.add_messages(info.channel_id, info.count, messages)
-            info.count += len(messages)
-            self._count += len(messages)
+            self._mcap.add_columns(info.channel_id, info.count, log_times, publish_times, datas,
+                                   (lo, hi))
+            n = len(datas)
+            info.count += n
+            self._count += n
             first, last = info.first_ns, info.last_ns
             info.first_ns = lo if first is None else min(first, lo)
             info.last_ns = hi if last is None else max(last, hi)

@@ -129,6 +129,8 @@ class BenchResult:
     backlog_s: float
     drops: int
     duplicates: int
+    topic_drops: dict[str, int]  # per topic: sent there (the publishers' counts) - in the bag there
+    drops_due_s: tuple[float, float] | None  # when the first and last dropped message were due
     recorder_cpu_cores: float
     recorder_cpu_us: float  # recorder CPU per recorded message
     publisher_cpu_cores: float
@@ -251,19 +253,36 @@ def run_bench(config: BenchConfig) -> BenchResult:
         rec = json.loads(recorder.expect("RESULT", time.monotonic() + DRAIN_MAX_S + 30.0))
         recorder.proc.wait(timeout=30.0)
         load_after = os.getloadavg()
-        seen: set[tuple[int, int]] = set()
+        # the bag read back: which (publisher, sequence) is on which topic
+        seen: dict[str, set[tuple[int, int]]] = {t: set() for t in config.topic_names()}
         duplicates = 0
         try:
             for m in read_raw(bag):
                 seq, publisher = STAMP.unpack_from(m.data, 4)
                 key = (publisher, seq)
-                if key in seen:
+                on_topic = seen.setdefault(m.topic, set())
+                if key in on_topic:
                     duplicates += 1
-                seen.add(key)
+                on_topic.add(key)
         except BagError as exc:
             raise BenchError(f"the recorded bag is unreadable: {exc}") from None
-        expected = {(p, s) for p, r in enumerate(reports) for s in range(r["sent"])}
-        recorded = len(seen & expected)
+        # what the publishers sent, topic by topic: message s of publisher p went to its topic
+        # s mod (its topics); each publisher's own per-topic counts must agree
+        expected: dict[str, set[tuple[int, int]]] = {t: set() for t in config.topic_names()}
+        for p, r in enumerate(reports):
+            names = config.topic_names(p)
+            for s in range(r["sent"]):
+                expected[names[s % len(names)]].add((p, s))
+            if {t: len(expected[t]) for t in names} != r["per_topic"]:
+                raise BenchError(f"publisher {p}'s own counts {r['per_topic']} disagree with "
+                                 f"the messages it says it sent")
+        missing = {t: expected[t] - seen.get(t, set()) for t in expected}
+        topic_drops = {t: len(keys) for t, keys in missing.items()}
+        recorded = sum(len(expected[t] & seen.get(t, set())) for t in expected)
+        lost = [key for keys in missing.values() for key in keys]
+        per_publisher_rate = config.rate / config.publishers
+        drops_due_s = (min(s for _, s in lost) / per_publisher_rate,
+                       max(s for _, s in lost) / per_publisher_rate) if lost else None
         recording_s = max(rec["last_monotonic"] - go_monotonic, 0.0)
         publish_s = max(r["elapsed_s"] for r in reports)
         sent = sum(r["sent"] for r in reports)
@@ -274,7 +293,8 @@ def run_bench(config: BenchConfig) -> BenchResult:
             publish_s=publish_s, publishers_acked=all(r["acked"] for r in reports),
             recorded=recorded, recorded_rate=recorded / recording_s if recording_s > 0 else 0.0,
             recording_s=recording_s, backlog_s=max(0.0, rec["last_monotonic"] - last_publish),
-            drops=len(expected - seen), duplicates=duplicates,
+            drops=sum(topic_drops.values()), duplicates=duplicates, topic_drops=topic_drops,
+            drops_due_s=drops_due_s,
             recorder_cpu_cores=rec_cpu / max(recording_s, 1e-9),
             recorder_cpu_us=1e6 * rec_cpu / max(recorded, 1),
             publisher_cpu_cores=sum(r["cpu_s"] / max(r["elapsed_s"], 1e-9) for r in reports),
@@ -320,7 +340,12 @@ def format_result(config: BenchConfig, r: BenchResult) -> str:
            f"  (the publishers could not keep the pace: stopped at {config.limit_s:g} s)"),
         f"recorded: {r.recorded} msgs in {r.recording_s:.2f} s = {r.recorded_rate:.0f} msgs/s; "
         f"the last taken {r.backlog_s:.2f} s after the last publish",
-        f"drops:    {r.drops} ({loss:.3f} %), duplicates {r.duplicates}",
+        f"drops:    {r.drops} ({loss:.3f} %), duplicates {r.duplicates}" + (
+            "; per topic (sent by the publishers - in the bag): " + ", ".join(
+                f"{t} {n}" for t, n in r.topic_drops.items() if n)
+            + (f"; the dropped messages were due {r.drops_due_s[0]:.2f} s to "
+               f"{r.drops_due_s[1]:.2f} s after the start" if r.drops_due_s else "")
+            if r.drops else ""),
         f"duration: {r.publish_s:.2f} s publishing",
         f"CPU:      recorder {r.recorder_cpu_cores:.2f} cores ({r.recorder_cpu_us:.1f} us a "
         f"message), publishers "
@@ -402,7 +427,9 @@ def _publisher_main(publisher: int, topic_list: str, count: int, rate: float, ti
         if commands.get(timeout=READY_TIMEOUT_S + 30.0) != "GO":
             return 1
         n_pubs, pack, sent = len(pubs), STAMP.pack_into, 0
-        publish = [p.publish for p in pubs]
+        # serialized CDR straight to rmw (what Publisher.publish(bytes) calls, without its
+        # isinstance checks: 3.5 of 14 us a message here), so that the load is cheap to make
+        publish = [p.handle.publish_raw for p in pubs]
         cpu0, t0 = time.process_time(), time.monotonic()
         while sent < count and time.monotonic() - t0 < limit_s:
             due = min(count, int((time.monotonic() - t0) * rate) + 1)
@@ -417,8 +444,11 @@ def _publisher_main(publisher: int, topic_list: str, count: int, rate: float, ti
         elapsed, cpu = time.monotonic() - t0, time.process_time() - cpu0
         end_monotonic = time.monotonic()  # CLOCK_MONOTONIC: one clock for all processes
         acked = all(p.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S)) for p in pubs)
+        names = topic_list.split(",")
+        per_topic = {t: sent // n_pubs + (k < sent % n_pubs) for k, t in enumerate(names)}
         print("RESULT " + json.dumps({"sent": sent, "elapsed_s": elapsed, "cpu_s": cpu,
-                                      "end_monotonic": end_monotonic, "acked": acked}), flush=True)
+                                      "end_monotonic": end_monotonic, "acked": acked,
+                                      "per_topic": per_topic}), flush=True)
         return 0
     finally:
         node.destroy_node()
@@ -459,6 +489,10 @@ def _recorder_main(bag: str, topic_list: str, reader_thread: bool, history: int 
             executor.spin_once(timeout_sec=0.02)
             if not matched and not recorder.unmatched():
                 matched = True
+                # the topics into the bag before the start, as swarm run does (not at the
+                # first message, while the publishers already send)
+                if hasattr(recorder, "register_expected"):
+                    recorder.register_expected()
                 print("MATCHED", flush=True)
             with contextlib.suppress(queue.Empty):
                 command = commands.get_nowait()

@@ -6,7 +6,9 @@ QoS follows the publishers, like rosbag2: reliable unless some publisher is best
 
 Messages are taken in batches: when a reader has one message ready, every message already
 waiting in it is taken at once (``take_message`` in a loop, up to ``MAX_BATCH``) and written with
-one :meth:`BagWriter.write_batch`. Two ways to run:
+one :meth:`BagWriter.write_columns`. Without an ``on_message`` hook, a batch costs no Python work
+a message but the take itself (one log time for the batch, or DDS arrival times in the reader
+thread); with one, each message gets its own log time, then the hook. Two ways to run:
 
 - in the caller's executor (default): the subscription callback takes the batch, so the hook
   ``on_message`` runs in the executor's thread, message by message and in order, as the
@@ -24,6 +26,7 @@ import importlib
 import threading
 import time
 from collections.abc import Callable
+from operator import itemgetter
 from typing import Any
 
 from rclpy.node import Node
@@ -43,8 +46,10 @@ MAX_BATCH = 1000
 # Reader thread: after a round that took messages, sleep NAP_S so that the next round finds
 # batches rather than single messages (a wake-up costs more than taking a message). The wait
 # shows in no log time: with the wall clock these are the DDS arrival times.
-NAP_S = 0.001
+NAP_S = 0.004
 WAIT_TIMEOUT_NS = 50_000_000  # reader thread: how often it looks for new readers or a stop
+# (data, info) as take_message returns it: the data, the info, and the info's DDS arrival time
+_DATA, _INFO, _RECEIVED = itemgetter(0), itemgetter(1), itemgetter("received_timestamp")
 
 
 def message_class(msgtype: str) -> type:
@@ -73,9 +78,11 @@ class Recorder(Node):
     expected : dict
         topic -> type subscribed from the start (reliable).
     log_time_ns : callable, optional
-        The log time of a message, read as it is taken (default: the wall clock). With the
-        reader thread, the wall clock (None or ``time.time_ns``) is the time the message arrived
-        in DDS (its ``received_timestamp``), which the thread's naps do not shift.
+        The log time of a message, read as it is taken (default: the wall clock): with
+        ``on_message``, once a message, before the hook sees it; without, once a batch, after it is
+        taken (its messages, taken back to back in microseconds, share it). With the reader
+        thread, the wall clock (None or ``time.time_ns``) is the time each message arrived in DDS
+        (its ``received_timestamp``), which the thread's naps do not shift.
     on_message : callable, optional
         ``(topic, cdr_bytes)`` for every message, after its log time is read.
     reader_thread : bool
@@ -169,31 +176,70 @@ class Recorder(Node):
 
     def _record(self, topic: str, msgtype: str, sub: Any, first: bytes | None) -> int:
         """Take ``first`` (if given: the executor took it) and what else waits in ``sub`` (up to
-        MAX_BATCH), write it as one batch; returns how many."""
-        now, hook, arrival = self._now_ns, self._on_message, self._arrival_times
-        batch: list[tuple[int, bytes]] = []
+        MAX_BATCH), write it as one batch; returns how many.
+
+        Without a hook nothing runs in Python per message but the take: the batch gets one log
+        time, read once it is taken (in the reader thread with the wall clock: each message's
+        DDS arrival time). With a hook, each message gets its own log time, read before the hook
+        sees it (a hook may move the clock, as ``swarm run``'s does)."""
+        if self._on_message is not None:
+            return self._record_each(topic, msgtype, sub, first, self._on_message)
+        taken: list[tuple[bytes, dict[str, int]]] = []
+        try:
+            with sub.handle:
+                take, kind, put = sub.handle.take_message, sub.msg_type, taken.append
+                for _ in range(MAX_BATCH - (first is not None)):
+                    message = take(kind, True)
+                    if message is None:
+                        break
+                    put(message)
+        finally:
+            if taken or first is not None:
+                now = self._now_ns()
+                datas = list(map(_DATA, taken))
+                if self._arrival_times:
+                    times = list(map(_RECEIVED, map(_INFO, taken)))
+                    if 0 in times:  # a middleware that does not say when it received them
+                        times = [t or now for t in times]
+                else:
+                    times = [now] * len(datas)
+                if first is not None:
+                    datas.insert(0, first)
+                    times.insert(0, now)
+                self._write(topic, msgtype, times, datas)
+        return len(taken) + (first is not None)
+
+    def _record_each(self, topic: str, msgtype: str, sub: Any, first: bytes | None,
+                     hook: Callable[[str, bytes], None]) -> int:
+        """:meth:`_record` with a hook: log time, then the hook, message by message in order."""
+        now, arrival = self._now_ns, self._arrival_times
+        times: list[int] = []
+        datas: list[bytes] = []
         try:
             if first is not None:
-                batch.append((now(), first))
-                if hook is not None:
-                    hook(topic, first)
+                times.append(now())
+                datas.append(first)
+                hook(topic, first)
             with sub.handle:
                 take, kind = sub.handle.take_message, sub.msg_type
-                while len(batch) < MAX_BATCH:
+                while len(datas) < MAX_BATCH:
                     taken = take(kind, True)
                     if taken is None:
                         break
                     data, info = taken
-                    batch.append(((arrival and info.get("received_timestamp")) or now(), data))
-                    if hook is not None:
-                        hook(topic, data)
+                    times.append((arrival and info["received_timestamp"]) or now())
+                    datas.append(data)
+                    hook(topic, data)
         finally:
-            if batch:
-                if topic not in self._registered:
-                    self._register(topic, msgtype)
-                self._writer.write_batch(topic, batch)
-                self.received += len(batch)
-        return len(batch)
+            if datas:
+                self._write(topic, msgtype, times, datas)
+        return len(datas)
+
+    def _write(self, topic: str, msgtype: str, times: list[int], datas: list[bytes]) -> None:
+        if topic not in self._registered:
+            self._register(topic, msgtype)
+        self._writer.write_columns(topic, times, datas)
+        self.received += len(datas)
 
     def _read(self) -> None:
         """The reader thread: wait on every reader, take what is there, nap when busy."""

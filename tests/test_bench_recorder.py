@@ -133,11 +133,13 @@ def test_fast_mcap_path_writes_what_mcap_writes(tmp_path: Path, compression: Com
     rng = random.Random(7)
     t = 1_700_000_000_000_000_000
     batches = []
-    for _ in range(300):  # batches of 1..40 messages, times not always increasing, many chunks
+    for i in range(300):  # batches of 1..400 messages, times not always increasing, many chunks
         batch = []
-        for _ in range(rng.randint(1, 40)):
+        size = rng.randint(0, 200)  # every other batch: messages of one size (the packed path)
+        for _ in range(rng.randint(1, 40 if i % 3 else 400)):
             t += rng.randint(-3, 1000)
-            batch.append((t, t + 5, struct.pack("<I", rng.getrandbits(32)) * rng.randint(1, 200)))
+            repeat = size if i % 2 else rng.randint(1, 200)
+            batch.append((t, t + 5, struct.pack("<I", rng.getrandbits(32)) * repeat))
         batches.append(batch)
     with open(tmp_path / "mcap.mcap", "wb") as f:
         _drive(Writer(f, chunk_size=32 * 1024, compression=compression), False, batches)
