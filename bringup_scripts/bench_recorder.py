@@ -74,6 +74,7 @@ class BenchConfig:
     reader_thread: bool = False
     history: int | None = None  # recorder's reader history per topic; None: the recorder's own
     tick_ms: float = TICK_MS
+    publisher_nice: int = 0  # niceness of the publisher processes (the load, not what is measured)
     keep: Path | None = None  # keep the bag here
 
     @property
@@ -111,6 +112,8 @@ def check_config(config: BenchConfig) -> None:
                          f"({config.publishers}): every publisher owns its topics")
     if not 0 < config.tick_ms <= 1000:
         raise BenchError(f"--tick-ms must be in (0, 1000], got {config.tick_ms:g}")
+    if not 0 <= config.publisher_nice <= 19:
+        raise BenchError(f"--publisher-nice must be in 0..19, got {config.publisher_nice}")
     if config.history is not None and config.history < 1:
         raise BenchError(f"--history must be >= 1, got {config.history}")
     if config.count >= 2**31:
@@ -236,7 +239,7 @@ def run_bench(config: BenchConfig) -> BenchResult:
             publishers.append(_Child(f"publisher {p}", [
                 "publisher", str(p), ",".join(config.topic_names(p)), str(config.share(p)),
                 repr(config.rate / config.publishers), repr(config.tick_ms / 1e3),
-                repr(config.limit_s)],
+                repr(config.limit_s), str(config.publisher_nice)],
                 config.domain_id))
         children += publishers
         for pub in publishers:
@@ -331,7 +334,8 @@ def format_result(config: BenchConfig, r: BenchResult) -> str:
     lines = [
         f"recorder bench: {config.publishers} publisher process(es), {config.topics} topics of "
         f"{MSGTYPE}, {config.count} msgs at {config.rate:g} msgs/s offered ({config.seconds:g} s, "
-        f"sent every {config.tick_ms:g} ms); "
+        f"sent every {config.tick_ms:g} ms"
+        + (f", publishers at nice {config.publisher_nice}" if config.publisher_nice else "") + "); "
         f"recorder: {mode}, history {history}; DDS domain {config.domain_id}, profile "
         f"{profile.name}",
         f"offered:  {r.offered} msgs in {r.publish_s:.2f} s = {r.offered_rate:.0f} msgs/s"
@@ -403,8 +407,10 @@ def _pool(publisher: int) -> list[bytearray]:
 
 
 def _publisher_main(publisher: int, topic_list: str, count: int, rate: float, tick_s: float,
-                    limit_s: float) -> int:
+                    limit_s: float, nice: int = 0) -> int:
     dds.configure()  # the parent's environment already holds the domain
+    if nice > 0:
+        os.nice(nice)
     import rclpy
     from nav_msgs.msg import Odometry
     from rclpy.duration import Duration
@@ -550,6 +556,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--domain-id", type=int, default=None,
                         help="DDS domain of the bench (default: one derived from the process id)")
     parser.add_argument("--keep", type=Path, default=None, help="keep the bag in this directory")
+    parser.add_argument("--publisher-nice", type=int, default=0, metavar="N",
+                        help="run the publisher processes at niceness N (default 0): on a machine "
+                             "with fewer cores than busy processes, the load generators then do "
+                             "not take the CPU the recorder (what is measured) needs")
 
 
 def config_from_args(args: argparse.Namespace) -> BenchConfig:
@@ -565,7 +575,8 @@ def config_from_args(args: argparse.Namespace) -> BenchConfig:
     return BenchConfig(rate=float(pick("rate")), seconds=float(pick("seconds")),
                        publishers=int(pick("publishers")), topics=int(pick("topics")),
                        domain_id=int(domain), reader_thread=args.reader_thread,
-                       history=args.history, tick_ms=args.tick_ms, keep=args.keep)
+                       history=args.history, tick_ms=args.tick_ms, keep=args.keep,
+                       publisher_nice=args.publisher_nice)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -586,9 +597,9 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["publisher"] and len(argv) == 7:
+    if argv[:1] == ["publisher"] and len(argv) in (7, 8):
         return _publisher_main(int(argv[1]), argv[2], int(argv[3]), float(argv[4]),
-                               float(argv[5]), float(argv[6]))
+                               float(argv[5]), float(argv[6]), int((argv + ["0"])[7]))
     if argv[:1] == ["recorder"] and len(argv) >= 3:
         extra = argparse.ArgumentParser(prog="bench_recorder recorder")
         extra.add_argument("--reader-thread", action="store_true")
