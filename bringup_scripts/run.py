@@ -35,6 +35,7 @@ READY_TIMEOUT_S = 30.0
 DRAIN_QUIET_S = 0.3
 DRAIN_MAX_S = 3.0
 HOST_STOP_TIMEOUT_S = 5.0
+CHECK_PERIOD_S = 0.02  # wall time between checks of the hosts and drivers while the clock runs
 LOCKSTEP_TIMEOUT_S = 2.0  # wall time a robot may take to answer one tick before it is given up
 EXTERNAL_IDLE_S = 5.0  # an external /clock silent this long (wall time) ends the run
 EXTERNAL_START_S = 60.0  # ... and one that never starts
@@ -358,7 +359,7 @@ class _Supervisor:
         next_report = started + 1.0
         if self.clock is None:
             next_report = math.inf
-        last_progress_wall = started
+        last_progress_wall = next_check = started
         while self.now_ns < self.duration_ns and not self.stop.is_set():
             before = self.now_ns
             executor.spin_once(timeout_sec=0.01 if options.lockstep else 0.05)
@@ -383,10 +384,12 @@ class _Supervisor:
                               f"at t = {self.now_ns / convert.NS_PER_S:.2f} s")
                 break
             self._apply_kills(hosts)
-            self._check_hosts(hosts)
-            self._restarting = [h for h in self._restarting
-                                if not h.ready.is_set() and h.proc.poll() is None]
-            self.drivers.check_running(now)
+            if now >= next_check:  # process checks at 50 Hz of wall time, not once per message
+                next_check = now + CHECK_PERIOD_S
+                self._check_hosts(hosts)
+                self._restarting = [h for h in self._restarting
+                                    if not h.ready.is_set() and h.proc.poll() is None]
+                self.drivers.check_running(now)
             if next_report == math.inf and self.clock_seen:  # an external clock just started
                 started, next_report = self._clock_started_wall, now + 1.0
             if now >= next_report:

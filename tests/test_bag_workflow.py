@@ -269,5 +269,6 @@ def test_swarm_run_serves_foxglove_to_a_real_client(tmp_path: Path, domain_id: i
     odom = next(p for sub, _, p in got if sub == 1)
     msg = decode(channels["/leader/odom"], odom)
     assert msg.header.frame_id == "world"
-    markers = next(p for sub, _, p in got if sub == 2)
-    assert len(decode(channels["/swarm/markers"], markers).markers) > 10
+    # the first picture may come before every robot's first odometry: the fullest one counts
+    pictures = [decode(channels["/swarm/markers"], p) for sub, _, p in got if sub == 2]
+    assert max(len(m.markers) for m in pictures) > 10
