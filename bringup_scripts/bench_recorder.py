@@ -53,6 +53,7 @@ TICK_MS = 1.0  # publishers' pacing period: what is due is sent every tick, back
 READY_TIMEOUT_S = 60.0
 ACK_TIMEOUT_S = 10.0
 DRAIN_QUIET_S = 0.3
+BURST_GAP_S = 0.05  # dropped messages due further apart than this are counted as two bursts
 DRAIN_MAX_S = 30.0
 # Smoke: 1000 msgs/s keeps half a second of room in Fast DDS's default SHM port queue (512), so
 # that a loaded CI machine pausing the recorder does not fail it (see the README figures).
@@ -134,6 +135,7 @@ class BenchResult:
     duplicates: int
     topic_drops: dict[str, int]  # per topic: sent there (the publishers' counts) - in the bag there
     drops_due_s: tuple[float, float] | None  # when the first and last dropped message were due
+    drop_bursts: int  # runs of dropped messages due less than BURST_GAP_S apart
     recorder_cpu_cores: float
     recorder_cpu_us: float  # recorder CPU per recorded message
     publisher_cpu_cores: float
@@ -284,8 +286,9 @@ def run_bench(config: BenchConfig) -> BenchResult:
         recorded = sum(len(expected[t] & seen.get(t, set())) for t in expected)
         lost = [key for keys in missing.values() for key in keys]
         per_publisher_rate = config.rate / config.publishers
-        drops_due_s = (min(s for _, s in lost) / per_publisher_rate,
-                       max(s for _, s in lost) / per_publisher_rate) if lost else None
+        due = sorted(s / per_publisher_rate for _, s in lost)
+        drops_due_s = (due[0], due[-1]) if due else None
+        drop_bursts = sum(1 for a, b in zip([-1.0, *due], due, strict=False) if b - a > BURST_GAP_S)
         recording_s = max(rec["last_monotonic"] - go_monotonic, 0.0)
         publish_s = max(r["elapsed_s"] for r in reports)
         sent = sum(r["sent"] for r in reports)
@@ -297,7 +300,7 @@ def run_bench(config: BenchConfig) -> BenchResult:
             recorded=recorded, recorded_rate=recorded / recording_s if recording_s > 0 else 0.0,
             recording_s=recording_s, backlog_s=max(0.0, rec["last_monotonic"] - last_publish),
             drops=sum(topic_drops.values()), duplicates=duplicates, topic_drops=topic_drops,
-            drops_due_s=drops_due_s,
+            drops_due_s=drops_due_s, drop_bursts=drop_bursts,
             recorder_cpu_cores=rec_cpu / max(recording_s, 1e-9),
             recorder_cpu_us=1e6 * rec_cpu / max(recorded, 1),
             publisher_cpu_cores=sum(r["cpu_s"] / max(r["elapsed_s"], 1e-9) for r in reports),
@@ -348,7 +351,8 @@ def format_result(config: BenchConfig, r: BenchResult) -> str:
             "; per topic (sent by the publishers - in the bag): " + ", ".join(
                 f"{t} {n}" for t, n in r.topic_drops.items() if n)
             + (f"; the dropped messages were due {r.drops_due_s[0]:.2f} s to "
-               f"{r.drops_due_s[1]:.2f} s after the start" if r.drops_due_s else "")
+               f"{r.drops_due_s[1]:.2f} s after the start, in {r.drop_bursts} burst(s)"
+               if r.drops_due_s else "")
             if r.drops else ""),
         f"duration: {r.publish_s:.2f} s publishing",
         f"CPU:      recorder {r.recorder_cpu_cores:.2f} cores ({r.recorder_cpu_us:.1f} us a "
