@@ -73,10 +73,15 @@ def _refuse_security(env: Mapping[str, str]) -> None:
                              "(HAVE_SECURITY 0); see docs/security.md")
 
 
+TEST_DOMAIN_LIMIT = 149  # test blocks stay in 1..149; benchmarks and manual runs use 150 and up
+
+
 def test_domains(pid: int, size: int = 10) -> range:
-    """A block of ``size`` domain ids for one test process (``pid``): two test runs on one
-    machine get different blocks unless their pids collide modulo the number of blocks."""
-    blocks = (MAX_DOMAIN_ID - 1) // size
+    """A block of ``size`` domain ids for one test process (``pid``), within 1..TEST_DOMAIN_LIMIT
+    (the benchmarks' fixed domains, 200-215, and manual runs stay clear of tests): two test
+    runs on one machine get different blocks unless their pids collide modulo the number of
+    blocks."""
+    blocks = max(TEST_DOMAIN_LIMIT // size, 1)
     first = 1 + size * (pid % blocks)
     return range(first, first + size)
 
