@@ -53,6 +53,7 @@ TICK_MS = 1.0  # publishers' pacing period: what is due is sent every tick, back
 READY_TIMEOUT_S = 60.0
 ACK_TIMEOUT_S = 10.0
 DRAIN_QUIET_S = 0.3
+WATCH_S = 0.005  # the recorder child notes the last message taken this often
 BURST_GAP_S = 0.05  # dropped messages due further apart than this are counted as two bursts
 DRAIN_MAX_S = 30.0
 # Smoke: 1000 msgs/s keeps half a second of room in Fast DDS's default SHM port queue (512), so
@@ -492,10 +493,9 @@ def _recorder_main(bag: str, topic_list: str, reader_thread: bool, history: int 
                             flush_period_s=0.5, only=set(topic_names), context=context, **options)
         executor.add_node(recorder)
         print("RECORDING", flush=True)
-        matched = going = False
-        t_last = cpu_last = 0.0
-        last_count = 0
-        while True:
+        # until the start: match, register the topics, wait for GO (or a stop)
+        matched, command = False, ""
+        while command not in ("GO", "STOP", "EOF"):
             executor.spin_once(timeout_sec=0.02)
             if not matched and not recorder.unmatched():
                 matched = True
@@ -506,13 +506,32 @@ def _recorder_main(bag: str, topic_list: str, reader_thread: bool, history: int 
                 print("MATCHED", flush=True)
             with contextlib.suppress(queue.Empty):
                 command = commands.get_nowait()
-                if command == "GO":
-                    going = True
-                elif command in ("STOP", "EOF"):
-                    break
-            if going and recorder.received != last_count:
-                last_count, t_last, cpu_last = recorder.received, time.monotonic(), \
-                    time.process_time()
+        # recording: this thread runs the loop of swarm record (spin_once, nothing else a
+        # message); a watcher notes every WATCH_S when the last message was taken (and the CPU
+        # used by then), and waits for the stop
+        last = {"count": recorder.received, "t": 0.0, "cpu": 0.0}
+        stop = threading.Event()
+
+        def watch() -> None:
+            while True:
+                try:
+                    line = commands.get(timeout=WATCH_S)
+                except queue.Empty:
+                    line = ""
+                if recorder.received != last["count"]:
+                    last.update(count=recorder.received, t=time.monotonic(),
+                                cpu=time.process_time())
+                if line in ("STOP", "EOF"):
+                    stop.set()
+                    return
+
+        if command == "GO":
+            watcher = threading.Thread(target=watch, name="bench-watch", daemon=True)
+            watcher.start()
+            while not stop.is_set():
+                executor.spin_once(timeout_sec=0.05)
+            watcher.join()
+        last_count, t_last, cpu_last = int(last["count"]), last["t"], last["cpu"]
         error: Exception | None = None
         try:
             drain(executor, recorder, DRAIN_QUIET_S, DRAIN_MAX_S)
