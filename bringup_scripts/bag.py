@@ -24,7 +24,7 @@ import zlib
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
-from itertools import accumulate, chain, repeat
+from itertools import accumulate, chain, groupby, repeat
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -805,9 +805,12 @@ def recover_bag(bag_dir: Path | str) -> int:
             with contextlib.suppress(BagError, KeyError):
                 w.add_topic(tm["name"], tm["type"], qos_profiles_yaml=_dump(qos) if qos else "",
                             type_hash=tm.get("type_description_hash", ""))
-        for m in messages:
-            if m.channel_id in channels:
-                w.write(channels[m.channel_id].topic, m.log_time, m.data, m.publish_time)
+        # in file order, a run of messages of one channel at a time (one write for the run)
+        for cid, run in groupby((m for m in messages if m.channel_id in channels),
+                                key=lambda m: m.channel_id):
+            batch = list(run)
+            w._append(channels[cid].topic, [m.log_time for m in batch],
+                      [m.publish_time for m in batch], [m.data for m in batch])
         w._finish_file("recovered")
     except BaseException:
         w._file.close()
