@@ -108,6 +108,19 @@ def _dump(obj: Any) -> str:
     return yaml.dump(obj, Dumper=_Dumper, sort_keys=False, default_flow_style=False)
 
 
+class _FastDumper(getattr(yaml, "CSafeDumper", yaml.SafeDumper)):  # type: ignore[misc]
+    """libyaml's emitter (5x faster), no anchors; sequences not indented under their key."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
+
+
+def _dump_fast(obj: Any) -> str:
+    """The same YAML document as :func:`_dump`, formatted less like ``ros2 bag``: for the
+    provisional metadata.yaml, rewritten at every registration."""
+    return yaml.dump(obj, Dumper=_FastDumper, sort_keys=False, default_flow_style=False)
+
+
 def _parse_qos(text: str) -> Any:
     """``offered_qos_profiles`` YAML parsed (None if it is not YAML); libyaml's parser if there."""
     if not text:
@@ -697,8 +710,11 @@ class BagWriter:
         }
 
     def _write_metadata(self) -> None:
+        # a provisional bag's file is rewritten at every registration: the fast dumper; the
+        # final one (closed, recovered) formatted like ros2 bag's
+        dump = _dump_fast if self._state == "provisional" else _dump
         _atomic_write(self.bag_dir / "metadata.yaml",
-                      _dump({"rosbag2_bagfile_information": self._metadata()}))
+                      dump({"rosbag2_bagfile_information": self._metadata()}))
 
     def _finish_file(self, state: str) -> None:
         self._closed = True
