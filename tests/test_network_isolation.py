@@ -41,10 +41,15 @@ def _namespaces() -> None:
         pytest.skip(reason)
 
 
-def dds_ports(domain: int) -> range:
-    """The well-known RTPS ports of a domain (RTPS 9.6.1.1: PB 7400, DG 250 per domain)."""
+def dds_ports(domain: int, participants: int = 32) -> set[int]:
+    """The well-known RTPS ports of a domain's first ``participants`` participants (RTPS 9.6.1.1:
+    PB 7400, DG 250 per domain, PG 2 per participant, offsets d0..d3 = 0, 10, 1, 11). Not the
+    whole 250-port block: the extra unicast socket rmw opens on 0.0.0.0 with
+    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (it sends nothing, see the packet capture) has an
+    ephemeral port, which can land anywhere in a block of a domain above 100."""
     first = 7400 + 250 * domain
-    return range(first, first + 250)
+    return {first, first + 1} | {first + offset + 2 * k for k in range(participants)
+                                 for offset in (10, 11)}
 
 
 def run_swarm(env: dict[str, str], out: Path) -> netns.Capture:
