@@ -123,6 +123,8 @@ def main(argv: list[str] | None = None) -> int:
         # (the supervisor waits for external drivers, with their own time-out and error)
         foreign = {f"/{r.name}/" for r in topology.robots if robots is not None
                    and r.name not in robots}
+        drivers = {t for t, (robot, _) in plan.external_topics(topology).items()
+                   if robots is None or robot in robots}
         external = set(plan.external_topics(topology)) | {
             r.topic(name) for r in topology.robots if robots is not None and r.name not in robots
             for name in REMAPPABLE}
@@ -136,8 +138,17 @@ def main(argv: list[str] | None = None) -> int:
                 and not any(sub.topic_name.startswith(prefix) for prefix in foreign)
                 and sub.topic_name not in external
             ]
-            if not unmatched:
+            # our own robots' drivers are waited for too, without a time-out of ours (the
+            # supervisor gives them driver_timeout_s and says what is missing): a driver's first
+            # odometry published before our controllers match it would be lost, and in lockstep
+            # the clock would wait for an answer to it
+            waiting = [sub.topic_name for node in nodes for sub in node.subscriptions
+                       if sub.topic_name in drivers and sub.get_publisher_count() == 0]
+            if not unmatched and not waiting:
                 break
+            if not unmatched:
+                executor.spin_once(timeout_sec=0.02)
+                continue
             if time.monotonic() > deadline:
                 print(f"error: no publisher for {unmatched[0]} after {args.match_timeout:.0f} s"
                       f" ({len(unmatched)} unmatched)", file=sys.stderr)

@@ -37,6 +37,7 @@ DRAIN_MAX_S = 3.0
 HOST_STOP_TIMEOUT_S = 5.0
 CHECK_PERIOD_S = 0.02  # wall time between checks of the hosts and drivers while the clock runs
 LOCKSTEP_TIMEOUT_S = 2.0  # wall time a robot may take to answer one tick before it is given up
+FIRST_ANSWER_TIMEOUT_S = 30.0  # ... and, from the clock's start, to give its first answer
 EXTERNAL_IDLE_S = 5.0  # an external /clock silent this long (wall time) ends the run
 EXTERNAL_START_S = 60.0  # ... and one that never starts
 TOPOLOGY_COPY = "swarm_topology.yaml"
@@ -371,7 +372,11 @@ class _Supervisor:
                 self.clock.advance()  # the speed cap held it back, or the run just started
                 self.now_ns = self.clock.now_ns
             elif options.lockstep and now - last_progress_wall > LOCKSTEP_TIMEOUT_S:
-                for topic in self.barrier.give_up(self.now_ns):
+                # a controller that has not answered yet is waited for longer: its inputs may
+                # still be matching (an external driver's odometry discovered by the supervisor
+                # but not yet by the controller); without it the clock would run on without it
+                first = now - started <= FIRST_ANSWER_TIMEOUT_S
+                for topic in self.barrier.give_up(self.now_ns, keep_silent=first):
                     _say(options, f"swarm: {topic} did not answer t = "
                                   f"{self.now_ns / convert.NS_PER_S:.2f} s within "
                                   f"{LOCKSTEP_TIMEOUT_S:.0f} s: no longer waited for")
@@ -492,8 +497,11 @@ class _Barrier:
     def answered(self, now_ns: int) -> bool:
         return all(s >= now_ns for t, s in self._latest.items() if t not in self._given_up)
 
-    def give_up(self, now_ns: int) -> list[str]:
-        late = [t for t, s in self._latest.items() if s < now_ns and t not in self._given_up]
+    def give_up(self, now_ns: int, keep_silent: bool = False) -> list[str]:
+        """Stop waiting for the controllers late at ``now_ns`` (with ``keep_silent``: except
+        those that never answered); returns them."""
+        late = [t for t, s in self._latest.items() if s < now_ns and t not in self._given_up
+                and not (keep_silent and s < 0)]
         self._given_up.update(late)
         return late
 

@@ -128,6 +128,11 @@ def test_mixed_swarm_with_independent_drivers_holds_formation(tmp_path: Path,
     series = report.load_series(tmp_path / "bag")
     assert "/leader/odom" in series and "/f2/odom" in series
     assert len(series["/f2/odom"]) == 20 * 50 + 1  # every tick, t = 0 included
+    # lockstep: every controller answered every tick, the drivers' robots from the first one on
+    # (the clock waits for a controller's first answer while its driver's odometry matches)
+    for robot in ("leader", "f1", "f2", "f3"):
+        answers = series[f"/{robot}/slip_estimate"]
+        assert len(answers) == 20 * 50 + 1 and answers[0, 0] == 0.0, robot
     assert "/f2/slip_true" not in series  # no sim for f2: nobody knows its true slip
     f2 = series["/f2/slip_estimate"]
     assert abs(f2[-1, 1] - 1.5) < 0.15 and abs(f2[-1, 2] - 1.5) < 0.15  # it found the driver's
