@@ -324,8 +324,9 @@ class _Supervisor:
 
     def _wait_ready(self, executor: Any, hosts: list[_Host], recorder: Any) -> None:
         # each host hears /clock through its one clock hub (swarm_ros/ticks.py), which drives the
-        # time and the tick handlers of all its nodes
-        listeners = len(hosts)
+        # time and the tick handlers of all its nodes; our recorder records it too (a tick
+        # published before a hub matched it would be lost: no plant of that host would move)
+        listeners = len(hosts) + int(topics.CLOCK in self.expected)
         options = self.options
         since = time.monotonic()
         deadline = since + READY_TIMEOUT_S
