@@ -377,6 +377,10 @@ class _Supervisor:
                 # still be matching (an external driver's odometry discovered by the supervisor
                 # but not yet by the controller); without it the clock would run on without it
                 first = now - started <= FIRST_ANSWER_TIMEOUT_S
+                if first and self.barrier.silent():
+                    # a host (here or on another machine) whose clock subscription matched just
+                    # after the tick went out lost it: its plants never moved; send it again
+                    self.clock.repeat()
                 for topic in self.barrier.give_up(self.now_ns, keep_silent=first):
                     _say(options, f"swarm: {topic} did not answer t = "
                                   f"{self.now_ns / convert.NS_PER_S:.2f} s within "
@@ -497,6 +501,10 @@ class _Barrier:
 
     def answered(self, now_ns: int) -> bool:
         return all(s >= now_ns for t, s in self._latest.items() if t not in self._given_up)
+
+    def silent(self) -> list[str]:
+        """The controllers that have never answered."""
+        return [t for t, s in self._latest.items() if s < 0]
 
     def give_up(self, now_ns: int, keep_silent: bool = False) -> list[str]:
         """Stop waiting for the controllers late at ``now_ns`` (with ``keep_silent``: except

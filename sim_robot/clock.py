@@ -64,6 +64,14 @@ class SimClock(Node):
         if self._running:
             self._publish_next()
 
+    def repeat(self) -> None:
+        """Lockstep: publish the current step again, for a process that lost it (one whose
+        subscription matched the clock just after it went out). A repeated tick changes nothing
+        for a node that had it: plants, reference robots and observers ignore a tick that is not
+        newer than their last."""
+        if self._running:
+            self._pub.publish(Clock(clock=convert.to_stamp(self.now_ns)))
+
     def _tick(self) -> None:
         if self._running:
             self._publish_next()
