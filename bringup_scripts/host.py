@@ -123,8 +123,7 @@ def main(argv: list[str] | None = None) -> int:
         # (the supervisor waits for external drivers, with their own time-out and error)
         foreign = {f"/{r.name}/" for r in topology.robots if robots is not None
                    and r.name not in robots}
-        drivers = {t for t, (robot, _) in plan.external_topics(topology).items()
-                   if robots is None or robot in robots}
+        drivers = set(plan.external_topics(topology, robots))
         external = set(plan.external_topics(topology)) | {
             r.topic(name) for r in topology.robots if robots is not None and r.name not in robots
             for name in REMAPPABLE}
