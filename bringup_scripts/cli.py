@@ -22,7 +22,7 @@ def _run(args: argparse.Namespace) -> int:
         run_name=args.name, lockstep=args.lockstep, speed_given=args.speed is not None,
         executor=args.executor, external_clock=args.external_clock,
         robots=set(args.robots.split(",")) if args.robots else None,
-        foxglove_port=args.foxglove,
+        foxglove_port=args.foxglove, peers_timeout_s=args.peers_timeout,
     )
     result = run(args.topology, options)
     if not args.quiet:
@@ -243,6 +243,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "expected from other hosts, drivers or a replay")
     p.add_argument("--external-clock", action="store_true",
                    help="follow a /clock published elsewhere (another bringup, a replay)")
+    p.add_argument("--peers-timeout", type=float, default=30.0, metavar="S",
+                   help="with --robots and our own clock: wait up to S s for the other robots' "
+                        "bringups to announce that they are ready (default 30)")
     p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
                    help="serve the run over the Foxglove WebSocket protocol on 127.0.0.1:PORT")
     p.add_argument("--process-per-node", action="store_true", help="one OS process per node")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import inspect
+import json
 import os
 import signal
 import sys
@@ -19,6 +20,8 @@ from formation_core.topology import REMAPPABLE, TopologyError
 from swarm_ros import dds
 
 READY = "READY"
+MATCHED = "MATCHED"  # followed by our readers: {"topic": count}
+SERVED = "SERVED"
 
 
 def node_classes() -> dict[str, type]:
@@ -55,6 +58,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="do not wait for a /clock publisher before READY")
     parser.add_argument("--executor", choices=("events", "single"), default="events",
                         help="rclpy.experimental.EventsExecutor (default) or SingleThreadedExecutor")
+    parser.add_argument("--bringup-robots", default="",
+                        help="the robots of our bringup, when other bringups run the rest of the "
+                             "swarm: print SERVED once their announced readers hear our writers")
     args = parser.parse_args(argv)
     try:
         topology = topology_file.load(args.topology)
@@ -74,7 +80,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.kinds != "all":
         launches = [n for n in launches if (n.kind == "sim_robot") == (args.kinds == "sims")]
 
-    dds.configure()
+    try:
+        dds.configure()
+    except dds.DdsConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -154,8 +164,22 @@ def main(argv: list[str] | None = None) -> int:
                 return 3
             executor.spin_once(timeout_sec=0.02)
         print(READY, flush=True)
+        # then MATCHED once every subscription hears a publisher, also those to robots hosted
+        # elsewhere and to an external clock, and SERVED once the readers the other bringups
+        # announced are matched to our writers: the bringup that owns the clock starts it only
+        # then (a message sent before would be lost for a reader not yet matched)
+        peers = (_Peers(hub_node, topology.name, set(args.bringup_robots.split(",")),
+                        {r.name for r in topology.robots}) if args.bringup_robots else None)
+        matched = served = False
         while not stop["flag"] and os.getppid() == parent:
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(timeout_sec=0.05 if not served else 0.1)
+            if not matched and all(sub.get_publisher_count() > 0
+                                   for node in nodes for sub in node.subscriptions):
+                matched = True
+                print(MATCHED, json.dumps(_readers(nodes)), flush=True)
+            if matched and not served and peers is not None and peers.serve(nodes):
+                served = True
+                print(SERVED, flush=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -164,6 +188,57 @@ def main(argv: list[str] | None = None) -> int:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
     return 0
+
+
+def _readers(nodes: list) -> dict[str, int]:
+    """How many subscriptions our nodes have, by topic."""
+    counts: dict[str, int] = {}
+    for node in nodes:
+        for sub in node.subscriptions:
+            counts[sub.topic_name] = counts.get(sub.topic_name, 0) + 1
+    return counts
+
+
+class _Peers:
+    """The announcements of the other bringups of our swarm (bringup_scripts/run.py, topic
+    ``/swarm/bringups``), as heard by this host: their robots and how many readers they have of
+    each topic (their hosts' nodes and their recorder)."""
+
+    def __init__(self, node, topology: str, ours: set[str], everyone: set[str]) -> None:
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import String
+
+        from swarm_ros import topics
+
+        self.topology, self.ours, self.others = topology, ours, everyone - ours
+        self.readers: dict[str, dict[str, int]] = {}  # bringup name -> topic -> readers
+        self.robots: dict[str, set[str]] = {}
+        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        node.create_subscription(String, topics.BRINGUPS, self._heard, qos)
+
+    def _heard(self, msg) -> None:
+        try:
+            said = json.loads(msg.data)
+            if not isinstance(said["robots"], list):
+                return
+            robots = {str(r) for r in said["robots"]}
+            readers = {str(t): int(n) for t, n in said.get("readers", {}).items()}
+            if said["topology"] != self.topology or robots <= self.ours:
+                return  # another swarm, or our own bringup
+        except (ValueError, TypeError, KeyError, AttributeError):
+            return  # not one of ours
+        self.robots[said["name"]], self.readers[said["name"]] = robots, readers
+
+    def serve(self, nodes: list) -> bool:
+        """Whether every other robot's bringup has been heard and each of our writers is matched
+        to at least our own readers of its topic and all those the others announced."""
+        if not self.others <= set().union(*self.robots.values()):
+            return False
+        local = _readers(nodes)
+        return all(pub.get_subscription_count() >= local.get(pub.topic_name, 0) + sum(
+                   readers.get(pub.topic_name, 0) for readers in self.readers.values())
+                   for node in nodes for pub in node.publishers)
 
 
 if __name__ == "__main__":

@@ -70,6 +70,10 @@ def select_topics(available: dict[str, str], options: ReplayOptions) -> dict[str
               and not matches(t, options.exclude)}
     if options.clock:
         chosen.pop(topics.CLOCK, None)
+    # the bringups' handshake of the recorded run: replayed, it would tell a live bringup that
+    # robots of the past are ready (replay --topics /swarm/bringups still can, for a test)
+    if topics.BRINGUPS not in options.topics:
+        chosen.pop(topics.BRINGUPS, None)
     missing = [p for p in options.topics if not any(fnmatch.fnmatchcase(t, p) for t in available)]
     if missing:
         raise ReplayError(f"no topic in the bag matches {missing[0]!r} "

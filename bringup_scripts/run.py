@@ -5,7 +5,9 @@ host processes (one for all by default, or one per node). Order of a run:
 
 1. start the recorder and the clock (paused at t = 0), then the host process(es);
 2. wait, bounded, until every host reports READY, every expected topic reaches the recorder and
-   every plant hears the clock;
+   every plant hears the clock; a bringup running part of a swarm (``--robots``) then announces
+   on ``/swarm/bringups`` once all its subscriptions, also to the other robots, are matched, and
+   the one owning the clock starts it only when every other robot has been announced (bounded);
 3. advance the clock until ``duration`` (paced by the wall clock, or in lockstep: each tick once
    every robot's controller has answered the last one); a SIGINT/SIGTERM ends the run early;
 4. stop the clock (nothing new is published), drain the recorder, stop the hosts, close the bag;
@@ -13,8 +15,11 @@ host processes (one for all by default, or one per node). Order of a run:
 """
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
+import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -38,6 +43,8 @@ HOST_STOP_TIMEOUT_S = 5.0
 CHECK_PERIOD_S = 0.02  # wall time between checks of the hosts and drivers while the clock runs
 LOCKSTEP_TIMEOUT_S = 2.0  # wall time a robot may take to answer one tick before it is given up
 FIRST_ANSWER_TIMEOUT_S = 30.0  # ... and, from the clock's start, to give its first answer
+PEERS_TIMEOUT_S = 30.0  # by default the clock waits this long for the other robots' bringups
+ANNOUNCE_PERIOD_S = 1.0  # ... which repeat their announcement this often
 EXTERNAL_IDLE_S = 5.0  # an external /clock silent this long (wall time) ends the run
 EXTERNAL_START_S = 60.0  # ... and one that never starts
 TOPOLOGY_COPY = "swarm_topology.yaml"
@@ -67,6 +74,7 @@ class RunOptions:
     robots: set[str] | None = None  # host only these robots (a swarm spread over processes)
     external_clock: bool = False  # follow a /clock published elsewhere (replay, another host)
     foxglove_port: int | None = None
+    peers_timeout_s: float = PEERS_TIMEOUT_S  # with --robots: how long the clock waits for the rest
 
 
 @dataclass
@@ -110,6 +118,8 @@ def run(topology_path: str, options: RunOptions) -> RunResult:
         raise RunError(f"--respawn must be >= 0 s, got {options.respawn_s}")
     if options.robots_per_process < 0:
         raise RunError(f"--robots-per-process must be >= 1, got {options.robots_per_process}")
+    if not options.peers_timeout_s >= 0:
+        raise RunError(f"--peers-timeout must be >= 0 s, got {options.peers_timeout_s}")
     if options.lockstep and options.external_clock:
         raise RunError("--lockstep needs the supervisor's own clock, not --external-clock")
     supervisor = _Supervisor(topology, topology_file.resolve(topology_path), duration_s, options)
@@ -157,6 +167,7 @@ class _Supervisor:
         self._killed: set[tuple[str, float]] = set()
         self._restarting: list[_Host] = []  # lockstep holds the clock until these are READY
         self._last_slip: dict[str, bytes] = {}  # latest slip_estimate of each robot (raw)
+        self.bringups: _Bringups | None = None  # with --robots: the other bringups of the swarm
 
     # -- main sequence -----------------------------------------------------------------------
 
@@ -197,6 +208,10 @@ class _Supervisor:
                                 on_message=self._on_message, context=context)
             nodes.append(recorder)
             nodes.extend(self._extra_nodes(context))
+            if self.robots is not None:
+                self.bringups = _Bringups(self.topology.name, self.bag_dir.name,
+                                          sorted(self.robots), context)
+                nodes.append(self.bringups.node)
             for node in nodes:
                 executor.add_node(node)
             hosts = self._start_hosts()
@@ -205,6 +220,7 @@ class _Supervisor:
                           + (" (external clock)" if options.external_clock else "")
                           + (" (lockstep)" if options.lockstep else ""))
             self._wait_ready(executor, hosts, recorder)
+            self._wait_for_other_bringups(executor, hosts, recorder)
             recorder.register_expected()
             if self.clock is not None:
                 self.clock.start()
@@ -255,6 +271,8 @@ class _Supervisor:
         hosted = [r.name for r in self.topology.robots
                   if self.robots is None or r.name in self.robots]
         mine = [] if self.robots is None else ["--robots", ",".join(hosted)]
+        if self.robots is not None:  # other bringups run the rest of the swarm
+            base += ["--bringup-robots", ",".join(hosted)]
         if options.process_per_node:
             commands = [[*base, *mine, "--node-index", str(k)] for k in range(len(self.launches))]
         elif options.robots_per_process > 0:
@@ -355,6 +373,70 @@ class _Supervisor:
             executor.spin_once(timeout_sec=0.02)
         raise RunError("interrupted before the swarm came up")
 
+    def _announce_when_matched(self, hosts: list[_Host], recorder: Any) -> None:
+        """Announce our robots on /swarm/bringups once every host hears all its inputs (also
+        those of robots hosted elsewhere) and the recorder hears every topic of the swarm; then
+        again every ANNOUNCE_PERIOD_S (see :class:`_Bringups`)."""
+        if self.bringups is None:
+            return
+        served = all(h.served.is_set() for h in hosts)
+        if self.bringups.announced and served == self.bringups.served:
+            if self.now_ns == 0:  # until the clock runs (see _Bringups)
+                self.bringups.repeat()
+        elif all(h.matched.is_set() for h in hosts) and not recorder.unmatched():
+            readers = dict.fromkeys(self.expected, 1)  # our recorder's
+            for host in hosts:
+                for topic, count in host.readers.items():
+                    readers[topic] = readers.get(topic, 0) + count
+            first = not self.bringups.announced
+            self.bringups.announce(readers, served)
+            if first:
+                _say(self.options, f"swarm: every topic of the swarm is matched: announced "
+                                   f"{', '.join(self.bringups.own)} on {topics.BRINGUPS}")
+
+    def _wait_for_other_bringups(self, executor: Any, hosts: list[_Host], recorder: Any) -> None:
+        """With our own clock and only some robots: start the clock once the other robots'
+        bringups have announced that they hear ours and are heard by ours (SERVED), and our
+        hosts are too. A tick sent before would reach followers that cannot hear the leader yet,
+        or would not reach them: in lockstep the clock would run on their zero estimates.
+        Bounded: after PEERS_TIMEOUT_S the run starts without them."""
+        others = [r.name for r in self.topology.robots if self.robots is not None
+                  and r.name not in self.robots]
+        if self.bringups is None or self.clock is None or not others:
+            return
+        options = self.options
+        timeout = options.peers_timeout_s
+        deadline = time.monotonic() + timeout
+        told = False
+        while not self.stop.is_set():
+            for host in hosts:
+                host.check()
+            self._announce_when_matched(hosts, recorder)
+            waiting = [r for r in others if r not in self.bringups.served_robots()]
+            unmatched = recorder.unmatched()
+            deaf = [h.name for h in hosts if not h.served.is_set()]
+            if not waiting and not unmatched and not deaf:
+                if told:
+                    _say(options, "swarm: the other bringups are ready")
+                return
+            if not told:
+                told = True
+                _say(options, f"swarm: waiting up to {timeout:g} s for the bringups of "
+                              f"{', '.join(waiting or others)} ({topics.BRINGUPS})")
+            if time.monotonic() > deadline:
+                what = (f"no bringup announced {', '.join(waiting)} as ready" if waiting else
+                        f"no publisher for {unmatched[0]}" if unmatched else
+                        f"{deaf[0]} does not hear all its inputs or is not heard by all its "
+                        "readers")
+                _say(options, f"swarm: {what} within {timeout:g} s: starting the clock "
+                              "without them" + (", and not waiting for their answers"
+                                                if waiting and options.lockstep else ""))
+                # lockstep does not wait for robots nobody announced (until they answer)
+                self.barrier.drop([t for t in self.barrier.topics()
+                                   if t.split("/")[1] in waiting])
+                return
+            executor.spin_once(timeout_sec=0.02)
+
     def _loop(self, executor: Any, hosts: list[_Host], recorder: Any) -> None:
         options = self.options
         started = time.monotonic()
@@ -400,6 +482,7 @@ class _Supervisor:
                 self._restarting = [h for h in self._restarting
                                     if not h.ready.is_set() and h.proc.poll() is None]
                 self.drivers.check_running(now)
+                self._announce_when_matched(hosts, recorder)
             if next_report == math.inf and self.clock_seen:  # an external clock just started
                 started, next_report = self._clock_started_wall, now + 1.0
             if now >= next_report:
@@ -502,6 +585,13 @@ class _Barrier:
     def answered(self, now_ns: int) -> bool:
         return all(s >= now_ns for t, s in self._latest.items() if t not in self._given_up)
 
+    def topics(self) -> list[str]:
+        return list(self._latest)
+
+    def drop(self, answer_topics: list[str]) -> None:
+        """Stop waiting for these controllers (until they answer)."""
+        self._given_up.update(answer_topics)
+
     def silent(self) -> list[str]:
         """The controllers that have never answered."""
         return [t for t, s in self._latest.items() if s < 0]
@@ -538,13 +628,23 @@ class _Host:
             start_new_session=True,  # Ctrl-C reaches the supervisor only; it stops hosts in order
         )
         self.ready = threading.Event()
+        self.matched = threading.Event()  # every subscription heard a publisher (host.MATCHED)
+        self.readers: dict[str, int] = {}  # ... and its subscriptions, by topic
+        self.served = threading.Event()  # the other bringups' readers hear it (host.SERVED)
         threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self) -> None:
         assert self.proc.stdout is not None
         for line in self.proc.stdout:
-            if line.strip() == b"READY":
+            word, _, rest = line.strip().partition(b" ")
+            if word == b"READY":
                 self.ready.set()
+            elif word == b"MATCHED":
+                with contextlib.suppress(ValueError, AttributeError):  # then none announced
+                    self.readers = {str(t): int(n) for t, n in json.loads(rest or b"{}").items()}
+                self.matched.set()
+            elif word == b"SERVED":
+                self.served.set()
 
     def check(self) -> None:
         code = self.proc.poll()
@@ -566,3 +666,63 @@ class _Host:
                 self.proc.kill()
                 self.proc.wait(HOST_STOP_TIMEOUT_S)
         self._log.close()
+
+
+class _Bringups:
+    """The bringups of one swarm, each running some of its robots (``--robots``), announce on
+    ``/swarm/bringups`` (transient local, so a late bringup hears the earlier ones) as JSON in a
+    std_msgs/String: ``{"topology", "name", "robots", "readers", "served"}``.
+
+    - A bringup announces once it hears the whole swarm (its hosts are MATCHED and its recorder
+      hears every topic), with ``readers``: how many subscriptions it has of each topic.
+    - Each host of another bringup waits until its writers are matched to those readers too
+      (host.SERVED): a reader matched to a writer does not mean the writer knows the reader,
+      and over a slow link the other half took seconds, while the leader's messages were lost
+      for the followers (seen: 3.8 s of missing leader data, 0.20 m of formation error).
+    - Once all its hosts are SERVED, a bringup announces again with ``served`` true; the one that
+      owns the clock starts it when every other robot is announced served.
+
+    The announcement is repeated every ANNOUNCE_PERIOD_S until the clock runs: over the two-host
+    link, a single one sent while the other side's reader had not matched our writer yet was at
+    times never delivered (seen in 4 of 16 runs of tests/test_multi_host.py), although both are
+    reliable and transient local."""
+
+    def __init__(self, topology: str, name: str, robots: list[str], context: Any) -> None:
+        import rclpy
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import String
+
+        self._string = String
+        self.topology, self.name, self.own = topology, name, robots
+        self.heard: dict[str, tuple[set[str], bool]] = {}  # bringup -> its robots, served
+        self.announced, self.served, self._last = False, False, 0.0
+        self._readers: dict[str, int] = {}
+        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.node = rclpy.create_node(f"swarm_bringup_{os.getpid()}", context=context)
+        self._pub = self.node.create_publisher(String, topics.BRINGUPS, qos)
+        self.node.create_subscription(String, topics.BRINGUPS, self._heard, qos)
+
+    def _heard(self, msg: Any) -> None:
+        try:
+            said = json.loads(msg.data)
+            if said["topology"] == self.topology and isinstance(said["robots"], list):
+                self.heard[str(said["name"])] = ({str(r) for r in said["robots"]},
+                                                 bool(said.get("served")))
+        except (ValueError, TypeError, KeyError):
+            return  # not one of ours: someone else's use of the topic
+
+    def served_robots(self) -> set[str]:
+        """The robots of the bringups that announced they are served."""
+        return set().union(*(robots for robots, served in self.heard.values() if served))
+
+    def repeat(self) -> None:
+        if time.monotonic() - self._last >= ANNOUNCE_PERIOD_S:
+            self.announce(self._readers, self.served)
+
+    def announce(self, readers: dict[str, int], served: bool) -> None:
+        self.announced, self.served, self._readers = True, served, readers
+        self._last = time.monotonic()
+        self._pub.publish(self._string(data=json.dumps(
+            {"topology": self.topology, "name": self.name, "robots": self.own,
+             "readers": readers, "served": served})))

@@ -18,7 +18,10 @@ run unsecured) raises :class:`DdsConfigError` instead of running a swarm that is
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping, MutableMapping
+import socket
+import sys
+import time
+from collections.abc import Callable, Mapping, MutableMapping
 from pathlib import Path
 
 LOOPBACK_PROFILE = Path(__file__).with_name("localhost.xml")
@@ -26,6 +29,7 @@ USER_PROFILE_VARIABLE = "SWARM_DDS_PROFILE"
 SECURITY_VARIABLE = "SWARM_DDS_SECURITY"
 MAX_DOMAIN_ID = 232  # Fast DDS port arithmetic on Linux
 MAX_PROCESSES_PER_HOST = 32  # participants per peer address that unicast discovery reaches
+INTERFACE_WAIT_S = 10.0  # how long configure() waits for the profile's interfaces to come up
 
 
 class DdsConfigError(RuntimeError):
@@ -39,9 +43,109 @@ def environment(domain_id: int | None = None, base: Mapping[str, str] | None = N
     return env
 
 
-def configure(domain_id: int | None = None) -> None:
-    """Configure DDS for this process; call before ``rclpy.init``."""
+def configure(domain_id: int | None = None, wait_s: float = INTERFACE_WAIT_S) -> None:
+    """Configure DDS for this process; call before ``rclpy.init``. Waits (up to ``wait_s``) for
+    the interfaces the profile allows to be up: see :func:`await_interfaces`."""
     _apply(os.environ, domain_id)
+    await_interfaces(Path(os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"]), wait_s)
+
+
+# -- the profile's interfaces ------------------------------------------------------------------
+# Fast DDS picks its interfaces once, when a participant is created: an interface the profile
+# allows that is down or has no carrier yet ("All whitelist interfaces were filtered out") leaves
+# the participant deaf for its whole life, even after the link comes up. A robot booting before
+# its Wi-Fi, or a veth whose peer is not up yet, would run a node that never hears anyone.
+
+_IFF_UP, _IFF_RUNNING = 0x1, 0x40
+_SIOCGIFFLAGS, _SIOCGIFADDR = 0x8913, 0x8915
+
+
+def allowed_addresses(profile: Path) -> list[str]:
+    """The addresses of the ``interfaceWhiteList`` entries of a Fast DDS profile (empty: every
+    interface is allowed, or the file cannot be read; Fast DDS itself reports a broken file)."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(profile).getroot()
+    except (OSError, ET.ParseError):
+        return []
+    def named(element: ET.Element, tag: str) -> bool:
+        return element.tag.rsplit("}", 1)[-1] == tag  # with or without the profiles' namespace
+
+    found = [entry.text.strip() for allowed in root.iter() if named(allowed, "interfaceWhiteList")
+             for entry in allowed if named(entry, "address") and entry.text]
+    return list(dict.fromkeys(found))
+
+
+def interface_states() -> dict[str, tuple[str, bool]]:
+    """Each local IPv4 address (the primary one of each interface) -> (interface, whether it is up
+    with a carrier: IFF_UP and IFF_RUNNING, what Fast DDS requires). Empty where the ioctls do not
+    exist (not Linux)."""
+    try:
+        import fcntl
+        import struct
+    except ImportError:
+        return {}
+    states: dict[str, tuple[str, bool]] = {}
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        for _, name in socket.if_nameindex():
+            request = struct.pack("16s16x", name.encode()[:15])
+            try:
+                flags = struct.unpack_from("16xH", fcntl.ioctl(probe, _SIOCGIFFLAGS, request))[0]
+                address = socket.inet_ntoa(fcntl.ioctl(probe, _SIOCGIFADDR, request)[20:24])
+            except OSError:  # no IPv4 address on it
+                continue
+            states[address] = (name, bool(flags & _IFF_UP) and bool(flags & _IFF_RUNNING))
+    return states
+
+
+def _is_local(address: str) -> bool:
+    """Whether some interface has ``address`` (also a secondary one, which the ioctls miss)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        try:
+            probe.bind((address, 0))
+        except OSError:
+            return False
+    return True
+
+
+def interfaces_down(addresses: list[str]) -> list[str]:
+    """Why each of ``addresses`` cannot carry DDS yet, e.g. ``'10.0.0.2 (wlan0: down or no
+    carrier)'``; empty when all can."""
+    states = interface_states()
+    down = []
+    for address in addresses:
+        if address in states:
+            name, running = states[address]
+            if not running:
+                down.append(f"{address} ({name}: down or no carrier)")
+        elif not _is_local(address):
+            down.append(f"{address} (no interface has this address)")
+    return down
+
+
+def await_interfaces(profile: Path, wait_s: float = INTERFACE_WAIT_S,
+                     say: Callable[[str], None] | None = None) -> None:
+    """Return once every interface ``profile`` allows is up; wait up to ``wait_s`` for them (one
+    line on stderr while waiting). Raise :class:`DdsConfigError` if none came up: a participant
+    created now would hear nothing. If only some did, say so and go on with those."""
+    addresses = allowed_addresses(profile)
+    down = interfaces_down(addresses)
+    if not down:
+        return
+    say = say or (lambda line: print(line, file=sys.stderr, flush=True))
+    say(f"swarm: waiting up to {wait_s:g} s for {', '.join(down)}: the DDS profile "
+        f"({profile.name}) allows only {', '.join(addresses)}")
+    deadline = time.monotonic() + wait_s
+    while down and time.monotonic() < deadline:
+        time.sleep(0.1)
+        down = interfaces_down(addresses)
+    if not down:
+        return
+    if len(down) == len(addresses):
+        raise DdsConfigError(f"{', '.join(down)} after {wait_s:g} s: DDS would hear nothing "
+                             f"(the profile {profile} allows only {', '.join(addresses)})")
+    say(f"swarm: going on without {', '.join(down)}: DDS will not use it in this process")
 
 
 def _apply(env: MutableMapping[str, str], domain_id: int | None) -> None:

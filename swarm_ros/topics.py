@@ -6,6 +6,9 @@ Nodes run in the robot's namespace and use the relative names; tools that see th
 from __future__ import annotations
 
 CLOCK = "/clock"
+# std_msgs/String (JSON: name, robots), transient local: a bringup running part of a swarm says
+# that all its subscriptions, also to robots hosted elsewhere, are matched (bringup_scripts/run.py)
+BRINGUPS = "/swarm/bringups"
 ODOM = "odom"  # nav_msgs/Odometry: the localization-grade pose the laws use (world frame)
 GROUND_TRUTH = "ground_truth"  # nav_msgs/Odometry: the exact pose, when odom is noisy or late (sim)
 WHEEL_ODOM = "wheel_odom"  # nav_msgs/Odometry: encoder dead reckoning (<robot>/odom frame), sim

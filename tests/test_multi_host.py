@@ -9,6 +9,7 @@ followers on A's clock.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -20,6 +21,7 @@ from pathlib import Path
 import pytest
 from conftest import REPO, swarm
 
+from bringup_scripts.bag import bag_message_counts
 from swarm_ros import dds
 
 ADDRESSES = ("10.77.0.1", "10.77.0.2")
@@ -31,7 +33,21 @@ def _ip(*args: str) -> subprocess.CompletedProcess:
 
 @pytest.fixture
 def two_hosts():
-    """Two network namespaces joined by a veth pair; yields their names."""
+    """Two network namespaces joined by a veth pair, both ends up; yields their names."""
+    with _namespaces(both_up=True) as (names, _):
+        yield names
+
+
+@pytest.fixture
+def no_carrier_yet():
+    """As ``two_hosts``, but host A's end of the link is still down, so host B's has no carrier:
+    yields the names and a function that brings A's end up."""
+    with _namespaces(both_up=False) as made:
+        yield made
+
+
+@contextlib.contextmanager
+def _namespaces(both_up: bool):
     if shutil.which("ip") is None or os.geteuid() != 0:
         pytest.skip("needs root and iproute2 for network namespaces")
     tag = f"{os.getpid() % 100000}"
@@ -51,14 +67,39 @@ def two_hosts():
             r = _ip(*step)
             assert r.returncode == 0, r.stderr
         for name, dev, addr in ((names[0], va, ADDRESSES[0]), (names[1], vb, ADDRESSES[1])):
-            for step in (("addr", "add", f"{addr}/24", "dev", dev), ("link", "set", dev, "up"),
-                         ("link", "set", "lo", "up")):
+            for step in (("addr", "add", f"{addr}/24", "dev", dev), ("link", "set", "lo", "up")):
                 r = _ip("-n", name, *step)
                 assert r.returncode == 0, r.stderr
-        yield names
+        r = _ip("-n", names[1], "link", "set", vb, "up")
+        assert r.returncode == 0, r.stderr
+
+        def bring_up_a() -> None:
+            r = _ip("-n", names[0], "link", "set", va, "up")
+            assert r.returncode == 0, r.stderr
+
+        if both_up:
+            bring_up_a()
+            # the kernel reports the carrier of a new veth up to a second later; the bringups
+            # would wait for it themselves (swarm_ros.dds.await_interfaces), the test does not
+            # rely on that
+            for name, dev in ((names[0], va), (names[1], vb)):
+                _await_carrier(name, dev)
+        yield names, bring_up_a
     finally:
         for name in made:
             _ip("netns", "del", name)
+
+
+def _carrier(netns: str, dev: str) -> bool:
+    shown = _ip("-n", netns, "-o", "link", "show", "dev", dev).stdout
+    return "LOWER_UP" in shown and "NO-CARRIER" not in shown
+
+
+def _await_carrier(netns: str, dev: str, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not _carrier(netns, dev):
+        assert time.monotonic() < deadline, f"{dev} in {netns} has no carrier after {timeout_s} s"
+        time.sleep(0.05)
 
 
 def host_env(tmp_path: Path, side: int, domain: int) -> dict[str, str]:
@@ -118,6 +159,12 @@ def test_two_bringups_on_two_hosts_form_one_swarm(two_hosts, tmp_path: Path,
     assert b["formation_rmse_after_10s_m"] <= 0.1
     for f, obs in b["observer_error"].items():
         assert obs["position_m_rms_after_2s"] <= 0.05, f
+    # the clock started once each side's writers were matched to the other's readers: the
+    # followers heard the leader from the first ticks (without the handshake, up to 3.8 s late)
+    assert "swarm: the other bringups are ready" in leader.stderr, leader.stderr[-2000:]
+    counts = bag_message_counts(tmp_path / "host_b")
+    for f in b["followers"]:
+        assert counts[f"/{f}/formation_error"] >= counts["/clock"] - 3, (f, counts)
 
 
 def test_dds_profile_refuses_a_bad_address_in_one_line(domain_id: int) -> None:
@@ -125,3 +172,54 @@ def test_dds_profile_refuses_a_bad_address_in_one_line(domain_id: int) -> None:
                  domain=domain_id)
     assert made.returncode == 2
     assert made.stderr.strip() == "swarm: error: not an IPv4 address: 'host-b'"
+
+
+LEADER_ALONE = [sys.executable, "-m", "bringup_scripts.cli", "run", "leader.yaml", "--duration",
+                "2", "--json", "--lockstep"]
+
+
+def test_a_bringup_waits_for_its_link_to_come_up(no_carrier_yet, tmp_path: Path,
+                                                 domain_id: int) -> None:
+    # Fast DDS picks its interfaces when a participant is created: one created while the link
+    # has no carrier would stay deaf after it comes up. The bringup waits for the link instead.
+    (_, host_b), bring_up_a = no_carrier_yet
+    run = subprocess.Popen(["ip", "netns", "exec", host_b, *LEADER_ALONE, "--out", str(tmp_path)],
+                           env=host_env(tmp_path, 1, domain_id), cwd=REPO,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert run.stderr is not None
+    first = run.stderr.readline()
+    assert first.startswith(f"swarm: waiting up to 10 s for {ADDRESSES[1]} (vb"), first
+    assert "down or no carrier" in first
+    bring_up_a()
+    out, err = run.communicate(timeout=120)
+    assert run.returncode == 0, err[-2000:]
+    assert "filtered out" not in err  # Fast DDS's own complaint of a deaf participant
+    assert json.loads(out)["robots"] == ["leader"]
+
+
+def test_a_bringup_whose_link_never_comes_up_fails_in_one_line(no_carrier_yet, tmp_path: Path,
+                                                               domain_id: int) -> None:
+    (_, host_b), _ = no_carrier_yet
+    run = subprocess.run(["ip", "netns", "exec", host_b, *LEADER_ALONE, "--out", str(tmp_path)],
+                         env=host_env(tmp_path, 1, domain_id), cwd=REPO, capture_output=True,
+                         text=True, timeout=60)
+    assert run.returncode == 2
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 2, run.stderr  # the waiting line, then the error
+    assert lines[1].startswith(f"swarm: error: {ADDRESSES[1]} (vb"), lines[1]
+    assert "after 10 s: DDS would hear nothing" in lines[1]
+
+
+def test_a_bringup_without_the_rest_of_its_swarm_starts_after_its_peers_timeout(
+        tmp_path: Path, domain_id: int) -> None:
+    # the leader's bringup owns the clock; no bringup of the followers ever announces itself
+    run = swarm("run", "triangle.yaml", "--robots", "leader", "--lockstep", "--duration", "2",
+                "--peers-timeout", "1", "--json", "--out", str(tmp_path), "--name", "alone",
+                domain=domain_id, timeout=120)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert ("swarm: no bringup announced f1, f2, f3 as ready within 1 s: starting the clock "
+            "without them, and not waiting for their answers") in run.stderr
+    assert "did not answer" not in run.stderr  # lockstep did not wait for the absent followers
+    assert json.loads(run.stdout)["robots"] == ["leader"]
+    counts = bag_message_counts(tmp_path / "alone")
+    assert counts["/clock"] == 101 and counts["/leader/cmd_vel"] == 101, counts
