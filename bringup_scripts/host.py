@@ -15,7 +15,7 @@ import signal
 import sys
 import time
 
-from bringup_scripts import plan, topology_file
+from bringup_scripts import announcements, plan, topology_file
 from formation_core.topology import REMAPPABLE, TopologyError
 from swarm_ros import dds
 
@@ -205,30 +205,19 @@ class _Peers:
     each topic (their hosts' nodes and their recorder)."""
 
     def __init__(self, node, topology: str, ours: set[str], everyone: set[str]) -> None:
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from std_msgs.msg import String
 
         from swarm_ros import topics
 
         self.topology, self.ours, self.others = topology, ours, everyone - ours
         self.readers: dict[str, dict[str, int]] = {}  # bringup name -> topic -> readers
-        self.robots: dict[str, set[str]] = {}
-        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        node.create_subscription(String, topics.BRINGUPS, self._heard, qos)
+        self.robots: dict[str, frozenset[str]] = {}
+        node.create_subscription(String, topics.BRINGUPS, self._heard, announcements.qos())
 
     def _heard(self, msg) -> None:
-        try:
-            said = json.loads(msg.data)
-            if not isinstance(said["robots"], list):
-                return
-            robots = {str(r) for r in said["robots"]}
-            readers = {str(t): int(n) for t, n in said.get("readers", {}).items()}
-            if said["topology"] != self.topology or robots <= self.ours:
-                return  # another swarm, or our own bringup
-        except (ValueError, TypeError, KeyError, AttributeError):
-            return  # not one of ours
-        self.robots[said["name"]], self.readers[said["name"]] = robots, readers
+        said = announcements.decode(msg.data, self.topology)
+        if said is not None and not said.robots <= self.ours:  # ours is not a peer
+            self.robots[said.name], self.readers[said.name] = said.robots, said.readers
 
     def serve(self, nodes: list) -> bool:
         """Whether every other robot's bringup has been heard and each of our writers is matched

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bringup_scripts import plan, topology_file
+from bringup_scripts import announcements, plan, topology_file
 from bringup_scripts.bag import BagWriter
 from bringup_scripts.drivers import DriverError, ExternalDrivers
 from formation_core.topology import Topology
@@ -671,7 +671,7 @@ class _Host:
 class _Bringups:
     """The bringups of one swarm, each running some of its robots (``--robots``), announce on
     ``/swarm/bringups`` (transient local, so a late bringup hears the earlier ones) as JSON in a
-    std_msgs/String: ``{"topology", "name", "robots", "readers", "served"}``.
+    std_msgs/String (bringup_scripts/announcements.py).
 
     - A bringup announces once it hears the whole swarm (its hosts are MATCHED and its recorder
       hears every topic), with ``readers``: how many subscriptions it has of each topic.
@@ -689,32 +689,25 @@ class _Bringups:
 
     def __init__(self, topology: str, name: str, robots: list[str], context: Any) -> None:
         import rclpy
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from std_msgs.msg import String
 
         self._string = String
         self.topology, self.name, self.own = topology, name, robots
-        self.heard: dict[str, tuple[set[str], bool]] = {}  # bringup -> its robots, served
+        self.heard: dict[str, announcements.Announcement] = {}  # by bringup name
         self.announced, self.served, self._last = False, False, 0.0
         self._readers: dict[str, int] = {}
-        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.node = rclpy.create_node(f"swarm_bringup_{os.getpid()}", context=context)
-        self._pub = self.node.create_publisher(String, topics.BRINGUPS, qos)
-        self.node.create_subscription(String, topics.BRINGUPS, self._heard, qos)
+        self._pub = self.node.create_publisher(String, topics.BRINGUPS, announcements.qos())
+        self.node.create_subscription(String, topics.BRINGUPS, self._heard, announcements.qos())
 
     def _heard(self, msg: Any) -> None:
-        try:
-            said = json.loads(msg.data)
-            if said["topology"] == self.topology and isinstance(said["robots"], list):
-                self.heard[str(said["name"])] = ({str(r) for r in said["robots"]},
-                                                 bool(said.get("served")))
-        except (ValueError, TypeError, KeyError):
-            return  # not one of ours: someone else's use of the topic
+        said = announcements.decode(msg.data, self.topology)
+        if said is not None:
+            self.heard[said.name] = said
 
     def served_robots(self) -> set[str]:
         """The robots of the bringups that announced they are served."""
-        return set().union(*(robots for robots, served in self.heard.values() if served))
+        return set().union(*(a.robots for a in self.heard.values() if a.served))
 
     def repeat(self) -> None:
         if time.monotonic() - self._last >= ANNOUNCE_PERIOD_S:
@@ -723,6 +716,5 @@ class _Bringups:
     def announce(self, readers: dict[str, int], served: bool) -> None:
         self.announced, self.served, self._readers = True, served, readers
         self._last = time.monotonic()
-        self._pub.publish(self._string(data=json.dumps(
-            {"topology": self.topology, "name": self.name, "robots": self.own,
-             "readers": readers, "served": served})))
+        self._pub.publish(self._string(data=announcements.encode(
+            self.topology, self.name, self.own, readers, served)))

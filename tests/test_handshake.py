@@ -93,3 +93,16 @@ def test_a_replay_does_not_repeat_the_recorded_handshake() -> None:
     assert set(select_topics(bag, ReplayOptions(topics=["/swarm/bringups"]))) == {
         "/swarm/bringups"}
     assert set(select_topics(bag, ReplayOptions(topics=["/*"]))) == {"/clock", "/leader/odom"}
+
+
+def test_announcements_round_trip_and_refuse_what_is_not_one() -> None:
+    from bringup_scripts import announcements as ann
+
+    data = ann.encode("triangle", "host_b", ["f1", "f2"], {"/leader/odom": 2}, True)
+    assert ann.decode(data, "triangle") == ann.Announcement(
+        "host_b", frozenset({"f1", "f2"}), {"/leader/odom": 2}, True)
+    assert ann.decode(data, "pentagon") is None  # another swarm's
+    for bad in ("not json", "[1, 2]", '{"topology": "triangle"}',
+                '{"topology": "triangle", "name": "x", "robots": "f1"}',
+                '{"topology": "triangle", "name": "x", "robots": [], "readers": {"/a": "many"}}'):
+        assert ann.decode(bad, "triangle") is None, bad

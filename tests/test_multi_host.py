@@ -21,8 +21,8 @@ from pathlib import Path
 import pytest
 from conftest import REPO, swarm
 
-from bringup_scripts.bag import bag_message_counts
-from swarm_ros import dds
+from bringup_scripts.bag import bag_message_counts, read_raw
+from swarm_ros import convert, dds
 
 ADDRESSES = ("10.77.0.1", "10.77.0.2")
 
@@ -160,11 +160,14 @@ def test_two_bringups_on_two_hosts_form_one_swarm(two_hosts, tmp_path: Path,
     for f, obs in b["observer_error"].items():
         assert obs["position_m_rms_after_2s"] <= 0.05, f
     # the clock started once each side's writers were matched to the other's readers: the
-    # followers heard the leader from the first ticks (without the handshake, up to 3.8 s late)
+    # followers heard the leader from the first ticks (without the handshake, up to 3.8 s late;
+    # a follower's first formation error comes once its observer has an estimate, a tick a hop)
     assert "swarm: the other bringups are ready" in leader.stderr, leader.stderr[-2000:]
-    counts = bag_message_counts(tmp_path / "host_b")
-    for f in b["followers"]:
-        assert counts[f"/{f}/formation_error"] >= counts["/clock"] - 3, (f, counts)
+    first: dict[str, int | None] = {}  # header stamps: the log time is when B's recorder got it
+    for msg in read_raw(tmp_path / "host_b", [f"/{f}/formation_error" for f in b["followers"]]):
+        first.setdefault(msg.topic, convert.raw_stamp_ns(msg.data))
+    stamps = [t for t in first.values() if t is not None]
+    assert len(stamps) == 3 and max(stamps) <= 0.1e9, first
 
 
 def test_dds_profile_refuses_a_bad_address_in_one_line(domain_id: int) -> None:
