@@ -29,6 +29,11 @@ USER_PROFILE_VARIABLE = "SWARM_DDS_PROFILE"
 SECURITY_VARIABLE = "SWARM_DDS_SECURITY"
 MAX_DOMAIN_ID = 232  # Fast DDS port arithmetic on Linux
 MAX_PROCESSES_PER_HOST = 32  # participants per peer address that unicast discovery reaches
+# UDP socket buffers of the multi-host profile: with the OS default (208 KiB) a lockstep triangle
+# over the two-host test link overflowed the receive buffers (RcvbufErrors, up to 369 datagrams a
+# 20 s run), and a few samples were gone from the writers' 10-deep history before a repair came.
+# Linux grants at most net.core.rmem_max / wmem_max (docs/multi_host.md).
+SOCKET_BUFFER_BYTES = 4 * 1024 * 1024
 INTERFACE_WAIT_S = 10.0  # how long configure() waits for the profile's interfaces to come up
 
 
@@ -218,6 +223,8 @@ def peers_profile(interface: str, peers: list[str], shared_memory: bool = True) 
       <type>UDPv4</type>
       <interfaceWhiteList><address>{interface}</address></interfaceWhiteList>
       <maxInitialPeersRange>{MAX_PROCESSES_PER_HOST}</maxInitialPeersRange>
+      <sendBufferSize>{SOCKET_BUFFER_BYTES}</sendBufferSize>
+      <receiveBufferSize>{SOCKET_BUFFER_BYTES}</receiveBufferSize>
     </transport_descriptor>
 {shm}  </transport_descriptors>
   <participant profile_name="swarm_host" is_default_profile="true">

@@ -102,6 +102,14 @@ def _await_carrier(netns: str, dev: str, timeout_s: float = 10.0) -> None:
         time.sleep(0.05)
 
 
+def _udp_counters(netns: str) -> dict[str, int]:
+    """The UDP counters of a namespace (/proc/net/snmp: a header line, then the values)."""
+    snmp = subprocess.run(["ip", "netns", "exec", netns, "cat", "/proc/net/snmp"],
+                          capture_output=True, text=True, check=True).stdout
+    names, values = [line.split()[1:] for line in snmp.splitlines() if line.startswith("Udp:")]
+    return dict(zip(names, map(int, values), strict=True))
+
+
 def host_env(tmp_path: Path, side: int, domain: int) -> dict[str, str]:
     me, other = ADDRESSES[side], ADDRESSES[1 - side]
     profile = tmp_path / f"host{side}.xml"
@@ -148,6 +156,10 @@ def test_two_bringups_on_two_hosts_form_one_swarm(two_hosts, tmp_path: Path,
             followers.kill()
             followers.wait()
     assert leader.returncode == 0, leader.stderr[-2000:]
+    # the profile's 4 MiB socket buffers: with the OS default, 10-369 datagrams a run overflowed
+    # the receive buffers of host A, and now and then a sample was lost for good
+    for ns in (host_a, host_b):
+        assert _udp_counters(ns)["RcvbufErrors"] == 0, ns
     assert followers.returncode == 0, err[-2000:]
     b = json.loads(out)
     a = json.loads(leader.stdout)
