@@ -170,14 +170,16 @@ def main(argv: list[str] | None = None) -> int:
         # then (a message sent before would be lost for a reader not yet matched)
         peers = (_Peers(hub_node, topology.name, set(args.bringup_robots.split(",")),
                         {r.name for r in topology.robots}) if args.bringup_robots else None)
+        local = _readers(nodes)  # the nodes and their subscriptions are all made by now
         matched = served = False
         while not stop["flag"] and os.getppid() == parent:
-            executor.spin_once(timeout_sec=0.05 if not served else 0.1)
+            done = matched and (served or peers is None)
+            executor.spin_once(timeout_sec=0.1 if done else 0.05)
             if not matched and all(sub.get_publisher_count() > 0
                                    for node in nodes for sub in node.subscriptions):
                 matched = True
-                print(MATCHED, json.dumps(_readers(nodes)), flush=True)
-            if matched and not served and peers is not None and peers.serve(nodes):
+                print(MATCHED, json.dumps(local), flush=True)
+            if matched and not served and peers is not None and peers.serve(nodes, local):
                 served = True
                 print(SERVED, flush=True)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -219,12 +221,12 @@ class _Peers:
         if said is not None and not said.robots <= self.ours:  # ours is not a peer
             self.robots[said.name], self.readers[said.name] = said.robots, said.readers
 
-    def serve(self, nodes: list) -> bool:
+    def serve(self, nodes: list, local: dict[str, int]) -> bool:
         """Whether every other robot's bringup has been heard and each of our writers is matched
-        to at least our own readers of its topic and all those the others announced."""
+        to at least our own readers of its topic (``local``, see :func:`_readers`) and all those
+        the others announced."""
         if not self.others <= set().union(*self.robots.values()):
             return False
-        local = _readers(nodes)
         return all(pub.get_subscription_count() >= local.get(pub.topic_name, 0) + sum(
                    readers.get(pub.topic_name, 0) for readers in self.readers.values())
                    for node in nodes for pub in node.publishers)

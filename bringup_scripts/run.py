@@ -400,9 +400,10 @@ class _Supervisor:
         hosts are too. A tick sent before would reach followers that cannot hear the leader yet,
         or would not reach them: in lockstep the clock would run on their zero estimates.
         Bounded: after PEERS_TIMEOUT_S the run starts without them."""
-        others = [r.name for r in self.topology.robots if self.robots is not None
-                  and r.name not in self.robots]
-        if self.bringups is None or self.clock is None or not others:
+        if self.bringups is None or self.clock is None:
+            return
+        others = [r.name for r in self.topology.robots if r.name not in self.bringups.own]
+        if not others:
             return
         options = self.options
         timeout = options.peers_timeout_s
@@ -432,8 +433,8 @@ class _Supervisor:
                               "without them" + (", and not waiting for their answers"
                                                 if waiting and options.lockstep else ""))
                 # lockstep does not wait for robots nobody announced (until they answer)
-                self.barrier.drop([t for t in self.barrier.topics()
-                                   if t.split("/")[1] in waiting])
+                self.barrier.drop([topics.qualified(r, name) for r in waiting
+                                   for name in (topics.SLIP_ESTIMATE, topics.SAFETY)])
                 return
             executor.spin_once(timeout_sec=0.02)
 
@@ -585,12 +586,10 @@ class _Barrier:
     def answered(self, now_ns: int) -> bool:
         return all(s >= now_ns for t, s in self._latest.items() if t not in self._given_up)
 
-    def topics(self) -> list[str]:
-        return list(self._latest)
-
     def drop(self, answer_topics: list[str]) -> None:
-        """Stop waiting for these controllers (until they answer)."""
-        self._given_up.update(answer_topics)
+        """Stop waiting for these controllers (until they answer); topics that are not answer
+        topics are ignored."""
+        self._given_up.update(t for t in answer_topics if t in self._latest)
 
     def silent(self) -> list[str]:
         """The controllers that have never answered."""

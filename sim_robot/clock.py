@@ -45,7 +45,7 @@ class SimClock(Node):
         self._wall_start = time.monotonic()
         if self._timer is not None:
             self._timer.reset()  # the first step is one whole period after t = 0
-        self._pub.publish(Clock(clock=convert.to_stamp(self.now_ns)))
+        self._publish_now()
 
     def stop(self) -> None:
         self._running = False
@@ -70,7 +70,10 @@ class SimClock(Node):
         for a node that had it: plants, reference robots and observers ignore a tick that is not
         newer than their last."""
         if self._running:
-            self._pub.publish(Clock(clock=convert.to_stamp(self.now_ns)))
+            self._publish_now()
+
+    def _publish_now(self) -> None:
+        self._pub.publish(Clock(clock=convert.to_stamp(self.now_ns)))
 
     def _tick(self) -> None:
         if self._running:
@@ -79,4 +82,4 @@ class SimClock(Node):
     def _publish_next(self) -> None:
         self.now_ns += self._step_ns
         self.ticks += 1
-        self._pub.publish(Clock(clock=convert.to_stamp(self.now_ns)))
+        self._publish_now()

@@ -70,16 +70,16 @@ def test_a_host_is_served_once_every_other_bringup_is_heard_and_its_readers_matc
     peers = _Peers(hub, "triangle", {"leader"}, {"leader", "f1", "f2"})
     nodes = [hub, leader]
     assert _readers(nodes) == {"/leader/odom": 1}
-    assert not peers.serve(nodes)  # nobody announced f1, f2
+    assert not peers.serve(nodes, _readers(nodes))  # nobody announced f1, f2
     _announce(hub, topology="other", name="x", robots=["f1", "f2"], readers={})
     _announce(hub, topology="triangle", name="ours", robots=["leader"], readers={"/f1/odom": 9})
     _announce(hub, topology="triangle", name="bad", robots="f1")  # not a list of names
-    assert not peers.serve(nodes)
+    assert not peers.serve(nodes, _readers(nodes))
     _announce(hub, topology="triangle", name="b", robots=["f1", "f2"],
               readers={"/leader/odom": 2, "/f1/odom": 3})
-    assert not peers.serve(nodes)  # /leader/odom: 1 matched < 1 local + 2 announced
+    assert not peers.serve(nodes, _readers(nodes))  # /leader/odom: 1 matched < 1 local + 2 announced
     leader.publishers[0].get_subscription_count = lambda: 3
-    assert peers.serve(nodes)
+    assert peers.serve(nodes, _readers(nodes))
     assert set(peers.readers) == {"b"}  # neither another swarm, nor ours, nor a malformed one
 
 
