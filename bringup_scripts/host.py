@@ -17,7 +17,7 @@ import time
 
 from bringup_scripts import announcements, plan, topology_file
 from formation_core.topology import REMAPPABLE, TopologyError
-from swarm_ros import dds
+from swarm_ros import dds, topics
 
 READY = "READY"
 MATCHED = "MATCHED"  # followed by our readers: {"topic": count}
@@ -208,8 +208,6 @@ class _Peers:
 
     def __init__(self, node, topology: str, ours: set[str], everyone: set[str]) -> None:
         from std_msgs.msg import String
-
-        from swarm_ros import topics
 
         self.topology, self.ours, self.others = topology, ours, everyone - ours
         self.readers: dict[str, dict[str, int]] = {}  # bringup name -> topic -> readers
