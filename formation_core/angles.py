@@ -3,6 +3,7 @@ robot (scalars, as the nodes call it) or a batch (arrays with leading dimensions
 :mod:`formation_core.batch` calls it) through one implementation."""
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -14,6 +15,7 @@ Real = float | FloatArray  # an argument of a law: a float for one robot, an arr
 # callers (the nodes) keep using it as the float it is for them.
 RealResult = Any
 
+_PI = float(np.pi)
 _TWO_PI = 2.0 * np.pi
 
 
@@ -25,6 +27,11 @@ def wrap_angle(angle: ArrayLike) -> NDArray[np.float64] | float:
     evaluated only where ``pi - angle`` is outside [0, 2 pi), where it would return its argument
     unchanged, so both paths give the same bits.
     """
+    if type(angle) is float:  # one robot: the same bits as the array path, without numpy
+        reduced_one = _PI - angle
+        if not 0.0 <= reduced_one < _TWO_PI:
+            reduced_one = float(np.mod(reduced_one, _TWO_PI))
+        return _PI - reduced_one
     a = np.asarray(angle, dtype=float)
     if a.ndim == 0:
         return float(np.pi - np.mod(np.pi - a, _TWO_PI))
@@ -125,3 +132,69 @@ def dot_last(a: ArrayLike, b: ArrayLike) -> RealResult:
     if x.ndim == 1 and y.ndim == 1:
         return float(x @ y)
     return np.sum(x * y, axis=-1)
+
+
+# -- elementary functions of one robot's floats or a batch's arrays ------------------------------
+# A law written with these runs on Python floats for one robot (no numpy call per operation, the
+# nodes' case: numpy's per-call cost on a scalar or a 3-vector is most of a law's time there) and
+# on arrays for a batch, through one implementation. Transcendental functions are numpy's for
+# both, so that one robot's results are the bits of the same element in a batch.
+
+
+def exp(x: Real) -> RealResult:
+    """e**x: a float for a float, an array for an array (numpy's exp either way)."""
+    return float(np.exp(x)) if type(x) is float else np.exp(x)
+
+
+def log(x: Real) -> RealResult:
+    """Natural logarithm (numpy's), float for float."""
+    return float(np.log(x)) if type(x) is float else np.log(x)
+
+
+def sin(x: Real) -> RealResult:
+    """Sine (numpy's), float for float."""
+    return float(np.sin(x)) if type(x) is float else np.sin(x)
+
+
+def cos(x: Real) -> RealResult:
+    """Cosine (numpy's), float for float."""
+    return float(np.cos(x)) if type(x) is float else np.cos(x)
+
+
+def clip_unit(x: Real) -> RealResult:
+    """``x`` clipped to [-1, 1] (NaN stays NaN), float for float."""
+    if type(x) is float:
+        return -1.0 if x < -1.0 else (1.0 if x > 1.0 else x)
+    return np.clip(x, -1.0, 1.0)
+
+
+def sign(x: Real) -> RealResult:
+    """-1, 0 or 1 (NaN for NaN), float for float."""
+    if type(x) is float:
+        return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else (0.0 if x == 0.0 else x))
+    return np.sign(x)
+
+
+def sqrt(x: Real) -> RealResult:
+    """Square root (correctly rounded in both math and numpy), float for float."""
+    return math.sqrt(x) if type(x) is float and x >= 0.0 else np.sqrt(x)
+
+
+def arctan(x: Real) -> RealResult:
+    """Arc tangent (numpy's), float for float."""
+    return float(np.arctan(x)) if type(x) is float else np.arctan(x)
+
+
+def arctan2(y: Real, x: Real) -> RealResult:
+    """Two-argument arc tangent (numpy's), float for two floats."""
+    return float(np.arctan2(y, x)) if type(y) is float and type(x) is float else np.arctan2(y, x)
+
+
+def tanh(x: Real) -> RealResult:
+    """Hyperbolic tangent (numpy's), float for float."""
+    return float(np.tanh(x)) if type(x) is float else np.tanh(x)
+
+
+def sinc(x: Real) -> RealResult:
+    """Normalized sinc sin(pi x) / (pi x) (numpy's), float for float."""
+    return float(np.sinc(x)) if type(x) is float else np.sinc(x)

@@ -34,7 +34,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import Enum
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -43,10 +43,14 @@ from formation_core.adaptation import check_adaptation
 from formation_core.angles import (
     Real,
     RealResult,
+    arctan2,
     components,
+    cos,
     dot_last,
     real,
     select,
+    sin,
+    sqrt,
     stack_last,
     wrap_angle,
 )
@@ -131,7 +135,7 @@ def target_of(
     (x_t, y_t, theta_t, v_t, omega_t) and the offset applied in the world frame."""
     if frame is OffsetFrame.WORLD:
         return x + dx, y + dy, th, v, omega, dx, dy
-    c, s = np.cos(th), np.sin(th)
+    c, s = cos(th), sin(th)
     rx, ry = c * dx - s * dy, s * dx + c * dy  # R(theta) Delta
     w = omega
     # p_t' and p_t'' of the rigidly attached point
@@ -140,14 +144,14 @@ def target_of(
     acc_y = v_rate * s + v * w * c + omega_rate * rx - w * w * ry
     speed_sq = dot_last(stack_last(vel_x, vel_y), stack_last(vel_x, vel_y))
     standstill = speed_sq < STANDSTILL_M_S**2
-    direction = np.arctan2(vel_y, vel_x)
+    direction = arctan2(vel_y, vel_x)
     # moving backwards: keep facing like the leader
-    backwards = np.abs(wrap_angle(direction - th)) > np.pi / 2
+    backwards: Any = abs(cast(Any, wrap_angle(direction - th))) > np.pi / 2
     direction = select(backwards, wrap_angle(direction + np.pi), direction)
     sign = select(backwards, -1.0, 1.0)
     turn = (vel_x * acc_y - vel_y * acc_x) / select(standstill, 1.0, speed_sq)
     return (x + rx, y + ry, select(standstill, th, direction),
-            select(standstill, 0.0, sign * np.sqrt(speed_sq)), select(standstill, w, turn), rx, ry)
+            select(standstill, 0.0, sign * sqrt(speed_sq)), select(standstill, w, turn), rx, ry)
 
 
 def follower_law(
@@ -163,9 +167,9 @@ def follower_law(
     A batch passes errors (..., 3) and target velocities of shape (...).
     """
     x, y, th = components(error)
-    zeta = np.sqrt(1.0 + x * x + y * y)
-    sin_th = np.sin(th)
-    v_d = v_target * np.cos(th) + gains.k1 * x
+    zeta = sqrt(1.0 + x * x + y * y)
+    sin_th = sin(th)
+    v_d = v_target * cos(th) + gains.k1 * x
     w_d = omega_target + gains.k2 * v_target * y / zeta + gains.k2 * gains.k3 * sin_th
     if mode is FollowerMode.FIXED:
         slip_rate = np.zeros(np.shape(v_d) + (2,))
@@ -177,6 +181,6 @@ def follower_law(
             lin * (v_d - big_r * w_d) / 2.0 + ang * (w_d - v_d / big_r) / 2.0,
             lin * (v_d + big_r * w_d) / 2.0 + ang * (w_d + v_d / big_r) / 2.0,
         )
-    lyap = zeta - 1.0 + (2.0 / gains.k2) * np.sin(0.5 * th) ** 2
+    lyap = zeta - 1.0 + (2.0 / gains.k2) * sin(0.5 * th) ** 2
     lyap_rate = -gains.k1 * x * x / zeta - gains.k3 * sin_th * sin_th
     return FollowerCommand(real(v_d), real(w_d), slip_rate, real(lyap), real(lyap_rate))

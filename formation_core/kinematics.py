@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -21,8 +21,10 @@ from formation_core.angles import (
     Real,
     RealResult,
     components,
+    cos,
     is_batch,
     real,
+    sin,
     stack_last,
     wrap_angle,
 )
@@ -111,12 +113,12 @@ def clamp_wheel_speeds(
 
 def _arc(x: Real, y: Real, theta: Real, end: Real, radius: Real) -> tuple[RealResult, RealResult]:
     """Position after turning from heading ``theta`` to ``end`` on a circle of signed radius."""
-    return x + radius * (np.sin(end) - np.sin(theta)), y - radius * (np.cos(end) - np.cos(theta))
+    return x + radius * (sin(end) - sin(theta)), y - radius * (cos(end) - cos(theta))
 
 
 def _segment(x: Real, y: Real, mid: Real, length: Real) -> tuple[RealResult, RealResult]:
     """Position after a straight ``length`` at heading ``mid``: the arc's second-order series."""
-    return x + length * np.cos(mid), y + length * np.sin(mid)
+    return x + length * cos(mid), y + length * sin(mid)
 
 
 def unicycle_step(pose: ArrayLike, v: Real, omega: Real, dt: Real) -> FloatArray:
@@ -130,7 +132,7 @@ def unicycle_step(pose: ArrayLike, v: Real, omega: Real, dt: Real) -> FloatArray
     x, y, theta = components(pose)
     dtheta = omega * dt
     end = theta + dtheta
-    series = np.abs(dtheta) < 1e-9
+    series: Any = abs(cast(Any, dtheta)) < 1e-9
     if not is_batch(series):
         if series:
             x, y = _segment(x, y, theta + 0.5 * dtheta, v * dt)

@@ -50,7 +50,20 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from formation_core.adaptation import check_adaptation, update_slip_estimate
-from formation_core.angles import Real, RealResult, components, real, stack_last, wrap_angle
+from formation_core.angles import (
+    Real,
+    RealResult,
+    arctan,
+    components,
+    cos,
+    real,
+    sin,
+    sinc,
+    sqrt,
+    stack_last,
+    tanh,
+    wrap_angle,
+)
 
 __all__ = ["LeaderCommand", "LeaderGains", "LeaderMode", "lateral_weight", "leader_law",
            "lyapunov_v2", "tracking_error", "update_slip_estimate"]
@@ -130,7 +143,7 @@ def tracking_error(pose: ArrayLike, reference_pose: ArrayLike) -> NDArray[np.flo
     """
     x0, y0, th0 = components(pose)
     xr, yr, thr = components(reference_pose)
-    c, s = np.cos(th0), np.sin(th0)
+    c, s = cos(th0), sin(th0)
     dx, dy = xr - x0, yr - y0
     return stack_last(c * dx + s * dy, -s * dx + c * dy, wrap_angle(thr - th0))
 
@@ -142,7 +155,7 @@ def lateral_weight(
     if mode is LeaderMode.PAPER:
         return gains.k0, 0.0
     eps = gains.reverse_smoothing_m_s
-    t = np.tanh(v_r / eps)
+    t = tanh(v_r / eps)
     return real(gains.k0 * t), real(gains.k0 * (1.0 - t * t) * v_r_dot / eps)
 
 
@@ -163,14 +176,14 @@ def leader_law(
     """
     x, y, th = components(error)
     kappa, kappa_dot = lateral_weight(v_r, v_r_dot, gains, mode)
-    zeta1 = np.sqrt(1.0 + x * x + y * y)
+    zeta1 = sqrt(1.0 + x * x + y * y)
     zeta2_sq = 1.0 + x * x + (1.0 + kappa * kappa) * y * y
-    alpha = np.arctan(kappa * y / zeta1)
+    alpha = arctan(kappa * y / zeta1)
     phi = th + alpha
-    zeta3 = np.sqrt(1.0 + phi * phi)
-    cos_th, sin_th = np.cos(th), np.sin(th)
+    zeta3 = sqrt(1.0 + phi * phi)
+    cos_th, sin_th = cos(th), sin(th)
     # phi0 = (sin th + sin alpha) / Phi = sinc(Phi/2) cos((th - alpha)/2): smooth through Phi = 0.
-    phi0 = np.sinc(phi / (2.0 * np.pi)) * np.cos(0.5 * (th - alpha))
+    phi0 = sinc(phi / (2.0 * np.pi)) * cos(0.5 * (th - alpha))
     m0 = kappa * v_r * (sin_th * (1.0 + x * x) - x * y * cos_th) / (zeta1 * zeta2_sq)
     alpha_explicit_rate = kappa_dot * y * zeta1 / zeta2_sq
     a_coef = 1.0 - kappa * y * phi / (zeta1 * zeta2_sq * zeta3)
@@ -192,7 +205,7 @@ def leader_law(
             lin * (v_d + big_r * w_d) / 2.0 + ang * (w_d + v_d / big_r) / 2.0,
         )
     v1 = 0.5 * x * x + 0.5 * y * y + zeta3
-    v1_rate = -gains.k10 * x * x - v_r * y * np.sin(alpha) - gains.k20 * phi * phi / zeta3
+    v1_rate = -gains.k10 * x * x - v_r * y * sin(alpha) - gains.k20 * phi * phi / zeta3
     return LeaderCommand(
         v_desired=real(v_d),
         omega_desired=real(w_d),
@@ -212,10 +225,10 @@ def lyapunov_v2(
 ) -> RealResult:
     """V2 = x_e^2/2 + y_e^2/2 + zeta3 + sum_k (mu_k - mu_hat_k)^2 / (2 beta_k mu_k)."""
     x, y, th = components(error)
-    alpha = np.arctan(kappa * y / np.sqrt(1.0 + x * x + y * y))
+    alpha = arctan(kappa * y / sqrt(1.0 + x * x + y * y))
     phi = th + alpha
     mu = np.asarray(slip_true, dtype=float)
     tilde = mu - np.asarray(slip_estimate, dtype=float)
     beta = np.asarray(adaptation_gain, dtype=float)
-    return real(0.5 * x * x + 0.5 * y * y + np.sqrt(1.0 + phi * phi)
+    return real(0.5 * x * x + 0.5 * y * y + sqrt(1.0 + phi * phi)
                 + np.sum(tilde * tilde / (2.0 * beta * mu), axis=-1))

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -37,9 +37,15 @@ from formation_core.angles import (
     FloatArray,
     Real,
     RealResult,
+    clip_unit,
     components,
+    cos,
+    exp,
     is_batch,
+    log,
     select,
+    sign,
+    sin,
     stack_last,
     weighted_sum,
     wrap_angle,
@@ -111,7 +117,9 @@ class LeaderEstimate:
         h = t_s - self.stamp_s
         if h == 0.0:
             return self
-        return LeaderEstimate.from_arrays(t_s, carry(self.arrays(), h))
+        (x, y, th), rate, v, v_rate, omega, omega_rate = carry_components(
+            self.pose, self.pose_rate, self.v, self.v_rate, self.omega, self.omega_rate, h)
+        return LeaderEstimate(t_s, (x, y, th), rate, v, v_rate, omega, omega_rate)
 
     def as_array(self) -> FloatArray:
         """(x, y, theta, v, omega)."""
@@ -152,12 +160,29 @@ def carry(e: EstimateArrays, h: float) -> EstimateArrays:
 
     The heading of the pose is wrapped to (-pi, pi].
     """
-    acc = pose_acceleration(e)
-    p = e.pose + h * e.pose_rate + 0.5 * h * h * acc
-    return EstimateArrays(
-        stack_last(p[..., 0], p[..., 1], wrap_angle(p[..., 2])), e.pose_rate + h * acc,
-        e.v + h * e.v_rate, e.v_rate, e.omega + h * e.omega_rate, e.omega_rate,
-    )
+    pose, rate, v, v_rate, omega, omega_rate = carry_components(
+        components(e.pose), components(e.pose_rate), e.v, e.v_rate, e.omega, e.omega_rate, h)
+    return EstimateArrays(stack_last(*pose), stack_last(*rate), v, v_rate, omega, omega_rate)
+
+
+Triple = tuple[RealResult, RealResult, RealResult]
+
+
+def carry_components(
+    pose: Triple, rate: Triple, v: Real, v_rate: Real, omega: Real, omega_rate: Real, h: Real
+) -> tuple[Triple, Triple, RealResult, RealResult, RealResult, RealResult]:
+    """:func:`carry` by components: floats for one robot (no numpy per operation), arrays of
+    one shape for a batch; the same operations in both, so the same bits."""
+    x, y, th = pose
+    rx, ry, rth = rate
+    c, s = cos(th), sin(th)
+    vw = v * omega
+    ax, ay = v_rate * c - vw * s, v_rate * s + vw * c  # p'' of a unicycle (pose_acceleration)
+    half_h2 = 0.5 * h * h
+    return ((x + h * rx + half_h2 * ax, y + h * ry + half_h2 * ay,
+             wrap_angle(th + h * rth + half_h2 * omega_rate)),
+            (rx + h * ax, ry + h * ay, rth + h * omega_rate),
+            v + h * v_rate, v_rate, omega + h * omega_rate, omega_rate)
 
 
 def from_leader_state(
@@ -235,18 +260,18 @@ def _decay_saturated(e0: Real, a: Real, b: float, d: Real, h: float) -> RealResu
     """
     if h <= 0.0:
         return e0
-    inside = np.abs(d * e0) <= 1.0
-    linear = e0 * np.exp(-(a + b * d) * h)
-    if np.all(inside):
+    inside: Any = abs(cast(Any, d * e0)) <= 1.0
+    linear = e0 * exp(-(a + b * d) * h)
+    if inside.all() if is_batch(inside) else inside:
         return linear
     with np.errstate(divide="ignore", invalid="ignore"):  # a batch's rows inside the band
-        s = np.sign(e0)
+        s = sign(e0)
         offset = b * s / a
         edge = s / d  # where the trajectory enters the band
         # time to reach the edge: (e0 + offset) exp(-a t) - offset = edge
-        t_edge = np.log((e0 + offset) / (edge + offset)) / a
-        affine = (e0 + offset) * np.exp(-a * h) - offset
-        entered = edge * np.exp(-(a + b * d) * (h - t_edge))
+        t_edge = log((e0 + offset) / (edge + offset)) / a
+        affine = (e0 + offset) * exp(-a * h) - offset
+        entered = edge * exp(-(a + b * d) * (h - t_edge))
     return select(inside, linear, select(t_edge >= h, affine, entered))
 
 
@@ -273,14 +298,21 @@ def observer_step(
         return estimate
     if not heard:
         return estimate.carried_to(t_s)
-    weights = np.array([w for w, _ in heard], dtype=float)
     if not delay_aware:
+        weights = np.array([w for w, _ in heard], dtype=float)
         return LeaderEstimate.from_arrays(t_s, printed_update(
             estimate.arrays(), weights, stack_sources([e for _, e in heard]), gains, h))
-    now = stack_sources([e.carried_to(t0) for _, e in heard])
-    later = stack_sources([e.carried_to(t_s) for _, e in heard])
-    return LeaderEstimate.from_arrays(t_s, observer_update(estimate.arrays(), weights, now, later,
-                                                           gains, h))
+    # one robot: the law on floats, source by source (what observer_update does on arrays)
+    now = [e.carried_to(t0) for _, e in heard]
+    later = [e.carried_to(t_s) for _, e in heard]
+    d = 0.0
+    for w, _ in heard:
+        d = d + float(w)
+    pose, rate, v, v_rate, omega, omega_rate = _update_components(
+        estimate.pose, estimate.v, estimate.omega, [float(w) for w, _ in heard], d,
+        [(e.pose, e.v, e.v_rate, e.omega, e.omega_rate) for e in now],
+        [(e.pose, e.pose_rate) for e in later], gains, h)
+    return LeaderEstimate(t_s, pose, rate, v, v_rate, omega, omega_rate)
 
 
 def observer_update(
@@ -294,30 +326,58 @@ def observer_update(
     """:func:`observer_step` (delay-aware) on arrays: one step of ``h`` > 0 from estimates ``own``
     given the sources at the step's start (``now``) and carried to its end (``later``), with
     weights of the source axis last (zero for a source not heard)."""
-    d = weights.sum(axis=-1)
-    p_i = own.pose
+    sources = range(weights.shape[-1])
+    pose, rate, v, v_rate, omega, omega_rate = _update_components(
+        components(own.pose), own.v, own.omega, [weights[..., k] for k in sources],
+        weights.sum(axis=-1),
+        [(components(now.pose[..., k, :]), now.v[..., k], now.v_rate[..., k], now.omega[..., k],
+          now.omega_rate[..., k]) for k in sources],
+        [(components(later.pose[..., k, :]), components(later.pose_rate[..., k, :]))
+         for k in sources], gains, h)
+    return EstimateArrays(stack_last(*pose), stack_last(*rate), v, v_rate, omega, omega_rate)
+
+
+def _sum_in_order(terms: Sequence[RealResult]) -> RealResult:
+    """terms[0] + terms[1] + ..., added left to right (as a batch's weighted sums are)."""
+    total = terms[0]
+    for term in terms[1:]:
+        total = total + term
+    return total
+
+
+def _update_components(
+    own_pose: Triple, own_v: Real, own_omega: Real, weights: Sequence[Real], d: Real,
+    now: Sequence[tuple[Triple, Real, Real, Real, Real]],
+    later: Sequence[tuple[Triple, Triple]], gains: ObserverGains, h: float,
+) -> tuple[Triple, Triple, RealResult, RealResult, RealResult, RealResult]:
+    """:func:`observer_update` by components, source by source: floats for one robot, arrays
+    of one shape for a batch (``now``: pose, v, v', omega, omega' of each source at the step's
+    start; ``later``: pose and pose rate at its end; ``d`` the sum of the weights)."""
+    x_i, y_i, th_i = own_pose
     # weighted means, angles as wrapped differences around our own heading
-    p_bar = _mean_pose(weights, now.pose, p_i, d)
-    v_bar = _mean(weights, now.v, d)
-    v_bar_rate = _mean(weights, now.v_rate, d)
-    w_bar = _mean(weights, now.omega, d)
-    w_bar_rate = _mean(weights, now.omega_rate, d)
+    sx, sy, sth, sv, svr, sw, swr = (_sum_in_order(terms) for terms in zip(*(
+        (w * (x - x_i), w * (y - y_i), w * wrap_angle(th - th_i), w * v, w * v_rate, w * omega,
+         w * omega_rate)
+        for w, ((x, y, th), v, v_rate, omega, omega_rate) in zip(weights, now, strict=True)), strict=True))
+    bx, by, bth = x_i + sx / d, y_i + sy / d, th_i + sth / d
+    v_bar, v_bar_rate, w_bar, w_bar_rate = sv / d, svr / d, sw / d, swr / d
 
     # where the (second-order carried) neighbour mean is at the end of the step
-    p_bar_end = _mean_pose(weights, later.pose, p_bar, d)
-    p_bar_rate_end = weighted_sum(weights, later.pose_rate, -2) / _per_robot(d)
-    decay = np.exp(-gains.theta * h)
-    e_p = p_i - p_bar
-    e_p[..., 2] = wrap_angle(e_p[..., 2])
-    pose = p_bar_end + decay * e_p
-    pose_rate = p_bar_rate_end - gains.theta * decay * e_p
+    ex, ey, eth, rx, ry, rth = (_sum_in_order(terms) for terms in zip(*(
+        (w * (x - bx), w * (y - by), w * wrap_angle(th - bth), w * vx, w * vy, w * vth)
+        for w, ((x, y, th), (vx, vy, vth)) in zip(weights, later, strict=True)), strict=True))
+    decay = exp(-gains.theta * h)
+    dx, dy, dth = x_i - bx, y_i - by, wrap_angle(th_i - bth)
+    theta_decay = gains.theta * decay
+    pose = (bx + ex / d + decay * dx, by + ey / d + decay * dy,
+            wrap_angle(bth + eth / d + decay * dth))
+    rate = (rx / d - theta_decay * dx, ry / d - theta_decay * dy, rth / d - theta_decay * dth)
 
-    e_v = _decay_saturated(own.v - v_bar, gains.alpha1 * d, gains.beta1, d, h)
-    e_w = _decay_saturated(own.omega - w_bar, gains.alpha2 * d, gains.beta2, d, h)
-    v_rate = v_bar_rate - gains.alpha1 * d * e_v - gains.beta1 * np.clip(d * e_v, -1, 1)
-    w_rate = w_bar_rate - gains.alpha2 * d * e_w - gains.beta2 * np.clip(d * e_w, -1, 1)
-    return EstimateArrays(_wrapped(pose), pose_rate, v_bar + h * v_bar_rate + e_v, v_rate,
-                          w_bar + h * w_bar_rate + e_w, w_rate)
+    e_v = _decay_saturated(own_v - v_bar, gains.alpha1 * d, gains.beta1, d, h)
+    e_w = _decay_saturated(own_omega - w_bar, gains.alpha2 * d, gains.beta2, d, h)
+    v_rate = v_bar_rate - gains.alpha1 * d * e_v - gains.beta1 * clip_unit(d * e_v)
+    w_rate = w_bar_rate - gains.alpha2 * d * e_w - gains.beta2 * clip_unit(d * e_w)
+    return pose, rate, v_bar + h * v_bar_rate + e_v, v_rate, w_bar + h * w_bar_rate + e_w, w_rate
 
 
 def printed_update(

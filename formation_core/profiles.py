@@ -7,6 +7,7 @@ from enum import Enum
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from formation_core.angles import cos, sign, sin
 from formation_core.kinematics import unicycle_step
 
 
@@ -33,20 +34,20 @@ class VelocityProfile:
     def evaluate(self, t: float) -> tuple[float, float, float, float]:
         """(v_r [m/s], omega_r [rad/s], dv_r/dt [m/s^2], domega_r/dt [rad/s^2]) at time t."""
         if self.kind is ProfileKind.COSINE:
-            v = self.v_offset + self.v_amp * np.cos(self.v_freq * t)
-            w = self.w_offset + self.w_amp * np.cos(self.w_freq * t)
-            v_dot = -self.v_amp * self.v_freq * np.sin(self.v_freq * t)
-            w_dot = -self.w_amp * self.w_freq * np.sin(self.w_freq * t)
+            v = self.v_offset + self.v_amp * cos(self.v_freq * t)
+            w = self.w_offset + self.w_amp * cos(self.w_freq * t)
+            v_dot = -self.v_amp * self.v_freq * sin(self.v_freq * t)
+            w_dot = -self.w_amp * self.w_freq * sin(self.w_freq * t)
             return float(v), float(w), float(v_dot), float(w_dot)
         if self.kind is ProfileKind.CONSTANT:
             return self.v_offset, self.w_offset, 0.0, 0.0
         # TRIANGLE: s(t) = sin t / (1 + cos^2 t); s' = cos t (1 + cos^2 t + 2 sin^2 t) / (1 + cos^2 t)^2
-        s, c = np.sin(t), np.cos(t)
+        s, c = sin(t), cos(t)
         den = 1.0 + c * c
         shape = s / den
         shape_dot = c * (den + 2.0 * s * s) / (den * den)
         v = self.v_offset + self.v_amp * abs(shape)
-        v_dot = self.v_amp * np.sign(shape) * shape_dot
+        v_dot = self.v_amp * sign(shape) * shape_dot
         w = self.w_offset + self.w_amp * shape
         w_dot = self.w_amp * shape_dot
         return float(v), float(w), float(v_dot), float(w_dot)

@@ -59,14 +59,22 @@ def test_leader_alone_is_the_model_bit_for_bit() -> None:
     assert_run_equal(batch.recorded, 0, simulate_swarm(cfg, 10.0), atol=0.0)
 
 
-@pytest.mark.parametrize("exact, atol", [(True, 1e-12), (False, 1e-10)])
-def test_triangle_batch_of_one_is_the_model(exact: bool, atol: float) -> None:
-    """With the plant in the model's substeps only the observers' weighted sums differ (BLAS
-    fused multiply-adds for one robot, source by source in a batch): measured 1.1e-13. In one arc
-    per period (the default): measured 3.4e-13 here, 2.2e-11 on leader.yaml's 3 m/s leader."""
+@pytest.mark.parametrize("name", ["triangle.yaml", "pentagon.yaml", "wedge8.yaml"])
+def test_a_swarm_in_a_batch_of_one_is_the_model_bit_for_bit(name: str) -> None:
+    """With the plant in the model's substeps, observers, controllers and plants give one robot
+    and a batch the same bits: the observer's law runs on floats for one robot and on arrays for
+    a batch through one implementation, its sums over sources added in the same order."""
+    cfg = config(name)
+    batch = simulate_batch(runs_of(cfg), 10.0, record=True, exact_substeps=True)
+    assert_run_equal(batch.recorded, 0, simulate_swarm(cfg, 10.0), atol=0.0)
+
+
+def test_triangle_batch_of_one_in_one_arc_is_the_model() -> None:
+    """In one arc per period (the default) only the plant's rounding differs: measured 3.3e-13
+    here, 2.2e-11 on leader.yaml's 3 m/s leader."""
     cfg = config("triangle.yaml")
-    batch = simulate_batch(runs_of(cfg), 10.0, record=True, exact_substeps=exact)
-    assert_run_equal(batch.recorded, 0, simulate_swarm(cfg, 10.0), atol=atol)
+    batch = simulate_batch(runs_of(cfg), 10.0, record=True)
+    assert_run_equal(batch.recorded, 0, simulate_swarm(cfg, 10.0), atol=1e-10)
 
 
 @pytest.mark.parametrize("variant", ["printed observer", "leader-frame offsets", "pentagon"])

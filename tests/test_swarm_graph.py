@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -75,8 +76,12 @@ def test_adaptive_beats_fixed_at_severe_slip(tmp_path: Path, domain_id: int) -> 
     assert results["adaptive"]["leader_rmse_m"] < results["fixed"]["leader_rmse_m"]
 
 
-def _graph_of(domain: int, deadline_s: float = 20.0) -> dict[str, set[str]]:
-    """Topics each /<robot>/observer_node subscribes to, read from the live ROS graph."""
+def _graph_of(domain: int, complete: Callable[[dict[str, set[str]]], bool],
+              deadline_s: float = 20.0) -> dict[str, set[str]]:
+    """Topics each /<robot>/observer_node subscribes to, read from the live ROS graph, polled
+    until ``complete`` holds for the view or ``deadline_s`` passes: discovery reports endpoints
+    one by one, so an early view can lack some that exist. The last view is returned either way
+    and the caller's assertions say what is wrong with it."""
     import rclpy
     from rclpy.context import Context
 
@@ -92,14 +97,18 @@ def _graph_of(domain: int, deadline_s: float = 20.0) -> dict[str, set[str]]:
                      if name == "observer_node"}
             subs = {ns: {t for t, _ in node.get_subscriber_names_and_types_by_node(
                 "observer_node", ns)} for ns in found & wanted}
-            if found >= wanted and all(subs.values()):
-                def subscribers(topic: str) -> set[str]:
-                    return {f"{i.node_namespace.rstrip('/')}/{i.node_name}"
-                            for i in node.get_subscriptions_info_by_topic(topic)}
 
-                return {**subs, "leader_odom": subscribers("/leader/odom"),
-                        "clock": subscribers("/clock")}
-            assert time.monotonic() < deadline, f"observers not in the graph: {found}"
+            def subscribers(topic: str) -> set[str]:
+                return {f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                        for i in node.get_subscriptions_info_by_topic(topic)}
+
+            graph = {**subs, "leader_odom": subscribers("/leader/odom"),
+                     "clock": subscribers("/clock")}
+            if found >= wanted and complete(graph):
+                return graph
+            if time.monotonic() > deadline:
+                assert found >= wanted, f"observers not in the graph: {found}"
+                return graph
             time.sleep(0.1)
     finally:
         node.destroy_node()
@@ -112,17 +121,17 @@ def test_observers_subscribe_to_exactly_their_in_neighbours(tmp_path: Path, doma
          "--out", str(tmp_path), "--name", "probe", "--quiet"],
         env=dds.environment(domain_id), cwd=REPO, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True)
+    topo = topology_file.load("triangle.yaml")
+    expected = {f"/{f}": {f"/{j}/leader_estimate" for j in topo.in_neighbours(f)}
+                | ({"/leader/odom"} if topo.pinned(f) else set()) for f in ("f1", "f2", "f3")}
     try:
-        graph = _graph_of(domain_id)
+        graph = _graph_of(domain_id, lambda g: all(g.get(f) == e for f, e in expected.items())
+                          and len(g["clock"]) >= 2)
     finally:
         proc.send_signal(signal.SIGINT)
         proc.communicate(timeout=60)
-    topo = topology_file.load("triangle.yaml")
-    for f in ("f1", "f2", "f3"):
-        expected = {f"/{j}/leader_estimate" for j in topo.in_neighbours(f)}
-        if topo.pinned(f):
-            expected.add("/leader/odom")
-        assert graph[f"/{f}"] == expected, f
+    for f, subscribed in expected.items():
+        assert graph[f] == subscribed, f
     observers = {n for n in graph["leader_odom"] if n.endswith("/observer_node")}
     assert observers == {"/f1/observer_node"}  # only the pinned follower reads the leader
     # every node of the swarm's host hears /clock through its one clock hub (swarm_ros/ticks.py);
