@@ -25,11 +25,12 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from itertools import accumulate, chain, groupby, repeat
+from operator import attrgetter
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, NamedTuple
 
 import yaml
-from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import (
@@ -916,7 +917,8 @@ def read_raw(bag_dir: Path | str, topics: Iterable[str] | None = None) -> Iterat
 
 
 def _iter_log_order(f: BinaryIO, summary: Summary,
-                    wanted: set[str] | None) -> Iterator[tuple[Schema | None, Channel, Message]]:
+                    wanted: set[str] | None
+                    ) -> Iterator[tuple[Schema | None, Channel, Message | _ChunkMessage]]:
     """Log-time ordered (schema, channel, message) triples.
 
     Recorded bags have chunks whose time ranges do not overlap; then each chunk is read
@@ -933,10 +935,74 @@ def _iter_log_order(f: BinaryIO, summary: Summary,
     for ci in chunks:
         if ci.message_index_offsets and not ids.intersection(ci.message_index_offsets):
             continue
-        f.seek(ci.chunk_start_offset + 9)  # skip opcode + record length
-        msgs = [r for r in breakup_chunk(Chunk.read(ReadDataStream(f)))
-                if isinstance(r, Message) and r.channel_id in ids]
-        msgs.sort(key=lambda m: m.log_time)
+        msgs = _chunk_messages(f, ci, ids)
+        msgs.sort(key=_LOG_TIME)
         for m in msgs:
             channel = summary.channels[m.channel_id]
-            yield summary.schemas[channel.schema_id], channel, m
+            yield summary.schemas.get(channel.schema_id), channel, m
+
+
+class _ChunkMessage(NamedTuple):
+    """A Message record of a chunk: what the readers use of mcap's ``Message``."""
+
+    channel_id: int
+    log_time: int
+    data: bytes
+
+
+_LOG_TIME = attrgetter("log_time")
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression length
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, record length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def _chunk_messages(f: BinaryIO, ci: ChunkIndex, ids: set[int]) -> list[_ChunkMessage]:
+    """The messages of ``ids`` in the chunk ``ci`` points at, in file order.
+
+    Parsed with ``struct`` over the decompressed records: mcap's own chunk reader builds a
+    stream object and a dataclass a record, about 15 us a message (most of ``swarm report``'s
+    time on a 96k-message bag); this is about 1 us. Layout: MCAP spec, Chunk and Message.
+    """
+    f.seek(ci.chunk_start_offset + 9)  # skip opcode + record length
+    raw = f.read(ci.chunk_length - 9)
+    try:
+        _, _, size, _, name_length = _CHUNK_HEAD.unpack_from(raw, 0)
+        at = _CHUNK_HEAD.size
+        compression = raw[at:at + name_length].decode()
+        at += name_length
+        (length,) = struct.unpack_from("<Q", raw, at)
+        data = raw[at + 8:at + 8 + length]
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise BagError(f"chunk at byte {ci.chunk_start_offset} is truncated or corrupt") from exc
+    try:
+        if compression == "zstd":
+            import zstandard
+
+            data = zstandard.decompress(data, size)
+        elif compression == "lz4":
+            import lz4.frame
+
+            data = lz4.frame.decompress(data)
+        elif compression:
+            raise BagError(f"unknown compression {compression!r}")
+    except Exception as exc:  # noqa: BLE001 - zstandard and lz4 raise their own kinds
+        raise BagError(f"chunk at byte {ci.chunk_start_offset} cannot be read: {exc}") from None
+    out: list[_ChunkMessage] = []
+    put, head, message = out.append, _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
+    at, end = 0, len(data)
+    message_op = int(Opcode.MESSAGE)
+    try:
+        while at < end:
+            opcode, length = head(data, at)
+            body = at + 9
+            if opcode == message_op:
+                channel, _, log_time, _ = message(data, body)
+                if channel in ids:
+                    put(_ChunkMessage(channel, log_time, data[body + 22:body + length]))
+            at = body + length
+    except struct.error:
+        at = end + 1
+    if at != end:
+        raise BagError(f"chunk at byte {ci.chunk_start_offset} is corrupt: a record runs past "
+                       "its end")
+    return out

@@ -197,7 +197,7 @@ def all_finite(*values: Any) -> bool:
     """True when every number in ``values`` (scalars or arrays) is finite."""
     numbers = _numbers(values)
     if numbers is not None:  # the per-message case, without numpy's per-call overhead
-        return all(math.isfinite(v) for v in numbers)
+        return all(map(math.isfinite, numbers))
     return all(bool(np.all(np.isfinite(np.asarray(v, dtype=float)))) for v in values)
 
 
@@ -205,8 +205,8 @@ def all_plausible(*values: Any) -> bool:
     """True when every number in ``values`` is finite and within +-MAX_INPUT (what a node takes
     from a message; 1e300 is as bad as NaN: the laws would turn it into inf or saturate on it)."""
     numbers = _numbers(values)
-    if numbers is not None:  # NaN fails every comparison
-        return all(-MAX_INPUT <= v <= MAX_INPUT for v in numbers)
+    if numbers is not None:  # loops in C: NaN and inf fail isfinite, then the largest magnitude
+        return all(map(math.isfinite, numbers)) and (not numbers or max(map(abs, numbers)) <= MAX_INPUT)
     return all(bool(np.all(np.abs(np.asarray(v, dtype=float)) <= MAX_INPUT)) for v in values)
 
 

@@ -243,6 +243,45 @@ def test_read_messages_filters_topics_in_log_time_order(tmp_path: Path) -> None:
     assert [m.log_time_ns for m in read_messages(swapped)] == [T0 + i * 1000 for i in range(100)]
 
 
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_chunks_read_as_mcap_reads_them(tmp_path: Path, compression: str,
+                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """read_raw parses chunks itself (struct over the records, 15x mcap's reader): every
+    message, its topic, log time and bytes are what mcap's own reader gives; a corrupt chunk is
+    one BagError, not a traceback from the decompressor or silently fewer messages."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType
+
+    import bringup_scripts.bag as bag_module
+    from bringup_scripts.bag import read_raw
+
+    kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+            "none": CompressionType.NONE}[compression]
+    monkeypatch.setattr(bag_module, "_pick_compression", lambda: kind)
+    bag = tmp_path / compression
+    write_sample_bag(bag, n=600, chunk_size=4096)
+    path = bag / f"{bag.name}_0.mcap"
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        assert {c.compression for c in reader.get_summary().chunk_indexes} == \
+            {"" if compression == "none" else compression}
+        want = [(c.topic, m.log_time, bytes(m.data))
+                for _, c, m in reader.iter_messages(log_time_order=True)]
+    got = [(m.topic, m.log_time_ns, m.data) for m in read_raw(bag)]
+    assert len(got) == 600 and got == want
+
+    with open(path, "rb") as f:
+        first = min(make_reader(f).get_summary().chunk_indexes,
+                    key=lambda c: c.chunk_start_offset)
+    data = bytearray(path.read_bytes())
+    # the chunk's records: for "none" the first record's length, else compressed bytes
+    at = first.chunk_start_offset + 9 + 32 + len("" if compression == "none" else compression) + 8
+    data[at + 1:at + 9] = b"\xff" * 8
+    path.write_bytes(bytes(data))
+    with pytest.raises(BagError, match="chunk at byte"):
+        list(read_raw(bag))
+
+
 def test_recover_truncated_tail_keeps_every_flushed_chunk(tmp_path: Path) -> None:
     src = tmp_path / "src"
     w = BagWriter(src, chunk_size=10**9, flush_period_s=1e9)  # chunks only on explicit flush
