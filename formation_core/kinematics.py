@@ -134,16 +134,24 @@ def unicycle_step(pose: ArrayLike, v: Real, omega: Real, dt: Real) -> FloatArray
     end = theta + dtheta
     series: Any = abs(cast(Any, dtheta)) < 1e-9
     if not is_batch(series):
-        if series:
-            x, y = _segment(x, y, theta + 0.5 * dtheta, v * dt)
-        else:
-            x, y = _arc(x, y, theta, end, v / omega)
-        return np.array([x, y, wrap_angle(end)])
+        return np.array(unicycle_step_one(x, y, theta, v, omega, dt))
     new_x, new_y = _arc(x, y, theta, end, v / np.where(series, 1.0, omega))
     if series.any():
         seg_x, seg_y = _segment(x, y, theta + 0.5 * dtheta, v * dt)
         new_x, new_y = np.where(series, seg_x, new_x), np.where(series, seg_y, new_y)
     return stack_last(new_x, new_y, wrap_angle(end))
+
+
+def unicycle_step_one(x: Real, y: Real, theta: Real, v: Real, omega: Real, dt: Real
+                      ) -> tuple[RealResult, RealResult, RealResult]:
+    """:func:`unicycle_step` of one robot on floats: (x, y, theta) after ``dt``, the same bits."""
+    dtheta = omega * dt
+    end = theta + dtheta
+    if abs(cast(Any, dtheta)) < 1e-9:
+        x, y = _segment(x, y, theta + 0.5 * dtheta, v * dt)
+    else:
+        x, y = _arc(x, y, theta, end, v / omega)
+    return x, y, wrap_angle(end)
 
 
 class SlipField(Protocol):

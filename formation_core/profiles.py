@@ -8,7 +8,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from formation_core.angles import cos, sign, sin
-from formation_core.kinematics import unicycle_step
+from formation_core.kinematics import unicycle_step_one
 
 
 class ProfileKind(str, Enum):
@@ -67,7 +67,8 @@ def integrate_reference(
         return out
     steps = max(1, int(np.ceil(span / max_substep_s - 1e-12)))
     dt = span / steps
-    for k in range(steps):
+    x, y, theta = (float(c) for c in out)
+    for k in range(steps):  # on floats: numpy's cost per call would be most of the time
         v, w, _, _ = profile.evaluate(t0 + (k + 0.5) * dt)
-        out = unicycle_step(out, v, w, dt)
-    return out
+        x, y, theta = unicycle_step_one(x, y, theta, v, w, dt)
+    return np.array([x, y, theta])
