@@ -305,6 +305,9 @@ class _McapFile:
         n = len(datas)
         if n == 0:
             return
+        if n == 1:  # a recorder hook's message at a time (lockstep): the same record, less work
+            self._add_one(channel_id, sequence, log_times[0], publish_times[0], datas[0])
+            return
         buf, limit = self._buf, self._chunk_size
         start = len(buf)
         lens = list(map(len, datas))
@@ -351,6 +354,27 @@ class _McapFile:
             self.finish_chunk()
         if rest is not None:
             self.add_columns(channel_id, sequence + m, *rest)
+
+    def _add_one(self, channel_id: int, sequence: int, log_time: int, publish_time: int,
+                 data: bytes) -> None:
+        """:meth:`add_columns` of one message (bytes for what the general path packs)."""
+        buf = self._buf
+        start = len(buf)
+        size = len(data)
+        buf += _run_struct(size, 1).pack(Opcode.MESSAGE, _MESSAGE_FIELDS + size, channel_id,
+                                         sequence & 0xFFFFFFFF, log_time, publish_time,
+                                         data if type(data) is bytes else bytes(data))
+        index = self._index.get(channel_id)
+        if index is None:
+            index = self._index[channel_id] = []
+        index.append(log_time)
+        index.append(start)
+        lo = hi = log_time
+        if self._chunk_messages:
+            lo, hi = min(lo, self._chunk_start_ns), max(hi, self._chunk_end_ns)
+        self._account(channel_id, 1, lo, hi)
+        if len(buf) > self._chunk_size:
+            self.finish_chunk()
 
     def _account(self, channel_id: int, n: int, lo: int, hi: int) -> None:
         self._chunk_start_ns, self._chunk_end_ns = lo, hi
