@@ -134,7 +134,7 @@ class FollowerNode(Node):
             self._try_step()
             return
         est = cdr.leader_estimate(msg)
-        if est is None or not convert.all_plausible(est.as_array(), est.pose_rate, est.v_rate,
+        if est is None or not convert.all_plausible(est.pose, est.v, est.omega, est.pose_rate, est.v_rate,
                                                     est.omega_rate):
             self._warn("ignoring a malformed, non-finite or absurd leader estimate")
             return

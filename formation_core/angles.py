@@ -197,4 +197,7 @@ def tanh(x: Real) -> RealResult:
 
 def sinc(x: Real) -> RealResult:
     """Normalized sinc sin(pi x) / (pi x) (numpy's), float for float."""
-    return float(np.sinc(x)) if type(x) is float else np.sinc(x)
+    if type(x) is float:  # numpy's sinc on a float, without its array machinery: same bits
+        y = _PI * (x if x != 0.0 else 1.0e-20)
+        return float(np.sin(y)) / y
+    return np.sinc(x)

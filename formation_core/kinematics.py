@@ -9,6 +9,7 @@ motion (1 = no slip, > 1 = the wheel spins more than it rolls). The body velocit
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, cast
@@ -101,11 +102,13 @@ def clamp_wheel_speeds(
     wheel axis is last).
     """
     u = np.asarray(wheel_speeds, dtype=float)
-    peak = np.max(np.abs(u), axis=-1)
     if u.ndim == 1:
+        speeds = u.tolist()  # one robot: floats, numpy's reductions cost more than the work
+        peak = math.nan if any(map(math.isnan, speeds)) else max(map(abs, speeds))
         if peak <= limit_rad_s:
             return u.copy(), False
         return u * (limit_rad_s / peak), True
+    peak = np.max(np.abs(u), axis=-1)
     limited = ~(peak <= limit_rad_s)
     scale = np.where(limited, limit_rad_s / np.where(limited, peak, 1.0), 1.0)
     return u * scale[..., None], limited

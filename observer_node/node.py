@@ -122,7 +122,7 @@ class ObserverNode(Node):
             self._try_step()
             return
         est = cdr.leader_estimate(msg)
-        if est is None or not convert.all_plausible(est.as_array(), est.pose_rate, est.v_rate,
+        if est is None or not convert.all_plausible(est.pose, est.v, est.omega, est.pose_rate, est.v_rate,
                                                     est.omega_rate):
             self._warn(f"ignoring a malformed, non-finite or absurd estimate from {name}")
             return
@@ -221,7 +221,7 @@ class ObserverNode(Node):
         else:
             estimate = observer_step(self.estimate, heard, self._gains, t, self._delay_aware)
         e = estimate
-        if not convert.all_finite(e.as_array(), e.pose_rate, e.v_rate, e.omega_rate):
+        if not convert.all_finite(e.pose, e.v, e.omega, e.pose_rate, e.v_rate, e.omega_rate):
             self._warn("the observer step gave a non-finite estimate: restarting from the sources")
             self.estimate = None
             self._pub.publish(cdr.encode_no_estimate(t_ns, self._frame))
