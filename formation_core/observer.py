@@ -191,7 +191,7 @@ def from_leader_state(
 ) -> LeaderEstimate:
     """The leader's own state (odometry) in estimate form: p' = (v cos th, v sin th, omega)."""
     x, y, th = components(pose)
-    return LeaderEstimate(stamp_s, (x, y, th), (v * np.cos(th), v * np.sin(th), omega), v, v_rate,
+    return LeaderEstimate(stamp_s, (x, y, th), (v * cos(th), v * sin(th), omega), v, v_rate,
                           omega, omega_rate)
 
 
