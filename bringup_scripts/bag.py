@@ -771,11 +771,20 @@ class BagWriter:
 
 
 # ---------------------------------------------------------------------- recovery
+# libyaml's safe loader when PyYAML has it (the same documents, about 10x faster than the pure
+# Python one: a 32-topic metadata.yaml took 0.1 s, a share of every swarm report)
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def _safe_yaml(text: str) -> Any:
+    return yaml.load(text, Loader=_SAFE_LOADER)  # noqa: S506 - a safe loader
+
+
 def _mcap_path(bag_dir: Path) -> Path:
     meta = bag_dir / "metadata.yaml"
     if meta.exists():
         try:
-            info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+            info = _safe_yaml(meta.read_text())["rosbag2_bagfile_information"]
             return bag_dir / Path(info["relative_file_paths"][0]).name
         except (yaml.YAMLError, KeyError, IndexError, TypeError):
             pass
@@ -820,7 +829,7 @@ def recover_bag(bag_dir: Path | str) -> int:
         raise BagError(f"{bag_dir}: missing {path.name}")
     schemas, channels, messages, complete = _salvage(path)
     try:
-        info = yaml.safe_load((bag_dir / "metadata.yaml").read_text())
+        info = _safe_yaml((bag_dir / "metadata.yaml").read_text())
         info = info["rosbag2_bagfile_information"]
     except (OSError, yaml.YAMLError, KeyError, TypeError):
         info = {}
@@ -920,9 +929,9 @@ def read_messages(bag_dir: Path | str,
                              deserialize(msg.data, schema.name))
 
 
-@dataclass(frozen=True)
-class RawMessage:
-    """One message as recorded: CDR bytes, ready to publish again (replay)."""
+class RawMessage(NamedTuple):
+    """One message as recorded: CDR bytes, ready to publish again (replay). A named tuple:
+    read_raw makes one per message, and a frozen dataclass costs several times more to build."""
 
     topic: str
     msgtype: str
@@ -937,7 +946,9 @@ def read_raw(bag_dir: Path | str, topics: Iterable[str] | None = None) -> Iterat
     with open(_mcap_path(Path(bag_dir)), "rb") as f:
         for schema, channel, msg in _iter_log_order(f, summary, wanted):
             if schema is not None:
-                yield RawMessage(channel.topic, schema.name, msg.log_time, bytes(msg.data))
+                data = msg.data
+                yield RawMessage(channel.topic, schema.name, msg.log_time,
+                                 data if type(data) is bytes else bytes(data))
 
 
 def _iter_log_order(f: BinaryIO, summary: Summary,

@@ -295,8 +295,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_tables)
 
     p = sub.add_parser("bench", help="print measured figures (observer study, batch core, "
-                                     "scale of the graph, recorder throughput)")
-    benches = p.add_subparsers(dest="what", required=True, metavar="{observer,batch,scale,recorder}")
+                                     "lockstep speed, scale of the graph, recorder throughput)")
+    benches = p.add_subparsers(dest="what", required=True,
+                               metavar="{observer,batch,lockstep,scale,recorder}")
     q = benches.add_parser("observer", help="observer error against hops and rates (numpy)")
     q.add_argument("--hops", type=int, default=5)
     q.add_argument("--rates", type=float, nargs="+", default=[50.0, 100.0, 200.0])
@@ -313,7 +314,12 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--cpu", type=int, default=None,
                    help="the CPU to pin to (default: the first one allowed)")
     q.set_defaults(func=_bench)
-    from bringup_scripts import bench_recorder, bench_scale
+    from bringup_scripts import bench_lockstep, bench_recorder, bench_scale
+
+    q = benches.add_parser("lockstep", help="a topology (the triangle) in lockstep through the "
+                                            "full graph: wall time against the 6 s target")
+    bench_lockstep.add_arguments(q)
+    q.set_defaults(func=bench_lockstep.run)
 
     q = benches.add_parser("scale", help="N robots through the real graph: RTF, misses, CPU, "
                                          "RSS, latency (BENCHMARKS.md)")

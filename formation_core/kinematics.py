@@ -240,6 +240,17 @@ def integrate_pose(
     steps = max(1, int(np.ceil(remaining / max_substep_s - 1e-12)))
     dt = remaining / steps
     t = from_s
+    if pose.ndim == 1:  # one robot: the same operations on floats (wheels_to_body, unicycle_step)
+        x, y, theta = pose.tolist()
+        u_1, u_2 = np.asarray(wheel_speeds, dtype=float).tolist()
+        r, big_r = geometry.radius_m, geometry.half_track_m
+        for _ in range(steps):
+            mu_1, mu_2 = cast(tuple[float, float], slip_ratios(t, x, y))
+            left, right = u_1 / mu_1, u_2 / mu_2
+            v, omega = 0.5 * r * (left + right), 0.5 * r / big_r * (right - left)
+            x, y, theta = unicycle_step_one(x, y, theta, v, omega, dt)
+            t += dt
+        return np.array([x, y, theta]), real(v), real(omega)
     for _ in range(steps):
         mu = slip_ratios(t, pose[..., 0], pose[..., 1])
         v, omega = wheels_to_body(wheel_speeds, geometry, mu)

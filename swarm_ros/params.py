@@ -23,7 +23,7 @@ READ_ONLY = frozenset({"wheel_radius_m", "half_track_m", "world_frame", "cmd_vel
 
 @functools.lru_cache(maxsize=1)
 def _load() -> dict[str, dict[str, Any]]:
-    raw = yaml.safe_load(DEFAULTS_FILE.read_text())
+    raw = yaml.load(DEFAULTS_FILE.read_text(), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
     return {key.split("/")[-1]: dict(value["ros__parameters"]) for key, value in raw.items()}
 
 

@@ -1,0 +1,149 @@
+"""``swarm bench lockstep``: a topology run in lockstep through the full ROS graph, timed.
+
+Issue 6's first target is the triangle's 60 s of simulated time in at most 6 s of wall time.
+Each run is ``swarm run TOPOLOGY --lockstep`` in a subprocess of its own DDS domain, exactly as a
+user starts it; the benchmark times the whole command (start-up, ticking, drain of the bag and
+the report), reads what the run says of itself ("X s simulated in Y s wall": hosts started to bag
+drained) and the CPU of the command and every process it started (``RUSAGE_CHILDREN``: the hosts
+are waited for by the run). Bags go to a temporary directory unless ``--keep`` names one.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from swarm_ros import dds
+
+REPO = Path(__file__).resolve().parents[1]
+TARGET_S = 6.0  # issue 6: the triangle's 60 s in at most 6 s of wall time
+FULL = {"duration": 60.0, "repeats": 3}
+SMOKE = {"duration": 2.0, "repeats": 1}
+RUN_TIMEOUT_S = 600.0
+_SAID = re.compile(r"([\d.]+) s simulated in ([\d.]+) s wall, (\d+) messages")
+
+
+class BenchError(RuntimeError):
+    """A run of the benchmark failed (the message is one line)."""
+
+
+@dataclass(frozen=True)
+class LockstepRun:
+    """One timed run. wall_s: the whole command; run_s: what ``swarm run`` reports (its hosts
+    started to its bag drained); cpu_s: user + system time of the command and its processes."""
+
+    topology: str
+    simulated_s: float
+    wall_s: float
+    run_s: float
+    cpu_s: float
+    messages: int
+    load: float
+
+
+def run_once(topology: str, duration_s: float, domain: int, out_dir: Path,
+             name: str) -> LockstepRun:
+    """``swarm run TOPOLOGY --lockstep --duration D`` once, timed from outside."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    load = os.getloadavg()[0]
+    start = time.monotonic()
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "bringup_scripts.cli", "run", topology, "--lockstep",
+             "--duration", f"{duration_s:g}", "--out", str(out_dir), "--name", name,
+             "--domain-id", str(domain), "--json"],
+            env=dds.environment(domain), cwd=REPO, capture_output=True, text=True,
+            timeout=RUN_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        raise BenchError(f"{topology}: no end within {RUN_TIMEOUT_S:.0f} s") from None
+    wall = time.monotonic() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    said = _SAID.search(proc.stderr)
+    if proc.returncode != 0 or said is None:
+        lines = [line for line in proc.stderr.splitlines() if line.strip()]
+        raise BenchError(f"{topology}: swarm run exited with code {proc.returncode}"
+                         + (f": {lines[-1].strip()}" if lines else ""))
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return LockstepRun(topology, float(said.group(1)), wall, float(said.group(2)), cpu,
+                       int(said.group(3)), load)
+
+
+def table(runs: list[LockstepRun], target_s: float | None) -> str:
+    """The runs as a Markdown table, then the best and median wall time against the target."""
+    rows = ["| run | simulated | wall (whole command) | swarm run's own | CPU (all processes) "
+            "| messages | load (1 min) |", "|---|---|---|---|---|---|---|"]
+    rows += [f"| {k} | {r.simulated_s:.1f} s | {r.wall_s:.2f} s | {r.run_s:.1f} s | "
+             f"{r.cpu_s:.1f} s | {r.messages} | {r.load:.2f} |" for k, r in enumerate(runs, 1)]
+    walls = [r.wall_s for r in runs]
+    line = (f"best {min(walls):.2f} s, median {statistics.median(walls):.2f} s of wall time for "
+            f"{runs[0].simulated_s:.0f} s simulated ({runs[0].simulated_s / min(walls):.1f}x real "
+            "time)")
+    if target_s is not None:
+        verdict = "met" if min(walls) <= target_s else "not met"
+        line += f"; target <= {target_s:g} s: {verdict}"
+    return "\n".join([*rows, "", line])
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``swarm bench lockstep`` (on the ``swarm bench`` parser)."""
+    parser.add_argument("topology", nargs="?", default="triangle.yaml",
+                        help="topology file or shipped name (default triangle.yaml)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help=f"simulated seconds a run (default {FULL['duration']:g}; smoke "
+                             f"{SMOKE['duration']:g})")
+    parser.add_argument("--repeats", type=int, default=None, metavar="N",
+                        help=f"runs, one after the other (default {FULL['repeats']}; smoke "
+                             f"{SMOKE['repeats']})")
+    parser.add_argument("--smoke", action="store_true",
+                        help="one short run (CI): exit 1 unless it simulated the whole duration "
+                             "and recorded messages")
+    parser.add_argument("--domain-id", type=int, default=None,
+                        help="DDS domain of the runs (default: one derived from the process id)")
+    parser.add_argument("--keep", type=Path, default=None, help="keep the bags in this directory")
+    parser.add_argument("--json", action="store_true", help="print the runs as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    """``swarm bench lockstep``: print the table (or JSON); 2 on bad options, 1 on a failed run."""
+    base = SMOKE if args.smoke else FULL
+    duration = float(args.duration if args.duration is not None else base["duration"])
+    repeats = int(args.repeats if args.repeats is not None else base["repeats"])
+    if not duration > 0.0 or repeats < 1:
+        print("swarm: error: --duration must be > 0 and --repeats >= 1", file=sys.stderr)
+        return 2
+    domain = args.domain_id if args.domain_id is not None else \
+        dds.test_domains(os.getpid(), size=1)[0]
+    if not 0 <= domain <= dds.MAX_DOMAIN_ID:
+        print(f"swarm: error: --domain-id must be in 0..{dds.MAX_DOMAIN_ID}, got {domain}",
+              file=sys.stderr)
+        return 2
+    runs: list[LockstepRun] = []
+    with tempfile.TemporaryDirectory(prefix="bench_lockstep_") as scratch:
+        out_dir = args.keep if args.keep is not None else Path(scratch)
+        stamp = time.strftime("%Y%m%d_%H%M%S")
+        for k in range(repeats):
+            try:
+                runs.append(run_once(args.topology, duration, domain, out_dir,
+                                     f"bench_lockstep_{stamp}_{k + 1}"))
+            except BenchError as exc:
+                print(f"swarm: error: {exc}", file=sys.stderr)
+                return 1
+            print(f"  run {k + 1}/{repeats}: {runs[-1].wall_s:.2f} s wall", file=sys.stderr)
+    is_triangle = Path(args.topology).name == "triangle.yaml" and duration == FULL["duration"]
+    if args.json:
+        print(json.dumps([asdict(r) for r in runs], indent=2))
+    else:
+        print(table(runs, TARGET_S if is_triangle else None))
+    if args.smoke and not all(abs(r.simulated_s - duration) < 0.05 and r.messages > 0
+                              for r in runs):
+        return 1
+    return 0
