@@ -3,9 +3,11 @@
 Issue 6's first target is the triangle's 60 s of simulated time in at most 6 s of wall time.
 Each run is ``swarm run TOPOLOGY --lockstep`` in a subprocess of its own DDS domain, exactly as a
 user starts it; the benchmark times the whole command (start-up, ticking, drain of the bag and
-the report), reads what the run says of itself ("X s simulated in Y s wall": hosts started to bag
-drained) and the CPU of the command and every process it started (``RUSAGE_CHILDREN``: the hosts
-are waited for by the run). Bags go to a temporary directory unless ``--keep`` names one.
+the report), the time until the command says the run is over (the bag closed and the hosts
+stopped, before the report of the bag), what the run says of itself ("X s simulated in Y s wall":
+hosts started to bag drained) and the CPU of the command and every process it started
+(``RUSAGE_CHILDREN``: the hosts are waited for by the run). Bags go to a temporary directory
+unless ``--keep`` names one.
 """
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -38,12 +41,15 @@ class BenchError(RuntimeError):
 
 @dataclass(frozen=True)
 class LockstepRun:
-    """One timed run. wall_s: the whole command; run_s: what ``swarm run`` reports (its hosts
-    started to its bag drained); cpu_s: user + system time of the command and its processes."""
+    """One timed run. wall_s: the whole command, report included; bag_s: from the command's
+    start to its line saying the run is over (the bag closed, the hosts stopped), report not
+    included; run_s: what ``swarm run`` reports of itself (hosts started to bag drained);
+    cpu_s: user + system time of the command and its processes."""
 
     topology: str
     simulated_s: float
     wall_s: float
+    bag_s: float
     run_s: float
     cpu_s: float
     messages: int
@@ -56,41 +62,62 @@ def run_once(topology: str, duration_s: float, domain: int, out_dir: Path,
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     load = os.getloadavg()[0]
     start = time.monotonic()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bringup_scripts.cli", "run", topology, "--lockstep",
+         "--duration", f"{duration_s:g}", "--out", str(out_dir), "--name", name,
+         "--domain-id", str(domain), "--json"],
+        env=dds.environment(domain), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True)
+    stderr: list[str] = []
+    said_at: list[float] = []
+
+    def read_stderr() -> None:  # the run's lines as they come: when it says it is over
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if not said_at and _SAID.search(line):
+                said_at.append(time.monotonic())
+            stderr.append(line)
+
+    reader = threading.Thread(target=read_stderr, daemon=True)
+    reader.start()
     try:
-        proc = subprocess.run(
-            [sys.executable, "-m", "bringup_scripts.cli", "run", topology, "--lockstep",
-             "--duration", f"{duration_s:g}", "--out", str(out_dir), "--name", name,
-             "--domain-id", str(domain), "--json"],
-            env=dds.environment(domain), cwd=REPO, capture_output=True, text=True,
-            timeout=RUN_TIMEOUT_S)
+        proc.communicate(timeout=RUN_TIMEOUT_S)
     except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
         raise BenchError(f"{topology}: no end within {RUN_TIMEOUT_S:.0f} s") from None
     wall = time.monotonic() - start
+    reader.join(5.0)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    said = _SAID.search(proc.stderr)
-    if proc.returncode != 0 or said is None:
-        lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    text = "".join(stderr)
+    said = _SAID.search(text)
+    if proc.returncode != 0 or said is None or not said_at:
+        lines = [line for line in text.splitlines() if line.strip()]
         raise BenchError(f"{topology}: swarm run exited with code {proc.returncode}"
                          + (f": {lines[-1].strip()}" if lines else ""))
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return LockstepRun(topology, float(said.group(1)), wall, float(said.group(2)), cpu,
-                       int(said.group(3)), load)
+    return LockstepRun(topology, float(said.group(1)), wall, said_at[0] - start,
+                       float(said.group(2)), cpu, int(said.group(3)), load)
 
 
 def table(runs: list[LockstepRun], target_s: float | None) -> str:
-    """The runs as a Markdown table, then the best and median wall time against the target."""
-    rows = ["| run | simulated | wall (whole command) | swarm run's own | CPU (all processes) "
-            "| messages | load (1 min) |", "|---|---|---|---|---|---|---|"]
-    rows += [f"| {k} | {r.simulated_s:.1f} s | {r.wall_s:.2f} s | {r.run_s:.1f} s | "
-             f"{r.cpu_s:.1f} s | {r.messages} | {r.load:.2f} |" for k, r in enumerate(runs, 1)]
-    walls = [r.wall_s for r in runs]
-    line = (f"best {min(walls):.2f} s, median {statistics.median(walls):.2f} s of wall time for "
-            f"{runs[0].simulated_s:.0f} s simulated ({runs[0].simulated_s / min(walls):.1f}x real "
-            "time)")
-    if target_s is not None:
-        verdict = "met" if min(walls) <= target_s else "not met"
-        line += f"; target <= {target_s:g} s: {verdict}"
-    return "\n".join([*rows, "", line])
+    """The runs as a Markdown table, then the best and median times against the target."""
+    rows = ["| run | simulated | wall (whole command) | to the bag closed (no report) "
+            "| swarm run's own | CPU (all processes) | messages | load (1 min) |",
+            "|---|---|---|---|---|---|---|---|"]
+    rows += [f"| {k} | {r.simulated_s:.1f} s | {r.wall_s:.2f} s | {r.bag_s:.2f} s | "
+             f"{r.run_s:.1f} s | {r.cpu_s:.1f} s | {r.messages} | {r.load:.2f} |"
+             for k, r in enumerate(runs, 1)]
+    lines = []
+    for what, values in (("wall time (whole command)", [r.wall_s for r in runs]),
+                         ("to the bag closed", [r.bag_s for r in runs])):
+        line = (f"{what}: best {min(values):.2f} s, median {statistics.median(values):.2f} s "
+                f"for {runs[0].simulated_s:.0f} s simulated "
+                f"({runs[0].simulated_s / min(values):.1f}x real time)")
+        if target_s is not None:
+            line += f"; target <= {target_s:g} s: {'met' if min(values) <= target_s else 'not met'}"
+        lines.append(line)
+    return "\n".join([*rows, "", *lines])
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -184,18 +184,24 @@ class _Supervisor:
 
         previous = {s: signal.signal(s, lambda *_: self.stop.set())
                     for s in (signal.SIGINT, signal.SIGTERM)}
-        context = Context()
-        rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        executor = (EventsExecutor(context=context) if options.executor == "events"
-                    else SingleThreadedExecutor(context=context))
-        hosts: list[_Host] = []
         nodes: list[Any] = []
         writer = BagWriter(self.bag_dir)
         # the bag describes itself: remapped topics (external drivers) are found through this copy
         (self.bag_dir / TOPOLOGY_COPY).write_bytes(self.path.read_bytes())
         wall_start = time.monotonic()
+        hosts: list[_Host] = []
+        context: Any = None
+        executor: Any = None
         recorder = None
         try:
+            # the hosts take longest to come up (a Python, rclpy and their nodes each): they
+            # start first, while this process sets up its own; the clock waits for them anyway
+            hosts = self._start_hosts()
+            context = Context()
+            rclpy.init(context=context,
+                       signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+            executor = (EventsExecutor(context=context) if options.executor == "events"
+                        else SingleThreadedExecutor(context=context))
             if not options.external_clock:
                 # One /clock tick per control period: the plants publish odometry on the tick and
                 # the controllers answer before the next one, so commands apply with no delay.
@@ -214,7 +220,6 @@ class _Supervisor:
                 nodes.append(self.bringups.node)
             for node in nodes:
                 executor.add_node(node)
-            hosts = self._start_hosts()
             _say(options, f"swarm: {self.topology.name}: {len(self.launches)} nodes in "
                           f"{len(hosts)} process(es), recording to {self.bag_dir}"
                           + (" (external clock)" if options.external_clock else "")
@@ -236,15 +241,22 @@ class _Supervisor:
         except DriverError as exc:
             raise RunError(str(exc)) from None
         finally:
+            # the hosts shut down (their nodes, their DDS participant) while we close the bag and
+            # our own nodes; then we wait for them. The drain is over: nothing they could still
+            # send would be recorded.
             for host in hosts:
-                host.stop()
+                host.interrupt()
             writer.close()
-            executor.shutdown()
+            if executor is not None:
+                executor.shutdown()
             for node in nodes:
                 node.destroy_node()
             for close in self.closers:
                 close()
-            rclpy.try_shutdown(context=context)
+            if context is not None:
+                rclpy.try_shutdown(context=context)
+            for host in hosts:
+                host.stop()
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
 
@@ -655,6 +667,11 @@ class _Host:
         lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines() if ln.strip()]
         errors = [ln for ln in lines if ln.startswith("error:")]
         return (errors or lines or ["no output"])[-1]
+
+    def interrupt(self) -> None:
+        """Ask the host to stop (SIGINT) without waiting for it: :meth:`stop` waits."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
 
     def stop(self) -> None:
         if self.proc.poll() is None:

@@ -27,7 +27,8 @@ def test_smoke_run_prints_plausible_figures(domain_id: int) -> None:
     assert run["topology"] == "triangle.yaml" and run["simulated_s"] == 2.0
     # 2 s at 50 Hz: odometry, commands and telemetry of 4 robots, about 32 messages a tick
     assert 20 * 100 < run["messages"] < 40 * 102
-    assert 0.0 < run["run_s"] <= run["wall_s"] + 0.05  # the run's own time is part of the wall
+    # the run's own time is part of the time to the closed bag, which is part of the wall time
+    assert 0.0 < run["run_s"] <= run["bag_s"] + 0.05 and run["bag_s"] < run["wall_s"]
     assert run["cpu_s"] > 0.5  # a supervisor and a host process did the work, not this one
 
 
@@ -40,11 +41,13 @@ def test_a_failing_run_is_one_line(domain_id: int) -> None:
 
 
 def test_the_verdict_is_the_best_wall_time_against_the_target() -> None:
-    def run(wall: float) -> LockstepRun:
-        return LockstepRun("triangle.yaml", 60.0, wall, wall - 2.0, 2 * wall, 96020, 1.0)
+    def run(wall: float, bag: float) -> LockstepRun:
+        return LockstepRun("triangle.yaml", 60.0, wall, bag, bag - 1.0, 2 * wall, 96020, 1.0)
 
-    slow = table([run(9.5), run(10.5), run(12.0)], 6.0)
-    assert "best 9.50 s, median 10.50 s" in slow and "6.3x real time" in slow
-    assert slow.endswith("target <= 6 s: not met")
-    assert table([run(7.0), run(5.9)], 6.0).endswith("target <= 6 s: met")
-    assert "target" not in table([run(7.0)], None)
+    slow = table([run(9.5, 8.9), run(10.5, 9.9), run(12.0, 11.4)], 6.0).splitlines()
+    assert slow[-2] == ("wall time (whole command): best 9.50 s, median 10.50 s for 60 s "
+                        "simulated (6.3x real time); target <= 6 s: not met")
+    assert slow[-1].startswith("to the bag closed: best 8.90 s, median 9.90 s")
+    split = table([run(7.0, 6.4), run(6.5, 5.9)], 6.0).splitlines()
+    assert split[-2].endswith("not met") and split[-1].endswith("target <= 6 s: met")
+    assert "target" not in table([run(7.0, 6.4)], None)
