@@ -78,16 +78,23 @@ def run_once(topology: str, duration_s: float, domain: int, out_dir: Path,
                 said_at.append(time.monotonic())
             stderr.append(line)
 
-    reader = threading.Thread(target=read_stderr, daemon=True)
-    reader.start()
+    def read_stdout() -> None:  # the report (JSON): read so that the pipe never fills up
+        assert proc.stdout is not None
+        proc.stdout.read()
+
+    # each pipe has one reader (communicate() would read stderr too, racing this one)
+    readers = [threading.Thread(target=f, daemon=True) for f in (read_stderr, read_stdout)]
+    for reader in readers:
+        reader.start()
     try:
-        proc.communicate(timeout=RUN_TIMEOUT_S)
+        proc.wait(timeout=RUN_TIMEOUT_S)
     except subprocess.TimeoutExpired:
         proc.kill()
-        proc.communicate()
+        proc.wait()
         raise BenchError(f"{topology}: no end within {RUN_TIMEOUT_S:.0f} s") from None
     wall = time.monotonic() - start
-    reader.join(5.0)
+    for reader in readers:
+        reader.join(5.0)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     text = "".join(stderr)
     said = _SAID.search(text)
