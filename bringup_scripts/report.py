@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from bringup_scripts.bag import read_raw
+from bringup_scripts.bag import RawMessage, read_raw
 from formation_core import metrics
 from formation_core.angles import yaw_from_quaternion
 from swarm_ros import cdr, topics
@@ -32,32 +32,63 @@ def _stamp_s(stamp: Any) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 
 
+def _columns(msgtype: str, datas: list[bytes]) -> np.ndarray | None:
+    """A whole topic's rows at once (one layout), or None: decode it message by message."""
+    if msgtype == topics.ODOM_TYPE:
+        c = cdr.odometry_columns(datas)
+        if c is None:
+            return None
+        t, x, y, qx, qy, qz, qw, v, omega = c.T
+        # yaw_from_quaternion's operations on every row (so the same bits as one by one)
+        theta = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        return np.column_stack([t, x, y, theta, v, omega])
+    if msgtype == topics.VECTOR_TYPE:
+        return cdr.vector3_stamped_columns(datas)
+    return None
+
+
+def _decode_into(rows: dict[str, list[tuple[float, ...]]], m: RawMessage) -> None:
+    """One message's row (odometry, vector or leader estimate) appended to its topic's."""
+    try:
+        if m.msgtype == topics.ESTIMATE_TYPE:
+            js = cdr.decode_joint_state(m.data)
+            if js.names == ["x", "y", "theta", "v", "omega"] and len(js.position) == 5 \
+                    and len(js.velocity) == 5:
+                rows[m.topic].append((_stamp_s(js), *js.position, *js.velocity))
+        elif m.msgtype == topics.ODOM_TYPE:
+            o = cdr.decode_odometry(m.data)
+            rows[m.topic].append((_stamp_s(o), o.x, o.y,
+                                  yaw_from_quaternion(o.qz, o.qw, o.qx, o.qy), o.v, o.omega))
+        elif m.msgtype == topics.VECTOR_TYPE:
+            v = cdr.decode_vector3_stamped(m.data)
+            rows[m.topic].append((_stamp_s(v), v.x, v.y, v.z))
+    except cdr.CdrError as exc:
+        raise ReportError(f"{m.topic}: a malformed message at log time "
+                          f"{m.log_time_ns / 1e9:.3f} s: {exc}") from None
+
+
 def load_series(bag_dir: Path) -> dict[str, np.ndarray]:
     """Per topic, rows sorted by stamp: Odometry (t, x, y, theta, v, omega); Vector3Stamped
     (t, x, y, z); leader estimates (t, x, y, theta, v, omega, x', y', theta', v', omega')."""
     rows: dict[str, list[tuple[float, ...]]] = defaultdict(list)
-    # raw CDR through swarm_ros.cdr: the same numbers as the typed path, 10-20x faster
+    tables: dict[str, np.ndarray] = {}
+    # raw CDR through swarm_ros.cdr: the same numbers as the typed path, 10-20x faster; a topic
+    # of odometry or vectors whose messages share one layout is read as a whole (numpy columns)
+    by_topic: dict[str, tuple[str, list[RawMessage]]] = {}
     for m in read_raw(bag_dir):
-        try:
-            if m.msgtype == topics.ESTIMATE_TYPE:
-                js = cdr.decode_joint_state(m.data)
-                if js.names == ["x", "y", "theta", "v", "omega"] and len(js.position) == 5 \
-                        and len(js.velocity) == 5:
-                    rows[m.topic].append((_stamp_s(js), *js.position, *js.velocity))
-            elif m.msgtype == topics.ODOM_TYPE:
-                o = cdr.decode_odometry(m.data)
-                rows[m.topic].append((_stamp_s(o), o.x, o.y,
-                                      yaw_from_quaternion(o.qz, o.qw, o.qx, o.qy), o.v, o.omega))
-            elif m.msgtype == topics.VECTOR_TYPE:
-                v = cdr.decode_vector3_stamped(m.data)
-                rows[m.topic].append((_stamp_s(v), v.x, v.y, v.z))
-        except cdr.CdrError as exc:
-            raise ReportError(f"{m.topic}: a malformed message at log time "
-                              f"{m.log_time_ns / 1e9:.3f} s: {exc}") from None
+        by_topic.setdefault(m.topic, (m.msgtype, []))[1].append(m)
+    for topic, (msgtype, messages) in by_topic.items():
+        columns = _columns(msgtype, [m.data for m in messages])
+        if columns is not None:
+            tables[topic] = columns
+            continue
+        for m in messages:
+            _decode_into(rows, m)
     out = {}
-    for topic, values in rows.items():
-        arr = np.array(values)
-        out[topic] = arr[np.argsort(arr[:, 0], kind="stable")]
+    for topic in by_topic:  # in the order the topics first appear, as before
+        arr = tables[topic] if topic in tables else np.array(rows[topic]) if topic in rows else None
+        if arr is not None:
+            out[topic] = arr[np.argsort(arr[:, 0], kind="stable")]
     for default, actual in remapped_topics(bag_dir).items():
         if actual in out and default not in out:
             out[default] = out.pop(actual)

@@ -532,6 +532,87 @@ def decode_leader_estimate(data: bytes) -> LeaderEstimate | None:
     return leader_estimate(decode_joint_state(data))
 
 
+# Whole topics at once (swarm report): a topic's messages usually share one layout, the same
+# frame ids and so the same length, which makes them a table numpy reads column by column.
+
+
+def _uniform(datas: list[bytes], body: int) -> Any:
+    """The messages as an (n, length) uint8 array when they have one length and the same bytes
+    outside the stamp (bytes 4-11) up to ``body``: one layout, one set of strings. Else None."""
+    import numpy as np
+
+    length = len(datas[0])
+    if any(len(d) != length for d in datas):
+        return None
+    table = np.frombuffer(b"".join(datas), dtype=np.uint8).reshape(len(datas), length)
+    if not ((table[:, :4] == table[0, :4]).all() and (table[:, 12:body] == table[0, 12:body]).all()):
+        return None
+    return table
+
+
+def _column(table: Any, offset: int, dtype: str) -> Any:
+    import numpy as np
+
+    size = np.dtype(dtype).itemsize
+    return np.ascontiguousarray(table[:, offset:offset + size]).view(dtype)[:, 0]
+
+
+def _stamps_s(table: Any) -> Any:
+    """sec + nanosec * 1e-9 of every row (what ``report`` computes for one message)."""
+    return _column(table, 4, "<i4").astype(float) + _column(table, 8, "<u4").astype(float) * 1e-9
+
+
+def vector3_stamped_columns(datas: list[bytes]) -> Any:
+    """Vector3Stamped messages of one layout -> (n, 4) rows (t, x, y, z), the same numbers as
+    :func:`decode_vector3_stamped` message by message; None when they do not share a layout
+    (then decode them one by one)."""
+    import numpy as np
+
+    if not datas:
+        return None
+    first = datas[0]
+    try:
+        if not _plain(first):
+            return None
+        _, _, _, end = _head(first)
+        body = _align8(end)
+        _VECTOR3.unpack_from(first, body)
+    except (struct.error, CdrError):
+        return None
+    table = _uniform(datas, body)
+    if table is None:
+        return None
+    xyz = [_column(table, body + 8 * k, "<f8") for k in range(3)]
+    return np.column_stack([_stamps_s(table), *xyz])
+
+
+def odometry_columns(datas: list[bytes]) -> Any:
+    """Odometry messages of one layout -> (n, 9) rows (t, x, y, qx, qy, qz, qw, v, omega), the
+    numbers :func:`decode_odometry` reads message by message; None when they do not share a
+    layout."""
+    import numpy as np
+
+    if not datas:
+        return None
+    first = datas[0]
+    try:
+        if not _plain(first):
+            return None
+        _, _, _, end = _head(first)
+        _, end = _read_string(first, end + (-end & 3))
+        body = _align8(end)
+        _ODOMETRY_BODY.unpack_from(first, body)
+    except (struct.error, CdrError):
+        return None
+    table = _uniform(datas, body)
+    if table is None:
+        return None
+    # position x, y; orientation x, y, z, w; twist linear x; angular z (_ODOMETRY_BODY's fields)
+    offsets = (0, 8, 24, 32, 40, 48, 344, 384)
+    return np.column_stack([_stamps_s(table),
+                            *(_column(table, body + k, "<f8") for k in offsets)])
+
+
 def decode_clock(data: bytes) -> tuple[int, int]:
     """A serialized rosgraph_msgs/Clock -> (sec, nanosec)."""
     if not isinstance(data, bytes):
