@@ -562,10 +562,23 @@ def _stamps_s(table: Any) -> Any:
     return _column(table, 4, "<i4").astype(float) + _column(table, 8, "<u4").astype(float) * 1e-9
 
 
-def vector3_stamped_columns(datas: list[bytes]) -> Any:
-    """Vector3Stamped messages of one layout -> (n, 4) rows (t, x, y, z), the same numbers as
-    :func:`decode_vector3_stamped` message by message; None when they do not share a layout
-    (then decode them one by one)."""
+def _stamped_body(data: bytes) -> int:
+    """Where a header-first message's body starts (8-aligned after its frame_id)."""
+    _, _, _, end = _head(data)
+    return _align8(end)
+
+
+def _odometry_body(data: bytes) -> int:
+    """Where an Odometry's pose starts (after frame_id and child_frame_id, 8-aligned)."""
+    _, _, _, end = _head(data)
+    _, end = _read_string(data, end + (-end & 3))
+    return _align8(end)
+
+
+def _table_columns(datas: list[bytes], body_of: Any, body: struct.Struct,
+                   offsets: tuple[int, ...]) -> Any:
+    """(n, 1 + len(offsets)) rows: each message's stamp [s], then the float64 fields at
+    ``offsets`` from its body, for messages of one layout (:func:`_uniform`); else None."""
     import numpy as np
 
     if not datas:
@@ -574,43 +587,30 @@ def vector3_stamped_columns(datas: list[bytes]) -> Any:
     try:
         if not _plain(first):
             return None
-        _, _, _, end = _head(first)
-        body = _align8(end)
-        _VECTOR3.unpack_from(first, body)
+        start = body_of(first)
+        body.unpack_from(first, start)  # the first message is whole
     except (struct.error, CdrError):
         return None
-    table = _uniform(datas, body)
+    table = _uniform(datas, start)
     if table is None:
         return None
-    xyz = [_column(table, body + 8 * k, "<f8") for k in range(3)]
-    return np.column_stack([_stamps_s(table), *xyz])
+    return np.column_stack([_stamps_s(table),
+                            *(_column(table, start + k, "<f8") for k in offsets)])
+
+
+def vector3_stamped_columns(datas: list[bytes]) -> Any:
+    """Vector3Stamped messages of one layout -> (n, 4) rows (t, x, y, z), the same numbers as
+    :func:`decode_vector3_stamped` message by message; None when they do not share a layout
+    (then decode them one by one)."""
+    return _table_columns(datas, _stamped_body, _VECTOR3, (0, 8, 16))
 
 
 def odometry_columns(datas: list[bytes]) -> Any:
     """Odometry messages of one layout -> (n, 9) rows (t, x, y, qx, qy, qz, qw, v, omega), the
     numbers :func:`decode_odometry` reads message by message; None when they do not share a
-    layout."""
-    import numpy as np
-
-    if not datas:
-        return None
-    first = datas[0]
-    try:
-        if not _plain(first):
-            return None
-        _, _, _, end = _head(first)
-        _, end = _read_string(first, end + (-end & 3))
-        body = _align8(end)
-        _ODOMETRY_BODY.unpack_from(first, body)
-    except (struct.error, CdrError):
-        return None
-    table = _uniform(datas, body)
-    if table is None:
-        return None
-    # position x, y; orientation x, y, z, w; twist linear x; angular z (_ODOMETRY_BODY's fields)
-    offsets = (0, 8, 24, 32, 40, 48, 344, 384)
-    return np.column_stack([_stamps_s(table),
-                            *(_column(table, body + k, "<f8") for k in offsets)])
+    layout. Offsets: position x, y; orientation x, y, z, w; twist linear x, angular z
+    (``_ODOMETRY_BODY``'s fields)."""
+    return _table_columns(datas, _odometry_body, _ODOMETRY_BODY, (0, 8, 24, 32, 40, 48, 344, 384))
 
 
 def decode_clock(data: bytes) -> tuple[int, int]:
