@@ -194,9 +194,6 @@ class _Supervisor:
         executor: Any = None
         recorder = None
         try:
-            # the hosts take longest to come up (a Python, rclpy and their nodes each): they
-            # start first, while this process sets up its own; the clock waits for them anyway
-            hosts = self._start_hosts()
             context = Context()
             rclpy.init(context=context,
                        signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
@@ -220,6 +217,11 @@ class _Supervisor:
                 nodes.append(self.bringups.node)
             for node in nodes:
                 executor.add_node(node)
+            # the hosts start once our recorder and clock exist, so that their writers and
+            # subscriptions find ours as they come up. Started first (tried: 0.2 s sooner), a CI
+            # run's bag lacked the leader's answer to t = 0 in the two-driver test: the recorder
+            # waits for its side of each match only, not for the writer to know its reader.
+            hosts = self._start_hosts()
             _say(options, f"swarm: {self.topology.name}: {len(self.launches)} nodes in "
                           f"{len(hosts)} process(es), recording to {self.bag_dir}"
                           + (" (external clock)" if options.external_clock else "")
