@@ -640,6 +640,7 @@ class _Host:
             stdout=subprocess.PIPE, stderr=self._log, env=dds.environment(),
             start_new_session=True,  # Ctrl-C reaches the supervisor only; it stops hosts in order
         )
+        self._interrupted = False
         self.ready = threading.Event()
         self.matched = threading.Event()  # every subscription heard a publisher (host.MATCHED)
         self.readers: dict[str, int] = {}  # ... and its subscriptions, by topic
@@ -671,13 +672,14 @@ class _Host:
         return (errors or lines or ["no output"])[-1]
 
     def interrupt(self) -> None:
-        """Ask the host to stop (SIGINT) without waiting for it: :meth:`stop` waits."""
-        if self.proc.poll() is None:
+        """Ask the host to stop (SIGINT, once) without waiting for it: :meth:`stop` waits."""
+        if self.proc.poll() is None and not self._interrupted:
+            self._interrupted = True
             self.proc.send_signal(signal.SIGINT)
 
     def stop(self) -> None:
+        self.interrupt()
         if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
             try:
                 self.proc.wait(HOST_STOP_TIMEOUT_S)
             except subprocess.TimeoutExpired:

@@ -74,8 +74,15 @@ def wheels_to_body(
     u = np.asarray(wheel_speeds, dtype=float)
     mu = np.asarray(slip_ratios, dtype=float)
     left, right = components(u / mu)
+    v, omega = _body_twist(left, right, geometry)
+    return real(v), real(omega)
+
+
+def _body_twist(left: Real, right: Real, geometry: WheelGeometry
+                ) -> tuple[RealResult, RealResult]:
+    """(v, omega) of the ground speeds of the wheels, u_k / mu_k (floats or arrays)."""
     r, big_r = geometry.radius_m, geometry.half_track_m
-    return real(0.5 * r * (left + right)), real(0.5 * r / big_r * (right - left))
+    return 0.5 * r * (left + right), 0.5 * r / big_r * (right - left)
 
 
 def compensated_twist(
@@ -243,11 +250,9 @@ def integrate_pose(
     if pose.ndim == 1:  # one robot: the same operations on floats (wheels_to_body, unicycle_step)
         x, y, theta = pose.tolist()
         u_1, u_2 = np.asarray(wheel_speeds, dtype=float).tolist()
-        r, big_r = geometry.radius_m, geometry.half_track_m
         for _ in range(steps):
             mu_1, mu_2 = cast(tuple[float, float], slip_ratios(t, x, y))
-            left, right = u_1 / mu_1, u_2 / mu_2
-            v, omega = 0.5 * r * (left + right), 0.5 * r / big_r * (right - left)
+            v, omega = _body_twist(u_1 / mu_1, u_2 / mu_2, geometry)
             x, y, theta = unicycle_step_one(x, y, theta, v, omega, dt)
             t += dt
         return np.array([x, y, theta]), real(v), real(omega)

@@ -305,11 +305,9 @@ def observer_step(
     # one robot: the law on floats, source by source (what observer_update does on arrays)
     now = [e.carried_to(t0) for _, e in heard]
     later = [e.carried_to(t_s) for _, e in heard]
-    d = 0.0
-    for w, _ in heard:
-        d = d + float(w)
+    each = [float(w) for w, _ in heard]
     pose, rate, v, v_rate, omega, omega_rate = _update_components(
-        estimate.pose, estimate.v, estimate.omega, [float(w) for w, _ in heard], d,
+        estimate.pose, estimate.v, estimate.omega, each, _sum_in_order(each),
         [(e.pose, e.v, e.v_rate, e.omega, e.omega_rate) for e in now],
         [(e.pose, e.pose_rate) for e in later], gains, h)
     return LeaderEstimate(t_s, pose, rate, v, v_rate, omega, omega_rate)
