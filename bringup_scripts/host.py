@@ -8,6 +8,7 @@ SIGINT/SIGTERM or until its parent process dies.
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import inspect
 import json
 import os
@@ -61,7 +62,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bringup-robots", default="",
                         help="the robots of our bringup, when other bringups run the rest of the "
                              "swarm: print SERVED once their announced readers hear our writers")
+    parser.add_argument("--expect-readers", default="", metavar="JSON",
+                        help='{"topic": n}: before READY, wait (bounded by --match-timeout) '
+                             "until our writers of each topic are matched to n readers beside "
+                             "our own (a restart: the others' readers must know our new writers)")
     args = parser.parse_args(argv)
+    try:
+        expect = {str(t): int(n) for t, n in json.loads(args.expect_readers or "{}").items()}
+    except (ValueError, TypeError, AttributeError):
+        print(f"error: --expect-readers {args.expect_readers!r}: expected a JSON object of "
+              "counts", file=sys.stderr)
+        return 2
     try:
         topology = topology_file.load(args.topology)
     except TopologyError as exc:
@@ -71,12 +82,12 @@ def main(argv: list[str] | None = None) -> int:
     launches = plan.plan_nodes(topology, robots)
     if args.node_index >= 0:
         launches = [launches[args.node_index]]
-    for spec in args.param:
-        robot, _, assignment = spec.partition(":")
-        key, _, value = assignment.partition("=")
-        launches = [plan.NodeLaunch(n.kind, n.robot, tuple(
-            (k, float(value) if k == key else v) for k, v in n.parameters), n.remaps)
-            if n.robot == robot else n for n in launches]
+    try:
+        for spec in args.param:
+            launches = plan.with_parameter(launches, spec)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     if args.kinds != "all":
         launches = [n for n in launches if (n.kind == "sim_robot") == (args.kinds == "sims")]
 
@@ -98,6 +109,8 @@ def main(argv: list[str] | None = None) -> int:
         stop["flag"] = True
 
     signal.signal(signal.SIGINT, request_stop)
+    if hasattr(signal, "SIGUSR1"):  # the supervisor asks a hung host where it is (into its log)
+        faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True)
     signal.signal(signal.SIGTERM, request_stop)
     parent = os.getppid()
 
@@ -163,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
                       f" ({len(unmatched)} unmatched)", file=sys.stderr)
                 return 3
             executor.spin_once(timeout_sec=0.02)
+        if expect:
+            _await_readers(executor, nodes, expect, deadline, stop)
         print(READY, flush=True)
         # then MATCHED once every subscription hears a publisher, also those to robots hosted
         # elsewhere and to an external clock, and SERVED once the readers the other bringups
@@ -190,6 +205,27 @@ def main(argv: list[str] | None = None) -> int:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
     return 0
+
+
+def _await_readers(executor: object, nodes: list, expect: dict[str, int], deadline: float,
+                   stop: dict[str, bool]) -> None:
+    """Spin until each of our writers of a topic in ``expect`` is matched to that many readers
+    besides ours (writer side: a reader that matched us does not mean we know it); at the
+    deadline say which are short, once, and go on."""
+    local = _readers(nodes)
+    short: list[str] = []
+    while not stop["flag"]:
+        short = [f"{pub.topic_name} ({pub.get_subscription_count()} of "
+                 f"{expect[pub.topic_name] + local.get(pub.topic_name, 0)} readers)"
+                 for node in nodes for pub in node.publishers if pub.topic_name in expect
+                 and pub.get_subscription_count() < expect[pub.topic_name]
+                 + local.get(pub.topic_name, 0)]
+        if not short or time.monotonic() > deadline:
+            break
+        executor.spin_once(timeout_sec=0.02)  # type: ignore[attr-defined]
+    if short:
+        print(f"warning: READY with writers not yet matched to every reader: {', '.join(short)}",
+              file=sys.stderr, flush=True)
 
 
 def _readers(nodes: list) -> dict[str, int]:

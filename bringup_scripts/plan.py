@@ -129,6 +129,36 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
 CONTROLLERS = (params.LEADER_CONTROLLER, params.FOLLOWER)
 
 
+def with_parameter(launches: list[NodeLaunch], spec: str) -> list[NodeLaunch]:
+    """``launches`` with ``ROBOT:NAME=VALUE`` set on each node of ROBOT that declares NAME
+    (whether the plan set it or left it at its default). A spec that no node takes is an
+    error (ValueError, one line): a parameter that silently changes nothing is a lost setting."""
+    robot, _, assignment = spec.partition(":")
+    key, _, text = assignment.partition("=")
+    if not robot or not key or not text:
+        raise ValueError(f"--param {spec!r}: expected ROBOT:NAME=VALUE")
+    out, taken = [], False
+    for n in launches:
+        default = params.node_defaults(n.kind).get(key) if n.robot == robot else None
+        if default is None:
+            out.append(n)
+            continue
+        try:
+            value: Any = type(default)(text) if not isinstance(default, bool) else \
+                {"true": True, "false": False}[text.lower()]
+        except (ValueError, KeyError):
+            raise ValueError(f"--param {spec!r}: {key} of {n.kind} takes a "
+                             f"{type(default).__name__}, not {text!r}") from None
+        if isinstance(default, (int, float)) and not isinstance(default, bool):
+            value = float(value)
+        out.append(NodeLaunch(n.kind, n.robot, tuple(sorted(
+            {**dict(n.parameters), key: value}.items())), n.remaps))
+        taken = True
+    if not taken:
+        raise ValueError(f"--param {spec!r}: no node of {robot!r} here declares {key!r}")
+    return out
+
+
 def filtered_robots(topology: Topology) -> list[str]:
     """The robots whose commands pass a safety filter: every simulated follower when the topology
     has a ``safety:`` section. The leader keeps to its reference (the formation's), and it and any

@@ -36,7 +36,11 @@ from bringup_scripts.drivers import DriverError, ExternalDrivers
 from formation_core.topology import Topology
 from swarm_ros import convert, dds, topics
 
-READY_TIMEOUT_S = 30.0
+READY_TIMEOUT_S = 30.0  # wall time for the hosts to come up (and for a restarted one)
+REJOIN_TICK_S = 1.0  # lockstep: a restarted robot not yet answering in full is waited this long a tick
+STALL_TIMEOUT_S = 120.0  # lockstep: no tick for this long (wall) ends the run with an error
+TEARDOWN_TIMEOUT_S = 30.0  # shutting down longer than this: say so, and exit
+DUMP_WAIT_S = 0.5  # a hung process asked for its stacks (SIGUSR1) gets this long to write them
 DRAIN_QUIET_S = 0.3
 DRAIN_MAX_S = 3.0
 HOST_STOP_TIMEOUT_S = 5.0
@@ -89,6 +93,15 @@ class RunResult:
 def _say(options: RunOptions, text: str) -> None:
     if not options.quiet:
         print(text, file=sys.stderr, flush=True)
+
+
+def _stacks_on_sigusr1() -> None:
+    """SIGUSR1 writes this process's Python stacks to stderr (a hung run can be asked where it
+    is: ``kill -USR1 PID``; the tests do it before they kill a run that timed out)."""
+    import faulthandler
+
+    if hasattr(signal, "SIGUSR1"):
+        faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True)
 
 
 def run(topology_path: str, options: RunOptions) -> RunResult:
@@ -165,7 +178,9 @@ class _Supervisor:
         self.hooks: list[Callable[[str, bytes], None]] = []  # more readers of every message
         self.closers: list[Callable[[], None]] = []
         self._killed: set[tuple[str, float]] = set()
+        self._hosts: list[_Host] = []  # the hosts of the run, as _loop restarts them
         self._restarting: list[_Host] = []  # lockstep holds the clock until these are READY
+        #  (for READY_TIMEOUT_S at most each: see _settle_restarts)
         self._last_slip: dict[str, bytes] = {}  # latest slip_estimate of each robot (raw)
         self.bringups: _Bringups | None = None  # with --robots: the other bringups of the swarm
 
@@ -184,6 +199,7 @@ class _Supervisor:
 
         previous = {s: signal.signal(s, lambda *_: self.stop.set())
                     for s in (signal.SIGINT, signal.SIGTERM)}
+        _stacks_on_sigusr1()
         nodes: list[Any] = []
         writer = BagWriter(self.bag_dir)
         # the bag describes itself: remapped topics (external drivers) are found through this copy
@@ -246,9 +262,11 @@ class _Supervisor:
             # the hosts shut down (their nodes, their DDS participant) while we close the bag and
             # our own nodes; then we wait for them. The drain is over: nothing they could still
             # send would be recorded.
+            watchdog = _TeardownWatchdog(self.bag_dir)
             for host in hosts:
                 host.interrupt()
             writer.close()
+            watchdog.bag_closed = True
             if executor is not None:
                 executor.shutdown()
             for node in nodes:
@@ -257,6 +275,7 @@ class _Supervisor:
                 close()
             if context is not None:
                 rclpy.try_shutdown(context=context)
+            watchdog.cancel()  # each host's stop is bounded on its own
             for host in hosts:
                 host.stop()
             for sig, handler in previous.items():
@@ -313,19 +332,97 @@ class _Supervisor:
                 (options.robots_per_process > 0 or options.process_per_node)
             if not alone:
                 host.check()  # raises
-            if host.died_ns is None:
-                host.died_ns = self.now_ns
+            if not host.reported:
+                host.reported = True
+                if host.died_ns is None:  # not killed by us (--kill): crashed
+                    host.died_ns = self.now_ns
+                    self.barrier.drop(self._answer_topics(host.robots))  # lockstep runs on
                 _say(options, f"swarm: {host.name} ({', '.join(host.robots)}) exited with code "
-                              f"{code} at t = {self.now_ns / convert.NS_PER_S:.2f} s: the swarm runs "
+                              f"{code} at t = {host.died_ns / convert.NS_PER_S:.2f} s: the swarm runs "
                               "on without it" + ("" if options.respawn_s is None else
                                                  f", restarting it in {options.respawn_s:g} s"))
-            if options.respawn_s is not None and \
-                    self.now_ns - host.died_ns >= options.respawn_s * convert.NS_PER_S:
-                host.stop()  # closes its log
-                hosts[k] = _Host(self._restored(host), self.bag_dir, restart=host.restarts + 1)
-                self._restarting.append(hosts[k])
-                _say(options, f"swarm: restarted {host.name} at t = "
-                              f"{self.now_ns / convert.NS_PER_S:.2f} s")
+            if options.respawn_s is not None and not options.lockstep and \
+                    self.now_ns - (host.died_ns or 0) >= options.respawn_s * convert.NS_PER_S:
+                self._restart(hosts, k, self.now_ns)
+
+    def _restart(self, hosts: list[_Host], k: int, at_ns: int) -> None:
+        host = hosts[k]
+        host.stop()  # closes its log
+        # the restarted host's writers wait for the readers the rest of the run has of them
+        # (the other hosts' nodes and our recorder): otherwise its first commands could go to
+        # a plant whose reader does not know the new writer yet (seen: 2.6 m off its slot)
+        prefixes = tuple(f"/{r}/" for r in host.robots)
+        readers = {t: n + int(t in self.expected) for t, n in _sum_counts(
+            [h.readers for h in hosts if h is not host]).items() if t.startswith(prefixes)}
+        readers.update({t: 1 for t in self.expected if t.startswith(prefixes)
+                        and t not in readers})
+        hosts[k] = _Host([*self._restored(host), "--expect-readers", json.dumps(readers)],
+                         self.bag_dir, restart=host.restarts + 1)
+        self._restarting.append(hosts[k])
+        _say(self.options, f"swarm: restarted {host.name} at t = {at_ns / convert.NS_PER_S:.2f} s")
+
+    def _answer_topics(self, robots: list[str]) -> list[str]:
+        """The topics lockstep waits for from these robots (the safety filter's, if they have one)."""
+        return [t for r in robots for name in (topics.SLIP_ESTIMATE, topics.SAFETY)
+                if (t := topics.qualified(r, name)) in self.barrier.answers]
+
+    def _advance(self) -> None:
+        """Lockstep: publish the next tick. A ``--kill`` and a ``--respawn`` due at that tick
+        happen first, so that a rerun kills and restarts at the same ticks: the killed robot's
+        last answer is the tick before, and the restarted one starts at its tick (the clock
+        waits for it to come up, then for its first full answer, see _settle_restarts)."""
+        next_ns = self.now_ns + self.clock.step_ns
+        if self.options.kills or self.options.respawn_s is not None:
+            self._apply_faults(next_ns)
+        if self._restarting:
+            return  # _loop advances once they are READY
+        self.clock.advance()
+        self.now_ns = self.clock.now_ns
+
+    def _apply_faults(self, next_ns: int) -> None:
+        self._apply_kills(self._hosts, next_ns)
+        respawn_ns = None if self.options.respawn_s is None else \
+            int(round(self.options.respawn_s * convert.NS_PER_S))
+        for k, host in enumerate(self._hosts):
+            if respawn_ns is not None and host.died_ns is not None and \
+                    host.proc.poll() is not None and next_ns - host.died_ns >= respawn_ns:
+                self._restart(self._hosts, k, next_ns)
+
+    def _settle_restarts(self, now: float) -> None:
+        """Forget the restarted hosts that are READY or dead; one that has not come up within
+        READY_TIMEOUT_S is asked for its stacks (into its log), killed, and the swarm runs on
+        without it (restarted again after ``--respawn``, like any dead robot process): lockstep
+        holds the clock for a restart, but not for ever (a participant created after a SIGKILL
+        in the same shared memory can hang in Fast DDS)."""
+        waiting = []
+        for host in self._restarting:
+            if host.ready.is_set() and self.options.lockstep:
+                # the clock waits (REJOIN_TICK_S a tick) until it answers in full: its
+                # followers' leader estimates too, which need their neighbours' writers to know
+                # the new readers (seen: 13 s of simulated time in safe mode without this)
+                extra = [topics.qualified(r.name, topics.LEADER_ESTIMATE)
+                         for r in self.topology.followers if r.name in host.robots]
+                self.barrier.rejoin(host.name, self._answer_topics(host.robots) + extra,
+                                    self.now_ns + self.clock.step_ns, now + READY_TIMEOUT_S,
+                                    {t: _has_estimate for t in extra})
+            if host.ready.is_set() or host.proc.poll() is not None:
+                continue
+            if now - host.started_wall <= READY_TIMEOUT_S:
+                waiting.append(host)
+                continue
+            host.dump_stacks()
+            host.proc.kill()
+            _say(self.options, f"swarm: restarted {host.name} did not come up within "
+                               f"{READY_TIMEOUT_S:.0f} s (its stacks: {host.log_path}): killed "
+                               "it, the swarm runs on without it")
+        self._restarting = waiting
+
+    def _stall_message(self, stalled_s: float) -> str:
+        waiting = self.barrier.waiting(self.now_ns)
+        return (f"lockstep stalled at t = {self.now_ns / convert.NS_PER_S:.2f} s: no tick for "
+                f"{stalled_s:.0f} s" + (f" (waiting for {', '.join(waiting)})" if waiting else "")
+                + (f" (restarting {', '.join(h.name for h in self._restarting)})"
+                   if self._restarting else ""))
 
     def _restored(self, host: _Host) -> list[str]:
         """The dead host's arguments, with each robot's last slip estimate as its initial one:
@@ -333,8 +430,9 @@ class _Supervisor:
         from geometry_msgs.msg import Vector3Stamped
         from rclpy.serialization import deserialize_message
 
+        dropped = ("--param", "--expect-readers")  # set again, for this restart
         args = [a for k, a in enumerate(host.args)
-                if a != "--param" and (k == 0 or host.args[k - 1] != "--param")]
+                if a not in dropped and (k == 0 or host.args[k - 1] not in dropped)]
         for robot in host.robots:
             raw = self._last_slip.get(topics.qualified(robot, topics.SLIP_ESTIMATE))
             if raw is not None:
@@ -342,17 +440,22 @@ class _Supervisor:
                 args += ["--param", f"{robot}:initial_slip_estimate={(mu.x + mu.y) / 2:.6f}"]
         return args
 
-    def _apply_kills(self, hosts: list[_Host]) -> None:
+    def _apply_kills(self, hosts: list[_Host], at_ns: int) -> None:
+        """SIGKILL the processes of the robots whose ``--kill`` time is ``at_ns`` or earlier;
+        lockstep no longer waits for their answers (it knows they are gone)."""
         for robot, at in self.options.kills:
             key = (robot, at)
-            if key in self._killed or self.now_ns < at * convert.NS_PER_S:
+            if key in self._killed or at_ns < at * convert.NS_PER_S:
                 continue
             self._killed.add(key)
             for host in hosts:
                 if robot in host.robots and "sims" not in host.args and host.proc.poll() is None:
                     host.proc.kill()
+                    host.proc.wait()
+                    host.died_ns = at_ns
+                    self.barrier.drop(self._answer_topics(host.robots))
                     _say(self.options, f"swarm: killed {host.name} (SIGKILL) at t = "
-                                       f"{self.now_ns / convert.NS_PER_S:.2f} s (--kill {robot}@{at:g})")
+                                       f"{at_ns / convert.NS_PER_S:.2f} s (--kill {robot}@{at:g})")
 
     def _wait_ready(self, executor: Any, hosts: list[_Host], recorder: Any) -> None:
         # each host hears /clock through its one clock hub (swarm_ros/ticks.py), which drives the
@@ -458,18 +561,31 @@ class _Supervisor:
         next_report = started + 1.0
         if self.clock is None:
             next_report = math.inf
-        last_progress_wall = next_check = started
+        last_progress_wall = last_tick_wall = next_check = started
+        last_tick_ns = self.now_ns
+        self._hosts = hosts
         while self.now_ns < self.duration_ns and not self.stop.is_set():
             before = self.now_ns
             executor.spin_once(timeout_sec=0.01 if options.lockstep else 0.05)
             now = time.monotonic()
             if self.now_ns != before:
                 last_progress_wall = now
+            if self.now_ns != last_tick_ns:  # a tick, heard in a callback or advanced below
+                last_tick_ns, last_tick_wall = self.now_ns, now
             elif options.lockstep and self.barrier.answered(self.now_ns) and \
                     self.clock.may_advance() and not self._restarting:
-                self.clock.advance()  # the speed cap held it back, or the run just started
-                self.now_ns = self.clock.now_ns
+                self._advance()  # the speed cap held it back, the run just started, or a restart
+            elif options.lockstep and self.barrier.rejoining and \
+                    now - last_progress_wall > REJOIN_TICK_S and not self._restarting and \
+                    self.barrier.answered(self.now_ns, rejoining=False) and \
+                    self.clock.may_advance():
+                # a restarted robot's inputs of this tick went to writers that did not know its
+                # new readers yet: the next tick may reach it
+                self._advance()
+                last_progress_wall = now
             elif options.lockstep and now - last_progress_wall > LOCKSTEP_TIMEOUT_S:
+                if now - last_tick_wall > STALL_TIMEOUT_S:
+                    raise RunError(self._stall_message(now - last_tick_wall))
                 # a controller that has not answered yet is waited for longer: its inputs may
                 # still be matching (an external driver's odometry discovered by the supervisor
                 # but not yet by the controller); without it the clock would run on without it
@@ -490,12 +606,14 @@ class _Supervisor:
                               f"{now - max(self._last_clock_wall, started):.0f} s: ending the run "
                               f"at t = {self.now_ns / convert.NS_PER_S:.2f} s")
                 break
-            self._apply_kills(hosts)
+            if not options.lockstep:
+                self._apply_kills(hosts, self.now_ns)
             if now >= next_check:  # process checks at 50 Hz of wall time, not once per message
                 next_check = now + CHECK_PERIOD_S
                 self._check_hosts(hosts)
-                self._restarting = [h for h in self._restarting
-                                    if not h.ready.is_set() and h.proc.poll() is None]
+                self._settle_restarts(now)
+                for text in self.barrier.rejoined(now):
+                    _say(options, f"swarm: {text}")
                 self.drivers.check_running(now)
                 self._announce_when_matched(hosts, recorder)
             if next_report == math.inf and self.clock_seen:  # an external clock just started
@@ -536,8 +654,67 @@ class _Supervisor:
                 and self.now_ns < self.duration_ns and not self.stop.is_set() \
                 and self.barrier.answered(self.now_ns) and self.clock.may_advance() \
                 and not self._restarting:
-            self.clock.advance()
-            self.now_ns = self.clock.now_ns
+            self._advance()
+
+
+def _has_estimate(data: bytes) -> bool:
+    """Whether a raw leader_estimate holds an estimate (not the "none at this tick" marker)."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    try:
+        return not convert.is_no_estimate(deserialize_message(data, JointState))
+    except Exception:  # noqa: BLE001 - a message we cannot read is no estimate
+        return False
+
+
+def _sum_counts(counts: list[dict[str, int]]) -> dict[str, int]:
+    total: dict[str, int] = {}
+    for one in counts:
+        for topic, n in one.items():
+            total[topic] = total.get(topic, 0) + n
+    return total
+
+
+class _TeardownWatchdog:
+    """Ends a shutdown that hangs (seen in rclpy and Fast DDS after a SIGKILLed peer): after
+    TEARDOWN_TIMEOUT_S it writes the supervisor's stacks beside the bag, says so in one line,
+    and exits with code 3; the bag is closed first, so nothing recorded is lost."""
+
+    def __init__(self, bag_dir: Path) -> None:
+        import faulthandler
+
+        self.bag_closed = False
+        log_dir = bag_dir.parent / f"{bag_dir.name}.logs"
+        log_dir.mkdir(parents=True, exist_ok=True)
+        self.stacks = log_dir / "supervisor.stacks.txt"
+        self._timer = threading.Timer(TEARDOWN_TIMEOUT_S, self._fire)
+        self._timer.daemon = True
+        self._timer.start()
+        # the backstop, for a hang that holds the GIL (the timer could not run): faulthandler's
+        # own thread writes the stacks and exits (code 1) without needing the interpreter
+        self._backstop = self.stacks.with_suffix(".backstop.txt").open("w")
+        faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT_S + 5.0, file=self._backstop,
+                                          exit=True)
+
+    def cancel(self) -> None:
+        import faulthandler
+
+        self._timer.cancel()
+        faulthandler.cancel_dump_traceback_later()
+        self._backstop.close()
+        Path(self._backstop.name).unlink(missing_ok=True)  # it fired only if we never got here
+
+    def _fire(self) -> None:
+        import faulthandler
+
+        stacks = self.stacks
+        with contextlib.suppress(OSError), stacks.open("w") as out:
+            faulthandler.dump_traceback(out, all_threads=True)
+        print(f"swarm: error: shutting down took more than {TEARDOWN_TIMEOUT_S:.0f} s "
+              f"({'the bag is closed' if self.bag_closed else 'the bag may be incomplete'}; "
+              f"stacks in {stacks}): exiting", file=sys.stderr, flush=True)
+        os._exit(3)
 
 
 class _Progress:
@@ -585,34 +762,99 @@ class _Barrier:
 
     def __init__(self, answer_topics: list[str]) -> None:
         self._latest = {t: -1 for t in answer_topics}
+        self.answers = frozenset(answer_topics)
         self._given_up: set[str] = set()
+        # a restarted host's topics are waited for at every tick from its first one on, until
+        # they answer one tick together: host name -> (topics, first tick, until which wall time)
+        self._rejoin: dict[str, tuple[list[str], int, float]] = {}
+        self._rejoin_since: dict[str, int] = {}  # topic -> the first tick it is waited for at
+        self._accept: dict[str, Callable[[bytes], bool]] = {}  # ... and which messages count
+
+    @property
+    def rejoining(self) -> bool:
+        return bool(self._rejoin)
+
+    def rejoin(self, name: str, answer_topics: list[str], since_ns: int, until_wall: float,
+               accept: dict[str, Callable[[bytes], bool]] | None = None) -> None:
+        """Wait again for a restarted host's ``answer_topics`` (more than answers, too: a
+        follower's leader estimate, of which ``accept`` counts only a real estimate) from tick
+        ``since_ns`` on, until each has answered (:meth:`rejoined`) or the wall clock passes
+        ``until_wall``."""
+        if name in self._rejoin:
+            return
+        for t in answer_topics:
+            self._latest.setdefault(t, -1)
+            self._given_up.discard(t)
+            self._rejoin_since[t] = since_ns
+        self._accept.update(accept or {})
+        self._rejoin[name] = (answer_topics, since_ns, until_wall)
+
+    def rejoined(self, now_wall: float) -> list[str]:
+        """End the rejoins that are complete (each topic has answered a tick since the restart;
+        from then on the barrier waits for them at every tick) or out of time; returns what to
+        say about each."""
+        said = []
+        for name, (names, since_ns, until) in list(self._rejoin.items()):
+            late = [t for t in names if self._latest[t] < since_ns]
+            if late and now_wall <= until:
+                continue
+            del self._rejoin[name]
+            back_ns = min(self._latest[t] for t in names)
+            for t in names:
+                del self._rejoin_since[t]
+                self._accept.pop(t, None)
+                if t not in self.answers:
+                    del self._latest[t]
+            self._given_up.update(t for t in late if t in self.answers)
+            said.append(f"{name} answers in full again at t = {back_ns / 1e9:.2f} s" if not late
+                        else f"{name} came up, but {', '.join(late)} did not answer within "
+                             f"{READY_TIMEOUT_S:.0f} s: the clock no longer waits for it")
+        return said
+
+    def _waited(self, t: str, now_ns: int, rejoining: bool) -> bool:
+        if t in self._given_up:
+            return False
+        since = self._rejoin_since.get(t)
+        return since is None or (rejoining and now_ns >= since)
 
     def heard(self, topic: str, data: bytes) -> bool:
         """Note an answer; True when ``topic`` is one of the controllers' answer topics."""
         stamp = convert.raw_stamp_ns(data) if topic in self._latest else None
         if stamp is None:
             return False
+        accept = self._accept.get(topic)
+        if accept is not None and not accept(data):
+            return True  # a rejoining robot's message that does not count yet
         if stamp > self._latest[topic]:
             self._latest[topic] = stamp
             self._given_up.discard(topic)  # it answers again: wait for it again
         return True
 
-    def answered(self, now_ns: int) -> bool:
-        return all(s >= now_ns for t, s in self._latest.items() if t not in self._given_up)
+    def answered(self, now_ns: int, rejoining: bool = True) -> bool:
+        """Whether every controller waited for has answered ``now_ns`` (without ``rejoining``:
+        apart from the restarted ones that do not answer in full yet)."""
+        if not self._rejoin_since:  # the hot path: once per answer
+            return all(s >= now_ns for t, s in self._latest.items() if t not in self._given_up)
+        return all(s >= now_ns for t, s in self._latest.items()
+                   if self._waited(t, now_ns, rejoining))
 
     def drop(self, answer_topics: list[str]) -> None:
         """Stop waiting for these controllers (until they answer); topics that are not answer
         topics are ignored."""
         self._given_up.update(t for t in answer_topics if t in self._latest)
 
+    def waiting(self, now_ns: int) -> list[str]:
+        """The controllers waited for that have not answered ``now_ns`` yet."""
+        return [t for t, s in self._latest.items() if s < now_ns and self._waited(t, now_ns, True)]
+
     def silent(self) -> list[str]:
         """The controllers that have never answered."""
-        return [t for t, s in self._latest.items() if s < 0]
+        return [t for t, s in self._latest.items() if s < 0 and self._waited(t, 0, False)]
 
     def give_up(self, now_ns: int, keep_silent: bool = False) -> list[str]:
         """Stop waiting for the controllers late at ``now_ns`` (with ``keep_silent``: except
         those that never answered); returns them."""
-        late = [t for t, s in self._latest.items() if s < now_ns and t not in self._given_up
+        late = [t for t, s in self._latest.items() if s < now_ns and self._waited(t, now_ns, False)
                 and not (keep_silent and s < 0)]
         self._given_up.update(late)
         return late
@@ -626,7 +868,8 @@ class _Host:
         log_dir.mkdir(parents=True, exist_ok=True)
         self.args, self.restarts = args, restart
         self.robots = args[args.index("--robots") + 1].split(",") if "--robots" in args else []
-        self.died_ns: int | None = None
+        self.died_ns: int | None = None  # simulated time of its death (a --kill's tick)
+        self.reported = False  # its death was said
         self.name = "host" + ("_" + args[-1] if "--node-index" in args else "") + (
             "_" + args[args.index("--robots") + 1].replace(",", "_") if "--robots" in args
             and "--node-index" not in args else "")
@@ -641,6 +884,7 @@ class _Host:
             start_new_session=True,  # Ctrl-C reaches the supervisor only; it stops hosts in order
         )
         self._interrupted = False
+        self.started_wall = time.monotonic()
         self.ready = threading.Event()
         self.matched = threading.Event()  # every subscription heard a publisher (host.MATCHED)
         self.readers: dict[str, int] = {}  # ... and its subscriptions, by topic
@@ -670,6 +914,13 @@ class _Host:
         lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines() if ln.strip()]
         errors = [ln for ln in lines if ln.startswith("error:")]
         return (errors or lines or ["no output"])[-1]
+
+    def dump_stacks(self) -> None:
+        """Ask a hung host to write its Python stacks into its log (faulthandler, SIGUSR1)."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGUSR1)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.proc.wait(DUMP_WAIT_S)
 
     def interrupt(self) -> None:
         """Ask the host to stop (SIGINT, once) without waiting for it: :meth:`stop` waits."""

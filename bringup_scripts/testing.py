@@ -15,8 +15,10 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from collections.abc import Callable, Iterator
 from functools import cached_property
 from pathlib import Path
@@ -26,8 +28,14 @@ import numpy as np
 
 from swarm_ros import dds, topics
 
-# the test process's block of domains (runs are sequential, so they never share one at a time)
+# the test process's block of domains, taken in turn by every graph of the test run (the
+# fixtures of tests/conftest.py too): two graphs side by side never share one
 _DOMAINS = itertools.cycle(dds.test_domains(os.getpid()))
+
+
+def next_domain() -> int:
+    """The next domain of this test process's block."""
+    return next(_DOMAINS)
 
 
 class SwarmRunError(AssertionError):
@@ -95,17 +103,35 @@ class SwarmBag:
         return float(est[k, 1]), float(est[k, 2])
 
 
+def _run_bounded(args: list[str], env: dict[str, str], timeout_s: float,
+                 what: str = "swarm run") -> subprocess.CompletedProcess:
+    """``subprocess.run`` with a time-out after which the run is asked for its stacks (SIGUSR1,
+    bringup_scripts/run.py), then killed: the error says where it hung."""
+    with subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          text=True) as proc:
+        try:
+            out, err = proc.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGUSR1)
+            time.sleep(1.0)
+            proc.kill()
+            out, err = proc.communicate()
+            raise SwarmRunError(f"{what} did not end within {timeout_s:g} s; "
+                                f"the end of its stderr, with its stacks:\n{err[-6000:]}"
+                                ) from None
+    return subprocess.CompletedProcess(args, proc.returncode, out, err)
+
+
 def run_swarm(topology: str | Path, out_dir: Path, duration: float, *, lockstep: bool = True,
               name: str = "run", domain_id: int | None = None, extra: tuple[str, ...] = (),
               timeout_s: float = 900.0) -> SwarmBag:
     """``swarm run`` in a subprocess (DDS on loopback, its own domain); the recorded bag."""
-    domain = next(_DOMAINS) if domain_id is None else domain_id
+    domain = next_domain() if domain_id is None else domain_id
     args = [sys.executable, "-m", "bringup_scripts.cli", "run", str(topology), "--duration",
             str(duration), "--out", str(out_dir), "--name", name, "--quiet", "--json", *extra]
     if lockstep:
         args.append("--lockstep")
-    proc = subprocess.run(args, env=dds.environment(domain), capture_output=True, text=True,
-                          timeout=timeout_s)
+    proc = _run_bounded(args, dds.environment(domain), timeout_s, f"swarm run {topology}")
     if proc.returncode != 0:
         last = (proc.stderr.strip().splitlines() or ["no output"])[-1]
         raise SwarmRunError(f"swarm run {topology} failed ({proc.returncode}): {last}")

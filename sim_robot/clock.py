@@ -39,6 +39,10 @@ class SimClock(Node):
         """How many subscriptions to /clock are matched (every plant and time source)."""
         return self._pub.get_subscription_count()
 
+    @property
+    def step_ns(self) -> int:
+        return self._step_ns
+
     def start(self) -> None:
         """Publish t = 0 and start advancing."""
         self._running = True

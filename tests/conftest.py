@@ -5,7 +5,6 @@ run beside a demo) do not hear each other; each graph test takes the next id of 
 """
 from __future__ import annotations
 
-import itertools
 import os
 import subprocess
 import sys
@@ -13,12 +12,12 @@ from pathlib import Path
 
 import pytest
 
+from bringup_scripts.testing import next_domain
 from swarm_ros import dds
 
 REPO = Path(__file__).resolve().parents[1]
 # Domains are split in blocks of 10: a run owns one block for its graph tests.
 _BLOCK = dds.test_domains(os.getpid())
-_DOMAINS = itertools.cycle(_BLOCK)
 dds.configure(_BLOCK[0])
 
 
@@ -38,7 +37,13 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 @pytest.fixture
 def domain_id() -> int:
     """A ROS domain of this test run's own block, for one graph test."""
-    return next(_DOMAINS)
+    return next_domain()
+
+
+@pytest.fixture
+def second_domain_id(domain_id: int) -> int:
+    """Another domain of the block, for a test that runs two graphs side by side."""
+    return next_domain()
 
 
 def swarm(*args: str, domain: int, timeout: float = 300.0, **kwargs) -> subprocess.CompletedProcess:

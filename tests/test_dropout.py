@@ -10,19 +10,21 @@ import concurrent.futures
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from bringup_scripts.testing import run_swarm
 
 KILL_S, RESPAWN_S, DURATION_S = 10.0, 3.0, 32.0
+STEP_S = 0.02  # the triangle's 50 Hz
 
 
-def test_killed_follower_cut_off_neighbour_holds_and_both_rejoin(tmp_path: Path,
-                                                                 domain_id: int) -> None:
+def test_killed_follower_cut_off_neighbour_holds_and_both_rejoin(
+        tmp_path: Path, domain_id: int, second_domain_id: int) -> None:
     with concurrent.futures.ThreadPoolExecutor(2) as pool:
         nominal_f = pool.submit(run_swarm, "triangle.yaml", tmp_path, DURATION_S,
                                 name="nominal", domain_id=domain_id)
         faulty_f = pool.submit(run_swarm, "triangle.yaml", tmp_path, DURATION_S, name="dropout",
-                               domain_id=domain_id + 1 if domain_id < 231 else domain_id - 1,
+                               domain_id=second_domain_id,
                                extra=("--kill", f"f2@{KILL_S:g}", "--respawn", f"{RESPAWN_S:g}"))
         nominal, faulty = nominal_f.result(), faulty_f.result()
 
@@ -41,11 +43,16 @@ def test_killed_follower_cut_off_neighbour_holds_and_both_rejoin(tmp_path: Path,
     assert "no fresh leader estimate: stopping (safe mode)" in log
     assert "f2 silent for more than" in log
 
-    # f2 was really gone, and came back
-    f2_answers = faulty.series["/f2/slip_estimate"][:, 0]
-    gap = np.diff(f2_answers).max()
-    print(f"f2 silent for {gap:.2f} s of simulated time")
-    assert gap >= RESPAWN_S - 0.1
+    # f2 was really gone, at the ticks asked for, and came back with what it had learned
+    slip = faulty.series["/f2/slip_estimate"]
+    k = int(np.argmax(np.diff(slip[:, 0])))
+    last, first = slip[k], slip[k + 1]
+    print(f"f2 silent from {last[0]:.2f} s to {first[0]:.2f} s of simulated time; slip estimate "
+          f"{last[1]:.4f}/{last[2]:.4f} before, {first[1]:.4f}/{first[2]:.4f} after")
+    assert last[0] == pytest.approx(KILL_S - STEP_S)  # killed before the tick of KILL_S
+    assert KILL_S + RESPAWN_S <= first[0] <= KILL_S + RESPAWN_S + 0.1  # back within 5 ticks
+    assert first[1] == first[2] == pytest.approx((last[1] + last[2]) / 2, abs=1e-6)
+    assert first[1] != pytest.approx(1.0, abs=0.05)  # not the default: it had learned ~1.5
     assert (tmp_path / "dropout.logs" / "host_f2_controllers.restart1.log").exists()
 
     # both rejoin and converge again
