@@ -711,7 +711,7 @@ class _TeardownWatchdog:
         stacks = self.stacks
         with contextlib.suppress(OSError), stacks.open("w") as out:
             faulthandler.dump_traceback(out, all_threads=True)
-        print(f"swarm: error: shutting down took more than {TEARDOWN_TIMEOUT_S:.0f} s "
+        print(f"swarm: error: shutting down took more than {TEARDOWN_TIMEOUT_S:g} s "
               f"({'the bag is closed' if self.bag_closed else 'the bag may be incomplete'}; "
               f"stacks in {stacks}): exiting", file=sys.stderr, flush=True)
         os._exit(3)

@@ -200,3 +200,33 @@ def test_a_host_given_malformed_reader_counts_fails_in_one_line() -> None:
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
         "error: --expect-readers '[1, 2': expected a JSON object of counts"]
+
+
+WATCHED = ("import sys, time\n"
+           "from pathlib import Path\n"
+           "from bringup_scripts import run\n"
+           "run.TEARDOWN_TIMEOUT_S = 0.5\n"
+           "watchdog = run._TeardownWatchdog(Path(sys.argv[1]))\n"
+           "watchdog.bag_closed = True\n"
+           "def destroy_node():\n"
+           "    time.sleep(float(sys.argv[2]))\n"
+           "destroy_node()\n"
+           "watchdog.cancel()\n")
+
+
+def test_a_hung_shutdown_ends_in_one_line_with_its_stacks(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-c", WATCHED, str(tmp_path / "bag"), "30"],
+                          capture_output=True, text=True, timeout=20)
+    assert proc.returncode == 3
+    stacks = tmp_path / "bag.logs" / "supervisor.stacks.txt"
+    assert proc.stderr.strip().splitlines() == [
+        f"swarm: error: shutting down took more than 0.5 s (the bag is closed; stacks in "
+        f"{stacks}): exiting"]
+    assert "destroy_node" in stacks.read_text()
+
+
+def test_a_shutdown_in_time_leaves_nothing_behind(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, "-c", WATCHED, str(tmp_path / "bag"), "0"],
+                          capture_output=True, text=True, timeout=20)
+    assert proc.returncode == 0 and proc.stderr == ""
+    assert list((tmp_path / "bag.logs").iterdir()) == []
