@@ -142,11 +142,11 @@ def test_sigkill_loses_at_most_one_second(tmp_path: Path, domain_id: int) -> Non
 
 @pytest.fixture(scope="module")
 def recorded_triangle(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from conftest import _DOMAINS
+    from bringup_scripts.testing import next_domain
 
     out = tmp_path_factory.mktemp("src")
     proc = swarm("run", "triangle.yaml", "--duration", "20", "--lockstep", "--out", str(out),
-                 "--name", "src", "--quiet", domain=next(_DOMAINS))
+                 "--name", "src", "--quiet", domain=next_domain())
     assert proc.returncode == 0, proc.stderr
     return out / "src"
 

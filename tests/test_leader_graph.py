@@ -29,12 +29,12 @@ pytestmark = pytest.mark.graph
 @pytest.fixture(scope="module")
 def leader_run(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest):
     """The paper's Part 1 (slip 1.5 on both wheels), 60 s of simulated time, default mode."""
-    from conftest import _DOMAINS
+    from bringup_scripts.testing import next_domain
 
     out = tmp_path_factory.mktemp("runs")
     started = time.monotonic()
     proc = swarm("run", "leader.yaml", "--duration", "60", "--out", str(out), "--name", "adaptive",
-                 "--json", "--quiet", domain=next(_DOMAINS))
+                 "--json", "--quiet", domain=next_domain())
     wall = time.monotonic() - started
     assert proc.returncode == 0, proc.stderr
     print(f"leader.yaml 60 s adaptive: {wall:.1f} s wall")

@@ -8,10 +8,11 @@ import matplotlib.image as mpimg
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
-from conftest import _DOMAINS, swarm
+from conftest import swarm
 from matplotlib.colors import same_color
 
 from bringup_scripts import plots, report  # selects the Agg backend
+from bringup_scripts.testing import next_domain
 
 pytestmark = pytest.mark.graph
 
@@ -26,7 +27,7 @@ def _record(tmp_path_factory: pytest.TempPathFactory, topology: str, seconds: in
     """Record a lockstep run of ``topology`` through the CLI on a domain of this test run."""
     out = tmp_path_factory.mktemp(f"{name}_runs")
     proc = swarm("run", topology, "--duration", str(seconds), "--lockstep", "--out", str(out),
-                 "--name", name, "--quiet", domain=next(_DOMAINS))
+                 "--name", name, "--quiet", domain=next_domain())
     assert proc.returncode == 0, proc.stderr
     return out / name
 
