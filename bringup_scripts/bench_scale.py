@@ -515,8 +515,10 @@ def run_case(graph: str, n: int, executor: str, duration_s: float, domain: int,
     result.interrupted = interrupted
     if proc.returncode != 0 and not (interrupted and proc.returncode == 130):
         lines = [ln for ln in stderr.splitlines() if ln.strip()]
-        errors = [ln for ln in lines if "error" in ln.lower()]
-        result.error = (errors or lines or [f"exit code {proc.returncode}"])[-1].strip()
+        errors = [ln for ln in lines if ln.lstrip().startswith(("swarm: error", "error:"))
+                  or "Error" in ln.split(":")[0]]
+        result.error = (f"exit code {proc.returncode}: "
+                        + (errors or lines or ["no output"])[-1].strip())
         return result
     if probe.clock_publishers > 1:
         result.error = (f"{probe.clock_publishers} /clock publishers in domain {domain}: another "
@@ -587,7 +589,10 @@ def _wait_run(proc: subprocess.Popen, probe: _Probe, duration_s: float,
     interrupted = False
     while proc.poll() is None and time.monotonic() - ticking < duration_s + WALL_SLACK_S:
         time.sleep(0.05)
-    if proc.poll() is None:
+    last_ns = int(round(duration_s * 1e9))
+    if proc.poll() is None and not (probe.ticks and probe.ticks[-1][0] >= last_ns):
+        # still short of its last tick: a slow run; one that has ticked it is ending on its
+        # own (drain, report), and a SIGINT then would only cut its exit short
         proc.send_signal(signal.SIGINT)
         interrupted = True
     try:

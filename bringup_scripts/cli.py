@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
 from pathlib import Path
 
@@ -30,7 +31,10 @@ def _run(args: argparse.Namespace) -> int:
               f"{result.messages} messages -> {result.bag_dir}"
               + (" (interrupted)" if result.interrupted else ""), file=sys.stderr)
     metrics = report.compute(result.bag_dir)
-    print(report.to_json(metrics) if args.json else report.format_text(metrics))
+    print(report.to_json(metrics) if args.json else report.format_text(metrics), flush=True)
+    # the bag is closed and the report out: a Ctrl-C now (or a benchmark's SIGINT that crossed
+    # the run's own end) would only turn a finished run into a failed exit
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     return 130 if result.interrupted else 0
 
 
