@@ -453,7 +453,15 @@ class _Supervisor:
                     host.proc.kill()
                     host.proc.wait()
                     host.died_ns = at_ns
+                    # the robots that hear its estimates wait, at the tick after, for the one it
+                    # would have sent at this one (their observers wait for every source of the
+                    # tick before until the next tick): lockstep does not wait for them at that
+                    # tick, rather than giving them up after LOCKSTEP_TIMEOUT_S
+                    leader = self.topology.leader.name
+                    listeners = sorted({i for j, i in self.topology.edges
+                                        if j in host.robots and j != leader})
                     self.barrier.drop(self._answer_topics(host.robots))
+                    self.barrier.excuse(self._answer_topics(listeners), at_ns + self.clock.step_ns)
                     _say(self.options, f"swarm: killed {host.name} (SIGKILL) at t = "
                                        f"{at_ns / convert.NS_PER_S:.2f} s (--kill {robot}@{at:g})")
 
@@ -769,6 +777,7 @@ class _Barrier:
         self._rejoin: dict[str, tuple[list[str], int, float]] = {}
         self._rejoin_since: dict[str, int] = {}  # topic -> the first tick it is waited for at
         self._accept: dict[str, Callable[[bytes], bool]] = {}  # ... and which messages count
+        self._excused: dict[str, int] = {}  # topic -> a tick it is not waited for at
 
     @property
     def rejoining(self) -> bool:
@@ -833,10 +842,18 @@ class _Barrier:
     def answered(self, now_ns: int, rejoining: bool = True) -> bool:
         """Whether every controller waited for has answered ``now_ns`` (without ``rejoining``:
         apart from the restarted ones that do not answer in full yet)."""
-        if not self._rejoin_since:  # the hot path: once per answer
+        if not self._rejoin_since and not self._excused:  # the hot path: once per answer
             return all(s >= now_ns for t, s in self._latest.items() if t not in self._given_up)
+        if self._excused and max(self._excused.values()) < now_ns:
+            self._excused = {}  # their tick has passed
         return all(s >= now_ns for t, s in self._latest.items()
-                   if self._waited(t, now_ns, rejoining))
+                   if self._waited(t, now_ns, rejoining) and self._excused.get(t) != now_ns)
+
+    def excuse(self, answer_topics: list[str], at_ns: int) -> None:
+        """Do not wait for these controllers at tick ``at_ns`` (a neighbour of theirs died just
+        before it); ticks before it forget the excuses of older ticks."""
+        self._excused = {t: s for t, s in self._excused.items() if s >= at_ns}
+        self._excused.update((t, at_ns) for t in answer_topics if t in self.answers)
 
     def drop(self, answer_topics: list[str]) -> None:
         """Stop waiting for these controllers (until they answer); topics that are not answer

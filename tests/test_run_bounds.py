@@ -230,3 +230,20 @@ def test_a_shutdown_in_time_leaves_nothing_behind(tmp_path: Path) -> None:
                           capture_output=True, text=True, timeout=20)
     assert proc.returncode == 0 and proc.stderr == ""
     assert list((tmp_path / "bag.logs").iterdir()) == []
+
+
+def test_the_listeners_of_a_killed_robot_are_excused_one_tick() -> None:
+    """f3 hears only f2: after f2 is killed, f3's observer waits at the next tick for the
+    estimate f2 would have sent, so lockstep does not wait for f3 at that tick (and only then)."""
+    barrier = run_module._Barrier(["/f2/slip_estimate", "/f3/slip_estimate"])
+    for topic in ("/f2/slip_estimate", "/f3/slip_estimate"):
+        barrier.heard(topic, _stamped(STEP_NS))
+    barrier.drop(["/f2/slip_estimate"])
+    barrier.excuse(["/f3/slip_estimate", "/not/an/answer"], 3 * STEP_NS)
+    assert not barrier.answered(2 * STEP_NS)  # f3 answers the kill's own tick as usual
+    barrier.heard("/f3/slip_estimate", _stamped(2 * STEP_NS))
+    assert barrier.answered(2 * STEP_NS)
+    assert barrier.answered(3 * STEP_NS)  # excused at the tick after
+    assert not barrier.answered(4 * STEP_NS)  # and waited for again
+    barrier.heard("/f3/slip_estimate", _stamped(4 * STEP_NS))
+    assert barrier.answered(4 * STEP_NS)

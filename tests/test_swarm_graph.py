@@ -76,6 +76,10 @@ def test_adaptive_beats_fixed_at_severe_slip(tmp_path: Path, domain_id: int) -> 
     assert results["adaptive"]["leader_rmse_m"] < results["fixed"]["leader_rmse_m"]
 
 
+# a reader discovered before its participant's node names: a partial view, polled again
+UNKNOWN = "_NODE_NAME_UNKNOWN_"
+
+
 def _graph_of(domain: int, complete: Callable[[dict[str, set[str]]], bool],
               deadline_s: float = 20.0) -> dict[str, set[str]]:
     """Topics each /<robot>/observer_node subscribes to, read from the live ROS graph, polled
@@ -126,7 +130,8 @@ def test_observers_subscribe_to_exactly_their_in_neighbours(tmp_path: Path, doma
                 | ({"/leader/odom"} if topo.pinned(f) else set()) for f in ("f1", "f2", "f3")}
     try:
         graph = _graph_of(domain_id, lambda g: all(g.get(f) == e for f, e in expected.items())
-                          and len(g["clock"]) >= 2)
+                          and len(g["clock"]) >= 2 and not any(
+                              UNKNOWN in n for names in g.values() for n in names))
     finally:
         proc.send_signal(signal.SIGINT)
         proc.communicate(timeout=60)
