@@ -461,7 +461,9 @@ class _Supervisor:
                     listeners = sorted({i for j, i in self.topology.edges
                                         if j in host.robots and j != leader})
                     self.barrier.drop(self._answer_topics(host.robots))
-                    self.barrier.excuse(self._answer_topics(listeners), at_ns + self.clock.step_ns)
+                    if self.options.lockstep:
+                        self.barrier.excuse(self._answer_topics(listeners),
+                                            at_ns + self.clock.step_ns)
                     _say(self.options, f"swarm: killed {host.name} (SIGKILL) at t = "
                                        f"{at_ns / convert.NS_PER_S:.2f} s (--kill {robot}@{at:g})")
 
@@ -578,8 +580,6 @@ class _Supervisor:
             now = time.monotonic()
             if self.now_ns != before:
                 last_progress_wall = now
-            if self.now_ns != last_tick_ns:  # a tick, heard in a callback or advanced below
-                last_tick_ns, last_tick_wall = self.now_ns, now
             elif options.lockstep and self.barrier.answered(self.now_ns) and \
                     self.clock.may_advance() and not self._restarting:
                 self._advance()  # the speed cap held it back, the run just started, or a restart
@@ -614,6 +614,8 @@ class _Supervisor:
                               f"{now - max(self._last_clock_wall, started):.0f} s: ending the run "
                               f"at t = {self.now_ns / convert.NS_PER_S:.2f} s")
                 break
+            if self.now_ns != last_tick_ns:  # a tick, heard in a callback or advanced above
+                last_tick_ns, last_tick_wall = self.now_ns, now
             if not options.lockstep:
                 self._apply_kills(hosts, self.now_ns)
             if now >= next_check:  # process checks at 50 Hz of wall time, not once per message
