@@ -47,6 +47,7 @@ HOST_STOP_TIMEOUT_S = 5.0
 CHECK_PERIOD_S = 0.02  # wall time between checks of the hosts and drivers while the clock runs
 LOCKSTEP_TIMEOUT_S = 2.0  # wall time a robot may take to answer one tick before it is given up
 FIRST_ANSWER_TIMEOUT_S = 30.0  # ... and, from the clock's start, to give its first answer
+DRIVER_SETTLE_S = 1.0  # wall time between the drivers' last match and the first tick
 PEERS_TIMEOUT_S = 30.0  # by default the clock waits this long for the other robots' bringups
 ANNOUNCE_PERIOD_S = 1.0  # ... which repeat their announcement this often
 EXTERNAL_IDLE_S = 5.0  # an external /clock silent this long (wall time) ends the run
@@ -245,6 +246,8 @@ class _Supervisor:
             self._wait_ready(executor, hosts, recorder)
             self._wait_for_other_bringups(executor, hosts, recorder)
             recorder.register_expected()
+            if self.clock is not None and self.drivers.watches:
+                self._settle_drivers(executor)
             if self.clock is not None:
                 self.clock.start()
             else:
@@ -280,6 +283,17 @@ class _Supervisor:
                 host.stop()
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
+
+    def _settle_drivers(self, executor: Any) -> None:
+        """Every reader of an external driver's odometry has matched its writer; give the
+        driver's own participant DRIVER_SETTLE_S to learn of those readers too (the other half
+        of each match). A driver steps once per /clock tick and does not answer a repeated one,
+        so its odometry of t = 0 sent before that would be lost for good, and lockstep would
+        wait FIRST_ANSWER_TIMEOUT_S for an answer to it (seen once in CI: a driven leader's
+        first answer at t = 0.02 s). A bound on a race that cannot be observed from here."""
+        end = time.monotonic() + DRIVER_SETTLE_S
+        while time.monotonic() < end and not self.stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
 
     def _extra_nodes(self, context: Any) -> list[Any]:
         """Nodes beyond clock and recorder: with ``--foxglove``, the marker publisher, and the

@@ -132,7 +132,8 @@ def test_mixed_swarm_with_independent_drivers_holds_formation(tmp_path: Path,
     # (the clock waits for a controller's first answer while its driver's odometry matches)
     for robot in ("leader", "f1", "f2", "f3"):
         answers = series[f"/{robot}/slip_estimate"]
-        assert len(answers) == 20 * 50 + 1 and answers[0, 0] == 0.0, robot
+        said = [ln for ln in run.stderr.splitlines() if ln.startswith("swarm:")]
+        assert len(answers) == 20 * 50 + 1 and answers[0, 0] == 0.0, (robot, said)
     assert "/f2/slip_true" not in series  # no sim for f2: nobody knows its true slip
     f2 = series["/f2/slip_estimate"]
     assert abs(f2[-1, 1] - 1.5) < 0.15 and abs(f2[-1, 2] - 1.5) < 0.15  # it found the driver's
