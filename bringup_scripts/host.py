@@ -213,13 +213,12 @@ def _await_readers(executor: object, nodes: list, expect: dict[str, int], deadli
     besides ours (writer side: a reader that matched us does not mean we know it); at the
     deadline say which are short, once, and go on."""
     local = _readers(nodes)
+    need = {t: n + local.get(t, 0) for t, n in expect.items()}
+    writers = [pub for node in nodes for pub in node.publishers if pub.topic_name in need]
     short: list[str] = []
     while not stop["flag"]:
-        short = [f"{pub.topic_name} ({pub.get_subscription_count()} of "
-                 f"{expect[pub.topic_name] + local.get(pub.topic_name, 0)} readers)"
-                 for node in nodes for pub in node.publishers if pub.topic_name in expect
-                 and pub.get_subscription_count() < expect[pub.topic_name]
-                 + local.get(pub.topic_name, 0)]
+        counts = [(pub.topic_name, pub.get_subscription_count()) for pub in writers]
+        short = [f"{t} ({n} of {need[t]} readers)" for t, n in counts if n < need[t]]
         if not short or time.monotonic() > deadline:
             break
         executor.spin_once(timeout_sec=0.02)  # type: ignore[attr-defined]

@@ -366,14 +366,21 @@ class _Supervisor:
         # (the other hosts' nodes and our recorder): otherwise its first commands could go to
         # a plant whose reader does not know the new writer yet (seen: 2.6 m off its slot)
         prefixes = tuple(f"/{r}/" for r in host.robots)
-        readers = {t: n + int(t in self.expected) for t, n in _sum_counts(
-            [h.readers for h in hosts if h is not host]).items() if t.startswith(prefixes)}
-        readers.update({t: 1 for t in self.expected if t.startswith(prefixes)
-                        and t not in readers})
+        readers = {t: n for t, n in self._readers([h for h in hosts if h is not host]).items()
+                   if t.startswith(prefixes)}
         hosts[k] = _Host([*self._restored(host), "--expect-readers", json.dumps(readers)],
                          self.bag_dir, restart=host.restarts + 1)
         self._restarting.append(hosts[k])
         _say(self.options, f"swarm: restarted {host.name} at t = {at_ns / convert.NS_PER_S:.2f} s")
+
+    def _readers(self, hosts: list[_Host]) -> dict[str, int]:
+        """How many subscriptions of each topic the run has: our recorder's and ``hosts``'
+        (as each said in its MATCHED line)."""
+        readers = dict.fromkeys(self.expected, 1)  # our recorder's
+        for host in hosts:
+            for topic, count in host.readers.items():
+                readers[topic] = readers.get(topic, 0) + count
+        return readers
 
     def _answer_topics(self, robots: list[str]) -> list[str]:
         """The topics lockstep waits for from these robots (the safety filter's, if they have one)."""
@@ -525,12 +532,8 @@ class _Supervisor:
             if self.now_ns == 0:  # until the clock runs (see _Bringups)
                 self.bringups.repeat()
         elif all(h.matched.is_set() for h in hosts) and not recorder.unmatched():
-            readers = dict.fromkeys(self.expected, 1)  # our recorder's
-            for host in hosts:
-                for topic, count in host.readers.items():
-                    readers[topic] = readers.get(topic, 0) + count
             first = not self.bringups.announced
-            self.bringups.announce(readers, served)
+            self.bringups.announce(self._readers(hosts), served)
             if first:
                 _say(self.options, f"swarm: every topic of the swarm is matched: announced "
                                    f"{', '.join(self.bringups.own)} on {topics.BRINGUPS}")
@@ -574,8 +577,7 @@ class _Supervisor:
                               "without them" + (", and not waiting for their answers"
                                                 if waiting and options.lockstep else ""))
                 # lockstep does not wait for robots nobody announced (until they answer)
-                self.barrier.drop([topics.qualified(r, name) for r in waiting
-                                   for name in (topics.SLIP_ESTIMATE, topics.SAFETY)])
+                self.barrier.drop(self._answer_topics(waiting))
                 return
             executor.spin_once(timeout_sec=0.02)
 
@@ -690,14 +692,6 @@ def _has_estimate(data: bytes) -> bool:
         return not convert.is_no_estimate(deserialize_message(data, JointState))
     except Exception:  # noqa: BLE001 - a message we cannot read is no estimate
         return False
-
-
-def _sum_counts(counts: list[dict[str, int]]) -> dict[str, int]:
-    total: dict[str, int] = {}
-    for one in counts:
-        for topic, n in one.items():
-            total[topic] = total.get(topic, 0) + n
-    return total
 
 
 class _TeardownWatchdog:
