@@ -34,7 +34,7 @@ from bringup_scripts import announcements, plan, topology_file
 from bringup_scripts.bag import BagWriter
 from bringup_scripts.drivers import DriverError, ExternalDrivers
 from formation_core.topology import Topology
-from swarm_ros import convert, dds, topics
+from swarm_ros import convert, dds, shm, topics
 
 READY_TIMEOUT_S = 30.0  # wall time for the hosts to come up (and for a restarted one)
 REJOIN_TICK_S = 1.0  # lockstep: a restarted robot not yet answering in full is waited this long a tick
@@ -190,6 +190,7 @@ class _Supervisor:
     def run(self) -> RunResult:
         options = self.options
         dds.configure(options.domain_id)
+        self._remove_stale_segments()
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -281,8 +282,15 @@ class _Supervisor:
             watchdog.cancel()  # each host's stop is bounded on its own
             for host in hosts:
                 host.stop()
+            self._remove_stale_segments()  # a host killed by --kill, or on a timeout
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
+
+    def _remove_stale_segments(self) -> None:
+        """Free the shared memory that killed DDS processes left (swarm_ros/shm.py)."""
+        removed = shm.remove_stale_segments()
+        if removed:
+            _say(self.options, f"swarm: {removed.describe()}")
 
     def _settle_drivers(self, executor: Any) -> None:
         """Every reader of an external driver's odometry has matched its writer; give the

@@ -7,12 +7,14 @@ leader; f1 keeps its path. Judged from the bags of a nominal run and a run with
 from __future__ import annotations
 
 import concurrent.futures
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from bringup_scripts.testing import run_swarm
+from swarm_ros import shm
 
 KILL_S, RESPAWN_S, DURATION_S = 10.0, 3.0, 32.0
 STEP_S = 0.02  # the triangle's 50 Hz
@@ -20,6 +22,7 @@ STEP_S = 0.02  # the triangle's 50 Hz
 
 def test_killed_follower_cut_off_neighbour_holds_and_both_rejoin(
         tmp_path: Path, domain_id: int, second_domain_id: int) -> None:
+    started = time.time()
     with concurrent.futures.ThreadPoolExecutor(2) as pool:
         nominal_f = pool.submit(run_swarm, "triangle.yaml", tmp_path, DURATION_S,
                                 name="nominal", domain_id=domain_id)
@@ -54,6 +57,9 @@ def test_killed_follower_cut_off_neighbour_holds_and_both_rejoin(
     assert first[1] == first[2] == pytest.approx((last[1] + last[2]) / 2, abs=1e-6)
     assert first[1] != pytest.approx(1.0, abs=0.05)  # not the default: it had learned ~1.5
     assert (tmp_path / "dropout.logs" / "host_f2_controllers.restart1.log").exists()
+    # the killed process's shared memory went with it (swarm_ros/shm.py), not into /dev/shm
+    left = [p.name for p in shm.stale_segments(min_age_s=0.0) if p.stat().st_mtime >= started]
+    assert left == [], f"stale Fast DDS segments of this test's runs: {left}"
 
     # both rejoin and converge again
     for f in ("f2", "f3"):
