@@ -21,7 +21,8 @@ def _run(args: argparse.Namespace) -> int:
         robots_per_process=args.robots_per_process, separate_sim=args.separate_sim,
         kills=tuple(args.kill or ()), respawn_s=args.respawn, quiet=args.quiet, domain_id=args.domain_id,
         run_name=args.name, lockstep=args.lockstep, speed_given=args.speed is not None,
-        executor=args.executor, external_clock=args.external_clock,
+        executor=args.executor, intra_process=not args.no_intra_process,
+        external_clock=args.external_clock,
         robots=set(args.robots.split(",")) if args.robots else None,
         foxglove_port=args.foxglove, peers_timeout_s=args.peers_timeout,
     )
@@ -242,6 +243,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "reproducible, never falls behind")
     p.add_argument("--executor", choices=("events", "single"), default="events",
                    help="rclpy executor of every process (default: EventsExecutor)")
+    p.add_argument("--no-intra-process", action="store_true",
+                   help="keep the links between nodes of one process on DDS (default: "
+                        "delivered in-process, as rclcpp's intra-process communication)")
     p.add_argument("--robots", default=None,
                    help="comma-separated robots to start here (default: all); the others are "
                         "expected from other hosts, drivers or a replay")

@@ -15,6 +15,7 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable
 
 from bringup_scripts import announcements, plan, topology_file
 from formation_core.topology import REMAPPABLE, TopologyError
@@ -59,6 +60,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="do not wait for a /clock publisher before READY")
     parser.add_argument("--executor", choices=("events", "single"), default="events",
                         help="rclpy.experimental.EventsExecutor (default) or SingleThreadedExecutor")
+    parser.add_argument("--no-intra-process", action="store_true",
+                        help="keep every link between our own nodes on DDS (default: a robot's "
+                             "links between its own nodes in-process, swarm_ros/local_links.py)")
     parser.add_argument("--bringup-robots", default="",
                         help="the robots of our bringup, when other bringups run the rest of the "
                              "swarm: print SERVED once their announced readers hear our writers")
@@ -101,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
+    from swarm_ros.local_links import LocalLinks
     from swarm_ros.ticks import ClockHub
 
     stop = {"flag": False}
@@ -141,6 +146,16 @@ def main(argv: list[str] | None = None) -> int:
             hub.attach(node)
             nodes.append(node)
             executor.add_node(node)
+        links = None if args.no_intra_process else LocalLinks()
+        if links is not None:
+            links.connect(nodes)
+
+        def spin(timeout_sec: float) -> None:
+            """One turn of the executor, then what our nodes sent each other meanwhile."""
+            executor.spin_once(timeout_sec=timeout_sec)
+            if links is not None:
+                links.deliver()
+
         # inputs from robots hosted elsewhere (another host, a driver, a replay) and the clock of
         # an external source may come later: only our own robots' topics are waited for
         # (the supervisor waits for external drivers, with their own time-out and error)
@@ -169,15 +184,15 @@ def main(argv: list[str] | None = None) -> int:
             if not unmatched and not waiting:
                 break
             if not unmatched:
-                executor.spin_once(timeout_sec=0.02)
+                spin(0.02)
                 continue
             if time.monotonic() > deadline:
                 print(f"error: no publisher for {unmatched[0]} after {args.match_timeout:.0f} s"
                       f" ({len(unmatched)} unmatched)", file=sys.stderr)
                 return 3
-            executor.spin_once(timeout_sec=0.02)
+            spin(0.02)
         if expect:
-            _await_readers(executor, nodes, expect, deadline, stop)
+            _await_readers(spin, nodes, expect, deadline, stop)
         print(READY, flush=True)
         # then MATCHED once every subscription hears a publisher, also those to robots hosted
         # elsewhere and to an external clock, and SERVED once the readers the other bringups
@@ -189,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
         matched = served = False
         while not stop["flag"] and os.getppid() == parent:
             done = matched and (served or peers is None)
-            executor.spin_once(timeout_sec=0.1 if done else 0.05)
+            spin(0.1 if done else 0.05)
             if not matched and all(sub.get_publisher_count() > 0
                                    for node in nodes for sub in node.subscriptions):
                 matched = True
@@ -207,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _await_readers(executor: object, nodes: list, expect: dict[str, int], deadline: float,
+def _await_readers(spin: Callable[[float], None], nodes: list, expect: dict[str, int], deadline: float,
                    stop: dict[str, bool]) -> None:
     """Spin until each of our writers of a topic in ``expect`` is matched to that many readers
     besides ours (writer side: a reader that matched us does not mean we know it); at the
@@ -221,7 +236,7 @@ def _await_readers(executor: object, nodes: list, expect: dict[str, int], deadli
         short = [f"{t} ({n} of {need[t]} readers)" for t, n in counts if n < need[t]]
         if not short or time.monotonic() > deadline:
             break
-        executor.spin_once(timeout_sec=0.02)  # type: ignore[attr-defined]
+        spin(0.02)
     if short:
         print(f"warning: READY with writers not yet matched to every reader: {', '.join(short)}",
               file=sys.stderr, flush=True)

@@ -76,6 +76,7 @@ class RunOptions:
     lockstep: bool = False
     speed_given: bool = False
     executor: str = "events"
+    intra_process: bool = True  # links between the nodes of one host in-process (local_links)
     robots: set[str] | None = None  # host only these robots (a swarm spread over processes)
     external_clock: bool = False  # follow a /clock published elsewhere (replay, another host)
     foxglove_port: int | None = None
@@ -321,6 +322,8 @@ class _Supervisor:
     def _start_hosts(self) -> list[_Host]:
         options = self.options
         base = [str(self.path), "--executor", options.executor]
+        if not options.intra_process:
+            base.append("--no-intra-process")
         if options.external_clock:
             base.append("--external-clock")
         hosted = [r.name for r in self.topology.robots

@@ -27,3 +27,15 @@ def test_two_lockstep_runs_record_identical_payloads(tmp_path: Path, domain_id: 
         # within one topic, messages are recorded in stamp order; every byte must agree
         assert a[topic] == b[topic], f"{topic}: payloads differ between two lockstep runs"
     print(f"{sum(len(v) for v in a.values())} messages on {len(a)} topics: identical")
+
+
+def test_in_process_links_change_no_byte(tmp_path: Path, domain_id: int) -> None:
+    """The host's nodes hear each other in-process by default (swarm_ros/local_links.py); with
+    every link on DDS instead the bag is the same to the byte."""
+    local = run_swarm("triangle.yaml", tmp_path, 5.0, name="local", domain_id=domain_id)
+    dds = run_swarm("triangle.yaml", tmp_path, 5.0, name="dds", domain_id=domain_id,
+                    extra=("--no-intra-process",))
+    a, b = payloads(local.bag_dir), payloads(dds.bag_dir)
+    assert set(a) == set(b)
+    for topic in sorted(a):
+        assert a[topic] == b[topic], f"{topic}: in-process and DDS links recorded different bytes"
