@@ -691,7 +691,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also write the results as JSON to FILE, after every run")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     parser.add_argument("--no-intra-process", action="store_true",
-                        help="keep the links between the nodes of a process on DDS (swarm run "
+                        help="keep a robot's links between its own nodes on DDS (swarm run "
                              "--no-intra-process), for comparison")
     parser.add_argument("--lockstep", action="store_true",
                         help="run the swarms in lockstep (as fast as every robot answers each "

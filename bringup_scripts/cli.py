@@ -244,8 +244,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--executor", choices=("events", "single"), default="events",
                    help="rclpy executor of every process (default: EventsExecutor)")
     p.add_argument("--no-intra-process", action="store_true",
-                   help="keep the links between nodes of one process on DDS (default: "
-                        "delivered in-process, as rclcpp's intra-process communication)")
+                   help="keep a robot's links between its own nodes on DDS (default: "
+                        "in-process, as rclcpp's intra-process communication)")
     p.add_argument("--robots", default=None,
                    help="comma-separated robots to start here (default: all); the others are "
                         "expected from other hosts, drivers or a replay")

@@ -76,7 +76,7 @@ class RunOptions:
     lockstep: bool = False
     speed_given: bool = False
     executor: str = "events"
-    intra_process: bool = True  # links between the nodes of one host in-process (local_links)
+    intra_process: bool = True  # a robot's links between its own nodes in-process (local_links)
     robots: set[str] | None = None  # host only these robots (a swarm spread over processes)
     external_clock: bool = False  # follow a /clock published elsewhere (replay, another host)
     foxglove_port: int | None = None
