@@ -146,15 +146,14 @@ def main(argv: list[str] | None = None) -> int:
             hub.attach(node)
             nodes.append(node)
             executor.add_node(node)
-        links = None if args.no_intra_process else LocalLinks()
-        if links is not None:
+        links = LocalLinks()  # with --no-intra-process it stays empty: every link on DDS
+        if not args.no_intra_process:
             links.connect(nodes)
 
         def spin(timeout_sec: float) -> None:
             """One turn of the executor, then what our nodes sent each other meanwhile."""
             executor.spin_once(timeout_sec=timeout_sec)
-            if links is not None:
-                links.deliver()
+            links.deliver()
 
         # inputs from robots hosted elsewhere (another host, a driver, a replay) and the clock of
         # an external source may come later: only our own robots' topics are waited for
