@@ -16,10 +16,14 @@ import signal
 import sys
 import time
 from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 from bringup_scripts import announcements, plan, topology_file
 from formation_core.topology import REMAPPABLE, TopologyError
 from swarm_ros import dds, topics
+
+if TYPE_CHECKING:
+    from swarm_ros.local_links import LocalLinks
 
 READY = "READY"
 MATCHED = "MATCHED"  # followed by our readers: {"topic": count}
@@ -103,10 +107,6 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.parameter import Parameter
-
-    from swarm_ros.local_links import LocalLinks
-    from swarm_ros.ticks import ClockHub
 
     stop = {"flag": False}
 
@@ -127,28 +127,9 @@ def main(argv: list[str] | None = None) -> int:
         executor = EventsExecutor(context=context)
     else:
         executor = SingleThreadedExecutor(context=context)
-    classes = node_classes()
-    nodes = []
+    nodes: list = []
     try:
-        # one /clock subscription for the whole process (swarm_ros/ticks.py): the nodes' own
-        # time sources stay off (use_sim_time False) and the hub sets their clocks instead
-        hub_node = rclpy.create_node(f"clock_hub_{os.getpid()}", context=context)
-        nodes.append(hub_node)
-        executor.add_node(hub_node)
-        hub = ClockHub(hub_node)
-        for launch in launches:
-            overrides = [Parameter(k, value=False if k == "use_sim_time" else v)
-                         for k, v in launch.parameters]
-            cls = classes[launch.kind]
-            ticked = {"clock_hub": hub} if "clock_hub" in inspect.signature(cls).parameters else {}
-            node = cls(namespace=launch.robot, context=context, parameter_overrides=overrides,
-                       cli_args=launch.ros_arguments() or None, **ticked)
-            hub.attach(node)
-            nodes.append(node)
-            executor.add_node(node)
-        links = LocalLinks()  # with --no-intra-process it stays empty: every link on DDS
-        if not args.no_intra_process:
-            links.connect(nodes)
+        links = build_nodes(nodes, launches, context, executor, not args.no_intra_process)
 
         def spin(timeout_sec: float) -> None:
             """One turn of the executor, then what our nodes sent each other meanwhile."""
@@ -197,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
         # elsewhere and to an external clock, and SERVED once the readers the other bringups
         # announced are matched to our writers: the bringup that owns the clock starts it only
         # then (a message sent before would be lost for a reader not yet matched)
-        peers = (_Peers(hub_node, topology.name, set(args.bringup_robots.split(",")),
+        peers = (_Peers(nodes[0], topology.name, set(args.bringup_robots.split(",")),
                         {r.name for r in topology.robots}) if args.bringup_robots else None)
         local = _readers(nodes)  # the nodes and their subscriptions are all made by now
         matched = served = False
@@ -219,6 +200,45 @@ def main(argv: list[str] | None = None) -> int:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
     return 0
+
+
+def build_nodes(nodes: list, launches: list, context: Any, executor: Any,
+                intra_process: bool = True) -> LocalLinks:
+    """Create the planned nodes in ``context``, append them to ``nodes`` as they are made (the
+    caller destroys them, also after an error) and add them to ``executor``: a clock hub first
+    (one ``/clock`` subscription for all, swarm_ros/ticks.py), then ``launches`` in their order.
+    Returns the in-process links between each robot's own nodes (left empty when not
+    ``intra_process``: every link on DDS), which the hub delivers after each tick handler, so
+    each robot's controller answers within its robot's turn of a tick."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from swarm_ros.local_links import LocalLinks
+    from swarm_ros.ticks import ClockHub
+
+    classes = node_classes()
+    # one /clock subscription for the whole process (swarm_ros/ticks.py): the nodes' own
+    # time sources stay off (use_sim_time False) and the hub sets their clocks instead
+    hub_node = rclpy.create_node(f"clock_hub_{os.getpid()}", context=context)
+    nodes.append(hub_node)
+    executor.add_node(hub_node)
+    hub = ClockHub(hub_node)
+    for launch in launches:
+        overrides = [Parameter(k, value=False if k == "use_sim_time" else v)
+                     for k, v in launch.parameters]
+        cls = classes[launch.kind]
+        ticked = {"clock_hub": hub} if "clock_hub" in inspect.signature(cls).parameters else {}
+        node = cls(namespace=launch.robot, context=context, parameter_overrides=overrides,
+                   cli_args=launch.ros_arguments() or None, **ticked)
+        hub.attach(node)
+        nodes.append(node)
+        executor.add_node(node)
+    links = LocalLinks()
+    if intra_process:
+        links.connect(nodes)
+        # each robot's turn of a tick ends with its controller's answer (swarm_ros/ticks.py)
+        hub.between(links.deliver)
+    return links
 
 
 def _await_readers(spin: Callable[[float], None], nodes: list, expect: dict[str, int], deadline: float,

@@ -8,6 +8,12 @@ a lockstep tick. A :class:`ClockHub` takes each tick once, sets the ROS time of 
 node's clock, then calls the nodes' tick handlers in the order they were added (a fixed order:
 lockstep runs stay reproducible).
 
+A hub can also be given something to run after each handler (:meth:`ClockHub.between`): the host
+hands it the delivery of its in-process links (:mod:`swarm_ros.local_links`), so that what a
+robot's plant and observer publish on a tick reaches that robot's controller, and its command the
+plant, before the next robot's plant moves. Handlers are added robot by robot, so each robot
+answers its odometry within its own turn, not after every robot of the process has moved.
+
 Nodes take a hub as an optional ``clock_hub`` argument and call :func:`subscribe` for their tick
 handler: alone (``ros2 run``, a node per process) they subscribe themselves, as before. A node
 attached to a hub must be created with ``use_sim_time`` False, or its own time source would
@@ -36,6 +42,7 @@ class ClockHub:
         self._time_source = TimeSource()  # no node of its own: it never subscribes itself
         self._time_source.ros_time_is_active = True
         self._handlers: list[TickHandler] = []
+        self._between: Callable[[], object] = _nothing
         self.subscription = node.create_subscription(Clock, topics.CLOCK, self._on_clock,
                                                      qos.CLOCK_TICKS)
 
@@ -48,11 +55,21 @@ class ClockHub:
     def add(self, handler: TickHandler) -> None:
         self._handlers.append(handler)
 
+    def between(self, settle: Callable[[], object]) -> None:
+        """Run ``settle`` after every handler of a tick (once per handler, in their order)."""
+        self._between = settle
+
     def _on_clock(self, msg: Clock) -> None:
         # time first: a handler that publishes (or a callback it triggers) reads the new time
         self._time_source.clock_callback(msg)
+        settle = self._between
         for handler in self._handlers:
             handler(msg)
+            settle()
+
+
+def _nothing() -> None:
+    return None
 
 
 def subscribe(node: Node, handler: TickHandler, hub: ClockHub | None) -> Any:

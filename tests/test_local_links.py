@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
 
+TOPOLOGIES = Path(__file__).resolve().parents[1] / "bringup_scripts" / "topologies"
 pytestmark = pytest.mark.graph
 
 
@@ -153,3 +155,85 @@ def test_what_a_callback_publishes_is_delivered_in_the_same_turn(contexts: Any) 
     first.publish(Int32(data=2))
     assert links.deliver() == 4
     assert order == ["a1", "a2", "b10", "b20"]  # publication order
+
+
+def test_each_robot_answers_its_odometry_before_the_next_robot_moves(contexts: Any) -> None:
+    """The triangle's nodes, built as a host builds them: on every tick each robot's plant,
+    observer and controller run in turn (odometry, then the command and the slip estimate that
+    answer it) before the next robot's plant, so a robot's answer never waits for the rest of its
+    process. Order read from the DDS writers' source timestamps of ``odom`` and ``slip_estimate``."""
+    import rclpy
+    from geometry_msgs.msg import Vector3Stamped
+    from nav_msgs.msg import Odometry
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
+    from rosgraph_msgs.msg import Clock
+
+    from bringup_scripts import plan, topology_file
+    from bringup_scripts.host import build_nodes
+    from swarm_ros import qos
+    from swarm_ros.convert import raw_stamp_ns
+
+    topology = topology_file.load(str(TOPOLOGIES / "triangle.yaml"))
+    robots = [r.name for r in topology.robots]
+    here, elsewhere = contexts(), contexts()
+    host = EventsExecutor(context=here)
+    nodes: list[Any] = []
+    links = build_nodes(nodes, plan.plan_nodes(topology), here, host)
+    probe = rclpy.create_node("probe", context=elsewhere)
+    clock = probe.create_publisher(Clock, "/clock", qos.CLOCK_TICKS)
+    seen: list[tuple[int, str, int]] = []  # (published at, what, stamp)
+
+    def keep(what: str) -> Callable[[bytes, dict], None]:
+        def on(data: bytes, info: dict) -> None:
+            stamp = raw_stamp_ns(data)
+            seen.append((info["source_timestamp"], what, -1 if stamp is None else stamp))
+        return on
+
+    probes = []
+    for robot in robots:
+        probes.append(probe.create_subscription(Odometry, f"/{robot}/odom", keep(f"odom {robot}"),
+                                                100, raw=True))
+        probes.append(probe.create_subscription(Vector3Stamped, f"/{robot}/slip_estimate",
+                                                keep(f"answer {robot}"), 100, raw=True))
+    outside = SingleThreadedExecutor(context=elsewhere)  # MessageInfo callbacks
+    outside.add_node(probe)
+
+    def spin_both() -> None:
+        host.spin_once(timeout_sec=0.01)
+        links.deliver()
+        outside.spin_once(timeout_sec=0.01)
+
+    def matched() -> bool:
+        return (all(s.get_publisher_count() > 0 for n in nodes for s in n.subscriptions)
+                and all(s.get_publisher_count() > 0 for s in probes))
+
+    try:
+        deadline = time.monotonic() + 20.0
+        while not matched():
+            assert time.monotonic() < deadline, "the triangle's nodes and the probe never matched"
+            spin_both()
+        ticks = 12
+        for k in range(ticks):
+            tick = Clock()
+            tick.clock.sec, tick.clock.nanosec = divmod(k * 20_000_000, 1_000_000_000)
+            clock.publish(tick)
+            for _ in range(5):
+                spin_both()
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and len(seen) < 2 * len(robots) * (ticks - 4):
+            spin_both()
+        by_tick: dict[int, list[tuple[int, str]]] = {}
+        for published, what, stamp in seen:
+            by_tick.setdefault(stamp, []).append((published, what))
+        interleaved = [w for r in robots for w in (f"odom {r}", f"answer {r}")]
+        complete = {t: [w for _, w in sorted(got)] for t, got in by_tick.items()
+                    if len(got) == len(interleaved)}
+        assert len(complete) >= 4, f"too few ticks answered by every robot: {sorted(by_tick)}"
+        for stamp, order in sorted(complete.items()):
+            assert order == interleaved, f"tick {stamp} ns: {order}"
+    finally:
+        host.shutdown()
+        outside.shutdown()
+        for node in nodes:
+            node.destroy_node()
