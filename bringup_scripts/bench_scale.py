@@ -469,6 +469,7 @@ class CaseResult:
     startup_s: float = math.nan  # wall time from starting `swarm run` to its first tick
     lockstep: bool = False  # run in lockstep: as fast as the graph answers, every tick complete
     intra_process: bool = True  # a host's nodes hear each other in-process (swarm_ros/local_links)
+    tap: bool = True  # hosts hand their messages to the recorder through pipes (swarm_ros/tap)
     interrupted: bool = False  # slower than real time: ended after the wall time, by SIGINT
     error: str = ""
 
@@ -480,12 +481,12 @@ def case_name(graph: str, n: int, k: int, executor: str) -> str:
 def run_case(graph: str, n: int, executor: str, duration_s: float, domain: int,
              robots_per_process: int, work_dir: Path, seed: int = 0,
              say: Any = None, stock_startup: bool = False,
-             lockstep: bool = False, intra_process: bool = True) -> CaseResult:
+             lockstep: bool = False, intra_process: bool = True, tap: bool = True) -> CaseResult:
     """Run one topology through ``swarm run`` and measure it (see the module doc)."""
     k = robots_per_process or auto_robots_per_process(n)
     path = write_topology(graph, n, work_dir, seed)
     result = CaseResult(graph, n, k, math.ceil(n / k), executor, duration_s, domain,
-                        os.getloadavg(), lockstep=lockstep, intra_process=intra_process)
+                        os.getloadavg(), lockstep=lockstep, intra_process=intra_process, tap=tap)
     probed = probed_robots(n)
     result.probed = probed
     probe = _Probe(domain, probed)
@@ -497,7 +498,8 @@ def run_case(graph: str, n: int, executor: str, duration_s: float, domain: int,
            "--duration", f"{duration_s:g}", "--robots-per-process", str(k), "--executor", executor,
            "--out", str(work_dir), "--name", name, "--domain-id", str(domain), "--json",
            *(["--lockstep"] if lockstep else []),
-           *([] if intra_process else ["--no-intra-process"])]
+           *([] if intra_process else ["--no-intra-process"]),
+           *([] if tap else ["--record-over-dds"])]
     log_path = work_dir / f"{name}.stderr"
     with log_path.open("w") as log:
         launched_ns = time.time_ns()
@@ -619,7 +621,8 @@ def markdown_table(results: list[CaseResult]) -> str:
     for r in results:
         head = (f"| {r.graph} | {r.robots} | {r.robots_per_process} ({r.host_processes}) | "
                 f"{r.executor}{' (lockstep)' if r.lockstep else ''}"
-                f"{'' if r.intra_process else ', DDS links'} |")
+                f"{'' if r.intra_process else ', DDS links'}"
+                f"{'' if r.tap else ', recorder on DDS'} |")
         if r.error:
             lines.append(f"{head} failed: {r.error} |" + " |" * 10
                          + f" {r.load_before[0]:.2f} |")
@@ -657,6 +660,7 @@ def from_json(text: str) -> list[CaseResult]:
             for key in ("load_before", "load_after"):
                 values[key] = tuple(math.nan if v is None else float(v) for v in values[key])
             values.setdefault("intra_process", False)  # saved before in-process links existed
+            values.setdefault("tap", False)  # saved before the hosts' taps existed
             out.append(CaseResult(**values))
         return out
     except (ValueError, KeyError, TypeError) as exc:
@@ -693,6 +697,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-intra-process", action="store_true",
                         help="keep a robot's links between its own nodes on DDS (swarm run "
                              "--no-intra-process), for comparison")
+    parser.add_argument("--record-over-dds", action="store_true",
+                        help="the recorder subscribes over DDS (swarm run --record-over-dds) "
+                             "instead of hearing the hosts through pipes, for comparison")
     parser.add_argument("--lockstep", action="store_true",
                         help="run the swarms in lockstep (as fast as every robot answers each "
                              "tick): the RTF is then the lockstep speed, and the CPU per "
@@ -764,11 +771,13 @@ def run(args: argparse.Namespace) -> int:
                 f"{duration:g} s (domain {domain}, load {os.getloadavg()[0]:.2f})")
             try:
                 result = run_case(graph, n, executor, duration, domain, k, work, args.seed, say,
-                                  args.stock_startup, args.lockstep, not args.no_intra_process)
+                                  args.stock_startup, args.lockstep, not args.no_intra_process,
+                                  not args.record_over_dds)
             except BenchError as exc:
                 result = CaseResult(graph, n, k, math.ceil(n / k), executor, duration, domain,
                                     os.getloadavg(), lockstep=args.lockstep,
-                                    intra_process=not args.no_intra_process, error=str(exc))
+                                    intra_process=not args.no_intra_process,
+                                    tap=not args.record_over_dds, error=str(exc))
             if result.error:
                 say(f"  failed: {result.error}")
             results.append(result)

@@ -22,14 +22,16 @@ def _run(args: argparse.Namespace) -> int:
         kills=tuple(args.kill or ()), respawn_s=args.respawn, quiet=args.quiet, domain_id=args.domain_id,
         run_name=args.name, lockstep=args.lockstep, speed_given=args.speed is not None,
         executor=args.executor, intra_process=not args.no_intra_process,
-        external_clock=args.external_clock,
+        tap=not args.record_over_dds, external_clock=args.external_clock,
         robots=set(args.robots.split(",")) if args.robots else None,
         foxglove_port=args.foxglove, peers_timeout_s=args.peers_timeout,
     )
     result = run(args.topology, options)
     if not args.quiet:
         print(f"swarm: {result.sim_time_s:.1f} s simulated in {result.wall_time_s:.1f} s wall, "
-              f"{result.messages} messages -> {result.bag_dir}"
+              f"{result.messages} messages"
+              + (f" ({result.tapped} through host taps)" if result.tapped else "")
+              + f" -> {result.bag_dir}"
               + (" (interrupted)" if result.interrupted else ""), file=sys.stderr)
     metrics = report.compute(result.bag_dir)
     print(report.to_json(metrics) if args.json else report.format_text(metrics), flush=True)
@@ -246,6 +248,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-intra-process", action="store_true",
                    help="keep a robot's links between its own nodes on DDS (default: "
                         "in-process, as rclcpp's intra-process communication)")
+    p.add_argument("--record-over-dds", action="store_true",
+                   help="the recorder subscribes to every topic over DDS (default: each host "
+                        "process hands it what it publishes through a pipe, swarm_ros/tap.py; "
+                        "always DDS with --kill, --respawn or --robots)")
     p.add_argument("--robots", default=None,
                    help="comma-separated robots to start here (default: all); the others are "
                         "expected from other hosts, drivers or a replay")

@@ -26,6 +26,7 @@ if TYPE_CHECKING:
     from swarm_ros.local_links import LocalLinks
 
 READY = "READY"
+TAPPED = "TAPPED"  # followed by the topics our tap hands to the supervisor: {"topic": "type"}
 MATCHED = "MATCHED"  # followed by our readers: {"topic": count}
 SERVED = "SERVED"
 
@@ -67,6 +68,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-intra-process", action="store_true",
                         help="keep every link between our own nodes on DDS (default: a robot's "
                              "links between its own nodes in-process, swarm_ros/local_links.py)")
+    parser.add_argument("--tap-fd", type=int, default=-1, metavar="FD",
+                        help="also hand every message we publish to the supervisor's recorder "
+                             "through this pipe (swarm_ros/tap.py)")
     parser.add_argument("--bringup-robots", default="",
                         help="the robots of our bringup, when other bringups run the rest of the "
                              "swarm: print SERVED once their announced readers hear our writers")
@@ -128,13 +132,22 @@ def main(argv: list[str] | None = None) -> int:
     else:
         executor = SingleThreadedExecutor(context=context)
     nodes: list = []
+    tap = None
     try:
         links = build_nodes(nodes, launches, context, executor, not args.no_intra_process)
+        if args.tap_fd >= 0:
+            from swarm_ros.tap import Tap
+
+            tap = Tap(args.tap_fd)
+            print(TAPPED, json.dumps(tap.connect(nodes)), flush=True)
 
         def spin(timeout_sec: float) -> None:
-            """One turn of the executor, then what our nodes sent each other meanwhile."""
+            """One turn of the executor, then what our nodes sent each other meanwhile, then
+            what they published to the supervisor's recorder (if tapped)."""
             executor.spin_once(timeout_sec=timeout_sec)
             links.deliver()
+            if tap is not None:
+                tap.flush()
 
         # inputs from robots hosted elsewhere (another host, a driver, a replay) and the clock of
         # an external source may come later: only our own robots' topics are waited for
@@ -195,6 +208,8 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if tap is not None:
+            tap.close()
         executor.shutdown()
         for node in nodes:
             node.destroy_node()

@@ -19,6 +19,11 @@ thread); with one, each message gets its own log time, then the hook. Two ways t
   (measured with ``swarm bench recorder``); for a recorder in its own process (``swarm record``).
 
 Zero drops at high rates also needs DDS room for bursts: see ``swarm bench recorder``.
+
+``swarm run`` hears its own host processes through pipes instead (:mod:`swarm_ros.tap`):
+:meth:`Recorder.take_over` drops the DDS subscriptions of the topics the hosts tap, before the
+clock starts, and :meth:`Recorder.record_tapped` records what the taps deliver, with the same
+hook and log time as a message taken from DDS.
 """
 from __future__ import annotations
 
@@ -114,8 +119,10 @@ class Recorder(Node):
         self._expected = dict(expected)
         self._depth = int(history_depth)
         self._subs: dict[str, Any] = {}
+        self._tapped: dict[str, str] = {}  # topic -> type, delivered by host taps (take_over)
         self._registered: set[str] = set()
         self.received = 0
+        self.tapped_received = 0  # of which through record_tapped
         # reader thread: the readers live on a node no executor knows, so only the thread takes
         self._reader_node: Node | None = None
         self._readers: tuple[tuple[str, str, Any], ...] = ()
@@ -134,15 +141,58 @@ class Recorder(Node):
 
     def unmatched(self) -> list[str]:
         """Expected topics with no publisher matched yet."""
-        return [t for t in self._expected if self._subs[t].get_publisher_count() == 0]
+        return [t for t in self._expected
+                if t not in self._tapped and self._subs[t].get_publisher_count() == 0]
+
+    def take_over(self, tapped: dict[str, str]) -> None:
+        """Hear ``tapped`` (topic -> type) from host taps (:mod:`swarm_ros.tap`, through
+        :meth:`record_tapped`) instead of DDS: their subscriptions go, so that the hosts' DDS
+        writers deliver to no reader of ours. Call before anything is published on them."""
+        for topic, msgtype in tapped.items():
+            if self._only is not None and topic not in self._only or topic in IGNORED_TOPICS:
+                continue
+            sub = self._subs.get(topic)
+            if sub is not None:
+                (self._reader_node or self).destroy_subscription(sub)
+                self._readers = tuple(r for r in self._readers if r[0] != topic)
+            self._subs[topic] = None  # discovery leaves it alone
+            self._tapped[topic] = msgtype
+
+    def record_tapped(self, items: list[tuple[str, str, bytes]]) -> int:
+        """Record ``(topic, type, cdr_bytes)`` from a host tap, in their order: one log time for
+        the batch (read first: what one turn of a host published), then the hook message by
+        message, then one write a topic. Topics not taken over are ignored; returns how many
+        were recorded."""
+        now = self._now_ns()
+        hook = self._on_message
+        columns: dict[str, tuple[str, list[bytes]]] = {}
+        tapped = self._tapped
+        for topic, msgtype, data in items:
+            if topic not in tapped:
+                continue
+            if hook is not None:
+                hook(topic, data)
+            column = columns.get(topic)
+            if column is None:
+                column = columns[topic] = (msgtype, [])
+            column[1].append(data)
+        count = 0
+        for topic, (msgtype, datas) in columns.items():
+            self._write(topic, msgtype, [now] * len(datas), datas)
+            count += len(datas)
+        self.tapped_received += count
+        return count
 
     def register_expected(self) -> None:
         """Add every matched expected topic to the bag now (before the clock starts), so that the
         work of writing schemas does not land on the first ticks of the run. metadata.yaml is
         rewritten once for all of them (:meth:`BagWriter.deferred_metadata`), not once a topic."""
         with self._writer.deferred_metadata():
-            for topic, msgtype in self._expected.items():
-                if topic not in self._registered and self._subs[topic].get_publisher_count() > 0:
+            for topic, msgtype in [*self._expected.items(), *self._tapped.items()]:
+                if topic in self._registered:
+                    continue
+                sub = self._subs.get(topic)
+                if topic in self._tapped or (sub is not None and sub.get_publisher_count() > 0):
                     self._register(topic, msgtype)
 
     def _register(self, topic: str, msgtype: str) -> None:

@@ -25,6 +25,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +36,8 @@ from bringup_scripts.bag import BagWriter
 from bringup_scripts.drivers import DriverError, ExternalDrivers
 from formation_core.topology import Topology
 from swarm_ros import convert, dds, shm, topics
+from swarm_ros import tap as tap_module
+from swarm_ros.tap import TapReader
 
 READY_TIMEOUT_S = 30.0  # wall time for the hosts to come up (and for a restarted one)
 REJOIN_TICK_S = 1.0  # lockstep: a restarted robot not yet answering in full is waited this long a tick
@@ -54,6 +57,9 @@ EXTERNAL_IDLE_S = 5.0  # an external /clock silent this long (wall time) ends th
 EXTERNAL_START_S = 60.0  # ... and one that never starts
 TOPOLOGY_COPY = "swarm_topology.yaml"
 SLIP_SUFFIX = "/" + topics.SLIP_ESTIMATE  # the run's topology file, kept beside the bag's files
+
+
+TAP_POLL_S = 0.001  # with host taps: the longest the supervisor waits before DDS gets a turn
 
 
 class RunError(RuntimeError):
@@ -77,6 +83,7 @@ class RunOptions:
     speed_given: bool = False
     executor: str = "events"
     intra_process: bool = True  # a robot's links between its own nodes in-process (local_links)
+    tap: bool = True  # hosts hand their messages to the recorder through a pipe (swarm_ros/tap.py)
     robots: set[str] | None = None  # host only these robots (a swarm spread over processes)
     external_clock: bool = False  # follow a /clock published elsewhere (replay, another host)
     foxglove_port: int | None = None
@@ -90,6 +97,7 @@ class RunResult:
     wall_time_s: float
     interrupted: bool
     messages: int
+    tapped: int = 0  # of which through host taps (swarm_ros/tap.py)
 
 
 def _say(options: RunOptions, text: str) -> None:
@@ -185,6 +193,13 @@ class _Supervisor:
         #  (for READY_TIMEOUT_S at most each: see _settle_restarts)
         self._last_slip: dict[str, bytes] = {}  # latest slip_estimate of each robot (raw)
         self.bringups: _Bringups | None = None  # with --robots: the other bringups of the swarm
+        # our hosts' messages reach the recorder through pipes (swarm_ros/tap.py), except in runs
+        # that kill or restart hosts, or share the swarm with other bringups, whose handshakes
+        # count the recorder's DDS readers: there the recorder hears everything over DDS
+        self.tapping = (options.tap and not options.kills and options.respawn_s is None
+                        and self.robots is None)
+        self._tapped: deque[list[tuple[str, str, bytes]]] = deque()  # from the tap readers
+        self._tap_ready = threading.Event()  # a tap reader queued something
 
     # -- main sequence -----------------------------------------------------------------------
 
@@ -218,6 +233,9 @@ class _Supervisor:
                        signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
             executor = (EventsExecutor(context=context) if options.executor == "events"
                         else SingleThreadedExecutor(context=context))
+            if self.tapping:
+                executor = _TappedExecutor(executor, self._tap_ready,
+                                           lambda: self._record_tapped(recorder))
             if not options.external_clock:
                 # One /clock tick per control period: the plants publish odometry on the tick and
                 # the controllers answer before the next one, so commands apply with no delay.
@@ -247,6 +265,7 @@ class _Supervisor:
                           + (" (lockstep)" if options.lockstep else ""))
             self._wait_ready(executor, hosts, recorder)
             self._wait_for_other_bringups(executor, hosts, recorder)
+            recorder.take_over({t: kind for host in hosts for t, kind in host.tapped.items()})
             recorder.register_expected()
             if self.clock is not None and self.drivers.watches:
                 self._settle_drivers(executor)
@@ -259,8 +278,13 @@ class _Supervisor:
             if self.clock is not None:
                 self.clock.stop()
             drain(executor, recorder, DRAIN_QUIET_S, DRAIN_MAX_S)
+            for host in hosts:
+                if host.tap_reader is not None and host.tap_reader.error:
+                    _say(options, f"swarm: warning: {host.name}: {host.tap_reader.error}; what it "
+                                  "published after that is not in the bag")
             return RunResult(self.bag_dir, self.now_ns / convert.NS_PER_S,
-                             time.monotonic() - wall_start, self.stop.is_set(), recorder.received)
+                             time.monotonic() - wall_start, self.stop.is_set(), recorder.received,
+                             recorder.tapped_received)
         except DriverError as exc:
             raise RunError(str(exc)) from None
         finally:
@@ -342,7 +366,20 @@ class _Supervisor:
                 commands.insert(0, [*base, *mine, "--kinds", "sims"])
         else:
             commands = [[*base, *mine]]
-        return [_Host(args, self.bag_dir) for args in commands]
+        tap = self._heard_tapped if self.tapping else None
+        return [_Host(args, self.bag_dir, tap=tap) for args in commands]
+
+    def _heard_tapped(self, items: list[tuple[str, str, bytes]]) -> None:
+        """A tap reader's thread: queue what a host published, wake the executor's thread (what
+        comes after the drain is not recorded, as a DDS message after it would not be)."""
+        self._tapped.append(items)
+        self._tap_ready.set()
+
+    def _record_tapped(self, recorder: Any) -> None:
+        """The executor's thread: record what the tap readers queued, in their order."""
+        queued = self._tapped
+        while queued:
+            recorder.record_tapped(queued.popleft())
 
     def _check_hosts(self, hosts: list[_Host]) -> None:
         """A dead host ends the run, except a robot's own software process (``--kill``, or a
@@ -898,10 +935,31 @@ class _Barrier:
         return late
 
 
+class _TappedExecutor:
+    """The supervisor's executor when the hosts' messages come through taps: each turn runs
+    what DDS has ready, then waits for the tap readers (at most TAP_POLL_S, so that DDS, timers
+    and the caller's loop still get a turn that often) and records what they queued, all in
+    this thread. rclpy 7.1's EventsExecutor has no guard conditions to be woken by instead."""
+
+    def __init__(self, executor: Any, ready: threading.Event, record: Callable[[], None]) -> None:
+        self._executor, self._ready, self._record = executor, ready, record
+
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        self._executor.spin_once(timeout_sec=0.0)
+        wait = TAP_POLL_S if timeout_sec is None else min(timeout_sec, TAP_POLL_S)
+        if self._ready.wait(wait):
+            self._ready.clear()  # before recording: what is queued meanwhile sets it again
+            self._record()
+
+    def __getattr__(self, name: str) -> Any:  # add_node, shutdown, ...: the executor's
+        return getattr(self._executor, name)
+
+
 class _Host:
     """One host process; its stderr goes to ``<bag>/logs``, its stdout says READY."""
 
-    def __init__(self, args: list[str], bag_dir: Path, restart: int = 0) -> None:
+    def __init__(self, args: list[str], bag_dir: Path, restart: int = 0,
+                 tap: Callable[[list[tuple[str, str, bytes]]], None] | None = None) -> None:
         log_dir = bag_dir.parent / f"{bag_dir.name}.logs"
         log_dir.mkdir(parents=True, exist_ok=True)
         self.args, self.restarts = args, restart
@@ -916,11 +974,26 @@ class _Host:
         self.log_path = log_dir / (f"{self.name}.log" if not restart else
                                    f"{self.name}.restart{restart}.log")
         self._log = self.log_path.open("wb")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "bringup_scripts.host", *args],
-            stdout=subprocess.PIPE, stderr=self._log, env=dds.environment(),
-            start_new_session=True,  # Ctrl-C reaches the supervisor only; it stops hosts in order
-        )
+        self.tapped: dict[str, str] = {}  # topic -> type its tap hands us (host.TAPPED)
+        self.tap_reader: TapReader | None = None
+        tap_args: list[str] = []
+        write_end = -1
+        if tap is not None:  # swarm_ros/tap.py: its messages come through a pipe of their own
+            read_end, write_end = os.pipe()
+            tap_module.widen(write_end)
+            tap_args = ["--tap-fd", str(write_end)]
+        try:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "bringup_scripts.host", *args, *tap_args],
+                stdout=subprocess.PIPE, stderr=self._log, env=dds.environment(),
+                start_new_session=True,  # Ctrl-C reaches the supervisor only; it stops hosts in order
+                pass_fds=(write_end,) if tap is not None else (),
+            )
+        finally:
+            if tap is not None:
+                os.close(write_end)
+        if tap is not None:
+            self.tap_reader = TapReader(read_end, tap, name=f"tap-{self.name}")
         self._interrupted = False
         self.started_wall = time.monotonic()
         self.ready = threading.Event()
@@ -933,7 +1006,10 @@ class _Host:
         assert self.proc.stdout is not None
         for line in self.proc.stdout:
             word, _, rest = line.strip().partition(b" ")
-            if word == b"READY":
+            if word == b"TAPPED":
+                with contextlib.suppress(ValueError, AttributeError):
+                    self.tapped = {str(t): str(k) for t, k in json.loads(rest or b"{}").items()}
+            elif word == b"READY":
                 self.ready.set()
             elif word == b"MATCHED":
                 with contextlib.suppress(ValueError, AttributeError):  # then none announced

@@ -39,3 +39,25 @@ def test_in_process_links_change_no_byte(tmp_path: Path, domain_id: int) -> None
     assert set(a) == set(b)
     for topic in sorted(a):
         assert a[topic] == b[topic], f"{topic}: in-process and DDS links recorded different bytes"
+
+
+def test_recording_through_host_taps_changes_no_byte(tmp_path: Path, domain_id: int) -> None:
+    """The hosts hand their messages to the recorder through pipes by default (swarm_ros/tap.py);
+    recorded over DDS instead, the bag holds the same bytes. Through the taps, every message of
+    a lockstep tick is logged at that tick (one log time for what one turn of a host published,
+    read before the tick's last answer releases the next one)."""
+    from swarm_ros.convert import raw_stamp_ns
+
+    tapped = run_swarm("triangle.yaml", tmp_path, 5.0, name="tap", domain_id=domain_id)
+    over_dds = run_swarm("triangle.yaml", tmp_path, 5.0, name="dds", domain_id=domain_id,
+                         extra=("--record-over-dds",))
+    a, b = payloads(tapped.bag_dir), payloads(over_dds.bag_dir)
+    assert set(a) == set(b)
+    assert len(a["/f3/formation_offset"]) > 200
+    for topic in sorted(a):
+        assert a[topic] == b[topic], f"{topic}: tapped and DDS recording differ"
+    late = [(m.topic, m.log_time_ns, raw_stamp_ns(m.data)) for m in read_raw(tapped.bag_dir)
+            if m.topic != "/clock" and m.topic.endswith(("odom", "slip_estimate", "formation_error",
+                                                        "formation_offset", "tracking_error"))
+            and raw_stamp_ns(m.data) != m.log_time_ns]
+    assert not late, f"{len(late)} messages logged at another tick than their stamp: {late[:3]}"
