@@ -22,7 +22,7 @@ def _run(args: argparse.Namespace) -> int:
         kills=tuple(args.kill or ()), respawn_s=args.respawn, quiet=args.quiet, domain_id=args.domain_id,
         run_name=args.name, lockstep=args.lockstep, speed_given=args.speed is not None,
         executor=args.executor, intra_process=not args.no_intra_process,
-        tap=not args.record_over_dds, external_clock=args.external_clock,
+        tap=not args.record_over_dds, wait_for_hosts=False, external_clock=args.external_clock,
         robots=set(args.robots.split(",")) if args.robots else None,
         foxglove_port=args.foxglove, peers_timeout_s=args.peers_timeout,
     )
@@ -33,11 +33,14 @@ def _run(args: argparse.Namespace) -> int:
               + (f" ({result.tapped} through host taps)" if result.tapped else "")
               + f" -> {result.bag_dir}"
               + (" (interrupted)" if result.interrupted else ""), file=sys.stderr)
-    metrics = report.compute(result.bag_dir)
-    print(report.to_json(metrics) if args.json else report.format_text(metrics), flush=True)
-    # the bag is closed and the report out: a Ctrl-C now (or a benchmark's SIGINT that crossed
-    # the run's own end) would only turn a finished run into a failed exit
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:  # the host processes finish exiting meanwhile
+        metrics = report.compute(result.bag_dir)
+        print(report.to_json(metrics) if args.json else report.format_text(metrics), flush=True)
+    finally:
+        # the bag is closed and the report out: a Ctrl-C now (or a benchmark's SIGINT that
+        # crossed the run's own end) would only turn a finished run into a failed exit
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        result.finish()
     return 130 if result.interrupted else 0
 
 

@@ -27,7 +27,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +45,9 @@ STALL_TIMEOUT_S = 120.0  # lockstep: no tick for this long (wall) ends the run w
 TEARDOWN_TIMEOUT_S = 30.0  # shutting down longer than this: say so, and exit
 DUMP_WAIT_S = 0.5  # a hung process asked for its stacks (SIGUSR1) gets this long to write them
 DRAIN_QUIET_S = 0.3
+# lockstep with host taps: once the last tick is answered, what its hosts published in that turn
+# has come with the answers (one write a turn); only DDS topics (/rosout, say) may still trail
+TAPPED_DRAIN_QUIET_S = 0.05
 DRAIN_MAX_S = 3.0
 HOST_STOP_TIMEOUT_S = 5.0
 CHECK_PERIOD_S = 0.02  # wall time between checks of the hosts and drivers while the clock runs
@@ -84,6 +87,8 @@ class RunOptions:
     executor: str = "events"
     intra_process: bool = True  # a robot's links between its own nodes in-process (local_links)
     tap: bool = True  # hosts hand their messages to the recorder through a pipe (swarm_ros/tap.py)
+    wait_for_hosts: bool = True  # False: run() returns once the bag is closed; RunResult.finish()
+    #   then waits for the host processes to exit (the CLI writes its report meanwhile)
     robots: set[str] | None = None  # host only these robots (a swarm spread over processes)
     external_clock: bool = False  # follow a /clock published elsewhere (replay, another host)
     foxglove_port: int | None = None
@@ -98,6 +103,7 @@ class RunResult:
     interrupted: bool
     messages: int
     tapped: int = 0  # of which through host taps (swarm_ros/tap.py)
+    finish: Callable[[], None] = field(default=lambda: None, repr=False, compare=False)
 
 
 def _say(options: RunOptions, text: str) -> None:
@@ -227,6 +233,7 @@ class _Supervisor:
         context: Any = None
         executor: Any = None
         recorder = None
+        deferred = False  # the hosts are waited for by RunResult.finish
         try:
             context = Context()
             rclpy.init(context=context,
@@ -277,14 +284,22 @@ class _Supervisor:
             self._loop(executor, hosts, recorder)
             if self.clock is not None:
                 self.clock.stop()
-            drain(executor, recorder, DRAIN_QUIET_S, DRAIN_MAX_S)
+            if self.tapping and options.lockstep and self.clock is not None:
+                self._await_last_answers(executor)
+                drain(executor, recorder, TAPPED_DRAIN_QUIET_S, DRAIN_MAX_S)
+            else:
+                drain(executor, recorder, DRAIN_QUIET_S, DRAIN_MAX_S)
             for host in hosts:
                 if host.tap_reader is not None and host.tap_reader.error:
                     _say(options, f"swarm: warning: {host.name}: {host.tap_reader.error}; what it "
                                   "published after that is not in the bag")
-            return RunResult(self.bag_dir, self.now_ns / convert.NS_PER_S,
-                             time.monotonic() - wall_start, self.stop.is_set(), recorder.received,
-                             recorder.tapped_received)
+            result = RunResult(self.bag_dir, self.now_ns / convert.NS_PER_S,
+                               time.monotonic() - wall_start, self.stop.is_set(),
+                               recorder.received, recorder.tapped_received)
+            if not options.wait_for_hosts:
+                result.finish = lambda: self._reap(hosts)
+                deferred = True
+            return result
         except DriverError as exc:
             raise RunError(str(exc)) from None
         finally:
@@ -305,11 +320,23 @@ class _Supervisor:
             if context is not None:
                 rclpy.try_shutdown(context=context)
             watchdog.cancel()  # each host's stop is bounded on its own
-            for host in hosts:
-                host.stop()
-            self._remove_stale_segments()  # a host killed by --kill, or on a timeout
+            if not deferred:
+                self._reap(hosts)
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
+
+    def _reap(self, hosts: list[_Host]) -> None:
+        """Wait for the hosts to exit (each bounded), then free what killed ones left behind."""
+        for host in hosts:
+            host.stop()
+        self._remove_stale_segments()  # a host killed by --kill, or on a timeout
+
+    def _await_last_answers(self, executor: Any) -> None:
+        """Lockstep with taps: spin until the last tick is answered (at most DRAIN_MAX_S)."""
+        end = time.monotonic() + DRAIN_MAX_S
+        while not self.barrier.answered(self.now_ns) and time.monotonic() < end \
+                and not self.stop.is_set():
+            executor.spin_once(timeout_sec=0.01)
 
     def _remove_stale_segments(self) -> None:
         """Free the shared memory that killed DDS processes left (swarm_ros/shm.py)."""

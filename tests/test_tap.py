@@ -129,6 +129,20 @@ def test_a_garbled_stream_is_reported_not_raised() -> None:
     assert got.items == []
 
 
+def _hosts_alive(domain_id: int) -> list[int]:
+    """Host processes of our domain still running (the CLI waits for them after its report)."""
+    alive = []
+    for proc in Path("/proc").iterdir():
+        try:
+            cmdline = (proc / "cmdline").read_bytes()
+            environ = (proc / "environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"bringup_scripts.host" in cmdline and f"ROS_DOMAIN_ID={domain_id}".encode() in environ:
+            alive.append(int(proc.name))
+    return alive
+
+
 @pytest.mark.graph
 def test_a_run_records_its_hosts_through_their_taps(tmp_path: Path, domain_id: int) -> None:
     """Everything the hosts publish comes through their taps; only the supervisor's own /clock
@@ -142,6 +156,7 @@ def test_a_run_records_its_hosts_through_their_taps(tmp_path: Path, domain_id: i
         return proc.stderr
 
     said = re.search(r"(\d+) messages \((\d+) through host taps\)", run())
+    assert not _hosts_alive(domain_id), "swarm run exited before its hosts"
     assert said, "the run did not say that it recorded through taps"
     total, tapped = int(said.group(1)), int(said.group(2))
     ticks = 2 * 50 + 1
