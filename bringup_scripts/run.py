@@ -204,8 +204,7 @@ class _Supervisor:
         # count the recorder's DDS readers: there the recorder hears everything over DDS
         self.tapping = (options.tap and not options.kills and options.respawn_s is None
                         and self.robots is None)
-        self._tapped: deque[list[tuple[str, str, bytes]]] = deque()  # from the tap readers
-        self._tap_ready = threading.Event()  # a tap reader queued something
+        self._tap_sink: Callable[[list[tuple[str, str, bytes]]], None] | None = None  # hosts' taps
 
     # -- main sequence -----------------------------------------------------------------------
 
@@ -240,9 +239,6 @@ class _Supervisor:
                        signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
             executor = (EventsExecutor(context=context) if options.executor == "events"
                         else SingleThreadedExecutor(context=context))
-            if self.tapping:
-                executor = _TappedExecutor(executor, self._tap_ready,
-                                           lambda: self._record_tapped(recorder))
             if not options.external_clock:
                 # One /clock tick per control period: the plants publish odometry on the tick and
                 # the controllers answer before the next one, so commands apply with no delay.
@@ -254,6 +250,9 @@ class _Supervisor:
             recorder = Recorder(writer, self.expected, log_time_ns=lambda: self.now_ns,
                                 on_message=self._on_message, context=context)
             nodes.append(recorder)
+            if self.tapping:
+                executor = _TappedExecutor(executor, recorder.record_tapped)
+                self._tap_sink = executor.deliver
             nodes.extend(self._extra_nodes(context))
             if self.robots is not None:
                 self.bringups = _Bringups(self.topology.name, self.bag_dir.name,
@@ -393,20 +392,7 @@ class _Supervisor:
                 commands.insert(0, [*base, *mine, "--kinds", "sims"])
         else:
             commands = [[*base, *mine]]
-        tap = self._heard_tapped if self.tapping else None
-        return [_Host(args, self.bag_dir, tap=tap) for args in commands]
-
-    def _heard_tapped(self, items: list[tuple[str, str, bytes]]) -> None:
-        """A tap reader's thread: queue what a host published, wake the executor's thread (what
-        comes after the drain is not recorded, as a DDS message after it would not be)."""
-        self._tapped.append(items)
-        self._tap_ready.set()
-
-    def _record_tapped(self, recorder: Any) -> None:
-        """The executor's thread: record what the tap readers queued, in their order."""
-        queued = self._tapped
-        while queued:
-            recorder.record_tapped(queued.popleft())
+        return [_Host(args, self.bag_dir, tap=self._tap_sink) for args in commands]
 
     def _check_hosts(self, hosts: list[_Host]) -> None:
         """A dead host ends the run, except a robot's own software process (``--kill``, or a
@@ -968,15 +954,26 @@ class _TappedExecutor:
     and the caller's loop still get a turn that often) and records what they queued, all in
     this thread. rclpy 7.1's EventsExecutor has no guard conditions to be woken by instead."""
 
-    def __init__(self, executor: Any, ready: threading.Event, record: Callable[[], None]) -> None:
-        self._executor, self._ready, self._record = executor, ready, record
+    def __init__(self, executor: Any,
+                 record: Callable[[list[tuple[str, str, bytes]]], object]) -> None:
+        self._executor, self._record = executor, record
+        self._queued: deque[list[tuple[str, str, bytes]]] = deque()  # from the tap readers
+        self._ready = threading.Event()  # a tap reader queued something
+
+    def deliver(self, items: list[tuple[str, str, bytes]]) -> None:
+        """A tap reader's thread: queue what a host published, wake the executor's thread (what
+        comes after the drain is not recorded, as a DDS message after it would not be)."""
+        self._queued.append(items)
+        self._ready.set()
 
     def spin_once(self, timeout_sec: float | None = None) -> None:
         self._executor.spin_once(timeout_sec=0.0)
         wait = TAP_POLL_S if timeout_sec is None else min(timeout_sec, TAP_POLL_S)
         if self._ready.wait(wait):
             self._ready.clear()  # before recording: what is queued meanwhile sets it again
-            self._record()
+            queued = self._queued
+            while queued:
+                self._record(queued.popleft())
 
     def __getattr__(self, name: str) -> Any:  # add_node, shutdown, ...: the executor's
         return getattr(self._executor, name)

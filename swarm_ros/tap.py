@@ -65,17 +65,18 @@ class Tap:
     def connect(self, nodes: Iterable[Any]) -> dict[str, str]:
         """Tap every publisher of ``nodes`` (call after any other publish wrapper, such as
         :class:`~swarm_ros.local_links.LocalLinks`, is in place); return topic -> type."""
+        index: dict[str, int] = {}  # topic -> its frame index
         for node in nodes:
             for pub in node.publishers:
                 topic = pub.topic_name
                 if topic in NOT_TAPPED:
                     continue
-                if topic not in self.topics:
-                    index = len(self.topics)
+                if topic not in index:
+                    index[topic] = len(index)
                     self.topics[topic] = _type_name(pub.msg_type)
-                    announce = json.dumps([index, topic, self.topics[topic]]).encode()
+                    announce = json.dumps([index[topic], topic, self.topics[topic]]).encode()
                     self._frames.append(_HEADER.pack(TOPIC, len(announce)) + announce)
-                pub.publish = self._publisher(pub.publish, list(self.topics).index(topic))
+                pub.publish = self._publisher(pub.publish, index[topic])
         return dict(self.topics)
 
     def _publisher(self, inner: Callable[[Any], None], index: int) -> Callable[[Any], None]:
