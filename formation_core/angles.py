@@ -9,6 +9,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from formation_core.trace import is_traced, vector
+
 FloatArray = NDArray[np.float64]
 Real = float | FloatArray  # an argument of a law: a float for one robot, an array over a batch
 # A result of a law: a float for one robot, an array over a batch. Typed Any so that one robot's
@@ -32,6 +34,9 @@ def wrap_angle(angle: ArrayLike) -> NDArray[np.float64] | float:
         if not 0.0 <= reduced_one < _TWO_PI:
             reduced_one = float(np.mod(reduced_one, _TWO_PI))
         return _PI - reduced_one
+    if is_traced(angle):  # a compiled kernel's lane: the array path's operations, selected
+        r: Any = _PI - angle  # type: ignore[operator]
+        return _PI - np.where((r >= 0.0) & (r < _TWO_PI), r, np.mod(r, _TWO_PI))
     a = np.asarray(angle, dtype=float)
     if a.ndim == 0:
         return float(np.pi - np.mod(np.pi - a, _TWO_PI))
@@ -57,13 +62,26 @@ def real(value: ArrayLike) -> RealResult:
     """``value`` as a float when it is a scalar (one robot), as an array otherwise (a batch)."""
     if isinstance(value, float):
         return float(value)
+    if is_traced(value):
+        return value
     a = np.asarray(value, dtype=float)
     return float(a) if a.ndim == 0 else a
+
+
+def reals(value: ArrayLike) -> Any:
+    """``np.asarray(value, dtype=float)``, except that a traced value (a compiled kernel's
+    lane, :mod:`formation_core.trace`) stays traced: a traced vector is an object array."""
+    if is_traced(value):
+        return value if not isinstance(value, (tuple, list)) else vector(value)
+    return np.asarray(value, dtype=float)
 
 
 def components(values: ArrayLike) -> tuple[RealResult, ...]:
     """The entries of the last axis of ``values``: k floats for a vector (one robot), k arrays
     of shape (...) for shape (..., k) (a batch)."""
+    if is_traced(values):
+        parts: Any = values.tolist() if isinstance(values, np.ndarray) else values
+        return tuple(parts)
     a = np.asarray(values, dtype=float)
     if a.ndim == 1:
         return tuple(a.tolist())
@@ -71,8 +89,9 @@ def components(values: ArrayLike) -> tuple[RealResult, ...]:
 
 
 def is_batch(value: object) -> bool:
-    """Whether ``value`` is a batch (an array of at least one dimension) rather than a scalar."""
-    return isinstance(value, np.ndarray) and value.ndim > 0
+    """Whether ``value`` is a batch (an array of at least one dimension, or a traced lane of a
+    compiled kernel's batch) rather than a scalar."""
+    return (isinstance(value, np.ndarray) and value.ndim > 0) or is_traced(value)
 
 
 def select(condition: object, if_true: ArrayLike, if_false: ArrayLike) -> RealResult:
@@ -91,6 +110,8 @@ def stack_last(*parts: ArrayLike) -> FloatArray:
     laid out in memory like the first array part), which is what the laws read: they take their
     inputs apart by component.
     """
+    if is_traced(parts):
+        return vector(parts)
     arrays = [p for p in parts if isinstance(p, np.ndarray) and p.ndim > 0]
     if not arrays:
         return np.array(parts, dtype=float)
@@ -128,6 +149,12 @@ def weighted_sum(weights: ArrayLike, values: ArrayLike, source_axis: int) -> Flo
 
 def dot_last(a: ArrayLike, b: ArrayLike) -> RealResult:
     """a . b over the last axis: the BLAS dot product for two vectors, as for one robot before."""
+    if is_traced(a) or is_traced(b):  # as np.sum over the last axis: left to right
+        terms = [p * q for p, q in zip(components(a), components(b), strict=True)]
+        total = terms[0]
+        for term in terms[1:]:
+            total = total + term
+        return total
     x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     if x.ndim == 1 and y.ndim == 1:
         return float(x @ y)

@@ -25,10 +25,12 @@ from formation_core.angles import (
     cos,
     is_batch,
     real,
+    reals,
     sin,
     stack_last,
     wrap_angle,
 )
+from formation_core.trace import is_traced
 
 
 class KinematicsError(ValueError):
@@ -71,8 +73,8 @@ def wheels_to_body(
 
     Wheel speeds and slip ratios have the wheel axis last; leading dimensions broadcast.
     """
-    u = np.asarray(wheel_speeds, dtype=float)
-    mu = np.asarray(slip_ratios, dtype=float)
+    u = reals(wheel_speeds)
+    mu = reals(slip_ratios)
     left, right = components(u / mu)
     v, omega = _body_twist(left, right, geometry)
     return real(v), real(omega)
@@ -93,7 +95,7 @@ def compensated_twist(
     The plant maps a twist back to wheel speeds with the same r and R (the no-slip inverse),
     so publishing this twist makes the wheels spin at exactly ``mu_hat_k * nominal_k`` (SPEC 1).
     """
-    wheels = np.asarray(slip_estimate, dtype=float) * body_to_wheels(
+    wheels = reals(slip_estimate) * body_to_wheels(
         v_desired, omega_desired, geometry
     )
     return wheels_to_body(wheels, geometry)
@@ -108,7 +110,15 @@ def clamp_wheel_speeds(
     Returns the limited speeds and whether a limit was applied (per robot for a batch, whose
     wheel axis is last).
     """
-    u = np.asarray(wheel_speeds, dtype=float)
+    u = reals(wheel_speeds)
+    if is_traced(u):  # a compiled kernel's lane: the batch path below, by components
+        parts = components(u)
+        peak_one = abs(parts[0])
+        for part in parts[1:]:
+            peak_one = np.maximum(peak_one, abs(part))
+        over = ~(peak_one <= limit_rad_s)
+        factor = np.where(over, limit_rad_s / np.where(over, peak_one, 1.0), 1.0)
+        return stack_last(*(part * factor for part in parts)), over
     if u.ndim == 1:
         speeds = u.tolist()  # one robot: floats, numpy's reductions cost more than the work
         peak = math.nan if any(map(math.isnan, speeds)) else max(map(abs, speeds))
@@ -247,7 +257,9 @@ def integrate_pose(
     steps = max(1, int(np.ceil(remaining / max_substep_s - 1e-12)))
     dt = remaining / steps
     t = from_s
-    if pose.ndim == 1:  # one robot: the same operations on floats (wheels_to_body, unicycle_step)
+    # one robot: the same operations on floats (wheels_to_body, unicycle_step); a traced lane
+    # takes the batch path below
+    if pose.ndim == 1 and not is_traced(pose):
         x, y, theta = pose.tolist()
         u_1, u_2 = np.asarray(wheel_speeds, dtype=float).tolist()
         for _ in range(steps):

@@ -4,6 +4,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from formation_core.angles import reals
+
 FloatArray = NDArray[np.float64]
 
 
@@ -15,7 +17,7 @@ def rmse(errors: ArrayLike) -> float:
 
 def position_error(xy: ArrayLike, xy_ref: ArrayLike) -> FloatArray:
     """|p - p_ref| row by row for (n, 2) arrays [m] (or (..., 2): the last axis is x, y)."""
-    d = np.asarray(xy, dtype=float) - np.asarray(xy_ref, dtype=float)
+    d = reals(xy) - reals(xy_ref)
     return np.hypot(d[..., 0], d[..., 1])
 
 

@@ -43,6 +43,7 @@ from formation_core.angles import (
     exp,
     is_batch,
     log,
+    reals,
     select,
     sign,
     sin,
@@ -198,10 +199,10 @@ def from_leader_state(
 def leader_state(pose: ArrayLike, v: Real, omega: Real, v_rate: Real, omega_rate: Real
                  ) -> EstimateArrays:
     """:func:`from_leader_state` on arrays (a batch of leaders): poses (..., 3)."""
-    p = np.asarray(pose, dtype=float)
+    p = reals(pose)
     th = p[..., 2]
     return EstimateArrays(p, stack_last(v * np.cos(th), v * np.sin(th), omega), *(
-        np.asarray(c, dtype=float) for c in (v, v_rate, omega, omega_rate)))
+        reals(c) for c in (v, v_rate, omega, omega_rate)))
 
 
 def _per_robot(d: FloatArray) -> FloatArray:
