@@ -6,7 +6,8 @@ leader -> f1 -> ... -> fN following the paper's Part 2 leader, in the numpy refe
 the graph reproduces exactly in lockstep).
 
 ``swarm bench batch``: robot-steps per second of the batch core (formation_core/batch.py) on one
-core, for a few batch sizes (``--smoke``: small ones, so that CI keeps it working).
+core, numpy and compiled (formation_core/batch_kernel.py) engines, for a few batch sizes
+(``--smoke``: small ones, so that CI keeps it working).
 """
 from __future__ import annotations
 
@@ -70,6 +71,7 @@ def observer_study(hops: int = 5, rates: tuple[float, ...] = (50.0, 100.0, 200.0
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 BATCH_SIZES = (1, 10, 100, 1000, 4000, 16000)
+ENGINES = ("numpy", "compiled")
 SMOKE_SIZES = (1, 8, 64)
 THROUGHPUT_TARGET = 1e7  # robot-steps/s on one core (issue 6)
 TRIG_PER_ROBOT_STEP = 18.8  # sin + cos elements per robot-step on triangle.yaml, counted (docs/batch.md)
@@ -107,15 +109,18 @@ def libm_sin_ns(size: int = 200_000) -> float:
 
 
 def batch_throughput(sizes: tuple[int, ...], duration_s: float, topology: str = "triangle.yaml",
-                     repeats: int = 2) -> list[dict[str, Any]]:
-    """Robot-steps per second of :func:`formation_core.batch.simulate_batch` for each batch
-    size (best of ``repeats``); a robot-step is one robot advanced by one control period
-    (plant, observer, controller, metrics), counted as runs x robots x periods."""
+                     engine: str = "numpy", repeats: int = 2) -> list[dict[str, Any]]:
+    """Robot-steps per second of :func:`formation_core.batch.simulate_batch` with ``engine``
+    for each batch size (best of ``repeats``); a robot-step is one robot advanced by one control
+    period (plant, observer, controller, metrics), counted as runs x robots x periods. A
+    compiled kernel is built (or loaded) before anything is timed."""
     from bringup_scripts import topology_file
     from formation_core.batch import runs_of, simulate_batch
 
     defaults = {kind: params.node_defaults(node) for kind, node in NODE_KINDS.items()}
     config = config_from_topology(topology_file.load(topology), defaults)
+    if engine == "compiled":
+        simulate_batch(runs_of(config, 1), 0.5, engine="compiled")
     rows = []
     for size in sizes:
         runs = runs_of(config, size)
@@ -123,33 +128,88 @@ def batch_throughput(sizes: tuple[int, ...], duration_s: float, topology: str = 
         steps = 0
         for _ in range(repeats):
             wall0, cpu0 = time.perf_counter(), time.process_time()
-            steps = simulate_batch(runs, duration_s).robot_steps
+            steps = simulate_batch(runs, duration_s, engine=engine).robot_steps
             cpu = min(cpu, time.process_time() - cpu0)
             wall = min(wall, time.perf_counter() - wall0)
-        rows.append({"runs": size, "robots": size * len(runs.names), "robot_steps": steps,
-                     "cpu_s": cpu, "wall_s": wall, "per_s_cpu": steps / cpu, "per_s_wall": steps / wall})
+        rows.append({"engine": engine, "runs": size, "robots": size * len(runs.names),
+                     "robot_steps": steps, "cpu_s": cpu, "wall_s": wall, "per_s_cpu": steps / cpu,
+                     "per_s_wall": steps / wall})
     return rows
 
 
+def kernel_build(topology: str) -> dict[str, Any]:
+    """What building the compiled kernel of ``topology`` costs here, measured with an empty
+    kernel cache (a temporary one): seconds, live nodes of its trace, library size."""
+    import tempfile
+    from pathlib import Path
+
+    from bringup_scripts import topology_file
+    from formation_core import batch, batch_kernel
+
+    defaults = {kind: params.node_defaults(node) for kind, node in NODE_KINDS.items()}
+    config = config_from_topology(topology_file.load(topology), defaults)
+    lay = batch._layout(config)
+    h = 1.0 / config.rate_hz
+    previous = os.environ.get("SWARM_KERNEL_CACHE")
+    with tempfile.TemporaryDirectory() as cache:
+        os.environ["SWARM_KERNEL_CACHE"] = cache
+        try:
+            trace, outputs = batch_kernel.trace_tick(config, lay, h)
+            source = batch_kernel.c_source(trace, outputs, 0)
+            start = time.perf_counter()
+            batch_kernel.build(source)
+            seconds = time.perf_counter() - start
+            size = sum(f.stat().st_size for f in Path(cache).glob("*.so"))
+        finally:
+            if previous is None:
+                os.environ.pop("SWARM_KERNEL_CACHE", None)
+            else:
+                os.environ["SWARM_KERNEL_CACHE"] = previous
+    return {"seconds": seconds, "nodes": len(trace.live([n for _, _, n in outputs])), "bytes": size}
+
+
 def batch_bench(sizes: tuple[int, ...], duration_s: float, cpu: int | None = None,
-                topology: str = "triangle.yaml") -> str:
-    """The ``swarm bench batch`` report: pins to one core, measures, formats."""
+                topology: str = "triangle.yaml", engines: tuple[str, ...] = ("numpy", "compiled")) -> str:
+    """The ``swarm bench batch`` report: pins to one core, measures each engine, formats."""
+    from formation_core.batch import BatchError
+
     core = pin_to_one_core(cpu)
-    rows = batch_throughput(sizes, duration_s, topology)
+    rows: list[dict[str, Any]] = []
+    notes = []
+    for engine in engines:
+        try:
+            rows += batch_throughput(sizes, duration_s, topology, engine)
+        except BatchError as error:  # no compiler here: say so, measure the rest
+            notes.append(f"{engine}: not measured: {error}")
     threads = ", ".join(f"{v}={os.environ.get(v, 'unset')}" for v in THREAD_VARIABLES)
     lines = [f"Batch core throughput on {topology}, {duration_s:g} s simulated per run, "
              f"pinned to CPU {core}, {threads}",
              "",
-             "| runs | robots | robot-steps | CPU time | wall time | robot-steps/s (CPU) "
-             "| robot-steps/s (wall) |", "|---|---|---|---|---|---|---|"]
+             "| engine | runs | robots | robot-steps | CPU time | wall time | robot-steps/s (CPU) "
+             "| robot-steps/s (wall) |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['runs']:d} | {r['robots']:d} | {r['robot_steps']:d} | {r['cpu_s']:.3f} s "
-                     f"| {r['wall_s']:.3f} s | {r['per_s_cpu']:.3g} | {r['per_s_wall']:.3g} |")
-    best = max(r["per_s_cpu"] for r in rows)
+        lines.append(f"| {r['engine']} | {r['runs']:d} | {r['robots']:d} | {r['robot_steps']:d} "
+                     f"| {r['cpu_s']:.3f} s | {r['wall_s']:.3f} s | {r['per_s_cpu']:.3g} "
+                     f"| {r['per_s_wall']:.3g} |")
+    lines += ["", *notes] if notes else [""]
+    for engine in engines:
+        measured = [r["per_s_cpu"] for r in rows if r["engine"] == engine]
+        if measured:
+            lines.append(f"best {engine}: {max(measured):.3g} robot-steps/s (CPU time)")
+    best = max((r["per_s_cpu"] for r in rows), default=0.0)
     verdict = "met" if best >= THROUGHPUT_TARGET else "not met"
-    sin_ns = libm_sin_ns()
-    lines += ["", f"best: {best:.3g} robot-steps/s (CPU time); target {THROUGHPUT_TARGET:.0e}: {verdict}",
-              f"numpy float64 sin here: {sin_ns:.1f} ns per element (libm, one element at a time); at "
-              f"{TRIG_PER_ROBOT_STEP} sines and cosines per robot-step (triangle.yaml, docs/batch.md) "
-              f"they alone allow at most {1e9 / (TRIG_PER_ROBOT_STEP * sin_ns):.2g} robot-steps/s"]
+    lines.append(f"best: {best:.3g} robot-steps/s (CPU time); target {THROUGHPUT_TARGET:.0e}: {verdict}")
+    if "numpy" in engines:
+        sin_ns = libm_sin_ns()
+        lines.append(f"numpy float64 sin here: {sin_ns:.1f} ns per element (libm, one element at a "
+                     f"time); at {TRIG_PER_ROBOT_STEP} sines and cosines per robot-step (triangle.yaml, "
+                     f"docs/batch.md) they alone cap the numpy engine at "
+                     f"{1e9 / (TRIG_PER_ROBOT_STEP * sin_ns):.2g} robot-steps/s")
+    if "compiled" in engines and not notes:
+        built = kernel_build(topology)
+        robots = rows[0]["robots"] // rows[0]["runs"]
+        lines.append(f"compiled kernel of {topology}: {built['nodes']} operations per run ({robots} "
+                     f"robots) and tick, built in {built['seconds']:.1f} s "
+                     f"({built['bytes'] / 1024:.0f} KiB) with "
+                     f"an empty kernel cache, then loaded from it (not in the times above)")
     return "\n".join(lines)

@@ -137,8 +137,8 @@ def _tables(args: argparse.Namespace) -> int:
     from bringup_scripts import tables
 
     say = (lambda _: None) if args.quiet else (lambda line: print(line, file=sys.stderr))
-    if not args.fast and (args.runs is not None or args.seed is not None):
-        print("swarm: error: --runs and --seed need --fast", file=sys.stderr)
+    if not args.fast and (args.runs is not None or args.seed is not None or args.engine is not None):
+        print("swarm: error: --runs, --seed and --engine need --fast", file=sys.stderr)
         return 2
     if args.fast:
         import time
@@ -148,7 +148,7 @@ def _tables(args: argparse.Namespace) -> int:
         start = time.perf_counter()
         try:
             text = tables.fast_tables(args.topology, args.duration, args.runs or 1, args.seed or 0,
-                                      Path(args.out))
+                                      Path(args.out), args.engine or "auto")
         except BatchError as exc:
             print(f"swarm: error: {exc}", file=sys.stderr)
             return 2
@@ -175,16 +175,17 @@ def _bench(args: argparse.Namespace) -> int:
         import subprocess
 
         flags = ["--smoke"] if args.smoke else []
-        for name in ("runs", "duration", "cpu"):
+        for name in ("runs", "duration", "cpu", "engine"):
             if getattr(args, name) is not None:
                 flags += [f"--{name}", str(getattr(args, name))]
         return subprocess.run([sys.executable, "-m", "bringup_scripts.cli", "bench", "batch", *flags],
                               env=bench.single_threaded_env()).returncode
     sizes = (args.runs,) if args.runs is not None else (
         bench.SMOKE_SIZES if args.smoke else bench.BATCH_SIZES)
-    duration = args.duration if args.duration is not None else (0.5 if args.smoke else 2.0)
+    duration = args.duration if args.duration is not None else (0.5 if args.smoke else 10.0)
+    engines = bench.ENGINES if args.engine in (None, "both") else (args.engine,)
     try:
-        print(bench.batch_bench(sizes, duration, args.cpu))
+        print(bench.batch_bench(sizes, duration, args.cpu, engines=engines))
     except ValueError as exc:  # a CPU this process may not use
         print(f"swarm: error: {exc}", file=sys.stderr)
         return 2
@@ -308,6 +309,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "perturbed), mean +- std (default 1: the nominal scenario)")
     p.add_argument("--seed", type=int, default=None,
                    help="with --fast --runs K: the Monte Carlo seed (default 0)")
+    p.add_argument("--engine", choices=("auto", "numpy", "compiled"), default=None,
+                   help="with --fast: what steps the batch (default auto: the compiled kernel where "
+                        "it is built or pays for its build, numpy otherwise; docs/batch.md)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_tables)
 
@@ -323,13 +327,15 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=_bench)
     q = benches.add_parser("batch", help="robot-steps/s of the batch core on one core")
     q.add_argument("--duration", type=_positive_float, default=None,
-                   help="simulated seconds per run (default 2, --smoke 0.5)")
+                   help="simulated seconds per run (default 10, --smoke 0.5)")
     q.add_argument("--runs", type=_positive_int, default=None, metavar="B",
                    help="measure this batch size only (default: a few sizes)")
     q.add_argument("--smoke", action="store_true",
                    help="small batches and a short run, to check that it works")
     q.add_argument("--cpu", type=int, default=None,
                    help="the CPU to pin to (default: the first one allowed)")
+    q.add_argument("--engine", choices=("numpy", "compiled", "both"), default=None,
+                   help="the engine(s) to measure (default both)")
     q.set_defaults(func=_bench)
     from bringup_scripts import bench_lockstep, bench_recorder, bench_scale
 

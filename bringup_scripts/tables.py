@@ -127,9 +127,10 @@ MC_SLIP_SIGMA = 0.02
 
 
 def fast_tables(topology: str, duration: float, samples: int = 1, seed: int = 0,
-                out_dir: Path | None = None) -> str:
+                out_dir: Path | None = None, engine: str = "auto") -> str:
     """The tables from the batch core: every slip level x mode in one batch (``samples`` Monte
-    Carlo copies of each, see :func:`formation_core.batch.monte_carlo`, when > 1)."""
+    Carlo copies of each, see :func:`formation_core.batch.monte_carlo`, when > 1), stepped by
+    ``engine`` (:func:`formation_core.batch.simulate_batch`)."""
     import numpy as np
 
     from bringup_scripts.report import LATE_START_S
@@ -146,14 +147,16 @@ def fast_tables(topology: str, duration: float, samples: int = 1, seed: int = 0,
     if samples > 1:
         runs = monte_carlo(runs, samples, seed, MC_POSE_SIGMA_M, float(np.radians(MC_HEADING_SIGMA_DEG)),
                            MC_SLIP_SIGMA)
-    result = simulate_batch(runs, duration, late_start_s=LATE_START_S)
+    result = simulate_batch(runs, duration, late_start_s=LATE_START_S, engine=engine)
     results, spread = {}, {}
     for c, case in enumerate(cases):
         rows = slice(c * samples, (c + 1) * samples)
         values = {key: getattr(result, key)[rows] for key in METRIC_KEYS}
         results[case] = {key: float(np.mean(v)) for key, v in values.items()}
         spread[case] = {key: float(np.std(v)) for key, v in values.items()}
-    how = (f"computed by the batch core (formation_core/batch.py, numpy, no ROS) on {source.name} "
+    stepped = ("numpy" if result.engine == "numpy" else
+               f"numpy to tick {result.compiled_from_tick}, then its compiled kernel")
+    how = (f"computed by the batch core (formation_core/batch.py, {stepped}, no ROS) on {source.name} "
            f"({duration:g} s per run; RMSE in m")
     how += (f"; mean ± std over {samples} Monte Carlo runs per cell, seed {seed}: every robot's "
             f"initial position + N(0, ({MC_POSE_SIGMA_M * 100:g} cm)²) per axis, heading + N(0, "

@@ -127,6 +127,9 @@ class BatchResult:
     slip_estimate_final: FloatArray  # (B, N, 2)
     robot_steps: int
     recorded: dict[str, FloatArray] = field(default_factory=dict)
+    engine: str = "numpy"  # what stepped the steady ticks: "numpy" or "compiled"
+    compiled_from_tick: int | None = None  # the first tick the compiled kernel stepped
+    engine_note: str = ""  # why the compiled kernel did not run, if it was asked for
 
 
 def ordered_robots(config: SwarmConfig) -> list[RobotConfig]:
@@ -376,14 +379,28 @@ class _Metrics:
             }
 
 
+ENGINES = ("auto", "numpy", "compiled")
+
+
 def simulate_batch(runs: BatchRuns, duration_s: float, record: bool = False,
-                   exact_substeps: bool = False, late_start_s: float = LATE_START_S) -> BatchResult:
+                   exact_substeps: bool = False, late_start_s: float = LATE_START_S,
+                   engine: str = "auto") -> BatchResult:
     """Run every run of ``runs`` for ``duration_s`` (timing: the module docstring).
 
     ``record`` keeps every run's trajectories in :attr:`BatchResult.recorded`; ``exact_substeps``
     integrates each plant in ``plant_substep_s`` pieces as the model and the sim node do (the
     same arc, in more pieces: only rounding differs).
+
+    ``engine``: ``numpy`` steps every tick with numpy; ``compiled`` steps the steady ticks (from
+    the first at which every observer runs and every follower has commanded) with the compiled
+    kernel of :mod:`formation_core.batch_kernel` (building it first if it is not in the kernel
+    cache) and raises :class:`BatchError` if it cannot; ``auto`` (the default) does so where it
+    can and where it pays (not with ``record``, ``exact_substeps`` or the printed observer, nor
+    without a C compiler, nor when building the kernel would take longer than numpy takes for the
+    ticks) and keeps numpy otherwise, saying why in :attr:`BatchResult.engine_note`.
     """
+    if engine not in ENGINES:
+        raise BatchError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
     if not (np.isfinite(duration_s) and duration_s >= 0.0):
         raise BatchError(f"duration_s must be finite and >= 0, got {duration_s!r}")
     config = runs.config
@@ -407,7 +424,30 @@ def simulate_batch(runs: BatchRuns, duration_s: float, record: bool = False,
     def true_slip(t: float, x: Any, y: Any) -> FloatArray:
         return slip
 
+    note = ""
+    compiled = engine != "numpy"
+    if compiled and (record or exact_substeps):
+        note = "the compiled kernel records nothing and integrates one arc per period"
+        compiled = False
+    if engine == "compiled" and not compiled:
+        raise BatchError(f"engine compiled: {note}")
+    first_compiled = None
     for k in range(n):
+        if compiled and _steady(state, score, k):
+            from formation_core import batch_kernel
+
+            try:
+                budget = None if engine == "compiled" else batch_kernel.numpy_seconds(B, N, n - k)
+                kernel = batch_kernel.kernel_for(config, lay, k * h - (k - 1) * h, budget)
+                ticks = batch_kernel.tick_inputs(config, lay, ref_pose, ref_vel, k, n - k,
+                                                 score.late_tick)
+                batch_kernel.run(kernel, state, score, slip, runs.adaptive, ticks)
+                first_compiled = k
+                break
+            except batch_kernel.KernelUnavailableError as error:
+                if engine == "compiled":
+                    raise BatchError(f"engine compiled: {error}") from None
+                note, compiled = str(error), False
         t, t_prev = k * h, (k - 1) * h
         # 1. plants to t
         if k > 0:
@@ -439,8 +479,18 @@ def simulate_batch(runs: BatchRuns, duration_s: float, record: bool = False,
         names=[r.name for r in [lay.leader, *lay.followers]],
         time_s=np.arange(n, dtype=float) * h, **score.rmse(n),
         slip_estimate_final=np.array(state.mu_hat), robot_steps=B * N * max(0, n - 1),
-        recorded=rec,
+        recorded=rec, engine="numpy" if first_compiled is None else "compiled",
+        compiled_from_tick=first_compiled, engine_note=note,
     )
+
+
+def _steady(state: _State, score: _Metrics, k: int) -> bool:
+    """Whether tick k and every later one perform the same operations: every observer runs,
+    every follower has commanded, the leader's last odometry is known, and so is every
+    follower's first offset in the report."""
+    return (k > 0 and bool(state.started.all()) and bool(state.stepped.all())
+            and state.leader_odom is not None and state.leader_twist is not None
+            and bool(score.has_offset.all()) and not score.pending)
 
 
 def _reference(config: SwarmConfig, n: int) -> tuple[FloatArray, FloatArray]:

@@ -5,9 +5,12 @@ run beside a demo) do not hear each other; each graph test takes the next id of 
 """
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -16,6 +19,11 @@ from bringup_scripts.testing import next_domain
 from swarm_ros import dds
 
 REPO = Path(__file__).resolve().parents[1]
+# Compiled batch kernels (formation_core/batch_kernel.py) are built afresh by each test run, in a
+# directory of its own: the user's cache is neither read nor filled, and building is tested.
+_KERNELS = tempfile.mkdtemp(prefix="swarm-kernels-")
+os.environ["SWARM_KERNEL_CACHE"] = _KERNELS
+atexit.register(shutil.rmtree, _KERNELS, ignore_errors=True)
 # Domains are split in blocks of 10: a run owns one block for its graph tests.
 _BLOCK = dds.test_domains(os.getpid())
 dds.configure(_BLOCK[0])

@@ -162,13 +162,19 @@ def test_bench_batch_smoke_prints_a_throughput(domain_id: int) -> None:
     assert re.search(r"pinned to CPU \d+", out)
     from bringup_scripts.bench import SMOKE_SIZES
 
-    rows = re.findall(r"^\| (\d+) \| (\d+) \| (\d+) \| [\d.]+ s \| [\d.]+ s \| ([\d.e+]+) \|", out, re.M)
-    assert [int(r[0]) for r in rows] == list(SMOKE_SIZES)
-    for runs, robots, steps, rate in rows:
+    rows = re.findall(r"^\| (\w+) \| (\d+) \| (\d+) \| (\d+) \| [\d.]+ s \| [\d.]+ s \| ([\d.e+]+) \|",
+                      out, re.M)
+    assert [(r[0], int(r[1])) for r in rows] == [(e, n) for e in ("numpy", "compiled") for n in SMOKE_SIZES]
+    for _, runs, robots, steps, rate in rows:
         assert int(robots) == 4 * int(runs) and int(steps) == int(robots) * 25  # 0.5 s at 50 Hz
         assert float(rate) > 0.0
     best = re.search(r"^best: ([\d.e+]+) robot-steps/s", out, re.M)
-    assert best and float(best.group(1)) == max(float(r[3]) for r in rows)
+    assert best and float(best.group(1)) == max(float(r[4]) for r in rows)
+    for engine in ("numpy", "compiled"):
+        got = re.search(rf"^best {engine}: ([\d.e+]+) robot-steps/s", out, re.M)
+        assert got and float(got.group(1)) == max(float(r[4]) for r in rows if r[0] == engine)
+    assert re.search(r"^compiled kernel of triangle.yaml: \d+ operations per run \(4 robots\) and tick, "
+                     r"built in [\d.]+ s", out, re.M)
 
 
 def test_bench_batch_refuses_a_cpu_it_may_not_use(domain_id: int) -> None:
@@ -232,7 +238,7 @@ def test_fast_tables_with_monte_carlo_runs_give_mean_and_spread(tmp_path: Path, 
 
 @pytest.mark.parametrize("args, message", [
     (["--fast", "--runs", "0"], "argument --runs: '0': must be an integer >= 1"),
-    (["--runs", "3"], "swarm: error: --runs and --seed need --fast"),
+    (["--runs", "3"], "swarm: error: --runs, --seed and --engine need --fast"),
     (["--fast", "--duration", "-1"], "argument --duration: '-1': must be a number > 0"),
 ])
 def test_fast_tables_refuse_bad_input_in_one_line(args: list[str], message: str, domain_id: int) -> None:
