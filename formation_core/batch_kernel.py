@@ -341,37 +341,55 @@ def is_built(source: str) -> bool:
     return str(library) in _LOADED or library.exists()
 
 
+BUILD_TIMEOUT_S = 600.0
+
+
 def build(source: str) -> Any:
-    """The compiled kernel of ``source`` (built once per machine, then loaded from the cache)."""
+    """The compiled kernel of ``source`` (built once per machine, then loaded from the cache).
+
+    A cached library that does not load (truncated by a crash, say) is built again once."""
     cc, library = _library(source)
     key = str(library)
     if key in _LOADED:
         return _LOADED[key]
-    directory = library.parent
-    if not library.exists():
+    for attempt in (0, 1):
+        if not library.exists():
+            _compile(cc, source, library)
         try:
-            directory.mkdir(parents=True, exist_ok=True)
-        except OSError as error:
-            raise KernelUnavailableError(f"kernel cache {directory}: {error.strerror}") from None
+            lib = ctypes.CDLL(str(library))
+            fn = lib.swarm_tick
+            break
+        except (OSError, AttributeError) as error:
+            if attempt:
+                raise KernelUnavailableError(f"could not load {library.name}: {error}") from None
+            library.unlink(missing_ok=True)
+    fn.restype = None
+    fn.argtypes = [ctypes.c_long] * 5 + [ctypes.c_void_p] * 3
+    _LOADED[key] = fn
+    return fn
+
+
+def _compile(cc: str, source: str, library: Path) -> None:
+    """Build ``source`` into ``library`` (atomically: a reader never sees half a library)."""
+    directory = library.parent
+    name = Path(cc).name
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=directory) as work:
             c_file = Path(work) / "kernel.c"
             c_file.write_text(source)
             out = Path(work) / "kernel.so"
             done = subprocess.run([cc, *FLAGS, "-o", str(out), str(c_file), *LIBS],
-                                  capture_output=True, text=True, check=False)
+                                  capture_output=True, text=True, check=False, timeout=BUILD_TIMEOUT_S)
             if done.returncode != 0:
                 first = (done.stderr.strip().splitlines() or ["no message"])[0]
-                raise KernelUnavailableError(f"{Path(cc).name} could not build the kernel: {first}")
+                raise KernelUnavailableError(f"{name} could not build the kernel: {first}")
             os.replace(out, library)
-    try:
-        lib = ctypes.CDLL(str(library))
+    except subprocess.TimeoutExpired:
+        raise KernelUnavailableError(
+            f"{name} took over {BUILD_TIMEOUT_S:.0f} s to build the kernel") from None
     except OSError as error:
-        raise KernelUnavailableError(f"could not load {library.name}: {error}") from None
-    fn = lib.swarm_tick
-    fn.restype = None
-    fn.argtypes = [ctypes.c_long] * 5 + [ctypes.c_void_p] * 3
-    _LOADED[key] = fn
-    return fn
+        raise KernelUnavailableError(f"kernel cache {directory}: {error.strerror or error}") from None
 
 
 @dataclass

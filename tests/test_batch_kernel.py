@@ -305,3 +305,32 @@ def test_engine_flags_are_checked_in_one_line(domain_id: int) -> None:
     assert proc.stderr.strip() == "swarm: error: --runs, --seed and --engine need --fast"
     proc = swarm("tables", "--fast", "--engine", "gpu", domain=domain_id, timeout=60)
     assert proc.returncode == 2 and "invalid choice: 'gpu'" in proc.stderr
+
+
+def test_a_damaged_cached_kernel_is_built_again(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:
+    """A library cut short (a crash while copying the cache, a full disk) is replaced, not fatal."""
+    monkeypatch.setenv("SWARM_KERNEL_CACHE", str(tmp_path))
+    monkeypatch.setattr(batch_kernel, "_LOADED", {})
+    cfg = config("leader.yaml")
+    lay = batch._layout(cfg)
+    t, outputs = batch_kernel.trace_tick(cfg, lay, 1.0 / cfg.rate_hz)
+    _, library = batch_kernel._library(batch_kernel.c_source(t, outputs, 0))
+    library.write_bytes(b"\x7fELF" + bytes(96))  # where the kernel will be looked for
+    runs = runs_of(cfg, 3)
+    got = simulate_batch(runs, 2.0, engine="compiled")
+    assert got.engine == "compiled"
+    assert library.stat().st_size > 1000
+    assert_same_results(got, simulate_batch(runs, 2.0, engine="numpy"), ENGINE_ATOL, ENGINE_RTOL)
+
+
+def test_an_unwritable_kernel_cache_is_one_line(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    monkeypatch.setenv("SWARM_KERNEL_CACHE", str(blocker / "kernels"))
+    monkeypatch.setattr(batch_kernel, "_LOADED", {})
+    runs = runs_of(config("leader.yaml"))
+    with pytest.raises(BatchError, match=r"^engine compiled: kernel cache .*kernels: Not a directory$"):
+        simulate_batch(runs, 1.0, engine="compiled")
+    monkeypatch.setattr(batch_kernel, "BUILD_S_PER_NODE", 0.0)  # auto would build: it falls back
+    result = simulate_batch(runs, 1.0)
+    assert result.engine == "numpy" and result.engine_note.startswith("kernel cache ")
