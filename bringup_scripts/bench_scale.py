@@ -67,7 +67,8 @@ SMOKE_SIZES = (4,)
 SMOKE_GRAPHS = ("chain",)
 SMOKE_DURATION_S = 3.0
 RATE_HZ = 50.0
-DOMAINS = range(200, 216)  # this benchmark's DDS domains: one per run, in turn
+# this benchmark's DDS domains, one per run in turn: above Linux's ephemeral ports (swarm_ros/dds.py)
+DOMAINS = range(215, 231)
 MAX_PROCESSES = 16  # host processes at most (the ~32 DDS participants a host's discovery reaches)
 SPACING_M = 0.6  # grid of formation slots: distance between neighbouring slots
 GRID_COLUMNS = 8

@@ -182,14 +182,16 @@ def _refuse_security(env: Mapping[str, str]) -> None:
                              "(HAVE_SECURITY 0); see docs/security.md")
 
 
-TEST_DOMAIN_LIMIT = 149  # test blocks stay in 1..149; benchmarks and manual runs use 150 and up
+# Test blocks stay in 1..101. A domain's RTPS ports are 7400 + 250 d and up: from domain 102 to
+# 214 they fall in Linux's ephemeral range (32768-60999), where any process's outgoing socket can
+# hold one (ROS 2's own advice: domains 0-101 and 215-232). The benchmarks use 215-230.
+TEST_DOMAIN_LIMIT = 101
 
 
 def test_domains(pid: int, size: int = 10) -> range:
     """A block of ``size`` domain ids for one test process (``pid``), within 1..TEST_DOMAIN_LIMIT
-    (the benchmarks' fixed domains, 200-215, and manual runs stay clear of tests): two test
-    runs on one machine get different blocks unless their pids collide modulo the number of
-    blocks."""
+    (the benchmarks' fixed domains, 215-230, stay clear of tests): two test runs on one machine
+    get different blocks unless their pids collide modulo the number of blocks."""
     blocks = max(TEST_DOMAIN_LIMIT // size, 1)
     first = 1 + size * (pid % blocks)
     return range(first, first + size)

@@ -197,3 +197,17 @@ def test_costs_prints_every_operation(domain_id: int) -> None:
     for row in rows:
         value = float(row.rsplit("|", 2)[1].strip().removesuffix(" us"))
         assert 0.1 < value < 100_000.0, row  # microseconds: a call takes more than 0.1 us
+
+
+def test_no_domain_of_the_tests_or_benchmarks_has_ports_among_ephemeral_ones() -> None:
+    """A domain's RTPS ports (7400 + 250 d, a block of 250) inside Linux's ephemeral range can be
+    held by any process's outgoing socket: DDS then takes another port, and a socket of some other
+    program can sit on a port of the domain (a false alarm of test_network_isolation, seen)."""
+    try:
+        low, high = map(int, Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
+    except OSError:
+        low, high = 32768, 60999  # Linux's default
+    blocks = {d for pid in range(1000) for d in dds.test_domains(pid)} | set(bench_scale.DOMAINS)
+    for domain in sorted(blocks):
+        first = 7400 + 250 * domain
+        assert first + 249 < low or first > high, f"domain {domain}: ports {first}-{first + 249}"

@@ -46,7 +46,8 @@ def dds_ports(domain: int, participants: int = 32) -> set[int]:
     PB 7400, DG 250 per domain, PG 2 per participant, offsets d0..d3 = 0, 10, 1, 11). Not the
     whole 250-port block: the extra unicast socket rmw opens on 0.0.0.0 with
     ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (it sends nothing, see the packet capture) has an
-    ephemeral port, which can land anywhere in a block of a domain above 100."""
+    ephemeral port, which can land in the block of a domain from 102 to 214 (the tests' domains
+    are below: swarm_ros/dds.py)."""
     first = 7400 + 250 * domain
     return {first, first + 1} | {first + offset + 2 * k for k in range(participants)
                                  for offset in (10, 11)}
