@@ -313,10 +313,17 @@ def _machine_tag() -> str:
 
 
 def cache_dir() -> Path:
+    """``$SWARM_KERNEL_CACHE``, else ``$XDG_CACHE_HOME/swarm-formation/kernels``, else under
+    ``~/.cache``."""
     root = os.environ.get("SWARM_KERNEL_CACHE")
     if root:
         return Path(root)
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    base = os.environ.get("XDG_CACHE_HOME")
+    if not base:
+        try:
+            base = str(Path.home() / ".cache")
+        except RuntimeError:  # no HOME and no passwd entry (a bare container)
+            raise KernelUnavailableError("no kernel cache: set SWARM_KERNEL_CACHE or HOME") from None
     return Path(base) / "swarm-formation" / "kernels"
 
 
@@ -336,9 +343,9 @@ def is_built(source: str) -> bool:
     """Whether the kernel of ``source`` is loaded or in the cache (no compiler: False)."""
     try:
         _, library = _library(source)
-    except KernelUnavailableError:
+        return str(library) in _LOADED or library.exists()
+    except (KernelUnavailableError, OSError):
         return False
-    return str(library) in _LOADED or library.exists()
 
 
 BUILD_TIMEOUT_S = 600.0
@@ -353,7 +360,7 @@ def build(source: str) -> Any:
     if key in _LOADED:
         return _LOADED[key]
     for attempt in (0, 1):
-        if not library.exists():
+        if not _exists(library):
             _compile(cc, source, library)
         try:
             lib = ctypes.CDLL(str(library))
@@ -362,11 +369,22 @@ def build(source: str) -> Any:
         except (OSError, AttributeError) as error:
             if attempt:
                 raise KernelUnavailableError(f"could not load {library.name}: {error}") from None
-            library.unlink(missing_ok=True)
+            try:
+                library.unlink(missing_ok=True)
+            except OSError as unlinked:
+                raise KernelUnavailableError(f"could not load {library.name} nor replace it: "
+                                             f"{unlinked.strerror or unlinked}") from None
     fn.restype = None
     fn.argtypes = [ctypes.c_long] * 5 + [ctypes.c_void_p] * 3
     _LOADED[key] = fn
     return fn
+
+
+def _exists(library: Path) -> bool:
+    try:
+        return library.exists()
+    except OSError as error:  # a cache directory this user may not search
+        raise KernelUnavailableError(f"kernel cache {library.parent}: {error.strerror or error}") from None
 
 
 def _compile(cc: str, source: str, library: Path) -> None:
@@ -380,7 +398,8 @@ def _compile(cc: str, source: str, library: Path) -> None:
             c_file.write_text(source)
             out = Path(work) / "kernel.so"
             done = subprocess.run([cc, *FLAGS, "-o", str(out), str(c_file), *LIBS],
-                                  capture_output=True, text=True, check=False, timeout=BUILD_TIMEOUT_S)
+                                  capture_output=True, text=True, errors="replace", check=False,
+                                  timeout=BUILD_TIMEOUT_S)
             if done.returncode != 0:
                 first = (done.stderr.strip().splitlines() or ["no message"])[0]
                 raise KernelUnavailableError(f"{name} could not build the kernel: {first}")
@@ -430,8 +449,9 @@ def kernel_for(config: SwarmConfig, lay: _Layout, sample_dt: float,
         raise KernelUnavailableError("the printed observer (delay_aware: false) runs in numpy only")
     try:
         t, outputs = trace_tick(config, lay, sample_dt)
-    except TraceError as error:
-        raise KernelUnavailableError(f"the laws could not be traced: {error}") from None
+    except (TraceError, TypeError, ValueError) as error:  # an operation the tracer does not take
+        line = (str(error).splitlines() or [type(error).__name__])[0]
+        raise KernelUnavailableError(f"the laws could not be traced: {line}") from None
     source = c_source(t, outputs, 0)
     if build_budget_s is not None and not is_built(source):
         cost = BUILD_S_PER_NODE * len(t.live([node for _, _, node in outputs]))
@@ -496,7 +516,7 @@ def call(function: Any, st: np.ndarray, cs: np.ndarray, ticks: np.ndarray) -> np
     """Run a built kernel on lanes ``st`` (slots, lanes) with constants ``cs`` (slots, lanes)
     through ``ticks`` (ticks, width); the lanes' new state.
 
-    The lanes are padded to a multiple of BLOCK with copies of the first, so that every lane
+    The lanes are padded to a multiple of BLOCK with copies of the last, so that every lane
     takes the loop's vector path (the same elementary functions, libmvec's, for every lane: a
     run's results do not depend on where in a batch it runs) and the kernel needs no remainder
     loop."""

@@ -83,12 +83,20 @@ _OPS: dict[str, tuple[str, int, Callable[..., Any], str]] = {
     "tanh": (FLOAT, 1, np.tanh, "tanh({0})"),
     "atan2": (FLOAT, 2, np.arctan2, "atan2({0}, {1})"),
     "hypot": (FLOAT, 2, np.hypot, "hypot({0}, {1})"),
-    # numpy: (a >= b || isnan(a)) ? a : b, and (a <= b || isnan(a)) ? a : b
-    "max": (FLOAT, 2, np.maximum, "((({0} >= {1}) | __builtin_isnan({0})) ? {0} : {1})"),
-    "min": (FLOAT, 2, np.minimum, "((({0} <= {1}) | __builtin_isnan({0})) ? {0} : {1})"),
+    # numpy 2's float64 maximum/minimum: NaN from either side, the second operand on a tie
+    # (np.maximum(0.0, -0.0) is -0.0)
+    "max": (FLOAT, 2, np.maximum, "((({0} > {1}) | __builtin_isnan({0})) ? {0} : {1})"),
+    "min": (FLOAT, 2, np.minimum, "((({0} < {1}) | __builtin_isnan({0})) ? {0} : {1})"),
+    # np.clip(x, lo, hi) with scalar bounds: NaN from any operand; x on a tie with a bound
+    "clip": (FLOAT, 3, np.clip,
+             "((((({0} < {1}) | __builtin_isnan({1})) ? {1} : {0}) > {2}) | __builtin_isnan({2}) "
+             "? {2} : ((({0} < {1}) | __builtin_isnan({1})) ? {1} : {0}))"),
     "sign": (FLOAT, 1, np.sign,
              "({0} > 0.0 ? 1.0 : ({0} < 0.0 ? -1.0 : ({0} == 0.0 ? 0.0 : {0})))"),
-    # numpy's float mod: a - b floor(a / b), sign of b (exact where |a / b| < 2)
+    # numpy's float mod, as a - b floor(a / b) with the sign of b: numpy's bits (an fmod, then
+    # a fix-up) where |a / b| < 2, which is where the laws use it (wrap_angle of angles within a
+    # few pi); beyond, it differs in the last bits and loses up to |a| 2^-52 (there is no vector
+    # fmod in libmvec)
     "mod": (FLOAT, 2, _np_mod, "({0} - {1} * __builtin_floor({0} / {1}))"),
     "lt": (BOOL, 2, np.less, "{0} < {1}"),
     "le": (BOOL, 2, np.less_equal, "{0} <= {1}"),
@@ -179,6 +187,12 @@ class Trace:
         if any(s is None for s in lifted):
             return NotImplemented
         ids = tuple(s.index for s in lifted)  # type: ignore[union-attr]
+        kinds = [self.kinds[i] for i in ids]
+        if op in ("and", "or", "not"):
+            if FLOAT in kinds:
+                raise TraceError(f"{op} of a number and a truth value is not traced")
+        elif op not in ("where", "eq", "ne") and BOOL in kinds:
+            raise TraceError(f"{op} of a truth value is not traced (numpy and C disagree on it)")
         if op == "where":
             if self.kinds[ids[0]] != BOOL:
                 ids = (self.apply("ne", lifted[0], 0.0).index, *ids[1:])
@@ -357,8 +371,10 @@ class Sym:
             return self.trace.apply("where", *args)
         if func is np.clip and not kwargs:
             x, lo, hi = args
-            # numpy: min(max(x, lo), hi), each keeping NaN
-            return np.minimum(np.maximum(x, lo), hi)
+            if any(isinstance(a, np.ndarray) and a.ndim > 0 for a in args):
+                trace = self.trace
+                return np.frompyfunc(lambda *a: trace.apply("clip", *a), 3, 1)(x, lo, hi)
+            return self.trace.apply("clip", x, lo, hi)
         if func is np.sinc and not kwargs:
             y = _np_sinc_y(args[0])
             return np.sin(y) / y

@@ -244,28 +244,48 @@ def compiled_outputs(t: trace.Trace, outputs: list[trace.Sym], inputs: np.ndarra
     return out[:len(outputs)]
 
 
+def bits(a: np.ndarray) -> np.ndarray:
+    """The bit patterns of float64 values (so that -0.0 is not 0.0), every NaN as one."""
+    a = np.where(np.isnan(a), np.nan, a)
+    return np.ascontiguousarray(a, dtype=np.float64).view(np.int64)
+
+
 def test_compiled_c_is_numpy_on_special_values() -> None:
     """max/min/clip propagate NaN, sign keeps it, mod takes the divisor's sign, where selects:
-    bit for bit as numpy's float64 loops, on zeros, infinities and NaN in every pairing."""
+    bit for bit as numpy's float64 loops (signed zeros included), on zeros, infinities and NaN
+    in every pairing."""
     a, b = (g.ravel() for g in np.meshgrid(SPECIAL, SPECIAL))
     values = np.stack([a, b])
     t = trace.Trace()
     x, y = lanes(t, values)
     exprs = [x + y, x - y, x * y, x / y, -x, abs(x), np.maximum(x, y), np.minimum(x, y),
              np.clip(x, -1.0, 2.0), np.sign(x), np.mod(x, 2.0 * np.pi), np.where(x > y, x, y),
-             np.where((x >= 0.0) & (y < 1.0), 1.0, 0.0), np.sqrt(x), np.floor(x), wrap_angle(x)]
+             np.where((x >= 0.0) & (y < 1.0), 1.0, 0.0), np.sqrt(x), np.floor(x), wrap_angle(x),
+             np.clip(x, 0.0, 1.0), np.clip(x, -0.0, 0.0), np.clip(x, np.nan, 1.0), np.maximum(y, x)]
     outputs = [t.lift(e) for e in exprs]
     with np.errstate(all="ignore"):
         want = t.evaluate([o.index for o in outputs], {"st": values})
-        np.testing.assert_array_equal(want[0], a + b)  # the graph is what numpy computes
-        np.testing.assert_array_equal(want[8], np.clip(a, -1.0, 2.0))
-        np.testing.assert_array_equal(want[15], wrap_angle(a))
+        direct = {0: a + b, 6: np.maximum(a, b), 7: np.minimum(a, b), 8: np.clip(a, -1.0, 2.0),
+                  15: wrap_angle(a), 16: np.clip(a, 0.0, 1.0), 17: np.clip(a, -0.0, 0.0),
+                  18: np.clip(a, np.nan, 1.0), 19: np.maximum(b, a)}
+    for k, d in direct.items():  # the graph is what numpy computes
+        np.testing.assert_array_equal(bits(want[k]), bits(d), err_msg=f"expression {k}")
     got = compiled_outputs(t, outputs, values)
     exact = np.abs(a) < 4 * np.pi  # the C mod is a - b floor(a / b): numpy's where |a / b| < 2
     for k, w in enumerate(want):
         w = np.broadcast_to(w, got[k].shape)
         where = exact if k in (10, 15) else slice(None)
-        np.testing.assert_array_equal(got[k][where], w[where], err_msg=f"expression {k}")
+        np.testing.assert_array_equal(bits(got[k][where]), bits(w[where]), err_msg=f"expression {k}")
+
+
+def test_truth_values_in_arithmetic_are_refused() -> None:
+    """C adds truth values as 0/1 (True + True = 2) where numpy gives True or refuses."""
+    t = trace.Trace()
+    x = t.input("st", 0)
+    with pytest.raises(trace.TraceError, match="truth value"):
+        _ = (x > 0.0) + (x < 1.0)
+    with pytest.raises(trace.TraceError, match="truth value"):
+        _ = x & (x > 0.0)
 
 
 def test_compiled_elementary_functions_are_within_a_few_ulp() -> None:
@@ -334,3 +354,19 @@ def test_an_unwritable_kernel_cache_is_one_line(monkeypatch: pytest.MonkeyPatch,
     monkeypatch.setattr(batch_kernel, "BUILD_S_PER_NODE", 0.0)  # auto would build: it falls back
     result = simulate_batch(runs, 1.0)
     assert result.engine == "numpy" and result.engine_note.startswith("kernel cache ")
+
+
+def test_a_law_the_tracer_cannot_take_keeps_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A law changed to do something the tracer does not take (here: a Python ``%`` on a lane)
+    falls back to numpy in auto mode and is one line in compiled mode, not a traceback."""
+    original = batch_kernel.metrics.position_error
+
+    def position_error(a, b):
+        return original(a, b) % 7.0
+
+    monkeypatch.setattr(batch_kernel.metrics, "position_error", position_error)
+    runs = runs_of(config("leader.yaml"))
+    with pytest.raises(BatchError, match=r"^engine compiled: the laws could not be traced: [^\n]+$"):
+        simulate_batch(runs, 1.0, engine="compiled")
+    auto = simulate_batch(runs, 1.0)
+    assert auto.engine == "numpy" and auto.engine_note.startswith("the laws could not be traced: ")
