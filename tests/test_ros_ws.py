@@ -200,6 +200,7 @@ def test_installed_node_entry_points_start_and_talk_on_simulated_time(workspace:
         ("follower_node", "follower_node", "f1", []),
     ]
     env = dds.environment(domain_id, base=workspace.env)
+    env["PYTHONFAULTHANDLER"] = "1"  # a node that hangs on SIGINT is aborted with its stacks shown
     procs: list[subprocess.Popen[str]] = []
     context = Context()
     rclpy.init(context=context, domain_id=domain_id)
@@ -251,8 +252,12 @@ def test_installed_node_entry_points_start_and_talk_on_simulated_time(workspace:
             try:
                 p.wait(timeout=10)
             except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+                p.send_signal(signal.SIGABRT)  # faulthandler prints every thread's stack
+                try:
+                    p.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
         executor.shutdown()
         probe.destroy_node()
         rclpy.try_shutdown(context=context)
