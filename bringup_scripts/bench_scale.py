@@ -59,7 +59,7 @@ from typing import Any
 
 import yaml
 
-from swarm_ros import dds, topics
+from swarm_ros import dds, realtime, topics
 
 GRAPHS = ("chain", "ring", "random")
 SIZES = (4, 8, 16, 32, 64)
@@ -169,18 +169,21 @@ def write_topology(graph: str, n: int, directory: Path, seed: int = 0) -> Path:
     return path
 
 
-def auto_processes() -> int:
+def auto_processes(realtime: bool = False) -> int:
     """Host processes of a run when K is automatic: two per CPU, at most :data:`MAX_PROCESSES`.
     More processes than that cost memory (about 35 MB each before any node), start-up time
     (16 processes importing rclpy at once need more than the run's 30 s to be ready on a loaded
-    2-CPU machine) and DDS discovery traffic, and cannot run more at once."""
-    return max(1, min(MAX_PROCESSES, 2 * (os.cpu_count() or 1)))
+    2-CPU machine) and DDS discovery traffic, and cannot run more at once. Under SCHED_FIFO
+    (``realtime``) one per CPU: a process runs its turn to the end there, so more would only
+    queue (64 robots, ring: RTF 0.994 with 2 processes, 0.925 with 4; BENCHMARKS.md)."""
+    per_cpu = 1 if realtime else 2
+    return max(1, min(MAX_PROCESSES, per_cpu * (os.cpu_count() or 1)))
 
 
-def auto_robots_per_process(n: int, processes: int | None = None) -> int:
+def auto_robots_per_process(n: int, processes: int | None = None, realtime: bool = False) -> int:
     """The smallest K that keeps the host processes at most ``processes`` (default
     :func:`auto_processes`)."""
-    return max(1, math.ceil(n / (processes or auto_processes())))
+    return max(1, math.ceil(n / (processes or auto_processes(realtime))))
 
 
 def probed_robots(n: int, count: int = PROBE_ROBOTS) -> list[str]:
@@ -472,6 +475,7 @@ class CaseResult:
     intra_process: bool = True  # a host's nodes hear each other in-process (swarm_ros/local_links)
     tap: bool = True  # hosts hand their messages to the recorder through pipes (swarm_ros/tap)
     interrupted: bool = False  # slower than real time: ended after the wall time, by SIGINT
+    realtime: int = 0  # SCHED_FIFO priority of every process of the run (0: the default scheduler)
     error: str = ""
 
 
@@ -623,7 +627,8 @@ def markdown_table(results: list[CaseResult]) -> str:
         head = (f"| {r.graph} | {r.robots} | {r.robots_per_process} ({r.host_processes}) | "
                 f"{r.executor}{' (lockstep)' if r.lockstep else ''}"
                 f"{'' if r.intra_process else ', DDS links'}"
-                f"{'' if r.tap else ', recorder on DDS'} |")
+                f"{'' if r.tap else ', recorder on DDS'}"
+                f"{f', FIFO {r.realtime}' if r.realtime else ''} |")
         if r.error:
             lines.append(f"{head} failed: {r.error} |" + " |" * 10
                          + f" {r.load_before[0]:.2f} |")
@@ -681,7 +686,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="simulated seconds per run, at real-time pace (default 20)")
     parser.add_argument("--robots-per-process", type=int, nargs="+", default=[0], metavar="K",
                         help=f"robots per host process; several: one run each (default 0: the "
-                             f"smallest K with at most {auto_processes()} processes, two per CPU)")
+                             f"smallest K with at most {auto_processes()} processes, two per CPU; "
+                             f"with --realtime {auto_processes(True)}, one per CPU)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random graphs")
     parser.add_argument("--domain-id", type=int, default=None,
                         help=f"one DDS domain for every run (default: {DOMAINS[0]}-{DOMAINS[-1]} "
@@ -712,6 +718,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "before the first tick (not once per topic) and gives its hosts "
                              f"{READY_TIMEOUT_BASE_S:g} s + {READY_TIMEOUT_PER_ROBOT_S:g} s per "
                              "robot to come up; the ticking run is the same either way")
+    parser.add_argument("--realtime", type=int, nargs="?", const=realtime.DEFAULT_PRIORITY,
+                        default=None, metavar="PRIORITY",
+                        help="run this benchmark and every process of its runs under SCHED_FIFO "
+                             f"(swarm run --realtime; default priority {realtime.DEFAULT_PRIORITY})")
     parser.add_argument("--costs", action="store_true",
                         help="print the CPU time of the pieces of a robot-tick (build, "
                              "serialize, publish, deserialize a message; a plant step); run "
@@ -751,6 +761,12 @@ def run(args: argparse.Namespace) -> int:
         return 2
     say = (lambda _: None) if args.quiet else (lambda text: print(text, file=sys.stderr,
                                                                    flush=True))
+    if args.realtime is not None:  # before the probe's threads and the runs: they inherit it
+        try:
+            realtime.enter(args.realtime)
+        except realtime.RealtimeError as exc:
+            print(f"swarm: error: --realtime: {exc}", file=sys.stderr)
+            return 2
     dds.configure(args.domain_id)
 
     def interrupt(signum: int, frame: Any) -> None:
@@ -765,7 +781,7 @@ def run(args: argparse.Namespace) -> int:
         cases = [(n, g, k, e) for n in sizes for g in graphs for k in args.robots_per_process
                  for e in args.executors]
         for index, (n, graph, k_asked, executor) in enumerate(cases):
-            k = k_asked or auto_robots_per_process(n)
+            k = k_asked or auto_robots_per_process(n, realtime=args.realtime is not None)
             domain = args.domain_id if args.domain_id is not None else \
                 DOMAINS[index % len(DOMAINS)]
             say(f"swarm bench scale [{index + 1}/{len(cases)}]: {graph} N={n} K={k}, {executor}, "
@@ -779,6 +795,7 @@ def run(args: argparse.Namespace) -> int:
                                     os.getloadavg(), lockstep=args.lockstep,
                                     intra_process=not args.no_intra_process,
                                     tap=not args.record_over_dds, error=str(exc))
+            result.realtime = args.realtime or 0
             if result.error:
                 say(f"  failed: {result.error}")
             results.append(result)
@@ -798,8 +815,10 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(to_json(results))
     else:
+        scheduling = (f", SCHED_FIFO {args.realtime} (--realtime)" if args.realtime
+                      else ", default scheduler")
         print(f"Scale: real ROS graph at {RATE_HZ:g} Hz, real time, {duration:g} s simulated per "
-              f"run, {os.cpu_count()} CPUs\n")
+              f"run, {os.cpu_count()} CPUs{scheduling}\n")
         print(markdown_table(results))
     if interrupted:
         return 130

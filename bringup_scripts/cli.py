@@ -8,11 +8,22 @@ import sys
 from pathlib import Path
 
 from formation_core.topology import TopologyError
+from swarm_ros import realtime
 
 
 def _run(args: argparse.Namespace) -> int:
     from bringup_scripts import report
     from bringup_scripts.run import RunOptions, run
+
+    if args.realtime is not None:  # before any thread or process starts: they all inherit it
+        try:
+            realtime.enter(args.realtime)
+        except realtime.RealtimeError as exc:
+            print(f"swarm: error: --realtime: {exc}", file=sys.stderr)
+            return 2
+        if not args.quiet:
+            print(f"swarm: real-time scheduling, SCHED_FIFO {args.realtime}, for every process "
+                  f"of the run", file=sys.stderr)
 
     options = RunOptions(
         duration_s=args.duration, out_dir=Path(args.out),
@@ -26,7 +37,10 @@ def _run(args: argparse.Namespace) -> int:
         robots=set(args.robots.split(",")) if args.robots else None,
         foxglove_port=args.foxglove, peers_timeout_s=args.peers_timeout,
     )
-    result = run(args.topology, options)
+    try:
+        result = run(args.topology, options)
+    finally:
+        realtime.leave()  # the report and the exit need no real-time priority
     if not args.quiet:
         print(f"swarm: {result.sim_time_s:.1f} s simulated in {result.wall_time_s:.1f} s wall, "
               f"{result.messages} messages"
@@ -247,6 +261,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lockstep", action="store_true",
                    help="advance the clock only when every robot has answered the last tick: "
                         "reproducible, never falls behind")
+    p.add_argument("--realtime", type=_positive_int, nargs="?", const=realtime.DEFAULT_PRIORITY,
+                   default=None, metavar="PRIORITY",
+                   help=f"run every process of the run under SCHED_FIFO (default priority "
+                        f"{realtime.DEFAULT_PRIORITY}): "
+                        "a robot's turn of a tick is not cut by another process's time slice "
+                        "(needs CAP_SYS_NICE or ulimit -r >= PRIORITY)")
     p.add_argument("--executor", choices=("events", "single"), default="events",
                    help="rclpy executor of every process (default: EventsExecutor)")
     p.add_argument("--no-intra-process", action="store_true",
