@@ -25,7 +25,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from swarm_ros import dds
+from swarm_ros import dds, realtime
 
 REPO = Path(__file__).resolve().parents[1]
 TARGET_S = 6.0  # issue 6: the triangle's 60 s in at most 6 s of wall time
@@ -57,15 +57,17 @@ class LockstepRun:
 
 
 def run_once(topology: str, duration_s: float, domain: int, out_dir: Path,
-             name: str) -> LockstepRun:
-    """``swarm run TOPOLOGY --lockstep --duration D`` once, timed from outside."""
+             name: str, realtime_priority: int | None = None) -> LockstepRun:
+    """``swarm run TOPOLOGY --lockstep --duration D`` once (``--realtime P`` if given), timed
+    from outside."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     load = os.getloadavg()[0]
     start = time.monotonic()
     proc = subprocess.Popen(
         [sys.executable, "-m", "bringup_scripts.cli", "run", topology, "--lockstep",
          "--duration", f"{duration_s:g}", "--out", str(out_dir), "--name", name,
-         "--domain-id", str(domain), "--json"],
+         "--domain-id", str(domain), "--json",
+         *([] if realtime_priority is None else ["--realtime", str(realtime_priority)])],
         env=dds.environment(domain), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True)
     stderr: list[str] = []
@@ -144,6 +146,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="DDS domain of the runs (default: one derived from the process id)")
     parser.add_argument("--keep", type=Path, default=None, help="keep the bags in this directory")
     parser.add_argument("--json", action="store_true", help="print the runs as JSON")
+    parser.add_argument("--realtime", type=int, nargs="?", const=realtime.DEFAULT_PRIORITY,
+                        default=None, metavar="PRIORITY",
+                        help="run them with swarm run --realtime (SCHED_FIFO, default priority "
+                             f"{realtime.DEFAULT_PRIORITY})")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -167,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
         for k in range(repeats):
             try:
                 runs.append(run_once(args.topology, duration, domain, out_dir,
-                                     f"bench_lockstep_{stamp}_{k + 1}"))
+                                     f"bench_lockstep_{stamp}_{k + 1}", args.realtime))
             except BenchError as exc:
                 print(f"swarm: error: {exc}", file=sys.stderr)
                 return 1
@@ -176,6 +182,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps([asdict(r) for r in runs], indent=2))
     else:
+        if args.realtime is not None:
+            print(f"swarm run --realtime {args.realtime} (SCHED_FIFO)\n")
         print(table(runs, TARGET_S if is_triangle else None))
     if args.smoke and not all(abs(r.simulated_s - duration) < 0.05 and r.messages > 0
                               for r in runs):

@@ -109,3 +109,19 @@ def test_bench_scale_smoke_under_sched_fifo(domain_id: int) -> None:
     cpus = os.cpu_count() or 1
     assert row["host_processes"] == min(row["robots"], cpus)  # one host process per CPU
     assert 0.0 < row["rtf"] <= 1.2 and 0.0 < row["latency_p50_ms"] <= row["latency_p99_ms"]
+
+
+@needs_realtime
+def test_bench_lockstep_runs_its_runs_with_realtime(domain_id: int) -> None:
+    def bench(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "bringup_scripts.cli", "bench", "lockstep",
+                               "--smoke", "--domain-id", str(domain_id), *args],
+                              env=dds.environment(domain_id), cwd=REPO, capture_output=True,
+                              text=True, timeout=120)
+
+    done = bench("--realtime", "5")
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.startswith("swarm run --realtime 5 (SCHED_FIFO)\n")
+    refused = bench("--realtime", "100")  # the flag reaches the run, which refuses it
+    assert refused.returncode == 1
+    assert "real-time priority must be in 1..99, got 100" in refused.stderr
