@@ -45,7 +45,7 @@ from formation_core.follower import FollowerMode, follower_law, target_of
 from formation_core.kinematics import integrate_pose, unicycle_step
 from formation_core.leader import LeaderMode, leader_law, tracking_error
 from formation_core.observer import EstimateArrays, carry, leader_state, observer_update
-from formation_core.trace import C_FUNCTIONS, Sym, Trace, TraceError
+from formation_core.trace import C_FUNCTIONS, Trace, TraceError
 
 if TYPE_CHECKING:
     from formation_core.batch import _Layout, _Metrics, _State
@@ -135,7 +135,7 @@ def _sources(nodes: list[EstimateArrays], index: np.ndarray) -> EstimateArrays:
     return EstimateArrays(pose, rate, *scalars)
 
 
-def _adapt(mu: Any, rate: Any, adaptive: Sym, h: float, bounds: tuple[float, float]) -> list[Any]:
+def _adapt(mu: Any, rate: Any, adaptive: Any, h: float, bounds: tuple[float, float]) -> list[Any]:
     """The slip estimate after a command, per wheel: as the batch's np.where(adaptive, np.clip(
     mu + h rate, bounds), mu)."""
     return [np.where(adaptive > 0.5, np.clip(m + h * r, *bounds), m)

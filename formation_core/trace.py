@@ -273,10 +273,6 @@ class Trace:
         return "\n".join(lines + stores)
 
 
-_BINARY = {"__add__": "add", "__sub__": "sub", "__mul__": "mul", "__truediv__": "div",
-           "__lt__": "lt", "__le__": "le", "__gt__": "gt", "__ge__": "ge", "__and__": "and",
-           "__or__": "or"}
-
 
 class Sym:
     """One node of a :class:`Trace`, used as a number (see the module docstring)."""
@@ -298,26 +294,8 @@ class Sym:
     def _rop(self, op: str, other: Any) -> Any:
         return self.trace.apply(op, other, self)
 
-    def __add__(self, o: Any) -> Any: return self._op("add", o)
-    def __radd__(self, o: Any) -> Any: return self._rop("add", o)
-    def __sub__(self, o: Any) -> Any: return self._op("sub", o)
-    def __rsub__(self, o: Any) -> Any: return self._rop("sub", o)
-    def __mul__(self, o: Any) -> Any: return self._op("mul", o)
-    def __rmul__(self, o: Any) -> Any: return self._rop("mul", o)
-    def __truediv__(self, o: Any) -> Any: return self._op("div", o)
-    def __rtruediv__(self, o: Any) -> Any: return self._rop("div", o)
-    def __neg__(self) -> Any: return self._op("neg")
-    def __pos__(self) -> Sym: return self
-    def __abs__(self) -> Any: return self._op("abs")
-    def __lt__(self, o: Any) -> Any: return self._op("lt", o)
-    def __le__(self, o: Any) -> Any: return self._op("le", o)
-    def __gt__(self, o: Any) -> Any: return self._op("gt", o)
-    def __ge__(self, o: Any) -> Any: return self._op("ge", o)
-    def __and__(self, o: Any) -> Any: return self._op("and", o)
-    def __rand__(self, o: Any) -> Any: return self._rop("and", o)
-    def __or__(self, o: Any) -> Any: return self._op("or", o)
-    def __ror__(self, o: Any) -> Any: return self._rop("or", o)
-    def __invert__(self) -> Any: return self._op("not")
+    def __pos__(self) -> Sym:
+        return self
 
     def __eq__(self, o: Any) -> Any:
         return self._op("eq", o)
@@ -329,22 +307,23 @@ class Sym:
 
     def __pow__(self, p: Any) -> Any:
         if p == 2:
-            return self * self  # what x**2 rounds to (both are correctly rounded)
+            return self._op("mul", self)  # x * x: what x**2 rounds to (both are correctly rounded)
         raise TraceError(f"x ** {p!r} is not traced")
 
+    def _sampled(self, refusal: str) -> float:
+        """The sample value of a lane-uniform node, recorded as a guard; ``refusal`` if the
+        value differs between lanes."""
+        if self.value is None:
+            raise TraceError(refusal)
+        value = float(self.value)
+        self.trace.guards.append(Guard(self.index, value))
+        return value
+
     def __bool__(self) -> bool:
-        value = self.value
-        if value is None:
-            raise TraceError("a law branches on a value that differs between runs; use select()")
-        self.trace.guards.append(Guard(self.index, float(value)))
-        return bool(value)
+        return bool(self._sampled("a law branches on a value that differs between runs; use select()"))
 
     def __float__(self) -> float:
-        value = self.value
-        if value is None:
-            raise TraceError("a traced value that differs between runs was turned into a float")
-        self.trace.guards.append(Guard(self.index, float(value)))
-        return float(value)
+        return self._sampled("a traced value that differs between runs was turned into a float")
 
     def __int__(self) -> int:
         return int(self.__float__())
@@ -398,6 +377,26 @@ for _name, _op in (("sin", "sin"), ("cos", "cos"), ("exp", "exp"), ("log", "log"
                    ("sqrt", "sqrt"), ("arctan", "atan"), ("tanh", "tanh"), ("arctan2", "atan2"),
                    ("hypot", "hypot"), ("floor", "floor"), ("ceil", "ceil")):
     setattr(Sym, _name, _method(_op))
+
+
+# Python's operators on a Sym: the operation and, for the reflected form (2.0 - x), its name
+_OPERATORS = {"add": ("__add__", "__radd__"), "sub": ("__sub__", "__rsub__"),
+              "mul": ("__mul__", "__rmul__"), "div": ("__truediv__", "__rtruediv__"),
+              "lt": ("__lt__", None), "le": ("__le__", None), "gt": ("__gt__", None),
+              "ge": ("__ge__", None), "and": ("__and__", "__rand__"), "or": ("__or__", "__ror__"),
+              "neg": ("__neg__", None), "abs": ("__abs__", None), "not": ("__invert__", None)}
+
+
+def _operator(op: str, reflected: bool) -> Callable[..., Any]:
+    def method(self: Sym, *other: Any) -> Any:
+        return self._rop(op, *other) if reflected else self._op(op, *other)
+    return method
+
+
+for _op_name, (_forward, _reflected) in _OPERATORS.items():
+    setattr(Sym, _forward, _operator(_op_name, False))
+    if _reflected:
+        setattr(Sym, _reflected, _operator(_op_name, True))
 
 
 def is_traced(value: object) -> bool:
