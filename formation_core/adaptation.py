@@ -4,6 +4,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from formation_core.angles import components, reals
+from formation_core.trace import is_traced, vector
+
 
 def check_adaptation(adaptation_gain: tuple[float, float], slip_bounds: tuple[float, float]) -> None:
     """Raise ValueError unless every beta_k > 0 and 0 < low < high."""
@@ -22,7 +25,9 @@ def update_slip_estimate(
     Clipping the Euler step is the discrete projection operator: it never moves the estimate away
     from a true slip that lies inside the bounds, so V2 keeps its non-increasing property.
     """
-    stepped = np.asarray(slip_estimate, dtype=float) + dt * np.asarray(slip_rate, dtype=float)
+    stepped = reals(slip_estimate) + dt * reals(slip_rate)
+    if is_traced(stepped):  # a compiled kernel's lane: the same clip, wheel by wheel
+        return vector([np.clip(s, bounds[0], bounds[1]) for s in components(stepped)])
     return np.clip(stepped, bounds[0], bounds[1])
 
 

@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from formation_core import metrics
+from formation_core.adaptation import update_slip_estimate
 from formation_core.angles import stack_last
 from formation_core.follower import FollowerMode, follower_law, target_of
 from formation_core.kinematics import (
@@ -568,8 +569,8 @@ def _command_leader(state: _State, lay: _Layout, pose_ref: FloatArray, ref_vel: 
     mu = state.mu_hat[:, 0]
     wheels = _wheels(cmd.v_desired, cmd.omega_desired, mu, leader)
     if k > 0:
-        state.mu_hat[:, 0] = np.where(adaptive[:, None], np.clip(mu + h * cmd.slip_rate,
-                                                                 *gains.slip_bounds), mu)
+        state.mu_hat[:, 0] = np.where(adaptive[:, None],
+                                      update_slip_estimate(mu, cmd.slip_rate, h, gains.slip_bounds), mu)
     return wheels
 
 
@@ -603,8 +604,8 @@ def _command_followers(state: _State, lay: _Layout, wheels: FloatArray, commande
     mu = state.mu_hat[:, 1:][:, cols]
     wheels[:, 1:][:, cols] = _wheels(cmd.v_desired, cmd.omega_desired, mu, first)
     adapt = adaptive[:, cols] & state.stepped[commanded]
-    state.mu_hat[:, 1:][:, cols] = np.where(adapt[..., None],
-                                            np.clip(mu + h * cmd.slip_rate, *gains.slip_bounds), mu)
+    state.mu_hat[:, 1:][:, cols] = np.where(
+        adapt[..., None], update_slip_estimate(mu, cmd.slip_rate, h, gains.slip_bounds), mu)
     state.stepped[commanded] = True
 
 

@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from formation_core import metrics
+from formation_core.adaptation import update_slip_estimate
 from formation_core.angles import components, stack_last
 from formation_core.follower import FollowerMode, follower_law, target_of
 from formation_core.kinematics import integrate_pose, unicycle_step
@@ -136,10 +137,10 @@ def _sources(nodes: list[EstimateArrays], index: np.ndarray) -> EstimateArrays:
 
 
 def _adapt(mu: Any, rate: Any, adaptive: Any, h: float, bounds: tuple[float, float]) -> list[Any]:
-    """The slip estimate after a command, per wheel: as the batch's np.where(adaptive, np.clip(
-    mu + h rate, bounds), mu)."""
-    return [np.where(adaptive > 0.5, np.clip(m + h * r, *bounds), m)
-            for m, r in zip(components(mu), components(rate), strict=True)]
+    """The slip estimate after a command, per wheel: as the batch's np.where(adaptive,
+    update_slip_estimate(...), mu)."""
+    stepped = components(update_slip_estimate(mu, rate, h, bounds))
+    return [np.where(adaptive > 0.5, s, m) for s, m in zip(stepped, components(mu), strict=True)]
 
 
 Outputs = list[tuple[str, int, int]]  # (space, slot, node): store node into slot of space
