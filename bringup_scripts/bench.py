@@ -154,10 +154,9 @@ def kernel_build(topology: str) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as cache:
         os.environ["SWARM_KERNEL_CACHE"] = cache
         try:
-            trace, outputs = batch_kernel.trace_tick(config, lay, h)
-            source = batch_kernel.c_source(trace, outputs, 0)
+            source = batch_kernel.source_for(config, lay, h)
             start = time.perf_counter()
-            batch_kernel.build(source)
+            batch_kernel.build(source.text)
             seconds = time.perf_counter() - start
             size = sum(f.stat().st_size for f in Path(cache).glob("*.so"))
         finally:
@@ -165,7 +164,7 @@ def kernel_build(topology: str) -> dict[str, Any]:
                 os.environ.pop("SWARM_KERNEL_CACHE", None)
             else:
                 os.environ["SWARM_KERNEL_CACHE"] = previous
-    return {"seconds": seconds, "nodes": len(trace.live([n for _, _, n in outputs])), "bytes": size}
+    return {"seconds": seconds, "nodes": source.nodes, "bytes": size}
 
 
 def batch_bench(sizes: tuple[int, ...], duration_s: float, cpu: int | None = None,

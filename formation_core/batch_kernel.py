@@ -264,7 +264,7 @@ def trace_tick(config: SwarmConfig, lay: _Layout, sample_dt: float) -> tuple[Tra
     return t, outputs
 
 
-def c_source(t: Trace, outputs: Outputs, ticks: int) -> str:
+def c_source(t: Trace, outputs: Outputs) -> str:
     """The kernel: every run of [lo, hi) through ``ticks`` ticks, BLOCK runs at a time (hi - lo
     a multiple of BLOCK: see :func:`call`)."""
     decls = []
@@ -426,6 +426,31 @@ class Kernel:
 _KERNELS: dict[str, Kernel] = {}
 
 
+@dataclass
+class Source:
+    """A scenario's traced tick and the C of its kernel."""
+
+    trace: Trace
+    outputs: Outputs
+    text: str
+
+    @property
+    def nodes(self) -> int:
+        """The operations of one tick of one run (live nodes of the trace)."""
+        return len(self.trace.live([node for _, _, node in self.outputs]))
+
+
+def source_for(config: SwarmConfig, lay: _Layout, sample_dt: float) -> Source:
+    """The traced steady tick of ``config`` and its kernel's C; KernelUnavailableError if a law
+    does something the tracer does not take."""
+    try:
+        t, outputs = trace_tick(config, lay, sample_dt)
+    except (TraceError, TypeError, ValueError) as error:  # an operation the tracer does not take
+        line = (str(error).splitlines() or [type(error).__name__])[0]
+        raise KernelUnavailableError(f"the laws could not be traced: {line}") from None
+    return Source(t, outputs, c_source(t, outputs))
+
+
 # What building a kernel costs, per live node of its trace, rounded up: gcc 12 -O3 on this
 # project's 2-core VM took 0.4-0.7 ms per node (triangle.yaml: 1741 nodes, 0.7 s; wedge8.yaml:
 # 3989 nodes, 2.5 s; `swarm bench batch` prints it).
@@ -448,20 +473,15 @@ def kernel_for(config: SwarmConfig, lay: _Layout, sample_dt: float,
     first = lay.followers[0] if lay.followers else None
     if first is not None and not first.delay_aware:
         raise KernelUnavailableError("the printed observer (delay_aware: false) runs in numpy only")
-    try:
-        t, outputs = trace_tick(config, lay, sample_dt)
-    except (TraceError, TypeError, ValueError) as error:  # an operation the tracer does not take
-        line = (str(error).splitlines() or [type(error).__name__])[0]
-        raise KernelUnavailableError(f"the laws could not be traced: {line}") from None
-    source = c_source(t, outputs, 0)
-    if build_budget_s is not None and not is_built(source):
-        cost = BUILD_S_PER_NODE * len(t.live([node for _, _, node in outputs]))
+    source = source_for(config, lay, sample_dt)
+    if build_budget_s is not None and not is_built(source.text):
+        cost = BUILD_S_PER_NODE * source.nodes
         if cost > build_budget_s:
             raise KernelUnavailableError(
                 f"not built yet, and building it (~{cost:.0f} s) would take longer than numpy's "
                 f"ticks (~{build_budget_s:.1f} s); engine 'compiled' builds it")
     n, f = len(lay.followers) + 1, len(lay.followers)
-    kernel = Kernel(t, build(source), _state_slots(n, f), _const_slots(n), _tick_slots())
+    kernel = Kernel(source.trace, build(source.text), _state_slots(n, f), _const_slots(n), _tick_slots())
     _KERNELS[key] = kernel
     return kernel
 
@@ -510,7 +530,7 @@ def run(kernel: Kernel, state: _State, score: _Metrics, slip: np.ndarray, adapti
         cs[kernel.consts.names[f"slip{j}.0"]] = slip[:, j, 0]
         cs[kernel.consts.names[f"slip{j}.1"]] = slip[:, j, 1]
         cs[kernel.consts.names[f"adaptive{j}"]] = adaptive[:, j]
-    _store(call(kernel.function, st, cs, ticks), kernel.state, state, score, f)
+    _store(call(kernel.function, st, cs, ticks), kernel.state, columns, state)
 
 
 def call(function: Any, st: np.ndarray, cs: np.ndarray, ticks: np.ndarray) -> np.ndarray:
@@ -571,30 +591,14 @@ def _estimate_column(e: EstimateArrays, col: int | None, k: int) -> np.ndarray:
     return pick((e.v, e.v_rate, e.omega, e.omega_rate)[k - 6])
 
 
-def _store(st: np.ndarray, slots: _Slots, state: _State, score: _Metrics, f: int) -> None:
-    v = {name: st[slot] for name, slot in slots.names.items()}
-    n = f + 1
-    for j in range(n):
-        for c in range(3):
-            state.pose[:, j, c] = v[f"pose{j}.{c}"]
-        for c in range(2):
-            state.twist[:, j, c] = v[f"twist{j}.{c}"]
-            state.wheels[:, j, c] = v[f"wheels{j}.{c}"]
-            state.mu_hat[:, j, c] = v[f"mu{j}.{c}"]
-    for i in range(f):
-        e = state.estimate
-        for c in range(3):
-            e.pose[:, i, c] = v[f"est{i}.{ESTIMATE_FIELDS[c]}"]
-            e.pose_rate[:, i, c] = v[f"est{i}.{ESTIMATE_FIELDS[3 + c]}"]
-        for a, name in zip((e.v, e.v_rate, e.omega, e.omega_rate), ESTIMATE_FIELDS[6:], strict=True):
-            a[:, i] = v[f"est{i}.{name}"]
-        state.offset_world[:, i, 0] = v[f"off{i}.0"]
-        state.offset_world[:, i, 1] = v[f"off{i}.1"]
-        score.formation[:, i] = v[f"m.form{i}"]
-        score.formation_late[:, i] = v[f"m.form_late{i}"]
-    score.leader[:] = v["m.leader"]
-    score.leader_late[:] = v["m.leader_late"]
-    fields = [v[f"lodom.{name}"] for name in ESTIMATE_FIELDS]
+def _store(st: np.ndarray, slots: _Slots, columns: dict[str, np.ndarray], state: _State) -> None:
+    """The kernel's lanes back into the numpy batch's state, through the views of
+    :func:`_columns`; the leader's last odometry and twist, which the batch replaces rather than
+    updates, as new arrays."""
+    for name, slot in slots.names.items():
+        if not name.startswith(("lodom.", "ltwist.")):
+            columns[name][...] = st[slot]
+    fields = [st[slots.names[f"lodom.{name}"]] for name in ESTIMATE_FIELDS]
     state.leader_odom = EstimateArrays(np.stack(fields[0:3], axis=-1), np.stack(fields[3:6], axis=-1),
                                        *fields[6:])
-    state.leader_twist = np.stack([v["ltwist.0"], v["ltwist.1"]], axis=-1)
+    state.leader_twist = np.stack([st[slots.names["ltwist.0"]], st[slots.names["ltwist.1"]]], axis=-1)

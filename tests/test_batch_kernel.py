@@ -239,7 +239,7 @@ def compiled_outputs(t: trace.Trace, outputs: list[trace.Sym], inputs: np.ndarra
     slots = max(inputs.shape[0], len(outputs))
     st = np.zeros((slots, inputs.shape[1]))
     st[:inputs.shape[0]] = inputs
-    source = batch_kernel.c_source(t, [("st", k, o.index) for k, o in enumerate(outputs)], 0)
+    source = batch_kernel.c_source(t, [("st", k, o.index) for k, o in enumerate(outputs)])
     out = batch_kernel.call(batch_kernel.build(source), st, np.zeros((1, st.shape[1])), np.zeros((1, 1)))
     return out[:len(outputs)]
 
@@ -333,8 +333,7 @@ def test_a_damaged_cached_kernel_is_built_again(monkeypatch: pytest.MonkeyPatch,
     monkeypatch.setattr(batch_kernel, "_LOADED", {})
     cfg = config("leader.yaml")
     lay = batch._layout(cfg)
-    t, outputs = batch_kernel.trace_tick(cfg, lay, 1.0 / cfg.rate_hz)
-    _, library = batch_kernel._library(batch_kernel.c_source(t, outputs, 0))
+    _, library = batch_kernel._library(batch_kernel.source_for(cfg, lay, 1.0 / cfg.rate_hz).text)
     library.write_bytes(b"\x7fELF" + bytes(96))  # where the kernel will be looked for
     runs = runs_of(cfg, 3)
     got = simulate_batch(runs, 2.0, engine="compiled")
