@@ -452,8 +452,8 @@ def source_for(config: SwarmConfig, lay: _Layout, sample_dt: float) -> Source:
 
 
 # What building a kernel costs, per live node of its trace, rounded up: gcc 12 -O3 on this
-# project's 2-core VM took 0.4-0.7 ms per node (triangle.yaml: 1741 nodes, 0.7 s; wedge8.yaml:
-# 3989 nodes, 2.5 s; `swarm bench batch` prints it).
+# project's 2-core VM took 0.4-0.7 ms per node (triangle.yaml: 1741 nodes then, 0.7 s; wedge8.yaml:
+# 3989 nodes, 2.5 s; now 1727 and 3955; `swarm bench batch` prints it).
 BUILD_S_PER_NODE = 1e-3
 
 
