@@ -336,24 +336,25 @@ class Sym:
     def all(self) -> bool:
         return False
 
+    def _apply(self, op: str, operands: Sequence[Any]) -> Any:
+        """``op`` of operands of which one is this Sym; with a traced vector among them,
+        element by element, as an object array."""
+        if any(isinstance(x, np.ndarray) and x.ndim > 0 for x in operands):
+            trace = self.trace
+            return np.frompyfunc(lambda *a: trace.apply(op, *a), len(operands), 1)(*operands)
+        return self.trace.apply(op, *operands)
+
     def __array_ufunc__(self, ufunc: Any, method: str, *inputs: Any, **kwargs: Any) -> Any:
         op = _UFUNCS.get(ufunc)
         if method != "__call__" or op is None or kwargs:
             raise TraceError(f"numpy {ufunc.__name__}.{method} is not traced")
-        if any(isinstance(x, np.ndarray) and x.ndim > 0 for x in inputs):
-            trace = self.trace  # a traced vector: element by element, as an object array
-            return np.frompyfunc(lambda *a: trace.apply(op, *a), len(inputs), 1)(*inputs)
-        return self.trace.apply(op, *inputs)
+        return self._apply(op, inputs)
 
     def __array_function__(self, func: Any, types: Any, args: Any, kwargs: Any) -> Any:
         if func is np.where and len(args) == 3 and not kwargs:
             return self.trace.apply("where", *args)
-        if func is np.clip and not kwargs:
-            x, lo, hi = args
-            if any(isinstance(a, np.ndarray) and a.ndim > 0 for a in args):
-                trace = self.trace
-                return np.frompyfunc(lambda *a: trace.apply("clip", *a), 3, 1)(x, lo, hi)
-            return self.trace.apply("clip", x, lo, hi)
+        if func is np.clip and len(args) == 3 and not kwargs:
+            return self._apply("clip", args)
         if func is np.sinc and not kwargs:
             y = _np_sinc_y(args[0])
             return np.sin(y) / y
@@ -363,20 +364,6 @@ class Sym:
 
     def __repr__(self) -> str:
         return f"Sym({self.trace.ops[self.index]} #{self.index})"
-
-
-def _method(op: str) -> Callable[..., Any]:
-    def method(self: Sym, *others: Any) -> Any:
-        return self.trace.apply(op, self, *others)
-    method.__name__ = op
-    return method
-
-
-# what numpy's object loops call on an element (np.cos of an object array calls x.cos())
-for _name, _op in (("sin", "sin"), ("cos", "cos"), ("exp", "exp"), ("log", "log"),
-                   ("sqrt", "sqrt"), ("arctan", "atan"), ("tanh", "tanh"), ("arctan2", "atan2"),
-                   ("hypot", "hypot"), ("floor", "floor"), ("ceil", "ceil")):
-    setattr(Sym, _name, _method(_op))
 
 
 # Python's operators on a Sym: the operation and, for the reflected form (2.0 - x), its name
@@ -390,7 +377,15 @@ _OPERATORS = {"add": ("__add__", "__radd__"), "sub": ("__sub__", "__rsub__"),
 def _operator(op: str, reflected: bool) -> Callable[..., Any]:
     def method(self: Sym, *other: Any) -> Any:
         return self._rop(op, *other) if reflected else self._op(op, *other)
+    method.__name__ = op
     return method
+
+
+# what numpy's object loops call on an element (np.cos of an object array calls x.cos())
+for _name, _op in (("sin", "sin"), ("cos", "cos"), ("exp", "exp"), ("log", "log"),
+                   ("sqrt", "sqrt"), ("arctan", "atan"), ("tanh", "tanh"), ("arctan2", "atan2"),
+                   ("hypot", "hypot"), ("floor", "floor"), ("ceil", "ceil")):
+    setattr(Sym, _name, _operator(_op, False))
 
 
 for _op_name, (_forward, _reflected) in _OPERATORS.items():
