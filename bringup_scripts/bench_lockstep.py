@@ -146,10 +146,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="DDS domain of the runs (default: one derived from the process id)")
     parser.add_argument("--keep", type=Path, default=None, help="keep the bags in this directory")
     parser.add_argument("--json", action="store_true", help="print the runs as JSON")
-    parser.add_argument("--realtime", type=int, nargs="?", const=realtime.DEFAULT_PRIORITY,
-                        default=None, metavar="PRIORITY",
-                        help="run them with swarm run --realtime (SCHED_FIFO, default priority "
-                             f"{realtime.DEFAULT_PRIORITY})")
+    realtime.add_argument(parser, "the runs (swarm run --realtime)")
 
 
 def run(args: argparse.Namespace) -> int:

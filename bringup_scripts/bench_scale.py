@@ -718,10 +718,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "before the first tick (not once per topic) and gives its hosts "
                              f"{READY_TIMEOUT_BASE_S:g} s + {READY_TIMEOUT_PER_ROBOT_S:g} s per "
                              "robot to come up; the ticking run is the same either way")
-    parser.add_argument("--realtime", type=int, nargs="?", const=realtime.DEFAULT_PRIORITY,
-                        default=None, metavar="PRIORITY",
-                        help="run this benchmark and every process of its runs under SCHED_FIFO "
-                             f"(swarm run --realtime; default priority {realtime.DEFAULT_PRIORITY})")
+    realtime.add_argument(parser, "this benchmark and every process of its runs")
     parser.add_argument("--costs", action="store_true",
                         help="print the CPU time of the pieces of a robot-tick (build, "
                              "serialize, publish, deserialize a message; a plant step); run "
@@ -761,12 +758,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     say = (lambda _: None) if args.quiet else (lambda text: print(text, file=sys.stderr,
                                                                    flush=True))
-    if args.realtime is not None:  # before the probe's threads and the runs: they inherit it
-        try:
-            realtime.enter(args.realtime)
-        except realtime.RealtimeError as exc:
-            print(f"swarm: error: --realtime: {exc}", file=sys.stderr)
-            return 2
+    if not realtime.enter_or_say(args.realtime):  # before the probe's threads and the runs
+        return 2
     dds.configure(args.domain_id)
 
     def interrupt(signum: int, frame: Any) -> None:

@@ -15,15 +15,11 @@ def _run(args: argparse.Namespace) -> int:
     from bringup_scripts import report
     from bringup_scripts.run import RunOptions, run
 
-    if args.realtime is not None:  # before any thread or process starts: they all inherit it
-        try:
-            realtime.enter(args.realtime)
-        except realtime.RealtimeError as exc:
-            print(f"swarm: error: --realtime: {exc}", file=sys.stderr)
-            return 2
-        if not args.quiet:
-            print(f"swarm: real-time scheduling, SCHED_FIFO {args.realtime}, for every process "
-                  f"of the run", file=sys.stderr)
+    if not realtime.enter_or_say(args.realtime):  # before any thread or process: they inherit it
+        return 2
+    if args.realtime is not None and not args.quiet:
+        print(f"swarm: real-time scheduling, SCHED_FIFO {args.realtime}, for every process of the "
+              f"run", file=sys.stderr)
 
     options = RunOptions(
         duration_s=args.duration, out_dir=Path(args.out),
@@ -261,12 +257,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lockstep", action="store_true",
                    help="advance the clock only when every robot has answered the last tick: "
                         "reproducible, never falls behind")
-    p.add_argument("--realtime", type=_positive_int, nargs="?", const=realtime.DEFAULT_PRIORITY,
-                   default=None, metavar="PRIORITY",
-                   help=f"run every process of the run under SCHED_FIFO (default priority "
-                        f"{realtime.DEFAULT_PRIORITY}): "
-                        "a robot's turn of a tick is not cut by another process's time slice "
-                        "(needs CAP_SYS_NICE or ulimit -r >= PRIORITY)")
+    realtime.add_argument(p, "every process and thread of the run, so that no other process's "
+                             "time slice cuts a robot's turn of a tick,")
     p.add_argument("--executor", choices=("events", "single"), default="events",
                    help="rclpy executor of every process (default: EventsExecutor)")
     p.add_argument("--no-intra-process", action="store_true",

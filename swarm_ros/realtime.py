@@ -16,9 +16,11 @@ lock the machine.
 """
 from __future__ import annotations
 
+import argparse
 import contextlib
 import os
 import resource
+import sys
 
 DEFAULT_PRIORITY = 10  # above every SCHED_OTHER task, below the kernel's threaded IRQs (50)
 
@@ -44,6 +46,28 @@ def enter(priority: int = DEFAULT_PRIORITY) -> None:
                             ) from None
 
 
+def add_argument(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--realtime [PRIORITY]`` on a command line: None when absent, DEFAULT_PRIORITY when
+    given bare; :func:`enter` checks the value."""
+    parser.add_argument("--realtime", type=int, nargs="?", const=DEFAULT_PRIORITY, default=None,
+                        metavar="PRIORITY",
+                        help=f"run {what} under SCHED_FIFO (default priority {DEFAULT_PRIORITY}; needs "
+                             "CAP_SYS_NICE or ulimit -r >= PRIORITY)")
+
+
+def enter_or_say(priority: int | None) -> bool:
+    """:func:`enter` for a command asked ``--realtime priority`` (None: not asked, nothing to
+    do); False after saying on stderr, in one line, why it cannot."""
+    if priority is None:
+        return True
+    try:
+        enter(priority)
+    except RealtimeError as exc:
+        print(f"swarm: error: --realtime: {exc}", file=sys.stderr)
+        return False
+    return True
+
+
 def leave() -> None:
     """Back to the default scheduler (for work after the run, such as its report)."""
     if hasattr(os, "sched_setscheduler"):
@@ -63,7 +87,6 @@ def available(priority: int = DEFAULT_PRIORITY) -> str | None:
     """None if :func:`enter` would succeed here, else why not (tried in a child process, so that
     this one's scheduling stays as it is)."""
     import subprocess
-    import sys
 
     code = f"from swarm_ros import realtime\nrealtime.enter({int(priority)})"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
