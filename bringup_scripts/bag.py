@@ -9,14 +9,22 @@ Messages are the raw CDR bytes rclpy hands to ``raw=True`` subscriptions, so rec
 needs no deserialization. The writer finishes the current chunk and flushes the file at
 least every ``flush_period_s``; after a SIGKILL, :func:`recover_bag` salvages every intact
 chunk and rewrites a complete bag in place.
+
+The writer writes one file; the readers and :func:`recover_bag` also take a bag that rosbag2
+split into several (``<bag>_0.mcap``, ``<bag>_1.mcap``, ... in the order metadata.yaml lists
+them, each with its own summary, channel and schema ids): every reader reads every file, in
+log-time order, and knows a topic by its name. :func:`bag_files` is the one place that knows
+which files a bag has.
 """
 
 from __future__ import annotations
 
 import bisect
 import contextlib
+import heapq
 import os
 import queue
+import re
 import struct
 import threading
 import time
@@ -52,8 +60,9 @@ from mcap.summary import Summary
 from mcap.writer import MCAP0_MAGIC, CompressionType
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-__all__ = ["BagError", "BagMessage", "BagWriter", "bag_message_counts", "bag_topics",
-           "qos_profile_yaml", "read_messages", "recover_bag"]
+__all__ = ["BagError", "BagFile", "BagMessage", "BagWriter", "RawMessage", "TopicInfo", "bag_files",
+           "bag_message_counts", "bag_metadata", "bag_topics", "qos_profile_yaml", "read_messages",
+           "read_raw", "read_summaries", "recover_bag", "topic_infos"]
 
 LIBRARY = "slipswarm-bag/0.1"
 STATE_KEY = "slipswarm_bag_state"  # custom_data marker: provisional | closed | recovered
@@ -139,6 +148,11 @@ def _atomic_write(path: Path, text: str) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def _write_bag_metadata(bag_dir: Path, info: dict[str, Any], dump: Callable[[Any], str]) -> None:
+    """metadata.yaml of ``bag_dir`` written atomically: ``info`` under rosbag2's key."""
+    _atomic_write(bag_dir / "metadata.yaml", dump({"rosbag2_bagfile_information": info}))
 
 
 # One Message record's fixed part: opcode, record length, channel id, sequence, log time, publish time.
@@ -737,9 +751,8 @@ class BagWriter:
     def _write_metadata(self) -> None:
         # a provisional bag's file is rewritten at every registration: the fast dumper; the
         # final one (closed, recovered) formatted like ros2 bag's
-        dump = _dump_fast if self._state == "provisional" else _dump
-        _atomic_write(self.bag_dir / "metadata.yaml",
-                      dump({"rosbag2_bagfile_information": self._metadata()}))
+        _write_bag_metadata(self.bag_dir, self._metadata(),
+                            _dump_fast if self._state == "provisional" else _dump)
 
     def _finish_file(self, state: str) -> None:
         self._closed = True
@@ -770,30 +783,67 @@ class BagWriter:
         self.close()
 
 
-# ---------------------------------------------------------------------- recovery
+# ------------------------------------------------------------------------- files
 # libyaml's safe loader when PyYAML has it (the same documents, about 10x faster than the pure
 # Python one: a 32-topic metadata.yaml took 0.1 s, a share of every swarm report)
 _SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_TRAILING_INDEX = re.compile(r"^(.*?)(\d+)$")
 
 
 def _safe_yaml(text: str) -> Any:
     return yaml.load(text, Loader=_SAFE_LOADER)  # noqa: S506 - a safe loader
 
 
-def _mcap_path(bag_dir: Path) -> Path:
-    meta = bag_dir / "metadata.yaml"
-    if meta.exists():
-        try:
-            info = _safe_yaml(meta.read_text())["rosbag2_bagfile_information"]
-            return bag_dir / Path(info["relative_file_paths"][0]).name
-        except (yaml.YAMLError, KeyError, IndexError, TypeError):
-            pass
-    files = sorted(bag_dir.glob("*.mcap"))
-    if len(files) != 1:
-        raise BagError(f"{bag_dir}: expected exactly one .mcap file, found {len(files)}")
-    return files[0]
+def bag_metadata(bag_dir: Path | str) -> dict[str, Any]:
+    """The ``rosbag2_bagfile_information`` mapping of the bag's metadata.yaml; empty if the file
+    is missing or is not rosbag2 metadata (a bag whose recorder was killed may have none)."""
+    try:
+        info = _safe_yaml((Path(bag_dir) / "metadata.yaml").read_text())
+        info = info["rosbag2_bagfile_information"]
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError):
+        return {}
+    return info if isinstance(info, dict) else {}
 
 
+def _file_order(path: Path) -> tuple[str, int, str]:
+    """Sort key of a bag's MCAP files found without metadata.yaml: rosbag2 names them
+    ``<bag>_<index>.mcap``, so by name before the index, then by the index as a number (``_10``
+    after ``_9``)."""
+    match = _TRAILING_INDEX.match(path.stem)
+    return (match[1], int(match[2]), path.name) if match else (path.stem, -1, path.name)
+
+
+def bag_files(bag_dir: Path | str) -> list[Path]:
+    """The MCAP files of a bag in their order: those metadata.yaml lists (``relative_file_paths``,
+    rosbag2's order of recording), else every ``*.mcap`` of the directory by index.
+
+    Raises
+    ------
+    BagError
+        Not a directory, no MCAP file, a listed file missing, or a storage other than MCAP.
+    """
+    bag_dir = Path(bag_dir)
+    if not bag_dir.is_dir():
+        raise BagError(f"{bag_dir}: " + ("not a bag directory" if bag_dir.exists()
+                                         else "no such bag directory"))
+    info = bag_metadata(bag_dir)
+    storage = info.get("storage_identifier", "mcap")
+    if storage != "mcap":
+        raise BagError(f"{bag_dir}: storage {storage!r}; only MCAP bags can be read")
+    listed = info.get("relative_file_paths")
+    if isinstance(listed, list) and listed and all(isinstance(p, str) for p in listed):
+        paths = [bag_dir / Path(p).name for p in listed]
+        missing = [p.name for p in paths if not p.is_file()]
+        if missing:
+            raise BagError(f"{bag_dir}: missing {', '.join(missing)}, listed in metadata.yaml")
+        return paths
+    paths = sorted((p for p in bag_dir.glob("*.mcap") if p.is_file()), key=_file_order)
+    if not paths:
+        raise BagError(f"{bag_dir}: not a bag (no metadata.yaml listing its files, no .mcap file)")
+    return paths
+
+
+# ---------------------------------------------------------------------- recovery
 def _salvage(path: Path) -> tuple[dict[int, Schema], dict[int, Channel], list[Message], bool]:
     """Read records in file order until the first damaged one; True if the footer was reached."""
     schemas: dict[int, Schema] = {}
@@ -820,23 +870,33 @@ def _salvage(path: Path) -> tuple[dict[int, Schema], dict[int, Channel], list[Me
 def recover_bag(bag_dir: Path | str) -> int:
     """Rebuild a bag whose writer died and return its message count.
 
-    Every intact chunk is salvaged; the new MCAP is written next to the old one and
-    atomically replaces it, then metadata.yaml is. A cleanly closed bag is left alone.
+    Every intact chunk of every file is salvaged; each file is rewritten next to itself and
+    atomically replaces it, one file at a time, then metadata.yaml is (listing every file, with
+    the total count). A bag that is not provisional and whose files are complete and hold the
+    count metadata.yaml states is left alone.
     """
     bag_dir = Path(bag_dir)
-    path = _mcap_path(bag_dir)
-    if not path.exists():
-        raise BagError(f"{bag_dir}: missing {path.name}")
-    schemas, channels, messages, complete = _salvage(path)
-    try:
-        info = _safe_yaml((bag_dir / "metadata.yaml").read_text())
-        info = info["rosbag2_bagfile_information"]
-    except (OSError, yaml.YAMLError, KeyError, TypeError):
-        info = {}
-    info = info if isinstance(info, dict) else {}
-    if complete and (info.get("custom_data") or {}).get(STATE_KEY) in ("closed", "recovered") \
-            and info.get("message_count") == len(messages):
-        return len(messages)
+    paths = bag_files(bag_dir)
+    info = bag_metadata(bag_dir)
+    if (info.get("custom_data") or {}).get(STATE_KEY) != "provisional":
+        # (a second read of each file if the bag does need recovery: the messages of one file
+        # at a time are held in memory, not the whole bag's)
+        scans = [_salvage(path) for path in paths]
+        count = sum(len(messages) for _, _, messages, _ in scans)
+        if all(complete for *_, complete in scans) and info.get("message_count") == count:
+            return count
+        del scans
+    files = [_rewrite_file(bag_dir, path, info) for path in paths]
+    merged = _merge_metadata(files)
+    merged["custom_data"] = {STATE_KEY: "recovered"}
+    _write_bag_metadata(bag_dir, merged, _dump)
+    return int(merged["message_count"])
+
+
+def _rewrite_file(bag_dir: Path, path: Path, info: dict[str, Any]) -> dict[str, Any]:
+    """Salvage one file of the bag and write it again in place; its metadata as a bag of its own
+    (as :meth:`BagWriter._metadata` gives it)."""
+    schemas, channels, messages, _ = _salvage(path)
     tmp = path.with_name(path.name + ".recover.tmp")
     w = BagWriter.__new__(BagWriter)  # same writer, but into tmp and with no provisional state
     w._open(bag_dir, tmp, path.name, 4 * 1024 * 1024, float("inf"), "recovered")
@@ -867,8 +927,34 @@ def recover_bag(bag_dir: Path | str) -> int:
         tmp.unlink(missing_ok=True)
         raise
     os.replace(tmp, path)
-    w._write_metadata()
-    return w.message_count
+    return w._metadata()
+
+
+def _merge_metadata(files: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The metadata of a bag from its files' own (each as :meth:`BagWriter._metadata` writes a
+    one-file bag's), in order: files listed in turn, counts summed per topic, the start and the
+    end of all. One file's is returned as it is."""
+    timed = [(f["starting_time"]["nanoseconds_since_epoch"], f["duration"]["nanoseconds"])
+             for f in files if f["message_count"]]
+    start = min((s for s, _ in timed), default=_EMPTY_START_NS)
+    end = max((s + d for s, d in timed), default=start)
+    topics: dict[str, dict[str, Any]] = {}
+    for f in files:
+        for t in f["topics_with_message_count"]:
+            name = t["topic_metadata"]["name"]
+            if name in topics:
+                topics[name]["message_count"] += t["message_count"]
+            else:
+                topics[name] = {"topic_metadata": t["topic_metadata"],
+                                "message_count": t["message_count"]}
+    merged = dict(files[0])
+    merged.update(duration={"nanoseconds": end - start},
+                  starting_time={"nanoseconds_since_epoch": start},
+                  message_count=sum(f["message_count"] for f in files),
+                  topics_with_message_count=list(topics.values()),
+                  relative_file_paths=[p for f in files for p in f["relative_file_paths"]],
+                  files=[entry for f in files for entry in f["files"]])
+    return merged
 
 
 # ----------------------------------------------------------------------- reading
@@ -882,8 +968,24 @@ class BagMessage:
     message: Any
 
 
-def _summary(bag_dir: Path | str) -> Summary:
-    path = _mcap_path(Path(bag_dir))
+class BagFile(NamedTuple):
+    """One MCAP file of a bag and its summary (schemas, channels, statistics, chunk indexes)."""
+
+    path: Path
+    summary: Summary
+
+
+class TopicInfo(NamedTuple):
+    """A topic of a bag over all its files: ``msgtype`` is empty for a channel without a schema
+    (not decodable, never written by :class:`BagWriter`)."""
+
+    name: str
+    msgtype: str
+    message_count: int
+    serialization_format: str
+
+
+def _file_summary(path: Path) -> Summary:
     try:
         with open(path, "rb") as f:
             summary = make_reader(f).get_summary()
@@ -894,26 +996,59 @@ def _summary(bag_dir: Path | str) -> Summary:
     return summary
 
 
+def read_summaries(bag_dir: Path | str) -> list[BagFile]:
+    """Every file of the bag (:func:`bag_files`) with its MCAP summary, in order.
+
+    Raises
+    ------
+    BagError
+        As :func:`bag_files`, or a file without a readable summary (its writer died: recover).
+    """
+    return [BagFile(path, _file_summary(path)) for path in bag_files(bag_dir)]
+
+
+def topic_infos(files: Sequence[BagFile]) -> list[TopicInfo]:
+    """The topics of ``files`` in order of appearance, channels of one topic in different files
+    taken as one (each file numbers its channels and schemas its own way): counts summed, from
+    the files' statistics records. BagError if files disagree on a topic's type."""
+    found: dict[str, TopicInfo] = {}
+    where: dict[str, str] = {}
+    for path, s in files:
+        counts = s.statistics.channel_message_counts if s.statistics else {}
+        for cid, c in s.channels.items():
+            schema = s.schemas.get(c.schema_id)
+            msgtype = schema.name if schema is not None else ""
+            known = found.get(c.topic)
+            if known is None:
+                found[c.topic] = TopicInfo(c.topic, msgtype, counts.get(cid, 0), c.message_encoding)
+                where[c.topic] = path.name
+                continue
+            if known.msgtype != msgtype:
+                raise BagError(f"{path.parent}: topic {c.topic} is {known.msgtype or 'untyped'} in "
+                               f"{where[c.topic]} but {msgtype or 'untyped'} in {path.name}")
+            found[c.topic] = known._replace(message_count=known.message_count + counts.get(cid, 0))
+    return list(found.values())
+
+
 def bag_topics(bag_dir: Path | str) -> dict[str, str]:
-    """Map topic -> message type, from the MCAP summary."""
-    s = _summary(bag_dir)
-    return {c.topic: s.schemas[c.schema_id].name for c in s.channels.values()}
+    """Map topic -> message type, from the MCAP summaries of every file of the bag (a channel
+    without a schema, which cannot be decoded or published, is left out)."""
+    return {t.name: t.msgtype for t in topic_infos(read_summaries(bag_dir)) if t.msgtype}
 
 
 def bag_message_counts(bag_dir: Path | str) -> dict[str, int]:
-    """Map topic -> message count, from the MCAP statistics record."""
-    s = _summary(bag_dir)
-    counts = s.statistics.channel_message_counts if s.statistics else {}
-    return {c.topic: counts.get(cid, 0) for cid, c in s.channels.items()}
+    """Map topic -> message count over every file of the bag, from the MCAP statistics records."""
+    return {t.name: t.message_count for t in topic_infos(read_summaries(bag_dir))}
 
 
 def read_messages(bag_dir: Path | str,
                   topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
-    """Yield messages of ``topics`` (all if None) in log-time order, deserialized with the
-    rosbags Jazzy typestore; types it lacks are registered from the bag's own schemas."""
-    summary = _summary(bag_dir)
+    """Yield messages of ``topics`` (all if None) of every file of the bag in log-time order,
+    deserialized with the rosbags Jazzy typestore; types it lacks are registered from the bag's
+    own schemas."""
+    files = read_summaries(bag_dir)
     store = _typestore()
-    missing = {s.name: s.data.decode() for s in summary.schemas.values()
+    missing = {s.name: s.data.decode() for _, summary in files for s in summary.schemas.values()
                if s.name not in store.types}
     if missing:
         store = get_typestore(Stores.ROS2_JAZZY)
@@ -921,12 +1056,11 @@ def read_messages(bag_dir: Path | str,
             store.register(get_types_from_msg(text, name))  # text includes its dependencies
     deserialize = store.deserialize_cdr
     wanted = None if topics is None else set(topics)
-    with open(_mcap_path(Path(bag_dir)), "rb") as f:
-        for schema, channel, msg in _iter_log_order(f, summary, wanted):
-            if schema is None:
-                continue  # a channel without a schema cannot be decoded (never written by us)
-            yield BagMessage(channel.topic, schema.name, msg.log_time,
-                             deserialize(msg.data, schema.name))
+    for schema, channel, msg in _iter_files(files, wanted):
+        if schema is None:
+            continue  # a channel without a schema cannot be decoded (never written by us)
+        yield BagMessage(channel.topic, schema.name, msg.log_time,
+                         deserialize(msg.data, schema.name))
 
 
 class RawMessage(NamedTuple):
@@ -940,15 +1074,53 @@ class RawMessage(NamedTuple):
 
 
 def read_raw(bag_dir: Path | str, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
-    """Yield the serialized messages of ``topics`` (all if None) in log-time order."""
-    summary = _summary(bag_dir)
+    """Yield the serialized messages of ``topics`` (all if None) of every file of the bag in
+    log-time order."""
     wanted = None if topics is None else set(topics)
-    with open(_mcap_path(Path(bag_dir)), "rb") as f:
-        for schema, channel, msg in _iter_log_order(f, summary, wanted):
-            if schema is not None:
-                data = msg.data
-                yield RawMessage(channel.topic, schema.name, msg.log_time,
-                                 data if type(data) is bytes else bytes(data))
+    for schema, channel, msg in _iter_files(read_summaries(bag_dir), wanted):
+        if schema is not None:
+            data = msg.data
+            yield RawMessage(channel.topic, schema.name, msg.log_time,
+                             data if type(data) is bytes else bytes(data))
+
+
+_Triple = tuple[Schema | None, Channel, "Message | _ChunkMessage"]
+
+
+def _time_range(summary: Summary) -> tuple[int, int] | None:
+    """(first, last) log time of a file's messages, None if it has none: from its statistics,
+    else its chunk indexes; (0, 2**64) if it says neither (it overlaps anything)."""
+    st = summary.statistics
+    if st is not None:
+        return (st.message_start_time, st.message_end_time) if st.message_count else None
+    if summary.chunk_indexes:
+        return (min(c.message_start_time for c in summary.chunk_indexes),
+                max(c.message_end_time for c in summary.chunk_indexes))
+    return (0, 2**64)
+
+
+def _iter_files(files: Sequence[BagFile], wanted: set[str] | None) -> Iterator[_Triple]:
+    """Log-time ordered (schema, channel, message) triples of every file; channels and schemas
+    are each file's own, so a topic is known by its name.
+
+    Each file is read by :func:`_iter_log_order`. A split recording's files follow each other in
+    time (each ends no later than the next starts): they are read one after the other, one file
+    open at a time. Files whose times overlap are merged (stable: a tie keeps the files' order,
+    then each file's own)."""
+    ranges = [r for r in map(_time_range, (s for _, s in files)) if r is not None]
+    if all(a[1] <= b[0] for a, b in zip(ranges, ranges[1:], strict=False)):
+        for path, summary in files:
+            with open(path, "rb") as f:
+                yield from _iter_log_order(f, summary, wanted)
+        return
+    with contextlib.ExitStack() as stack:
+        yield from heapq.merge(*(_iter_log_order(stack.enter_context(open(path, "rb")), summary,
+                                                 wanted) for path, summary in files),
+                               key=_triple_log_time)
+
+
+def _triple_log_time(triple: _Triple) -> int:
+    return triple[2].log_time
 
 
 def _iter_log_order(f: BinaryIO, summary: Summary,
