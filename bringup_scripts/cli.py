@@ -43,6 +43,10 @@ def _run(args: argparse.Namespace) -> int:
               + (f" ({result.tapped} through host taps)" if result.tapped else "")
               + f" -> {result.bag_dir}"
               + (" (interrupted)" if result.interrupted else ""), file=sys.stderr)
+    if result.degraded:  # whatever --quiet says: a run that degraded says so at its end
+        print(f"swarm: the run degraded {len(result.degraded)} time(s), recorded on /diagnostics "
+              f"in the bag: {result.degraded[0].removeprefix('swarm: ')}"
+              + (" (and more above)" if len(result.degraded) > 1 else ""), file=sys.stderr)
     try:  # the host processes finish exiting meanwhile
         metrics = report.compute(result.bag_dir)
         print(report.to_json(metrics) if args.json else report.format_text(metrics), flush=True)
@@ -120,6 +124,14 @@ def _report(args: argparse.Namespace) -> int:
 
         for path in plots.write_figures(Path(args.bag), Path(args.plots)):
             print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
+def _info(args: argparse.Namespace) -> int:
+    from bringup_scripts import bag_info
+
+    info = bag_info.describe(Path(args.bag))
+    print(bag_info.to_json(info) if args.json else bag_info.format_text(info))
     return 0
 
 
@@ -412,6 +424,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plots", metavar="OUT_DIR", default=None,
                    help="also write the paper-style figures (PNG) and summary.md there")
     p.set_defaults(func=_report)
+
+    p = sub.add_parser("info", help="print what a bag holds: its files, duration, messages and "
+                                    "topics (like ros2 bag info)")
+    p.add_argument("bag", help="bag directory (metadata.yaml + one or more .mcap files)")
+    p.add_argument("--json", action="store_true", help="print it as JSON")
+    p.set_defaults(func=_info)
     return parser
 
 

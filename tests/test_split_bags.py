@@ -1,4 +1,4 @@
-"""Bags split into several MCAP files, as rosbag2 writes them (``--max-bag-size``).
+"""Bags split into several MCAP files, as rosbag2 writes them (``--max-bag-size``), and ``swarm info``.
 
 The committed golden bag (one file, 10 s) is cut into files with mcap's own Writer, each file
 registering the topics in its own order (so channel and schema ids differ between files, as in
@@ -20,7 +20,7 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 from rosbags.highlevel import AnyReader
 
-from bringup_scripts import cli, report
+from bringup_scripts import bag_info, cli, report
 from bringup_scripts.bag import (
     BagError,
     BagWriter,
@@ -266,15 +266,23 @@ def test_a_missing_file_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixtur
     bag = tmp_path / "split"
     split_in_two(bag)
     (bag / "split_1.mcap").unlink()
-    for reader in (lambda b: list(read_raw(b)), bag_topics, bag_message_counts, recover_bag):
+    for reader in (lambda b: list(read_raw(b)), bag_topics, bag_message_counts, recover_bag,
+                   bag_info.describe):
         with pytest.raises(BagError, match=r"missing split_1\.mcap, listed in metadata\.yaml"):
             reader(bag)
-    for command in (["report", str(bag)],):
+    for command in (["report", str(bag)], ["info", str(bag)], ["info", str(bag), "--json"]):
         assert cli.main(command) == 2
         out, err = capsys.readouterr()
         assert out == ""
         assert err.count("\n") == 1 and err.startswith("swarm: error: ")
         assert "split_1.mcap" in err and "Traceback" not in err
+    (tmp_path / "plain").mkdir()
+    (tmp_path / "plain" / "notes.txt").write_text("not a bag")
+    for path, says in ((tmp_path / "plain", "not a bag"), (tmp_path / "nowhere", "no such bag"),
+                       (tmp_path / "plain" / "notes.txt", "not a bag directory")):
+        assert cli.main(["info", str(path)]) == 2
+        out, err = capsys.readouterr()
+        assert out == "" and err.count("\n") == 1 and says in err, err
 
 
 # ------------------------------------------------------------------------------ recovery
@@ -315,3 +323,61 @@ def test_recover_leaves_a_closed_split_bag_alone(tmp_path: Path) -> None:
     before = {p.name: p.read_bytes() for p in bag.iterdir()}
     assert recover_bag(bag) == 14016
     assert {p.name: p.read_bytes() for p in bag.iterdir()} == before
+
+
+# ----------------------------------------------------------------------------- swarm info
+def test_swarm_info_of_a_split_bag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bag = tmp_path / "split"
+    paths = split_in_two(bag)
+    assert cli.main(["info", str(bag)]) == 0
+    text = capsys.readouterr().out
+    lines = text.splitlines()
+    sizes = [p.stat().st_size for p in paths]
+    assert lines[0] == f"Files:             split_0.mcap  ({bag_info.size_text(sizes[0])}, " \
+                       f"{file_count(paths[0])} messages)"
+    assert lines[1] == f"                   split_1.mcap  ({bag_info.size_text(sizes[1])}, " \
+                       f"{file_count(paths[1])} messages)"
+    total = sum(p.stat().st_size for p in bag.iterdir())
+    assert f"Bag size:          {bag_info.size_text(total)}" in lines
+    assert "Storage id:        mcap" in lines
+    assert "Duration:          10.000000000s" in lines
+    assert "Start:             1970-01-01T00:00:00.000+00:00 (0.000000000)" in lines
+    assert "End:               1970-01-01T00:00:10.000+00:00 (10.000000000)" in lines
+    assert "Messages:          14016" in lines
+    assert "Topic information: Topic: /clock | Type: rosgraph_msgs/msg/Clock | Count: 501 | " \
+           "Serialization Format: cdr" in lines
+    assert sum(" | Type: " in line for line in lines) == len(bag_topics(GOLDEN))
+
+    assert cli.main(["info", str(bag), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert [(f["path"], f["size_bytes"]) for f in info["files"]] == \
+        [("split_0.mcap", sizes[0]), ("split_1.mcap", sizes[1])]
+    assert info["files"][0]["end_ns"] < CUT_NS <= info["files"][1]["start_ns"]
+    assert info["size_bytes"] == total
+    assert info["duration_ns"] == 10_000_000_000 and info["start_ns"] == 0
+    assert info["duration_s"] == pytest.approx(10.0, rel=1e-12)
+    assert info["end_iso"] == "1970-01-01T00:00:10.000+00:00"
+    assert info["message_count"] == 14016 == sum(f["message_count"] for f in info["files"])
+    assert {t["name"]: t["message_count"] for t in info["topics"]} == bag_message_counts(GOLDEN)
+    assert {t["name"]: t["type"] for t in info["topics"]} == bag_topics(GOLDEN)
+    assert {t["serialization_format"] for t in info["topics"]} == {"cdr"}
+
+
+def test_swarm_info_of_the_golden_bag_agrees_with_its_metadata() -> None:
+    info = bag_info.describe(GOLDEN)
+    meta = yaml.safe_load((GOLDEN / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert [f.name for f in info.files] == meta["relative_file_paths"]
+    assert info.message_count == meta["message_count"]
+    assert info.start_ns == meta["starting_time"]["nanoseconds_since_epoch"]
+    assert info.duration_ns == meta["duration"]["nanoseconds"]
+    assert info.ros_distro == meta["ros_distro"] and info.storage_id == meta["storage_identifier"]
+    assert {t.name: t.message_count for t in info.topics} == \
+        {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+
+
+def test_info_times_and_sizes() -> None:
+    assert bag_info.seconds_text(1_797_225_900_123_456_789) == "1797225900.123456789"
+    assert bag_info.seconds_text(5) == "0.000000005"
+    assert bag_info.iso_time(1_797_225_900_123_999_999) == "2026-12-14T05:25:00.123+00:00"
+    assert [bag_info.size_text(n) for n in (0, 1023, 1024, 1536, 5 * 2**20, 3 * 2**40, 2**52)] == \
+        ["0 B", "1023 B", "1.0 KiB", "1.5 KiB", "5.0 MiB", "3.0 TiB", "4096.0 TiB"]
