@@ -827,7 +827,7 @@ def bag_files(bag_dir: Path | str) -> list[Path]:
         raise BagError(f"{bag_dir}: " + ("not a bag directory" if bag_dir.exists()
                                          else "no such bag directory"))
     info = bag_metadata(bag_dir)
-    storage = info.get("storage_identifier", "mcap")
+    storage = info.get("storage_identifier") or "mcap"
     if storage != "mcap":
         raise BagError(f"{bag_dir}: storage {storage!r}; only MCAP bags can be read")
     listed = info.get("relative_file_paths")

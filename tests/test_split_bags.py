@@ -278,8 +278,12 @@ def test_a_missing_file_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixtur
         assert "split_1.mcap" in err and "Traceback" not in err
     (tmp_path / "plain").mkdir()
     (tmp_path / "plain" / "notes.txt").write_text("not a bag")
+    (tmp_path / "sqlite").mkdir()  # a bag of rosbag2's other storage
+    (tmp_path / "sqlite" / "metadata.yaml").write_text(yaml.safe_dump({"rosbag2_bagfile_information": {
+        "storage_identifier": "sqlite3", "relative_file_paths": ["sqlite_0.db3"]}}))
     for path, says in ((tmp_path / "plain", "not a bag"), (tmp_path / "nowhere", "no such bag"),
-                       (tmp_path / "plain" / "notes.txt", "not a bag directory")):
+                       (tmp_path / "plain" / "notes.txt", "not a bag directory"),
+                       (tmp_path / "sqlite", "storage 'sqlite3'; only MCAP bags")):
         assert cli.main(["info", str(path)]) == 2
         out, err = capsys.readouterr()
         assert out == "" and err.count("\n") == 1 and says in err, err
