@@ -7,7 +7,8 @@ Installed as a pytest plugin (entry point ``pytest11``), so any test can ask for
         assert run.formation_error("f2", after=10).max() < 0.05
 
 A run is recorded in lockstep by default (reproducible, independent of machine load), with DDS on
-loopback and a ROS domain of its own; the run's bag stays in pytest's ``tmp_path`` for
+loopback and a ROS domain of its own, set in the environment of the run's process only: loading
+the plugin changes nothing in the test process. The run's bag stays in pytest's ``tmp_path`` for
 inspection. The same judging works on any existing bag: ``SwarmBag(path)``.
 """
 from __future__ import annotations
@@ -29,7 +30,8 @@ import numpy as np
 from swarm_ros import dds, topics
 
 # the test process's block of domains, taken in turn by every graph of the test run (the
-# fixtures of tests/conftest.py too): two graphs side by side never share one
+# fixtures of tests/conftest.py too): two graphs side by side never share one. Only numbers:
+# nothing here touches the environment.
 _DOMAINS = itertools.cycle(dds.test_domains(os.getpid()))
 
 
@@ -138,11 +140,6 @@ def run_swarm(topology: str | Path, out_dir: Path, duration: float, *, lockstep:
     bag = SwarmBag(out_dir / name)
     bag.__dict__["metrics"] = json.loads(proc.stdout)  # what the run printed, from the same bag
     return bag
-
-
-def pytest_configure(config: Any) -> None:
-    """Keep DDS of the test process itself on loopback (tests may create rclpy nodes)."""
-    dds.configure()
 
 
 try:
