@@ -228,6 +228,16 @@ class SwarmBag:
         return float(est[k, 1]), float(est[k, 2])
 
 
+def check_give_ups(bag: SwarmBag, expect_dropout: bool = False, what: str = "the run") -> None:
+    """Raise :class:`SwarmRunError` if the lockstep supervisor stopped waiting for a robot
+    (``metrics["lockstep_give_ups"]``) and the test did not say it would kill one."""
+    give_ups = bag.metrics.get("lockstep_give_ups") or []
+    if give_ups and not expect_dropout:
+        listed = ", ".join(f"{g['topic']} at t = {g['t_s']:.2f} s" for g in give_ups)
+        raise SwarmRunError(f"{what}: the run had lockstep give-ups: {listed}; pass "
+                            "expect_dropout=True if the test kills a robot")
+
+
 def _run_bounded(args: list[str], env: dict[str, str], timeout_s: float,
                  what: str = "swarm run") -> subprocess.CompletedProcess:
     """``subprocess.run`` with a time-out after which the run is asked for its stacks (SIGUSR1,
@@ -249,9 +259,10 @@ def _run_bounded(args: list[str], env: dict[str, str], timeout_s: float,
 
 def run_swarm(topology: str | Path, out_dir: Path, duration: float, *, lockstep: bool = True,
               name: str = "run", domain_id: int | None = None, extra: tuple[str, ...] = (),
-              timeout_s: float = 900.0) -> SwarmBag:
+              timeout_s: float = 900.0, expect_dropout: bool = False) -> SwarmBag:
     """``swarm run`` in a subprocess (DDS on loopback, its own domain, in that process's
-    environment only); the recorded bag."""
+    environment only); the recorded bag. Fails if lockstep gave up waiting for a robot, unless
+    ``expect_dropout`` (a test that kills robots on purpose)."""
     domain = next_domain() if domain_id is None else domain_id
     args = [sys.executable, "-m", "bringup_scripts.cli", "run", str(topology), "--duration",
             str(duration), "--out", str(out_dir), "--name", name, "--quiet", "--json", *extra]
@@ -264,6 +275,7 @@ def run_swarm(topology: str | Path, out_dir: Path, duration: float, *, lockstep:
         raise SwarmRunError(f"{what} failed ({proc.returncode}): {last}")
     bag = SwarmBag(out_dir / name)
     bag.__dict__["metrics"] = json.loads(proc.stdout)  # what the run printed, from the same bag
+    check_give_ups(bag, expect_dropout, what)
     return bag
 
 
@@ -276,8 +288,9 @@ if pytest is not None:
 
     @pytest.fixture
     def swarm_run(tmp_path: Path) -> Iterator[Callable[..., SwarmBag]]:
-        """``swarm_run(topology, duration=20, *, lockstep=True, extra=(), timeout_s=900,
-        domain_id=None)`` -> :class:`SwarmBag` (bags ``run0``, ``run1``, ... in ``tmp_path``)."""
+        """``swarm_run(topology, duration=20, *, lockstep=True, extra=(), expect_dropout=False,
+        timeout_s=900, domain_id=None)`` -> :class:`SwarmBag` (bags ``run0``, ``run1``, ... in
+        ``tmp_path``)."""
         count = itertools.count()
 
         def start(topology: str | Path, duration: float = 20.0, **kwargs: Any) -> SwarmBag:

@@ -28,7 +28,8 @@ def test_killed_follower_cut_off_neighbour_holds_and_both_rejoin(
                                 name="nominal", domain_id=domain_id)
         faulty_f = pool.submit(run_swarm, "triangle.yaml", tmp_path, DURATION_S, name="dropout",
                                domain_id=second_domain_id,
-                               extra=("--kill", f"f2@{KILL_S:g}", "--respawn", f"{RESPAWN_S:g}"))
+                               extra=("--kill", f"f2@{KILL_S:g}", "--respawn", f"{RESPAWN_S:g}"),
+                               expect_dropout=True)
         nominal, faulty = nominal_f.result(), faulty_f.result()
 
     # f1 still hears the leader: it keeps formation while f2 is gone (issue: <= 2x nominal)

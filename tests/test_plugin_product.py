@@ -19,7 +19,7 @@ import pytest
 import yaml
 
 from bringup_scripts import testing
-from bringup_scripts.testing import SwarmBag, SwarmBagError
+from bringup_scripts.testing import SwarmBag, SwarmBagError, SwarmRunError
 
 REPO = Path(__file__).resolve().parents[1]
 GOLDEN = REPO / "bags" / "golden" / "triangle"
@@ -361,3 +361,41 @@ def test_slip_estimate_in_force_at_a_time(leader_only: SwarmBag) -> None:
     assert leader_only.slip_estimate("f1", at=1.0) == pytest.approx((1.05, 1.2), abs=1e-12)
     assert leader_only.slip_estimate("f1", at=2.01) == pytest.approx((1.1, 1.2), abs=1e-12)
     assert leader_only.slip_estimate("f1") == pytest.approx((1.5, 1.2), abs=1e-12)
+
+
+# -- lockstep give-ups -----------------------------------------------------------------------
+
+GIVE_UPS = [{"topic": "/f2/slip_estimate", "t_s": 3.2}, {"topic": "/f3/odom", "t_s": 10.04}]
+
+
+def _with_metrics(metrics: dict) -> SwarmBag:
+    bag = SwarmBag("/nonexistent/bag")
+    bag.__dict__["metrics"] = metrics  # as run_swarm does with what the run printed
+    return bag
+
+
+def test_lockstep_give_ups_fail_a_run_unless_a_dropout_is_expected() -> None:
+    bag = _with_metrics({"lockstep_give_ups": GIVE_UPS})
+    with pytest.raises(SwarmRunError) as raised:
+        testing.check_give_ups(bag, what="swarm run triangle.yaml")
+    assert str(raised.value) == (
+        "swarm run triangle.yaml: the run had lockstep give-ups: /f2/slip_estimate at t = 3.20 s, "
+        "/f3/odom at t = 10.04 s; pass expect_dropout=True if the test kills a robot")
+    testing.check_give_ups(bag, expect_dropout=True)  # a test that kills robots on purpose
+    for quiet in ({"lockstep_give_ups": []}, {}):
+        testing.check_give_ups(_with_metrics(quiet))
+
+
+def test_run_swarm_checks_the_give_ups_of_what_the_run_printed(tmp_path: Path,
+                                                              monkeypatch) -> None:
+    printed = json.dumps({"robots": ["leader"], "lockstep_give_ups": GIVE_UPS[:1]})
+
+    def run(args, env, timeout_s, what):
+        return subprocess.CompletedProcess(args, 0, printed, "")
+
+    monkeypatch.setattr(testing, "_run_bounded", run)  # no process, so no DDS either:
+    monkeypatch.setattr(testing.dds, "environment", lambda domain: {})
+    with pytest.raises(SwarmRunError, match=r"/f2/slip_estimate at t = 3\.20 s"):
+        testing.run_swarm("leader.yaml", tmp_path, 1.0, domain_id=1)
+    bag = testing.run_swarm("leader.yaml", tmp_path, 1.0, domain_id=1, expect_dropout=True)
+    assert bag.metrics["lockstep_give_ups"] == GIVE_UPS[:1]
