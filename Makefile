@@ -3,25 +3,49 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+# every dependency pinned to what CI tested; `make constraints` refreshes it (docs/testing.md)
+CONSTRAINTS := constraints.txt
+# two workers: the machines have two cores, and graph tests spend much of their time waiting
+WORKERS ?= 2
 
-.PHONY: demo test venv clean golden
+.PHONY: demo test test-fast test-realtime venv clean golden constraints
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(CONSTRAINTS)
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c $(CONSTRAINTS) --upgrade pip
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -c $(CONSTRAINTS) -e '.[test]'
 	@touch $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/swarm run triangle.yaml --out runs
 
+# the gating suite: laws, bags and every graph test, in lockstep or on simulated time
 test: $(STAMP)
-	$(BIN)/python -m pytest $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -n $(WORKERS) -m "not realtime" $(PYTEST_ARGS)
+
+# laws, topology, bag I/O: no DDS, no colcon build (under a minute)
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -n $(WORKERS) -m "not graph and not realtime and not workspace" $(PYTEST_ARGS)
+
+# wall-clock behaviour (replay pacing, signals mid-run, free-running runs): needs a quiet machine
+test-realtime: $(STAMP)
+	$(BIN)/python -m pytest -m realtime $(PYTEST_ARGS)
 
 golden: $(STAMP)
 	$(BIN)/swarm golden --refresh
+
+# re-resolve every dependency in a scratch venv, unconstrained, and pin what it got
+constraints:
+	rm -rf .venv-constraints
+	$(PYTHON) -m venv .venv-constraints
+	.venv-constraints/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip
+	.venv-constraints/bin/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	{ echo "# pip constraints: every dependency of .[test] at the version CI tested."; \
+	  echo "# Refresh with 'make constraints' (a scratch venv, unconstrained), then run make test."; \
+	  .venv-constraints/bin/python -m pip freeze --exclude-editable --all; } > $(CONSTRAINTS)
+	rm -rf .venv-constraints
 
 clean:
 	rm -rf $(VENV) runs build *.egg-info

@@ -17,6 +17,7 @@ run unsecured) raises :class:`DdsConfigError` instead of running a swarm that is
 """
 from __future__ import annotations
 
+import hashlib
 import os
 import socket
 import sys
@@ -191,9 +192,19 @@ TEST_DOMAIN_LIMIT = 101
 def test_domains(pid: int, size: int = 10) -> range:
     """A block of ``size`` domain ids for one test process (``pid``), within 1..TEST_DOMAIN_LIMIT
     (the benchmarks' fixed domains, 215-230, stay clear of tests): two test runs on one machine
-    get different blocks unless their pids collide modulo the number of blocks."""
+    get different blocks unless their pids collide modulo the number of blocks.
+
+    The workers of one pytest-xdist run (``PYTEST_XDIST_WORKER`` = ``gw<i>``) take consecutive
+    blocks from one start drawn from the run's id, so that they never share a block."""
     blocks = max(TEST_DOMAIN_LIMIT // size, 1)
-    first = 1 + size * (pid % blocks)
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    run_id = os.environ.get("PYTEST_XDIST_TESTRUNUID", "")
+    if worker.startswith("gw") and worker[2:].isdigit() and run_id:
+        start = int(hashlib.sha256(run_id.encode()).hexdigest()[:8], 16)
+        index = (start + int(worker[2:])) % blocks
+    else:
+        index = pid % blocks
+    first = 1 + size * index
     return range(first, first + size)
 
 

@@ -29,17 +29,26 @@ _BLOCK = dds.test_domains(os.getpid())
 dds.configure(_BLOCK[0])
 
 
-def pytest_addoption(parser: pytest.Parser) -> None:
-    parser.addoption("--runslow", action="store_true", help="also run tests marked slow")
+class _UnmarkedDdsError(Exception):
+    """A test not marked ``graph`` tried to start DDS."""
 
 
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    if config.getoption("--runslow"):
+@pytest.fixture(autouse=True)
+def _dds_only_in_graph_tests(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A test that starts DDS (a process with the project's DDS environment, or an rclpy context
+    in this process) must be marked ``graph``: `make test-fast` deselects those, and relies on
+    the marker being right. Unmarked, the attempt fails the test with one line."""
+    if request.node.get_closest_marker("graph") is not None:
         return
-    skip = pytest.mark.skip(reason="slow: run with --runslow")
-    for item in items:
-        if "slow" in item.keywords:
-            item.add_marker(skip)
+
+    def refuse(*_args: object, **_kwargs: object) -> None:
+        raise _UnmarkedDdsError(f"{request.node.nodeid} starts DDS but is not marked graph "
+                         "(add @pytest.mark.graph)")
+
+    monkeypatch.setattr(dds, "environment", refuse)
+    import rclpy.context
+
+    monkeypatch.setattr(rclpy.context.Context, "init", refuse)
 
 
 @pytest.fixture

@@ -78,6 +78,7 @@ def test_swarm_check_refuses_each_malformed_file_with_one_line(
 
 @pytest.mark.parametrize("name", ["09_binary_garbage", "14_billion_laughs", "12_deep_nesting",
                                   "44_huge_int"])
+@pytest.mark.graph
 def test_the_real_cli_process_exits_2_with_one_line(name: str, domain_id: int) -> None:
     path = CORPUS_DIR / f"{name}.yaml"
     _, fragment = header(path)
@@ -105,6 +106,7 @@ def measured_check(path: Path, domain: int) -> tuple[subprocess.CompletedProcess
     return out, float(cpu_s), int(rss_kb) / 1024
 
 
+@pytest.mark.graph
 def test_anchor_bomb_and_huge_files_are_bounded_in_time_and_memory(tmp_path: Path,
                                                                     domain_id: int) -> None:
     """An alias bomb is never expanded; a 10 MB file is refused unread; the costliest structure
@@ -284,6 +286,7 @@ def test_fuzzed_topologies_parse_or_fail_with_one_line(data: st.DataObject) -> N
     assert_usable(topo)
 
 
+@pytest.mark.graph
 @settings(max_examples=200, deadline=None, database=None, derandomize=True)
 @given(data=st.data())
 def test_fuzzed_topology_text_loads_or_fails_with_one_line(tmp_path_factory: Any,

@@ -106,6 +106,7 @@ def test_signal_mid_stream_keeps_a_gapless_prefix(tmp_path: Path, domain_id: int
     np.testing.assert_array_equal(seq, np.arange(len(seq)))  # nothing lost in between
 
 
+@pytest.mark.realtime  # how much a SIGKILL loses is a matter of wall time
 def test_sigkill_loses_at_most_one_second(tmp_path: Path, domain_id: int) -> None:
     bag = tmp_path / "bag"
     rec = recorder(bag, domain_id)
@@ -151,6 +152,7 @@ def recorded_triangle(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out / "src"
 
 
+@pytest.mark.realtime  # replay pacing is wall-clock behaviour
 @pytest.mark.parametrize("rate", [1.0, 2.0])
 def test_replay_keeps_the_recorded_timing(recorded_triangle: Path, domain_id: int,
                                          rate: float) -> None:
@@ -196,6 +198,7 @@ def test_replay_keeps_the_recorded_timing(recorded_triangle: Path, domain_id: in
     assert got[-1] - got[0] == pytest.approx((recorded[-1] - recorded[0]) / rate, rel=0.05)
 
 
+@pytest.mark.realtime  # live followers on a replayed clock keep up only on a quiet machine
 def test_recorded_leader_replayed_into_live_followers(recorded_triangle: Path, tmp_path: Path,
                                                      domain_id: int) -> None:
     """The followers run live, hear a replayed leader (and its clock), and hold formation."""

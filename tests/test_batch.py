@@ -154,6 +154,7 @@ def test_metrics_match_a_fresh_graph_run_at_severe_slip_fixed(tmp_path: Path, do
 # (c) the benchmark runs in a smoke mode and prints its figure
 
 
+@pytest.mark.graph
 def test_bench_batch_smoke_prints_a_throughput(domain_id: int) -> None:
     proc = swarm("bench", "batch", "--smoke", domain=domain_id, timeout=180)
     assert proc.returncode == 0, proc.stderr
@@ -177,6 +178,7 @@ def test_bench_batch_smoke_prints_a_throughput(domain_id: int) -> None:
                      r"built in [\d.]+ s", out, re.M)
 
 
+@pytest.mark.graph
 def test_bench_batch_refuses_a_cpu_it_may_not_use(domain_id: int) -> None:
     proc = swarm("bench", "batch", "--smoke", "--cpu", "4096", domain=domain_id, timeout=120)
     assert proc.returncode == 2
@@ -201,6 +203,7 @@ def parse_tables(text: str) -> dict[str, dict[str, tuple[str, str]]]:
     return out
 
 
+@pytest.mark.graph
 def test_fast_tables_have_every_row_and_the_batch_numbers(tmp_path: Path, domain_id: int) -> None:
     proc = swarm("tables", "--fast", "--duration", "12", "--out", str(tmp_path), domain=domain_id,
                  timeout=300)
@@ -223,6 +226,7 @@ def test_fast_tables_have_every_row_and_the_batch_numbers(tmp_path: Path, domain
         f"{lv}/{md}" for lv in tables.SLIP_LEVELS for md in tables.MODES}
 
 
+@pytest.mark.graph
 def test_fast_tables_with_monte_carlo_runs_give_mean_and_spread(tmp_path: Path, domain_id: int) -> None:
     proc = swarm("tables", "--fast", "--runs", "3", "--seed", "7", "--duration", "11", "--out",
                  str(tmp_path), domain=domain_id, timeout=300)
@@ -241,6 +245,7 @@ def test_fast_tables_with_monte_carlo_runs_give_mean_and_spread(tmp_path: Path, 
     (["--runs", "3"], "swarm: error: --runs, --seed and --engine need --fast"),
     (["--fast", "--duration", "-1"], "argument --duration: '-1': must be a number > 0"),
 ])
+@pytest.mark.graph
 def test_fast_tables_refuse_bad_input_in_one_line(args: list[str], message: str, domain_id: int) -> None:
     proc = swarm("tables", *args, domain=domain_id, timeout=60)
     assert proc.returncode == 2

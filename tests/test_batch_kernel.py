@@ -305,6 +305,7 @@ def test_compiled_elementary_functions_are_within_a_few_ulp() -> None:
 # (d) the CLI: swarm tables --fast --engine, swarm bench batch --engine
 
 
+@pytest.mark.graph
 def test_fast_tables_name_the_engine_and_agree_across_engines(tmp_path, domain_id: int) -> None:
     texts = {}
     for engine in ("numpy", "compiled"):
@@ -319,6 +320,7 @@ def test_fast_tables_name_the_engine_and_agree_across_engines(tmp_path, domain_i
     assert len(numbers["numpy"]) >= 12 and numbers["numpy"] == numbers["compiled"]
 
 
+@pytest.mark.graph
 def test_engine_flags_are_checked_in_one_line(domain_id: int) -> None:
     proc = swarm("tables", "--engine", "numpy", domain=domain_id, timeout=60)
     assert proc.returncode == 2

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from bringup_scripts.bench_lockstep import LockstepRun, table
 from swarm_ros import dds
 
@@ -20,6 +22,7 @@ def _bench(*args: str, domain: int) -> subprocess.CompletedProcess[str]:
                           timeout=300)
 
 
+@pytest.mark.graph
 def test_smoke_run_prints_plausible_figures(domain_id: int) -> None:
     done = _bench("--smoke", "--json", domain=domain_id)
     assert done.returncode == 0, done.stderr
@@ -32,6 +35,7 @@ def test_smoke_run_prints_plausible_figures(domain_id: int) -> None:
     assert run["cpu_s"] > 0.5  # a supervisor and a host process did the work, not this one
 
 
+@pytest.mark.graph
 def test_a_failing_run_is_one_line(domain_id: int) -> None:
     done = _bench("no_such_topology.yaml", "--smoke", domain=domain_id)
     assert done.returncode == 1

@@ -88,6 +88,7 @@ def test_undersized_history_drops_and_the_smoke_fails(domain_id: int) -> None:
     (["--rate", "0"], "--rate must be > 0"),
     (["--history", "0"], "--history must be >= 1"),
 ])
+@pytest.mark.graph
 def test_bad_input_is_one_line(args: list[str], message: str) -> None:
     out = bench(*args, domain=1, timeout=60.0)
     assert out.returncode == 2

@@ -146,6 +146,7 @@ def _bench(*args: str, domain: int, timeout: float = 120.0) -> subprocess.Comple
     (["--robots-per-process", "-2"], "--robots-per-process must be >= 1"),
     (["--domain-id", "999"], "--domain-id must be in"),
 ])
+@pytest.mark.graph
 def test_bad_input_is_one_line(args: list[str], message: str, domain_id: int) -> None:
     done = _bench(*args, domain=domain_id, timeout=30.0)
     assert done.returncode == 2
@@ -189,6 +190,7 @@ def test_saved_results_print_again() -> None:
         bench_scale.from_json('{"results": [{"graph": "ring"}]}')
 
 
+@pytest.mark.graph
 def test_costs_prints_every_operation(domain_id: int) -> None:
     done = _bench("--costs", "--domain-id", str(domain_id), domain=domain_id, timeout=60.0)
     assert done.returncode == 0, done.stderr[-2000:]

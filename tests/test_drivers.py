@@ -103,6 +103,7 @@ def test_driver_fields_are_validated(tmp_path: Path, change: dict, expected: str
 # -- the graph ---------------------------------------------------------------------------------
 
 
+@pytest.mark.graph
 def test_mixed_swarm_with_independent_drivers_holds_formation(tmp_path: Path,
                                                                domain_id: int) -> None:
     """The leader and f2 run on the stand-in driver (its own plant, TwistStamped, remapped
@@ -139,6 +140,7 @@ def test_mixed_swarm_with_independent_drivers_holds_formation(tmp_path: Path,
     assert abs(f2[-1, 1] - 1.5) < 0.15 and abs(f2[-1, 2] - 1.5) < 0.15  # it found the driver's
 
 
+@pytest.mark.graph
 def test_an_external_driver_that_never_comes_up_times_out_with_one_line(tmp_path: Path,
                                                                       domain_id: int) -> None:
     path = triangle_with(tmp_path, {"f2": {**EXTERNAL, "driver_timeout_s": 3}})
@@ -155,6 +157,7 @@ def test_an_external_driver_that_never_comes_up_times_out_with_one_line(tmp_path
     assert took < 30
 
 
+@pytest.mark.graph
 def test_a_driver_taking_the_wrong_command_type_is_refused_by_name(tmp_path: Path,
                                                                   domain_id: int) -> None:
     """The stand-in takes TwistStamped; the topology says Twist: refused before the clock runs."""
@@ -172,6 +175,7 @@ def test_a_driver_taking_the_wrong_command_type_is_refused_by_name(tmp_path: Pat
             "topology sends geometry_msgs/msg/Twist: set cmd_vel_type: twist_stamped") in last
 
 
+@pytest.mark.graph
 def test_the_sim_publishes_encoder_odometry_that_drifts_only_under_slip(tmp_path: Path,
                                                                         domain_id: int) -> None:
     """wheel_odom is what encoders give: exact without slip, wrong under slip (why the laws take

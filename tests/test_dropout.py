@@ -20,6 +20,7 @@ KILL_S, RESPAWN_S, DURATION_S = 10.0, 3.0, 32.0
 STEP_S = 0.02  # the triangle's 50 Hz
 
 
+@pytest.mark.graph
 def test_killed_follower_cut_off_neighbour_holds_and_both_rejoin(
         tmp_path: Path, domain_id: int, second_domain_id: int) -> None:
     started = time.time()

@@ -28,16 +28,14 @@ pytestmark = pytest.mark.graph
 
 @pytest.fixture(scope="module")
 def leader_run(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest):
-    """The paper's Part 1 (slip 1.5 on both wheels), 60 s of simulated time, default mode."""
+    """The paper's Part 1 (slip 1.5 on both wheels), 60 s of simulated time, default mode, in
+    lockstep: what is judged is the control, whatever the machine's load."""
     from bringup_scripts.testing import next_domain
 
     out = tmp_path_factory.mktemp("runs")
-    started = time.monotonic()
-    proc = swarm("run", "leader.yaml", "--duration", "60", "--out", str(out), "--name", "adaptive",
-                 "--json", "--quiet", domain=next_domain())
-    wall = time.monotonic() - started
+    proc = swarm("run", "leader.yaml", "--duration", "60", "--lockstep", "--out", str(out),
+                 "--name", "adaptive", "--json", "--quiet", domain=next_domain())
     assert proc.returncode == 0, proc.stderr
-    print(f"leader.yaml 60 s adaptive: {wall:.1f} s wall")
     return out / "adaptive", json.loads(proc.stdout)
 
 
@@ -112,8 +110,9 @@ def test_report_prints_the_same_metrics_for_the_bag(leader_run) -> None:
 
 def test_ctrl_c_mid_run_leaves_a_bag_that_opens(tmp_path: Path, domain_id: int) -> None:
     proc = subprocess.Popen(
+        # lockstep paced at real time: the run is mid-way when the signal comes, on any machine
         [sys.executable, "-m", "bringup_scripts.cli", "run", "leader.yaml", "--duration", "60",
-         "--out", str(tmp_path), "--name", "cut"],
+         "--lockstep", "--speed", "1", "--out", str(tmp_path), "--name", "cut"],
         env=dds.environment(domain_id), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True,
     )
@@ -197,7 +196,7 @@ def test_graph_realises_the_sampled_data_law_of_the_reference_model(leader_run) 
 
 
 def test_one_process_per_node_runs_the_same_scenario(tmp_path: Path, domain_id: int) -> None:
-    proc = swarm("run", "leader.yaml", "--duration", "10", "--lockstep", "--process-per-node",
+    proc = swarm("run", "leader.yaml", "--duration", "20", "--lockstep", "--process-per-node",
                  "--out", str(tmp_path), "--name", "split", "--json", "--quiet", domain=domain_id)
     assert proc.returncode == 0, proc.stderr
     logs = sorted(p.name for p in (tmp_path / "split.logs").glob("*.log"))

@@ -4,6 +4,8 @@ from __future__ import annotations
 from collections import defaultdict
 from pathlib import Path
 
+import pytest
+
 from bringup_scripts.bag import read_raw
 from bringup_scripts.testing import run_swarm
 
@@ -16,6 +18,7 @@ def payloads(bag: Path) -> dict[str, list[bytes]]:
     return out
 
 
+@pytest.mark.graph
 def test_two_lockstep_runs_record_identical_payloads(tmp_path: Path, domain_id: int) -> None:
     first = run_swarm("triangle.yaml", tmp_path, 5.0, name="a", domain_id=domain_id)
     second = run_swarm("triangle.yaml", tmp_path, 5.0, name="b", domain_id=domain_id)
@@ -29,6 +32,7 @@ def test_two_lockstep_runs_record_identical_payloads(tmp_path: Path, domain_id: 
     print(f"{sum(len(v) for v in a.values())} messages on {len(a)} topics: identical")
 
 
+@pytest.mark.graph
 def test_in_process_links_change_no_byte(tmp_path: Path, domain_id: int) -> None:
     """The host's nodes hear each other in-process by default (swarm_ros/local_links.py); with
     every link on DDS instead the bag is the same to the byte."""
@@ -41,6 +45,7 @@ def test_in_process_links_change_no_byte(tmp_path: Path, domain_id: int) -> None
         assert a[topic] == b[topic], f"{topic}: in-process and DDS links recorded different bytes"
 
 
+@pytest.mark.graph
 def test_recording_through_host_taps_changes_no_byte(tmp_path: Path, domain_id: int) -> None:
     """The hosts hand their messages to the recorder through pipes by default (swarm_ros/tap.py);
     recorded over DDS instead, the bag holds the same bytes. Through the taps, every message of

@@ -123,6 +123,7 @@ def host_env(tmp_path: Path, side: int, domain: int) -> dict[str, str]:
     return dds.environment(domain, base)
 
 
+@pytest.mark.graph
 def test_two_bringups_on_two_hosts_form_one_swarm(two_hosts, tmp_path: Path,
                                                   domain_id: int) -> None:
     host_a, host_b = two_hosts
@@ -182,6 +183,7 @@ def test_two_bringups_on_two_hosts_form_one_swarm(two_hosts, tmp_path: Path,
     assert len(stamps) == 3 and max(stamps) <= 0.1e9, first
 
 
+@pytest.mark.graph
 def test_dds_profile_refuses_a_bad_address_in_one_line(domain_id: int) -> None:
     made = swarm("dds-profile", "--interface", "10.0.0.1", "--peers", "10.0.0.2,host-b",
                  domain=domain_id)
@@ -193,6 +195,7 @@ LEADER_ALONE = [sys.executable, "-m", "bringup_scripts.cli", "run", "leader.yaml
                 "2", "--json", "--lockstep"]
 
 
+@pytest.mark.graph
 def test_a_bringup_waits_for_its_link_to_come_up(no_carrier_yet, tmp_path: Path,
                                                  domain_id: int) -> None:
     # Fast DDS picks its interfaces when a participant is created: one created while the link
@@ -212,6 +215,7 @@ def test_a_bringup_waits_for_its_link_to_come_up(no_carrier_yet, tmp_path: Path,
     assert json.loads(out)["robots"] == ["leader"]
 
 
+@pytest.mark.graph
 def test_a_bringup_whose_link_never_comes_up_fails_in_one_line(no_carrier_yet, tmp_path: Path,
                                                                domain_id: int) -> None:
     (_, host_b), _ = no_carrier_yet
@@ -225,6 +229,7 @@ def test_a_bringup_whose_link_never_comes_up_fails_in_one_line(no_carrier_yet, t
     assert "after 10 s: DDS would hear nothing" in lines[1]
 
 
+@pytest.mark.graph
 def test_a_bringup_without_the_rest_of_its_swarm_starts_after_its_peers_timeout(
         tmp_path: Path, domain_id: int) -> None:
     # the leader's bringup owns the clock; no bringup of the followers ever announces itself

@@ -37,6 +37,7 @@ def test_not_permitted_says_what_it_needs(monkeypatch: pytest.MonkeyPatch) -> No
     assert "CAP_SYS_NICE" in message and "rtprio limit >= 10" in message and "ulimit -r is " in message
 
 
+@pytest.mark.graph
 def test_swarm_run_refuses_a_bad_priority_in_one_line(domain_id: int) -> None:
     proc = swarm("run", "triangle.yaml", "--realtime", "100", "--duration", "1", domain=domain_id,
                  timeout=60)
@@ -111,6 +112,7 @@ def test_bench_scale_smoke_under_sched_fifo(domain_id: int) -> None:
     assert 0.0 < row["rtf"] <= 1.2 and 0.0 < row["latency_p50_ms"] <= row["latency_p99_ms"]
 
 
+@pytest.mark.graph
 @needs_realtime
 def test_bench_lockstep_runs_its_runs_with_realtime(domain_id: int) -> None:
     def bench(*args: str) -> subprocess.CompletedProcess:

@@ -59,6 +59,7 @@ def _lossy_file(tmp: Path | None = None, drop: float = 0.3, delay: float = 0.1) 
 # -- through the graph ---------------------------------------------------------------------------
 
 
+@pytest.mark.graph
 def test_lossy_late_links_keep_the_triangle_bounded(tmp_path: Path, domain_id: int) -> None:
     """30 % loss and 100 ms on every link (issue 7 target: <= 0.2 m); the faults really acted:
     the estimates differ from the golden perfect-link run."""
@@ -73,6 +74,7 @@ def test_lossy_late_links_keep_the_triangle_bounded(tmp_path: Path, domain_id: i
     assert np.max(np.abs(lossy[:n, 1:3] - perfect[:n, 1:3])) > 1e-3
 
 
+@pytest.mark.graph
 def test_adaptive_re_settles_after_each_slip_patch_and_beats_fixed(tmp_path: Path,
                                                                     domain_id: int) -> None:
     """The first 30 s of patches.yaml: in and out of 'wet' (1.2 / 1.9)."""
@@ -91,6 +93,7 @@ def test_adaptive_re_settles_after_each_slip_patch_and_beats_fixed(tmp_path: Pat
     assert wet[0] is not None and wet[0] < 8.0  # re-settled inside the patch
 
 
+@pytest.mark.graph
 def test_noisy_late_pose_is_what_controllers_see_and_truth_is_judged(tmp_path: Path,
                                                                       domain_id: int) -> None:
     data = robustness.variant("triangle.yaml", "noisy", {},

@@ -23,6 +23,8 @@ import pytest
 
 from swarm_ros import dds
 
+pytestmark = pytest.mark.workspace  # colcon builds: not in `make test-fast`
+
 REPO = Path(__file__).resolve().parents[1]
 WS_SRC = REPO / "ros_ws" / "src"
 COLCON = Path(sys.prefix) / "bin" / "colcon"

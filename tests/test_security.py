@@ -97,6 +97,7 @@ def test_permissive_without_an_enclave_runs_unsecured(domain_id: int, tmp_path: 
     assert said == "NODE CREATED", said
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize("asked", [{dds.SECURITY_VARIABLE: "keystore"}, {"ROS_SECURITY_ENABLE": "true"}])
 def test_dds_environment_refuses_security(asked: dict[str, str]) -> None:
     with pytest.raises(dds.DdsConfigError, match="DDS-Security is not available.*docs/security.md"):
@@ -104,6 +105,7 @@ def test_dds_environment_refuses_security(asked: dict[str, str]) -> None:
     dds.environment(1, base={"ROS_SECURITY_ENABLE": "false"})  # only a real request is refused
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize("variable", [dds.SECURITY_VARIABLE, "ROS_SECURITY_ENABLE"])
 def test_launcher_refuses_security_with_one_line(domain_id: int, tmp_path: Path, variable: str) -> None:
     env = dds.environment(domain_id)
