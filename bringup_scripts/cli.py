@@ -5,6 +5,7 @@ import argparse
 import math
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from formation_core.topology import TopologyError
@@ -26,7 +27,8 @@ def _run(args: argparse.Namespace) -> int:
         speed=args.speed if args.speed is not None else 1.0,
         process_per_node=args.process_per_node,
         robots_per_process=args.robots_per_process, separate_sim=args.separate_sim,
-        kills=tuple(args.kill or ()), respawn_s=args.respawn, quiet=args.quiet, domain_id=args.domain_id,
+        kills=tuple(args.kill or ()), formations=tuple(args.formations or ()),
+        respawn_s=args.respawn, quiet=args.quiet, domain_id=args.domain_id,
         run_name=args.name, lockstep=args.lockstep, speed_given=args.speed is not None,
         executor=args.executor, intra_process=not args.no_intra_process,
         tap=not args.record_over_dds, wait_for_hosts=False, external_clock=args.external_clock,
@@ -234,15 +236,23 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _kill_spec(text: str) -> tuple[str, float]:
-    robot, sep, at = text.partition("@")
-    try:
-        value = float(at)
-    except ValueError:
-        value = math.nan
-    if not sep or not robot or not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: must be ROBOT@T, e.g. f2@10")
-    return robot, value
+def _at_spec(form: str, example: str) -> Callable[[str], tuple[str, float]]:
+    """An argparse type for NAME@T (T a simulated time >= 0 s)."""
+
+    def parse(text: str) -> tuple[str, float]:
+        name, sep, at = text.partition("@")
+        try:
+            value = float(at)
+        except ValueError:
+            value = math.nan
+        if not sep or not name or not math.isfinite(value) or value < 0:
+            raise argparse.ArgumentTypeError(f"{text!r}: must be {form}, e.g. {example}")
+        return name, value
+
+    return parse
+
+
+_kill_spec = _at_spec("ROBOT@T", "f2@10")
 
 
 def _dds_profile(args: argparse.Namespace) -> int:
@@ -300,6 +310,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kill", type=_kill_spec, action="append", metavar="ROBOT@T",
                    help="fault injection: SIGKILL ROBOT's software process at simulated time T "
                         "(implies --separate-sim and a process per robot); repeatable")
+    p.add_argument("--formation", type=_at_spec("SHAPE@T", "line@20"), action="append",
+                   metavar="SHAPE@T", dest="formations",
+                   help="with --lockstep: switch to formation SHAPE (the topology's, 'initial' or "
+                        "'line') at simulated time T, as `swarm formation` does; repeatable")
     p.add_argument("--respawn", type=float, default=None, metavar="S",
                    help="restart a robot process that died, S simulated seconds later")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: env)")
@@ -439,13 +453,14 @@ def main(argv: list[str] | None = None) -> int:
     from bringup_scripts.formation import FormationError
     from bringup_scripts.replay import ReplayError
     from bringup_scripts.report import ReportError
-    from bringup_scripts.run import RunError
+    from bringup_scripts.run import RunError, RunOptionError
     from formation_core.batch import BatchError
     from swarm_ros.dds import DdsConfigError
 
     try:
         return int(args.func(args))
-    except (TopologyError, BagError, ReportError, DdsConfigError, ReplayError, BatchError) as exc:
+    except (TopologyError, BagError, ReportError, DdsConfigError, ReplayError, BatchError,
+            RunOptionError) as exc:
         print(f"swarm: error: {exc}", file=sys.stderr)
         return 2
     except (RunError, FormationError) as exc:

@@ -32,13 +32,61 @@ def shape_offsets(topology: Topology, shape: str) -> dict[str, tuple[float, floa
     raise FormationError(f"unknown formation {shape!r} (known: {', '.join(sorted(set(known)))})")
 
 
+class Switch:
+    """One formation change on ``node``: the followers' set_parameters_atomically clients, made
+    now (so that they match while the swarm runs), then :meth:`send` all at once and
+    :meth:`results` once every answer is in. Spinning is the caller's (its executor has ``node``)."""
+
+    def __init__(self, node: Any, offsets: dict[str, tuple[float, float]],
+                 frame: str | None = None) -> None:
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParametersAtomically
+
+        self._calls: dict[str, tuple[Any, Any]] = {}
+        self._futures: dict[str, Any] = {}
+        for name, (dx, dy) in offsets.items():
+            client = node.create_client(SetParametersAtomically,
+                                        f"/{name}/{params.FOLLOWER}/set_parameters_atomically")
+            request = SetParametersAtomically.Request()
+            request.parameters = [
+                Parameter(name=k, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                       double_value=float(v)))
+                for k, v in (("offset_x_m", dx), ("offset_y_m", dy))]
+            if frame is not None:
+                request.parameters.append(Parameter(name="offset_frame", value=ParameterValue(
+                    type=ParameterType.PARAMETER_STRING, string_value=frame)))
+            self._calls[name] = (client, request)
+
+    def missing(self) -> list[str]:
+        """The followers whose service is not (yet) there."""
+        return [name for name, (client, _) in self._calls.items() if not client.service_is_ready()]
+
+    def send(self) -> None:
+        """Every request at once, so that the followers switch within a tick or two."""
+        self._futures = {name: client.call_async(request)
+                         for name, (client, request) in self._calls.items()}
+
+    @property
+    def sent(self) -> bool:
+        return bool(self._futures)
+
+    def answered(self) -> bool:
+        return self.sent and all(f.done() for f in self._futures.values())
+
+    def results(self) -> dict[str, str]:
+        """follower -> 'ok' or the follower's reason for refusing."""
+        out = {}
+        for name, future in self._futures.items():
+            result = future.result().result
+            out[name] = "ok" if result.successful else (result.reason or "refused")
+        return out
+
+
 def apply(topology: Topology, offsets: dict[str, tuple[float, float]], frame: str | None = None,
           domain_id: int | None = None) -> dict[str, str]:
     """Set the offsets on the running followers; returns follower -> 'ok' or the refusal."""
     dds.configure(domain_id)
     import rclpy
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-    from rcl_interfaces.srv import SetParametersAtomically
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
 
@@ -47,40 +95,22 @@ def apply(topology: Topology, offsets: dict[str, tuple[float, float]], frame: st
     node = rclpy.create_node("swarm_formation", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    results: dict[str, str] = {}
     try:
-        calls: dict[str, Any] = {}
-        for name, (dx, dy) in offsets.items():
-            client = node.create_client(SetParametersAtomically,
-                                        f"/{name}/{params.FOLLOWER}/set_parameters_atomically")
-            values = [("offset_x_m", float(dx)), ("offset_y_m", float(dy))]
-            request = SetParametersAtomically.Request()
-            request.parameters = [
-                Parameter(name=k, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
-                                                       double_value=v)) for k, v in values]
-            if frame is not None:
-                request.parameters.append(Parameter(name="offset_frame", value=ParameterValue(
-                    type=ParameterType.PARAMETER_STRING, string_value=frame)))
-            calls[name] = (client, request)
+        switch = Switch(node, offsets, frame)
         deadline = time.monotonic() + SERVICE_TIMEOUT_S
-        for name, (client, _) in calls.items():  # every follower found first ...
-            while not client.service_is_ready():
-                if time.monotonic() > deadline:
-                    raise FormationError(f"follower {name} is not running (no /{name}/"
-                                         f"{params.FOLLOWER}/set_parameters_atomically service)")
-                executor.spin_once(timeout_sec=0.05)
-        # ... then all requests at once, so that the followers switch within a tick or two
-        futures = {name: client.call_async(request) for name, (client, request) in calls.items()}
-        while any(not f.done() for f in futures.values()):
+        while missing := switch.missing():  # every follower found first ...
+            if time.monotonic() > deadline:
+                raise FormationError(f"follower {missing[0]} is not running (no /{missing[0]}/"
+                                     f"{params.FOLLOWER}/set_parameters_atomically service)")
+            executor.spin_once(timeout_sec=0.05)
+        switch.send()  # ... then all requests at once
+        while not switch.answered():
             if time.monotonic() > deadline:
                 raise FormationError("followers did not answer within "
                                      f"{SERVICE_TIMEOUT_S:.0f} s")
             executor.spin_once(timeout_sec=0.05)
-        for name, future in futures.items():
-            result = future.result().result
-            results[name] = "ok" if result.successful else (result.reason or "refused")
+        return switch.results()
     finally:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
-    return results

@@ -285,6 +285,10 @@ class Recorder(Node):
                 self._write(topic, msgtype, times, datas)
         return len(datas)
 
+    def record_own(self, topic: str, msgtype: str, data: bytes) -> None:
+        """Record a message the caller made itself (not heard over DDS), at the log time now."""
+        self._write(topic, msgtype, [self._now_ns()], [data])
+
     def _write(self, topic: str, msgtype: str, times: list[int], datas: list[bytes]) -> None:
         if topic not in self._registered:
             self._register(topic, msgtype)

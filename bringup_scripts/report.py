@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from bringup_scripts.bag import RawMessage, read_raw
+from bringup_scripts.bag import RawMessage, bag_topics, read_messages, read_raw
 from formation_core import metrics
 from formation_core.angles import yaw_from_quaternion
 from swarm_ros import cdr, topics
@@ -131,6 +131,10 @@ def compute(bag_dir: Path | str) -> dict[str, Any]:
     if not robots:
         raise ReportError(f"{bag_dir}: no /<robot>/odom topic in the bag")
     result: dict[str, Any] = {"bag": str(bag_dir), "robots": robots}
+    result["degraded"] = degradations(bag_dir)
+    result["lockstep_give_ups"] = [
+        {"topic": d["topic"], "t_s": d["t_s"]} for d in result["degraded"]
+        if d["name"] == topics.LOCKSTEP_STATUS and "topic" in d]
     leaders = [r for r in robots if topics.qualified(r, topics.REFERENCE) in series]
     result["duration_s"] = float(max(s[-1, 0] for s in series.values()))
     result["slip_estimate"] = {}
@@ -168,6 +172,26 @@ def compute(bag_dir: Path | str) -> dict[str, Any]:
     if leader is not None and followers:
         result.update(_formation_metrics(series, leader, followers))
     return result
+
+
+def degradations(bag_dir: Path | str) -> list[dict[str, Any]]:
+    """What degraded during the run, from the WARN and ERROR statuses on /diagnostics: each
+    ``{"name", "robot", "message", "t_s", ...its key-values}``, in the order they came."""
+    if topics.DIAGNOSTICS not in bag_topics(bag_dir):
+        return []
+    out = []
+    for m in read_messages(bag_dir, [topics.DIAGNOSTICS]):
+        for status in m.message.status:
+            level = status.level  # a ROS byte: an int, or one byte in some readers
+            if (level[0] if isinstance(level, (bytes, bytearray)) else int(level)) < 1:
+                continue  # OK: not a degradation
+            entry: dict[str, Any] = {"name": status.name, "robot": status.hardware_id,
+                                     "message": status.message,
+                                     "t_s": _stamp_s(m.message.header.stamp)}
+            for kv in status.values:
+                entry[kv.key] = float(kv.value) if kv.key == "t_s" else kv.value
+            out.append(entry)
+    return out
 
 
 def _leader_without_reference(series: dict[str, np.ndarray], robots: list[str]) -> str | None:
@@ -283,6 +307,8 @@ def format_text(result: dict[str, Any]) -> str:
             + (f", within {SLIP_BAND:.0%} from t = {settle:.1f} s" if settle is not None
                else ", not settled within 2%")
         )
+    for d in result.get("degraded", []):
+        lines.append(f"degraded at t = {d['t_s']:.2f} s: {d['message'].removeprefix('swarm: ')}")
     return "\n".join(lines)
 
 

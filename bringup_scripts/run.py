@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bringup_scripts import announcements, plan, topology_file
+from bringup_scripts import announcements, formation, plan, topology_file
 from bringup_scripts.bag import BagWriter
 from bringup_scripts.drivers import DriverError, ExternalDrivers
 from formation_core.topology import Topology
@@ -69,6 +69,10 @@ class RunError(RuntimeError):
     """A run that could not start or finish; the message is one line."""
 
 
+class RunOptionError(RunError):
+    """A run asked for with a bad option (usage: the CLI exits 2, like for a bad topology)."""
+
+
 @dataclass
 class RunOptions:
     duration_s: float | None = None
@@ -78,6 +82,7 @@ class RunOptions:
     robots_per_process: int = 0  # > 0: host the robots in groups of this many per process
     separate_sim: bool = False  # the plants in a process of their own (the simulated world)
     kills: tuple[tuple[str, float], ...] = ()  # (robot, simulated time): SIGKILL its process
+    formations: tuple[tuple[str, float], ...] = ()  # (shape, simulated time): lockstep switches
     respawn_s: float | None = None  # restart a dead robot process after this long (simulated)
     quiet: bool = False
     domain_id: int | None = None
@@ -103,12 +108,32 @@ class RunResult:
     interrupted: bool
     messages: int
     tapped: int = 0  # of which through host taps (swarm_ros/tap.py)
+    degraded: tuple[str, ...] = ()  # every give-up and crash of the run, as said on stderr
     finish: Callable[[], None] = field(default=lambda: None, repr=False, compare=False)
 
 
 def _say(options: RunOptions, text: str) -> None:
     if not options.quiet:
         print(text, file=sys.stderr, flush=True)
+
+
+def _warn(text: str) -> None:
+    """A degraded run or a warning: said whatever ``--quiet`` says (it silences progress only)."""
+    print(text, file=sys.stderr, flush=True)
+
+
+def _diagnostic(name: str, robot: str, text: str, stamp_ns: int,
+                values: dict[str, str]) -> bytes:
+    """One WARN DiagnosticStatus in a DiagnosticArray stamped ``stamp_ns``, serialized (CDR)."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rclpy.serialization import serialize_message
+
+    array = DiagnosticArray()
+    array.header.stamp.sec, array.header.stamp.nanosec = divmod(stamp_ns, convert.NS_PER_S)
+    array.status = [DiagnosticStatus(level=DiagnosticStatus.WARN, name=name, message=text,
+                                     hardware_id=robot,
+                                     values=[KeyValue(key=k, value=v) for k, v in values.items()])]
+    return serialize_message(array)
 
 
 def _stacks_on_sigusr1() -> None:
@@ -125,32 +150,42 @@ def run(topology_path: str, options: RunOptions) -> RunResult:
     topology = topology_file.load(topology_path)
     duration_s = options.duration_s if options.duration_s is not None else topology.duration_s
     if not duration_s > 0:
-        raise RunError(f"--duration must be > 0, got {duration_s}")
+        raise RunOptionError(f"--duration must be > 0, got {duration_s}")
     if not options.speed > 0:
-        raise RunError(f"--speed must be > 0, got {options.speed}")
+        raise RunOptionError(f"--speed must be > 0, got {options.speed}")
     if options.robots is not None:
         unknown = sorted(options.robots - {r.name for r in topology.robots})
         if unknown:
-            raise RunError(f"--robots: {unknown[0]!r} is not a robot of {topology.name} "
+            raise RunOptionError(f"--robots: {unknown[0]!r} is not a robot of {topology.name} "
                            f"(robots: {', '.join(r.name for r in topology.robots)})")
     names = {r.name for r in topology.robots}
     for robot, at in options.kills:
         if robot not in names:
-            raise RunError(f"--kill {robot}@{at:g}: no robot {robot!r} in {topology.name}")
+            raise RunOptionError(f"--kill {robot}@{at:g}: no robot {robot!r} in {topology.name}")
         if options.robots is not None and robot not in options.robots:
-            raise RunError(f"--kill {robot}@{at:g}: {robot} is not hosted here (--robots)")
+            raise RunOptionError(f"--kill {robot}@{at:g}: {robot} is not hosted here (--robots)")
+    if options.formations and not options.lockstep:
+        raise RunOptionError("--formation SHAPE@T needs --lockstep (the clock holds while the followers "
+                       "switch); on a free-running swarm use `swarm formation SHAPE`")
+    for shape, at in options.formations:
+        try:
+            formation.shape_offsets(topology, shape)
+        except formation.FormationError as exc:
+            raise RunOptionError(f"--formation {shape}@{at:g}: {exc}") from None
+        if not at >= 0:
+            raise RunOptionError(f"--formation {shape}@{at:g}: the time must be >= 0 s")
     if options.kills or options.respawn_s is not None:
         # a robot's software must be a process of its own, apart from the plants it drives
         options.separate_sim = True
         options.robots_per_process = options.robots_per_process or 1
     if options.respawn_s is not None and not options.respawn_s >= 0:
-        raise RunError(f"--respawn must be >= 0 s, got {options.respawn_s}")
+        raise RunOptionError(f"--respawn must be >= 0 s, got {options.respawn_s}")
     if options.robots_per_process < 0:
-        raise RunError(f"--robots-per-process must be >= 1, got {options.robots_per_process}")
+        raise RunOptionError(f"--robots-per-process must be >= 1, got {options.robots_per_process}")
     if not options.peers_timeout_s >= 0:
-        raise RunError(f"--peers-timeout must be >= 0 s, got {options.peers_timeout_s}")
+        raise RunOptionError(f"--peers-timeout must be >= 0 s, got {options.peers_timeout_s}")
     if options.lockstep and options.external_clock:
-        raise RunError("--lockstep needs the supervisor's own clock, not --external-clock")
+        raise RunOptionError("--lockstep needs the supervisor's own clock, not --external-clock")
     supervisor = _Supervisor(topology, topology_file.resolve(topology_path), duration_s, options)
     return supervisor.run()
 
@@ -198,6 +233,11 @@ class _Supervisor:
         self._restarting: list[_Host] = []  # lockstep holds the clock until these are READY
         #  (for READY_TIMEOUT_S at most each: see _settle_restarts)
         self._last_slip: dict[str, bytes] = {}  # latest slip_estimate of each robot (raw)
+        self._recorder: Any = None
+        # --formation: (due tick, shape, its Switch once the run's node exists), in time order
+        self._switches: list[tuple[int, str, Any]] = []
+        self._switch_wait = 0.0  # wall time the first due switch began to wait
+        self.degraded: list[str] = []  # what _degrade said: the run's give-ups and crashes
         self.bringups: _Bringups | None = None  # with --robots: the other bringups of the swarm
         # our hosts' messages reach the recorder through pipes (swarm_ros/tap.py), except in runs
         # that kill or restart hosts, or share the swarm with other bringups, whose handshakes
@@ -250,10 +290,18 @@ class _Supervisor:
             recorder = Recorder(writer, self.expected, log_time_ns=lambda: self.now_ns,
                                 on_message=self._on_message, context=context)
             nodes.append(recorder)
+            self._recorder = recorder
             if self.tapping:
                 executor = _TappedExecutor(executor, recorder.record_tapped)
                 self._tap_sink = executor.deliver
             nodes.extend(self._extra_nodes(context))
+            if options.formations:
+                switcher = rclpy.create_node(f"swarm_formation_{os.getpid()}", context=context)
+                nodes.append(switcher)
+                self._switches = sorted(
+                    (int(round(at * convert.NS_PER_S)), shape, formation.Switch(
+                        switcher, formation.shape_offsets(self.topology, shape)))
+                    for shape, at in options.formations)
             if self.robots is not None:
                 self.bringups = _Bringups(self.topology.name, self.bag_dir.name,
                                           sorted(self.robots), context)
@@ -290,11 +338,12 @@ class _Supervisor:
                 drain(executor, recorder, DRAIN_QUIET_S, DRAIN_MAX_S)
             for host in hosts:
                 if host.tap_reader is not None and host.tap_reader.error:
-                    _say(options, f"swarm: warning: {host.name}: {host.tap_reader.error}; what it "
-                                  "published after that is not in the bag")
+                    _warn(f"swarm: warning: {host.name}: {host.tap_reader.error}; what it "
+                          "published after that is not in the bag")
             result = RunResult(self.bag_dir, self.now_ns / convert.NS_PER_S,
                                time.monotonic() - wall_start, self.stop.is_set(),
-                               recorder.received, recorder.tapped_received)
+                               recorder.received, recorder.tapped_received,
+                               tuple(self.degraded))
             if not options.wait_for_hosts:
                 result.finish = lambda: self._reap(hosts)
                 deferred = True
@@ -409,13 +458,20 @@ class _Supervisor:
                 host.check()  # raises
             if not host.reported:
                 host.reported = True
-                if host.died_ns is None:  # not killed by us (--kill): crashed
+                crashed = host.died_ns is None  # not killed by us (--kill)
+                if crashed:
                     host.died_ns = self.now_ns
                     self.barrier.drop(self._answer_topics(host.robots))  # lockstep runs on
-                _say(options, f"swarm: {host.name} ({', '.join(host.robots)}) exited with code "
-                              f"{code} at t = {host.died_ns / convert.NS_PER_S:.2f} s: the swarm runs "
-                              "on without it" + ("" if options.respawn_s is None else
-                                                 f", restarting it in {options.respawn_s:g} s"))
+                t_s = host.died_ns / convert.NS_PER_S
+                text = (f"swarm: {host.name} ({', '.join(host.robots)}) exited with code {code} at "
+                        f"t = {t_s:.2f} s: the swarm runs on without it"
+                        + ("" if options.respawn_s is None else
+                           f", restarting it in {options.respawn_s:g} s"))
+                if not crashed:
+                    _say(options, text)  # asked for with --kill
+                else:
+                    self._degrade(topics.HOST_STATUS, ",".join(host.robots), text,
+                                  {"host": host.name, "exit_code": str(code), "t_s": f"{t_s:.9g}"})
             if options.respawn_s is not None and not options.lockstep and \
                     self.now_ns - (host.died_ns or 0) >= options.respawn_s * convert.NS_PER_S:
                 self._restart(hosts, k, self.now_ns)
@@ -454,12 +510,47 @@ class _Supervisor:
         last answer is the tick before, and the restarted one starts at its tick (the clock
         waits for it to come up, then for its first full answer, see _settle_restarts)."""
         next_ns = self.now_ns + self.clock.step_ns
+        if self._switches and not self._switched(next_ns):
+            return  # _loop comes back while the followers answer
         if self.options.kills or self.options.respawn_s is not None:
             self._apply_faults(next_ns)
         if self._restarting:
             return  # _loop advances once they are READY
         self.clock.advance()
         self.now_ns = self.clock.now_ns
+
+    def _switched(self, next_ns: int) -> bool:
+        """Lockstep ``--formation``: whether every switch due by the tick ``next_ns`` has been
+        taken by every follower. The clock holds meanwhile: the switch lands exactly at its
+        tick, whatever the machine's load (bounded by formation.SERVICE_TIMEOUT_S)."""
+        while self._switches and self._switches[0][0] <= next_ns:
+            at_ns, shape, switch = self._switches[0]
+            what = f"--formation {shape}@{at_ns / convert.NS_PER_S:g}"
+            if not self._switch_wait:
+                self._switch_wait = time.monotonic()
+            late = time.monotonic() - self._switch_wait > formation.SERVICE_TIMEOUT_S
+            if not switch.sent:
+                missing = switch.missing()
+                if missing and late:
+                    raise RunError(f"{what}: follower {missing[0]} has no parameter service "
+                                   f"within {formation.SERVICE_TIMEOUT_S:g} s")
+                if not missing:
+                    switch.send()
+                return False
+            if not switch.answered():
+                if late:
+                    raise RunError(f"{what}: the followers did not answer within "
+                                   f"{formation.SERVICE_TIMEOUT_S:g} s")
+                return False
+            refused = {n: r for n, r in switch.results().items() if r != "ok"}
+            if refused:
+                name, reason = next(iter(refused.items()))
+                raise RunError(f"{what}: {name} refused it: {reason}")
+            _say(self.options, f"swarm: formation {shape} from t = "
+                               f"{next_ns / convert.NS_PER_S:.2f} s, taken by every follower")
+            self._switches.pop(0)
+            self._switch_wait = 0.0
+        return True
 
     def _apply_faults(self, next_ns: int) -> None:
         self._apply_kills(self._hosts, next_ns)
@@ -494,9 +585,9 @@ class _Supervisor:
                 continue
             host.dump_stacks()
             host.proc.kill()
-            _say(self.options, f"swarm: restarted {host.name} did not come up within "
-                               f"{READY_TIMEOUT_S:.0f} s (its stacks: {host.log_path}): killed "
-                               "it, the swarm runs on without it")
+            _warn(f"swarm: restarted {host.name} did not come up within "
+                  f"{READY_TIMEOUT_S:.0f} s (its stacks: {host.log_path}): killed "
+                  "it, the swarm runs on without it")
         self._restarting = waiting
 
     def _stall_message(self, stalled_s: float) -> str:
@@ -634,9 +725,9 @@ class _Supervisor:
                         f"no publisher for {unmatched[0]}" if unmatched else
                         f"{deaf[0]} does not hear all its inputs or is not heard by all its "
                         "readers")
-                _say(options, f"swarm: {what} within {timeout:g} s: starting the clock "
-                              "without them" + (", and not waiting for their answers"
-                                                if waiting and options.lockstep else ""))
+                _warn(f"swarm: {what} within {timeout:g} s: starting the clock "
+                      "without them" + (", and not waiting for their answers"
+                                        if waiting and options.lockstep else ""))
                 # lockstep does not wait for robots nobody announced (until they answer)
                 self.barrier.drop(self._answer_topics(waiting))
                 return
@@ -680,16 +771,18 @@ class _Supervisor:
                     # after the tick went out lost it: its plants never moved; send it again
                     self.clock.repeat()
                 for topic in self.barrier.give_up(self.now_ns, keep_silent=first):
-                    _say(options, f"swarm: {topic} did not answer t = "
-                                  f"{self.now_ns / convert.NS_PER_S:.2f} s within "
-                                  f"{LOCKSTEP_TIMEOUT_S:.0f} s: no longer waited for")
+                    t_s = self.now_ns / convert.NS_PER_S
+                    self._degrade(topics.LOCKSTEP_STATUS, topic.split("/")[1],
+                                  f"swarm: {topic} did not answer t = {t_s:.2f} s within "
+                                  f"{LOCKSTEP_TIMEOUT_S:.0f} s: no longer waited for",
+                                  {"topic": topic, "t_s": f"{t_s:.9g}"})
                 last_progress_wall = now
             elif options.external_clock and now - max(self._last_clock_wall, started) > (
                     EXTERNAL_IDLE_S if self.clock_seen else EXTERNAL_START_S):
                 what = "stopped" if self.clock_seen else "never started"
-                _say(options, f"swarm: the external /clock {what} for "
-                              f"{now - max(self._last_clock_wall, started):.0f} s: ending the run "
-                              f"at t = {self.now_ns / convert.NS_PER_S:.2f} s")
+                _warn(f"swarm: the external /clock {what} for "
+                      f"{now - max(self._last_clock_wall, started):.0f} s: ending the run "
+                      f"at t = {self.now_ns / convert.NS_PER_S:.2f} s")
                 break
             if self.now_ns != last_tick_ns:  # a tick, heard in a callback or advanced above
                 last_tick_ns, last_tick_wall = self.now_ns, now
@@ -712,6 +805,15 @@ class _Supervisor:
                 _say(options, f"  t = {sim_s:6.1f} s / {self.duration_ns / convert.NS_PER_S:.0f} s"
                               f"   real-time factor {rtf:4.2f}   {recorder.received} msgs"
                               f"{self.progress.describe()}")
+
+    def _degrade(self, name: str, robot: str, text: str, values: dict[str, str]) -> None:
+        """Say what degraded (whatever ``--quiet`` says), keep it for the run's result, and write
+        it into the bag as a WARN on /diagnostics at the current simulated time."""
+        _warn(text)
+        self.degraded.append(text)
+        if self._recorder is not None:
+            self._recorder.record_own(topics.DIAGNOSTICS, topics.DIAGNOSTICS_TYPE,
+                                      _diagnostic(name, robot, text, self.now_ns, values))
 
     # -- message hook (the recorder's hot path) --------------------------------------------------
 

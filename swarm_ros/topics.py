@@ -22,6 +22,13 @@ FORMATION_ERROR = "formation_error"  # follower's x_e, y_e, theta_e to its targe
 FORMATION_OFFSET = "formation_offset"  # follower's offset in use, world frame (x, y)
 ESTIMATE_TYPE = "sensor_msgs/msg/JointState"
 
+# diagnostic_msgs/DiagnosticArray: what degraded during a run (a robot lockstep stopped waiting
+# for, a robot process that died), written into the bag by the supervisor as it happens
+DIAGNOSTICS = "/diagnostics"
+DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
+LOCKSTEP_STATUS = "swarm: lockstep"  # DiagnosticStatus.name of a lockstep give-up
+HOST_STATUS = "swarm: host"  # ... of a robot process that exited during the run
+
 ODOM_TYPE = "nav_msgs/msg/Odometry"
 VECTOR_TYPE = "geometry_msgs/msg/Vector3Stamped"
 

@@ -16,7 +16,7 @@ import yaml
 from conftest import REPO, swarm
 
 from bringup_scripts import topology_file
-from bringup_scripts.report import compute, load_series
+from bringup_scripts.report import load_series
 from swarm_ros import dds
 
 pytestmark = pytest.mark.graph
@@ -145,59 +145,84 @@ def test_observers_subscribe_to_exactly_their_in_neighbours(tmp_path: Path, doma
     assert len(hubs) == 1 and graph["clock"] - hubs == {"/swarm_recorder"}, graph["clock"]
 
 
+SWITCH_AT_S = 20.0
+
+
 def test_formation_switch_at_runtime_reconverges(tmp_path: Path, domain_id: int) -> None:
-    proc = subprocess.Popen(
-        # lockstep paced at real time: the control does not depend on the machine's load, and
-        # the switch (a separate process, seconds of wall time to discover the followers) lands
-        # a few seconds of simulated time after it is asked for
-        [sys.executable, "-m", "bringup_scripts.cli", "run", "triangle.yaml", "--duration", "60",
-         "--lockstep", "--speed", "1", "--out", str(tmp_path), "--name", "switch"],
-        env=dds.environment(domain_id), cwd=REPO, stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True)
-    try:
-        assert proc.stderr is not None
-        deadline = time.monotonic() + 90
-        for line in proc.stderr:
-            if "t =" in line and float(line.split("t =")[1].split()[0]) >= 20.0:
-                break
-            assert time.monotonic() < deadline
-        switched = swarm("formation", "line", "--topology", "triangle.yaml", domain=domain_id,
-                         timeout=60)
-        assert switched.returncode == 0, switched.stderr
-        assert switched.stdout.count(": ok") == 3
-        proc.communicate(timeout=180)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == 0
+    """``--formation line@20`` in lockstep: the followers' parameters change at exactly t = 20 s
+    (the clock holds until each has answered), then the swarm re-converges to the new slots."""
+    proc = swarm("run", "triangle.yaml", "--duration", "45", "--lockstep", "--formation",
+                 f"line@{SWITCH_AT_S:g}", "--out", str(tmp_path), "--name", "switch", "--json",
+                 domain=domain_id)
+    assert proc.returncode == 0, proc.stderr
+    assert f"swarm: formation line from t = {SWITCH_AT_S:.2f} s, taken by every follower" \
+        in proc.stderr
     series = load_series(tmp_path / "switch")
     lodom = series["/leader/odom"]
     line = topology_file.load("triangle.yaml").formation("line")
-    switch_times = []
     for f in ("f1", "f2", "f3"):
         off = series[f"/{f}/formation_offset"]
         changed = np.flatnonzero(np.all(np.abs(off[:, 1:3] - line[f]) < 1e-9, axis=1))
         assert changed.size, f"{f} never took the line offset"
-        switch_times.append(off[changed[0], 0])
+        # at the tick asked for, on every machine: the first tick after the parameters changed
+        assert off[changed[0], 0] == pytest.approx(SWITCH_AT_S, abs=1e-6), f
         np.testing.assert_allclose(off[changed[0]:, 1:3], [line[f]] * (len(off) - changed[0]))
-    t_switch = min(switch_times)
-    assert max(switch_times) - t_switch <= 0.1  # one command, all followers within a few ticks
-    assert t_switch <= 35.0, f"the switch came late (t = {t_switch:.1f} s): nothing left to judge"
-    phase1 = compute(tmp_path / "switch")
-    print("switch at", t_switch, "followers", phase1["follower_rmse_m"])
     for f in ("f1", "f2", "f3"):
         odom, off = series[f"/{f}/odom"], series[f"/{f}/formation_offset"]
         t = odom[:, 0]
         lead = np.column_stack([np.interp(t, lodom[:, 0], lodom[:, c]) for c in (1, 2)])
         slot = np.column_stack([np.interp(t, off[:, 0], off[:, c]) for c in (1, 2)])
         err = np.hypot(*(lead + slot - odom[:, 1:3]).T)
-        before = err[(t >= 12.0) & (t < t_switch)]
-        after = err[t >= t_switch + 20.0]
+        before = err[(t >= 12.0) & (t < SWITCH_AT_S)]
+        after = err[t >= SWITCH_AT_S + 20.0]
         assert np.sqrt(np.mean(before**2)) <= 0.05, f"{f} before the switch"
         assert np.sqrt(np.mean(after**2)) <= 0.05, f"{f} after the switch"
         jump = np.hypot(*(np.asarray(line[f]) - off[0, 1:3]))  # how far the slot moved
-        assert err[(t > t_switch) & (t < t_switch + 1.0)].max() > 0.8 * jump
+        assert err[(t > SWITCH_AT_S) & (t < SWITCH_AT_S + 1.0)].max() > 0.8 * jump
+
+
+def test_formation_needs_lockstep_and_a_known_shape(tmp_path: Path, domain_id: int) -> None:
+    for extra, said in ((["--formation", "line@5"], "needs --lockstep"),
+                        (["--lockstep", "--formation", "hexagon@5"], "unknown formation 'hexagon'")):
+        proc = swarm("run", "triangle.yaml", "--duration", "1", *extra, "--out", str(tmp_path),
+                     domain=domain_id)
+        assert proc.returncode == 2, proc.stderr
+        assert said in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+def test_swarm_formation_switches_a_running_swarm(tmp_path: Path, domain_id: int) -> None:
+    """``swarm formation`` from another process, on a running swarm (the switch lands when its
+    services answer: the re-convergence itself is judged above, at a tick chosen in advance)."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bringup_scripts.cli", "run", "triangle.yaml", "--duration", "600",
+         "--lockstep", "--speed", "2", "--out", str(tmp_path), "--name", "live"],
+        env=dds.environment(domain_id), cwd=REPO, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stderr is not None
+        deadline = time.monotonic() + 90
+        for line in proc.stderr:
+            if "t =" in line and float(line.split("t =")[1].split()[0]) >= 2.0:
+                break
+            assert time.monotonic() < deadline, "the run never started"
+        switched = swarm("formation", "line", "--topology", "triangle.yaml", domain=domain_id,
+                         timeout=60)
+        assert switched.returncode == 0, switched.stderr
+        assert switched.stdout.count(": ok") == 3
+        time.sleep(0.5)  # a few ticks with the new offsets
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130
+    series = load_series(tmp_path / "live")
+    line = topology_file.load("triangle.yaml").formation("line")
+    for f in ("f1", "f2", "f3"):
+        off = series[f"/{f}/formation_offset"]
+        assert np.any(np.all(np.abs(off[:, 1:3] - line[f]) < 1e-9, axis=1)), f
+        assert not np.allclose(off[0, 1:3], line[f])  # it did change
 
 
 def test_swarm_check_prints_the_graph_and_h(domain_id: int) -> None:

@@ -1,0 +1,117 @@
+"""Loud degradation: a robot that lockstep stops waiting for is said, kept in the bag, and reported.
+
+The leader's controller is stopped (SIGSTOP) for longer than the lockstep time-out in the middle
+of a run, then continued: the run goes on without it, and the give-up is on stderr even with
+``--quiet``, on ``/diagnostics`` in the bag, in ``swarm report`` (text and JSON), and fails the
+test helpers unless the test expected a dropout.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from conftest import REPO, swarm
+
+from bringup_scripts import run as run_module
+from bringup_scripts.bag import bag_message_counts, bag_topics
+from bringup_scripts.report import compute
+from bringup_scripts.testing import SwarmBag, SwarmRunError, check_give_ups
+from swarm_ros import dds, topics
+
+
+def _children(pid: int) -> list[tuple[int, str]]:
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout.split()
+    found = []
+    for child in out:
+        try:
+            found.append((int(child), Path(f"/proc/{child}/cmdline").read_text().replace("\0", " ")))
+        except OSError:
+            continue
+    return found
+
+
+def _wait_for_clock(domain: int, at_least_s: float, timeout_s: float) -> None:
+    """Until the run's /clock reaches ``at_least_s`` (bounded)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rosgraph_msgs.msg import Clock
+
+    dds.configure(domain)
+    context = Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("clock_probe", context=context)
+    now = [0.0]
+    node.create_subscription(Clock, topics.CLOCK, lambda m: now.__setitem__(
+        0, m.clock.sec + m.clock.nanosec * 1e-9), 10)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    deadline = time.monotonic() + timeout_s
+    try:
+        while now[0] < at_least_s:
+            assert time.monotonic() < deadline, f"the clock never reached {at_least_s} s"
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.graph
+def test_a_robot_given_up_in_lockstep_is_said_recorded_and_reported(tmp_path: Path,
+                                                                    domain_id: int) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bringup_scripts.cli", "run", "leader.yaml", "--duration", "30",
+         "--lockstep", "--speed", "1", "--process-per-node", "--quiet", "--json",
+         "--out", str(tmp_path), "--name", "stopped"],
+        env=dds.environment(domain_id), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True)
+    try:
+        _wait_for_clock(domain_id, 2.0, timeout_s=90)
+        controller = [pid for pid, cmd in _children(proc.pid) if "--node-index 2" in cmd]
+        assert len(controller) == 1, _children(proc.pid)
+        os.kill(controller[0], signal.SIGSTOP)
+        try:
+            time.sleep(run_module.LOCKSTEP_TIMEOUT_S + 1.5)
+        finally:
+            os.kill(controller[0], signal.SIGCONT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    said = [ln for ln in err.splitlines()
+            if ln.startswith("swarm: /") and "no longer waited for" in ln]
+    assert said and "/leader/slip_estimate did not answer" in said[0], err  # despite --quiet
+    metrics = json.loads(out)
+    give_ups = metrics["lockstep_give_ups"]
+    # once at least (a continued controller can fall behind again while it catches up)
+    assert give_ups and {g["topic"] for g in give_ups} == {"/leader/slip_estimate"}, give_ups
+    assert len(said) == len(give_ups)
+    assert all(2.0 <= g["t_s"] <= 30.0 for g in give_ups)
+    bag = tmp_path / "stopped"
+    assert bag_topics(bag)[topics.DIAGNOSTICS] == topics.DIAGNOSTICS_TYPE
+    assert bag_message_counts(bag)[topics.DIAGNOSTICS] == len(give_ups)
+    assert "the run degraded" in err
+    report = swarm("report", str(bag), domain=domain_id)
+    assert report.returncode == 0, report.stderr
+    assert "degraded at t = " in report.stdout and "/leader/slip_estimate" in report.stdout
+    # the test helpers refuse such a run unless the test asked for a dropout
+    judged = SwarmBag(bag)
+    judged.__dict__["metrics"] = metrics
+    with pytest.raises(SwarmRunError, match="give-up"):
+        check_give_ups(judged, expect_dropout=False)
+    check_give_ups(judged, expect_dropout=True)
+
+
+def test_a_bag_without_diagnostics_reports_no_degradation() -> None:
+    golden = REPO / "bags" / "golden" / "triangle"
+    metrics = compute(golden)
+    assert metrics["degraded"] == [] and metrics["lockstep_give_ups"] == []
