@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from conftest import swarm
@@ -11,31 +13,103 @@ from conftest import swarm
 from bringup_scripts import golden, topology_file
 from bringup_scripts.report import compute
 
-pytestmark = pytest.mark.graph
+
+def _stored(name: str) -> dict:
+    return json.loads((golden.GOLDEN_DIR / f"{name}.json").read_text())
 
 
 @pytest.mark.parametrize("name", sorted(golden.SCENARIOS))
 def test_report_of_each_golden_bag_is_unchanged(name: str) -> None:
-    stored = json.loads((golden.GOLDEN_DIR / f"{name}.json").read_text())
-    now = json.loads(json.dumps(compute(golden.GOLDEN_DIR / name)))
+    stored, now = _stored(name), json.loads(json.dumps(compute(golden.GOLDEN_DIR / name)))
     stored.pop("bag"), now.pop("bag")
-    assert now == stored, "the metrics changed: refresh on purpose with `make golden`"
+    diffs = golden.metric_differences(stored, now)
+    assert not diffs, "the metrics changed (refresh on purpose with `make golden`):\n" + "\n".join(diffs)
 
 
+@pytest.mark.parametrize("name", sorted(golden.SCENARIOS))
+def test_each_golden_bag_keeps_the_readme_promises(name: str) -> None:
+    """Absolute bounds, not a comparison with itself: a refresh cannot bless a broken law."""
+    assert golden.broken_promises(name, _stored(name)) == []
+    assert golden.broken_promises(name, compute(golden.GOLDEN_DIR / name)) == []
+
+
+def test_a_broken_promise_is_named() -> None:
+    metrics = _stored("triangle")
+    metrics["leader_rmse_m"] = 0.2
+    metrics["follower_rmse_after_10s_m"]["f2"] = 0.06
+    metrics["slip_settling_time_s"]["f3"] = None  # never within 2 %
+    broken = golden.broken_promises("triangle", metrics)
+    assert len(broken) == 3, broken
+    assert any("leader_rmse_m = 0.2" in b for b in broken)
+    assert any("follower_rmse_after_10s_m.f2 = 0.06" in b for b in broken)
+    assert any("slip_settling_time_s.f3 = None" in b for b in broken)
+    del metrics["observer_error"]  # a metric that is missing breaks its promise too
+    assert len(golden.broken_promises("triangle", metrics)) == 3 + 3 * 3  # 3 followers, 3 promises
+
+
+def test_refresh_refuses_a_run_that_breaks_a_promise(tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """``make golden`` on a broken law writes nothing and says which promise broke."""
+    real = golden.GOLDEN_DIR
+    monkeypatch.setattr(golden, "GOLDEN_DIR", tmp_path / "golden")
+    monkeypatch.setattr(golden, "record", lambda name, out_dir, domain_id=None: Path(
+        shutil.copytree(real / name, out_dir / name)))
+    import bringup_scripts.report as report
+
+    true_compute = report.compute
+    monkeypatch.setattr(report, "compute", lambda bag: {**true_compute(bag), "leader_rmse_m": 0.5})
+    with pytest.raises(golden.GoldenError, match="leader_rmse_m = 0.5 breaks"):
+        golden.refresh()
+    assert not list((tmp_path / "golden").glob("*")), "a refused refresh wrote something"
+    monkeypatch.setattr(report, "compute", true_compute)
+    written = golden.refresh()  # the real metrics keep every promise: both scenarios written
+    assert {p.name for p in written} == {"leader", "leader.json", "triangle", "triangle.json"}
+
+
+def test_metric_comparison_has_tolerances_and_still_sees_a_change() -> None:
+    stored = _stored("triangle")
+    rounded = json.loads(json.dumps(stored))
+    rounded["leader_rmse_m"] *= 1 + 3e-16  # another CPU's last bit
+    rounded["observer_error"]["f1"]["heading_rad_rms_after_2s"] += 1e-18
+    assert golden.metric_differences(stored, rounded) == []
+    changed = json.loads(json.dumps(stored))
+    changed["observer_error"]["f1"]["heading_rad_rms_after_2s"] *= 1 + 1e-6
+    changed["formation_settling_time_s"]["f2"] = None
+    diffs = golden.metric_differences(stored, changed)
+    assert len(diffs) == 2 and diffs[0].startswith(".formation_settling_time_s.f2"), diffs
+
+
+def test_series_comparison_has_tolerances_and_still_sees_a_change(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    t = np.arange(0.0, 10.0, 0.02)
+    base = {"/f1/odom": np.column_stack([t, np.sin(t), 1e3 + np.cos(t)])}
+    fresh = {"/f1/odom": base["/f1/odom"] * (1 + 1e-13)}
+    series = {Path("golden"): base, Path("fresh"): fresh}
+    monkeypatch.setattr(golden, "compared_series", lambda bag: series[bag])
+    assert golden.differences(Path("golden"), Path("fresh")) == []
+    fresh["/f1/odom"] = base["/f1/odom"].copy()
+    fresh["/f1/odom"][300, 1] += 1e-6
+    assert golden.differences(Path("golden"), Path("fresh")) == [
+        "/f1/odom: differs by 1e-06 first near t = 6.00 s"]
+
+
+@pytest.mark.graph
 @pytest.mark.parametrize("name", sorted(golden.SCENARIOS))
 def test_fresh_lockstep_run_equals_its_golden_bag(tmp_path: Path, domain_id: int,
                                                   name: str) -> None:
     fresh = golden.record(name, tmp_path, domain_id)
     diffs = golden.differences(golden.GOLDEN_DIR / name, fresh)
     assert not diffs, "results changed (refresh on purpose with `make golden`):\n" + "\n".join(diffs)
+    assert golden.broken_promises(name, compute(fresh)) == []
 
 
+@pytest.mark.graph
 def test_the_comparison_catches_a_changed_gain(tmp_path: Path, domain_id: int) -> None:
     data = yaml.safe_load(topology_file.resolve("triangle.yaml").read_text())
     data.setdefault("defaults", {})["follower"] = {"k1": 1.0}  # 0.9 in the golden run
     path = tmp_path / "triangle.yaml"
     path.write_text(yaml.safe_dump(data))
-    proc = swarm("run", str(path), "--duration", "10", "--lockstep", "--out", str(tmp_path),
+    proc = swarm("run", str(path), "--duration", "20", "--lockstep", "--out", str(tmp_path),
                  "--name", "changed", "--quiet", domain=domain_id)
     assert proc.returncode == 0, proc.stderr
     diffs = golden.differences(golden.GOLDEN_DIR / "triangle", tmp_path / "changed")
@@ -48,6 +122,7 @@ def test_golden_bags_stay_small() -> None:
     assert total < 5 * 1024 * 1024
 
 
+@pytest.mark.graph
 def test_report_with_plots_on_a_golden_bag_writes_every_figure(tmp_path: Path,
                                                                domain_id: int) -> None:
     proc = swarm("report", str(golden.GOLDEN_DIR / "triangle"), "--plots", str(tmp_path),

@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 10000000000
+    nanoseconds: 20000000000
   starting_time:
     nanoseconds_since_epoch: 0
-  message_count: 3507
+  message_count: 8008
   topics_with_message_count:
     - topic_metadata:
         name: /clock
@@ -28,7 +28,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564
-      message_count: 501
+      message_count: 1001
     - topic_metadata:
         name: /leader/odom
         type: nav_msgs/msg/Odometry
@@ -50,7 +50,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0
-      message_count: 501
+      message_count: 1001
     - topic_metadata:
         name: /leader/slip_true
         type: geometry_msgs/msg/Vector3Stamped
@@ -72,7 +72,29 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
-      message_count: 501
+      message_count: 1001
+    - topic_metadata:
+        name: /leader/wheel_odom
+        type: nav_msgs/msg/Odometry
+        serialization_format: cdr
+        offered_qos_profiles:
+          - history: unknown
+            depth: 0
+            reliability: reliable
+            durability: volatile
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: automatic
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
+        type_description_hash: RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0
+      message_count: 1001
     - topic_metadata:
         name: /leader/cmd_vel
         type: geometry_msgs/msg/Twist
@@ -94,7 +116,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a
-      message_count: 501
+      message_count: 1001
     - topic_metadata:
         name: /leader/slip_estimate
         type: geometry_msgs/msg/Vector3Stamped
@@ -116,7 +138,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
-      message_count: 501
+      message_count: 1001
     - topic_metadata:
         name: /leader/tracking_error
         type: geometry_msgs/msg/Vector3Stamped
@@ -138,7 +160,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
-      message_count: 501
+      message_count: 1001
     - topic_metadata:
         name: /leader/reference
         type: nav_msgs/msg/Odometry
@@ -160,7 +182,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0
-      message_count: 501
+      message_count: 1001
   compression_format: ''
   compression_mode: ''
   relative_file_paths:
@@ -170,8 +192,8 @@ rosbag2_bagfile_information:
       starting_time:
         nanoseconds_since_epoch: 0
       duration:
-        nanoseconds: 10000000000
-      message_count: 3507
+        nanoseconds: 20000000000
+      message_count: 8008
   custom_data:
     slipswarm_bag_state: closed
   ros_distro: jazzy
