@@ -1,6 +1,6 @@
 """Bags split into several MCAP files, as rosbag2 writes them (``--max-bag-size``), and ``swarm info``.
 
-The committed golden bag (one file, 10 s) is cut into files with mcap's own Writer, each file
+The committed golden bag (one file) is cut into files with mcap's own Writer, each file
 registering the topics in its own order (so channel and schema ids differ between files, as in
 rosbag2's splits), and metadata.yaml listing them: every reader must give what it gives for the
 original. No DDS.
@@ -35,7 +35,11 @@ from bringup_scripts.bag import (
 
 REPO = Path(__file__).resolve().parents[1]
 GOLDEN = REPO / "bags" / "golden" / "triangle"
-CUT_NS = 5_000_000_000  # the golden bag's midpoint
+GOLDEN_META = yaml.safe_load((GOLDEN / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+# its first and last log times (the golden bags are re-recorded at times: nothing hard-coded)
+START_NS = GOLDEN_META["starting_time"]["nanoseconds_since_epoch"]
+END_NS = START_NS + GOLDEN_META["duration"]["nanoseconds"]
+CUT_NS = (START_NS + END_NS) // 2  # the midpoint
 
 
 def golden_messages() -> list[RawMessage]:
@@ -148,7 +152,7 @@ def test_a_split_bag_reads_as_the_whole(tmp_path: Path) -> None:
     assert bag_message_counts(bag) == bag_message_counts(GOLDEN)
     typed = [(m.topic, m.log_time_ns, m.message.pose.pose.position.x)
              for m in read_messages(bag, ["/f3/odom"])]
-    assert len(typed) == 501 and typed[-1][1] == 10_000_000_000
+    assert len(typed) == bag_message_counts(GOLDEN)["/f3/odom"] > 100 and typed[-1][1] == END_NS
     assert typed == [(m.topic, m.log_time_ns, m.message.pose.pose.position.x)
                      for m in read_messages(GOLDEN, ["/f3/odom"])]
     with AnyReader([bag]) as r:  # an independent reader of split bags agrees on the files
@@ -161,15 +165,16 @@ def test_report_of_a_split_bag_equals_the_original(tmp_path: Path) -> None:
     split_in_two(bag)
     whole = report.compute(GOLDEN)
     split = report.compute(bag)
-    assert split["duration_s"] == pytest.approx(10.0, rel=1e-9, abs=1e-12)
+    assert whole["duration_s"] == pytest.approx((END_NS - START_NS) / 1e9, rel=1e-9, abs=1e-12)
+    assert split["duration_s"] == pytest.approx(whole["duration_s"], rel=1e-9, abs=1e-12)
     assert split.pop("bag") == str(bag) and whole.pop("bag") == str(GOLDEN)
     assert listify(split) == approx_tree(listify(whole))
-    assert "(10.0 s simulated)" in report.format_text(report.compute(bag))
+    assert f"({whole['duration_s']:.1f} s simulated)" in report.format_text(report.compute(bag))
 
 
 def test_overlapping_files_merge_in_log_time_order_stably(tmp_path: Path) -> None:
     """Files need not follow each other in time: message i into file i % 2 (so both span the
-    whole 10 s). The result is log-time order, a tie in the first file's order before the second."""
+    whole bag's time). The result is log-time order, a tie in the first file's order before the second."""
     whole = golden_messages()
     parts = [whole[0::2], whole[1::2]]
     bag = tmp_path / "interleaved"
@@ -249,7 +254,7 @@ def test_replay_publishes_the_messages_of_both_files(tmp_path: Path) -> None:
 
     bag = tmp_path / "split"
     split_in_two(bag)
-    options = ReplayOptions(rate=1e6)  # the 10 s in 10 us
+    options = ReplayOptions(rate=1e6)  # the bag's seconds in microseconds
     chosen = select_topics(bag_topics(bag), options)
     published: list[tuple[str, bytes]] = []
     times: list[int] = []
@@ -258,7 +263,7 @@ def test_replay_publishes_the_messages_of_both_files(tmp_path: Path) -> None:
     expected = [(m.topic, m.data) for m in read_raw(GOLDEN, chosen)]
     assert count == len(published) == len(expected) > 10_000
     assert published == expected
-    assert max(times) == 10_000_000_000 and min(times) == 0
+    assert min(times) == START_NS < CUT_NS < max(times) == END_NS
 
 
 # ------------------------------------------------------------------------------ failures
@@ -310,8 +315,8 @@ def test_recover_a_split_bag_whose_second_file_was_cut(tmp_path: Path) -> None:
     assert meta["custom_data"] == {"slipswarm_bag_state": "recovered"}
     assert {t["topic_metadata"]["name"]: t["message_count"]
             for t in meta["topics_with_message_count"]} == bag_message_counts(bag)
-    assert meta["starting_time"] == {"nanoseconds_since_epoch": 0}
-    assert meta["duration"]["nanoseconds"] == whole[count - 1].log_time_ns
+    assert meta["starting_time"] == {"nanoseconds_since_epoch": START_NS}
+    assert meta["duration"]["nanoseconds"] == whole[count - 1].log_time_ns - START_NS
     with AnyReader([bag]) as r:
         assert r.message_count == count
     assert not list(bag.glob("*.tmp"))
@@ -325,7 +330,7 @@ def test_recover_leaves_a_closed_split_bag_alone(tmp_path: Path) -> None:
     bag = tmp_path / "split"
     split_in_two(bag)
     before = {p.name: p.read_bytes() for p in bag.iterdir()}
-    assert recover_bag(bag) == 14016
+    assert recover_bag(bag) == len(golden_messages())
     assert {p.name: p.read_bytes() for p in bag.iterdir()} == before
 
 
@@ -344,11 +349,13 @@ def test_swarm_info_of_a_split_bag(tmp_path: Path, capsys: pytest.CaptureFixture
     total = sum(p.stat().st_size for p in bag.iterdir())
     assert f"Bag size:          {bag_info.size_text(total)}" in lines
     assert "Storage id:        mcap" in lines
-    assert "Duration:          10.000000000s" in lines
-    assert "Start:             1970-01-01T00:00:00.000+00:00 (0.000000000)" in lines
-    assert "End:               1970-01-01T00:00:10.000+00:00 (10.000000000)" in lines
-    assert "Messages:          14016" in lines
-    assert "Topic information: Topic: /clock | Type: rosgraph_msgs/msg/Clock | Count: 501 | " \
+    n, clocks = len(golden_messages()), bag_message_counts(GOLDEN)["/clock"]
+    assert f"Duration:          {bag_info.seconds_text(END_NS - START_NS)}s" in lines
+    assert f"Start:             {bag_info.iso_time(START_NS)} ({bag_info.seconds_text(START_NS)})" \
+        in lines
+    assert f"End:               {bag_info.iso_time(END_NS)} ({bag_info.seconds_text(END_NS)})" in lines
+    assert f"Messages:          {n}" in lines
+    assert f"Topic information: Topic: /clock | Type: rosgraph_msgs/msg/Clock | Count: {clocks} | " \
            "Serialization Format: cdr" in lines
     assert sum(" | Type: " in line for line in lines) == len(bag_topics(GOLDEN))
 
@@ -358,10 +365,10 @@ def test_swarm_info_of_a_split_bag(tmp_path: Path, capsys: pytest.CaptureFixture
         [("split_0.mcap", sizes[0]), ("split_1.mcap", sizes[1])]
     assert info["files"][0]["end_ns"] < CUT_NS <= info["files"][1]["start_ns"]
     assert info["size_bytes"] == total
-    assert info["duration_ns"] == 10_000_000_000 and info["start_ns"] == 0
-    assert info["duration_s"] == pytest.approx(10.0, rel=1e-12)
-    assert info["end_iso"] == "1970-01-01T00:00:10.000+00:00"
-    assert info["message_count"] == 14016 == sum(f["message_count"] for f in info["files"])
+    assert info["duration_ns"] == END_NS - START_NS and info["start_ns"] == START_NS
+    assert info["duration_s"] == pytest.approx((END_NS - START_NS) / 1e9, rel=1e-12)
+    assert info["end_iso"] == bag_info.iso_time(END_NS)
+    assert info["message_count"] == n == sum(f["message_count"] for f in info["files"])
     assert {t["name"]: t["message_count"] for t in info["topics"]} == bag_message_counts(GOLDEN)
     assert {t["name"]: t["type"] for t in info["topics"]} == bag_topics(GOLDEN)
     assert {t["serialization_format"] for t in info["topics"]} == {"cdr"}
@@ -369,7 +376,7 @@ def test_swarm_info_of_a_split_bag(tmp_path: Path, capsys: pytest.CaptureFixture
 
 def test_swarm_info_of_the_golden_bag_agrees_with_its_metadata() -> None:
     info = bag_info.describe(GOLDEN)
-    meta = yaml.safe_load((GOLDEN / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    meta = GOLDEN_META
     assert [f.name for f in info.files] == meta["relative_file_paths"]
     assert info.message_count == meta["message_count"]
     assert info.start_ns == meta["starting_time"]["nanoseconds_since_epoch"]
