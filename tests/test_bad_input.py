@@ -34,7 +34,8 @@ from formation_core.topology import Topology, TopologyError, parse_topology
 CORPUS_DIR = REPO / "tests" / "data" / "malformed"
 CORPUS = sorted(CORPUS_DIR.glob("*.yaml"))
 HEADER = re.compile(rb"^# (?P<fault>.+) -> expect: (?P<fragment>.+)$")
-MAX_MESSAGE = 400  # characters of one error line, the file's path included
+MAX_MESSAGE = 400  # characters of one error line besides the file's path (a temporary
+#                   directory's path is longer under some runners: pytest-xdist's popen-gw1)
 
 
 def header(path: Path) -> tuple[str, str]:
@@ -72,7 +73,7 @@ def test_swarm_check_refuses_each_malformed_file_with_one_line(
     assert line.startswith(f"swarm: error: {path}: ")
     assert fragment in line
     assert "Traceback" not in line
-    assert len(line) <= MAX_MESSAGE + len("swarm: error: ")
+    assert len(line) - len(str(path)) <= MAX_MESSAGE + len("swarm: error: ")
     assert elapsed < 5.0
 
 
@@ -248,7 +249,8 @@ def mutate(data: Any, draw: Any) -> Any:
 def assert_one_line(exc: TopologyError, source: str) -> None:
     message = str(exc)
     assert "\n" not in message and "\r" not in message, message[:500]
-    assert message.startswith(f"{source}: ") and len(message) <= MAX_MESSAGE, message[:500]
+    assert message.startswith(f"{source}: ") and len(message) - len(source) <= MAX_MESSAGE, \
+        message[:500]
 
 
 def assert_usable(topo: Topology) -> None:
@@ -286,7 +288,6 @@ def test_fuzzed_topologies_parse_or_fail_with_one_line(data: st.DataObject) -> N
     assert_usable(topo)
 
 
-@pytest.mark.graph
 @settings(max_examples=200, deadline=None, database=None, derandomize=True)
 @given(data=st.data())
 def test_fuzzed_topology_text_loads_or_fails_with_one_line(tmp_path_factory: Any,

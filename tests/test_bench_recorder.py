@@ -48,13 +48,14 @@ def test_smoke_records_every_message_once(tmp_path: Path, domain_id: int, mode: 
     offered = figure(r"^offered:\s+(\d+) msgs", text)
     assert offered == SMOKE_MESSAGES
     offered_rate = figure(r"^offered:.* = (\d+) msgs/s", text)
-    # plausible, not fast: a loaded machine slows the publishers and delays the recorder
-    assert 0.5 * bench_recorder.SMOKE["rate"] < offered_rate < 1.1 * bench_recorder.SMOKE["rate"]
+    # figures, not targets (swarm bench recorder judges those): a loaded machine slows the
+    # publishers and delays the recorder by any amount, but the pacing never runs ahead
+    assert 0 < offered_rate < 1.1 * bench_recorder.SMOKE["rate"]
     assert figure(r"^recorded:\s+(\d+) msgs", text) == SMOKE_MESSAGES
-    assert 0.3 * offered_rate < figure(r"^recorded:.* = (\d+) msgs/s", text) < 1.1 * offered_rate
+    assert 0 < figure(r"^recorded:.* = (\d+) msgs/s", text) < 1.1 * offered_rate
     assert figure(r"^drops:\s+(\d+)", text) == 0
     assert figure(r"duplicates (\d+)", text) == 0
-    assert 0.8 * bench_recorder.SMOKE["seconds"] < figure(r"^duration:\s+([\d.]+) s", text) < 10
+    assert 0.8 * bench_recorder.SMOKE["seconds"] < figure(r"^duration:\s+([\d.]+) s", text) < 60
     recorder_cores = figure(r"^CPU:\s+recorder ([\d.]+) cores", text)
     assert 0 < recorder_cores < 4  # a real figure, of at most a few cores
     assert figure(r"publishers ([\d.]+) cores", text) > 0
