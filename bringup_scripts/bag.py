@@ -155,8 +155,7 @@ def _write_bag_metadata(bag_dir: Path, info: dict[str, Any], dump: Callable[[Any
     _atomic_write(bag_dir / "metadata.yaml", dump({"rosbag2_bagfile_information": info}))
 
 
-# One Message record's fixed part: opcode, record length, channel id, sequence, log time, publish time.
-_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+# One Message record's fixed part: channel id, sequence, log time, publish time.
 _MESSAGE_FIELDS = 2 + 4 + 8 + 8
 _MESSAGE_RECORD = 1 + 8 + _MESSAGE_FIELDS  # bytes of a Message record besides its data
 _MESSAGE_FORMAT = "BQHIQQ{}s"  # a whole Message record, for data of {} bytes

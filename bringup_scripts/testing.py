@@ -229,13 +229,20 @@ class SwarmBag:
 
 
 def check_give_ups(bag: SwarmBag, expect_dropout: bool = False, what: str = "the run") -> None:
-    """Raise :class:`SwarmRunError` if the lockstep supervisor stopped waiting for a robot
-    (``metrics["lockstep_give_ups"]``) and the test did not say it would kill one."""
+    """Raise :class:`SwarmRunError` if the run degraded and the test did not say it would kill a
+    robot: the lockstep supervisor stopped waiting for a robot (``metrics["lockstep_give_ups"]``)
+    or a robot process crashed (the rest of ``metrics["degraded"]``)."""
     give_ups = bag.metrics.get("lockstep_give_ups") or []
-    if give_ups and not expect_dropout:
-        listed = ", ".join(f"{g['topic']} at t = {g['t_s']:.2f} s" for g in give_ups)
-        raise SwarmRunError(f"{what}: the run had lockstep give-ups: {listed}; pass "
-                            "expect_dropout=True if the test kills a robot")
+    others = [d for d in bag.metrics.get("degraded") or [] if d.get("name") != topics.LOCKSTEP_STATUS]
+    if expect_dropout or not (give_ups or others):
+        return
+    said = []
+    if give_ups:
+        said.append("lockstep give-ups: " + ", ".join(f"{g['topic']} at t = {g['t_s']:.2f} s"
+                                                      for g in give_ups))
+    said += [str(d.get("message", d)).removeprefix("swarm: ") for d in others]
+    raise SwarmRunError(f"{what}: the run had {'; '.join(said)}; pass expect_dropout=True if the "
+                        "test kills a robot")
 
 
 def _run_bounded(args: list[str], env: dict[str, str], timeout_s: float,

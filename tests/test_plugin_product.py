@@ -386,6 +386,14 @@ def test_lockstep_give_ups_fail_a_run_unless_a_dropout_is_expected() -> None:
         testing.check_give_ups(_with_metrics(quiet))
 
 
+def test_a_crashed_robot_process_fails_a_run_too() -> None:
+    crash = {"name": "swarm: host", "robot": "f2", "t_s": 4.0,
+             "message": "swarm: host_f2 (f2) exited with code -11 at t = 4.00 s: the swarm runs on"}
+    with pytest.raises(SwarmRunError, match=r"host_f2 \(f2\) exited with code -11"):
+        testing.check_give_ups(_with_metrics({"lockstep_give_ups": [], "degraded": [crash]}))
+    testing.check_give_ups(_with_metrics({"degraded": [crash]}), expect_dropout=True)
+
+
 def test_run_swarm_checks_the_give_ups_of_what_the_run_printed(tmp_path: Path,
                                                               monkeypatch) -> None:
     printed = json.dumps({"robots": ["leader"], "lockstep_give_ups": GIVE_UPS[:1]})
