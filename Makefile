@@ -23,11 +23,11 @@ demo: $(STAMP)
 
 # the gating suite: laws, bags and every graph test, in lockstep or on simulated time
 test: $(STAMP)
-	$(BIN)/python -m pytest -n $(WORKERS) -m "not realtime" $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -n $(WORKERS) --dist loadgroup -m "not realtime" $(PYTEST_ARGS)
 
 # laws, topology, bag I/O: no DDS, no colcon build (under a minute)
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -n $(WORKERS) -m "not graph and not realtime and not workspace" $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -n $(WORKERS) --dist loadgroup -m "not graph and not realtime and not workspace" $(PYTEST_ARGS)
 
 # wall-clock behaviour (replay pacing, signals mid-run, free-running runs): needs a quiet machine
 test-realtime: $(STAMP)

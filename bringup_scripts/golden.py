@@ -165,10 +165,13 @@ def compared_series(bag: Path) -> dict[str, np.ndarray]:
 
 
 def differences(golden: Path, fresh: Path, rtol: float = SERIES_RTOL,
-                atol: float = SERIES_ATOL) -> list[str]:
+                atol: float = SERIES_ATOL, until_s: float | None = None) -> list[str]:
     """Where a fresh run departs from its golden bag by more than ``atol + rtol * |golden|``
-    (empty: the same run, to within rounding)."""
+    (empty: the same run, to within rounding); with ``until_s``, only their first ``until_s``
+    seconds (a shorter fresh run)."""
     a, b = compared_series(golden), compared_series(fresh)
+    if until_s is not None:
+        a, b = ({t: s[s[:, 0] <= until_s] for t, s in series.items()} for series in (a, b))
     out = [f"{t}: only in the golden bag" for t in sorted(set(a) - set(b))]
     out += [f"{t}: only in the fresh run" for t in sorted(set(b) - set(a))]
     for topic in sorted(set(a) & set(b)):

@@ -1,7 +1,7 @@
 """Loud degradation: a robot that lockstep stops waiting for is said, kept in the bag, and reported.
 
-The leader's controller is stopped (SIGSTOP) for longer than the lockstep time-out in the middle
-of a run, then continued: the run goes on without it, and the give-up is on stderr even with
+The leader's controller is stopped (SIGSTOP) in the middle of a lockstep run until the supervisor
+gives it up, then continued: the run goes on without it, and the give-up is on stderr even with
 ``--quiet``, on ``/diagnostics`` in the bag, in ``swarm report`` (text and JSON), and fails the
 test helpers unless the test expected a dropout.
 """
@@ -66,36 +66,47 @@ def _wait_for_clock(domain: int, at_least_s: float, timeout_s: float) -> None:
 @pytest.mark.graph
 def test_a_robot_given_up_in_lockstep_is_said_recorded_and_reported(tmp_path: Path,
                                                                     domain_id: int) -> None:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "bringup_scripts.cli", "run", "leader.yaml", "--duration", "30",
-         "--lockstep", "--speed", "1", "--process-per-node", "--quiet", "--json",
-         "--out", str(tmp_path), "--name", "stopped"],
-        env=dds.environment(domain_id), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True)
+    err_path = tmp_path / "stderr.txt"
+    with err_path.open("w") as err_file:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "bringup_scripts.cli", "run", "leader.yaml", "--duration", "600",
+             "--lockstep", "--process-per-node", "--quiet", "--json",
+             "--out", str(tmp_path), "--name", "stopped"],
+            env=dds.environment(domain_id), cwd=REPO, stdout=subprocess.PIPE, stderr=err_file,
+            text=True)
+
+    def said_so() -> bool:
+        return "no longer waited for" in err_path.read_text()
+
     try:
         _wait_for_clock(domain_id, 2.0, timeout_s=90)
         controller = [pid for pid, cmd in _children(proc.pid) if "--node-index 2" in cmd]
         assert len(controller) == 1, _children(proc.pid)
-        os.kill(controller[0], signal.SIGSTOP)
+        os.kill(controller[0], signal.SIGSTOP)  # the clock waits for it, then gives it up
         try:
-            time.sleep(run_module.LOCKSTEP_TIMEOUT_S + 1.5)
+            deadline = time.monotonic() + run_module.LOCKSTEP_TIMEOUT_S + 30.0
+            while not said_so():
+                assert time.monotonic() < deadline and proc.poll() is None, "never given up"
+                time.sleep(0.05)
         finally:
             os.kill(controller[0], signal.SIGCONT)
-        out, err = proc.communicate(timeout=120)
+        proc.send_signal(signal.SIGINT)  # the run has shown what it does: end it
+        out, _ = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 0, err
-    said = [ln for ln in err.splitlines()
-            if ln.startswith("swarm: /") and "no longer waited for" in ln]
+    err = err_path.read_text()
+    lines = err.splitlines()
+    assert proc.returncode == 130, err
+    said = [ln for ln in lines if ln.startswith("swarm: /") and "no longer waited for" in ln]
     assert said and "/leader/slip_estimate did not answer" in said[0], err  # despite --quiet
     metrics = json.loads(out)
     give_ups = metrics["lockstep_give_ups"]
     # once at least (a continued controller can fall behind again while it catches up)
     assert give_ups and {g["topic"] for g in give_ups} == {"/leader/slip_estimate"}, give_ups
     assert len(said) == len(give_ups)
-    assert all(2.0 <= g["t_s"] <= 30.0 for g in give_ups)
+    assert all(g["t_s"] >= 2.0 for g in give_ups)
     bag = tmp_path / "stopped"
     assert bag_topics(bag)[topics.DIAGNOSTICS] == topics.DIAGNOSTICS_TYPE
     assert bag_message_counts(bag)[topics.DIAGNOSTICS] == len(give_ups)

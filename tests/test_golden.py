@@ -109,10 +109,10 @@ def test_the_comparison_catches_a_changed_gain(tmp_path: Path, domain_id: int) -
     data.setdefault("defaults", {})["follower"] = {"k1": 1.0}  # 0.9 in the golden run
     path = tmp_path / "triangle.yaml"
     path.write_text(yaml.safe_dump(data))
-    proc = swarm("run", str(path), "--duration", "20", "--lockstep", "--out", str(tmp_path),
+    proc = swarm("run", str(path), "--duration", "5", "--lockstep", "--out", str(tmp_path),
                  "--name", "changed", "--quiet", domain=domain_id)
     assert proc.returncode == 0, proc.stderr
-    diffs = golden.differences(golden.GOLDEN_DIR / "triangle", tmp_path / "changed")
+    diffs = golden.differences(golden.GOLDEN_DIR / "triangle", tmp_path / "changed", until_s=5.0)
     assert any(d.startswith("/f1/odom") for d in diffs)
     assert not any(d.startswith("/leader/odom") for d in diffs)  # the leader did not change
 

@@ -23,7 +23,8 @@ with warnings.catch_warnings():
     warnings.simplefilter("ignore", DeprecationWarning)
     from mcap_ros2.reader import read_ros2_messages
 
-pytestmark = pytest.mark.graph
+# module fixtures (recorded runs) made once: one pytest-xdist worker takes the module
+pytestmark = [pytest.mark.graph, pytest.mark.xdist_group("leader_run")]
 
 
 @pytest.fixture(scope="module")

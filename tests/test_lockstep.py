@@ -7,7 +7,18 @@ from pathlib import Path
 import pytest
 
 from bringup_scripts.bag import read_raw
-from bringup_scripts.testing import run_swarm
+from bringup_scripts.testing import SwarmBag, next_domain, run_swarm
+
+# the three comparisons share one reference run: on one pytest-xdist worker (make test's
+# --dist loadgroup), so that it is made once
+pytestmark = [pytest.mark.graph, pytest.mark.xdist_group("lockstep_reference")]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory: pytest.TempPathFactory) -> SwarmBag:
+    """5 s of the triangle in lockstep, with every default (in-process links, host taps)."""
+    return run_swarm("triangle.yaml", tmp_path_factory.mktemp("reference"), 5.0, name="a",
+                     domain_id=next_domain())
 
 
 def payloads(bag: Path) -> dict[str, list[bytes]]:
@@ -18,9 +29,9 @@ def payloads(bag: Path) -> dict[str, list[bytes]]:
     return out
 
 
-@pytest.mark.graph
-def test_two_lockstep_runs_record_identical_payloads(tmp_path: Path, domain_id: int) -> None:
-    first = run_swarm("triangle.yaml", tmp_path, 5.0, name="a", domain_id=domain_id)
+def test_two_lockstep_runs_record_identical_payloads(reference: SwarmBag, tmp_path: Path,
+                                                    domain_id: int) -> None:
+    first = reference
     second = run_swarm("triangle.yaml", tmp_path, 5.0, name="b", domain_id=domain_id)
     a, b = payloads(first.bag_dir), payloads(second.bag_dir)
     assert set(a) == set(b)
@@ -32,11 +43,11 @@ def test_two_lockstep_runs_record_identical_payloads(tmp_path: Path, domain_id: 
     print(f"{sum(len(v) for v in a.values())} messages on {len(a)} topics: identical")
 
 
-@pytest.mark.graph
-def test_in_process_links_change_no_byte(tmp_path: Path, domain_id: int) -> None:
+def test_in_process_links_change_no_byte(reference: SwarmBag, tmp_path: Path,
+                                        domain_id: int) -> None:
     """The host's nodes hear each other in-process by default (swarm_ros/local_links.py); with
     every link on DDS instead the bag is the same to the byte."""
-    local = run_swarm("triangle.yaml", tmp_path, 5.0, name="local", domain_id=domain_id)
+    local = reference
     dds = run_swarm("triangle.yaml", tmp_path, 5.0, name="dds", domain_id=domain_id,
                     extra=("--no-intra-process",))
     a, b = payloads(local.bag_dir), payloads(dds.bag_dir)
@@ -45,15 +56,15 @@ def test_in_process_links_change_no_byte(tmp_path: Path, domain_id: int) -> None
         assert a[topic] == b[topic], f"{topic}: in-process and DDS links recorded different bytes"
 
 
-@pytest.mark.graph
-def test_recording_through_host_taps_changes_no_byte(tmp_path: Path, domain_id: int) -> None:
+def test_recording_through_host_taps_changes_no_byte(reference: SwarmBag, tmp_path: Path,
+                                                    domain_id: int) -> None:
     """The hosts hand their messages to the recorder through pipes by default (swarm_ros/tap.py);
     recorded over DDS instead, the bag holds the same bytes. Through the taps, every message of
     a lockstep tick is logged at that tick (one log time for what one turn of a host published,
     read before the tick's last answer releases the next one)."""
     from swarm_ros.convert import raw_stamp_ns
 
-    tapped = run_swarm("triangle.yaml", tmp_path, 5.0, name="tap", domain_id=domain_id)
+    tapped = reference
     over_dds = run_swarm("triangle.yaml", tmp_path, 5.0, name="dds", domain_id=domain_id,
                          extra=("--record-over-dds",))
     a, b = payloads(tapped.bag_dir), payloads(over_dds.bag_dir)

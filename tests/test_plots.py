@@ -10,11 +10,13 @@ import numpy as np
 import pytest
 from conftest import swarm
 from matplotlib.colors import same_color
+from matplotlib.figure import Figure
 
 from bringup_scripts import plots, report  # selects the Agg backend
 from bringup_scripts.testing import next_domain
 
-pytestmark = pytest.mark.graph
+# module fixtures (recorded runs) made once: one pytest-xdist worker takes the module
+pytestmark = [pytest.mark.graph, pytest.mark.xdist_group("plots_bags")]
 
 ALL_FIGURES = {"trajectories.png", "tracking_error.png", "velocities.png", "slip.png",
                "observer_errors.png", "formation_errors.png", "control_inputs.png"}
@@ -157,10 +159,11 @@ def test_missing_topics_skip_only_the_figures_that_need_them(
         triangle_bag: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
         dropped: Callable[[str], bool], expected: set[str]) -> None:
     monkeypatch.setattr(report, "load_series", _without(dropped))
+    # which figures are made is judged here, how they render above: no rasterising
+    monkeypatch.setattr(Figure, "savefig", lambda self, path, **_: Path(path).write_bytes(PNG_MAGIC))
     written = plots.write_figures(triangle_bag, tmp_path)
     assert _names(written) == expected
-    for path in written[:-1]:
-        _assert_valid_png(path)
+    assert all(p.read_bytes() == PNG_MAGIC for p in written[:-1])
     text = (tmp_path / plots.SUMMARY).read_text(encoding="utf-8")
     assert all(f"]({name})" in text for name in expected)
 
