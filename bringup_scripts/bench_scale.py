@@ -283,7 +283,7 @@ def _keep(out: list[int], _data: bytes, info: dict) -> None:
 
 
 def _keep_stamped(out: list[tuple[int, int]], data: bytes, info: dict) -> None:
-    from swarm_ros.convert import raw_stamp_ns
+    from swarm_ros.cdr import raw_stamp_ns
 
     stamp = raw_stamp_ns(data)
     if stamp is not None:
@@ -334,7 +334,7 @@ class _Probe:
         self._thread.start()
 
     def _on_clock(self, data: bytes, info: dict) -> None:
-        from swarm_ros.convert import raw_stamp_ns
+        from swarm_ros.cdr import raw_stamp_ns
 
         stamp = raw_stamp_ns(data)
         if stamp is not None:
@@ -723,6 +723,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="print the CPU time of the pieces of a robot-tick (build, "
                              "serialize, publish, deserialize a message; a plant step); run "
                              "nothing else")
+    parser.add_argument("--codec", action="store_true",
+                        help="print the time per call of each raw CDR codec function "
+                             "(swarm_ros/cdr.py) and of the rclpy path it replaces; run nothing "
+                             "else")
     parser.add_argument("--show", default=None, metavar="FILE",
                         help="print the results saved in FILE (--save) as a table; run nothing")
 
@@ -742,6 +746,10 @@ def run(args: argparse.Namespace) -> int:
         print("| operation | CPU |\n|---|---|")
         for label, us in operation_costs():
             print(f"| {label} | {us:.1f} us |")
+        return 0
+    if args.codec:
+        for name, (ours, theirs) in codec_costs().items():
+            print(f"{name:24s} {ours:6.2f} us   rclpy path {theirs:6.2f} us   x{theirs / ours:.0f}")
         return 0
     sizes, graphs, duration = args.sizes, args.graphs, args.duration
     if args.smoke:
@@ -924,6 +932,68 @@ def operation_costs(repeats: int = 3000) -> list[tuple[str, float]]:
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def codec_costs(repeat: int = 20000) -> dict[str, tuple[float, float]]:
+    """Per-call time [us] of each codec function and of the rclpy path it replaces (message
+    built by :mod:`swarm_ros.convert` and serialised; deserialised and read by convert):
+    {name: (codec, rclpy)}. Printed by ``--codec``."""
+    import timeit
+
+    from rclpy.serialization import deserialize_message, serialize_message
+    from rosgraph_msgs.msg import Clock
+
+    from formation_core.observer import LeaderEstimate
+    from swarm_ros import cdr, convert
+
+    est = LeaderEstimate(12.5, (1.0, 2.0, 0.3), (0.1, 0.2, 0.01), 0.5, 0.0, 0.1, 0.0)
+    types = convert.Odometry, convert.Vector3Stamped, convert.Twist, convert.TwistStamped
+    odom, vec, tw = (serialize_message(m) for m in (
+        convert.odometry(123_456_789_012, (1.0, 2.0, 0.3), 0.5, 0.1, "odom", "robot_1/base"),
+        convert.vector3(123_456_789_012, [1.0, 2.0, 3.0], "robot_1"), convert.twist(0.5, 0.1, False)))
+    tws = serialize_message(convert.twist(0.5, 0.1, True, 123_456_789_012, "robot_1"))
+    js, clk = serialize_message(convert.leader_estimate_msg(est, "world")), cdr.encode_clock(12_345)
+    cases: dict[str, tuple[Any, Any]] = {
+        "encode_odometry": (
+            lambda: cdr.encode_odometry(123_456_789_012, 1.0, 2.0, 0.3, 0.5, 0.1, "odom",
+                                        "robot_1/base"),
+            lambda: serialize_message(convert.odometry(123_456_789_012, (1.0, 2.0, 0.3), 0.5, 0.1,
+                                                       "odom", "robot_1/base"))),
+        "encode_vector3_stamped": (
+            lambda: cdr.encode_vector3_stamped(123_456_789_012, 1.0, 2.0, 3.0, "robot_1"),
+            lambda: serialize_message(convert.vector3(123_456_789_012, [1.0, 2.0, 3.0], "robot_1"))),
+        "encode_twist": (lambda: cdr.encode_twist(0.5, 0.1),
+                         lambda: serialize_message(convert.twist(0.5, 0.1, False))),
+        "encode_twist_stamped": (
+            lambda: cdr.encode_twist_stamped(123_456_789_012, 0.5, 0.1, "robot_1"),
+            lambda: serialize_message(convert.twist(0.5, 0.1, True, 123_456_789_012, "robot_1"))),
+        "encode_leader_estimate": (
+            lambda: cdr.encode_leader_estimate(est, "world"),
+            lambda: serialize_message(convert.leader_estimate_msg(est, "world"))),
+        "encode_no_estimate": (lambda: cdr.encode_no_estimate(123_456_789_012, "world"),
+                               lambda: serialize_message(convert.no_estimate_msg(123_456_789_012,
+                                                                                 "world"))),
+        "encode_clock": (lambda: cdr.encode_clock(123_456_789_012),
+                         lambda: serialize_message(Clock(clock=convert.to_stamp(123_456_789_012)))),
+        "decode_odometry": (lambda: cdr.decode_odometry(odom),
+                            lambda: convert.odometry_state(deserialize_message(odom, types[0]))),
+        "decode_vector3_stamped": (lambda: cdr.decode_vector3_stamped(vec),
+                                   lambda: deserialize_message(vec, types[1])),
+        "decode_twist": (lambda: cdr.decode_twist(tw),
+                         lambda: convert.twist_values(deserialize_message(tw, types[2]))),
+        "decode_twist_stamped": (lambda: cdr.decode_twist_stamped(tws),
+                                 lambda: convert.twist_values(deserialize_message(tws, types[3]))),
+        "decode_leader_estimate": (
+            lambda: cdr.decode_leader_estimate(js),
+            lambda: convert.leader_estimate(deserialize_message(js, convert.JointState))),
+        "decode_clock": (lambda: cdr.decode_clock(clk), lambda: deserialize_message(clk, Clock)),
+    }
+
+    def per_call(f: Any) -> float:
+        return min(timeit.repeat(f, number=repeat // 5, repeat=5)) / (repeat // 5) * 1e6
+
+    return {name: (per_call(ours), per_call(theirs)) for name, (ours, theirs) in cases.items()}
+
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -44,7 +44,8 @@ from formation_core.angles import quaternion_from_yaw, yaw_from_quaternion
 from formation_core.observer import LeaderEstimate
 
 NS_PER_S = 1_000_000_000
-ESTIMATE_FIELDS = ("x", "y", "theta", "v", "omega")  # convert.ESTIMATE_FIELDS (no import: no rclpy)
+# the joint names of a leader estimate's sensor_msgs/JointState (both paths: convert imports it)
+ESTIMATE_FIELDS = ("x", "y", "theta", "v", "omega")
 
 _HEADER = b"\x00\x01\x00\x00"  # CDR little endian, no options
 _STAMP = struct.Struct("<4siI")  # encapsulation header + builtin_interfaces/Time
@@ -364,9 +365,10 @@ def _truncated(what: str, data: bytes) -> CdrError:
     return CdrError(f"truncated {what} ({len(data)} bytes)")
 
 
-def _yaw(qx: float, qy: float, qz: float, qw: float) -> float:
-    """``convert._yaw``: NaN for a zero-length or non-finite quaternion, a non-unit one
-    normalised first, a unit one used as it is (the same operations, so the same bits)."""
+def quaternion_yaw(qx: float, qy: float, qz: float, qw: float) -> float:
+    """Yaw of an orientation quaternion; NaN when it has no direction (zero-length, non-finite).
+    A non-unit quaternion is normalised first (a unit one is used as it is, bit for bit). The
+    typed path (``convert._yaw``) calls this too."""
     n2 = qx * qx + qy * qy + qz * qz + qw * qw
     if not (math.isfinite(n2) and n2 > 1e-12):
         return math.nan
@@ -380,7 +382,7 @@ def _odometry_data(sec: int, nanosec: int, frame_id: str, child: str, x: float, 
                    qx: float, qy: float, qz: float, qw: float, v: float, omega: float
                    ) -> OdometryData:
     """The record of an odometry's fields, theta from its quaternion (both decoding paths)."""
-    return OdometryData(sec, nanosec, frame_id, child, x, y, _yaw(qx, qy, qz, qw), v, omega,
+    return OdometryData(sec, nanosec, frame_id, child, x, y, quaternion_yaw(qx, qy, qz, qw), v, omega,
                         qx, qy, qz, qw)
 
 
@@ -613,6 +615,16 @@ def odometry_columns(datas: list[bytes]) -> Any:
     return _table_columns(datas, _odometry_body, _ODOMETRY_BODY, (0, 8, 24, 32, 40, 48, 344, 384))
 
 
+def raw_stamp_ns(data: bytes) -> int | None:
+    """The leading stamp [ns] of a serialized (CDR, little endian) message whose first field is a
+    builtin_interfaces/Time: every std_msgs/Header message, and rosgraph_msgs/Clock. None when
+    ``data`` is too short. Lets the recorder's hot path read stamps without deserialising."""
+    if len(data) < 12:
+        return None
+    sec, nanosec = _TIME.unpack_from(data, 4)  # 4-byte encapsulation header first
+    return int(sec) * NS_PER_S + int(nanosec)
+
+
 def decode_clock(data: bytes) -> tuple[int, int]:
     """A serialized rosgraph_msgs/Clock -> (sec, nanosec)."""
     if not isinstance(data, bytes):
@@ -625,66 +637,3 @@ def decode_clock(data: bytes) -> tuple[int, int]:
     except struct.error:
         raise _truncated("Clock", data) from None
     return sec, nanosec
-
-
-def benchmark(repeat: int = 20000) -> dict[str, tuple[float, float]]:
-    """Per-call time [us] of each codec function and of the rclpy path it replaces (message
-    built by :mod:`swarm_ros.convert` and serialised; deserialised and read by convert):
-    {name: (codec, rclpy)}. Printed by ``python -m swarm_ros.cdr``."""
-    import timeit
-
-    from rclpy.serialization import deserialize_message, serialize_message
-    from rosgraph_msgs.msg import Clock
-
-    from swarm_ros import convert
-
-    est = LeaderEstimate(12.5, (1.0, 2.0, 0.3), (0.1, 0.2, 0.01), 0.5, 0.0, 0.1, 0.0)
-    types = convert.Odometry, convert.Vector3Stamped, convert.Twist, convert.TwistStamped
-    odom, vec, tw = (serialize_message(m) for m in (
-        convert.odometry(123_456_789_012, (1.0, 2.0, 0.3), 0.5, 0.1, "odom", "robot_1/base"),
-        convert.vector3(123_456_789_012, [1.0, 2.0, 3.0], "robot_1"), convert.twist(0.5, 0.1, False)))
-    tws = serialize_message(convert.twist(0.5, 0.1, True, 123_456_789_012, "robot_1"))
-    js, clk = serialize_message(convert.leader_estimate_msg(est, "world")), encode_clock(12_345)
-    cases: dict[str, tuple[Any, Any]] = {
-        "encode_odometry": (
-            lambda: encode_odometry(123_456_789_012, 1.0, 2.0, 0.3, 0.5, 0.1, "odom", "robot_1/base"),
-            lambda: serialize_message(convert.odometry(123_456_789_012, (1.0, 2.0, 0.3), 0.5, 0.1,
-                                                       "odom", "robot_1/base"))),
-        "encode_vector3_stamped": (
-            lambda: encode_vector3_stamped(123_456_789_012, 1.0, 2.0, 3.0, "robot_1"),
-            lambda: serialize_message(convert.vector3(123_456_789_012, [1.0, 2.0, 3.0], "robot_1"))),
-        "encode_twist": (lambda: encode_twist(0.5, 0.1),
-                         lambda: serialize_message(convert.twist(0.5, 0.1, False))),
-        "encode_twist_stamped": (
-            lambda: encode_twist_stamped(123_456_789_012, 0.5, 0.1, "robot_1"),
-            lambda: serialize_message(convert.twist(0.5, 0.1, True, 123_456_789_012, "robot_1"))),
-        "encode_leader_estimate": (
-            lambda: encode_leader_estimate(est, "world"),
-            lambda: serialize_message(convert.leader_estimate_msg(est, "world"))),
-        "encode_no_estimate": (lambda: encode_no_estimate(123_456_789_012, "world"),
-                               lambda: serialize_message(convert.no_estimate_msg(123_456_789_012,
-                                                                                 "world"))),
-        "encode_clock": (lambda: encode_clock(123_456_789_012),
-                         lambda: serialize_message(Clock(clock=convert.to_stamp(123_456_789_012)))),
-        "decode_odometry": (lambda: decode_odometry(odom),
-                            lambda: convert.odometry_state(deserialize_message(odom, types[0]))),
-        "decode_vector3_stamped": (lambda: decode_vector3_stamped(vec),
-                                   lambda: deserialize_message(vec, types[1])),
-        "decode_twist": (lambda: decode_twist(tw),
-                         lambda: convert.twist_values(deserialize_message(tw, types[2]))),
-        "decode_twist_stamped": (lambda: decode_twist_stamped(tws),
-                                 lambda: convert.twist_values(deserialize_message(tws, types[3]))),
-        "decode_leader_estimate": (
-            lambda: decode_leader_estimate(js),
-            lambda: convert.leader_estimate(deserialize_message(js, convert.JointState))),
-        "decode_clock": (lambda: decode_clock(clk), lambda: deserialize_message(clk, Clock)),
-    }
-    def per_call(f: Any) -> float:
-        return min(timeit.repeat(f, number=repeat // 5, repeat=5)) / (repeat // 5) * 1e6
-
-    return {name: (per_call(ours), per_call(theirs)) for name, (ours, theirs) in cases.items()}
-
-
-if __name__ == "__main__":
-    for _name, (_ours, _theirs) in benchmark().items():
-        print(f"{_name:24s} {_ours:6.2f} us   rclpy path {_theirs:6.2f} us   x{_theirs / _ours:.0f}")

@@ -1,8 +1,13 @@
-"""Message <-> array conversions (the only module that knows message field layouts)."""
+"""Message <-> array conversions: rclpy message objects to and from the laws' values.
+
+With :mod:`swarm_ros.cdr` (the same conversions straight to and from serialized bytes, without
+rclpy) this is the message layer, the only place that knows message field layouts. The layer's
+constants (``NS_PER_S``, ``ESTIMATE_FIELDS``) are the codec's, imported from there: the codec
+imports nothing of this module.
+"""
 from __future__ import annotations
 
 import math
-import struct
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -12,13 +17,14 @@ from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 
-from formation_core.angles import quaternion_from_yaw, yaw_from_quaternion
+from formation_core.angles import quaternion_from_yaw
 from formation_core.observer import LeaderEstimate
 from swarm_ros import cdr
+from swarm_ros.cdr import ESTIMATE_FIELDS, NS_PER_S
+from swarm_ros.cdr import raw_stamp_ns as raw_stamp_ns  # re-exported: the recorder's hot path
 
 T = TypeVar("T")
 
-NS_PER_S = 1_000_000_000
 # Plausibility of what a node hears (bad input: said once, throttled, and ignored or answered by a
 # stop). No pose [m], speed, rate or slip of a swarm comes near MAX_INPUT (the topology files'
 # bound too); a message stamped more than MAX_STAMP_LEAD_NS ahead of the receiver's clock, or a
@@ -32,16 +38,6 @@ MAX_CLOCK_JUMP_NS = 1 * NS_PER_S
 
 def stamp_ns(stamp: Time) -> int:
     return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
-
-
-def raw_stamp_ns(data: bytes) -> int | None:
-    """The leading stamp [ns] of a serialized (CDR, little endian) message whose first field is a
-    builtin_interfaces/Time: every std_msgs/Header message, and rosgraph_msgs/Clock. None when
-    ``data`` is too short. Lets the recorder's hot path read stamps without deserialising."""
-    if len(data) < 12:
-        return None
-    sec, nanosec = struct.unpack_from("<iI", data, 4)  # 4-byte encapsulation header first
-    return int(sec) * NS_PER_S + int(nanosec)
 
 
 def to_stamp(t_ns: int) -> Time:
@@ -72,15 +68,9 @@ def clock_problem(stamp: Time, last_ns: int) -> str | None:
 
 
 def _yaw(q: Any) -> float:
-    """Yaw of an orientation quaternion; NaN when it has no direction (zero-length, non-finite).
-    A non-unit quaternion is normalised first (a unit one is used as it is, bit for bit)."""
-    n2 = q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w
-    if not (math.isfinite(n2) and n2 > 1e-12):
-        return math.nan
-    if abs(n2 - 1.0) > 1e-9:
-        s = 1.0 / math.sqrt(n2)
-        return yaw_from_quaternion(q.z * s, q.w * s, q.x * s, q.y * s)
-    return yaw_from_quaternion(q.z, q.w, q.x, q.y)
+    """Yaw of an orientation quaternion message (:func:`swarm_ros.cdr.quaternion_yaw`: the
+    decoded and the typed path give the same bits)."""
+    return cdr.quaternion_yaw(q.x, q.y, q.z, q.w)
 
 
 def odometry_state(msg: Odometry) -> tuple[int, np.ndarray, float, float]:
@@ -215,9 +205,6 @@ def input_problem(stamp: Time, now_ns: int | None, *values: Any) -> str | None:
     if not all_plausible(*values):
         return f"non-finite or absurd values (beyond +-{MAX_INPUT:g})"
     return stamp_problem(stamp, now_ns)
-
-
-ESTIMATE_FIELDS = ("x", "y", "theta", "v", "omega")
 
 
 def leader_estimate_msg(estimate: LeaderEstimate, frame_id: str) -> JointState:
