@@ -75,13 +75,11 @@ GRID_COLUMNS = 8
 PROBE_ROBOTS = 6  # robots whose odometry and commands the probe hears
 WARMUP_S = 1.0  # simulated seconds left out of the latency figures
 SAMPLE_PERIOD_S = 0.25
-# wall time from starting `swarm run` to the first tick. With --stock-startup the supervisor
-# registers every topic in the bag before the clock starts at a cost that grows with the square
-# of the topic count (metadata.yaml rewritten per topic): minutes of CPU at 32 robots
+# wall time from starting `swarm run` to the first tick (it grows with the topic count)
 START_TIMEOUT_BASE_S = 120.0
 START_TIMEOUT_PER_ROBOT2_S = 0.5
-# the run's own bound on its hosts coming up (run.READY_TIMEOUT_S, 30 s) is raised to this in the
-# supervisor this benchmark starts: 4 processes of 16 robots need longer on a loaded machine
+# the run's bound on its hosts coming up (swarm run --ready-timeout, default 30 s) is raised to
+# this: 4 processes of 16 robots need longer on a loaded machine
 READY_TIMEOUT_BASE_S = 60.0
 READY_TIMEOUT_PER_ROBOT_S = 2.0
 WALL_SLACK_S = 1.0  # a run still ticking this long after its wall time is interrupted
@@ -497,9 +495,8 @@ def run_case(graph: str, n: int, executor: str, duration_s: float, domain: int,
     probe = _Probe(domain, probed)
     name = case_name(graph, n, k, executor)
     ready_s = READY_TIMEOUT_BASE_S + READY_TIMEOUT_PER_ROBOT_S * n
-    runner = ["bringup_scripts.cli"] if stock_startup else [
-        "bringup_scripts.bench_scale", SUPERVISE_FLAG, f"{ready_s:g}"]
-    cmd = [sys.executable, "-m", *runner, "run", str(path),
+    cmd = [sys.executable, "-m", "bringup_scripts.cli", "run", str(path),
+           *([] if stock_startup else ["--ready-timeout", f"{ready_s:g}"]),
            "--duration", f"{duration_s:g}", "--robots-per-process", str(k), "--executor", executor,
            "--out", str(work_dir), "--name", name, "--domain-id", str(domain), "--json",
            *(["--lockstep"] if lockstep else []),
@@ -713,11 +710,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "robot-tick the cost of complete ticks (in real time an overloaded "
                              "follower skips stale odometry); misses and latency mean little")
     parser.add_argument("--stock-startup", action="store_true",
-                        help="start the runs exactly as `swarm run` does: without it the "
-                             "supervisor writes the bag's metadata once for all topics registered "
-                             "before the first tick (not once per topic) and gives its hosts "
-                             f"{READY_TIMEOUT_BASE_S:g} s + {READY_TIMEOUT_PER_ROBOT_S:g} s per "
-                             "robot to come up; the ticking run is the same either way")
+                        help="start the runs exactly as `swarm run` does: without it, their "
+                             f"hosts get {READY_TIMEOUT_BASE_S:g} s + {READY_TIMEOUT_PER_ROBOT_S:g} "
+                             "s per robot to come up (--ready-timeout); the ticking run is the "
+                             "same either way")
     realtime.add_argument(parser, "this benchmark and every process of its runs")
     parser.add_argument("--costs", action="store_true",
                         help="print the CPU time of the pieces of a robot-tick (build, "
@@ -824,45 +820,6 @@ def run(args: argparse.Namespace) -> int:
     if interrupted:
         return 130
     return 1 if any(r.error for r in results) else 0
-
-
-SUPERVISE_FLAG = "--supervise-with-ready-timeout"
-
-
-def supervise(ready_timeout_s: float, run_argv: list[str]) -> int:
-    """``swarm run`` (``run_argv``) as this benchmark starts it: the same supervisor, clock,
-    recorder and hosts, with two start-up costs that are not what is measured taken out:
-
-    - the bag's ``metadata.yaml`` is written once after the expected topics are registered,
-      rather than rewritten (every topic's QoS parsed again by PyYAML) at each of them: O(topics)
-      instead of O(topics^2), about 35 s of CPU at 128 topics, minutes at the 260 of 32 robots;
-    - the run's hosts get ``ready_timeout_s`` (not 30 s) to come up.
-
-    Nothing changes once the clock ticks. If the code these rely on has changed shape, the run
-    starts stock (and says so)."""
-    from bringup_scripts import cli, recorder
-    from bringup_scripts import run as run_module
-
-    run_module.READY_TIMEOUT_S = max(run_module.READY_TIMEOUT_S, ready_timeout_s)
-    original = getattr(recorder.Recorder, "register_expected", None)
-    if original is None or not hasattr(recorder.BagWriter, "_write_metadata"):
-        print("bench_scale: the recorder changed shape: starting the run stock", file=sys.stderr)
-        return cli.main(run_argv)
-
-    def register_expected(self: Any) -> None:
-        writer = getattr(self, "_writer", None)
-        if writer is None:
-            original(self)
-            return
-        writer._write_metadata = lambda: None  # instance attribute: shadows the method
-        try:
-            original(self)
-        finally:
-            del writer._write_metadata
-            writer._write_metadata()
-
-    recorder.Recorder.register_expected = register_expected  # type: ignore[method-assign]
-    return cli.main(run_argv)
 
 
 PROFILE_FLAG = "--profile-host"
@@ -998,8 +955,6 @@ def codec_costs(repeat: int = 20000) -> dict[str, tuple[float, float]]:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == [SUPERVISE_FLAG]:
-        return supervise(float(argv[1]), argv[2:])
     if argv[:1] == [PROFILE_FLAG] and len(argv) >= 3:
         dds.configure()
         return profile_host(argv[1], argv[2:])

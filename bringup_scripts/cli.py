@@ -34,6 +34,8 @@ def _run(args: argparse.Namespace) -> int:
         tap=not args.record_over_dds, wait_for_hosts=False, external_clock=args.external_clock,
         robots=set(args.robots.split(",")) if args.robots else None,
         foxglove_port=args.foxglove, peers_timeout_s=args.peers_timeout,
+        ready_timeout_s=(RunOptions.ready_timeout_s if args.ready_timeout is None
+                         else args.ready_timeout),
     )
     try:
         result = run(args.topology, options)
@@ -298,6 +300,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--peers-timeout", type=float, default=30.0, metavar="S",
                    help="with --robots and our own clock: wait up to S s for the other robots' "
                         "bringups to announce that they are ready (default 30)")
+    p.add_argument("--ready-timeout", type=_positive_float, default=None, metavar="S",
+                   help="wall time the robot processes have to come up (default 30)")
     p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
                    help="serve the run over the Foxglove WebSocket protocol on 127.0.0.1:PORT")
     p.add_argument("--process-per-node", action="store_true", help="one OS process per node")
