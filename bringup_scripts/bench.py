@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from bringup_scripts.topology_file import NODE_KINDS
-from formation_core.swarm_model import config_from_topology, simulate_swarm
+from formation_core.swarm_model import simulate_swarm
 from formation_core.topology import parse_topology
 from swarm_ros import params
 
@@ -33,7 +33,7 @@ def chain_topology(hops: int, rate_hz: float) -> Any:
     data = {"name": f"chain{hops}", "rate_hz": rate_hz, "defaults": {"slip": {"left": 1.5,
             "right": 1.5}}, "robots": robots, "edges": edges}
     defaults = {kind: params.node_defaults(node) for kind, node in NODE_KINDS.items()}
-    return parse_topology(data, f"chain{hops}", defaults)
+    return parse_topology(data, f"chain{hops}", defaults, set_by_topology=params.SET_BY_TOPOLOGY)
 
 
 def observer_errors(hops: int, rate_hz: float, delay_aware: bool, duration_s: float = 30.0):
@@ -41,7 +41,7 @@ def observer_errors(hops: int, rate_hz: float, delay_aware: bool, duration_s: fl
     topo = chain_topology(hops, rate_hz)
     defaults = {kind: params.node_defaults(node) for kind, node in NODE_KINDS.items()}
     defaults["observer"] = {**defaults["observer"], "delay_aware": delay_aware}
-    run = simulate_swarm(config_from_topology(topo, defaults), duration_s)
+    run = simulate_swarm(params.swarm_config(topo, defaults), duration_s)
     late = run.time_s >= 2.0
     truth = np.column_stack([run.pose[:, 0], run.twist[:, 0]])  # x, y, theta, v, omega
     out = []
@@ -118,7 +118,7 @@ def batch_throughput(sizes: tuple[int, ...], duration_s: float, topology: str = 
     from formation_core.batch import runs_of, simulate_batch
 
     defaults = {kind: params.node_defaults(node) for kind, node in NODE_KINDS.items()}
-    config = config_from_topology(topology_file.load(topology), defaults)
+    config = params.swarm_config(topology_file.load(topology), defaults)
     if engine == "compiled":
         simulate_batch(runs_of(config, 1), 0.5, engine="compiled")
     rows = []
@@ -147,7 +147,7 @@ def kernel_build(topology: str) -> dict[str, Any]:
     from formation_core import batch, batch_kernel
 
     defaults = {kind: params.node_defaults(node) for kind, node in NODE_KINDS.items()}
-    config = config_from_topology(topology_file.load(topology), defaults)
+    config = params.swarm_config(topology_file.load(topology), defaults)
     lay = batch._layout(config)
     h = 1.0 / config.rate_hz
     previous = os.environ.get("SWARM_KERNEL_CACHE")

@@ -228,6 +228,7 @@ def build_nodes(nodes: list, launches: list, context: Any, executor: Any,
     import rclpy
     from rclpy.parameter import Parameter
 
+    from swarm_ros import qos
     from swarm_ros.local_links import LocalLinks
     from swarm_ros.ticks import ClockHub
 
@@ -244,7 +245,7 @@ def build_nodes(nodes: list, launches: list, context: Any, executor: Any,
         cls = classes[launch.kind]
         ticked = {"clock_hub": hub} if "clock_hub" in inspect.signature(cls).parameters else {}
         node = cls(namespace=launch.robot, context=context, parameter_overrides=overrides,
-                   cli_args=launch.ros_arguments() or None, **ticked)
+                   cli_args=launch.ros_arguments() or None, qos=qos.DEFAULT, **ticked)
         hub.attach(node)
         nodes.append(node)
         executor.add_node(node)

@@ -35,7 +35,7 @@ from bringup_scripts import announcements, formation, plan, topology_file
 from bringup_scripts.bag import BagWriter
 from bringup_scripts.drivers import DriverError, ExternalDrivers
 from formation_core.topology import Topology
-from swarm_ros import convert, dds, shm, topics
+from swarm_ros import convert, dds, qos, shm, topics
 from swarm_ros import tap as tap_module
 from swarm_ros.tap import TapReader
 
@@ -285,7 +285,8 @@ class _Supervisor:
                 step_ns = int(round(convert.NS_PER_S / self.topology.rate_hz))
                 pace = (options.speed if (options.speed_given or not options.lockstep)
                         else math.inf)
-                self.clock = SimClock(step_ns, pace, lockstep=options.lockstep, context=context)
+                self.clock = SimClock(step_ns, pace, lockstep=options.lockstep, qos=qos.DEFAULT,
+                                      context=context)
                 nodes.append(self.clock)
             recorder = Recorder(writer, self.expected, log_time_ns=lambda: self.now_ns,
                                 on_message=self._on_message, context=context)

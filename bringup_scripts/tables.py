@@ -135,10 +135,10 @@ def fast_tables(topology: str, duration: float, samples: int = 1, seed: int = 0,
 
     from bringup_scripts.report import LATE_START_S
     from formation_core.batch import monte_carlo, runs_of, simulate_batch
-    from formation_core.swarm_model import config_from_topology
+    from swarm_ros import params
 
     source = topology_file.resolve(topology)
-    config = config_from_topology(topology_file.load(source), node_defaults())
+    config = params.swarm_config(topology_file.load(source), node_defaults())
     cases = [(level, mode) for level in SLIP_LEVELS for mode in MODES]
     robots = len(config.robots)
     slip = np.array([[SLIP_LEVELS[level]] * robots for level, _ in cases])

@@ -13,7 +13,7 @@ from typing import Any
 
 import yaml
 
-from formation_core import safety
+from formation_core.safety import SafetyError
 from formation_core.topology import Topology, TopologyError, parse_topology, show
 from swarm_ros import params
 
@@ -109,12 +109,13 @@ def load(name_or_path: str | Path) -> Topology:
         raise TopologyError(f"{path}: cannot read ({exc.strerror or exc})") from None
     defaults = {kind: params.node_defaults(node) for kind, node in NODE_KINDS.items()}
     try:
-        topology = parse_topology(data, str(path), defaults)
+        topology = parse_topology(data, str(path), defaults,
+                                 set_by_topology=params.SET_BY_TOPOLOGY)
     except RecursionError:  # only a structure nested deeper than any topology
         raise TopologyError(f"{path}: exceeded maximum nesting depth") from None
     if topology.safety is not None:
         try:
-            safety.check_overrides(topology.safety, topology.rate_hz)
-        except safety.SafetyError as exc:
+            params.check_safety_overrides(topology.safety, topology.rate_hz)
+        except SafetyError as exc:
             raise TopologyError(f"{path}: safety: {exc}") from None
     return topology

@@ -29,7 +29,6 @@ from sensor_msgs.msg import JointState
 
 from formation_core.adaptation import adapts_at, update_slip_estimate
 from formation_core.follower import (
-    FollowerGains,
     FollowerMode,
     OffsetFrame,
     follower_law,
@@ -38,7 +37,9 @@ from formation_core.follower import (
 from formation_core.kinematics import WheelGeometry, compensated_twist, unicycle_step
 from formation_core.leader import tracking_error
 from formation_core.observer import LeaderEstimate
-from swarm_ros import cdr, convert, params, qos, topics
+from swarm_ros import cdr, convert, params, topics
+from swarm_ros.qos import DEFAULT as DEFAULT_QOS
+from swarm_ros.qos import NodeQoS
 from swarm_ros.runtime import Throttle, spin
 
 MAX_STEP_S = 0.1
@@ -47,7 +48,7 @@ LIVE = ("offset_x_m", "offset_y_m", "offset_frame", "mode", "k1", "k2", "k3",
 
 
 class FollowerNode(Node):
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, qos: NodeQoS = DEFAULT_QOS, **kwargs) -> None:
         super().__init__(params.FOLLOWER, **kwargs)
         p = params.declare(self, params.FOLLOWER)
         self._p = dict(p)
@@ -70,26 +71,26 @@ class FollowerNode(Node):
         self.add_on_set_parameters_callback(self._on_set)
 
         self._cmd_pub = self.create_publisher(
-            TwistStamped if self._stamped else Twist, topics.CMD_VEL, qos.STATE
+            TwistStamped if self._stamped else Twist, topics.CMD_VEL, qos.state
         )
-        self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_ESTIMATE, qos.STATE)
-        self._error_pub = self.create_publisher(Vector3Stamped, topics.FORMATION_ERROR, qos.STATE)
+        self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_ESTIMATE, qos.state)
+        self._error_pub = self.create_publisher(Vector3Stamped, topics.FORMATION_ERROR, qos.state)
         self._offset_pub = self.create_publisher(Vector3Stamped, topics.FORMATION_OFFSET,
-                                                 qos.STATE)
+                                                 qos.state)
         # the hot path takes and gives raw CDR (swarm_ros/cdr.py): no message objects per tick
-        self.create_subscription(JointState, topics.LEADER_ESTIMATE, self._on_estimate, qos.STATE,
+        self.create_subscription(JointState, topics.LEADER_ESTIMATE, self._on_estimate, qos.state,
                                  raw=True)
-        self.create_subscription(Odometry, topics.ODOM, self._on_odom, qos.STATE, raw=True)
+        self.create_subscription(Odometry, topics.ODOM, self._on_odom, qos.state, raw=True)
         # anti-windup: on a tick where the safety filter changed the command, the plant did not do
         # what the law asked, and the gap is not slip: the estimate is not updated from it
         self._filter_acted_ns = -1
         if p["safety_filtered"]:
-            self.create_subscription(Vector3Stamped, topics.SAFETY, self._on_safety, qos.STATE)
+            self.create_subscription(Vector3Stamped, topics.SAFETY, self._on_safety, qos.state)
 
     # -- parameters -----------------------------------------------------------------------
 
     def _apply(self, p: dict) -> None:
-        self._gains = FollowerGains.from_params(p)
+        self._gains = params.follower_gains(p)
         self._mode = FollowerMode(p["mode"])
         self._offset = (float(p["offset_x_m"]), float(p["offset_y_m"]))
         self._frame = OffsetFrame(p["offset_frame"])
@@ -244,4 +245,4 @@ class FollowerNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    spin(FollowerNode, args)
+    spin(FollowerNode, args, qos=DEFAULT_QOS)

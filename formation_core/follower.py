@@ -31,7 +31,6 @@ that direction, from p_t''. Near a standstill of the target the leader's own hea
 """
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any, cast
@@ -84,15 +83,6 @@ class FollowerGains:
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         check_adaptation(self.adaptation_gain, self.slip_bounds)
-
-    @classmethod
-    def from_params(cls, p: Mapping[str, Any]) -> FollowerGains:
-        """From ``follower_node`` parameters (names as in defaults.yaml)."""
-        return cls(
-            k1=float(p["k1"]), k2=float(p["k2"]), k3=float(p["k3"]),
-            adaptation_gain=(float(p["adaptation_gain_left"]), float(p["adaptation_gain_right"])),
-            slip_bounds=(float(p["slip_min"]), float(p["slip_max"])),
-        )
 
 
 @dataclass(frozen=True)

@@ -41,10 +41,8 @@ which no smooth law can avoid for a unicycle whose reference stands still.
 """
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import Enum
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -105,16 +103,6 @@ class LeaderGains:
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         check_adaptation(self.adaptation_gain, self.slip_bounds)
-
-    @classmethod
-    def from_params(cls, p: Mapping[str, Any]) -> LeaderGains:
-        """From ``leader_controller`` parameters (names as in defaults.yaml)."""
-        return cls(
-            k0=float(p["k0"]), k10=float(p["k10"]), k20=float(p["k20"]),
-            adaptation_gain=(float(p["adaptation_gain_left"]), float(p["adaptation_gain_right"])),
-            slip_bounds=(float(p["slip_min"]), float(p["slip_max"])),
-            reverse_smoothing_m_s=float(p["reverse_smoothing_m_s"]),
-        )
 
 
 @dataclass(frozen=True)

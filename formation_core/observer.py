@@ -26,7 +26,7 @@ Theta is a positive scalar times identity here (the paper's Theta_i = I3 is the 
 """
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple, cast
 
@@ -70,12 +70,6 @@ class ObserverGains:
         for name in ("beta1", "beta2"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
-
-    @classmethod
-    def from_params(cls, p: Mapping[str, Any]) -> ObserverGains:
-        """From ``observer_node`` parameters (names as in defaults.yaml)."""
-        return cls(float(p["theta"]), float(p["alpha1"]), float(p["beta1"]), float(p["alpha2"]),
-                   float(p["beta2"]))
 
 
 class EstimateArrays(NamedTuple):

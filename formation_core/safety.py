@@ -38,10 +38,9 @@ below ``d`` the sampled distance can get.
 """
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import combinations
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -54,15 +53,6 @@ from formation_core.kinematics import (
     wheels_to_body,
 )
 
-# Parameters the topology sets (an override in a file's ``safety:`` would be replaced).
-TOPOLOGY_PARAMETERS = {
-    "robots": "the topology's filtered robots",
-    "uncooperative": "the topology's robots without a filter",
-    "frame_robot": "the topology's leader",
-    "wheel_radius_m": "the robot's wheel",
-    "half_track_m": "the robot's wheel",
-    "cmd_vel_stamped": "the robot's command type",
-}
 _FEASIBILITY_RTOL = 1e-12  # relative rounding allowed in a constraint's slack
 
 
@@ -111,26 +101,12 @@ class SafetyParams:
         """D = d + 2 l: the separation the look-ahead points keep."""
         return self.min_separation_m + 2.0 * self.lookahead_m
 
-    @classmethod
-    def from_params(cls, p: Mapping[str, Any], rate_hz: float | None = None) -> SafetyParams:
-        """From node parameters (extra keys ignored); with ``rate_hz``, also ``gamma <= rate_hz``
-        (gamma dt <= 1, which the discrete-time guarantee needs)."""
-        out = cls(**{k: p[k] for k in ("min_separation_m", "lookahead_m", "gamma", "sensing_radius_m",
-                                       "keep_right") if k in p})
-        if rate_hz is not None and out.gamma > rate_hz:
+    def check_rate(self, rate_hz: float) -> None:
+        """Raise :class:`SafetyError` unless ``gamma <= rate_hz`` (gamma dt <= 1, which the
+        discrete-time guarantee needs)."""
+        if self.gamma > rate_hz:
             raise SafetyError(f"gamma must be <= the control rate {rate_hz:g} Hz (gamma dt <= 1), "
-                              f"got {out.gamma!r}")
-        return out
-
-
-def check_overrides(overrides: Iterable[tuple[str, Any]], rate_hz: float) -> SafetyParams:
-    """Validate a topology's ``safety:`` overrides (names and types already checked against the
-    defaults): no topology-set parameter, sane values. Raises one :class:`SafetyError`."""
-    values = dict(overrides)
-    for key in values:
-        if key in TOPOLOGY_PARAMETERS:
-            raise SafetyError(f"{key}: set by the topology ({TOPOLOGY_PARAMETERS[key]})")
-    return SafetyParams.from_params(values, rate_hz)
+                              f"got {self.gamma!r}")
 
 
 @dataclass(frozen=True)

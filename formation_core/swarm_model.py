@@ -14,7 +14,6 @@ starting point of batch studies. One tick of period h at t_k = k h, as in the gr
 """
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, cast
 
@@ -29,7 +28,6 @@ from formation_core.follower import (
     formation_target,
 )
 from formation_core.kinematics import (
-    ConstantSlip,
     PlantState,
     SlipField,
     WheelGeometry,
@@ -110,42 +108,15 @@ class SwarmRun:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def config_from_topology(
-    topology: Topology, node_defaults: Mapping[str, Mapping[str, Any]]
-) -> SwarmConfig:
-    """A model of ``topology`` with every parameter as its nodes would have it.
+def config_from_topology(topology: Topology, node_defaults: Any) -> SwarmConfig:
+    """Moved to :func:`swarm_ros.params.swarm_config` (node parameter names are the glue's).
 
-    ``node_defaults`` maps ``leader``, ``follower`` and ``observer`` to their parameter defaults
-    (the topology's overrides are applied on top, as the bringup does for the nodes).
+    Kept only until ``tests/test_batch.py`` imports it from there; then delete this (it is the
+    one import of this package from a floor above).
     """
-    robots = []
-    observer_params = {**node_defaults["observer"], **dict(topology.observer)}
-    for r in topology.robots:
-        kind = r.role.value
-        params = {**node_defaults[kind], **r.controller_overrides}
-        common: dict[str, Any] = dict(
-            name=r.name, role=r.role, initial_pose=r.initial_pose, geometry=r.wheel,
-            slip=ConstantSlip(*r.slip), zoh_compensation=bool(params["zoh_compensation"]),
-            initial_slip_estimate=float(params["initial_slip_estimate"]),
-        )
-        if r.role is Role.LEADER:
-            robots.append(RobotConfig(**common, leader_gains=LeaderGains.from_params(params),
-                                      leader_mode=LeaderMode(params["mode"])))
-        else:
-            assert r.offset is not None
-            robots.append(RobotConfig(
-                **common, follower_gains=FollowerGains.from_params(params),
-                follower_mode=FollowerMode(params["mode"]), offset=r.offset,
-                offset_frame=OffsetFrame(params["offset_frame"]),
-                observer_gains=ObserverGains.from_params(observer_params),
-                leader_weight=float(observer_params["leader_weight"]),
-                delay_aware=bool(observer_params["delay_aware"]),
-            ))
-    ref = topology.leader.reference
-    return SwarmConfig(
-        tuple(robots), topology.edges, ref.profile if ref else None,
-        ref.initial_pose if ref else topology.leader.initial_pose, topology.rate_hz,
-    )
+    from swarm_ros.params import swarm_config
+
+    return swarm_config(topology, node_defaults)
 
 
 def simulate_swarm(config: SwarmConfig, duration_s: float) -> SwarmRun:

@@ -82,12 +82,6 @@ CHOICE_PARAMETERS: Mapping[str, Mapping[str, type[Enum]]] = {
     "leader": {"mode": LeaderMode},
     "follower": {"mode": FollowerMode, "offset_frame": OffsetFrame},
 }
-# node parameters the topology itself sets: an override would be silently replaced
-TOPOLOGY_PARAMETERS: Mapping[str, Mapping[str, str]] = {
-    "observer": {"rate_hz": "the top-level rate_hz", "neighbours": "edges", "leader": "edges"},
-    "follower": {"offset_x_m": "the robot's offset", "offset_y_m": "the robot's offset",
-                 "safety_filtered": "the safety section"},
-}
 # a ROS 2 topic name, absolute or relative to the robot's namespace (no substitutions)
 TOPIC_PATTERN = re.compile(r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
 REMAPPABLE = ("odom", "cmd_vel")  # the topics a driver may publish or take under other names
@@ -291,12 +285,16 @@ class Topology:
 
 
 def parse_topology(
-    data: Any, source: str, node_defaults: Mapping[str, Mapping[str, Any]]
+    data: Any, source: str, node_defaults: Mapping[str, Mapping[str, Any]], *,
+    set_by_topology: Mapping[str, Mapping[str, str]],
 ) -> Topology:
     """Validate plain topology data; ``source`` names the file in error messages.
 
     ``node_defaults`` maps a node kind (``leader``, ``follower``, ``observer``) to its parameter
     defaults; overrides in the file must use those names and the same value types.
+    ``set_by_topology`` maps a node kind to the parameters the bringup sets from the topology
+    itself, each to what the file gives instead (an override would be silently replaced, so it
+    is refused).
     """
     top = _Fields(data, "", source)
     stem = source.rsplit("/", 1)[-1].rsplit(".", 1)[0]
@@ -315,11 +313,12 @@ def parse_topology(
     default_sensing = _sensing(defaults.section("sensing"), Sensing())
     default_wheel = _wheel(defaults.section("wheel"), None, source)
     default_overrides = {
-        kind: _overrides(defaults.section(kind), node_defaults.get(kind, {}), kind)
+        kind: _overrides(defaults.section(kind), node_defaults.get(kind, {}), kind, set_by_topology)
         for kind in ("leader", "follower")
     }
     defaults.done()
-    observer = _overrides(top.section("observer"), node_defaults.get("observer", {}), "observer")
+    observer = _overrides(top.section("observer"), node_defaults.get("observer", {}), "observer",
+                          set_by_topology)
 
     robots_raw = top.get("robots", required=True)
     if not isinstance(robots_raw, list) or not robots_raw:
@@ -329,7 +328,7 @@ def parse_topology(
     for k, raw in enumerate(robots_raw):
         robot = _robot(
             _Fields(raw, f"robots[{k}]", source), default_slip, default_wheel, default_overrides,
-            node_defaults, source,
+            node_defaults, set_by_topology, source,
         )
         robot = _robot_faults(_Fields(raw, f"robots[{k}]", source), robot, default_ramp,
                               default_sensing)
@@ -346,8 +345,8 @@ def parse_topology(
     formations = _formations(top.section("formations"), followers)
     patches = _slip_patches(top)
     links = _links(top.section("links"), edges)
-    safety = (_overrides(top.section("safety"), node_defaults.get("safety", {}), "safety")
-              if "safety" in top.data else None)
+    safety = (_overrides(top.section("safety"), node_defaults.get("safety", {}), "safety",
+                         set_by_topology) if "safety" in top.data else None)
     top.done()
     topo = Topology(name, description, duration, rate, tuple(robots), edges, observer, formations,
                     patches, links, safety)
@@ -569,11 +568,12 @@ def _wheel(section: _Fields, fallback: WheelGeometry | None, source: str) -> Whe
 
 
 def _overrides(
-    section: _Fields, allowed: Mapping[str, Any], kind: str
+    section: _Fields, allowed: Mapping[str, Any], kind: str,
+    set_by_topology: Mapping[str, Mapping[str, str]],
 ) -> tuple[tuple[str, Any], ...]:
     """Parameter overrides of node ``kind``: known names, the defaults' types, sane values."""
     out = []
-    managed = TOPOLOGY_PARAMETERS.get(kind, {})
+    managed = set_by_topology.get(kind, {})
     choices = CHOICE_PARAMETERS.get(kind, {})
     for key in sorted(section.data, key=str):
         if key not in allowed:
@@ -601,6 +601,7 @@ def _robot(
     default_wheel: WheelGeometry,
     default_overrides: Mapping[str, tuple[tuple[str, Any], ...]],
     node_defaults: Mapping[str, Mapping[str, Any]],
+    set_by_topology: Mapping[str, Mapping[str, str]],
     source: str,
 ) -> RobotSpec:
     name = fields.text("name")
@@ -618,7 +619,8 @@ def _robot(
     wheel = _wheel(fields.section("wheel"), default_wheel, source)
     kind = role.value
     controller = dict(default_overrides[kind])
-    controller.update(_overrides(fields.section("controller"), node_defaults.get(kind, {}), kind))
+    controller.update(_overrides(fields.section("controller"), node_defaults.get(kind, {}), kind,
+                                 set_by_topology))
     offset = None
     reference = None
     if role is Role.FOLLOWER:

@@ -21,24 +21,21 @@ from rclpy.node import Node
 
 from formation_core.adaptation import update_slip_estimate
 from formation_core.kinematics import WheelGeometry, compensated_twist, unicycle_step
-from formation_core.leader import LeaderGains, LeaderMode, leader_law, tracking_error
-from swarm_ros import cdr, convert, params, qos, topics
+from formation_core.leader import LeaderMode, leader_law, tracking_error
+from swarm_ros import cdr, convert, params, topics
+from swarm_ros.qos import DEFAULT as DEFAULT_QOS
+from swarm_ros.qos import NodeQoS
 from swarm_ros.runtime import Throttle, spin
 
 MAX_STEP_S = 0.1  # a longer gap between odometry messages is not integrated into mu_hat
 
 
 class LeaderController(Node):
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, qos: NodeQoS = DEFAULT_QOS, **kwargs) -> None:
         super().__init__(params.LEADER_CONTROLLER, **kwargs)
         p = params.declare(self, params.LEADER_CONTROLLER)
         self._mode = LeaderMode(p["mode"])
-        self._gains = LeaderGains(
-            k0=p["k0"], k10=p["k10"], k20=p["k20"],
-            adaptation_gain=(p["adaptation_gain_left"], p["adaptation_gain_right"]),
-            slip_bounds=(p["slip_min"], p["slip_max"]),
-            reverse_smoothing_m_s=p["reverse_smoothing_m_s"],
-        )
+        self._gains = params.leader_gains(p)
         self._geometry = WheelGeometry(p["wheel_radius_m"], p["half_track_m"])
         self._zoh = bool(p["zoh_compensation"])
         self._timeout_ns = int(p["reference_timeout_s"] * convert.NS_PER_S)
@@ -55,14 +52,14 @@ class LeaderController(Node):
         self._warn = Throttle(self.get_logger().warning)
 
         self._cmd_pub = self.create_publisher(
-            TwistStamped if self._stamped else Twist, topics.CMD_VEL, qos.STATE
+            TwistStamped if self._stamped else Twist, topics.CMD_VEL, qos.state
         )
-        self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_ESTIMATE, qos.STATE)
-        self._error_pub = self.create_publisher(Vector3Stamped, topics.TRACKING_ERROR, qos.STATE)
+        self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_ESTIMATE, qos.state)
+        self._error_pub = self.create_publisher(Vector3Stamped, topics.TRACKING_ERROR, qos.state)
         # the hot path takes and gives raw CDR (swarm_ros/cdr.py): no message objects per tick
-        self.create_subscription(Odometry, topics.REFERENCE, self._on_reference, qos.STATE,
+        self.create_subscription(Odometry, topics.REFERENCE, self._on_reference, qos.state,
                                  raw=True)
-        self.create_subscription(Odometry, topics.ODOM, self._on_odom, qos.STATE, raw=True)
+        self.create_subscription(Odometry, topics.ODOM, self._on_odom, qos.state, raw=True)
 
     def _clock_ns(self) -> int:
         return self.get_clock().now().nanoseconds
@@ -173,4 +170,4 @@ class LeaderController(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    spin(LeaderController, args)
+    spin(LeaderController, args, qos=DEFAULT_QOS)

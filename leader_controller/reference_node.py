@@ -13,12 +13,14 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from formation_core.profiles import ProfileKind, VelocityProfile, integrate_reference
-from swarm_ros import convert, params, qos, ticks, topics
+from swarm_ros import convert, params, ticks, topics
+from swarm_ros.qos import DEFAULT as DEFAULT_QOS
+from swarm_ros.qos import NodeQoS
 from swarm_ros.runtime import Throttle, spin
 
 
 class ReferenceRobot(Node):
-    def __init__(self, clock_hub: ticks.ClockHub | None = None, **kwargs) -> None:
+    def __init__(self, clock_hub: ticks.ClockHub | None = None, qos: NodeQoS = DEFAULT_QOS, **kwargs) -> None:
         super().__init__(params.REFERENCE_ROBOT, **kwargs)
         p = params.declare(self, params.REFERENCE_ROBOT)
         self._profile = VelocityProfile(
@@ -33,8 +35,8 @@ class ReferenceRobot(Node):
         robot = self.get_namespace().strip("/")
         self._child = f"{robot}/reference" if robot else "reference"
         self._warn = Throttle(self.get_logger().warning)
-        self._pub = self.create_publisher(Odometry, topics.REFERENCE, qos.STATE)
-        ticks.subscribe(self, self._on_clock, clock_hub)
+        self._pub = self.create_publisher(Odometry, topics.REFERENCE, qos.state)
+        ticks.subscribe(self, self._on_clock, clock_hub, qos.clock_ticks)
 
     def _on_clock(self, msg: Clock) -> None:
         problem = convert.clock_problem(msg.clock, self._t_ns)
@@ -56,4 +58,4 @@ class ReferenceRobot(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    spin(ReferenceRobot, args)
+    spin(ReferenceRobot, args, qos=DEFAULT_QOS)

@@ -32,22 +32,23 @@ from sensor_msgs.msg import JointState
 
 from formation_core.observer import (
     LeaderEstimate,
-    ObserverGains,
     from_leader_state,
     initial_estimate,
     observer_step,
 )
-from swarm_ros import cdr, convert, links, params, qos, ticks, topics
+from swarm_ros import cdr, convert, links, params, ticks, topics
+from swarm_ros.qos import DEFAULT as DEFAULT_QOS
+from swarm_ros.qos import NodeQoS
 from swarm_ros.runtime import Throttle, spin
 
 HISTORY = 8
 
 
 class ObserverNode(Node):
-    def __init__(self, clock_hub: ticks.ClockHub | None = None, **kwargs) -> None:
+    def __init__(self, clock_hub: ticks.ClockHub | None = None, qos: NodeQoS = DEFAULT_QOS, **kwargs) -> None:
         super().__init__(params.OBSERVER, **kwargs)
         p = params.declare(self, params.OBSERVER)
-        self._gains = ObserverGains.from_params(p)
+        self._gains = params.observer_gains(p)
         self._period_ns = int(round(convert.NS_PER_S / p["rate_hz"]))
         self._timeout_s = float(p["neighbour_timeout_s"])
         self._delay_aware = bool(p["delay_aware"])
@@ -68,18 +69,18 @@ class ObserverNode(Node):
         self.links = links.channels(p["link_faults"], self.get_namespace().strip("/"))
         self._releasing = False
 
-        self._pub = self.create_publisher(JointState, topics.LEADER_ESTIMATE, qos.STATE)
+        self._pub = self.create_publisher(JointState, topics.LEADER_ESTIMATE, qos.state)
         for j in self.neighbours:
             self._heard[j] = deque(maxlen=HISTORY)
             self.create_subscription(  # raw CDR (swarm_ros/cdr.py): no message objects
                 JointState, topics.qualified(j, topics.LEADER_ESTIMATE),
-                partial(self._on_neighbour, j), qos.STATE, raw=True,
+                partial(self._on_neighbour, j), qos.state, raw=True,
             )
         if self.leader:
             self._heard[self.leader] = deque(maxlen=HISTORY)
             self.create_subscription(Odometry, topics.qualified(self.leader, topics.ODOM),
-                                     self._on_leader, qos.STATE, raw=True)
-        ticks.subscribe(self, self._on_clock, clock_hub)
+                                     self._on_leader, qos.state, raw=True)
+        ticks.subscribe(self, self._on_clock, clock_hub, qos.clock_ticks)
 
     def _through_link(self, name: str, msg: bytes, stamp_ns: int) -> bool:
         """Whether ``msg`` goes on now; a faulty link keeps it (or loses it) and says only that
@@ -231,4 +232,4 @@ class ObserverNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    spin(ObserverNode, args)
+    spin(ObserverNode, args, qos=DEFAULT_QOS)

@@ -40,7 +40,6 @@ from formation_core.kinematics import WheelGeometry
 from formation_core.safety import (
     Neighbour,
     SafetyError,
-    SafetyParams,
     WheelResponse,
     command_twist,
     expected_twist,
@@ -48,12 +47,13 @@ from formation_core.safety import (
     safety_filter,
     wheel_speeds,
 )
-from swarm_ros import convert, params, qos, topics
+from swarm_ros import convert, params, topics
+from swarm_ros.qos import DEFAULT as DEFAULT_QOS
+from swarm_ros.qos import NodeQoS
 from swarm_ros.runtime import Throttle, spin
 
 HISTORY = 64  # odometry samples kept per robot (about 1.3 s at 50 Hz)
 MAX_GAP_NS = 100_000_000  # a longer gap between answers does not measure the wheels' response
-LIVE = ("min_separation_m", "lookahead_m", "gamma", "sensing_radius_m", "keep_right")
 
 Sample = tuple[int, np.ndarray, float, float]  # (stamp [ns], pose, v, omega)
 
@@ -63,11 +63,11 @@ def _names(text: str) -> list[str]:
 
 
 class SafetyFilter(Node):
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, qos: NodeQoS = DEFAULT_QOS, **kwargs: Any) -> None:
         super().__init__(params.SAFETY_FILTER, **kwargs)
         p = params.declare(self, params.SAFETY_FILTER)
         self._p = dict(p)
-        self._params = SafetyParams.from_params(p)
+        self._params = params.safety_params(p)
         self._geometry = WheelGeometry(p["wheel_radius_m"], p["half_track_m"])
         self._stamped = bool(p["cmd_vel_stamped"])
         self._timeout_ns = int(round(p["neighbour_timeout_s"] * convert.NS_PER_S))
@@ -89,29 +89,29 @@ class SafetyFilter(Node):
         self.add_on_set_parameters_callback(self._on_set)
 
         self._cmd_pub = self.create_publisher(
-            TwistStamped if self._stamped else Twist, topics.CMD_VEL, qos.STATE)
-        self._safety_pub = self.create_publisher(Vector3Stamped, topics.SAFETY, qos.STATE)
+            TwistStamped if self._stamped else Twist, topics.CMD_VEL, qos.state)
+        self._safety_pub = self.create_publisher(Vector3Stamped, topics.SAFETY, qos.state)
         self.create_subscription(TwistStamped if self._stamped else Twist, topics.CMD_VEL_NOMINAL,
-                                 self._on_command, qos.STATE)
-        self.create_subscription(Vector3Stamped, topics.SLIP_ESTIMATE, self._on_slip, qos.STATE)
+                                 self._on_command, qos.state)
+        self.create_subscription(Vector3Stamped, topics.SLIP_ESTIMATE, self._on_slip, qos.state)
         self.create_subscription(Odometry, topics.ODOM, functools.partial(self._on_odom, self._self),
-                                 qos.STATE)
+                                 qos.state)
         for name in self._others:
             self.create_subscription(Odometry, topics.qualified(name, topics.ODOM),
-                                     functools.partial(self._on_odom, name), qos.STATE)
+                                     functools.partial(self._on_odom, name), qos.state)
 
     # -- parameters -----------------------------------------------------------------------
 
     def _on_set(self, changes: list) -> SetParametersResult:
         proposed = dict(self._p)
         for change in changes:
-            if (change.name not in LIVE and change.name in self._p
+            if (change.name not in params.SAFETY_LIVE and change.name in self._p
                     and change.value != self._p[change.name]):
                 return SetParametersResult(successful=False,
                                            reason=f"{change.name} cannot change while running")
             proposed[change.name] = change.value
         try:
-            updated = SafetyParams.from_params(proposed)
+            updated = params.safety_params(proposed)
         except (SafetyError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         self._p, self._params = proposed, updated
@@ -228,4 +228,4 @@ class SafetyFilter(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    spin(SafetyFilter, args)
+    spin(SafetyFilter, args, qos=DEFAULT_QOS)

@@ -17,15 +17,18 @@ import time
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from swarm_ros import convert, qos, topics
+from swarm_ros import convert, topics
+from swarm_ros.qos import DEFAULT as DEFAULT_QOS
+from swarm_ros.qos import NodeQoS
 
 
 class SimClock(Node):
-    def __init__(self, step_ns: int, speed: float, lockstep: bool = False, **kwargs) -> None:
+    def __init__(self, step_ns: int, speed: float, lockstep: bool = False,
+                 qos: NodeQoS = DEFAULT_QOS, **kwargs) -> None:
         super().__init__("sim_clock", **kwargs)
         self._step_ns = int(step_ns)
         self._speed = float(speed)
-        self._pub = self.create_publisher(Clock, topics.CLOCK, qos.CLOCK_PUBLISHER)
+        self._pub = self.create_publisher(Clock, topics.CLOCK, qos.clock)
         self.now_ns = 0
         self.ticks = 0
         self.lockstep = lockstep

@@ -43,7 +43,9 @@ from formation_core.kinematics import (
     integrate_plant,
 )
 from formation_core.slip import slip_field as varying_slip
-from swarm_ros import cdr, convert, params, qos, ticks, topics
+from swarm_ros import cdr, convert, params, ticks, topics
+from swarm_ros.qos import DEFAULT as DEFAULT_QOS
+from swarm_ros.qos import NodeQoS
 from swarm_ros.runtime import Throttle, spin
 
 NO_SLIP = ConstantSlip(1.0, 1.0)
@@ -56,7 +58,7 @@ def _command_values_stamped(data: bytes) -> tuple[float, float]:
 
 class SimRobot(Node):
     def __init__(self, slip_field: SlipField | None = None,
-                 clock_hub: ticks.ClockHub | None = None, **kwargs) -> None:
+                 clock_hub: ticks.ClockHub | None = None, qos: NodeQoS = DEFAULT_QOS, **kwargs) -> None:
         super().__init__(params.SIM_ROBOT, **kwargs)
         p = params.declare(self, params.SIM_ROBOT)
         self._geometry = WheelGeometry(
@@ -91,18 +93,18 @@ class SimRobot(Node):
         self.limited_commands = 0
         self._warn_bad = Throttle(self.get_logger().warning)
 
-        self._odom_pub = self.create_publisher(Odometry, topics.ODOM, qos.STATE)
-        self._wheel_odom_pub = self.create_publisher(Odometry, topics.WHEEL_ODOM, qos.STATE)
+        self._odom_pub = self.create_publisher(Odometry, topics.ODOM, qos.state)
+        self._wheel_odom_pub = self.create_publisher(Odometry, topics.WHEEL_ODOM, qos.state)
         # with imperfect sensing, the truth goes out separately (for metrics, never for control)
-        self._truth_pub = (self.create_publisher(Odometry, topics.GROUND_TRUTH, qos.STATE)
+        self._truth_pub = (self.create_publisher(Odometry, topics.GROUND_TRUTH, qos.state)
                            if self._delay_ns > 0 or any(self._noise) else None)
-        self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_TRUE, qos.STATE)
+        self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_TRUE, qos.state)
         # the hot path takes and gives raw CDR (swarm_ros/cdr.py): no message objects per tick
         self.create_subscription(
-            TwistStamped if self._stamped else Twist, topics.CMD_VEL, self._on_command, qos.STATE,
+            TwistStamped if self._stamped else Twist, topics.CMD_VEL, self._on_command, qos.state,
             raw=True,
         )
-        ticks.subscribe(self, self._on_clock, clock_hub)
+        ticks.subscribe(self, self._on_clock, clock_hub, qos.clock_ticks)
 
     # -- callbacks -------------------------------------------------------------------------
 
@@ -193,4 +195,4 @@ class SimRobot(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    spin(SimRobot, args)
+    spin(SimRobot, args, qos=DEFAULT_QOS)

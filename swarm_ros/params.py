@@ -1,11 +1,21 @@
-"""Parameter defaults (from ``defaults.yaml``) and their declaration on nodes."""
+"""Parameter defaults (from ``defaults.yaml``), their declaration on nodes, and the mapping from
+node parameters to the laws' plain values (the laws know no parameter names)."""
 from __future__ import annotations
 
 import functools
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 import yaml
+
+from formation_core.follower import FollowerGains, FollowerMode, OffsetFrame
+from formation_core.kinematics import ConstantSlip
+from formation_core.leader import LeaderGains, LeaderMode
+from formation_core.observer import ObserverGains
+from formation_core.safety import SafetyError, SafetyParams
+from formation_core.swarm_model import RobotConfig, SwarmConfig
+from formation_core.topology import Role, Topology
 
 DEFAULTS_FILE = Path(__file__).with_name("defaults.yaml")
 
@@ -45,3 +55,108 @@ def declare(node: Any, kind: str) -> dict[str, Any]:
             default = float(default)
         values[name] = node.declare_parameter(name, default, descriptor).value
     return values
+
+
+# -- node parameters -> the laws' values ----------------------------------------------------
+
+
+def leader_gains(p: Mapping[str, Any]) -> LeaderGains:
+    """The leader law's gains from ``leader_controller`` parameters."""
+    return LeaderGains(
+        k0=float(p["k0"]), k10=float(p["k10"]), k20=float(p["k20"]),
+        adaptation_gain=(float(p["adaptation_gain_left"]), float(p["adaptation_gain_right"])),
+        slip_bounds=(float(p["slip_min"]), float(p["slip_max"])),
+        reverse_smoothing_m_s=float(p["reverse_smoothing_m_s"]),
+    )
+
+
+def follower_gains(p: Mapping[str, Any]) -> FollowerGains:
+    """The follower law's gains from ``follower_node`` parameters."""
+    return FollowerGains(
+        k1=float(p["k1"]), k2=float(p["k2"]), k3=float(p["k3"]),
+        adaptation_gain=(float(p["adaptation_gain_left"]), float(p["adaptation_gain_right"])),
+        slip_bounds=(float(p["slip_min"]), float(p["slip_max"])),
+    )
+
+
+def observer_gains(p: Mapping[str, Any]) -> ObserverGains:
+    """The observer's gains from ``observer_node`` parameters."""
+    return ObserverGains(float(p["theta"]), float(p["alpha1"]), float(p["beta1"]),
+                         float(p["alpha2"]), float(p["beta2"]))
+
+
+# node parameters the bringup sets from the topology itself (an override in a file would be
+# silently replaced): per node kind of a topology file, what the file gives instead
+SET_BY_TOPOLOGY: Mapping[str, Mapping[str, str]] = {
+    "observer": {"rate_hz": "the top-level rate_hz", "neighbours": "edges", "leader": "edges"},
+    "follower": {"offset_x_m": "the robot's offset", "offset_y_m": "the robot's offset",
+                 "safety_filtered": "the safety section"},
+}
+SAFETY_LIVE = ("min_separation_m", "lookahead_m", "gamma", "sensing_radius_m", "keep_right")
+# safety_filter parameters the topology sets (an override in a file's ``safety:`` would be replaced)
+SAFETY_SET_BY_TOPOLOGY = {
+    "robots": "the topology's filtered robots",
+    "uncooperative": "the topology's robots without a filter",
+    "frame_robot": "the topology's leader",
+    "wheel_radius_m": "the robot's wheel",
+    "half_track_m": "the robot's wheel",
+    "cmd_vel_stamped": "the robot's command type",
+}
+
+
+def swarm_config(
+    topology: Topology, node_defaults: Mapping[str, Mapping[str, Any]]
+) -> SwarmConfig:
+    """A model of ``topology`` with every parameter as its nodes would have it.
+
+    ``node_defaults`` maps ``leader``, ``follower`` and ``observer`` to their parameter defaults
+    (the topology's overrides are applied on top, as the bringup does for the nodes).
+    """
+    robots = []
+    observer_params = {**node_defaults["observer"], **dict(topology.observer)}
+    for r in topology.robots:
+        kind = r.role.value
+        params = {**node_defaults[kind], **r.controller_overrides}
+        common: dict[str, Any] = dict(
+            name=r.name, role=r.role, initial_pose=r.initial_pose, geometry=r.wheel,
+            slip=ConstantSlip(*r.slip), zoh_compensation=bool(params["zoh_compensation"]),
+            initial_slip_estimate=float(params["initial_slip_estimate"]),
+        )
+        if r.role is Role.LEADER:
+            robots.append(RobotConfig(**common, leader_gains=leader_gains(params),
+                                      leader_mode=LeaderMode(params["mode"])))
+        else:
+            assert r.offset is not None
+            robots.append(RobotConfig(
+                **common, follower_gains=follower_gains(params),
+                follower_mode=FollowerMode(params["mode"]), offset=r.offset,
+                offset_frame=OffsetFrame(params["offset_frame"]),
+                observer_gains=observer_gains(observer_params),
+                leader_weight=float(observer_params["leader_weight"]),
+                delay_aware=bool(observer_params["delay_aware"]),
+            ))
+    ref = topology.leader.reference
+    return SwarmConfig(
+        tuple(robots), topology.edges, ref.profile if ref else None,
+        ref.initial_pose if ref else topology.leader.initial_pose, topology.rate_hz,
+    )
+
+
+def safety_params(p: Mapping[str, Any], rate_hz: float | None = None) -> SafetyParams:
+    """The safety filter's parameters from ``safety_filter`` parameters (the filter's own keys;
+    others ignored, missing ones at the law's defaults); with ``rate_hz``, also
+    ``gamma <= rate_hz`` (gamma dt <= 1, which the discrete-time guarantee needs)."""
+    out = SafetyParams(**{k: p[k] for k in SAFETY_LIVE if k in p})
+    if rate_hz is not None:
+        out.check_rate(rate_hz)
+    return out
+
+
+def check_safety_overrides(overrides: Iterable[tuple[str, Any]], rate_hz: float) -> SafetyParams:
+    """Validate a topology's ``safety:`` overrides (names and types already checked against the
+    defaults): no topology-set parameter, sane values. Raises one :class:`SafetyError`."""
+    values = dict(overrides)
+    for key in values:
+        if key in SAFETY_SET_BY_TOPOLOGY:
+            raise SafetyError(f"{key}: set by the topology ({SAFETY_SET_BY_TOPOLOGY[key]})")
+    return safety_params(values, rate_hz)

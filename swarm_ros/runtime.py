@@ -8,8 +8,10 @@ from typing import Any
 from swarm_ros import dds
 
 
-def spin(node_factory: Callable[..., Any], args: list[str] | None = None) -> None:
-    """Run one node until Ctrl-C or shutdown; tear down executor, node, context in order."""
+def spin(node_factory: Callable[..., Any], args: list[str] | None = None,
+         **node_kwargs: Any) -> None:
+    """Run one node (``node_factory(**node_kwargs)``) until Ctrl-C or shutdown; tear down
+    executor, node, context in order."""
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
@@ -18,7 +20,7 @@ def spin(node_factory: Callable[..., Any], args: list[str] | None = None) -> Non
     node = None
     executor = SingleThreadedExecutor()
     try:
-        node = node_factory()
+        node = node_factory(**node_kwargs)
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

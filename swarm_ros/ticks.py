@@ -27,6 +27,7 @@ from typing import Any
 
 from rclpy.clock import ROSClock
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
 from rclpy.time_source import TimeSource
 from rosgraph_msgs.msg import Clock
 
@@ -72,10 +73,11 @@ def _nothing() -> None:
     return None
 
 
-def subscribe(node: Node, handler: TickHandler, hub: ClockHub | None) -> Any:
+def subscribe(node: Node, handler: TickHandler, hub: ClockHub | None,
+              profile: QoSProfile = qos.CLOCK_TICKS) -> Any:
     """Have ``handler`` called on every ``/clock`` tick: through ``hub`` when the process has
-    one, else by a subscription of ``node``'s own (returned)."""
+    one, else by a subscription of ``node``'s own (returned) with QoS ``profile``."""
     if hub is not None:
         hub.add(handler)
         return None
-    return node.create_subscription(Clock, topics.CLOCK, handler, qos.CLOCK_TICKS)
+    return node.create_subscription(Clock, topics.CLOCK, handler, profile)

@@ -28,8 +28,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bringup_scripts import cli, plan, topology_file
-from formation_core.swarm_model import config_from_topology
 from formation_core.topology import Topology, TopologyError, parse_topology
+from swarm_ros.params import SET_BY_TOPOLOGY, swarm_config
 
 CORPUS_DIR = REPO / "tests" / "data" / "malformed"
 CORPUS = sorted(CORPUS_DIR.glob("*.yaml"))
@@ -263,11 +263,12 @@ def assert_usable(topo: Topology) -> None:
     assert all(math.isfinite(v) for v in numbers)
     assert 0 < topo.rate_hz <= 1000
     plan.plan_nodes(topo)
-    config_from_topology(topo, NODE_DEFAULTS)
+    swarm_config(topo, NODE_DEFAULTS)
 
 
 def test_the_valid_fuzz_seed_is_valid() -> None:
-    assert_usable(parse_topology(VALID, "fuzz.yaml", NODE_DEFAULTS))
+    assert_usable(parse_topology(VALID, "fuzz.yaml", NODE_DEFAULTS,
+                                 set_by_topology=SET_BY_TOPOLOGY))
 
 
 FUZZ = settings(max_examples=400, deadline=None, database=None, derandomize=True,
@@ -281,7 +282,7 @@ def test_fuzzed_topologies_parse_or_fail_with_one_line(data: st.DataObject) -> N
     for _ in range(data.draw(st.integers(1, 3))):
         mutated = mutate(mutated, data.draw)
     try:
-        topo = parse_topology(mutated, "fuzz.yaml", NODE_DEFAULTS)
+        topo = parse_topology(mutated, "fuzz.yaml", NODE_DEFAULTS, set_by_topology=SET_BY_TOPOLOGY)
     except TopologyError as exc:
         assert_one_line(exc, "fuzz.yaml")
         return

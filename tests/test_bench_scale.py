@@ -54,7 +54,8 @@ def test_generated_topologies_are_valid(graph: str, tmp_path: Path) -> None:
         for robot in data["robots"][1:]:  # every follower starts in its slot
             assert robot["initial_pose"][:2] == robot["offset"]
         # and the project's own validation (types, edges, a path from the leader) accepts it
-        topology = parse_topology(data, f"{graph}{n}", DEFAULTS)
+        topology = parse_topology(data, f"{graph}{n}", DEFAULTS,
+                                  set_by_topology=params.SET_BY_TOPOLOGY)
         assert len(topology.robots) == n
         if n in (4, 64):  # the file as written, read back as `swarm run` reads it
             path = bench_scale.write_topology(graph, n, tmp_path)

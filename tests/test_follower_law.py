@@ -24,14 +24,14 @@ from formation_core.kinematics import (
 from formation_core.leader import tracking_error
 from formation_core.observer import from_leader_state
 from formation_core.profiles import ProfileKind, VelocityProfile, integrate_reference
-from swarm_ros.params import FOLLOWER, node_defaults
+from swarm_ros.params import FOLLOWER, follower_gains, node_defaults
 
 GEOMETRY = WheelGeometry(0.05, 0.10, 200.0)
 PROFILE = VelocityProfile(ProfileKind.TRIANGLE, v_amp=1.0, w_amp=1.0)
 
 
 def gains() -> FollowerGains:
-    return FollowerGains.from_params(node_defaults(FOLLOWER))
+    return follower_gains(node_defaults(FOLLOWER))
 
 
 def exact_estimate_run(mode: FollowerMode, slip: tuple[float, float], dt: float = 1e-3,

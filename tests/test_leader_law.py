@@ -14,7 +14,7 @@ from formation_core.leader import (
 )
 from formation_core.profiles import ProfileKind, VelocityProfile
 from formation_core.simulate import simulate_leader
-from swarm_ros.params import LEADER_CONTROLLER, node_defaults
+from swarm_ros.params import LEADER_CONTROLLER, leader_gains, node_defaults
 
 GEOMETRY = WheelGeometry(0.05, 0.10, 200.0)
 PAPER_REFERENCE = VelocityProfile(ProfileKind.COSINE, v_amp=3.25, v_freq=0.55, w_amp=1.5,
@@ -27,11 +27,7 @@ SLIP = ConstantSlip(1.5, 1.5)
 
 
 def shipped_gains() -> LeaderGains:
-    p = node_defaults(LEADER_CONTROLLER)
-    return LeaderGains(
-        p["k0"], p["k10"], p["k20"], (p["adaptation_gain_left"], p["adaptation_gain_right"]),
-        (p["slip_min"], p["slip_max"]), p["reverse_smoothing_m_s"],
-    )
+    return leader_gains(node_defaults(LEADER_CONTROLLER))
 
 
 def near_continuous(profile: VelocityProfile, mode: LeaderMode, duration: float = 30.0):

@@ -15,7 +15,8 @@ from conftest import swarm
 from bringup_scripts import topology_file
 from bringup_scripts.bag import read_messages
 from bringup_scripts.report import load_series
-from formation_core.safety import SafetyParams, check_overrides
+from formation_core.safety import SafetyParams
+from swarm_ros.params import check_safety_overrides
 
 pytestmark = pytest.mark.graph
 
@@ -57,7 +58,7 @@ def test_crossing_keeps_the_separation_and_the_formation_converges(tmp_path: Pat
                                                                     domain_id: int) -> None:
     topo = topology_file.load("crossing.yaml")
     assert topo.safety is not None
-    params = check_overrides(topo.safety, topo.rate_hz)
+    params = check_safety_overrides(topo.safety, topo.rate_hz)
     d = params.min_separation_m
     names = [r.name for r in topo.robots]
     followers = [r.name for r in topo.followers]

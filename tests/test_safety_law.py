@@ -16,7 +16,6 @@ from formation_core.safety import (
     SafetyError,
     SafetyParams,
     body_velocity,
-    check_overrides,
     command_twist,
     constraints,
     expected_twist,
@@ -28,6 +27,7 @@ from formation_core.safety import (
     separation_tolerance,
     step_deviation_bound,
 )
+from swarm_ros.params import check_safety_overrides
 
 DT = 0.02  # the swarm's control period (50 Hz)
 
@@ -316,7 +316,7 @@ def test_robot_without_a_filter_is_avoided_by_the_other_alone() -> None:
 ])
 def test_bad_parameters_are_one_clear_error(bad: dict, message: str) -> None:
     with pytest.raises(SafetyError) as err:
-        check_overrides(bad.items(), 50.0)
+        check_safety_overrides(bad.items(), 50.0)
     assert str(err.value) == message
 
 

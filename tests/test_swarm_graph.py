@@ -244,15 +244,15 @@ def test_swarm_check_rejects_an_unreachable_follower(tmp_path: Path, domain_id: 
 
 def test_lockstep_reproduces_the_numpy_model_exactly(tmp_path: Path, domain_id: int) -> None:
     """Through the full graph in lockstep, every pose equals the reference model's."""
-    from formation_core.swarm_model import config_from_topology, simulate_swarm
-    from swarm_ros.params import node_defaults
+    from formation_core.swarm_model import simulate_swarm
+    from swarm_ros.params import node_defaults, swarm_config
 
     m = run_json("triangle.yaml", 10, tmp_path, "lock", domain_id)
     topo = topology_file.load("triangle.yaml")
     defaults = {"leader": node_defaults("leader_controller"),
                 "follower": node_defaults("follower_node"),
                 "observer": node_defaults("observer_node")}
-    model = simulate_swarm(config_from_topology(topo, defaults), 10.0)
+    model = simulate_swarm(swarm_config(topo, defaults), 10.0)
     series = load_series(tmp_path / "lock")
     for k, name in enumerate(model.names):
         odom = series[f"/{name}/odom"]
