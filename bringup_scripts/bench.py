@@ -114,8 +114,9 @@ def batch_throughput(sizes: tuple[int, ...], duration_s: float, topology: str = 
     for each batch size (best of ``repeats``); a robot-step is one robot advanced by one control
     period (plant, observer, controller, metrics), counted as runs x robots x periods. A
     compiled kernel is built (or loaded) before anything is timed."""
+    from batch_engine import simulate_batch
     from bringup_scripts import topology_file
-    from formation_core.batch import runs_of, simulate_batch
+    from formation_core.batch import runs_of
 
     defaults = {kind: params.node_defaults(node) for kind, node in NODE_KINDS.items()}
     config = params.swarm_config(topology_file.load(topology), defaults)
@@ -143,8 +144,9 @@ def kernel_build(topology: str) -> dict[str, Any]:
     import tempfile
     from pathlib import Path
 
+    from batch_engine import kernel as batch_kernel
     from bringup_scripts import topology_file
-    from formation_core import batch, batch_kernel
+    from formation_core import batch
 
     defaults = {kind: params.node_defaults(node) for kind, node in NODE_KINDS.items()}
     config = params.swarm_config(topology_file.load(topology), defaults)

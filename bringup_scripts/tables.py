@@ -133,8 +133,9 @@ def fast_tables(topology: str, duration: float, samples: int = 1, seed: int = 0,
     ``engine`` (:func:`formation_core.batch.simulate_batch`)."""
     import numpy as np
 
+    from batch_engine import simulate_batch
     from bringup_scripts.report import LATE_START_S
-    from formation_core.batch import monte_carlo, runs_of, simulate_batch
+    from formation_core.batch import monte_carlo, runs_of
     from swarm_ros import params
 
     source = topology_file.resolve(topology)

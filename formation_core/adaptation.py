@@ -4,8 +4,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from formation_core.angles import components, reals
-from formation_core.trace import is_traced, vector
+from formation_core.angles import reals
 
 
 def check_adaptation(adaptation_gain: tuple[float, float], slip_bounds: tuple[float, float]) -> None:
@@ -26,8 +25,6 @@ def update_slip_estimate(
     from a true slip that lies inside the bounds, so V2 keeps its non-increasing property.
     """
     stepped = reals(slip_estimate) + dt * reals(slip_rate)
-    if is_traced(stepped):  # a compiled kernel's lane: the same clip, wheel by wheel
-        return vector([np.clip(s, bounds[0], bounds[1]) for s in components(stepped)])
     return np.clip(stepped, bounds[0], bounds[1])
 
 

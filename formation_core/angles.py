@@ -1,6 +1,11 @@
 """Angle helpers shared by every law, and the few array helpers that let a law take either one
 robot (scalars, as the nodes call it) or a batch (arrays with leading dimensions, as
-:mod:`formation_core.batch` calls it) through one implementation."""
+:mod:`formation_core.batch` calls it) through one implementation.
+
+The array paths use numpy's functions and operators only, never a float64 buffer filled in place
+or ``np.asarray(..., dtype=float)`` on an array: an array of other numbers (dtype object, or a
+subclass of ``np.ndarray`` that implements ``__array_ufunc__`` / ``__array_function__``) goes
+through them as numpy dispatches it, and keeps its type."""
 from __future__ import annotations
 
 import math
@@ -8,8 +13,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from formation_core.trace import is_traced, vector
 
 FloatArray = NDArray[np.float64]
 Real = float | FloatArray  # an argument of a law: a float for one robot, an array over a batch
@@ -34,10 +37,7 @@ def wrap_angle(angle: ArrayLike) -> NDArray[np.float64] | float:
         if not 0.0 <= reduced_one < _TWO_PI:
             reduced_one = float(np.mod(reduced_one, _TWO_PI))
         return _PI - reduced_one
-    if is_traced(angle):  # a compiled kernel's lane: the array path's operations, selected
-        r: Any = _PI - angle  # type: ignore[operator]
-        return _PI - np.where((r >= 0.0) & (r < _TWO_PI), r, np.mod(r, _TWO_PI))
-    a = np.asarray(angle, dtype=float)
+    a = reals(angle)
     if a.ndim == 0:
         return float(np.pi - np.mod(np.pi - a, _TWO_PI))
     reduced = np.subtract(np.pi, a)
@@ -62,36 +62,31 @@ def real(value: ArrayLike) -> RealResult:
     """``value`` as a float when it is a scalar (one robot), as an array otherwise (a batch)."""
     if isinstance(value, float):
         return float(value)
-    if is_traced(value):
-        return value
-    a = np.asarray(value, dtype=float)
+    a = reals(value)
     return float(a) if a.ndim == 0 else a
 
 
 def reals(value: ArrayLike) -> Any:
-    """``np.asarray(value, dtype=float)``, except that a traced value (a compiled kernel's
-    lane, :mod:`formation_core.trace`) stays traced: a traced vector is an object array."""
-    if is_traced(value):
-        return value if not isinstance(value, (tuple, list)) else vector(value)
-    return np.asarray(value, dtype=float)
+    """``value`` as an array of real numbers: ``np.asarray(value, dtype=float)`` for numbers,
+    sequences of them and numeric arrays; an array whose numbers are Python objects (dtype
+    object: exact fractions, symbols) keeps its elements and its type (numpy promotes object
+    with float64 to object)."""
+    a = np.asanyarray(value)
+    return a.astype(np.promote_types(a.dtype, np.float64), copy=False)
 
 
 def components(values: ArrayLike) -> tuple[RealResult, ...]:
     """The entries of the last axis of ``values``: k floats for a vector (one robot), k arrays
     of shape (...) for shape (..., k) (a batch)."""
-    if is_traced(values):
-        parts: Any = values.tolist() if isinstance(values, np.ndarray) else values
-        return tuple(parts)
-    a = np.asarray(values, dtype=float)
+    a = reals(values)
     if a.ndim == 1:
         return tuple(a.tolist())
     return tuple(a[..., c] for c in range(a.shape[-1]))
 
 
 def is_batch(value: object) -> bool:
-    """Whether ``value`` is a batch (an array of at least one dimension, or a traced lane of a
-    compiled kernel's batch) rather than a scalar."""
-    return (isinstance(value, np.ndarray) and value.ndim > 0) or is_traced(value)
+    """Whether ``value`` is a batch (an array of at least one dimension) rather than a scalar."""
+    return isinstance(value, np.ndarray) and value.ndim > 0
 
 
 def select(condition: object, if_true: ArrayLike, if_false: ArrayLike) -> RealResult:
@@ -108,17 +103,19 @@ def stack_last(*parts: ArrayLike) -> FloatArray:
 
     A batch's result is stored component by component (each ``result[..., c]`` is contiguous,
     laid out in memory like the first array part), which is what the laws read: they take their
-    inputs apart by component.
+    inputs apart by component. Its dtype is float64, or the parts' own (object) if it is not a
+    float one; its type is that of the array part of highest ``__array_priority__``, as numpy
+    chooses it for a ufunc's result.
     """
-    if is_traced(parts):
-        return vector(parts)
     arrays = [p for p in parts if isinstance(p, np.ndarray) and p.ndim > 0]
     if not arrays:
         return np.array(parts, dtype=float)
     shape = np.broadcast_shapes(*(np.shape(p) for p in parts))
     template = arrays[0] if arrays[0].shape == shape else np.empty(shape)
     axes = sorted(range(len(shape)), key=lambda a: -template.strides[a])  # outermost in memory first
-    buffer = np.empty((len(parts), *(shape[a] for a in axes)))
+    prototype = max(arrays, key=lambda a: a.__array_priority__)
+    buffer = np.empty_like(prototype, dtype=np.result_type(float, *arrays), order="C",
+                           shape=(len(parts), *(shape[a] for a in axes)))
     out = buffer.transpose(0, *(1 + int(i) for i in np.argsort(axes)))
     for c, p in enumerate(parts):
         out[c] = p
@@ -149,13 +146,7 @@ def weighted_sum(weights: ArrayLike, values: ArrayLike, source_axis: int) -> Flo
 
 def dot_last(a: ArrayLike, b: ArrayLike) -> RealResult:
     """a . b over the last axis: the BLAS dot product for two vectors, as for one robot before."""
-    if is_traced(a) or is_traced(b):  # as np.sum over the last axis: left to right
-        terms = [p * q for p, q in zip(components(a), components(b), strict=True)]
-        total = terms[0]
-        for term in terms[1:]:
-            total = total + term
-        return total
-    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    x, y = reals(a), reals(b)
     if x.ndim == 1 and y.ndim == 1:
         return float(x @ y)
     return np.sum(x * y, axis=-1)

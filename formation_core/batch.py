@@ -27,6 +27,10 @@ Per run it gives the metrics of SPEC 6 that ``swarm report`` computes from a bag
 tracking RMSE and the pooled formation RMSE of the followers (whole run and after 10 s), and the
 RMSE of each follower; :func:`simulate_batch` accumulates them tick by tick, so a large batch needs
 no memory for its trajectories unless it asks to record them.
+
+:class:`BatchStepper` is that loop opened up, one tick per call, with what carries over from one
+tick to the next in public types (:class:`BatchLayout`, :class:`BatchState`,
+:class:`BatchMetrics`): a floor above this one may step some ticks itself on the same state.
 """
 from __future__ import annotations
 
@@ -128,9 +132,6 @@ class BatchResult:
     slip_estimate_final: FloatArray  # (B, N, 2)
     robot_steps: int
     recorded: dict[str, FloatArray] = field(default_factory=dict)
-    engine: str = "numpy"  # what stepped the steady ticks: "numpy" or "compiled"
-    compiled_from_tick: int | None = None  # the first tick the compiled kernel stepped
-    engine_note: str = ""  # why the compiled kernel did not run, if it was asked for
 
 
 def ordered_robots(config: SwarmConfig) -> list[RobotConfig]:
@@ -221,7 +222,7 @@ def _adaptive_mode(r: RobotConfig) -> bool:
 
 
 @dataclass(frozen=True)
-class _Layout:
+class BatchLayout:
     """What the batch shares: one leader, F followers with one set of gains, who hears whom."""
 
     leader: RobotConfig
@@ -231,7 +232,8 @@ class _Layout:
     offsets: FloatArray  # (F, 2)
 
 
-def _layout(config: SwarmConfig) -> _Layout:
+def layout(config: SwarmConfig) -> BatchLayout:
+    """The :class:`BatchLayout` of ``config``; :class:`BatchError` for what the batch cannot run."""
     robots = ordered_robots(config)
     leader, followers = robots[0], robots[1:]
     if config.reference_profile is None:
@@ -255,7 +257,10 @@ def _layout(config: SwarmConfig) -> _Layout:
         for s, (j, w) in enumerate(heard):
             sources[f, s], weights[f, s] = j, w
     offsets = np.array([r.offset for r in followers], dtype=float).reshape(len(followers), 2)
-    return _Layout(leader, followers, sources, weights, offsets)
+    return BatchLayout(leader, followers, sources, weights, offsets)
+
+
+_layout = layout  # the name bringup_scripts/bench.py calls it by
 
 
 def _same(robots: Sequence[RobotConfig], name: str, who: str) -> None:
@@ -300,7 +305,7 @@ def _gather(src: EstimateArrays, sources: NDArray[np.intp]) -> EstimateArrays:
 
 
 @dataclass
-class _State:
+class BatchState:
     """Everything that carries over from one tick to the next, (B, N, ...) robot-major."""
 
     pose: FloatArray
@@ -315,7 +320,7 @@ class _State:
     leader_twist: FloatArray | None = None
 
 
-class _Metrics:
+class BatchMetrics:
     """Sums of squared errors per run, tick by tick, as the report computes them from a bag:
     e_0 = |p_0 - p_r| for the leader, e_i = |p_0 + Delta_i - p_i| for follower i, whose offset is
     held at its first value before its first command; "late" from ``late_tick`` on."""
@@ -380,118 +385,113 @@ class _Metrics:
             }
 
 
-ENGINES = ("auto", "numpy", "compiled")
-
-
 def simulate_batch(runs: BatchRuns, duration_s: float, record: bool = False,
-                   exact_substeps: bool = False, late_start_s: float = LATE_START_S,
-                   engine: str = "auto") -> BatchResult:
-    """Run every run of ``runs`` for ``duration_s`` (timing: the module docstring).
+                   exact_substeps: bool = False, late_start_s: float = LATE_START_S) -> BatchResult:
+    """Run every run of ``runs`` for ``duration_s`` (timing: the module docstring), with numpy.
 
     ``record`` keeps every run's trajectories in :attr:`BatchResult.recorded`; ``exact_substeps``
     integrates each plant in ``plant_substep_s`` pieces as the model and the sim node do (the
     same arc, in more pieces: only rounding differs).
-
-    ``engine``: ``numpy`` steps every tick with numpy; ``compiled`` steps the steady ticks (from
-    the first at which every observer runs and every follower has commanded) with the compiled
-    kernel of :mod:`formation_core.batch_kernel` (building it first if it is not in the kernel
-    cache) and raises :class:`BatchError` if it cannot; ``auto`` (the default) does so where it
-    can and where it pays (not with ``record``, ``exact_substeps`` or the printed observer, nor
-    without a C compiler, nor when building the kernel would take longer than numpy takes for the
-    ticks) and keeps numpy otherwise, saying why in :attr:`BatchResult.engine_note`.
     """
-    if engine not in ENGINES:
-        raise BatchError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
-    if not (np.isfinite(duration_s) and duration_s >= 0.0):
-        raise BatchError(f"duration_s must be finite and >= 0, got {duration_s!r}")
-    config = runs.config
-    lay = _layout(config)
-    h = 1.0 / config.rate_hz
-    n = int(round(duration_s * config.rate_hz)) + 1
-    B, F = runs.runs, len(lay.followers)
-    N = F + 1
-    substep = config.plant_substep_s if exact_substeps else h
-    ref_pose, ref_vel = _reference(config, n)
-    slip = _robot_major((B, N, 2))
-    slip[...] = runs.slip
-    state = _initial_state(runs, lay)
-    score = _Metrics(B, F, int(np.ceil(late_start_s * config.rate_hz - 1e-9)))
-    rec: dict[str, FloatArray] = {}
-    if record:
-        rec = {"pose": np.empty((B, n, N, 3)), "twist": np.empty((B, n, N, 2)),
-               "slip_estimate": np.empty((B, n, N, 2)), "estimate": np.full((B, n, N, 5), np.nan),
-               "offset_world": np.zeros((B, n, N, 2)), "reference_pose": ref_pose}
+    stepper = BatchStepper(runs, duration_s, record, exact_substeps, late_start_s)
+    for k in range(stepper.ticks):
+        stepper.step(k)
+    return stepper.result()
 
-    def true_slip(t: float, x: Any, y: Any) -> FloatArray:
-        return slip
 
-    note = ""
-    compiled = engine != "numpy"
-    if compiled and (record or exact_substeps):
-        note = "the compiled kernel records nothing and integrates one arc per period"
-        compiled = False
-    if engine == "compiled" and not compiled:
-        raise BatchError(f"engine compiled: {note}")
-    first_compiled = None
-    for k in range(n):
-        if compiled and _steady(state, score, k):
-            from formation_core import batch_kernel
+class BatchStepper:
+    """:func:`simulate_batch` one tick at a time: call :meth:`step` for k = 0, 1, ... in order,
+    then :meth:`result`.
 
-            try:
-                budget = None if engine == "compiled" else batch_kernel.numpy_seconds(B, N, n - k)
-                kernel = batch_kernel.kernel_for(config, lay, k * h - (k - 1) * h, budget)
-                ticks = batch_kernel.tick_inputs(config, lay, ref_pose, ref_vel, k, n - k,
-                                                 score.late_tick)
-                batch_kernel.run(kernel, state, score, slip, runs.adaptive, ticks)
-                first_compiled = k
-                break
-            except batch_kernel.KernelUnavailableError as error:
-                if engine == "compiled":
-                    raise BatchError(f"engine compiled: {error}") from None
-                note, compiled = str(error), False
+    What the ticks share and carry over is public: ``layout`` (:class:`BatchLayout`), ``state``
+    (:class:`BatchState`), ``metrics`` (:class:`BatchMetrics`), ``slip`` (B, N, 2) robot-major,
+    ``reference_pose`` (ticks, 3) and ``reference_velocity`` (ticks, 2) of R_r, the period
+    ``period_s`` and the number of ``ticks`` (t = k * period_s, k < ticks). Whoever steps ticks
+    on that state otherwise (from :meth:`steady` on, every tick is the same operations) leaves
+    ``state`` and ``metrics`` as :meth:`step` would, and :meth:`result` reads them.
+    """
+
+    def __init__(self, runs: BatchRuns, duration_s: float, record: bool = False,
+                 exact_substeps: bool = False, late_start_s: float = LATE_START_S) -> None:
+        if not (np.isfinite(duration_s) and duration_s >= 0.0):
+            raise BatchError(f"duration_s must be finite and >= 0, got {duration_s!r}")
+        config = runs.config
+        self.runs = runs
+        self.layout = layout(config)
+        self.period_s = 1.0 / config.rate_hz
+        self.ticks = int(round(duration_s * config.rate_hz)) + 1
+        B, F = runs.runs, len(self.layout.followers)
+        N = F + 1
+        self.record = record
+        self.substep_s = config.plant_substep_s if exact_substeps else self.period_s
+        self.reference_pose, self.reference_velocity = _reference(config, self.ticks)
+        self.slip = _robot_major((B, N, 2))
+        self.slip[...] = runs.slip
+        self.state = _initial_state(runs, self.layout)
+        self.metrics = BatchMetrics(B, F, int(np.ceil(late_start_s * config.rate_hz - 1e-9)))
+        n = self.ticks
+        self.recorded: dict[str, FloatArray] = {}
+        if record:
+            self.recorded = {
+                "pose": np.empty((B, n, N, 3)), "twist": np.empty((B, n, N, 2)),
+                "slip_estimate": np.empty((B, n, N, 2)), "estimate": np.full((B, n, N, 5), np.nan),
+                "offset_world": np.zeros((B, n, N, 2)), "reference_pose": self.reference_pose}
+
+    def _true_slip(self, t: float, x: Any, y: Any) -> FloatArray:
+        return self.slip
+
+    def step(self, k: int) -> None:
+        """Tick k: plants, observers, controllers, metrics."""
+        state, lay, h, rec = self.state, self.layout, self.period_s, self.recorded
+        adaptive = self.runs.adaptive
+        B, N = self.slip.shape[:2]
         t, t_prev = k * h, (k - 1) * h
         # 1. plants to t
         if k > 0:
             state.pose, v, w = integrate_pose(state.pose, state.twist[..., 0], state.twist[..., 1],
-                                              state.wheels, true_slip, lay.leader.geometry, t_prev,
-                                              t, substep)
+                                              state.wheels, self._true_slip, lay.leader.geometry,
+                                              t_prev, t, self.substep_s)
             state.twist = stack_last(v, w)
         # 2. observers to t from what was stamped t - h, then the leader's odometry at t
-        if F:
+        if lay.followers:
             state.estimate, now_started = _observe(state, lay, t - t_prev)
         else:
             now_started = state.started
         state.started = now_started
         _remember_leader_odometry(state, h)
-        if record:
+        if self.record:
             _record(rec, k, state)
         # 3. controllers
         wheels = _robot_major((B, N, 2))
-        wheels[:, 0] = _command_leader(state, lay, ref_pose[k], ref_vel, k, h, runs.adaptive[:, 0])
+        wheels[:, 0] = _command_leader(state, lay, self.reference_pose[k], self.reference_velocity,
+                                       k, h, adaptive[:, 0])
         commanded = np.flatnonzero(state.started)
         if commanded.size:
-            _command_followers(state, lay, wheels, commanded, h, runs.adaptive[:, 1:])
+            _command_followers(state, lay, wheels, commanded, h, adaptive[:, 1:])
         state.wheels = wheels
-        if record:
+        if self.record:
             rec["offset_world"][:, k, 1:] = state.offset_world
-        score.add(k, state.pose, ref_pose[k], state.offset_world, state.started)
+        self.metrics.add(k, state.pose, self.reference_pose[k], state.offset_world, state.started)
 
-    return BatchResult(
-        names=[r.name for r in [lay.leader, *lay.followers]],
-        time_s=np.arange(n, dtype=float) * h, **score.rmse(n),
-        slip_estimate_final=np.array(state.mu_hat), robot_steps=B * N * max(0, n - 1),
-        recorded=rec, engine="numpy" if first_compiled is None else "compiled",
-        compiled_from_tick=first_compiled, engine_note=note,
-    )
+    def steady(self, k: int) -> bool:
+        """Whether tick k and every later one perform the same operations: every observer runs,
+        every follower has commanded, the leader's last odometry is known, and so is every
+        follower's first offset in the report."""
+        state, score = self.state, self.metrics
+        return (k > 0 and bool(state.started.all()) and bool(state.stepped.all())
+                and state.leader_odom is not None and state.leader_twist is not None
+                and bool(score.has_offset.all()) and not score.pending)
 
-
-def _steady(state: _State, score: _Metrics, k: int) -> bool:
-    """Whether tick k and every later one perform the same operations: every observer runs,
-    every follower has commanded, the leader's last odometry is known, and so is every
-    follower's first offset in the report."""
-    return (k > 0 and bool(state.started.all()) and bool(state.stepped.all())
-            and state.leader_odom is not None and state.leader_twist is not None
-            and bool(score.has_offset.all()) and not score.pending)
+    def result(self) -> BatchResult:
+        """The metrics of every run (and its trajectories, if recorded) after the last tick."""
+        lay, n = self.layout, self.ticks
+        B, N = self.slip.shape[:2]
+        return BatchResult(
+            names=[r.name for r in [lay.leader, *lay.followers]],
+            time_s=np.arange(n, dtype=float) * self.period_s, **self.metrics.rmse(n),
+            slip_estimate_final=np.array(self.state.mu_hat), robot_steps=B * N * max(0, n - 1),
+            recorded=self.recorded,
+        )
 
 
 def _reference(config: SwarmConfig, n: int) -> tuple[FloatArray, FloatArray]:
@@ -512,7 +512,7 @@ def _reference(config: SwarmConfig, n: int) -> tuple[FloatArray, FloatArray]:
     return pose, velocity
 
 
-def _initial_state(runs: BatchRuns, lay: _Layout) -> _State:
+def _initial_state(runs: BatchRuns, lay: BatchLayout) -> BatchState:
     B, F = runs.runs, len(lay.followers)
     N = F + 1
     pose = _robot_major((B, N, 3))
@@ -522,11 +522,11 @@ def _initial_state(runs: BatchRuns, lay: _Layout) -> _State:
         mu_hat[:, k] = np.where(runs.adaptive[:, k], r.initial_slip_estimate, 1.0)[:, None]
     estimate = EstimateArrays(_robot_major((B, F, 3)), _robot_major((B, F, 3)),
                               *(_robot_major((B, F)) for _ in range(4)))
-    return _State(pose, _robot_major((B, N, 2)), _robot_major((B, N, 2)), mu_hat, estimate,
+    return BatchState(pose, _robot_major((B, N, 2)), _robot_major((B, N, 2)), mu_hat, estimate,
                   np.zeros(F, dtype=bool), np.zeros(F, dtype=bool), _robot_major((B, F, 2)))
 
 
-def _remember_leader_odometry(state: _State, h: float) -> None:
+def _remember_leader_odometry(state: BatchState, h: float) -> None:
     """The leader's odometry at t in estimate form, as pinned observers hear it next tick (its
     acceleration is the difference of its last two twists)."""
     lv, lw = state.twist[:, 0, 0], state.twist[:, 0, 1]
@@ -538,7 +538,7 @@ def _remember_leader_odometry(state: _State, h: float) -> None:
     state.leader_twist = np.array(state.twist[:, 0])
 
 
-def _record(rec: dict[str, FloatArray], k: int, state: _State) -> None:
+def _record(rec: dict[str, FloatArray], k: int, state: BatchState) -> None:
     rec["pose"][:, k], rec["twist"][:, k], rec["slip_estimate"][:, k] = (
         state.pose, state.twist, state.mu_hat)
     cols = np.flatnonzero(state.started)
@@ -547,7 +547,7 @@ def _record(rec: dict[str, FloatArray], k: int, state: _State) -> None:
         [e.pose, e.v[..., None], e.omega[..., None]], axis=-1)[:, cols]
 
 
-def _command_leader(state: _State, lay: _Layout, pose_ref: FloatArray, ref_vel: FloatArray,
+def _command_leader(state: BatchState, lay: BatchLayout, pose_ref: FloatArray, ref_vel: FloatArray,
                     k: int, h: float, adaptive: BoolArray) -> FloatArray:
     """The leader's wheel command at tick k; adapts its slip estimate from its second command."""
     leader = lay.leader
@@ -567,14 +567,14 @@ def _command_leader(state: _State, lay: _Layout, pose_ref: FloatArray, ref_vel: 
     cmd = leader_law(err, v_r, w_r, v_r_dot, gains, LeaderMode.ADAPTIVE,
                      leader.geometry.half_track_m)
     mu = state.mu_hat[:, 0]
-    wheels = _wheels(cmd.v_desired, cmd.omega_desired, mu, leader)
+    wheels = wheel_command(cmd.v_desired, cmd.omega_desired, mu, leader)
     if k > 0:
         state.mu_hat[:, 0] = np.where(adaptive[:, None],
                                       update_slip_estimate(mu, cmd.slip_rate, h, gains.slip_bounds), mu)
     return wheels
 
 
-def _command_followers(state: _State, lay: _Layout, wheels: FloatArray, commanded: NDArray[np.intp],
+def _command_followers(state: BatchState, lay: BatchLayout, wheels: FloatArray, commanded: NDArray[np.intp],
                        h: float, adaptive: BoolArray) -> None:
     """Wheel commands of the followers that have an estimate; each adapts its slip estimate from
     its second command on."""
@@ -602,14 +602,14 @@ def _command_followers(state: _State, lay: _Layout, wheels: FloatArray, commande
         err = tracking_error(own, target)
     cmd = follower_law(err, tv, tw, gains, FollowerMode.ADAPTIVE, first.geometry.half_track_m)
     mu = state.mu_hat[:, 1:][:, cols]
-    wheels[:, 1:][:, cols] = _wheels(cmd.v_desired, cmd.omega_desired, mu, first)
+    wheels[:, 1:][:, cols] = wheel_command(cmd.v_desired, cmd.omega_desired, mu, first)
     adapt = adaptive[:, cols] & state.stepped[commanded]
     state.mu_hat[:, 1:][:, cols] = np.where(
         adapt[..., None], update_slip_estimate(mu, cmd.slip_rate, h, gains.slip_bounds), mu)
     state.stepped[commanded] = True
 
 
-def _wheels(v_d: Any, w_d: Any, mu_hat: FloatArray, robot: RobotConfig) -> FloatArray:
+def wheel_command(v_d: Any, w_d: Any, mu_hat: FloatArray, robot: RobotConfig) -> FloatArray:
     """Slip-compensated, clamped wheel speeds of desired twists (the controller's output)."""
     geometry = robot.geometry
     v_cmd, w_cmd = compensated_twist(v_d, w_d, mu_hat, geometry)
@@ -624,7 +624,7 @@ def _copy(a: FloatArray) -> FloatArray:
     return out
 
 
-def _observe(state: _State, lay: _Layout, h: float) -> tuple[EstimateArrays, BoolArray]:
+def _observe(state: BatchState, lay: BatchLayout, h: float) -> tuple[EstimateArrays, BoolArray]:
     """Step 2 for every follower: the estimates at t and who has one. A follower hears each
     in-neighbour that had an estimate at t - h and, if pinned, the leader's odometry of t - h."""
     est, started = state.estimate, state.started

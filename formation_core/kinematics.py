@@ -30,7 +30,6 @@ from formation_core.angles import (
     stack_last,
     wrap_angle,
 )
-from formation_core.trace import is_traced
 
 
 class KinematicsError(ValueError):
@@ -111,14 +110,6 @@ def clamp_wheel_speeds(
     wheel axis is last).
     """
     u = reals(wheel_speeds)
-    if is_traced(u):  # a compiled kernel's lane: the batch path below, by components
-        parts = components(u)
-        peak_one = abs(parts[0])
-        for part in parts[1:]:
-            peak_one = np.maximum(peak_one, abs(part))
-        over = ~(peak_one <= limit_rad_s)
-        factor = np.where(over, limit_rad_s / np.where(over, peak_one, 1.0), 1.0)
-        return stack_last(*(part * factor for part in parts)), over
     if u.ndim == 1:
         speeds = u.tolist()  # one robot: floats, numpy's reductions cost more than the work
         peak = math.nan if any(map(math.isnan, speeds)) else max(map(abs, speeds))
@@ -257,9 +248,8 @@ def integrate_pose(
     steps = max(1, int(np.ceil(remaining / max_substep_s - 1e-12)))
     dt = remaining / steps
     t = from_s
-    # one robot: the same operations on floats (wheels_to_body, unicycle_step); a traced lane
-    # takes the batch path below
-    if pose.ndim == 1 and not is_traced(pose):
+    # one robot: the same operations on floats (wheels_to_body, unicycle_step)
+    if pose.ndim == 1:
         x, y, theta = pose.tolist()
         u_1, u_2 = np.asarray(wheel_speeds, dtype=float).tolist()
         for _ in range(steps):

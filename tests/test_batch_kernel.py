@@ -1,25 +1,31 @@
-"""The compiled batch kernel (formation_core/batch_kernel.py) and the tracer it is built from
-(formation_core/trace.py).
+"""The compiled batch engine (batch_engine/): its kernel (batch_engine/kernel.py), the tracer it is
+built from (batch_engine/trace.py) and the engine choice (batch_engine/simulate.py).
 
 The kernel must give the numpy batch's results (which tests/test_batch.py ties to the model and to
 the graph's bags) up to the last bits of the elementary functions, must refuse in one line what
 it cannot run, and ``auto`` must then keep numpy and say why. The tracer must give the laws'
 own values when its graph is evaluated, and C that computes the same as numpy, NaN included.
+The laws must not know the engine: formation_core imports none of it.
 """
 from __future__ import annotations
 
+import ast
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import swarm
 from test_batch import GRAPH_TOLERANCE_M, METRICS, config
 
+import formation_core
+from batch_engine import kernel as batch_kernel
+from batch_engine import simulate_batch, trace
 from bringup_scripts import golden
-from formation_core import batch, batch_kernel, trace
+from formation_core import batch
 from formation_core.angles import components, stack_last, wrap_angle
-from formation_core.batch import BatchError, monte_carlo, runs_of, simulate_batch
+from formation_core.batch import BatchError, monte_carlo, runs_of
 from formation_core.follower import FollowerMode, follower_law
 from formation_core.kinematics import unicycle_step
 from formation_core.leader import LeaderMode, leader_law, tracking_error
@@ -163,7 +169,7 @@ def test_auto_builds_only_where_it_pays(monkeypatch: pytest.MonkeyPatch, tmp_pat
 def test_a_guard_that_fails_keeps_numpy() -> None:
     """The kernel is traced with one substep per period; a tick with two must not run on it."""
     cfg = config("triangle.yaml")
-    lay = batch._layout(cfg)
+    lay = batch.layout(cfg)
     h = 1.0 / cfg.rate_hz
     kernel = batch_kernel.kernel_for(cfg, lay, h)
     assert kernel.trace.guards
@@ -179,7 +185,7 @@ def test_a_guard_that_fails_keeps_numpy() -> None:
 # (c) the tracer: its graph is the laws' computation, its C is numpy's
 
 
-def lanes(t: trace.Trace, values: np.ndarray) -> list[trace.Sym]:
+def lanes(t: trace.Trace, values: np.ndarray) -> list[trace.Traced]:
     return [t.input("st", k) for k in range(values.shape[0])]
 
 
@@ -334,7 +340,7 @@ def test_a_damaged_cached_kernel_is_built_again(monkeypatch: pytest.MonkeyPatch,
     monkeypatch.setenv("SWARM_KERNEL_CACHE", str(tmp_path))
     monkeypatch.setattr(batch_kernel, "_LOADED", {})
     cfg = config("leader.yaml")
-    lay = batch._layout(cfg)
+    lay = batch.layout(cfg)
     _, library = batch_kernel._library(batch_kernel.source_for(cfg, lay, 1.0 / cfg.rate_hz).text)
     library.write_bytes(b"\x7fELF" + bytes(96))  # where the kernel will be looked for
     runs = runs_of(cfg, 3)
@@ -358,12 +364,13 @@ def test_an_unwritable_kernel_cache_is_one_line(monkeypatch: pytest.MonkeyPatch,
 
 
 def test_a_law_the_tracer_cannot_take_keeps_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
-    """A law changed to do something the tracer does not take (here: a Python ``%`` on a lane)
-    falls back to numpy in auto mode and is one line in compiled mode, not a traceback."""
+    """A law changed to do something the tracer does not take (here: ``np.cbrt``, a ufunc it
+    has no C for) falls back to numpy in auto mode and is one line in compiled mode, not a
+    traceback."""
     original = batch_kernel.metrics.position_error
 
     def position_error(a, b):
-        return original(a, b) % 7.0
+        return np.cbrt(original(a, b))
 
     monkeypatch.setattr(batch_kernel.metrics, "position_error", position_error)
     runs = runs_of(config("leader.yaml"))
@@ -371,3 +378,36 @@ def test_a_law_the_tracer_cannot_take_keeps_numpy(monkeypatch: pytest.MonkeyPatc
         simulate_batch(runs, 1.0, engine="compiled")
     auto = simulate_batch(runs, 1.0)
     assert auto.engine == "numpy" and auto.engine_note.startswith("the laws could not be traced: ")
+
+
+# (e) the laws do not know the engine
+
+
+def test_the_laws_import_nothing_of_the_engine() -> None:
+    """No module of formation_core imports batch_engine, at module level or in a function: the
+    tracer follows the laws through numpy's own dispatch, and the batch core steps numpy only."""
+    for path in sorted(Path(formation_core.__file__).parent.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                names = [node.module or ""]
+            else:
+                continue
+            assert not [n for n in names if n.split(".")[0] == "batch_engine"], f"{path.name}: {names}"
+
+
+def test_a_traced_array_goes_through_the_laws_as_a_batch_of_one() -> None:
+    """The laws' array helpers keep a traced array traced (type and shape), through numpy's
+    dispatch: coercion, components, stacking, wrapping in place, reductions, clipping."""
+    t = trace.Trace()
+    x, y, th = (t.input("st", k) for k in range(3))
+    pose = stack_last(x, y, th)
+    assert isinstance(pose, trace.Traced) and pose.shape == (1, 3)
+    assert all(isinstance(c, trace.Traced) and c.shape == (1,) for c in components(pose))
+    for value in (wrap_angle(th), np.sum(pose * pose, axis=-1), np.max(np.abs(pose), axis=-1),
+                  np.clip(x, 0.0, 1.0), np.sinc(x), x ** 2):
+        assert isinstance(value, trace.Traced) and value.shape == (1,)
+    assert bool((x > 0.0).any()) and not bool((x > 0.0).all())  # undecided: every case computed
+    with pytest.raises(trace.TraceError, match="over the runs"):
+        np.sum(x)

@@ -1,24 +1,32 @@
-"""Traced scalars: run a law once on symbols, get its expression graph, emit it as C.
+"""Traced arrays: run the laws once on symbols, get their expression graph, emit it as C.
 
-A :class:`Sym` stands for one lane of a batch (one run's value of one quantity). The laws of
-:mod:`formation_core` take it where they take a batch's arrays: Python's operators and numpy's
-ufuncs (``np.sin``, ``np.where``, ``np.clip``, ...) on it build a node of a :class:`Trace`
-instead of computing, and the helpers of :mod:`formation_core.angles` pass it (and object arrays
-of it, a traced vector) through. What comes out is the graph of the very operations the numpy
-batch performs, in the same order, which :func:`Trace.emit_c` writes as the body of a C loop
-over lanes (:mod:`formation_core.batch_kernel` compiles and runs it).
+A :class:`Traced` array is a batch of one run whose values are symbols: an ``np.ndarray``
+subclass of dtype object, shape ``(1, ...)`` like a batch's ``(B, ...)``, each element a
+:class:`Sym` (one node of a :class:`Trace`) or a plain number. The laws of
+:mod:`formation_core` take it where they take a batch's float arrays and run their batch path on
+it, unchanged: numpy dispatches every ufunc on it (operators, ``np.sin``, ``np.mod``, comparisons,
+``out=`` and ``where=`` included) to :meth:`Traced.__array_ufunc__`, which records one node per
+element instead of computing, and its array functions to :meth:`Traced.__array_function__`,
+which traces ``np.where`` and ``np.clip`` element by element and hands every other function
+(``np.stack``, ``np.moveaxis``, ``np.sum``, ``np.max``, ``np.sinc``, ``np.empty_like``, ...) to
+numpy's own implementation, whose ufunc calls come back here. What comes out is the graph of the
+very operations the numpy batch performs, in the same order, which :meth:`Trace.emit_c` writes
+as the body of a C loop over runs (:mod:`batch_engine.kernel` compiles and runs it).
 
-Values that are the same in every lane (what a tick shares: the reference, the period) may carry
+Values that are the same in every run (what a tick shares: the reference, the period) may carry
 a concrete sample value. A law may branch on such a value (``if h <= 0.0``); the trace records
-the branch taken as a :class:`Guard` and :meth:`Trace.evaluate` lets the caller check, on every
-tick's actual values, that each guard holds, before trusting the trace. Branching on a value
-that differs between lanes raises :class:`TraceError`: a law must use ``select``/``np.where``
-there, as it must for a numpy batch.
+the branch taken as a :class:`Guard` and :meth:`Trace.guards_hold` lets the caller check, on
+every tick's actual values, that each guard holds, before trusting the trace. Branching on a
+value that differs between runs raises :class:`TraceError`: a law must use ``np.where`` there,
+as it must for a numpy batch. A batch's ``.any()`` / ``.all()`` over runs guards a cheaper path
+(``if not series.any(): skip``); the trace cannot know the runs, so it answers "some run may, not
+every run does" (:class:`Undecided`), and the law computes every case and selects, which is what
+its batch path does for a batch that has both kinds of run.
 
 Semantics follow numpy's float64 loops: ``np.maximum``/``np.minimum``/``np.clip`` propagate NaN,
-``np.sign`` keeps NaN, ``np.mod`` takes the sign of the divisor, ``np.sinc`` is sin(pi x)/(pi x)
-with x = 0 replaced by 1e-20. Elementary functions are the C library's vector variants in the
-compiled kernel, so their results may differ from numpy's in the last bits.
+``np.sign`` keeps NaN, ``np.mod`` takes the sign of the divisor, reductions add (or take the max)
+left to right. Elementary functions are the C library's vector variants in the compiled kernel,
+so their results may differ from numpy's in the last bits.
 """
 from __future__ import annotations
 
@@ -38,7 +46,7 @@ class TraceError(TypeError):
 
 @dataclass(frozen=True)
 class Guard:
-    """A branch a law took on a lane-uniform value: node ``node`` evaluated to ``value``."""
+    """A branch a law took on a run-uniform value: node ``node`` evaluated to ``value``."""
 
     node: int
     value: float
@@ -54,10 +62,6 @@ def _c_float(x: float) -> str:
 
 def _np_where(c: Any, a: Any, b: Any) -> Any:
     return np.where(c, a, b)
-
-
-def _np_sinc_y(x: Any) -> Any:  # the argument numpy's sinc takes the sine of
-    return np.pi * np.where(x == 0, 1.0e-20, x)
 
 
 def _np_mod(a: Any, b: Any) -> Any:
@@ -87,7 +91,7 @@ _OPS: dict[str, tuple[str, int, Callable[..., Any], str]] = {
     # (np.maximum(0.0, -0.0) is -0.0)
     "max": (FLOAT, 2, np.maximum, "((({0} > {1}) | __builtin_isnan({0})) ? {0} : {1})"),
     "min": (FLOAT, 2, np.minimum, "((({0} < {1}) | __builtin_isnan({0})) ? {0} : {1})"),
-    # np.clip(x, lo, hi) with scalar bounds: NaN from any operand; x on a tie with a bound
+    # np.clip(x, lo, hi): NaN from any operand; x on a tie with a bound
     "clip": (FLOAT, 3, np.clip,
              "((((({0} < {1}) | __builtin_isnan({1})) ? {1} : {0}) > {2}) | __builtin_isnan({2}) "
              "? {2} : ((({0} < {1}) | __builtin_isnan({1})) ? {1} : {0}))"),
@@ -111,7 +115,7 @@ _OPS: dict[str, tuple[str, int, Callable[..., Any], str]] = {
     "where": (FLOAT, 3, _np_where, "{0} ? {1} : {2}"),
 }
 
-# the C library functions a kernel calls (declared SIMD so that loops over lanes vectorize)
+# the C library functions a kernel calls (declared SIMD so that loops over runs vectorize)
 C_FUNCTIONS = {"sin": 1, "cos": 1, "exp": 1, "log": 1, "atan": 1, "tanh": 1, "atan2": 2,
                "hypot": 2}
 
@@ -125,6 +129,7 @@ _UFUNCS: dict[Any, str] = {
     np.not_equal: "ne", np.isnan: "isnan", np.logical_and: "and", np.logical_or: "or",
     np.logical_not: "not", np.bitwise_and: "and", np.bitwise_or: "or", np.invert: "not",
 }
+_FOLDS = ("add", "mul", "max", "min", "and", "or")  # the reductions traced (left to right)
 
 
 class Trace:
@@ -139,6 +144,7 @@ class Trace:
         self._index: dict[tuple[Any, ...], int] = {}
         self.inputs: dict[str, list[tuple[int, int]]] = {}  # space -> [(slot, node)]
         self.guards: list[Guard] = []
+        self._loops: dict[tuple[str, int], Any] = {}
 
     # -- building -------------------------------------------------------------------------
     def _node(self, op: str, args: tuple[Any, ...], kind: str, value: Any = None) -> Sym:
@@ -154,13 +160,13 @@ class Trace:
         self._index[key] = index
         return Sym(self, index)
 
-    def input(self, space: str, slot: int, sample: float | None = None) -> Sym:
-        """Slot ``slot`` of input space ``space`` (what the kernel loads); ``sample``, for a
-        lane-uniform input, is the value branches are taken on."""
+    def input(self, space: str, slot: int, sample: float | None = None) -> Traced:
+        """Slot ``slot`` of input space ``space`` (what the kernel loads), as a batch of one
+        run; ``sample``, for a run-uniform input, is the value branches are taken on."""
         value = None if sample is None else np.float64(sample)
         node = self._node("in", (space, slot), FLOAT, value)
         self.inputs.setdefault(space, []).append((slot, node.index))
-        return node
+        return traced(node)
 
     def const(self, x: Any) -> Sym:
         if isinstance(x, (bool, np.bool_)):
@@ -168,25 +174,25 @@ class Trace:
         value = np.float64(x)
         return self._node("const", (float(value).hex(),), FLOAT, value)
 
-    def lift(self, x: Any) -> Sym | None:
+    def lift(self, x: Any) -> Sym:
+        """``x`` as a node: a :class:`Sym`, a number, or a traced array of one value."""
         if isinstance(x, Sym):
             if x.trace is not self:
                 raise TraceError("values of two traces met in one operation")
             return x
         if isinstance(x, (bool, np.bool_, int, float, np.integer, np.floating)):
             return self.const(x)
-        if isinstance(x, np.ndarray) and x.ndim == 0 and x.dtype != object:
-            return self.const(x.item())
-        return None
+        if isinstance(x, np.ndarray) and x.size == 1 and (x.ndim == 0 or isinstance(x, Traced)):
+            return self.lift(x.reshape(-1)[0] if isinstance(x, Traced) else x.item())
+        raise TraceError(f"{type(x).__name__} is not a value the trace takes")
 
-    def apply(self, op: str, *operands: Any) -> Any:
+    def apply(self, op: str, *operands: Any) -> Sym:
+        """The node of ``op`` on ``operands`` (nodes or numbers)."""
         kind, arity, numpy_fn, _ = _OPS[op]
         if len(operands) != arity:
             raise TraceError(f"{op} takes {arity} operands, got {len(operands)}")
         lifted = [self.lift(x) for x in operands]
-        if any(s is None for s in lifted):
-            return NotImplemented
-        ids = tuple(s.index for s in lifted)  # type: ignore[union-attr]
+        ids = tuple(s.index for s in lifted)
         kinds = [self.kinds[i] for i in ids]
         if op in ("and", "or", "not"):
             if FLOAT in kinds:
@@ -198,12 +204,24 @@ class Trace:
                 ids = (self.apply("ne", lifted[0], 0.0).index, *ids[1:])
             if self.kinds[ids[1]] == BOOL or self.kinds[ids[2]] == BOOL:
                 raise TraceError("np.where between booleans is not traced")
+            if self.ops[ids[0]] == "bconst":  # a known condition: the operand it selects
+                return Sym(self, ids[1] if self.args[ids[0]][0] else ids[2])
+            if self.ops[ids[0]] == "not":  # where(~c, a, b) is where(c, b, a)
+                ids = (self.args[ids[0]][0], ids[2], ids[1])
         values = [self.values[i] for i in ids]
         value = None
         if all(v is not None for v in values):
             with np.errstate(all="ignore"):
                 value = numpy_fn(*values)
         return self._node(op, ids, kind, value)
+
+    def loop(self, op: str, arity: int) -> Any:
+        """``op`` as numpy's loop over object arrays of nodes and numbers (a ufunc)."""
+        found = self._loops.get((op, arity))
+        if found is None:
+            found = np.frompyfunc(lambda *a: self.apply(op, *a), arity, 1)
+            self._loops[(op, arity)] = found
+        return found
 
     # -- reading --------------------------------------------------------------------------
     def live(self, outputs: Iterable[int]) -> list[int]:
@@ -237,7 +255,7 @@ class Trace:
         return [values[i] for i in nodes]
 
     def guards_hold(self, inputs: Mapping[str, np.ndarray]) -> bool:
-        """Whether every recorded branch goes the same way for the given lane-uniform inputs."""
+        """Whether every recorded branch goes the same way for the given run-uniform inputs."""
         if not self.guards:
             return True
         got = self.evaluate([g.node for g in self.guards], inputs)
@@ -273,12 +291,11 @@ class Trace:
         return "\n".join(lines + stores)
 
 
-
 class Sym:
-    """One node of a :class:`Trace`, used as a number (see the module docstring)."""
+    """One node of a :class:`Trace`: an element of a :class:`Traced` array. It computes
+    nothing itself (the array does); it only answers a branch on a run-uniform value."""
 
     __slots__ = ("trace", "index")
-    __array_priority__ = 1000.0
 
     def __init__(self, trace: Trace, index: int) -> None:
         self.trace = trace
@@ -288,31 +305,9 @@ class Sym:
     def value(self) -> Any:
         return self.trace.values[self.index]
 
-    def _op(self, op: str, *others: Any) -> Any:
-        return self.trace.apply(op, self, *others)
-
-    def _rop(self, op: str, other: Any) -> Any:
-        return self.trace.apply(op, other, self)
-
-    def __pos__(self) -> Sym:
-        return self
-
-    def __eq__(self, o: Any) -> Any:
-        return self._op("eq", o)
-
-    def __ne__(self, o: Any) -> Any:
-        return self._op("ne", o)
-
-    __hash__ = None  # type: ignore[assignment]
-
-    def __pow__(self, p: Any) -> Any:
-        if p == 2:
-            return self._op("mul", self)  # x * x: what x**2 rounds to (both are correctly rounded)
-        raise TraceError(f"x ** {p!r} is not traced")
-
     def _sampled(self, refusal: str) -> float:
-        """The sample value of a lane-uniform node, recorded as a guard; ``refusal`` if the
-        value differs between lanes."""
+        """The sample value of a run-uniform node, recorded as a guard; ``refusal`` if the
+        value differs between runs."""
         if self.value is None:
             raise TraceError(refusal)
         value = float(self.value)
@@ -320,7 +315,7 @@ class Sym:
         return value
 
     def __bool__(self) -> bool:
-        return bool(self._sampled("a law branches on a value that differs between runs; use select()"))
+        return bool(self._sampled("a law branches on a value that differs between runs; use np.where"))
 
     def __float__(self) -> float:
         return self._sampled("a traced value that differs between runs was turned into a float")
@@ -328,86 +323,136 @@ class Sym:
     def __int__(self) -> int:
         return int(self.__float__())
 
-    # a batch's ``.any()``/``.all()`` guards a cheaper path; a kernel computes both paths and
-    # selects, which is what the expensive path does, so "some" and "not all" are always safe
-    def any(self) -> bool:
-        return True
-
-    def all(self) -> bool:
-        return False
-
-    def _apply(self, op: str, operands: Sequence[Any]) -> Any:
-        """``op`` of operands of which one is this Sym; with a traced vector among them,
-        element by element, as an object array."""
-        if any(isinstance(x, np.ndarray) and x.ndim > 0 for x in operands):
-            trace = self.trace
-            return np.frompyfunc(lambda *a: trace.apply(op, *a), len(operands), 1)(*operands)
-        return self.trace.apply(op, *operands)
-
-    def __array_ufunc__(self, ufunc: Any, method: str, *inputs: Any, **kwargs: Any) -> Any:
-        op = _UFUNCS.get(ufunc)
-        if method != "__call__" or op is None or kwargs:
-            raise TraceError(f"numpy {ufunc.__name__}.{method} is not traced")
-        return self._apply(op, inputs)
-
-    def __array_function__(self, func: Any, types: Any, args: Any, kwargs: Any) -> Any:
-        if func is np.where and len(args) == 3 and not kwargs:
-            return self.trace.apply("where", *args)
-        if func is np.clip and len(args) == 3 and not kwargs:
-            return self._apply("clip", args)
-        if func is np.sinc and not kwargs:
-            y = _np_sinc_y(args[0])
-            return np.sin(y) / y
-        if func is np.shape:
-            return ()
-        raise TraceError(f"numpy {func.__name__} is not traced")
-
     def __repr__(self) -> str:
         return f"Sym({self.trace.ops[self.index]} #{self.index})"
 
 
-# Python's operators on a Sym: the operation and, for the reflected form (2.0 - x), its name
-_OPERATORS = {"add": ("__add__", "__radd__"), "sub": ("__sub__", "__rsub__"),
-              "mul": ("__mul__", "__rmul__"), "div": ("__truediv__", "__rtruediv__"),
-              "lt": ("__lt__", None), "le": ("__le__", None), "gt": ("__gt__", None),
-              "ge": ("__ge__", None), "and": ("__and__", "__rand__"), "or": ("__or__", "__ror__"),
-              "neg": ("__neg__", None), "abs": ("__abs__", None), "not": ("__invert__", None)}
+class Undecided:
+    """``any()`` / ``all()`` over the runs of a traced array: only a branch may read it, and it
+    answers what makes the law compute every case ("some run may": True, "every run does":
+    False)."""
+
+    __slots__ = ("answer",)
+
+    def __init__(self, answer: bool) -> None:
+        self.answer = answer
+
+    def __bool__(self) -> bool:
+        return self.answer
+
+    def __repr__(self) -> str:
+        return f"Undecided({self.answer})"
 
 
-def _operator(op: str, reflected: bool) -> Callable[..., Any]:
-    def method(self: Sym, *other: Any) -> Any:
-        return self._rop(op, *other) if reflected else self._op(op, *other)
-    method.__name__ = op
-    return method
+def traced(*elements: Any) -> Traced:
+    """A traced array of shape (len(elements),) (one element: a batch of one run)."""
+    out = np.empty(len(elements), dtype=object)
+    for k, e in enumerate(elements):
+        out[k] = e
+    return out.view(Traced)
 
 
-# what numpy's object loops call on an element (np.cos of an object array calls x.cos())
-for _name, _op in (("sin", "sin"), ("cos", "cos"), ("exp", "exp"), ("log", "log"),
-                   ("sqrt", "sqrt"), ("arctan", "atan"), ("tanh", "tanh"), ("arctan2", "atan2"),
-                   ("hypot", "hypot"), ("floor", "floor"), ("ceil", "ceil")):
-    setattr(Sym, _name, _operator(_op, False))
+def _trace_of(values: Iterable[Any]) -> Trace:
+    for v in values:
+        if isinstance(v, Sym):
+            return v.trace
+        if isinstance(v, Traced):
+            for e in v.flat:
+                if isinstance(e, Sym):
+                    return e.trace
+    raise TraceError("no traced value among the operands")
 
 
-for _op_name, (_forward, _reflected) in _OPERATORS.items():
-    setattr(Sym, _forward, _operator(_op_name, False))
-    if _reflected:
-        setattr(Sym, _reflected, _operator(_op_name, True))
+def _plain(x: Any) -> np.ndarray:
+    """An operand for a trace's loops: a traced array as the object array it is (no dispatch),
+    a number or numeric array as an array."""
+    return np.asarray(x)
 
 
-def is_traced(value: object) -> bool:
-    """Whether ``value`` is traced: a :class:`Sym`, or an object array or sequence holding one."""
-    if isinstance(value, Sym):
-        return True
-    if isinstance(value, np.ndarray):
-        return value.dtype == object
-    if isinstance(value, (tuple, list)):
-        return any(is_traced(v) for v in value)
-    return False
-
-
-def vector(parts: Sequence[Any]) -> np.ndarray:
-    """A traced vector: an object array of the parts (traced or not)."""
-    out = np.empty(len(parts), dtype=object)
-    for k, p in enumerate(parts):
-        out[k] = p
+def elementwise(op: str, operands: Sequence[Any], out: Any = None, where: Any = True) -> Traced:
+    """``op`` element by element (numpy broadcasting), as a traced array; with ``out`` (and
+    ``where``), written into ``out`` as a ufunc writes it, and ``out`` returned."""
+    trace = _trace_of([*operands, out, where])
+    result = np.asarray(trace.loop(op, len(operands))(*map(_plain, operands)), dtype=object)
+    if out is None:
+        if where is not True:
+            raise TraceError("where= without out= is not traced")
+        return result.view(Traced)
+    if where is not True:
+        result = np.asarray(trace.loop("where", 3)(_plain(where), result, _plain(out)), dtype=object)
+    out[...] = result
     return out
+
+
+def _reduce(op: str, array: Any, axis: Any = 0, dtype: Any = None, out: Any = None,
+            keepdims: bool = False, **rest: Any) -> Any:
+    """A ufunc's reduce on a traced array: left to right along one axis within a run; over the
+    runs (axis 0, or every axis), ``any``/``all`` are :class:`Undecided`, the rest refused."""
+    if out not in (None, (None,)) or rest.get("where", True) is not True or "initial" in rest:
+        raise TraceError(f"a reduction ({op}) with out=, where= or initial= is not traced")
+    a = np.asarray(array)
+    axes = tuple(range(a.ndim)) if axis is None else (axis,) if np.ndim(axis) == 0 else tuple(axis)
+    axes = tuple(int(x) % a.ndim for x in axes)
+    if 0 in axes:
+        if op in ("and", "or") and len(axes) == a.ndim and not keepdims:
+            return Undecided(op == "or")
+        raise TraceError(f"a reduction ({op}) over the runs of a batch is not traced")
+    if op not in _FOLDS or len(axes) != 1:
+        raise TraceError(f"a reduction ({op}) over axes {axes} is not traced")
+    parts = [np.take(a, k, axis=axes[0]) for k in range(a.shape[axes[0]])]
+    if not parts:
+        raise TraceError(f"a reduction ({op}) of nothing is not traced")
+    total: Any = parts[0].view(Traced)
+    for part in parts[1:]:
+        total = elementwise(op, (total, part))
+    return np.expand_dims(total, axes[0]) if keepdims else total
+
+
+class Traced(np.ndarray):
+    """A batch of one run whose values are traced (see the module docstring): an object array
+    of :class:`Sym` and numbers that numpy's ufuncs and array functions trace."""
+
+    __array_priority__ = 1000.0
+
+    def __array_ufunc__(self, ufunc: Any, method: str, *inputs: Any, **kwargs: Any) -> Any:
+        if ufunc is np.positive and method == "__call__" and not kwargs:
+            return np.asarray(inputs[0]).copy().view(Traced)
+        if ufunc in (np.square, np.power) and method == "__call__" and not kwargs:
+            # x ** 2 is x * x in numpy's float64 loops (and both are correctly rounded)
+            if ufunc is np.power and not (isinstance(inputs[1], (int, float)) and inputs[1] == 2):
+                raise TraceError(f"x ** {inputs[1]!r} is not traced")
+            return elementwise("mul", (inputs[0], inputs[0]))
+        op = _UFUNCS.get(ufunc)
+        if op is None:
+            raise TraceError(f"numpy {ufunc.__name__} is not traced")
+        if method == "reduce":
+            return _reduce(op, inputs[0], **kwargs)
+        if method != "__call__":
+            raise TraceError(f"numpy {ufunc.__name__}.{method} is not traced")
+        out = kwargs.pop("out", None)
+        where = kwargs.pop("where", True)
+        if kwargs or (out is not None and len(out) != 1):
+            raise TraceError(f"numpy {ufunc.__name__} with {', '.join(kwargs) or 'several out'} "
+                             "is not traced")
+        return elementwise(op, inputs, None if out is None else out[0], where)
+
+    def __array_function__(self, func: Any, types: Any, args: Any, kwargs: Any) -> Any:
+        if func is np.where or func is np.clip:
+            if len(args) != 3 or kwargs:
+                raise TraceError(f"numpy {func.__name__} is traced with three operands only")
+            return elementwise("where" if func is np.where else "clip", args)
+        return super().__array_function__(func, types, args, kwargs)
+
+    def _one(self) -> Any:
+        if self.size != 1:
+            raise TraceError(f"a traced array of shape {self.shape} was used as one value")
+        return np.asarray(self).reshape(-1)[0]
+
+    def __bool__(self) -> bool:
+        return bool(self._one())
+
+    def __float__(self) -> float:
+        return float(self._one())
+
+    def __int__(self) -> int:
+        return int(self._one())

@@ -1,14 +1,17 @@
 """The batch core's steady ticks, compiled: the laws traced once per scenario, emitted as a C loop
 over runs, built with the system's C compiler and run through ctypes.
 
-:func:`formation_core.batch.simulate_batch` steps its first ticks with numpy: observers start,
+:class:`formation_core.batch.BatchStepper` steps the first ticks with numpy: observers start,
 followers give their first commands, the report's offsets become known. From the first tick at
 which nothing changes any more from one tick to the next but the values (every observer running,
-every follower past its first command), every tick performs the same operations. This module
-performs those ticks for every run: it calls the very law functions the numpy batch calls
-(:mod:`formation_core.kinematics`, :mod:`~formation_core.leader`, :mod:`~formation_core.observer`,
-:mod:`~formation_core.follower`, :mod:`~formation_core.metrics`), for one run, on traced values
-(:mod:`formation_core.trace`), in the order :func:`~formation_core.batch.simulate_batch` calls
+every follower past its first command: :meth:`~formation_core.batch.BatchStepper.steady`), every
+tick performs the same operations. This module performs those ticks for every run, on the
+stepper's state (:class:`~formation_core.batch.BatchState`,
+:class:`~formation_core.batch.BatchMetrics`): it calls the very law functions the numpy batch
+calls (:mod:`formation_core.kinematics`, :mod:`~formation_core.leader`,
+:mod:`~formation_core.observer`, :mod:`~formation_core.follower`, :mod:`~formation_core.metrics`,
+:func:`formation_core.batch.wheel_command`), on a batch of one run whose values are traced
+(:mod:`batch_engine.trace`), in the order :meth:`~formation_core.batch.BatchStepper.step` calls
 them; the trace is the graph of one tick of one run. It is emitted as the body of a loop over
 runs that the compiler vectorizes (with the C library's vector sin, cos, exp, ...: libmvec), and
 the runs are stepped in blocks small enough for their state to stay in cache through every tick.
@@ -35,22 +38,20 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
+from batch_engine.trace import C_FUNCTIONS, Trace, TraceError
 from formation_core import metrics
 from formation_core.adaptation import update_slip_estimate
 from formation_core.angles import components, stack_last
+from formation_core.batch import BatchLayout, BatchMetrics, BatchState, wheel_command
 from formation_core.follower import FollowerMode, follower_law, target_of
 from formation_core.kinematics import integrate_pose, unicycle_step
 from formation_core.leader import LeaderMode, leader_law, tracking_error
 from formation_core.observer import EstimateArrays, carry, leader_state, observer_update
-from formation_core.trace import C_FUNCTIONS, Trace, TraceError
-
-if TYPE_CHECKING:
-    from formation_core.batch import _Layout, _Metrics, _State
-    from formation_core.swarm_model import SwarmConfig
+from formation_core.swarm_model import SwarmConfig
 
 BLOCK = 64  # runs stepped together through every tick: their state stays in L1/L2
 FLAGS = ("-O3", "-march=native", "-std=c11", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math",
@@ -119,21 +120,15 @@ def _estimate(get: Callable[[str], Any], node: str) -> EstimateArrays:
 
 
 def _fields(e: EstimateArrays) -> list[Any]:
-    return [*e.pose, *e.pose_rate, e.v, e.v_rate, e.omega, e.omega_rate]
+    return [*components(e.pose), *components(e.pose_rate), e.v, e.v_rate, e.omega, e.omega_rate]
 
 
 def _sources(nodes: list[EstimateArrays], index: np.ndarray) -> EstimateArrays:
-    """The estimates of nodes ``index`` stacked along a source axis (object arrays)."""
-    width = len(index)
-    pose, rate = np.empty((width, 3), dtype=object), np.empty((width, 3), dtype=object)
-    scalars = [np.empty(width, dtype=object) for _ in range(4)]
-    for s, j in enumerate(index):
-        e = nodes[int(j)]
-        for c in range(3):
-            pose[s, c], rate[s, c] = e.pose[c], e.pose_rate[c]
-        for a, value in zip(scalars, (e.v, e.v_rate, e.omega, e.omega_rate), strict=True):
-            a[s] = value
-    return EstimateArrays(pose, rate, *scalars)
+    """The estimates of nodes ``index`` stacked along a source axis, as the numpy batch
+    gathers them: poses (1, S, 3), scalars (1, S)."""
+    picked = [nodes[int(j)] for j in index]
+    return EstimateArrays(*(np.stack([getattr(e, name) for e in picked], axis=-2 if k < 2 else -1)
+                            for k, name in enumerate(EstimateArrays._fields)))
 
 
 def _adapt(mu: Any, rate: Any, adaptive: Any, h: float, bounds: tuple[float, float]) -> list[Any]:
@@ -151,10 +146,9 @@ def _held(slip: Any) -> Callable[[float, Any, Any], Any]:
     return lambda _t, _x, _y: slip
 
 
-def trace_tick(config: SwarmConfig, lay: _Layout, sample_dt: float) -> tuple[Trace, Outputs]:
-    """One steady tick of one run, traced: the graph and its outputs (space, slot, node)."""
-    from formation_core.batch import _wheels  # the batch's own command path
-
+def trace_tick(config: SwarmConfig, lay: BatchLayout, sample_dt: float) -> tuple[Trace, Outputs]:
+    """One steady tick of one run, traced: the graph and its outputs (space, slot, node). Every
+    value is a traced batch of one run, (1,) or (1, k), as the numpy batch's are (B,), (B, k)."""
     leader, followers = lay.leader, lay.followers
     n, f = len(followers) + 1, len(followers)
     h = 1.0 / config.rate_hz
@@ -162,7 +156,7 @@ def trace_tick(config: SwarmConfig, lay: _Layout, sample_dt: float) -> tuple[Tra
     geometry = leader.geometry
     state, consts, ticks = _state_slots(n, f), _const_slots(n), _tick_slots()
     t = Trace()
-    # traced values stand where the laws take floats or arrays: typed Any here
+    # traced arrays stand where the laws take a batch's arrays: typed Any here
     st: dict[str, Any] = {name: t.input("st", slot) for name, slot in state.names.items()}
     cs: dict[str, Any] = {name: t.input("cs", slot) for name, slot in consts.names.items()}
     samples = {"dt": sample_dt, "late": 0.0}
@@ -205,7 +199,7 @@ def trace_tick(config: SwarmConfig, lay: _Layout, sample_dt: float) -> tuple[Tra
     cmd = leader_law(err, tk["v_r"], tk["w_r"], tk["v_r_dot"], lgains, LeaderMode.ADAPTIVE,
                      geometry.half_track_m)
     mu0 = stack_last(st["mu0.0"], st["mu0.1"])
-    wheels = [_wheels(cmd.v_desired, cmd.omega_desired, mu0, leader)]
+    wheels = [wheel_command(cmd.v_desired, cmd.omega_desired, mu0, leader)]
     mus = [_adapt(mu0, cmd.slip_rate, cs["adaptive0"], h, lgains.slip_bounds)]
     offsets = []
     if f:
@@ -214,7 +208,7 @@ def trace_tick(config: SwarmConfig, lay: _Layout, sample_dt: float) -> tuple[Tra
         assert fgains is not None
         for i, e in enumerate(estimates):
             tx, ty, tth, tv, tw, ox, oy = target_of(
-                e.pose[0], e.pose[1], e.pose[2], e.v, e.omega, e.v_rate, e.omega_rate,
+                *components(e.pose), e.v, e.omega, e.v_rate, e.omega_rate,
                 lay.offsets[i, 0], lay.offsets[i, 1], first.offset_frame)
             offsets.append((ox, oy))
             own_pose, (v, w) = pose[1 + i], twist[1 + i]
@@ -226,16 +220,17 @@ def trace_tick(config: SwarmConfig, lay: _Layout, sample_dt: float) -> tuple[Tra
                 ferr = tracking_error(own_pose, target)
             fcmd = follower_law(ferr, tv, tw, fgains, FollowerMode.ADAPTIVE, geometry.half_track_m)
             mu = stack_last(st[f"mu{1 + i}.0"], st[f"mu{1 + i}.1"])
-            wheels.append(_wheels(fcmd.v_desired, fcmd.omega_desired, mu, first))
+            wheels.append(wheel_command(fcmd.v_desired, fcmd.omega_desired, mu, first))
             mus.append(_adapt(mu, fcmd.slip_rate, cs[f"adaptive{1 + i}"], h, fgains.slip_bounds))
     # 4. the report's sums of squares
     late = tk["late"] > 0.5
-    e0 = metrics.position_error(stack_last(pose[0][0], pose[0][1]), stack_last(tk["ref_x"], tk["ref_y"]))
+    xy = [components(p)[:2] for p in pose]
+    e0 = metrics.position_error(stack_last(*xy[0]), stack_last(tk["ref_x"], tk["ref_y"]))
     sq0 = e0 * e0
     new["m.leader"] = st["m.leader"] + sq0
     new["m.leader_late"] = np.where(late, st["m.leader_late"] + sq0, st["m.leader_late"])
     for i, (ox, oy) in enumerate(offsets):
-        gap = (pose[0][0] - pose[1 + i][0], pose[0][1] - pose[1 + i][1])
+        gap = (xy[0][0] - xy[1 + i][0], xy[0][1] - xy[1 + i][1])
         ei = metrics.position_error(stack_last(gap[0] + ox, gap[1] + oy), 0.0)
         sq = ei * ei
         new[f"m.form{i}"] = st[f"m.form{i}"] + sq
@@ -243,24 +238,17 @@ def trace_tick(config: SwarmConfig, lay: _Layout, sample_dt: float) -> tuple[Tra
         new[f"off{i}.0"], new[f"off{i}.1"] = ox, oy
 
     for j in range(n):
-        for c in range(3):
-            new[f"pose{j}.{c}"] = pose[j][c]
-        for c in range(2):
-            new[f"twist{j}.{c}"] = twist[j][c]
-            new[f"wheels{j}.{c}"] = wheels[j][c]
-            new[f"mu{j}.{c}"] = mus[j][c]
+        for c, value in enumerate(components(pose[j])):
+            new[f"pose{j}.{c}"] = value
+        for c, (v, u, m) in enumerate(zip(twist[j], components(wheels[j]), mus[j], strict=True)):
+            new[f"twist{j}.{c}"], new[f"wheels{j}.{c}"], new[f"mu{j}.{c}"] = v, u, m
     for i, e in enumerate(estimates):
         for name, value in zip(ESTIMATE_FIELDS, _fields(e), strict=True):
             new[f"est{i}.{name}"] = value
     for name, value in zip(ESTIMATE_FIELDS, _fields(odom), strict=True):
         new[f"lodom.{name}"] = value
     new["ltwist.0"], new["ltwist.1"] = lv, lw
-    outputs = []
-    for name, slot in state.names.items():
-        value = t.lift(new[name])
-        if value is None:
-            raise TraceError(f"{name}: not a traced value")
-        outputs.append(("st", slot, value.index))
+    outputs = [("st", slot, t.lift(new[name]).index) for name, slot in state.names.items()]
     return t, outputs
 
 
@@ -274,7 +262,7 @@ def c_source(t: Trace, outputs: Outputs) -> str:
                      f"__attribute__((const)) double {name}({params});")
     body = t.emit_c(outputs, "b", {"tk"})
     body = "\n".join("        " + line for line in body.splitlines())
-    return f"""/* generated by formation_core.batch_kernel from the traced laws: do not edit */
+    return f"""/* generated by batch_engine.kernel from the traced laws: do not edit */
 {chr(10).join(decls)}
 
 void swarm_tick(long stride, long lo, long hi, long ticks, long width,
@@ -440,7 +428,7 @@ class Source:
         return len(self.trace.live([node for _, _, node in self.outputs]))
 
 
-def source_for(config: SwarmConfig, lay: _Layout, sample_dt: float) -> Source:
+def source_for(config: SwarmConfig, lay: BatchLayout, sample_dt: float) -> Source:
     """The traced steady tick of ``config`` and its kernel's C; KernelUnavailableError if a law
     does something the tracer does not take."""
     try:
@@ -457,7 +445,7 @@ def source_for(config: SwarmConfig, lay: _Layout, sample_dt: float) -> Source:
 BUILD_S_PER_NODE = 1e-3
 
 
-def kernel_for(config: SwarmConfig, lay: _Layout, sample_dt: float,
+def kernel_for(config: SwarmConfig, lay: BatchLayout, sample_dt: float,
                build_budget_s: float | None = None) -> Kernel:
     """The compiled steady tick of ``config`` (traced and built once per process and scenario).
 
@@ -492,7 +480,7 @@ def numpy_seconds(runs: int, robots: int, ticks: int) -> float:
     return ticks * (1e-3 + runs * robots / 2e6)
 
 
-def tick_inputs(config: SwarmConfig, lay: _Layout, ref_pose: np.ndarray, ref_vel: np.ndarray,
+def tick_inputs(config: SwarmConfig, lay: BatchLayout, ref_pose: np.ndarray, ref_vel: np.ndarray,
                 first_tick: int, ticks: int, late_tick: int) -> np.ndarray:
     """(ticks, width): what ticks first_tick .. first_tick + ticks - 1 share, computed as the
     numpy batch computes it (the period as t - t_prev, v_r' as a backward difference, the
@@ -513,7 +501,7 @@ def tick_inputs(config: SwarmConfig, lay: _Layout, ref_pose: np.ndarray, ref_vel
     return out
 
 
-def run(kernel: Kernel, state: _State, score: _Metrics, slip: np.ndarray, adaptive: np.ndarray,
+def run(kernel: Kernel, state: BatchState, score: BatchMetrics, slip: np.ndarray, adaptive: np.ndarray,
         ticks: np.ndarray) -> None:
     """Step ``state`` and ``score`` (the numpy batch's, updated in place) through ``ticks``."""
     if not kernel.trace.guards_hold({"tk": ticks.T}):
@@ -552,7 +540,7 @@ def call(function: Any, st: np.ndarray, cs: np.ndarray, ticks: np.ndarray) -> np
     return st_p[:, :lanes]
 
 
-def _columns(state: _State, score: _Metrics, f: int) -> dict[str, np.ndarray]:
+def _columns(state: BatchState, score: BatchMetrics, f: int) -> dict[str, np.ndarray]:
     """Each state slot's values in the numpy batch's state (views)."""
     get: dict[str, np.ndarray] = {}
     n = f + 1
@@ -591,7 +579,7 @@ def _estimate_column(e: EstimateArrays, col: int | None, k: int) -> np.ndarray:
     return pick((e.v, e.v_rate, e.omega, e.omega_rate)[k - 6])
 
 
-def _store(st: np.ndarray, slots: _Slots, columns: dict[str, np.ndarray], state: _State) -> None:
+def _store(st: np.ndarray, slots: _Slots, columns: dict[str, np.ndarray], state: BatchState) -> None:
     """The kernel's lanes back into the numpy batch's state, through the views of
     :func:`_columns`; the leader's last odometry and twist, which the batch replaces rather than
     updates, as new arrays."""
