@@ -39,7 +39,7 @@ from swarm_ros import convert, dds, qos, shm, topics
 from swarm_ros import tap as tap_module
 from swarm_ros.tap import TapReader
 
-READY_TIMEOUT_S = 30.0  # wall time for the hosts to come up (and for a restarted one)
+READY_TIMEOUT_S = 30.0  # default wall time for the hosts to come up (and for a restarted one)
 REJOIN_TICK_S = 1.0  # lockstep: a restarted robot not yet answering in full is waited this long a tick
 STALL_TIMEOUT_S = 120.0  # lockstep: no tick for this long (wall) ends the run with an error
 TEARDOWN_TIMEOUT_S = 30.0  # shutting down longer than this: say so, and exit
@@ -98,6 +98,7 @@ class RunOptions:
     external_clock: bool = False  # follow a /clock published elsewhere (replay, another host)
     foxglove_port: int | None = None
     peers_timeout_s: float = PEERS_TIMEOUT_S  # with --robots: how long the clock waits for the rest
+    ready_timeout_s: float = READY_TIMEOUT_S  # --ready-timeout: wall time for the hosts to come up
 
 
 @dataclass
@@ -182,6 +183,8 @@ def run(topology_path: str, options: RunOptions) -> RunResult:
         raise RunOptionError(f"--respawn must be >= 0 s, got {options.respawn_s}")
     if options.robots_per_process < 0:
         raise RunOptionError(f"--robots-per-process must be >= 1, got {options.robots_per_process}")
+    if not options.ready_timeout_s > 0:
+        raise RunOptionError(f"--ready-timeout must be > 0 s, got {options.ready_timeout_s}")
     if not options.peers_timeout_s >= 0:
         raise RunOptionError(f"--peers-timeout must be >= 0 s, got {options.peers_timeout_s}")
     if options.lockstep and options.external_clock:
@@ -214,7 +217,8 @@ class _Supervisor:
         self.barrier = _Barrier([topics.qualified(r.name, topics.SLIP_ESTIMATE)
                                  for r in topology.robots]
                                 + [topics.qualified(name, topics.SAFETY)
-                                   for name in plan.filtered_robots(topology)])
+                                   for name in plan.filtered_robots(topology)],
+                                options.ready_timeout_s)
         self.progress = _Progress(topology, hosted)
         wall_rate = 0.0 if options.lockstep or options.external_clock else \
             topology.rate_hz * options.speed
@@ -231,7 +235,7 @@ class _Supervisor:
         self._killed: set[tuple[str, float]] = set()
         self._hosts: list[_Host] = []  # the hosts of the run, as _loop restarts them
         self._restarting: list[_Host] = []  # lockstep holds the clock until these are READY
-        #  (for READY_TIMEOUT_S at most each: see _settle_restarts)
+        #  (for --ready-timeout at most each: see _settle_restarts)
         self._last_slip: dict[str, bytes] = {}  # latest slip_estimate of each robot (raw)
         self._recorder: Any = None
         # --formation: (due tick, shape, its Switch once the run's node exists), in time order
@@ -564,7 +568,7 @@ class _Supervisor:
 
     def _settle_restarts(self, now: float) -> None:
         """Forget the restarted hosts that are READY or dead; one that has not come up within
-        READY_TIMEOUT_S is asked for its stacks (into its log), killed, and the swarm runs on
+        --ready-timeout is asked for its stacks (into its log), killed, and the swarm runs on
         without it (restarted again after ``--respawn``, like any dead robot process): lockstep
         holds the clock for a restart, but not for ever (a participant created after a SIGKILL
         in the same shared memory can hang in Fast DDS)."""
@@ -577,17 +581,17 @@ class _Supervisor:
                 extra = [topics.qualified(r.name, topics.LEADER_ESTIMATE)
                          for r in self.topology.followers if r.name in host.robots]
                 self.barrier.rejoin(host.name, self._answer_topics(host.robots) + extra,
-                                    self.now_ns + self.clock.step_ns, now + READY_TIMEOUT_S,
+                                    self.now_ns + self.clock.step_ns, now + self.options.ready_timeout_s,
                                     {t: _has_estimate for t in extra})
             if host.ready.is_set() or host.proc.poll() is not None:
                 continue
-            if now - host.started_wall <= READY_TIMEOUT_S:
+            if now - host.started_wall <= self.options.ready_timeout_s:
                 waiting.append(host)
                 continue
             host.dump_stacks()
             host.proc.kill()
             _warn(f"swarm: restarted {host.name} did not come up within "
-                  f"{READY_TIMEOUT_S:.0f} s (its stacks: {host.log_path}): killed "
+                  f"{self.options.ready_timeout_s:.0f} s (its stacks: {host.log_path}): killed "
                   "it, the swarm runs on without it")
         self._restarting = waiting
 
@@ -648,7 +652,7 @@ class _Supervisor:
         listeners = len(hosts) + int(topics.CLOCK in self.expected)
         options = self.options
         since = time.monotonic()
-        deadline = since + READY_TIMEOUT_S
+        deadline = since + self.options.ready_timeout_s
         external = self.drivers.odometry_topics
         told = False
         while not self.stop.is_set():
@@ -670,7 +674,8 @@ class _Supervisor:
                 what = (f"hosts {waiting} not ready" if waiting else
                         f"no publisher for {missing[0]}" if missing else
                         f"{heard}/{listeners} subscriptions hear the clock")
-                raise RunError(f"swarm did not come up within {READY_TIMEOUT_S:.0f} s: {what}")
+                raise RunError(f"swarm did not come up within {self.options.ready_timeout_s:.0f} s "
+                               f"(--ready-timeout): {what}")
             executor.spin_once(timeout_sec=0.02)
         raise RunError("interrupted before the swarm came up")
 
@@ -942,7 +947,8 @@ class _Barrier:
     """Lockstep bookkeeping: the latest stamp each controller has answered (``slip_estimate`` is
     published, stamped with the odometry's time, on every answer)."""
 
-    def __init__(self, answer_topics: list[str]) -> None:
+    def __init__(self, answer_topics: list[str], ready_timeout_s: float = READY_TIMEOUT_S) -> None:
+        self.ready_timeout_s = ready_timeout_s  # how long a restarted host may take (said)
         self._latest = {t: -1 for t in answer_topics}
         self.answers = frozenset(answer_topics)
         self._given_up: set[str] = set()
@@ -991,7 +997,7 @@ class _Barrier:
             self._given_up.update(t for t in late if t in self.answers)
             said.append(f"{name} answers in full again at t = {back_ns / 1e9:.2f} s" if not late
                         else f"{name} came up, but {', '.join(late)} did not answer within "
-                             f"{READY_TIMEOUT_S:.0f} s: the clock no longer waits for it")
+                             f"{self.ready_timeout_s:.0f} s: the clock no longer waits for it")
         return said
 
     def _waited(self, t: str, now_ns: int, rejoining: bool) -> bool:
