@@ -104,10 +104,15 @@ def _short_repr() -> reprlib.Repr:
 _SHORT = _short_repr()
 
 
+MAX_SHOWN = 160  # characters of a value shown in an error message
+
+
 def show(value: Any) -> str:
     """A bounded, one-line repr for messages: time and length stay small whatever ``value`` is (a
-    YAML alias bomb expands to 10^9 strings under plain repr)."""
-    return _SHORT.repr(value)
+    YAML alias bomb expands to 10^9 strings under plain repr; nested lists of long items add up,
+    so the whole is cut too)."""
+    text = _SHORT.repr(value)
+    return text if len(text) <= MAX_SHOWN else text[:MAX_SHOWN - 3] + "..."
 
 
 def _key_text(key: Any) -> str:
