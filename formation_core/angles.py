@@ -20,6 +20,7 @@ Real = float | FloatArray  # an argument of a law: a float for one robot, an arr
 # callers (the nodes) keep using it as the float it is for them.
 RealResult = Any
 
+_FLOAT64 = np.dtype(np.float64)
 _PI = float(np.pi)
 _TWO_PI = 2.0 * np.pi
 
@@ -72,7 +73,7 @@ def reals(value: ArrayLike) -> Any:
     object: exact fractions, symbols) keeps its elements and its type (numpy promotes object
     with float64 to object)."""
     a = np.asanyarray(value)
-    return a.astype(np.promote_types(a.dtype, np.float64), copy=False)
+    return a if a.dtype == _FLOAT64 else a.astype(np.promote_types(a.dtype, _FLOAT64), copy=False)
 
 
 def components(values: ArrayLike) -> tuple[RealResult, ...]:
@@ -110,16 +111,21 @@ def stack_last(*parts: ArrayLike) -> FloatArray:
     arrays = [p for p in parts if isinstance(p, np.ndarray) and p.ndim > 0]
     if not arrays:
         return np.array(parts, dtype=float)
-    shape = np.broadcast_shapes(*(np.shape(p) for p in parts))
+    shapes = {np.shape(p) for p in parts}
+    shape = shapes.pop() if len(shapes) == 1 else np.broadcast_shapes(*shapes)
     template = arrays[0] if arrays[0].shape == shape else np.empty(shape)
     axes = sorted(range(len(shape)), key=lambda a: -template.strides[a])  # outermost in memory first
-    prototype = max(arrays, key=lambda a: a.__array_priority__)
-    buffer = np.empty_like(prototype, dtype=np.result_type(float, *arrays), order="C",
+    dtype, prototype = _FLOAT64, arrays[0]
+    for a in arrays:
+        dtype = np.promote_types(dtype, a.dtype)
+        if a.__array_priority__ > prototype.__array_priority__:
+            prototype = a
+    buffer = np.empty_like(prototype, dtype=dtype, order="C",
                            shape=(len(parts), *(shape[a] for a in axes)))
-    out = buffer.transpose(0, *(1 + int(i) for i in np.argsort(axes)))
+    out = buffer.transpose(0, *(1 + axes.index(d) for d in range(len(shape))))
     for c, p in enumerate(parts):
         out[c] = p
-    return np.moveaxis(out, 0, -1)
+    return out.transpose(*range(1, len(shape) + 1), 0)  # the parts' axis last
 
 
 def weighted_sum(weights: ArrayLike, values: ArrayLike, source_axis: int) -> FloatArray:
