@@ -20,7 +20,8 @@ from formation_core.batch import BatchError, monte_carlo, runs_of, simulate_batc
 from formation_core.follower import FollowerMode, OffsetFrame
 from formation_core.kinematics import ConstantSlip
 from formation_core.leader import LeaderMode
-from formation_core.swarm_model import SwarmConfig, SwarmRun, config_from_topology, simulate_swarm
+from formation_core.swarm_model import SwarmConfig, SwarmRun, simulate_swarm
+from swarm_ros.params import swarm_config
 
 RECORDED = ("pose", "twist", "slip_estimate", "estimate", "offset_world")
 # Tolerance of batch metrics against the graph's (from its bag) [m]. The graph's lockstep bags
@@ -36,7 +37,7 @@ METRICS = ("leader_rmse_m", "leader_rmse_after_10s_m", "formation_rmse_m",
 def config(name: str, **observer: object) -> SwarmConfig:
     defaults = tables.node_defaults()
     defaults["observer"] = {**defaults["observer"], **observer}
-    return config_from_topology(topology_file.load(name), defaults)
+    return swarm_config(topology_file.load(name), defaults)
 
 
 def assert_run_equal(batch: dict[str, np.ndarray], run: int, model: SwarmRun, atol: float) -> None:
