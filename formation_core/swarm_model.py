@@ -53,7 +53,7 @@ from formation_core.observer import (
     observer_step,
 )
 from formation_core.profiles import VelocityProfile, integrate_reference
-from formation_core.topology import Role, Topology
+from formation_core.topology import Role
 
 FloatArray = NDArray[np.float64]
 
@@ -106,17 +106,6 @@ class SwarmRun:
     lyapunov_v2: FloatArray  # (n,) of the leader
     lyapunov_v1_rate: FloatArray  # (n,)
     extra: dict[str, Any] = field(default_factory=dict)
-
-
-def config_from_topology(topology: Topology, node_defaults: Any) -> SwarmConfig:
-    """Moved to :func:`swarm_ros.params.swarm_config` (node parameter names are the glue's).
-
-    Kept only until ``tests/test_batch.py`` imports it from there; then delete this (it is the
-    one import of this package from a floor above).
-    """
-    from swarm_ros.params import swarm_config
-
-    return swarm_config(topology, node_defaults)
 
 
 def simulate_swarm(config: SwarmConfig, duration_s: float) -> SwarmRun:

@@ -1,0 +1,139 @@
+"""The floors of the house (docs/architecture.md), read from the code's own imports.
+
+Every ``import`` of the product, at module level or inside a function, is an arrow from one
+module to another. A floor imports only from floors below it; nodes never import each other;
+and no module reaches itself through its imports (a circle, even one hidden in a function, makes
+two modules one).
+"""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+# floor of each top-level package: a package may import its own floor's package and lower floors
+FLOORS = {
+    "formation_core": 1,  # the laws: numpy only
+    "batch_engine": 2,  # the compiled batch engine, above the laws
+    "swarm_ros": 2,  # glue: messages, QoS, topics, parameters, DDS environment
+    "sim_robot": 3, "leader_controller": 3, "observer_node": 3, "follower_node": 3,
+    "safety_filter": 3,  # nodes: each over its laws, none over another
+    "bringup_scripts": 4,  # bringup and tools
+}
+NODES = {name for name, floor in FLOORS.items() if floor == 3}
+# what the laws may import besides themselves and the standard library
+LAW_DEPENDENCIES = {"numpy"}
+
+
+def _modules() -> dict[str, Path]:
+    found = {}
+    for package in FLOORS:
+        root = REPO / package
+        if not root.is_dir():
+            continue
+        for path in sorted(root.rglob("*.py")):
+            parts = path.relative_to(REPO).with_suffix("").parts
+            name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+            found[name] = path
+    return found
+
+
+MODULES = _modules()
+
+
+def _imports(name: str, path: Path) -> set[str]:
+    """Every module ``name`` imports (absolute names), wherever the import statement is."""
+    tree = ast.parse(path.read_text(), str(path))
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")[:len(package.split(".")) - node.level + 1]
+                base = ".".join([*anchor, base] if base else anchor)
+            out.add(base)
+            # `from pkg import module` imports the module pkg.module where there is one
+            out.update(f"{base}.{alias.name}" for alias in node.names
+                       if f"{base}.{alias.name}" in MODULES)
+    return out
+
+
+# an arrow to one's own package (its __init__) is implied by Python, and no arrow of design
+GRAPH = {name: {m for m in _imports(name, path)
+                if m in MODULES and m != name and not name.startswith(m + ".")}
+         for name, path in MODULES.items()}
+
+
+def _floor(module: str) -> int:
+    return FLOORS[module.split(".")[0]]
+
+
+def test_the_house_is_read() -> None:
+    assert {"formation_core.leader", "swarm_ros.convert", "bringup_scripts.run"} <= set(MODULES)
+    assert "formation_core.leader" in GRAPH["leader_controller.node"]
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_no_arrow_goes_up_a_floor_or_between_nodes(module: str) -> None:
+    up = sorted(m for m in GRAPH[module] if _floor(m) > _floor(module))
+    assert not up, f"{module} (floor {_floor(module)}) imports a higher floor: {up}"
+    own = module.split(".")[0]
+    if own in NODES:
+        others = sorted(m for m in GRAPH[module] if m.split(".")[0] in NODES - {own})
+        assert not others, f"node {module} imports another node: {others}"
+    if _floor(module) == 2:  # the two packages of floor 2 are side by side, not stacked
+        beside = sorted(m for m in GRAPH[module] if _floor(m) == 2 and m.split(".")[0] != own)
+        assert not beside, f"{module} imports {beside}"
+
+
+@pytest.mark.parametrize("module", sorted(m for m in MODULES if m.startswith("formation_core")))
+def test_the_laws_import_numpy_and_the_standard_library_only(module: str) -> None:
+    import sys
+
+    outside = sorted(m for m in _imports(module, MODULES[module])
+                     if m.split(".")[0] not in {"formation_core", *LAW_DEPENDENCIES}
+                     and m.split(".")[0] not in sys.stdlib_module_names and m != "__future__")
+    assert not outside, f"the law module {module} imports {outside}"
+    io = {"subprocess", "ctypes", "socket", "shutil", "tempfile", "rclpy"}
+    assert not sorted(m for m in _imports(module, MODULES[module]) if m.split(".")[0] in io), \
+        f"{module} does process, file or network I/O"
+
+
+def test_no_module_reaches_itself_through_its_imports() -> None:
+    """Tarjan's strongly connected components of the import graph: each must be one module."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    circles: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in GRAPH[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                circles.append(sorted(component))
+
+    for v in sorted(GRAPH):
+        if v not in index:
+            visit(v)
+    assert not circles, "import circles: " + "; ".join(" <-> ".join(c) for c in circles)
