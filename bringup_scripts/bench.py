@@ -6,7 +6,7 @@ leader -> f1 -> ... -> fN following the paper's Part 2 leader, in the numpy refe
 the graph reproduces exactly in lockstep).
 
 ``swarm bench batch``: robot-steps per second of the batch core (formation_core/batch.py) on one
-core, numpy and compiled (formation_core/batch_kernel.py) engines, for a few batch sizes
+core, numpy and compiled (batch_engine/kernel.py) engines, for a few batch sizes
 (``--smoke``: small ones, so that CI keeps it working).
 """
 from __future__ import annotations
@@ -150,7 +150,7 @@ def kernel_build(topology: str) -> dict[str, Any]:
 
     defaults = {kind: params.node_defaults(node) for kind, node in NODE_KINDS.items()}
     config = params.swarm_config(topology_file.load(topology), defaults)
-    lay = batch._layout(config)
+    lay = batch.layout(config)
     h = 1.0 / config.rate_hz
     previous = os.environ.get("SWARM_KERNEL_CACHE")
     with tempfile.TemporaryDirectory() as cache:

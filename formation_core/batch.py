@@ -260,7 +260,6 @@ def layout(config: SwarmConfig) -> BatchLayout:
     return BatchLayout(leader, followers, sources, weights, offsets)
 
 
-_layout = layout  # the name bringup_scripts/bench.py calls it by
 
 
 def _same(robots: Sequence[RobotConfig], name: str, who: str) -> None:

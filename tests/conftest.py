@@ -19,7 +19,7 @@ from bringup_scripts.testing import next_domain
 from swarm_ros import dds
 
 REPO = Path(__file__).resolve().parents[1]
-# Compiled batch kernels (formation_core/batch_kernel.py) are built afresh by each test run, in a
+# Compiled batch kernels (batch_engine/kernel.py) are built afresh by each test run, in a
 # directory of its own: the user's cache is neither read nor filled, and building is tested.
 _KERNELS = tempfile.mkdtemp(prefix="swarm-kernels-")
 os.environ["SWARM_KERNEL_CACHE"] = _KERNELS

@@ -31,7 +31,7 @@ COLCON = Path(sys.prefix) / "bin" / "colcon"
 VENV_BIN = Path(sys.prefix) / "bin"
 SITE = f"lib/python{sys.version_info[0]}.{sys.version_info[1]}/site-packages"  # under a package's prefix
 
-LIBRARIES = ("formation_core", "swarm_ros")
+LIBRARIES = ("formation_core", "batch_engine", "swarm_ros")
 NODE_EXECUTABLES = {  # package -> executables installed in lib/<package>/, as `ros2 run` finds them
     "sim_robot": ("sim_robot",),
     "leader_controller": ("leader_controller", "reference_robot"),

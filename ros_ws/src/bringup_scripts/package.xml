@@ -8,6 +8,7 @@
   <license>Apache-2.0</license>
 
   <exec_depend>formation_core</exec_depend>
+  <exec_depend>batch_engine</exec_depend>
   <exec_depend>swarm_ros</exec_depend>
   <exec_depend>sim_robot</exec_depend>
   <exec_depend>leader_controller</exec_depend>

@@ -1,0 +1,1 @@
+../../ament_setup.py
