@@ -418,21 +418,19 @@ def _twist_corruptions(stamped: bool) -> list[tuple[str, Any]]:
 
 
 def _estimate_corruptions() -> list[tuple[str, Any]]:
-    def position(i: int, value: float) -> Any:
+    def field(name: str, i: int, value: float) -> Any:
         def corrupt(msg: Any) -> Any:
-            p = list(msg.position)
-            p[i] = value
-            msg.position = p
+            values = list(getattr(msg, name))
+            values[i] = value
+            setattr(msg, name, values)
             return msg
         return corrupt
 
+    def position(i: int, value: float) -> Any:
+        return field("position", i, value)
+
     def velocity(i: int, value: float) -> Any:
-        def corrupt(msg: Any) -> Any:
-            r = list(msg.velocity)
-            r[i] = value
-            msg.velocity = r
-            return msg
-        return corrupt
+        return field("velocity", i, value)
 
     def fields(**changes: Any) -> Any:
         def corrupt(msg: Any) -> Any:

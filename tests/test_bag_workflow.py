@@ -35,6 +35,14 @@ def start(args: list[str], domain: int) -> subprocess.Popen:
                             stderr=subprocess.PIPE, text=True)
 
 
+def stop(*procs: subprocess.Popen) -> None:
+    """Kill whichever of ``procs`` is still running, and reap it."""
+    for proc in procs:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 def wait_for_line(proc: subprocess.Popen, prefix: str, timeout: float = 30.0) -> str:
     """Read the process's stdout until a line starting with ``prefix`` (bounded)."""
     found: list[str] = []
@@ -75,10 +83,7 @@ def test_no_message_lost_on_sigint_or_sigterm(tmp_path: Path, domain_id: int, si
         rec.send_signal(sig)
         rec.communicate(timeout=30)
     finally:
-        for p in (rec, pub):
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+        stop(rec, pub)
     assert rec.returncode == 0
     seq = recorded_sequence(bag)
     print(f"{signal.Signals(sig).name}: published 3000, recorded {len(seq)}")
@@ -97,10 +102,7 @@ def test_signal_mid_stream_keeps_a_gapless_prefix(tmp_path: Path, domain_id: int
         rec.send_signal(signal.SIGTERM)
         rec.communicate(timeout=30)
     finally:
-        for p in (rec, pub):
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+        stop(rec, pub)
     seq = recorded_sequence(bag)
     assert len(seq) >= 2000
     np.testing.assert_array_equal(seq, np.arange(len(seq)))  # nothing lost in between
@@ -124,10 +126,7 @@ def test_sigkill_loses_at_most_one_second(tmp_path: Path, domain_id: int) -> Non
         rec.kill()
         rec.wait(10)
     finally:
-        for p in (rec, pub):
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+        stop(rec, pub)
     with pytest.raises(BagError, match="recover"):
         bag_message_counts(bag)  # no summary: the file was cut
     recovered = recover_bag(bag)
