@@ -23,7 +23,8 @@ import pytest
 
 from swarm_ros import dds
 
-pytestmark = pytest.mark.workspace  # colcon builds: not in `make test-fast`
+# colcon builds: not in `make test-fast`; one xdist worker takes the module, so each build is made once
+pytestmark = [pytest.mark.workspace, pytest.mark.xdist_group("ros_ws_builds")]
 
 REPO = Path(__file__).resolve().parents[1]
 WS_SRC = REPO / "ros_ws" / "src"
