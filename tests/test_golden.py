@@ -122,12 +122,17 @@ def test_golden_bags_stay_small() -> None:
     assert total < 5 * 1024 * 1024
 
 
-@pytest.mark.graph
-def test_report_with_plots_on_a_golden_bag_writes_every_figure(tmp_path: Path,
-                                                               domain_id: int) -> None:
-    proc = swarm("report", str(golden.GOLDEN_DIR / "triangle"), "--plots", str(tmp_path),
-                 domain=domain_id, timeout=180)
-    assert proc.returncode == 0, proc.stderr
+def test_report_with_plots_on_a_golden_bag_writes_every_figure(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    """swarm report --plots, through the CLI's entry point; how each figure renders is judged in
+    tests/test_plots.py, so here they are not rasterised."""
+    from matplotlib.figure import Figure
+
+    from bringup_scripts import cli
+
+    monkeypatch.setattr(Figure, "savefig", lambda self, path, **_: Path(path).write_bytes(b"png"))
+    assert cli.main(["report", str(golden.GOLDEN_DIR / "triangle"), "--plots", str(tmp_path)]) == 0
+    assert "tracking RMSE" in capsys.readouterr().out
     expected = {"trajectories", "tracking_error", "velocities", "slip", "observer_errors",
                 "formation_errors", "control_inputs"}
     written = {p.stem for p in tmp_path.glob("*.png")}

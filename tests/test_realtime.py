@@ -67,6 +67,7 @@ def _thread_policies(pid: int) -> list[tuple[str, int]]:
     return policies
 
 
+@pytest.mark.realtime  # real-time scheduling of free-running runs: make test-realtime
 @pytest.mark.graph
 @needs_realtime
 def test_every_thread_of_every_host_runs_under_sched_fifo(tmp_path: Path, domain_id: int) -> None:
@@ -97,6 +98,7 @@ def test_every_thread_of_every_host_runs_under_sched_fifo(tmp_path: Path, domain
     assert json.loads(out)["formation_rmse_m"] < 1.0  # the swarm ran as ever
 
 
+@pytest.mark.realtime  # real-time scheduling of free-running runs: make test-realtime
 @pytest.mark.graph
 @needs_realtime
 def test_bench_scale_smoke_under_sched_fifo(domain_id: int) -> None:
@@ -112,6 +114,7 @@ def test_bench_scale_smoke_under_sched_fifo(domain_id: int) -> None:
     assert 0.0 < row["rtf"] <= 1.2 and 0.0 < row["latency_p50_ms"] <= row["latency_p99_ms"]
 
 
+@pytest.mark.realtime  # real-time scheduling of free-running runs: make test-realtime
 @pytest.mark.graph
 @needs_realtime
 def test_bench_lockstep_runs_its_runs_with_realtime(domain_id: int) -> None:

@@ -31,7 +31,7 @@ def run_json(topology: str | Path, duration: float, out: Path, name: str, domain
 
 
 def test_triangle_converges_observers_and_formation(swarm_run) -> None:
-    run = swarm_run("triangle.yaml", duration=30)  # the users' fixture (bringup_scripts.testing)
+    run = swarm_run("triangle.yaml", duration=20)  # the users' fixture (bringup_scripts.testing)
     m = run.metrics
     print(json.dumps({k: m[k] for k in ("formation_rmse_m", "formation_rmse_after_10s_m",
                                         "follower_rmse_m", "observer_error")}, indent=1))
@@ -145,13 +145,13 @@ def test_observers_subscribe_to_exactly_their_in_neighbours(tmp_path: Path, doma
     assert len(hubs) == 1 and graph["clock"] - hubs == {"/swarm_recorder"}, graph["clock"]
 
 
-SWITCH_AT_S = 20.0
+SWITCH_AT_S = 15.0
 
 
 def test_formation_switch_at_runtime_reconverges(tmp_path: Path, domain_id: int) -> None:
-    """``--formation line@20`` in lockstep: the followers' parameters change at exactly t = 20 s
+    """``--formation line@15`` in lockstep: the followers' parameters change at exactly t = 15 s
     (the clock holds until each has answered), then the swarm re-converges to the new slots."""
-    proc = swarm("run", "triangle.yaml", "--duration", "45", "--lockstep", "--formation",
+    proc = swarm("run", "triangle.yaml", "--duration", "32", "--lockstep", "--formation",
                  f"line@{SWITCH_AT_S:g}", "--out", str(tmp_path), "--name", "switch", "--json",
                  domain=domain_id)
     assert proc.returncode == 0, proc.stderr
@@ -173,8 +173,8 @@ def test_formation_switch_at_runtime_reconverges(tmp_path: Path, domain_id: int)
         lead = np.column_stack([np.interp(t, lodom[:, 0], lodom[:, c]) for c in (1, 2)])
         slot = np.column_stack([np.interp(t, off[:, 0], off[:, c]) for c in (1, 2)])
         err = np.hypot(*(lead + slot - odom[:, 1:3]).T)
-        before = err[(t >= 12.0) & (t < SWITCH_AT_S)]
-        after = err[t >= SWITCH_AT_S + 20.0]
+        before = err[(t >= 10.0) & (t < SWITCH_AT_S)]
+        after = err[t >= SWITCH_AT_S + 15.0]
         assert np.sqrt(np.mean(before**2)) <= 0.05, f"{f} before the switch"
         assert np.sqrt(np.mean(after**2)) <= 0.05, f"{f} after the switch"
         jump = np.hypot(*(np.asarray(line[f]) - off[0, 1:3]))  # how far the slot moved
