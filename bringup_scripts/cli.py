@@ -459,12 +459,13 @@ def main(argv: list[str] | None = None) -> int:
     from bringup_scripts.report import ReportError
     from bringup_scripts.run import RunError, RunOptionError
     from formation_core.batch import BatchError
+    from formation_core.swarm_model import ModelError
     from swarm_ros.dds import DdsConfigError
 
     try:
         return int(args.func(args))
     except (TopologyError, BagError, ReportError, DdsConfigError, ReplayError, BatchError,
-            RunOptionError) as exc:
+            ModelError, RunOptionError) as exc:
         print(f"swarm: error: {exc}", file=sys.stderr)
         return 2
     except (RunError, FormationError) as exc:

@@ -58,6 +58,10 @@ from formation_core.topology import Role
 FloatArray = NDArray[np.float64]
 
 
+class ModelError(ValueError):
+    """A swarm the numpy model cannot simulate (it refuses, rather than drop what it lacks)."""
+
+
 @dataclass(frozen=True)
 class RobotConfig:
     """One robot of the model; ``leader_*`` or ``follower_*``/``observer_*`` apply by role."""

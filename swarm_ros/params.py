@@ -14,8 +14,9 @@ from formation_core.kinematics import ConstantSlip
 from formation_core.leader import LeaderGains, LeaderMode
 from formation_core.observer import ObserverGains
 from formation_core.safety import SafetyError, SafetyParams
-from formation_core.swarm_model import RobotConfig, SwarmConfig
-from formation_core.topology import Role, Topology
+from formation_core.slip import VaryingSlip
+from formation_core.swarm_model import ModelError, RobotConfig, SwarmConfig
+from formation_core.topology import Driver, RobotSpec, Role, Sensing, Topology
 
 DEFAULTS_FILE = Path(__file__).with_name("defaults.yaml")
 
@@ -112,6 +113,7 @@ def swarm_config(
     ``node_defaults`` maps ``leader``, ``follower`` and ``observer`` to their parameter defaults
     (the topology's overrides are applied on top, as the bringup does for the nodes).
     """
+    _refuse_what_the_model_lacks(topology)
     robots = []
     observer_params = {**node_defaults["observer"], **dict(topology.observer)}
     for r in topology.robots:
@@ -119,7 +121,7 @@ def swarm_config(
         params = {**node_defaults[kind], **r.controller_overrides}
         common: dict[str, Any] = dict(
             name=r.name, role=r.role, initial_pose=r.initial_pose, geometry=r.wheel,
-            slip=ConstantSlip(*r.slip), zoh_compensation=bool(params["zoh_compensation"]),
+            slip=slip_of(r, topology), zoh_compensation=bool(params["zoh_compensation"]),
             initial_slip_estimate=float(params["initial_slip_estimate"]),
         )
         if r.role is Role.LEADER:
@@ -140,6 +142,35 @@ def swarm_config(
         tuple(robots), topology.edges, ref.profile if ref else None,
         ref.initial_pose if ref else topology.leader.initial_pose, topology.rate_hz,
     )
+
+
+def slip_of(robot: RobotSpec, topology: Topology) -> ConstantSlip | VaryingSlip:
+    """The robot's true slip as the sim has it: constant, or with its ramp and the topology's
+    patches (the numpy model integrates either; the batch core takes constant slip only)."""
+    if robot.slip_ramp is None and not topology.slip_patches:
+        return ConstantSlip(*robot.slip)
+    ramp = robot.slip_ramp
+    return VaryingSlip(*robot.slip,
+                       None if ramp is None else (ramp.left, ramp.right, ramp.start_s,
+                                                  ramp.duration_s),
+                       tuple((*p.x, *p.y, p.left, p.right) for p in topology.slip_patches))
+
+
+def _refuse_what_the_model_lacks(topology: Topology) -> None:
+    """One ModelError for what the model would otherwise drop: sensing faults (pose noise, a
+    late pose), link faults (loss, latency, outages) and external drivers."""
+    lacks = []
+    noisy = [r.name for r in topology.robots if r.sensing != Sensing()]
+    if noisy:
+        lacks.append(f"sensing faults of {', '.join(noisy)}")
+    if topology.links:
+        lacks.append(f"faults of {len(topology.links)} link(s)")
+    external = [r.name for r in topology.robots if r.driver is not Driver.SIM]
+    if external:
+        lacks.append(f"the external driver(s) of {', '.join(external)}")
+    if lacks:
+        raise ModelError(f"{topology.name}: the numpy model cannot simulate {'; '.join(lacks)}: "
+                         "run it through the graph (swarm run)")
 
 
 def safety_params(p: Mapping[str, Any], rate_hz: float | None = None) -> SafetyParams:

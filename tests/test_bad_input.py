@@ -28,6 +28,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bringup_scripts import cli, plan, topology_file
+from formation_core.swarm_model import ModelError
 from formation_core.topology import Topology, TopologyError, parse_topology
 from swarm_ros.params import SET_BY_TOPOLOGY, swarm_config
 
@@ -254,7 +255,8 @@ def assert_one_line(exc: TopologyError, source: str) -> None:
 
 
 def assert_usable(topo: Topology) -> None:
-    """What the parser accepts, the bringup and the numpy model can use as it is."""
+    """What the parser accepts, the bringup can use as it is, and the numpy model uses or refuses
+    in one line (what it does not simulate: sensing and link faults, external drivers)."""
     numbers = [topo.duration_s, topo.rate_hz]
     for r in topo.robots:
         numbers += [*r.initial_pose, *r.slip, r.wheel.radius_m, r.wheel.half_track_m,
@@ -263,7 +265,10 @@ def assert_usable(topo: Topology) -> None:
     assert all(math.isfinite(v) for v in numbers)
     assert 0 < topo.rate_hz <= 1000
     plan.plan_nodes(topo)
-    swarm_config(topo, NODE_DEFAULTS)
+    try:
+        swarm_config(topo, NODE_DEFAULTS)
+    except ModelError as exc:
+        assert "\n" not in str(exc) and str(exc).startswith(f"{topo.name}: "), str(exc)
 
 
 def test_the_valid_fuzz_seed_is_valid() -> None:
