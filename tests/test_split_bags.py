@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import shutil
+import subprocess
+import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
@@ -392,3 +394,16 @@ def test_info_times_and_sizes() -> None:
     assert bag_info.iso_time(1_797_225_900_123_999_999) == "2026-12-14T05:25:00.123+00:00"
     assert [bag_info.size_text(n) for n in (0, 1023, 1024, 1536, 5 * 2**20, 3 * 2**40, 2**52)] == \
         ["0 B", "1023 B", "1.0 KiB", "1.5 KiB", "5.0 MiB", "3.0 TiB", "4096.0 TiB"]
+
+
+@pytest.mark.parametrize("command", ["info", "report"])
+def test_a_closed_pipe_ends_the_command_quietly(command: str) -> None:
+    """``swarm report BAG | head -1``: the reader is gone before the command writes; no
+    traceback, exit 0."""
+    proc = subprocess.Popen([sys.executable, "-m", "bringup_scripts.cli", command, str(GOLDEN)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()  # as head does once it has its line
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 0, err
+    assert "Traceback" not in err and "BrokenPipe" not in err, err
