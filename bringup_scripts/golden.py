@@ -181,7 +181,7 @@ def differences(golden: Path, fresh: Path, rtol: float = SERIES_RTOL,
             continue
         gap = np.abs(x - y)
         excess = gap - (atol + rtol * np.abs(x))
-        if np.nanmax(excess) > 0 or np.isnan(x).sum() != np.isnan(y).sum():
+        if np.nanmax(excess) > 0 or not np.array_equal(np.isnan(x), np.isnan(y)):
             row = int(np.nanargmax(excess.max(axis=1)))
             out.append(f"{topic}: differs by {np.nanmax(gap):.3g} first near t = {x[row, 0]:.2f} s")
     return out

@@ -177,14 +177,13 @@ def compute(bag_dir: Path | str) -> dict[str, Any]:
 def degradations(bag_dir: Path | str) -> list[dict[str, Any]]:
     """What degraded during the run, from the WARN and ERROR statuses on /diagnostics: each
     ``{"name", "robot", "message", "t_s", ...its key-values}``, in the order they came."""
-    if topics.DIAGNOSTICS not in bag_topics(bag_dir):
+    if topics.DIAGNOSTICS not in bag_topics(bag_dir):  # cheaper than a typestore for nothing
         return []
     out = []
     for m in read_messages(bag_dir, [topics.DIAGNOSTICS]):
         for status in m.message.status:
-            level = status.level  # a ROS byte: an int, or one byte in some readers
-            if (level[0] if isinstance(level, (bytes, bytearray)) else int(level)) < 1:
-                continue  # OK: not a degradation
+            if status.level < 1:  # OK (the typestore reads a ROS byte as an int)
+                continue
             entry: dict[str, Any] = {"name": status.name, "robot": status.hardware_id,
                                      "message": status.message,
                                      "t_s": _stamp_s(m.message.header.stamp)}

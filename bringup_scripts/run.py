@@ -158,7 +158,7 @@ def run(topology_path: str, options: RunOptions) -> RunResult:
         unknown = sorted(options.robots - {r.name for r in topology.robots})
         if unknown:
             raise RunOptionError(f"--robots: {unknown[0]!r} is not a robot of {topology.name} "
-                           f"(robots: {', '.join(r.name for r in topology.robots)})")
+                                 f"(robots: {', '.join(r.name for r in topology.robots)})")
     names = {r.name for r in topology.robots}
     for robot, at in options.kills:
         if robot not in names:
@@ -166,8 +166,8 @@ def run(topology_path: str, options: RunOptions) -> RunResult:
         if options.robots is not None and robot not in options.robots:
             raise RunOptionError(f"--kill {robot}@{at:g}: {robot} is not hosted here (--robots)")
     if options.formations and not options.lockstep:
-        raise RunOptionError("--formation SHAPE@T needs --lockstep (the clock holds while the followers "
-                       "switch); on a free-running swarm use `swarm formation SHAPE`")
+        raise RunOptionError("--formation SHAPE@T needs --lockstep (the clock holds while the "
+                             "followers switch); on a free-running swarm use `swarm formation SHAPE`")
     for shape, at in options.formations:
         try:
             formation.shape_offsets(topology, shape)
@@ -581,7 +581,8 @@ class _Supervisor:
                 extra = [topics.qualified(r.name, topics.LEADER_ESTIMATE)
                          for r in self.topology.followers if r.name in host.robots]
                 self.barrier.rejoin(host.name, self._answer_topics(host.robots) + extra,
-                                    self.now_ns + self.clock.step_ns, now + self.options.ready_timeout_s,
+                                    self.now_ns + self.clock.step_ns,
+                                    now + self.options.ready_timeout_s,
                                     {t: _has_estimate for t in extra})
             if host.ready.is_set() or host.proc.poll() is not None:
                 continue
@@ -652,7 +653,7 @@ class _Supervisor:
         listeners = len(hosts) + int(topics.CLOCK in self.expected)
         options = self.options
         since = time.monotonic()
-        deadline = since + self.options.ready_timeout_s
+        deadline = since + options.ready_timeout_s
         external = self.drivers.odometry_topics
         told = False
         while not self.stop.is_set():
@@ -674,7 +675,7 @@ class _Supervisor:
                 what = (f"hosts {waiting} not ready" if waiting else
                         f"no publisher for {missing[0]}" if missing else
                         f"{heard}/{listeners} subscriptions hear the clock")
-                raise RunError(f"swarm did not come up within {self.options.ready_timeout_s:.0f} s "
+                raise RunError(f"swarm did not come up within {options.ready_timeout_s:.0f} s "
                                f"(--ready-timeout): {what}")
             executor.spin_once(timeout_sec=0.02)
         raise RunError("interrupted before the swarm came up")
