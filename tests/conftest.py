@@ -70,3 +70,16 @@ def swarm(*args: str, domain: int, timeout: float = 300.0, **kwargs) -> subproce
         env=dds.environment(domain), cwd=REPO, capture_output=True, text=True, timeout=timeout,
         **kwargs,
     )
+
+
+def children(pid: int) -> list[int]:
+    """The pids of the running child processes of ``pid`` (from /proc: a run's host processes)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out

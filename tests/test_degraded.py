@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import REPO, swarm
+from conftest import REPO, children, swarm
 
 from bringup_scripts import run as run_module
 from bringup_scripts.bag import bag_message_counts, bag_topics
@@ -25,13 +25,13 @@ from bringup_scripts.testing import SwarmBag, SwarmRunError, check_give_ups
 from swarm_ros import dds, topics
 
 
-def _children(pid: int) -> list[tuple[int, str]]:
-    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout.split()
+def _command_lines(pid: int) -> list[tuple[int, str]]:
+    """(pid, command line) of each child process of ``pid``."""
     found = []
-    for child in out:
+    for child in children(pid):
         try:
-            found.append((int(child), Path(f"/proc/{child}/cmdline").read_text().replace("\0", " ")))
-        except OSError:
+            found.append((child, Path(f"/proc/{child}/cmdline").read_text().replace("\0", " ")))
+        except OSError:  # it just ended
             continue
     return found
 
@@ -80,8 +80,8 @@ def test_a_robot_given_up_in_lockstep_is_said_recorded_and_reported(tmp_path: Pa
 
     try:
         _wait_for_clock(domain_id, 2.0, timeout_s=90)
-        controller = [pid for pid, cmd in _children(proc.pid) if "--node-index 2" in cmd]
-        assert len(controller) == 1, _children(proc.pid)
+        controller = [pid for pid, cmd in _command_lines(proc.pid) if "--node-index 2" in cmd]
+        assert len(controller) == 1, _command_lines(proc.pid)
         os.kill(controller[0], signal.SIGSTOP)  # the clock waits for it, then gives it up
         try:
             deadline = time.monotonic() + run_module.LOCKSTEP_TIMEOUT_S + 30.0

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import REPO, swarm
+from conftest import REPO, children, swarm
 
 from swarm_ros import dds, realtime
 
@@ -45,18 +45,6 @@ def test_swarm_run_refuses_a_bad_priority_in_one_line(domain_id: int) -> None:
     assert proc.stderr.strip() == "swarm: error: --realtime: real-time priority must be in 1..99, got 100"
 
 
-def _children(pid: int) -> list[int]:
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            out.append(int(stat.parent.name))
-    return out
-
-
 def _thread_policies(pid: int) -> list[tuple[str, int]]:
     policies = []
     for task in Path(f"/proc/{pid}/task").iterdir():
@@ -80,7 +68,7 @@ def test_every_thread_of_every_host_runs_under_sched_fifo(tmp_path: Path, domain
     try:
         deadline = time.monotonic() + 60
         while len(seen) < 2 and time.monotonic() < deadline and proc.poll() is None:
-            for child in _children(proc.pid):  # the host processes, once their DDS is up
+            for child in children(proc.pid):  # the host processes, once their DDS is up
                 policies = _thread_policies(child)
                 if len(policies) >= 5:
                     seen[child] = policies
