@@ -10,7 +10,7 @@ stepper's state (:class:`~formation_core.batch.BatchState`,
 :class:`~formation_core.batch.BatchMetrics`): it calls the very law functions the numpy batch
 calls (:mod:`formation_core.kinematics`, :mod:`~formation_core.leader`,
 :mod:`~formation_core.observer`, :mod:`~formation_core.follower`, :mod:`~formation_core.metrics`,
-:func:`formation_core.batch.wheel_command`), on a batch of one run whose values are traced
+:mod:`formation_core.steps`), on a batch of one run whose values are traced
 (:mod:`batch_engine.trace`), in the order :meth:`~formation_core.batch.BatchStepper.step` calls
 them; the trace is the graph of one tick of one run. It is emitted as the body of a loop over
 runs that the compiler vectorizes (with the C library's vector sin, cos, exp, ...: libmvec), and
@@ -44,13 +44,13 @@ import numpy as np
 
 from batch_engine.trace import C_FUNCTIONS, Trace, TraceError
 from formation_core import metrics
-from formation_core.adaptation import update_slip_estimate
 from formation_core.angles import components, stack_last
-from formation_core.batch import BatchLayout, BatchMetrics, BatchState, wheel_command
-from formation_core.follower import FollowerMode, follower_law, target_of
-from formation_core.kinematics import integrate_pose, unicycle_step
-from formation_core.leader import LeaderMode, leader_law, tracking_error
+from formation_core.batch import BatchLayout, BatchMetrics, BatchState
+from formation_core.follower import FollowerMode, target_of
+from formation_core.kinematics import integrate_pose, plant_wheels, unicycle_step
+from formation_core.leader import LeaderMode
 from formation_core.observer import EstimateArrays, carry, leader_state, observer_update
+from formation_core.steps import follower_step, leader_step
 from formation_core.swarm_model import SwarmConfig
 
 BLOCK = 64  # runs stepped together through every tick: their state stays in L1/L2
@@ -131,13 +131,6 @@ def _sources(nodes: list[EstimateArrays], index: np.ndarray) -> EstimateArrays:
                             for k, name in enumerate(EstimateArrays._fields)))
 
 
-def _adapt(mu: Any, rate: Any, adaptive: Any, h: float, bounds: tuple[float, float]) -> list[Any]:
-    """The slip estimate after a command, per wheel: as the batch's np.where(adaptive,
-    update_slip_estimate(...), mu)."""
-    stepped = components(update_slip_estimate(mu, rate, h, bounds))
-    return [np.where(adaptive > 0.5, s, m) for s, m in zip(stepped, components(mu), strict=True)]
-
-
 Outputs = list[tuple[str, int, int]]  # (space, slot, node): store node into slot of space
 
 
@@ -191,16 +184,14 @@ def trace_tick(config: SwarmConfig, lay: BatchLayout, sample_dt: float) -> tuple
     # 3. controllers: the leader, then every follower
     lgains = leader.leader_gains
     assert lgains is not None
-    if leader.zoh_compensation:
-        err = tracking_error(unicycle_step(pose[0], lv, lw, 0.5 * h),
-                             stack_last(tk["target_x"], tk["target_y"], tk["target_th"]))
-    else:
-        err = tracking_error(pose[0], stack_last(tk["target_x"], tk["target_y"], tk["target_th"]))
-    cmd = leader_law(err, tk["v_r"], tk["w_r"], tk["v_r_dot"], lgains, LeaderMode.ADAPTIVE,
-                     geometry.half_track_m)
+    target = stack_last(tk["target_x"], tk["target_y"], tk["target_th"])  # R_r, ahead with ZOH
     mu0 = stack_last(st["mu0.0"], st["mu0.1"])
-    wheels = [wheel_command(cmd.v_desired, cmd.omega_desired, mu0, leader)]
-    mus = [_adapt(mu0, cmd.slip_rate, cs["adaptive0"], h, lgains.slip_bounds)]
+    step = leader_step(mu0, pose[0], lv, lw, target, tk["v_r"], tk["w_r"], tk["v_r_dot"],
+                       gains=lgains, mode=LeaderMode.ADAPTIVE, geometry=geometry,
+                       horizon_s=0.5 * h if leader.zoh_compensation else 0.0, dt_s=h,
+                       adapt=cs["adaptive0"] > 0.5, reference_ahead=target)
+    wheels = [plant_wheels(step.v_command, step.omega_command, geometry)]
+    mus = [components(step.next_slip_estimate)]
     offsets = []
     if f:
         first = followers[0]
@@ -211,17 +202,14 @@ def trace_tick(config: SwarmConfig, lay: BatchLayout, sample_dt: float) -> tuple
                 *components(e.pose), e.v, e.omega, e.v_rate, e.omega_rate,
                 lay.offsets[i, 0], lay.offsets[i, 1], first.offset_frame)
             offsets.append((ox, oy))
-            own_pose, (v, w) = pose[1 + i], twist[1 + i]
-            target = stack_last(tx, ty, tth)
-            if first.zoh_compensation:
-                ferr = tracking_error(unicycle_step(own_pose, v, w, 0.5 * h),
-                                      unicycle_step(target, tv, tw, 0.5 * h))
-            else:
-                ferr = tracking_error(own_pose, target)
-            fcmd = follower_law(ferr, tv, tw, fgains, FollowerMode.ADAPTIVE, geometry.half_track_m)
-            mu = stack_last(st[f"mu{1 + i}.0"], st[f"mu{1 + i}.1"])
-            wheels.append(wheel_command(fcmd.v_desired, fcmd.omega_desired, mu, first))
-            mus.append(_adapt(mu, fcmd.slip_rate, cs[f"adaptive{1 + i}"], h, fgains.slip_bounds))
+            (v, w), mu = twist[1 + i], stack_last(st[f"mu{1 + i}.0"], st[f"mu{1 + i}.1"])
+            fstep = follower_step(mu, pose[1 + i], v, w, stack_last(tx, ty, tth), tv, tw,
+                                  gains=fgains, mode=FollowerMode.ADAPTIVE, geometry=geometry,
+                                  horizon_s=0.5 * h if first.zoh_compensation else 0.0, dt_s=h,
+                                  adapt=cs[f"adaptive{1 + i}"] > 0.5,
+                                  max_error_m=first.adaptation_max_error_m)
+            wheels.append(plant_wheels(fstep.v_command, fstep.omega_command, geometry))
+            mus.append(components(fstep.next_slip_estimate))
     # 4. the report's sums of squares
     late = tk["late"] > 0.5
     xy = [components(p)[:2] for p in pose]

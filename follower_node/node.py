@@ -27,22 +27,15 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from formation_core.adaptation import adapts_at, update_slip_estimate
-from formation_core.follower import (
-    FollowerMode,
-    OffsetFrame,
-    follower_law,
-    formation_target,
-)
-from formation_core.kinematics import WheelGeometry, compensated_twist, unicycle_step
-from formation_core.leader import tracking_error
+from formation_core.follower import FollowerMode, OffsetFrame, formation_target
+from formation_core.kinematics import WheelGeometry
 from formation_core.observer import LeaderEstimate
+from formation_core.steps import follower_step, valid_period
 from swarm_ros import cdr, convert, params, topics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
 from swarm_ros.runtime import Throttle, spin
 
-MAX_STEP_S = 0.1
 LIVE = ("offset_x_m", "offset_y_m", "offset_frame", "mode", "k1", "k2", "k3",
         "adaptation_gain_left", "adaptation_gain_right")
 
@@ -212,33 +205,26 @@ class FollowerNode(Node):
         dt = 0.0
         if self._last_step_s is not None:
             dt = t - self._last_step_s
-            if 0.0 < dt <= MAX_STEP_S:
+            if valid_period(dt):
                 self._period_s = dt
         self._last_step_s = t
         target = formation_target(est, self._offset, self._frame)
-        tpose = np.asarray(target.pose)
-        error = tracking_error(pose, tpose)
-        horizon = 0.5 * self._period_s if self._zoh else 0.0
-        law_error = error if horizon <= 0.0 else tracking_error(
-            unicycle_step(pose, v, w, horizon),
-            unicycle_step(tpose, target.v, target.omega, horizon))
-        cmd = follower_law(law_error, target.v, target.omega, self._gains, self._mode,
-                           self._geometry.half_track_m)
-        v_cmd, w_cmd = compensated_twist(cmd.v_desired, cmd.omega_desired, self.slip_estimate,
-                                         self._geometry)
-        if not convert.all_finite(v_cmd, w_cmd, cmd.slip_rate):
+        # anti-windup: where the safety filter changed the period's command, the gap is not slip
+        overridden = self._filter_acted_ns >= t_ns - int(round(dt * convert.NS_PER_S))
+        step = follower_step(
+            self.slip_estimate, pose, v, w, target.pose, target.v, target.omega,
+            gains=self._gains, mode=self._mode, geometry=self._geometry,
+            horizon_s=0.5 * self._period_s if self._zoh else 0.0, dt_s=dt,
+            adapt=not overridden, max_error_m=self._adapt_max_error_m)
+        if not step.finite():
             self._warn("law produced a non-finite command: stopping")
             self._hold(t_ns, False)
             return
-        self._publish_command(t_ns, v_cmd, w_cmd)
-        self._slip_pub.publish(convert.vector3_cdr(t_ns, self.slip_estimate))
-        self._error_pub.publish(convert.vector3_cdr(t_ns, error))
+        self._publish_command(t_ns, step.v_command, step.omega_command)
+        self._slip_pub.publish(convert.vector3_cdr(t_ns, step.slip_estimate))
+        self._error_pub.publish(convert.vector3_cdr(t_ns, step.error))
         self._offset_pub.publish(convert.vector3_cdr(t_ns, target.offset_world))
-        if self._mode is not FollowerMode.FIXED and 0.0 < dt <= MAX_STEP_S and \
-                adapts_at(error, self._adapt_max_error_m) and \
-                self._filter_acted_ns < t_ns - int(round(dt * convert.NS_PER_S)):
-            self.slip_estimate = update_slip_estimate(self.slip_estimate, cmd.slip_rate, dt,
-                                                      self._gains.slip_bounds)
+        self.slip_estimate = step.next_slip_estimate
 
     def _publish_command(self, t_ns: int, v: float, w: float) -> None:
         self._cmd_pub.publish(convert.twist_cdr(v, w, self._stamped, t_ns))

@@ -26,18 +26,3 @@ def update_slip_estimate(
     """
     stepped = reals(slip_estimate) + dt * reals(slip_rate)
     return np.clip(stepped, bounds[0], bounds[1])
-
-
-def adapts_at(error: ArrayLike, max_error_m: float) -> bool:
-    """Whether the slip estimate may adapt at tracking error ``error`` (x_e, y_e, ...): not while
-    the position error exceeds ``max_error_m`` (0: always adapts).
-
-    A robust modification beyond the paper, of the dead-zone kind: far from its target a robot is
-    dominated by the transient (a rejoin after a dropout, a big formation switch), saturates, and
-    the gradient law would read the gap as slip and wind the estimate up against its bounds. V2's
-    guarantee holds wherever the law adapts; frozen, the estimate simply keeps its last value.
-    """
-    if max_error_m <= 0.0:
-        return True
-    e = np.asarray(error, dtype=float)
-    return bool(np.hypot(e[0], e[1]) <= max_error_m)

@@ -42,18 +42,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from formation_core import metrics
-from formation_core.adaptation import update_slip_estimate
 from formation_core.angles import stack_last
-from formation_core.follower import FollowerMode, follower_law, target_of
-from formation_core.kinematics import (
-    ConstantSlip,
-    body_to_wheels,
-    clamp_wheel_speeds,
-    compensated_twist,
-    integrate_pose,
-    unicycle_step,
-)
-from formation_core.leader import LeaderMode, leader_law, tracking_error
+from formation_core.follower import FollowerMode, target_of
+from formation_core.kinematics import ConstantSlip, integrate_pose, plant_wheels
+from formation_core.leader import LeaderMode
 from formation_core.observer import (
     EstimateArrays,
     carry,
@@ -63,6 +55,7 @@ from formation_core.observer import (
     printed_update,
 )
 from formation_core.profiles import integrate_reference
+from formation_core.steps import follower_step, leader_step
 from formation_core.swarm_model import RobotConfig, SwarmConfig
 from formation_core.topology import Role
 
@@ -241,7 +234,7 @@ def layout(config: SwarmConfig) -> BatchLayout:
     _same(robots, "geometry", "every robot")
     if followers:
         for name in ("follower_gains", "observer_gains", "zoh_compensation", "offset_frame",
-                     "delay_aware"):
+                     "delay_aware", "adaptation_max_error_m"):
             _same(followers, name, "every follower")
     index = {r.name: k for k, r in enumerate(robots)}
     lists = []
@@ -555,22 +548,14 @@ def _command_leader(state: BatchState, lay: BatchLayout, pose_ref: FloatArray, r
     v_r, w_r = ref_vel[k]
     # as the node: v_r' is the backward difference of the last two reference samples
     v_r_dot = 0.0 if k == 0 else (v_r - ref_vel[k - 1, 0]) / h
-    pose = state.pose[:, 0]
-    if leader.zoh_compensation and k > 0:
-        horizon = 0.5 * h
-        err = tracking_error(unicycle_step(pose, state.twist[:, 0, 0], state.twist[:, 0, 1], horizon),
-                             unicycle_step(pose_ref, v_r, w_r, horizon))
-    else:
-        err = tracking_error(pose, pose_ref)
     # fixed and adaptive share the law; fixed runs just do not adapt (and believe mu = 1)
-    cmd = leader_law(err, v_r, w_r, v_r_dot, gains, LeaderMode.ADAPTIVE,
-                     leader.geometry.half_track_m)
-    mu = state.mu_hat[:, 0]
-    wheels = wheel_command(cmd.v_desired, cmd.omega_desired, mu, leader)
-    if k > 0:
-        state.mu_hat[:, 0] = np.where(adaptive[:, None],
-                                      update_slip_estimate(mu, cmd.slip_rate, h, gains.slip_bounds), mu)
-    return wheels
+    step = leader_step(
+        state.mu_hat[:, 0], state.pose[:, 0], state.twist[:, 0, 0], state.twist[:, 0, 1], pose_ref,
+        v_r, w_r, v_r_dot, gains=gains, mode=LeaderMode.ADAPTIVE, geometry=leader.geometry,
+        horizon_s=0.5 * h if leader.zoh_compensation and k > 0 else 0.0,
+        dt_s=h if k > 0 else 0.0, adapt=adaptive)
+    state.mu_hat[:, 0] = step.next_slip_estimate
+    return plant_wheels(step.v_command, step.omega_command, leader.geometry)
 
 
 def _command_followers(state: BatchState, lay: BatchLayout, wheels: FloatArray, commanded: NDArray[np.intp],
@@ -587,34 +572,16 @@ def _command_followers(state: BatchState, lay: BatchLayout, wheels: FloatArray, 
         e.pose[..., 0], e.pose[..., 1], e.pose[..., 2], e.v, e.omega, e.v_rate, e.omega_rate,
         lay.offsets[cols, 0], lay.offsets[cols, 1], frame)
     state.offset_world[:, cols] = stack_last(ox, oy)
-    own = state.pose[:, 1:][:, cols]
-    target = stack_last(tx, ty, tth)
-    ahead = state.stepped[commanded] & first.zoh_compensation  # from a follower's second command
-    if ahead.any():
-        horizon = 0.5 * h
-        twist = state.twist[:, 1:][:, cols]
-        err = tracking_error(unicycle_step(own, twist[..., 0], twist[..., 1], horizon),
-                             unicycle_step(target, tv, tw, horizon))
-        if not ahead.all():
-            err = np.where(ahead[:, None], err, tracking_error(own, target))
-    else:
-        err = tracking_error(own, target)
-    cmd = follower_law(err, tv, tw, gains, FollowerMode.ADAPTIVE, first.geometry.half_track_m)
-    mu = state.mu_hat[:, 1:][:, cols]
-    wheels[:, 1:][:, cols] = wheel_command(cmd.v_desired, cmd.omega_desired, mu, first)
-    adapt = adaptive[:, cols] & state.stepped[commanded]
-    state.mu_hat[:, 1:][:, cols] = np.where(
-        adapt[..., None], update_slip_estimate(mu, cmd.slip_rate, h, gains.slip_bounds), mu)
+    twist = state.twist[:, 1:][:, cols]
+    stepped = state.stepped[commanded]  # from a follower's second command: ahead, and adapting
+    step = follower_step(
+        state.mu_hat[:, 1:][:, cols], state.pose[:, 1:][:, cols], twist[..., 0], twist[..., 1],
+        stack_last(tx, ty, tth), tv, tw, gains=gains, mode=FollowerMode.ADAPTIVE,
+        geometry=first.geometry, horizon_s=np.where(stepped & first.zoh_compensation, 0.5 * h, 0.0),
+        dt_s=h, adapt=adaptive[:, cols] & stepped, max_error_m=first.adaptation_max_error_m)
+    wheels[:, 1:][:, cols] = plant_wheels(step.v_command, step.omega_command, first.geometry)
+    state.mu_hat[:, 1:][:, cols] = step.next_slip_estimate
     state.stepped[commanded] = True
-
-
-def wheel_command(v_d: Any, w_d: Any, mu_hat: FloatArray, robot: RobotConfig) -> FloatArray:
-    """Slip-compensated, clamped wheel speeds of desired twists (the controller's output)."""
-    geometry = robot.geometry
-    v_cmd, w_cmd = compensated_twist(v_d, w_d, mu_hat, geometry)
-    limited, _ = clamp_wheel_speeds(body_to_wheels(v_cmd, w_cmd, geometry),
-                                    geometry.max_wheel_speed_rad_s)
-    return limited
 
 
 def _copy(a: FloatArray) -> FloatArray:

@@ -122,6 +122,14 @@ def clamp_wheel_speeds(
     return u * scale[..., None], limited
 
 
+def plant_wheels(v: Real, omega: Real, geometry: WheelGeometry) -> FloatArray:
+    """The wheel speeds a plant applies for a commanded twist: the no-slip inverse, clamped
+    (:func:`clamp_wheel_speeds`) to the robot's limit."""
+    limited, _ = clamp_wheel_speeds(body_to_wheels(v, omega, geometry),
+                                    geometry.max_wheel_speed_rad_s)
+    return limited
+
+
 def _arc(x: Real, y: Real, theta: Real, end: Real, radius: Real) -> tuple[RealResult, RealResult]:
     """Position after turning from heading ``theta`` to ``end`` on a circle of signed radius."""
     return x + radius * (sin(end) - sin(theta)), y - radius * (cos(end) - cos(theta))

@@ -11,6 +11,8 @@ starting point of batch studies. One tick of period h at t_k = k h, as in the gr
 3. every controller answers odometry(t_k) with a command held over [t_k, t_{k+1}], evaluated half
    a period ahead when ZOH compensation is on (not on its first step, whose period it cannot
    know yet), and from its second step on updates its slip estimate with the period that ended.
+
+Each robot's step is the nodes' own (:mod:`formation_core.steps`); this module only orders them.
 """
 from __future__ import annotations
 
@@ -20,38 +22,17 @@ from typing import Any, cast
 import numpy as np
 from numpy.typing import NDArray
 
-from formation_core.follower import (
-    FollowerGains,
-    FollowerMode,
-    OffsetFrame,
-    follower_law,
-    formation_target,
-)
+from formation_core.follower import FollowerGains, FollowerMode, OffsetFrame, formation_target
 from formation_core.kinematics import (
     PlantState,
     SlipField,
     WheelGeometry,
-    body_to_wheels,
-    clamp_wheel_speeds,
-    compensated_twist,
     integrate_plant,
-    unicycle_step,
+    plant_wheels,
 )
-from formation_core.leader import (
-    LeaderGains,
-    LeaderMode,
-    lateral_weight,
-    leader_law,
-    lyapunov_v2,
-    tracking_error,
-)
-from formation_core.observer import (
-    LeaderEstimate,
-    ObserverGains,
-    from_leader_state,
-    initial_estimate,
-    observer_step,
-)
+from formation_core.leader import LeaderGains, LeaderMode, lateral_weight, lyapunov_v2
+from formation_core.observer import LeaderEstimate, ObserverGains, from_leader_state
+from formation_core.steps import ControllerStep, follower_step, leader_step, observe
 from formation_core.profiles import VelocityProfile, integrate_reference
 from formation_core.topology import Role
 
@@ -77,6 +58,7 @@ class RobotConfig:
     leader_mode: LeaderMode = LeaderMode.ADAPTIVE
     follower_gains: FollowerGains | None = None
     follower_mode: FollowerMode = FollowerMode.ADAPTIVE
+    adaptation_max_error_m: float = 0.0  # the follower's dead zone (0: none)
     offset: tuple[float, float] = (0.0, 0.0)
     offset_frame: OffsetFrame = OffsetFrame.WORLD
     observer_gains: ObserverGains | None = None
@@ -168,15 +150,9 @@ def simulate_swarm(config: SwarmConfig, duration_s: float) -> SwarmRun:
                     heard.append((w, e_j))
             if any(j == 0 for _, j in heard_by[f]) and leader_state_prev is not None:
                 heard.append((robots[f].leader_weight, leader_state_prev))
-            current = estimates[f]
             gains = robots[f].observer_gains
             assert gains is not None
-            if current is None:
-                if heard:
-                    new_estimates[f] = initial_estimate(heard, t)
-            else:
-                new_estimates[f] = observer_step(current, heard, gains, t,
-                                                 robots[f].delay_aware)
+            new_estimates[f] = observe(estimates[f], heard, gains, t, robots[f].delay_aware)
         estimates = new_estimates
         for f in range(1, count):
             e = estimates[f]
@@ -194,9 +170,10 @@ def simulate_swarm(config: SwarmConfig, duration_s: float) -> SwarmRun:
         for r_i, r in enumerate(robots):
             s = states[r_i]
             horizon = 0.5 * h if (r.zoh_compensation and stepped[r_i]) else 0.0
+            dt = h if stepped[r_i] else 0.0  # the period that ended, from the second step on
             if r.role is Role.LEADER:
-                v_d, w_d, rate = _leader_step(r, s, ref_pose, config.reference_profile, t, h,
-                                              horizon, mu_hat[0], out_v2, out_v1r, out_refvel, k)
+                step = _leader_step(r, s, ref_pose, config.reference_profile, t, h, horizon, dt,
+                                    mu_hat[0], out_v2, out_v1r, out_refvel, k)
             else:
                 est = estimates[r_i]
                 if est is None:
@@ -204,24 +181,15 @@ def simulate_swarm(config: SwarmConfig, duration_s: float) -> SwarmRun:
                     continue
                 target = formation_target(est, r.offset, r.offset_frame)
                 out_off[k, r_i] = target.offset_world
-                tpose = np.asarray(target.pose)
-                if horizon > 0.0:
-                    err = tracking_error(unicycle_step(s.pose, s.v, s.omega, horizon),
-                                         unicycle_step(tpose, target.v, target.omega, horizon))
-                else:
-                    err = tracking_error(s.pose, tpose)
                 assert r.follower_gains is not None
-                cmd = follower_law(err, target.v, target.omega, r.follower_gains, r.follower_mode,
-                                   r.geometry.half_track_m)
-                v_d, w_d, rate = cmd.v_desired, cmd.omega_desired, cmd.slip_rate
-            v_cmd, w_cmd = compensated_twist(v_d, w_d, mu_hat[r_i], r.geometry)
-            wheels[r_i], _ = clamp_wheel_speeds(body_to_wheels(v_cmd, w_cmd, r.geometry),
-                                                r.geometry.max_wheel_speed_rad_s)
-            adapt = stepped[r_i]
+                step = follower_step(
+                    mu_hat[r_i], s.pose, s.v, s.omega, target.pose, target.v, target.omega,
+                    gains=r.follower_gains, mode=r.follower_mode, geometry=r.geometry,
+                    horizon_s=horizon, dt_s=dt, adapt=True,
+                    max_error_m=r.adaptation_max_error_m)
+            wheels[r_i] = plant_wheels(step.v_command, step.omega_command, r.geometry)
+            mu_hat[r_i] = step.next_slip_estimate
             stepped[r_i] = True
-            if adapt and not _fixed(r):
-                bounds = (r.leader_gains or r.follower_gains).slip_bounds  # type: ignore[union-attr]
-                mu_hat[r_i] = np.clip(mu_hat[r_i] + h * rate, *bounds)
     return SwarmRun(names, cast(FloatArray, np.arange(n) * h), out_pose, out_twist, out_mu, out_est, out_off,
                     out_ref, out_refvel, out_v2, out_v1r)
 
@@ -233,30 +201,22 @@ def _unit_slip(r: RobotConfig) -> bool:
     return r.follower_mode is FollowerMode.FIXED
 
 
-def _fixed(r: RobotConfig) -> bool:
-    if r.role is Role.LEADER:
-        return r.leader_mode in (LeaderMode.FIXED, LeaderMode.OPEN_LOOP)
-    return r.follower_mode is FollowerMode.FIXED
-
-
-def _leader_step(r, s, ref_pose, profile, t, h, horizon, mu_hat, out_v2, out_v1r, out_refvel, k):
-    """The leader's command at tick k (and its Lyapunov bookkeeping)."""
+def _leader_step(r, s, ref_pose, profile, t, h, horizon, dt, mu_hat, out_v2, out_v1r, out_refvel,
+                 k) -> ControllerStep:
+    """The leader's step at tick k (and its Lyapunov bookkeeping)."""
     if profile is None:
-        return 0.0, 0.0, np.zeros(2)
+        return ControllerStep(0.0, 0.0, np.zeros(3), mu_hat, mu_hat, None)
     v_r, w_r, _, _ = profile.evaluate(t)
     out_refvel[k] = (v_r, w_r)
     # as the node: v_r' is the backward difference of the last two reference samples
     v_r_dot = 0.0 if k == 0 else (v_r - out_refvel[k - 1, 0]) / h
-    if r.leader_mode is LeaderMode.OPEN_LOOP:
-        return v_r, w_r, np.zeros(2)
     gains = r.leader_gains
-    err = tracking_error(s.pose, ref_pose)
-    mu_true = r.slip.ratios(t, s.pose[0], s.pose[1])
-    kappa = lateral_weight(v_r, v_r_dot, gains, r.leader_mode)[0]
-    out_v2[k] = lyapunov_v2(err, kappa, mu_hat, mu_true, gains.adaptation_gain)
-    if horizon > 0.0:
-        err = tracking_error(unicycle_step(s.pose, s.v, s.omega, horizon),
-                             unicycle_step(ref_pose, v_r, w_r, horizon))
-    cmd = leader_law(err, v_r, w_r, v_r_dot, gains, r.leader_mode, r.geometry.half_track_m)
-    out_v1r[k] = cmd.lyapunov_v1_rate
-    return cmd.v_desired, cmd.omega_desired, cmd.slip_rate
+    step = leader_step(mu_hat, s.pose, s.v, s.omega, ref_pose, v_r, w_r, v_r_dot, gains=gains,
+                       mode=r.leader_mode, geometry=r.geometry, horizon_s=horizon, dt_s=dt,
+                       adapt=True)
+    if step.law is not None:
+        mu_true = r.slip.ratios(t, s.pose[0], s.pose[1])
+        kappa = lateral_weight(v_r, v_r_dot, gains, r.leader_mode)[0]
+        out_v2[k] = lyapunov_v2(step.error, kappa, mu_hat, mu_true, gains.adaptation_gain)
+        out_v1r[k] = step.law.lyapunov_v1_rate
+    return step

@@ -19,16 +19,13 @@ from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
-from formation_core.adaptation import update_slip_estimate
-from formation_core.kinematics import WheelGeometry, compensated_twist, unicycle_step
-from formation_core.leader import LeaderMode, leader_law, tracking_error
+from formation_core.kinematics import WheelGeometry, unicycle_step
+from formation_core.leader import LeaderMode
+from formation_core.steps import leader_step, valid_period
 from swarm_ros import cdr, convert, params, topics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
 from swarm_ros.runtime import Throttle, spin
-
-MAX_STEP_S = 0.1  # a longer gap between odometry messages is not integrated into mu_hat
-
 
 class LeaderController(Node):
     def __init__(self, qos: NodeQoS = DEFAULT_QOS, **kwargs) -> None:
@@ -131,39 +128,21 @@ class LeaderController(Node):
         dt = 0.0
         if self._last_odom_ns is not None:
             dt = (t_ns - self._last_odom_ns) / convert.NS_PER_S
-            if 0.0 < dt <= MAX_STEP_S:
+            if valid_period(dt):
                 self._period_s = dt
         self._last_odom_ns = t_ns
         ref_now = unicycle_step(ref_pose, v_r, w_r, (t_ns - ref_t) / convert.NS_PER_S)
-        error = tracking_error(pose, ref_now)
-        if self._mode is LeaderMode.OPEN_LOOP:  # drive the reference's velocities as they are
-            v_cmd, w_cmd = compensated_twist(v_r, w_r, self.slip_estimate, self._geometry)
-            self._publish_command(t_ns, v_cmd, w_cmd)
-            self._slip_pub.publish(convert.vector3_cdr(t_ns, self.slip_estimate))
-            self._error_pub.publish(convert.vector3_cdr(t_ns, error))
-            return
-        horizon = 0.5 * self._period_s if self._zoh else 0.0
-        if horizon > 0.0:
-            law_error = tracking_error(
-                unicycle_step(pose, v, w, horizon), unicycle_step(ref_now, v_r, w_r, horizon)
-            )
-        else:
-            law_error = error
-        cmd = leader_law(law_error, v_r, w_r, self._v_r_dot, self._gains, self._mode,
-                         self._geometry.half_track_m)
-        v_cmd, w_cmd = compensated_twist(
-            cmd.v_desired, cmd.omega_desired, self.slip_estimate, self._geometry
-        )
-        if not convert.all_finite(v_cmd, w_cmd, cmd.slip_rate):
+        step = leader_step(
+            self.slip_estimate, pose, v, w, ref_now, v_r, w_r, self._v_r_dot, gains=self._gains,
+            mode=self._mode, geometry=self._geometry,
+            horizon_s=0.5 * self._period_s if self._zoh else 0.0, dt_s=dt, adapt=True)
+        if not step.finite():
             self._stop(t_ns, "law produced a non-finite command: stopping")
             return
-        self._publish_command(t_ns, v_cmd, w_cmd)
-        self._slip_pub.publish(convert.vector3_cdr(t_ns, self.slip_estimate))
-        self._error_pub.publish(convert.vector3_cdr(t_ns, error))
-        if 0.0 < dt <= MAX_STEP_S and self._mode is not LeaderMode.FIXED:
-            self.slip_estimate = update_slip_estimate(
-                self.slip_estimate, cmd.slip_rate, dt, self._gains.slip_bounds
-            )
+        self._publish_command(t_ns, step.v_command, step.omega_command)
+        self._slip_pub.publish(convert.vector3_cdr(t_ns, step.slip_estimate))
+        self._error_pub.publish(convert.vector3_cdr(t_ns, step.error))
+        self.slip_estimate = step.next_slip_estimate
 
     def _publish_command(self, t_ns: int, v: float, w: float) -> None:
         self._cmd_pub.publish(convert.twist_cdr(v, w, self._stamped, t_ns))

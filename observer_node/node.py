@@ -30,12 +30,8 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from formation_core.observer import (
-    LeaderEstimate,
-    from_leader_state,
-    initial_estimate,
-    observer_step,
-)
+from formation_core.observer import LeaderEstimate, from_leader_state
+from formation_core.steps import observe
 from swarm_ros import cdr, convert, links, params, ticks, topics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
@@ -217,12 +213,9 @@ class ObserverNode(Node):
                 self._warn("no live source: publishing no estimate")
             self._pub.publish(cdr.encode_no_estimate(t_ns, self._frame))
             return
-        if self.estimate is None or t - self.estimate.stamp_s > self._timeout_s:
-            estimate = initial_estimate(heard, t)  # first tick, or back from isolation
-        else:
-            estimate = observer_step(self.estimate, heard, self._gains, t, self._delay_aware)
-        e = estimate
-        if not convert.all_finite(e.pose, e.v, e.omega, e.pose_rate, e.v_rate, e.omega_rate):
+        estimate = observe(self.estimate, heard, self._gains, t, self._delay_aware,
+                           restart_after_s=self._timeout_s)
+        if estimate is None:
             self._warn("the observer step gave a non-finite estimate: restarting from the sources")
             self.estimate = None
             self._pub.publish(cdr.encode_no_estimate(t_ns, self._frame))

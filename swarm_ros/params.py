@@ -132,6 +132,7 @@ def swarm_config(
             robots.append(RobotConfig(
                 **common, follower_gains=follower_gains(params),
                 follower_mode=FollowerMode(params["mode"]), offset=r.offset,
+                adaptation_max_error_m=float(params["adaptation_max_error_m"]),
                 offset_frame=OffsetFrame(params["offset_frame"]),
                 observer_gains=observer_gains(observer_params),
                 leader_weight=float(observer_params["leader_weight"]),

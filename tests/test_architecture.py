@@ -137,3 +137,31 @@ def test_no_module_reaches_itself_through_its_imports() -> None:
         if v not in index:
             visit(v)
     assert not circles, "import circles: " + "; ".join(" <-> ".join(c) for c in circles)
+
+
+# the pieces of a step: a runner (node, model, batch, compiled engine) takes them through
+# formation_core.steps only, so that each step exists once
+STEP_PIECES = {"leader_law", "follower_law", "update_slip_estimate", "observer_step",
+               "initial_estimate", "compensated_twist", "tracking_error"}
+RUNNERS = sorted(m for m in MODULES
+                 if m.split(".")[0] in NODES | {"batch_engine"}
+                 or m in {"formation_core.swarm_model", "formation_core.batch"})
+
+
+def _names_imported(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(), str(path))
+    return {alias.name for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)
+            for alias in node.names}
+
+
+def test_the_runners_are_read() -> None:
+    assert {"leader_controller.node", "follower_node.node", "observer_node.node",
+            "formation_core.swarm_model", "formation_core.batch", "batch_engine.kernel"} <= set(RUNNERS)
+
+
+@pytest.mark.parametrize("module", RUNNERS)
+def test_a_runner_takes_each_step_whole(module: str) -> None:
+    """No node, model or batch evaluates a law, compensates or adapts by itself: it calls the
+    step of formation_core.steps, where the dead zone, the horizon and the projection live."""
+    pieces = sorted(_names_imported(MODULES[module]) & STEP_PIECES)
+    assert not pieces, f"{module} imports {pieces}: call formation_core.steps instead"

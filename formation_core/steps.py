@@ -1,0 +1,200 @@
+"""One step of each controller and of each observer, written once for every runner.
+
+A *step* is everything a controller does with one odometry message, or an observer at one tick:
+the runners (the nodes, one robot per message; the numpy model, one robot per call; the batch
+and its compiled engine, arrays over runs) only gather the inputs and pass the outputs on. What
+a step holds, so that no runner holds it:
+
+controller (:func:`leader_step`, :func:`follower_step`)
+  1. the tracking error at the odometry's time (what is published and judged), and the law's
+     error, half a control period ahead when ``horizon_s`` > 0 (the command is held for a
+     period, so its effect is centred there: zero-order-hold compensation);
+  2. the law (:mod:`formation_core.leader`, :mod:`formation_core.follower`);
+  3. the command, compensated by the current slip estimate (SPEC 1);
+  4. the slip adaptation: where ``adapt`` allows it (the runner's facts: the robot has a
+     control period behind it, its mode adapts, nothing overrode its command), over a period
+     that is one (0 < ``dt_s`` <= :data:`MAX_STEP_S`), and, for a follower, outside the dead
+     zone (no adaptation while the position error exceeds ``max_error_m``); projected on the
+     slip bounds;
+  5. whether the command is finite (:meth:`ControllerStep.finite`): a runner stops a robot whose
+     command is not.
+observer (:func:`observe`)
+  the choice between a first estimate (the mean of what is heard), a restart after isolation
+  and a step of the law, and the refusal of a non-finite result.
+
+Every argument may be one robot's (floats, a pose (3,), a slip estimate (2,)) or a batch's
+(arrays with leading dimensions); ``adapt`` and ``horizon_s`` may then be arrays over them.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from formation_core.adaptation import update_slip_estimate
+from formation_core.angles import FloatArray, Real, RealResult, components, is_batch, reals
+from formation_core.follower import FollowerCommand, FollowerGains, FollowerMode, follower_law
+from formation_core.kinematics import WheelGeometry, compensated_twist, unicycle_step
+from formation_core.leader import (
+    LeaderCommand,
+    LeaderGains,
+    LeaderMode,
+    leader_law,
+    tracking_error,
+)
+from formation_core.observer import (
+    LeaderEstimate,
+    ObserverGains,
+    initial_estimate,
+    observer_step,
+)
+
+MAX_STEP_S = 0.1  # a longer gap between two steps is not a control period: no adaptation over it
+
+
+@dataclass(frozen=True)
+class ControllerStep:
+    """What one controller step gives (floats for one robot, arrays over a batch)."""
+
+    v_command: RealResult  # [m/s] the slip-compensated twist to send
+    omega_command: RealResult  # [rad/s]
+    error: FloatArray  # (x_e, y_e, theta_e) to the target at the odometry's time
+    slip_estimate: FloatArray  # (..., 2) the estimate the command was compensated with
+    next_slip_estimate: FloatArray  # (..., 2) after this step's adaptation
+    law: LeaderCommand | FollowerCommand | None  # None: open loop (no law ran)
+
+    def finite(self) -> bool:
+        """Whether the command and the adaptation are finite (a runner stops the robot if not)."""
+        rates = [] if self.law is None else np.ravel(self.law.slip_rate).tolist()
+        values = [self.v_command, self.omega_command, *rates,
+                  *np.ravel(self.next_slip_estimate).tolist()]
+        return all(math.isfinite(float(x)) for x in values)
+
+
+def valid_period(dt_s: float) -> bool:
+    """Whether ``dt_s`` since the previous step is a control period (adaptation integrates it)."""
+    return 0.0 < dt_s <= MAX_STEP_S
+
+
+def errors(pose: ArrayLike, v: Real, omega: Real, target: ArrayLike, target_v: Real,
+           target_omega: Real, horizon_s: Real, target_ahead: ArrayLike | None = None
+           ) -> tuple[FloatArray, FloatArray]:
+    """The tracking error at the odometry's time and the law's: both robot and target carried
+    ``horizon_s`` ahead along their twists (where ``horizon_s`` > 0; an array selects per robot).
+    ``target_ahead``: the target already carried (a runner that has it for every run at once)."""
+    error = tracking_error(pose, target)
+    if not is_batch(horizon_s) and not horizon_s > 0.0:
+        return error, error
+    if target_ahead is None:
+        target_ahead = unicycle_step(target, target_v, target_omega, horizon_s)
+    ahead = tracking_error(unicycle_step(pose, v, omega, horizon_s), target_ahead)
+    if not is_batch(horizon_s):
+        return error, ahead
+    later = np.asanyarray(horizon_s) > 0.0
+    if later.all():
+        return error, ahead
+    return error, np.where(later[..., None], ahead, error)
+
+
+def adapted(slip_estimate: ArrayLike, slip_rate: ArrayLike, dt_s: float,
+            bounds: tuple[float, float], adapt: Any) -> FloatArray:
+    """The slip estimate after a step: adapted (projected on ``bounds``) where ``adapt`` holds."""
+    if not is_batch(adapt):
+        if adapt and valid_period(dt_s):
+            return update_slip_estimate(slip_estimate, slip_rate, dt_s, bounds)
+        return reals(slip_estimate)
+    if not valid_period(dt_s):
+        return reals(slip_estimate)
+    return np.where(np.asanyarray(adapt)[..., None],
+                    update_slip_estimate(slip_estimate, slip_rate, dt_s, bounds), slip_estimate)
+
+
+def may_adapt_at(error: ArrayLike, max_error_m: float) -> Any:
+    """Whether the step may adapt at tracking ``error``: not while the position error exceeds
+    ``max_error_m`` (0: it always may).
+
+    A robust modification beyond the paper, of the dead-zone kind: far from its target a robot is
+    dominated by the transient (a rejoin after a dropout, a big formation switch), saturates, and
+    the gradient law would read the gap as slip and wind the estimate up against its bounds. V2's
+    guarantee holds wherever the law adapts; frozen, the estimate keeps its last value.
+    """
+    if max_error_m <= 0.0:
+        return True
+    x, y, _ = components(error)
+    return x * x + y * y <= max_error_m * max_error_m
+
+
+def leader_step(
+    slip_estimate: ArrayLike, pose: ArrayLike, v: Real, omega: Real,
+    reference_pose: ArrayLike, v_r: Real, omega_r: Real, v_r_dot: Real, *,
+    gains: LeaderGains, mode: LeaderMode, geometry: WheelGeometry,
+    horizon_s: Real, dt_s: float, adapt: Any, reference_ahead: ArrayLike | None = None,
+) -> ControllerStep:
+    """The leader's step at its odometry (pose, v, omega) against the reference R_r at the same
+    time (pose, v_r, omega_r and v_r' of the reversible law); see the module docstring.
+    ``reference_ahead``: R_r already carried ``horizon_s`` ahead (:func:`errors`).
+
+    ``open_loop`` drives the reference's velocities compensated by the estimate, which never
+    adapts; ``fixed`` runs the law and never adapts (its estimate is 1, set by the runner).
+    """
+    mu = reals(slip_estimate)
+    error, law_error = errors(pose, v, omega, reference_pose, v_r, omega_r, horizon_s,
+                              reference_ahead)
+    if mode is LeaderMode.OPEN_LOOP:
+        v_cmd, w_cmd = compensated_twist(v_r, omega_r, mu, geometry)
+        return ControllerStep(v_cmd, w_cmd, error, mu, mu, None)
+    law = leader_law(law_error, v_r, omega_r, v_r_dot, gains, mode, geometry.half_track_m)
+    v_cmd, w_cmd = compensated_twist(law.v_desired, law.omega_desired, mu, geometry)
+    if mode is LeaderMode.FIXED:
+        adapt = False
+    return ControllerStep(v_cmd, w_cmd, error, mu,
+                          adapted(mu, law.slip_rate, dt_s, gains.slip_bounds, adapt), law)
+
+
+def follower_step(
+    slip_estimate: ArrayLike, pose: ArrayLike, v: Real, omega: Real,
+    target: ArrayLike, target_v: Real, target_omega: Real, *,
+    gains: FollowerGains, mode: FollowerMode, geometry: WheelGeometry,
+    horizon_s: Real, dt_s: float, adapt: Any, max_error_m: float = 0.0,
+) -> ControllerStep:
+    """A follower's step at its odometry (pose, v, omega) against its formation target (pose,
+    v, omega: :func:`formation_core.follower.target_of`); see the module docstring."""
+    mu = reals(slip_estimate)
+    error, law_error = errors(pose, v, omega, target, target_v, target_omega, horizon_s)
+    law = follower_law(law_error, target_v, target_omega, gains, mode, geometry.half_track_m)
+    v_cmd, w_cmd = compensated_twist(law.v_desired, law.omega_desired, mu, geometry)
+    if mode is FollowerMode.FIXED:
+        adapt = False
+    elif max_error_m > 0.0:
+        near = may_adapt_at(error, max_error_m)
+        adapt = (np.logical_and(adapt, near) if is_batch(near) or is_batch(adapt)
+                 else bool(adapt) and bool(near))
+    return ControllerStep(v_cmd, w_cmd, error, mu,
+                          adapted(mu, law.slip_rate, dt_s, gains.slip_bounds, adapt), law)
+
+
+def observe(
+    estimate: LeaderEstimate | None,
+    heard: Sequence[tuple[float, LeaderEstimate]],
+    gains: ObserverGains,
+    t_s: float,
+    delay_aware: bool = True,
+    restart_after_s: float = math.inf,
+) -> LeaderEstimate | None:
+    """An observer's estimate at tick ``t_s`` from its previous one and what it heard (weight,
+    estimate stamped at or before the previous tick).
+
+    A first estimate, or one older than ``restart_after_s`` (back from isolation), starts from
+    the weighted mean of what is heard; otherwise the law steps (with nothing heard, the estimate
+    coasts along its rates). None: nothing to start from, or a non-finite step result (the
+    observer then starts again from its sources).
+    """
+    if estimate is None or t_s - estimate.stamp_s > restart_after_s:
+        return initial_estimate(heard, t_s) if heard else None
+    new = observer_step(estimate, heard, gains, t_s, delay_aware)
+    values = (*new.pose, *new.pose_rate, new.v, new.v_rate, new.omega, new.omega_rate)
+    return new if all(math.isfinite(float(x)) for x in values) else None
