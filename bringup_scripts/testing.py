@@ -68,8 +68,8 @@ class SwarmBag:
     @cached_property
     def metrics(self) -> dict[str, Any]:
         """Everything ``swarm report --json`` prints."""
-        from bringup_scripts.bag import BagError
-        from bringup_scripts.report import ReportError, compute
+        from bringup_scripts.bags.writer import BagError
+        from bringup_scripts.report.metrics import ReportError, compute
 
         try:
             return compute(self.bag_dir)
@@ -78,9 +78,9 @@ class SwarmBag:
 
     @cached_property
     def series(self) -> dict[str, np.ndarray]:
-        """Per topic, rows sorted by stamp (see ``bringup_scripts.report.load_series``)."""
-        from bringup_scripts.bag import BagError
-        from bringup_scripts.report import ReportError, load_series
+        """Per topic, rows sorted by stamp (see ``bringup_scripts.report.metrics.load_series``)."""
+        from bringup_scripts.bags.writer import BagError
+        from bringup_scripts.report.metrics import ReportError, load_series
 
         try:
             return load_series(self.bag_dir)
@@ -95,7 +95,8 @@ class SwarmBag:
     @cached_property
     def topology(self) -> Topology | None:
         """The run's topology: the file given, else the bag's copy; None when there is neither."""
-        from bringup_scripts import run, topology_file
+        from bringup_scripts.bringup import supervisor as run
+        from bringup_scripts.bringup import topology_file
         from formation_core.topology import TopologyError
 
         source = self.topology_path
@@ -109,7 +110,7 @@ class SwarmBag:
             raise self._failure(exc) from None
 
     def _topology(self, needed_by: str) -> Topology:
-        from bringup_scripts import run
+        from bringup_scripts.bringup import supervisor as run
 
         if self.topology is None:
             raise SwarmBagError(
@@ -133,7 +134,7 @@ class SwarmBag:
         suffix = "/" + topics.REFERENCE
         leaders = sorted(t[1:-len(suffix)] for t in self.series if t.endswith(suffix))
         if len(leaders) != 1:
-            from bringup_scripts import run
+            from bringup_scripts.bringup import supervisor as run
 
             raise SwarmBagError(
                 f"{self.bag_dir}: which robot leads? the bag has no {run.TOPOLOGY_COPY} and "
@@ -182,7 +183,7 @@ class SwarmBag:
         only as the offset the follower publishes, so that says *which* of the topology's shapes
         holds at each stamp (the nearest one), never where the slot is.
         """
-        from bringup_scripts.formation import shape_offsets
+        from bringup_scripts.bringup.formation import shape_offsets
         from formation_core.follower import OffsetFrame
         from formation_core.metrics import resample
         from swarm_ros import params
@@ -248,7 +249,7 @@ def check_give_ups(bag: SwarmBag, expect_dropout: bool = False, what: str = "the
 def _run_bounded(args: list[str], env: dict[str, str], timeout_s: float,
                  what: str = "swarm run") -> subprocess.CompletedProcess:
     """``subprocess.run`` with a time-out after which the run is asked for its stacks (SIGUSR1,
-    bringup_scripts/run.py), then killed: the error says where it hung."""
+    bringup_scripts/bringup/supervisor.py), then killed: the error says where it hung."""
     with subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                           text=True) as proc:
         try:

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 from xml.etree import ElementTree
 
-from setuptools import setup
+from setuptools import find_packages, setup
 
 
 def setup_package(here: str, **own: Any) -> None:
@@ -29,7 +29,8 @@ def setup_package(here: str, **own: Any) -> None:
         maintainer=maintainer.text,
         maintainer_email=maintainer.get("email"),
         license=manifest.findtext("license"),
-        packages=[name],
+        # the package and its sub-packages (bringup_scripts' rooms), found through the symlink
+        packages=[name, *(f"{name}.{sub}" for sub in find_packages(str(Path(here).with_name(name))))],
         data_files=[
             ("share/ament_index/resource_index/packages", [f"resource/{name}"]),
             (f"share/{name}", ["package.xml"]),

@@ -74,7 +74,8 @@ def _floor(module: str) -> int:
 
 
 def test_the_house_is_read() -> None:
-    assert {"formation_core.leader", "swarm_ros.convert", "bringup_scripts.run"} <= set(MODULES)
+    assert {"formation_core.leader", "swarm_ros.convert",
+            "bringup_scripts.bringup.supervisor"} <= set(MODULES)
     assert "formation_core.leader" in GRAPH["leader_controller.node"]
 
 

@@ -27,7 +27,8 @@ from conftest import REPO, swarm
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bringup_scripts import cli, plan, topology_file
+from bringup_scripts import cli
+from bringup_scripts.bringup import plan, topology_file
 from formation_core.swarm_model import ModelError
 from formation_core.topology import Topology, TopologyError, parse_topology
 from swarm_ros.params import SET_BY_TOPOLOGY, swarm_config

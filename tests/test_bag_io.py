@@ -1,4 +1,4 @@
-"""Round trips, crash recovery and metadata of bringup_scripts.bag (no rclpy needed)."""
+"""Round trips, crash recovery and metadata of bringup_scripts.bags.writer (no rclpy needed)."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ import yaml
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from bringup_scripts.bag import (
+from bringup_scripts.bags.writer import (
     BagError,
     BagWriter,
     bag_message_counts,
@@ -252,8 +252,8 @@ def test_chunks_read_as_mcap_reads_them(tmp_path: Path, compression: str,
     from mcap.reader import make_reader
     from mcap.writer import CompressionType
 
-    import bringup_scripts.bag as bag_module
-    from bringup_scripts.bag import read_raw
+    import bringup_scripts.bags.writer as bag_module
+    from bringup_scripts.bags.writer import read_raw
 
     kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
             "none": CompressionType.NONE}[compression]
@@ -323,7 +323,7 @@ CRASH_WRITER = textwrap.dedent("""
     import sys, time
     sys.path.insert(0, sys.argv[2])
     from rosbags.typesys import Stores, get_typestore
-    from bringup_scripts.bag import BagWriter, qos_profile_yaml
+    from bringup_scripts.bags.writer import BagWriter, qos_profile_yaml
     ts = get_typestore(Stores.ROS2_JAZZY)
     Twist, Vector3 = ts.types["geometry_msgs/msg/Twist"], ts.types["geometry_msgs/msg/Vector3"]
     w = BagWriter(sys.argv[1], chunk_size=16 * 1024, flush_period_s=0.2)

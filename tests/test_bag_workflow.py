@@ -16,7 +16,7 @@ import pytest
 from conftest import REPO, swarm
 from rosbags.highlevel import AnyReader
 
-from bringup_scripts.bag import (
+from bringup_scripts.bags.writer import (
     BagError,
     bag_message_counts,
     read_messages,

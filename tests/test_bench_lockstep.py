@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from bringup_scripts.bench_lockstep import LockstepRun, table
+from bringup_scripts.bench.lockstep import LockstepRun, table
 from swarm_ros import dds
 
 REPO = Path(__file__).resolve().parents[1]

@@ -17,8 +17,8 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from rosbags.highlevel import AnyReader
 
-from bringup_scripts import bench_recorder
-from bringup_scripts.bag import _McapFile, bag_message_counts, read_messages
+from bringup_scripts.bags.writer import _McapFile, bag_message_counts, read_messages
+from bringup_scripts.bench import recorder as bench_recorder
 from swarm_ros import dds
 
 SMOKE_MESSAGES = int(bench_recorder.SMOKE["rate"] * bench_recorder.SMOKE["seconds"])
@@ -26,7 +26,7 @@ SMOKE_PUBLISHERS = int(bench_recorder.SMOKE["publishers"])
 
 
 def bench(*args: str, domain: int, timeout: float = 180.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "bringup_scripts.bench_recorder", *args,
+    return subprocess.run([sys.executable, "-m", "bringup_scripts.bench.recorder", *args,
                            "--domain-id", str(domain)], env=dds.environment(domain), cwd=REPO,
                           capture_output=True, text=True, timeout=timeout)
 
@@ -172,8 +172,8 @@ def test_reader_thread_records_then_reports_a_failed_write(tmp_path: Path, domai
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
 
-    from bringup_scripts.bag import BagError, BagWriter
-    from bringup_scripts.recorder import Recorder, drain
+    from bringup_scripts.bags.recorder import Recorder, drain
+    from bringup_scripts.bags.writer import BagError, BagWriter
     from swarm_ros import qos
 
     dds.configure(domain_id)
@@ -234,7 +234,7 @@ def test_deferred_metadata_one_rewrite_and_the_crash_contract(tmp_path: Path,
     listed in metadata.yaml before it reaches the MCAP; the parsed QoS is what metadata.yaml holds."""
     import yaml
 
-    from bringup_scripts.bag import BagWriter, qos_profile_yaml
+    from bringup_scripts.bags.writer import BagWriter, qos_profile_yaml
 
     def listed() -> list[str]:
         info = yaml.safe_load((tmp_path / "bag" / "metadata.yaml").read_text())

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from bringup_scripts import bench_scale, topology_file
+from bringup_scripts.bench import scale as bench_scale
+from bringup_scripts.bringup import topology_file
 from formation_core.topology import parse_topology
 from swarm_ros import dds, params
 

@@ -13,7 +13,8 @@ import pytest
 import yaml
 from conftest import REPO, swarm
 
-from bringup_scripts import plan, report, topology_file
+from bringup_scripts.bringup import plan, topology_file
+from bringup_scripts.report import metrics as report
 from formation_core.topology import Driver, TopologyError
 from swarm_ros import dds
 

@@ -10,8 +10,9 @@ import pytest
 import yaml
 from conftest import swarm
 
-from bringup_scripts import golden, topology_file
-from bringup_scripts.report import compute
+from bringup_scripts.bringup import topology_file
+from bringup_scripts.report import golden
+from bringup_scripts.report.metrics import compute
 
 
 def _stored(name: str) -> dict:
@@ -54,7 +55,7 @@ def test_refresh_refuses_a_run_that_breaks_a_promise(tmp_path: Path,
     monkeypatch.setattr(golden, "GOLDEN_DIR", tmp_path / "golden")
     monkeypatch.setattr(golden, "record", lambda name, out_dir, domain_id=None: Path(
         shutil.copytree(real / name, out_dir / name)))
-    import bringup_scripts.report as report
+    import bringup_scripts.report.metrics as report
 
     true_compute = report.compute
     monkeypatch.setattr(report, "compute", lambda bag: {**true_compute(bag), "leader_rmse_m": 0.5})

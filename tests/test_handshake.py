@@ -1,13 +1,13 @@
 """The pieces of a swarm spread over several bringups that need no network: which interfaces a
 DDS profile allows and whether they can carry DDS (swarm_ros.dds), and how a host decides that
-the other bringups' readers hear its writers (bringup_scripts.host._Peers)."""
+the other bringups' readers hear its writers (bringup_scripts.bringup.host._Peers)."""
 from __future__ import annotations
 
 import json
 from pathlib import Path
 from types import SimpleNamespace
 
-from bringup_scripts.host import _Peers, _readers
+from bringup_scripts.bringup.host import _Peers, _readers
 from swarm_ros import dds
 
 
@@ -84,7 +84,7 @@ def test_a_host_is_served_once_every_other_bringup_is_heard_and_its_readers_matc
 
 
 def test_a_replay_does_not_repeat_the_recorded_handshake() -> None:
-    from bringup_scripts.replay import ReplayOptions, select_topics
+    from bringup_scripts.bags.replay import ReplayOptions, select_topics
 
     bag = {"/clock": "rosgraph_msgs/msg/Clock", "/leader/odom": "nav_msgs/msg/Odometry",
            "/swarm/bringups": "std_msgs/msg/String"}
@@ -96,7 +96,7 @@ def test_a_replay_does_not_repeat_the_recorded_handshake() -> None:
 
 
 def test_announcements_round_trip_and_refuse_what_is_not_one() -> None:
-    from bringup_scripts import announcements as ann
+    from bringup_scripts.bringup import announcements as ann
 
     data = ann.encode("triangle", "host_b", ["f1", "f2"], {"/leader/odom": 2}, True)
     assert ann.decode(data, "triangle") == ann.Announcement(

@@ -15,8 +15,8 @@ import yaml
 from conftest import REPO, swarm
 from rosbags.highlevel import AnyReader
 
-from bringup_scripts import plan, topology_file
-from bringup_scripts.report import load_series
+from bringup_scripts.bringup import plan, topology_file
+from bringup_scripts.report.metrics import load_series
 from swarm_ros import dds
 
 with warnings.catch_warnings():
@@ -202,7 +202,7 @@ def test_one_process_per_node_runs_the_same_scenario(tmp_path: Path, domain_id: 
     assert proc.returncode == 0, proc.stderr
     logs = sorted(p.name for p in (tmp_path / "split.logs").glob("*.log"))
     assert logs == ["host_0.log", "host_1.log", "host_2.log"]  # sim, reference, controller
-    from bringup_scripts.golden import GOLDEN_DIR, differences
+    from bringup_scripts.report.golden import GOLDEN_DIR, differences
 
     # three processes, same lockstep result as the one-process golden run
     assert differences(GOLDEN_DIR / "leader", tmp_path / "split", atol=1e-6) == []

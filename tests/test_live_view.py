@@ -16,8 +16,8 @@ import pytest
 import websockets
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from bringup_scripts import live_view, topology_file
-from bringup_scripts.live_view import MARKERS_TOPIC, MARKERS_TYPE, FoxgloveBridge, markers
+from bringup_scripts.bringup import live_view, topology_file
+from bringup_scripts.bringup.live_view import MARKERS_TOPIC, MARKERS_TYPE, FoxgloveBridge, markers
 from swarm_ros import convert, dds, qos, topics
 
 REPO = Path(__file__).resolve().parents[1]
@@ -304,7 +304,7 @@ def test_markers_leave_out_what_is_unknown_or_not_finite() -> None:
 
 
 def test_bridge_topics_are_the_recorded_ones_plus_the_markers() -> None:
-    from bringup_scripts import plan
+    from bringup_scripts.bringup import plan
 
     topo = topology_file.load("triangle.yaml")
     got = live_view.bridge_topics(topo)
@@ -434,8 +434,8 @@ def test_recorder_hook_feeds_the_bridge_with_the_live_markers(domain_id: int, tm
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    from bringup_scripts.bag import BagWriter
-    from bringup_scripts.recorder import Recorder
+    from bringup_scripts.bags.recorder import Recorder
+    from bringup_scripts.bags.writer import BagWriter
 
     dds.configure(domain_id)
     t = triangle_inputs()

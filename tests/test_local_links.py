@@ -169,8 +169,8 @@ def test_each_robot_answers_its_odometry_before_the_next_robot_moves(contexts: A
     from rclpy.experimental import EventsExecutor
     from rosgraph_msgs.msg import Clock
 
-    from bringup_scripts import plan, topology_file
-    from bringup_scripts.host import build_nodes
+    from bringup_scripts.bringup import plan, topology_file
+    from bringup_scripts.bringup.host import build_nodes
     from swarm_ros import qos
     from swarm_ros.convert import raw_stamp_ns
 

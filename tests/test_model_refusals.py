@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 import yaml
 
-from bringup_scripts import tables, topology_file
+from bringup_scripts.bringup import topology_file
+from bringup_scripts.report import tables
 from formation_core.batch import BatchError, runs_of
 from formation_core.kinematics import ConstantSlip
 from formation_core.slip import VaryingSlip

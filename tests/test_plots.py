@@ -1,4 +1,4 @@
-"""Figures and summary of ``bringup_scripts.plots`` from real recorded bags (short lockstep runs)."""
+"""Figures and summary of ``bringup_scripts.report.plots`` from real recorded bags (short lockstep runs)."""
 from __future__ import annotations
 
 from collections.abc import Callable
@@ -12,7 +12,8 @@ from conftest import swarm
 from matplotlib.colors import same_color
 from matplotlib.figure import Figure
 
-from bringup_scripts import plots, report  # selects the Agg backend
+from bringup_scripts.report import metrics as report
+from bringup_scripts.report import plots  # selects the Agg backend
 from bringup_scripts.testing import next_domain
 
 # module fixtures (recorded runs) made once: one pytest-xdist worker takes the module

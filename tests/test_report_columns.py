@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
-from bringup_scripts import report
-from bringup_scripts.bag import BagWriter
+from bringup_scripts.bags.writer import BagWriter
+from bringup_scripts.report import metrics as report
 from swarm_ros import cdr, topics
 
 TS = get_typestore(Stores.ROS2_JAZZY)
@@ -69,7 +69,7 @@ def test_column_series_equal_message_by_message_ones(bag: Path,
 
 
 def test_only_topics_of_one_layout_are_read_as_columns(bag: Path) -> None:
-    from bringup_scripts.bag import read_raw
+    from bringup_scripts.bags.writer import read_raw
 
     datas: dict[str, list[bytes]] = {}
     for m in read_raw(bag):

@@ -7,7 +7,10 @@ import numpy as np
 import pytest
 import yaml
 
-from bringup_scripts import golden, report, robustness, topology_file
+from bringup_scripts.bench import robustness
+from bringup_scripts.bringup import topology_file
+from bringup_scripts.report import golden
+from bringup_scripts.report import metrics as report
 from bringup_scripts.testing import run_swarm
 from formation_core.kinematics import ConstantSlip
 from formation_core.slip import VaryingSlip, slip_field

@@ -142,7 +142,8 @@ def test_build_installs_ament_packages_with_entry_points_on_the_venv_python(work
 def test_installed_code_and_data_files_are_found_in_the_install(workspace: Workspace) -> None:
     out = workspace.python(
         "from ament_index_python.packages import get_package_prefix, get_package_share_directory\n"
-        "import bringup_scripts.topology_file as tf, swarm_ros.dds as dds, swarm_ros.params as params\n"
+        "import bringup_scripts.bringup.topology_file as tf, swarm_ros.dds as dds\n"
+        "import swarm_ros.params as params\n"
         f"for name in {PACKAGES!r}:\n"
         "    print(name, get_package_prefix(name), __import__(name).__file__)\n"
         "print('nav_msgs', get_package_share_directory('nav_msgs'))\n"

@@ -16,13 +16,13 @@ from types import SimpleNamespace
 
 import pytest
 
-from bringup_scripts import run as run_module
-from bringup_scripts import topology_file
+from bringup_scripts.bringup import supervisor as run_module
+from bringup_scripts.bringup import topology_file
 from bringup_scripts.testing import SwarmRunError, _run_bounded
 from formation_core.observer import LeaderEstimate
 from swarm_ros import cdr
 
-# a process that hangs as a host could (its stacks on SIGUSR1, as bringup_scripts/host.py does)
+# a process that hangs as a host could (its stacks on SIGUSR1, as bringup_scripts/bringup/host.py does)
 HUNG = ("import faulthandler, signal, sys, time\n"
         "faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True)\n"
         "print('up', flush=True)\n"
@@ -123,7 +123,7 @@ def test_a_run_that_hangs_is_killed_and_says_where(tmp_path: Path) -> None:
 def test_a_restart_keeps_what_the_robot_had_learned() -> None:
     """``--param`` reaches the node that declares it, also when the plan left it at its default
     (the restart of a killed robot passes its last slip estimate this way)."""
-    from bringup_scripts import plan
+    from bringup_scripts.bringup import plan
 
     launches = plan.plan_nodes(topology_file.load("triangle.yaml"), {"f2"})
     assert all("initial_slip_estimate" not in dict(n.parameters) for n in launches)
@@ -194,7 +194,7 @@ def test_a_restarted_robot_that_never_answers_in_full_is_no_longer_waited_for() 
 
 
 def test_a_host_given_malformed_reader_counts_fails_in_one_line() -> None:
-    proc = subprocess.run([sys.executable, "-m", "bringup_scripts.host", "triangle.yaml",
+    proc = subprocess.run([sys.executable, "-m", "bringup_scripts.bringup.host", "triangle.yaml",
                            "--expect-readers", "[1, 2"], capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == 2
@@ -204,7 +204,7 @@ def test_a_host_given_malformed_reader_counts_fails_in_one_line() -> None:
 
 WATCHED = ("import sys, time\n"
            "from pathlib import Path\n"
-           "from bringup_scripts import run\n"
+           "from bringup_scripts.bringup import supervisor as run\n"
            "run.TEARDOWN_TIMEOUT_S = 0.5\n"
            "watchdog = run._TeardownWatchdog(Path(sys.argv[1]))\n"
            "watchdog.bag_closed = True\n"

@@ -12,9 +12,9 @@ import pytest
 import yaml
 from conftest import swarm
 
-from bringup_scripts import topology_file
-from bringup_scripts.bag import read_messages
-from bringup_scripts.report import load_series
+from bringup_scripts.bags.writer import read_messages
+from bringup_scripts.bringup import topology_file
+from bringup_scripts.report.metrics import load_series
 from formation_core.safety import SafetyParams
 from swarm_ros.params import check_safety_overrides
 

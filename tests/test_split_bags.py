@@ -22,8 +22,9 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 from rosbags.highlevel import AnyReader
 
-from bringup_scripts import bag_info, cli, report
-from bringup_scripts.bag import (
+from bringup_scripts import cli
+from bringup_scripts.bags import info as bag_info
+from bringup_scripts.bags.writer import (
     BagError,
     BagWriter,
     RawMessage,
@@ -34,6 +35,7 @@ from bringup_scripts.bag import (
     read_raw,
     recover_bag,
 )
+from bringup_scripts.report import metrics as report
 
 REPO = Path(__file__).resolve().parents[1]
 GOLDEN = REPO / "bags" / "golden" / "triangle"
@@ -245,7 +247,7 @@ def test_files_written_by_bag_writer_and_a_type_conflict(tmp_path: Path) -> None
 
 def test_replay_publishes_the_messages_of_both_files(tmp_path: Path) -> None:
     """What ``swarm replay`` publishes (its playing loop, with publishers that only record)."""
-    from bringup_scripts.replay import ReplayOptions, _play_once, select_topics
+    from bringup_scripts.bags.replay import ReplayOptions, _play_once, select_topics
 
     class Recorder:
         def __init__(self, topic: str, out: list[tuple[str, bytes]]) -> None:

@@ -15,8 +15,8 @@ import pytest
 import yaml
 from conftest import REPO, swarm
 
-from bringup_scripts import topology_file
-from bringup_scripts.report import load_series
+from bringup_scripts.bringup import topology_file
+from bringup_scripts.report.metrics import load_series
 from swarm_ros import dds
 
 pytestmark = pytest.mark.graph
@@ -62,7 +62,7 @@ def test_other_shapes_converge(swarm_run, name: str) -> None:
 
 
 def test_adaptive_beats_fixed_at_severe_slip(tmp_path: Path, domain_id: int) -> None:
-    from bringup_scripts.tables import variant
+    from bringup_scripts.report.tables import variant
 
     source = topology_file.resolve("triangle.yaml")
     results = {}

@@ -138,7 +138,7 @@ def _hosts_alive(domain_id: int) -> list[int]:
             environ = (proc / "environ").read_bytes().split(b"\0")
         except OSError:
             continue
-        if b"bringup_scripts.host" in cmdline and f"ROS_DOMAIN_ID={domain_id}".encode() in environ:
+        if b"bringup_scripts.bringup.host" in cmdline and f"ROS_DOMAIN_ID={domain_id}".encode() in environ:
             alive.append(int(proc.name))
     return alive
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bringup_scripts import topology_file
+from bringup_scripts.bringup import topology_file
 from formation_core.topology import Role, TopologyError
 
 LEADER_ONLY = """

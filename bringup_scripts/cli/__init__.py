@@ -14,8 +14,8 @@ from swarm_ros import realtime
 
 
 def _run(args: argparse.Namespace) -> int:
-    from bringup_scripts import report
-    from bringup_scripts.run import RunOptions, run
+    from bringup_scripts.bringup.supervisor import RunOptions, run
+    from bringup_scripts.report import metrics as report
 
     if not realtime.enter_or_say(args.realtime):  # before any thread or process: they inherit it
         return 2
@@ -64,7 +64,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from bringup_scripts.replay import ReplayOptions, parse_remaps, parse_wait_for, replay
+    from bringup_scripts.bags.replay import ReplayOptions, parse_remaps, parse_wait_for, replay
 
     options = ReplayOptions(rate=args.rate, topics=args.topics or (), exclude=args.exclude or (),
                             remap=parse_remaps(args.remap or []), loop=args.loop,
@@ -83,7 +83,7 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    from bringup_scripts.record import record
+    from bringup_scripts.bags.record import record
 
     count, path = record(Path(args.bag), args.topics or None, args.domain_id, args.sim_time,
                          quiet=args.quiet)
@@ -93,7 +93,7 @@ def _record(args: argparse.Namespace) -> int:
 
 
 def _recover(args: argparse.Namespace) -> int:
-    from bringup_scripts.bag import recover_bag
+    from bringup_scripts.bags.writer import recover_bag
 
     count = recover_bag(Path(args.bag))
     print(f"swarm: {args.bag}: {count} messages readable")
@@ -101,7 +101,7 @@ def _recover(args: argparse.Namespace) -> int:
 
 
 def _golden(args: argparse.Namespace) -> int:
-    from bringup_scripts import golden
+    from bringup_scripts.report import golden
 
     if args.refresh:
         for path in golden.refresh(args.domain_id):
@@ -120,12 +120,12 @@ def _golden(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from bringup_scripts import report
+    from bringup_scripts.report import metrics as report
 
     metrics = report.compute(Path(args.bag))
     print(report.to_json(metrics) if args.json else report.format_text(metrics))
     if args.plots:
-        from bringup_scripts import plots
+        from bringup_scripts.report import plots
 
         for path in plots.write_figures(Path(args.bag), Path(args.plots)):
             print(f"wrote {path}", file=sys.stderr)
@@ -133,7 +133,7 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from bringup_scripts import bag_info
+    from bringup_scripts.bags import info as bag_info
 
     info = bag_info.describe(Path(args.bag))
     print(bag_info.to_json(info) if args.json else bag_info.format_text(info))
@@ -141,7 +141,7 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from bringup_scripts import check, topology_file
+    from bringup_scripts.bringup import check, topology_file
 
     topology = topology_file.load(args.topology)
     print(check.describe(topology, str(topology_file.resolve(args.topology))))
@@ -149,7 +149,7 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _formation(args: argparse.Namespace) -> int:
-    from bringup_scripts import formation, topology_file
+    from bringup_scripts.bringup import formation, topology_file
 
     topology = topology_file.load(args.topology)
     offsets = formation.shape_offsets(topology, args.shape)
@@ -161,7 +161,7 @@ def _formation(args: argparse.Namespace) -> int:
 
 
 def _tables(args: argparse.Namespace) -> int:
-    from bringup_scripts import tables
+    from bringup_scripts.report import tables
 
     say = (lambda _: None) if args.quiet else (lambda line: print(line, file=sys.stderr))
     if not args.fast and (args.runs is not None or args.seed is not None or args.engine is not None):
@@ -192,7 +192,7 @@ def _tables(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from bringup_scripts import bench
+    from bringup_scripts.bench import model as bench
 
     if args.what == "observer":
         duration = 30.0 if args.duration is None else args.duration
@@ -380,7 +380,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--engine", choices=("numpy", "compiled", "both"), default=None,
                    help="the engine(s) to measure (default both)")
     q.set_defaults(func=_bench)
-    from bringup_scripts import bench_lockstep, bench_recorder, bench_scale
+    from bringup_scripts.bench import lockstep as bench_lockstep
+    from bringup_scripts.bench import recorder as bench_recorder
+    from bringup_scripts.bench import scale as bench_scale
 
     q = benches.add_parser("lockstep", help="a topology (the triangle) in lockstep through the "
                                             "full graph: wall time against the 6 s target")
@@ -454,11 +456,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from bringup_scripts.bag import BagError
-    from bringup_scripts.formation import FormationError
-    from bringup_scripts.replay import ReplayError
-    from bringup_scripts.report import ReportError
-    from bringup_scripts.run import RunError, RunOptionError
+    from bringup_scripts.bags.replay import ReplayError
+    from bringup_scripts.bags.writer import BagError
+    from bringup_scripts.bringup.formation import FormationError
+    from bringup_scripts.bringup.supervisor import RunError, RunOptionError
+    from bringup_scripts.report.metrics import ReportError
     from formation_core.batch import BatchError
     from formation_core.swarm_model import ModelError
     from swarm_ros.dds import DdsConfigError
@@ -479,7 +481,3 @@ def main(argv: list[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # no second error when Python flushes at exit
         return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,9 +1,9 @@
 """Robustness studies beyond the paper, through the real graph in lockstep (figures, not asserts).
 
-``python -m bringup_scripts.robustness links``    formation RMSE vs link loss and delay (triangle)
-``python -m bringup_scripts.robustness patches``  adaptive vs fixed across slip patches, and how fast
+``python -m bringup_scripts.bench.robustness links``    formation RMSE vs link loss and delay (triangle)
+``python -m bringup_scripts.bench.robustness patches``  adaptive vs fixed across slip patches, and how fast
                                                   the slip estimate re-settles after each change
-``python -m bringup_scripts.robustness sensing``  formation RMSE vs pose noise and measurement delay
+``python -m bringup_scripts.bench.robustness sensing``  formation RMSE vs pose noise and measurement delay
 
 Each variant is a topology file derived from a shipped one, run with ``swarm run --lockstep``
 (own DDS domain each, ``--jobs`` at a time) and judged from its bag.
@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from bringup_scripts import topology_file
+from bringup_scripts.bringup import topology_file
 from bringup_scripts.testing import SwarmBag, run_swarm
 from swarm_ros import dds, topics
 
@@ -171,7 +171,7 @@ STUDIES = {"links": links_study, "patches": patches_study, "sensing": sensing_st
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m bringup_scripts.robustness")
+    parser = argparse.ArgumentParser(prog="python -m bringup_scripts.bench.robustness")
     parser.add_argument("study", choices=sorted(STUDIES))
     parser.add_argument("--duration", type=float, default=60.0)
     parser.add_argument("--jobs", type=int, default=2)

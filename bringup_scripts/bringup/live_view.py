@@ -27,7 +27,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from bringup_scripts import bag, plan
+from bringup_scripts.bags import writer as bag
+from bringup_scripts.bringup import plan
 from formation_core.angles import quaternion_from_yaw
 from formation_core.topology import Role, Topology
 from swarm_ros import convert, params, qos, topics

@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from bringup_scripts.bag import BagError, bag_topics, read_raw
+from bringup_scripts.bags.writer import BagError, bag_topics, read_raw
 from swarm_ros import convert, dds, topics
 
 START_MATCH_TIMEOUT_S = 10.0
@@ -103,7 +103,7 @@ def replay(bag_dir: str | Path, options: ReplayOptions,
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
 
-    from bringup_scripts.recorder import message_class
+    from bringup_scripts.bags.recorder import message_class
 
     context = Context()
     rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from bringup_scripts.topology_file import NODE_KINDS
+from bringup_scripts.bringup.topology_file import NODE_KINDS
 from formation_core.swarm_model import simulate_swarm
 from formation_core.topology import parse_topology
 from swarm_ros import params
@@ -115,7 +115,7 @@ def batch_throughput(sizes: tuple[int, ...], duration_s: float, topology: str = 
     period (plant, observer, controller, metrics), counted as runs x robots x periods. A
     compiled kernel is built (or loaded) before anything is timed."""
     from batch_engine import simulate_batch
-    from bringup_scripts import topology_file
+    from bringup_scripts.bringup import topology_file
     from formation_core.batch import runs_of
 
     defaults = {kind: params.node_defaults(node) for kind, node in NODE_KINDS.items()}
@@ -145,7 +145,7 @@ def kernel_build(topology: str) -> dict[str, Any]:
     from pathlib import Path
 
     from batch_engine import kernel as batch_kernel
-    from bringup_scripts import topology_file
+    from bringup_scripts.bringup import topology_file
     from formation_core import batch
 
     defaults = {kind: params.node_defaults(node) for kind, node in NODE_KINDS.items()}

@@ -2,7 +2,7 @@
 
 P publisher processes offer R msgs/s in all (R/P each) on T topics (topic k belongs to publisher
 k mod P) for S seconds; one recorder process records them into a bag, as ``swarm record`` does
-(BagWriter, EventsExecutor, :class:`~bringup_scripts.recorder.Recorder`, :func:`drain`); then the
+(BagWriter, EventsExecutor, :class:`~bringup_scripts.bags.recorder.Recorder`, :func:`drain`); then the
 bag is read back and every message is accounted for. Every process gets its DDS environment from
 :func:`swarm_ros.dds.environment` and the bench's own domain.
 
@@ -154,7 +154,7 @@ class _Child:
     def __init__(self, name: str, args: list[str], domain_id: int) -> None:
         self.name = name
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "bringup_scripts.bench_recorder", *args],
+            [sys.executable, "-m", "bringup_scripts.bench.recorder", *args],
             env=dds.environment(domain_id), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
             stderr=subprocess.PIPE, text=True)
         self.lines: queue.Queue[str] = queue.Queue()
@@ -221,7 +221,7 @@ class _Child:
 def run_bench(config: BenchConfig) -> BenchResult:
     """Run one measurement; see the module doc. BenchError if it could not complete."""
     check_config(config)
-    from bringup_scripts.bag import BagError, read_raw
+    from bringup_scripts.bags.writer import BagError, read_raw
 
     work = Path(tempfile.mkdtemp(prefix="bench_recorder_"))
     bag = (config.keep or work / "bag").resolve()
@@ -472,8 +472,8 @@ def _recorder_main(bag: str, topic_list: str, reader_thread: bool, history: int 
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
 
-    from bringup_scripts.bag import BagError, BagWriter
-    from bringup_scripts.recorder import Recorder, drain
+    from bringup_scripts.bags.recorder import Recorder, drain
+    from bringup_scripts.bags.writer import BagError, BagWriter
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us with STOP
     commands = _stdin_lines()

@@ -17,7 +17,7 @@ from formation_core.safety import SafetyError
 from formation_core.topology import Topology, TopologyError, parse_topology, show
 from swarm_ros import params
 
-SHIPPED = Path(__file__).with_name("topologies")
+SHIPPED = Path(__file__).parents[1] / "topologies"
 MAX_BYTES = 256 * 1024  # the shipped topologies are 1-2 kB; a 1000-robot swarm is about 150 kB
 _SAFE_LOADER: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when PyYAML has it
 

@@ -14,7 +14,7 @@ import threading
 import time
 from pathlib import Path
 
-from bringup_scripts.bag import BagWriter
+from bringup_scripts.bags.writer import BagWriter
 from swarm_ros import convert, dds, topics
 
 DRAIN_QUIET_S = 0.3
@@ -28,7 +28,7 @@ def record(bag_dir: Path, only: list[str] | None, domain_id: int | None, sim_tim
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
 
-    from bringup_scripts.recorder import Recorder, drain
+    from bringup_scripts.bags.recorder import Recorder, drain
 
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -31,9 +31,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bringup_scripts import announcements, formation, plan, topology_file
-from bringup_scripts.bag import BagWriter
-from bringup_scripts.drivers import DriverError, ExternalDrivers
+from bringup_scripts.bags.writer import BagWriter
+from bringup_scripts.bringup import announcements, formation, plan, topology_file
+from bringup_scripts.bringup.drivers import DriverError, ExternalDrivers
 from formation_core.topology import Topology
 from swarm_ros import convert, dds, qos, shm, topics
 from swarm_ros import tap as tap_module
@@ -261,7 +261,7 @@ class _Supervisor:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.experimental import EventsExecutor
 
-        from bringup_scripts.recorder import Recorder, drain
+        from bringup_scripts.bags.recorder import Recorder, drain
         from sim_robot.clock import SimClock
 
         previous = {s: signal.signal(s, lambda *_: self.stop.set())
@@ -413,7 +413,7 @@ class _Supervisor:
         Foxglove WebSocket server fed from the recorder's hot path (raw CDR, no decoding)."""
         if self.options.foxglove_port is None:
             return []
-        from bringup_scripts.live_view import FoxgloveBridge, LiveView, bridge_topics
+        from bringup_scripts.bringup.live_view import FoxgloveBridge, LiveView, bridge_topics
 
         bridge = FoxgloveBridge(port=self.options.foxglove_port)
         self.closers.append(bridge.close)
@@ -1118,7 +1118,7 @@ class _Host:
             tap_args = ["--tap-fd", str(write_end)]
         try:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "bringup_scripts.host", *args, *tap_args],
+                [sys.executable, "-m", "bringup_scripts.bringup.host", *args, *tap_args],
                 stdout=subprocess.PIPE, stderr=self._log, env=dds.environment(),
                 start_new_session=True,  # Ctrl-C reaches the supervisor only; it stops hosts in order
                 pass_fds=(write_end,) if tap is not None else (),
@@ -1190,7 +1190,7 @@ class _Host:
 class _Bringups:
     """The bringups of one swarm, each running some of its robots (``--robots``), announce on
     ``/swarm/bringups`` (transient local, so a late bringup hears the earlier ones) as JSON in a
-    std_msgs/String (bringup_scripts/announcements.py).
+    std_msgs/String (bringup_scripts/bringup/announcements.py).
 
     - A bringup announces once it hears the whole swarm (its hosts are MATCHED and its recorder
       hears every topic), with ``readers``: how many subscriptions it has of each topic.

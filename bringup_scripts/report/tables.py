@@ -21,7 +21,7 @@ from typing import Any
 
 import yaml
 
-from bringup_scripts import topology_file
+from bringup_scripts.bringup import topology_file
 from swarm_ros import dds
 
 # SPEC 5 [reading]: (left, right) slip of every robot
@@ -134,7 +134,7 @@ def fast_tables(topology: str, duration: float, samples: int = 1, seed: int = 0,
     import numpy as np
 
     from batch_engine import simulate_batch
-    from bringup_scripts.report import LATE_START_S
+    from bringup_scripts.report.metrics import LATE_START_S
     from formation_core.batch import monte_carlo, runs_of
     from swarm_ros import params
 

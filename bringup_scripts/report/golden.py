@@ -26,7 +26,7 @@ import numpy as np
 
 from swarm_ros import dds
 
-GOLDEN_DIR = Path(__file__).resolve().parents[1] / "bags" / "golden"
+GOLDEN_DIR = Path(__file__).resolve().parents[2] / "bags" / "golden"
 # 20 s: long enough for the promises below (slip within 2 % by 20 s, formation after 10 s)
 SCENARIOS = {"leader": ("leader.yaml", 20.0), "triangle": ("triangle.yaml", 20.0)}
 # series of a fresh run against its golden bag: |a - b| <= SERIES_ATOL + SERIES_RTOL |a|
@@ -112,7 +112,7 @@ def broken_promises(name: str, metrics: dict[str, Any]) -> list[str]:
 def refresh(domain_id: int | None = None) -> list[Path]:
     """Re-record every golden bag and its metrics (``bags/golden/<name>.json``); a run that
     breaks a promise is refused (GoldenError) and nothing of it is written."""
-    from bringup_scripts.report import compute, to_json
+    from bringup_scripts.report.metrics import compute, to_json
 
     GOLDEN_DIR.mkdir(parents=True, exist_ok=True)
     written = []
@@ -159,7 +159,7 @@ def metric_differences(stored: Any, now: Any, where: str = "",
 
 def compared_series(bag: Path) -> dict[str, np.ndarray]:
     """The deterministic numeric content of a bag (stamps and values of the robots' topics)."""
-    from bringup_scripts.report import load_series
+    from bringup_scripts.report.metrics import load_series
 
     return {t: s for t, s in load_series(bag).items() if t.endswith(COMPARED_SUFFIXES)}
 

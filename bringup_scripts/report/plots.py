@@ -3,7 +3,7 @@
 
 :func:`write_figures` writes one PNG per figure whose topics the bag has (a figure whose inputs
 are missing is skipped silently) and a ``summary.md`` with the metrics of
-:func:`bringup_scripts.report.compute` and a link to every PNG. Each robot keeps one colour in
+:func:`bringup_scripts.report.metrics.compute` and a link to every PNG. Each robot keeps one colour in
 every figure; the reference robot R_r is dashed grey.
 """
 from __future__ import annotations
@@ -25,8 +25,8 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
-from bringup_scripts import report  # noqa: E402
-from bringup_scripts.bag import read_messages  # noqa: E402
+from bringup_scripts.bags.writer import read_messages  # noqa: E402
+from bringup_scripts.report import metrics as report  # noqa: E402
 from formation_core import metrics  # noqa: E402
 from swarm_ros import topics  # noqa: E402
 
@@ -547,7 +547,7 @@ def write_figures(bag_dir: Path | str, out_dir: Path | str) -> list[Path]:
     """Write every figure the bag has the topics for, and ``summary.md``, into ``out_dir``.
 
     Returns the paths written: the PNGs in :data:`FIGURES` order, then the summary. Raises
-    :class:`bringup_scripts.report.ReportError` for a bag without any ``/<robot>/odom``.
+    :class:`bringup_scripts.report.metrics.ReportError` for a bag without any ``/<robot>/odom``.
     """
     bag_dir, out_dir = Path(bag_dir), Path(out_dir)
     result = report.compute(bag_dir)

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from bringup_scripts.bag import RawMessage, bag_topics, read_messages, read_raw
+from bringup_scripts.bags.writer import RawMessage, bag_topics, read_messages, read_raw
 from formation_core import metrics
 from formation_core.angles import yaw_from_quaternion
 from swarm_ros import cdr, topics
@@ -105,7 +105,8 @@ def load_series(bag_dir: Path) -> dict[str, np.ndarray]:
 def remapped_topics(bag_dir: Path) -> dict[str, str]:
     """``/<robot>/odom`` (and ``cmd_vel``) -> the topic it was remapped to in the run, from the
     topology copy ``swarm run`` keeps in the bag (none: every topic has its default name)."""
-    from bringup_scripts import run, topology_file
+    from bringup_scripts.bringup import supervisor as run
+    from bringup_scripts.bringup import topology_file
     from formation_core.topology import TopologyError
 
     copy = Path(bag_dir) / run.TOPOLOGY_COPY

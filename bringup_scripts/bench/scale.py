@@ -506,7 +506,7 @@ def run_case(graph: str, n: int, executor: str, duration_s: float, domain: int,
     with log_path.open("w") as log:
         launched_ns = time.time_ns()
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log, text=True,
-                                env=dds.environment(domain), cwd=Path(__file__).resolve().parents[1])
+                                env=dds.environment(domain), cwd=Path(__file__).resolve().parents[2])
         sampler = _Sampler(proc.pid)
         try:
             stdout, interrupted = _wait_run(proc, probe, duration_s, start_timeout_s(n))
@@ -826,17 +826,17 @@ PROFILE_FLAG = "--profile-host"
 
 
 def profile_host(out_path: str, host_argv: list[str]) -> int:
-    """``python -m bringup_scripts.host HOST_ARGS`` under cProfile with the main thread's CPU
+    """``python -m bringup_scripts.bringup.host HOST_ARGS`` under cProfile with the main thread's CPU
     time as the clock (wall time would count the executor's waits), written to ``out_path`` when
     the host exits (SIGINT). Start it beside a ``swarm run --robots ...`` that hosts the rest."""
     import cProfile
     import runpy
 
     profiler = cProfile.Profile(time.thread_time)
-    sys.argv = ["bringup_scripts.host", *host_argv]
+    sys.argv = ["bringup_scripts.bringup.host", *host_argv]
     profiler.enable()
     try:
-        runpy.run_module("bringup_scripts.host", run_name="__main__")
+        runpy.run_module("bringup_scripts.bringup.host", run_name="__main__")
     except SystemExit:
         pass
     finally:

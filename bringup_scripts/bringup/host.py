@@ -1,4 +1,4 @@
-"""A process hosting some of a swarm's nodes: ``python -m bringup_scripts.host TOPOLOGY ...``.
+"""A process hosting some of a swarm's nodes: ``python -m bringup_scripts.bringup.host TOPOLOGY ...``.
 
 Started by ``swarm run`` (one host for all nodes, or one per node). It creates its nodes in one
 rclpy context, with one ``/clock`` subscription for all of them (a clock hub), waits (bounded)
@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from bringup_scripts import announcements, plan, topology_file
+from bringup_scripts.bringup import announcements, plan, topology_file
 from formation_core.topology import REMAPPABLE, TopologyError
 from swarm_ros import dds, topics
 
@@ -51,7 +51,7 @@ def node_classes() -> dict[str, type]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="bringup_scripts.host")
+    parser = argparse.ArgumentParser(prog="bringup_scripts.bringup.host")
     parser.add_argument("topology")
     parser.add_argument("--robots", default="", help="comma-separated robot names (default all)")
     parser.add_argument("--node-index", type=int, default=-1, help="host only this planned node")
@@ -287,7 +287,7 @@ def _readers(nodes: list) -> dict[str, int]:
 
 
 class _Peers:
-    """The announcements of the other bringups of our swarm (bringup_scripts/run.py, topic
+    """The announcements of the other bringups of our swarm (bringup_scripts/bringup/supervisor.py, topic
     ``/swarm/bringups``), as heard by this host: their robots and how many readers they have of
     each topic (their hosts' nodes and their recorder)."""
 

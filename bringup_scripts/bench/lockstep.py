@@ -27,7 +27,7 @@ from pathlib import Path
 
 from swarm_ros import dds, realtime
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 TARGET_S = 6.0  # issue 6: the triangle's 60 s in at most 6 s of wall time
 FULL = {"duration": 60.0, "repeats": 3}
 SMOKE = {"duration": 2.0, "repeats": 1}
