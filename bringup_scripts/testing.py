@@ -68,7 +68,7 @@ class SwarmBag:
     @cached_property
     def metrics(self) -> dict[str, Any]:
         """Everything ``swarm report --json`` prints."""
-        from bringup_scripts.bags.writer import BagError
+        from bringup_scripts.bags.files import BagError
         from bringup_scripts.report.metrics import ReportError, compute
 
         try:
@@ -79,7 +79,7 @@ class SwarmBag:
     @cached_property
     def series(self) -> dict[str, np.ndarray]:
         """Per topic, rows sorted by stamp (see ``bringup_scripts.report.metrics.load_series``)."""
-        from bringup_scripts.bags.writer import BagError
+        from bringup_scripts.bags.files import BagError
         from bringup_scripts.report.metrics import ReportError, load_series
 
         try:

@@ -1,4 +1,5 @@
-"""Round trips, crash recovery and metadata of bringup_scripts.bags.writer (no rclpy needed)."""
+"""Round trips, crash recovery and metadata of the bags room: writer, readers, recovery (no
+rclpy needed)."""
 
 from __future__ import annotations
 
@@ -20,15 +21,10 @@ import yaml
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from bringup_scripts.bags.writer import (
-    BagError,
-    BagWriter,
-    bag_message_counts,
-    bag_topics,
-    qos_profile_yaml,
-    read_messages,
-    recover_bag,
-)
+from bringup_scripts.bags.files import BagError
+from bringup_scripts.bags.reader import bag_message_counts, bag_topics, read_messages
+from bringup_scripts.bags.recover import recover_bag
+from bringup_scripts.bags.writer import BagWriter, qos_profile_yaml
 
 with warnings.catch_warnings():  # mcap_ros2.reader warns that it is deprecated, on import
     warnings.simplefilter("ignore", DeprecationWarning)
@@ -253,7 +249,7 @@ def test_chunks_read_as_mcap_reads_them(tmp_path: Path, compression: str,
     from mcap.writer import CompressionType
 
     import bringup_scripts.bags.writer as bag_module
-    from bringup_scripts.bags.writer import read_raw
+    from bringup_scripts.bags.reader import read_raw
 
     kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
             "none": CompressionType.NONE}[compression]

@@ -16,13 +16,9 @@ import pytest
 from conftest import REPO, swarm
 from rosbags.highlevel import AnyReader
 
-from bringup_scripts.bags.writer import (
-    BagError,
-    bag_message_counts,
-    read_messages,
-    read_raw,
-    recover_bag,
-)
+from bringup_scripts.bags.files import BagError
+from bringup_scripts.bags.reader import bag_message_counts, read_messages, read_raw
+from bringup_scripts.bags.recover import recover_bag
 from swarm_ros import dds
 
 pytestmark = pytest.mark.graph

@@ -17,7 +17,8 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from rosbags.highlevel import AnyReader
 
-from bringup_scripts.bags.writer import _McapFile, bag_message_counts, read_messages
+from bringup_scripts.bags.mcap_file import McapFile
+from bringup_scripts.bags.reader import bag_message_counts, read_messages
 from bringup_scripts.bench import recorder as bench_recorder
 from swarm_ros import dds
 
@@ -146,7 +147,7 @@ def test_fast_mcap_path_writes_what_mcap_writes(tmp_path: Path, compression: Com
     with open(tmp_path / "mcap.mcap", "wb") as f:
         _drive(Writer(f, chunk_size=32 * 1024, compression=compression), False, batches)
     with open(tmp_path / "fast.mcap", "wb") as f:
-        fast = _McapFile(f, 32 * 1024, compression, background=background)
+        fast = McapFile(f, 32 * 1024, compression, background=background)
         _drive(fast, True, batches)
         fast.wait()
         fast.stop()
@@ -172,8 +173,9 @@ def test_reader_thread_records_then_reports_a_failed_write(tmp_path: Path, domai
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
 
+    from bringup_scripts.bags.files import BagError
     from bringup_scripts.bags.recorder import Recorder, drain
-    from bringup_scripts.bags.writer import BagError, BagWriter
+    from bringup_scripts.bags.writer import BagWriter
     from swarm_ros import qos
 
     dds.configure(domain_id)

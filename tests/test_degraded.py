@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 from conftest import REPO, children, swarm
 
-from bringup_scripts.bags.writer import bag_message_counts, bag_topics
+from bringup_scripts.bags.reader import bag_message_counts, bag_topics
 from bringup_scripts.bringup import supervisor as run_module
 from bringup_scripts.report.metrics import compute
 from bringup_scripts.testing import SwarmBag, SwarmRunError, check_give_ups

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from bringup_scripts.bags.writer import read_raw
+from bringup_scripts.bags.reader import read_raw
 from bringup_scripts.testing import SwarmBag, next_domain, run_swarm
 
 # the three comparisons share one reference run: on one pytest-xdist worker (make test's

@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 from conftest import REPO, swarm
 
-from bringup_scripts.bags.writer import bag_message_counts, read_raw
+from bringup_scripts.bags.reader import bag_message_counts, read_raw
 from swarm_ros import convert, dds
 
 ADDRESSES = ("10.77.0.1", "10.77.0.2")

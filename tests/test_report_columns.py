@@ -69,7 +69,7 @@ def test_column_series_equal_message_by_message_ones(bag: Path,
 
 
 def test_only_topics_of_one_layout_are_read_as_columns(bag: Path) -> None:
-    from bringup_scripts.bags.writer import read_raw
+    from bringup_scripts.bags.reader import read_raw
 
     datas: dict[str, list[bytes]] = {}
     for m in read_raw(bag):

@@ -12,7 +12,7 @@ import pytest
 import yaml
 from conftest import swarm
 
-from bringup_scripts.bags.writer import read_messages
+from bringup_scripts.bags.reader import read_messages
 from bringup_scripts.bringup import topology_file
 from bringup_scripts.report.metrics import load_series
 from formation_core.safety import SafetyParams

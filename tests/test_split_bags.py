@@ -24,17 +24,16 @@ from rosbags.highlevel import AnyReader
 
 from bringup_scripts import cli
 from bringup_scripts.bags import info as bag_info
-from bringup_scripts.bags.writer import (
-    BagError,
-    BagWriter,
+from bringup_scripts.bags.files import BagError, bag_files
+from bringup_scripts.bags.reader import (
     RawMessage,
-    bag_files,
     bag_message_counts,
     bag_topics,
     read_messages,
     read_raw,
-    recover_bag,
 )
+from bringup_scripts.bags.recover import recover_bag
+from bringup_scripts.bags.writer import BagWriter
 from bringup_scripts.report import metrics as report
 
 REPO = Path(__file__).resolve().parents[1]

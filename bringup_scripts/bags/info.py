@@ -3,7 +3,7 @@
 Its files (each with its size and message count), the size of the bag directory, the storage,
 the duration, the first and the last message's log times, the message count and, per topic, the
 type, count and serialization format. Everything but the storage id and the ROS distro comes
-from the MCAP summaries of the files (:func:`bringup_scripts.bags.writer.read_summaries`), not from
+from the MCAP summaries of the files (:func:`bringup_scripts.bags.reader.read_summaries`), not from
 metadata.yaml: a bag whose metadata.yaml is gone, or stale, is shown as its files are.
 
 Times are printed in seconds since the epoch and as ISO 8601 date and time in UTC, to the
@@ -17,7 +17,8 @@ from datetime import datetime, timedelta, timezone
 from pathlib import Path
 from typing import Any
 
-from bringup_scripts.bags.writer import TopicInfo, bag_metadata, read_summaries, topic_infos
+from bringup_scripts.bags.files import bag_metadata
+from bringup_scripts.bags.reader import TopicInfo, read_summaries, topic_infos
 
 _EPOCH = datetime(1970, 1, 1, tzinfo=timezone.utc)
 _INDENT = " " * 19  # the width of ros2 bag info's labels ("Topic information: ")
@@ -58,7 +59,7 @@ class BagInfo:
 
 
 def describe(bag_dir: Path | str) -> BagInfo:
-    """What the bag at ``bag_dir`` holds. BagError as :func:`bringup_scripts.bags.writer.read_summaries`
+    """What the bag at ``bag_dir`` holds. BagError as :func:`bringup_scripts.bags.reader.read_summaries`
     (not a bag, a listed file missing, a file without a summary)."""
     bag_dir = Path(bag_dir)
     parts = read_summaries(bag_dir)

@@ -37,7 +37,8 @@ from typing import Any
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from bringup_scripts.bags.writer import BagError, BagWriter, qos_profile_yaml
+from bringup_scripts.bags.files import BagError
+from bringup_scripts.bags.writer import BagWriter, qos_profile_yaml
 
 IGNORED_TOPICS = frozenset({"/parameter_events"})
 # Reader history per topic: bursts wait here while the recorder writes. Measured with

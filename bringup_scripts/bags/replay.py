@@ -16,7 +16,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from bringup_scripts.bags.writer import BagError, bag_topics, read_raw
+from bringup_scripts.bags.files import BagError
+from bringup_scripts.bags.reader import bag_topics, read_raw
 from swarm_ros import convert, dds, topics
 
 START_MATCH_TIMEOUT_S = 10.0

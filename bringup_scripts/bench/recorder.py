@@ -221,7 +221,8 @@ class _Child:
 def run_bench(config: BenchConfig) -> BenchResult:
     """Run one measurement; see the module doc. BenchError if it could not complete."""
     check_config(config)
-    from bringup_scripts.bags.writer import BagError, read_raw
+    from bringup_scripts.bags.files import BagError
+    from bringup_scripts.bags.reader import read_raw
 
     work = Path(tempfile.mkdtemp(prefix="bench_recorder_"))
     bag = (config.keep or work / "bag").resolve()
@@ -472,8 +473,9 @@ def _recorder_main(bag: str, topic_list: str, reader_thread: bool, history: int 
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
 
+    from bringup_scripts.bags.files import BagError
     from bringup_scripts.bags.recorder import Recorder, drain
-    from bringup_scripts.bags.writer import BagError, BagWriter
+    from bringup_scripts.bags.writer import BagWriter
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops us with STOP
     commands = _stdin_lines()

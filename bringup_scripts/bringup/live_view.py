@@ -27,7 +27,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from bringup_scripts.bags import writer as bag
+from bringup_scripts.bags import files
 from bringup_scripts.bringup import plan
 from formation_core.angles import quaternion_from_yaw
 from formation_core.topology import Role, Topology
@@ -47,7 +47,7 @@ NODE_NAME = "swarm_live_view"
 @cache
 def _msgdef(msgtype: str) -> str:
     """Full concatenated ``ros2msg`` definition of ``msgtype`` (what rosbag2 and the bags store)."""
-    return bag._typestore().generate_msgdef(msgtype, ros_version=2)[0]
+    return files.typestore().generate_msgdef(msgtype, ros_version=2)[0]
 
 
 def bridge_topics(topology: Topology) -> dict[str, str]:

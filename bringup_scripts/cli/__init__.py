@@ -93,7 +93,7 @@ def _record(args: argparse.Namespace) -> int:
 
 
 def _recover(args: argparse.Namespace) -> int:
-    from bringup_scripts.bags.writer import recover_bag
+    from bringup_scripts.bags.recover import recover_bag
 
     count = recover_bag(Path(args.bag))
     print(f"swarm: {args.bag}: {count} messages readable")
@@ -456,8 +456,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from bringup_scripts.bags.files import BagError
     from bringup_scripts.bags.replay import ReplayError
-    from bringup_scripts.bags.writer import BagError
     from bringup_scripts.bringup.formation import FormationError
     from bringup_scripts.bringup.supervisor import RunError, RunOptionError
     from bringup_scripts.report.metrics import ReportError

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from bringup_scripts.bags.writer import RawMessage, bag_topics, read_messages, read_raw
+from bringup_scripts.bags.reader import RawMessage, bag_topics, read_messages, read_raw
 from formation_core import metrics
 from formation_core.angles import yaw_from_quaternion
 from swarm_ros import cdr, topics

@@ -25,7 +25,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
-from bringup_scripts.bags.writer import read_messages  # noqa: E402
+from bringup_scripts.bags.reader import read_messages  # noqa: E402
 from bringup_scripts.report import metrics as report  # noqa: E402
 from formation_core import metrics  # noqa: E402
 from swarm_ros import topics  # noqa: E402
