@@ -95,13 +95,13 @@ class SwarmBag:
     @cached_property
     def topology(self) -> Topology | None:
         """The run's topology: the file given, else the bag's copy; None when there is neither."""
-        from bringup_scripts.bringup import supervisor as run
         from bringup_scripts.bringup import topology_file
+        from bringup_scripts.bringup.options import TOPOLOGY_COPY
         from formation_core.topology import TopologyError
 
         source = self.topology_path
         if source is None:
-            source = self.bag_dir / run.TOPOLOGY_COPY
+            source = self.bag_dir / TOPOLOGY_COPY
             if not source.is_file():
                 return None
         try:
@@ -110,12 +110,12 @@ class SwarmBag:
             raise self._failure(exc) from None
 
     def _topology(self, needed_by: str) -> Topology:
-        from bringup_scripts.bringup import supervisor as run
+        from bringup_scripts.bringup.options import TOPOLOGY_COPY
 
         if self.topology is None:
             raise SwarmBagError(
                 f"{self.bag_dir}: {needed_by} needs the run's topology, and the bag has no "
-                f"{run.TOPOLOGY_COPY} (not recorded by swarm run?): give it, "
+                f"{TOPOLOGY_COPY} (not recorded by swarm run?): give it, "
                 "SwarmBag(path, topology=FILE)")
         return self.topology
 
@@ -134,10 +134,10 @@ class SwarmBag:
         suffix = "/" + topics.REFERENCE
         leaders = sorted(t[1:-len(suffix)] for t in self.series if t.endswith(suffix))
         if len(leaders) != 1:
-            from bringup_scripts.bringup import supervisor as run
+            from bringup_scripts.bringup.options import TOPOLOGY_COPY
 
             raise SwarmBagError(
-                f"{self.bag_dir}: which robot leads? the bag has no {run.TOPOLOGY_COPY} and "
+                f"{self.bag_dir}: which robot leads? the bag has no {TOPOLOGY_COPY} and "
                 f"{len(leaders)} /<robot>/{topics.REFERENCE} topics: give the topology, "
                 "SwarmBag(path, topology=FILE)")
         return leaders[0]

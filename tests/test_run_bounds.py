@@ -16,8 +16,11 @@ from types import SimpleNamespace
 
 import pytest
 
-from bringup_scripts.bringup import supervisor as run_module
+from bringup_scripts.bringup import supervisor as supervisor_module
 from bringup_scripts.bringup import topology_file
+from bringup_scripts.bringup.barrier import Barrier, has_estimate
+from bringup_scripts.bringup.options import READY_TIMEOUT_S, RunOptions
+from bringup_scripts.bringup.processes import Host
 from bringup_scripts.testing import SwarmRunError, _run_bounded
 from formation_core.observer import LeaderEstimate
 from swarm_ros import cdr
@@ -44,16 +47,15 @@ def _estimate(stamp_ns: int) -> LeaderEstimate:
                           v=0.1, v_rate=0.0, omega=0.0, omega_rate=0.0)
 
 
-def _supervisor(tmp_path: Path) -> run_module._Supervisor:
+def _supervisor(tmp_path: Path) -> supervisor_module._Supervisor:
     path = topology_file.resolve("triangle.yaml")
-    options = run_module.RunOptions(out_dir=tmp_path, run_name="bounds", lockstep=True,
-                                    quiet=True)
-    return run_module._Supervisor(topology_file.load(str(path)), path, 1.0, options)
+    options = RunOptions(out_dir=tmp_path, run_name="bounds", lockstep=True, quiet=True)
+    return supervisor_module._Supervisor(topology_file.load(str(path)), path, 1.0, options)
 
 
-def _hung_host(tmp_path: Path, name: str, age_s: float) -> run_module._Host:
-    """A _Host around a hung process, as if restarted ``age_s`` of wall time ago."""
-    host = run_module._Host.__new__(run_module._Host)
+def _hung_host(tmp_path: Path, name: str, age_s: float) -> Host:
+    """A Host around a hung process, as if restarted ``age_s`` of wall time ago."""
+    host = Host.__new__(Host)
     host.name, host.log_path = name, tmp_path / f"{name}.log"
     host.robots = [name.split("_")[1]]
     host._log = host.log_path.open("wb")
@@ -70,9 +72,9 @@ def test_a_restarted_host_that_never_comes_up_is_killed_with_its_stacks(
     supervisor.options.quiet = False
     supervisor.clock = SimpleNamespace(step_ns=STEP_NS)
     supervisor.now_ns = 13 * STEP_NS
-    late = _hung_host(tmp_path, "host_f2_controllers", run_module.READY_TIMEOUT_S + 1.0)
+    late = _hung_host(tmp_path, "host_f2_controllers", READY_TIMEOUT_S + 1.0)
     fresh = _hung_host(tmp_path, "host_f3_controllers", 0.0)
-    up = _hung_host(tmp_path, "host_f1_controllers", run_module.READY_TIMEOUT_S + 1.0)
+    up = _hung_host(tmp_path, "host_f1_controllers", READY_TIMEOUT_S + 1.0)
     up.ready.set()
     try:
         supervisor._restarting = [late, fresh, up]
@@ -145,7 +147,7 @@ def test_lockstep_waits_for_a_restarted_robot_until_it_answers_in_full() -> None
     its first tick on (the loop lets a tick go after REJOIN_TICK_S without them); once both came
     in, only the answers are waited for, as before the kill."""
     answers = ["/leader/slip_estimate", "/f1/slip_estimate", "/f2/slip_estimate"]
-    barrier = run_module._Barrier(answers)
+    barrier = Barrier(answers)
     t = [k * STEP_NS for k in range(10)]
     for topic in answers:
         barrier.heard(topic, _stamped(t[1]))
@@ -156,7 +158,7 @@ def test_lockstep_waits_for_a_restarted_robot_until_it_answers_in_full() -> None
 
     estimate = "/f2/leader_estimate"
     barrier.rejoin("host_f2", ["/f2/slip_estimate", estimate], t[3], 100.0,
-                   {estimate: run_module._has_estimate})
+                   {estimate: has_estimate})
     assert barrier.answered(t[2])  # not waited for before its first tick
     for topic in answers[:2]:
         barrier.heard(topic, _stamped(t[3]))
@@ -182,7 +184,7 @@ def test_lockstep_waits_for_a_restarted_robot_until_it_answers_in_full() -> None
 
 
 def test_a_restarted_robot_that_never_answers_in_full_is_no_longer_waited_for() -> None:
-    barrier = run_module._Barrier(["/leader/slip_estimate", "/f2/slip_estimate"])
+    barrier = Barrier(["/leader/slip_estimate", "/f2/slip_estimate"])
     barrier.rejoin("host_f2", ["/f2/slip_estimate", "/f2/leader_estimate"], STEP_NS, 10.0)
     barrier.heard("/leader/slip_estimate", _stamped(STEP_NS))
     barrier.heard("/f2/slip_estimate", _stamped(STEP_NS))  # but never a leader estimate
@@ -204,9 +206,9 @@ def test_a_host_given_malformed_reader_counts_fails_in_one_line() -> None:
 
 WATCHED = ("import sys, time\n"
            "from pathlib import Path\n"
-           "from bringup_scripts.bringup import supervisor as run\n"
-           "run.TEARDOWN_TIMEOUT_S = 0.5\n"
-           "watchdog = run._TeardownWatchdog(Path(sys.argv[1]))\n"
+           "from bringup_scripts.bringup import processes\n"
+           "processes.TEARDOWN_TIMEOUT_S = 0.5\n"
+           "watchdog = processes.TeardownWatchdog(Path(sys.argv[1]))\n"
            "watchdog.bag_closed = True\n"
            "def destroy_node():\n"
            "    time.sleep(float(sys.argv[2]))\n"
@@ -235,7 +237,7 @@ def test_a_shutdown_in_time_leaves_nothing_behind(tmp_path: Path) -> None:
 def test_the_listeners_of_a_killed_robot_are_excused_one_tick() -> None:
     """f3 hears only f2: after f2 is killed, f3's observer waits at the next tick for the
     estimate f2 would have sent, so lockstep does not wait for f3 at that tick (and only then)."""
-    barrier = run_module._Barrier(["/f2/slip_estimate", "/f3/slip_estimate"])
+    barrier = Barrier(["/f2/slip_estimate", "/f3/slip_estimate"])
     for topic in ("/f2/slip_estimate", "/f3/slip_estimate"):
         barrier.heard(topic, _stamped(STEP_NS))
     barrier.drop(["/f2/slip_estimate"])

@@ -1,12 +1,12 @@
 """The bringups' handshake on ``/swarm/bringups``: one message format, read by the supervisors
-(bringup_scripts/bringup/supervisor.py, which announce and wait) and by the host processes
+(bringup_scripts/bringup/handshake.py, which announce and wait) and by the host processes
 (bringup_scripts/bringup/host.py, which check that the announced readers hear their writers).
 
 Each bringup running part of a swarm (``--robots``) publishes a std_msgs/String holding JSON:
 ``{"topology", "name", "robots", "readers", "served"}`` (readers: topic -> how many subscriptions
 that bringup has of it). Reliable and transient local, depth 1 per bringup: a late bringup hears
 the earlier ones. The handshake itself is described in
-:class:`bringup_scripts.bringup.supervisor._Bringups`.
+:class:`bringup_scripts.bringup.handshake.Bringups`.
 """
 from __future__ import annotations
 

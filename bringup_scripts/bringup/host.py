@@ -287,7 +287,7 @@ def _readers(nodes: list) -> dict[str, int]:
 
 
 class _Peers:
-    """The announcements of the other bringups of our swarm (bringup_scripts/bringup/supervisor.py, topic
+    """The announcements of the other bringups of our swarm (bringup_scripts/bringup/handshake.py, topic
     ``/swarm/bringups``), as heard by this host: their robots and how many readers they have of
     each topic (their hosts' nodes and their recorder)."""
 

@@ -14,7 +14,8 @@ from swarm_ros import realtime
 
 
 def _run(args: argparse.Namespace) -> int:
-    from bringup_scripts.bringup.supervisor import RunOptions, run
+    from bringup_scripts.bringup.options import RunOptions
+    from bringup_scripts.bringup.supervisor import run
     from bringup_scripts.report import metrics as report
 
     if not realtime.enter_or_say(args.realtime):  # before any thread or process: they inherit it
@@ -459,7 +460,7 @@ def main(argv: list[str] | None = None) -> int:
     from bringup_scripts.bags.files import BagError
     from bringup_scripts.bags.replay import ReplayError
     from bringup_scripts.bringup.formation import FormationError
-    from bringup_scripts.bringup.supervisor import RunError, RunOptionError
+    from bringup_scripts.bringup.options import RunError, RunOptionError
     from bringup_scripts.report.metrics import ReportError
     from formation_core.batch import BatchError
     from formation_core.swarm_model import ModelError

@@ -105,11 +105,11 @@ def load_series(bag_dir: Path) -> dict[str, np.ndarray]:
 def remapped_topics(bag_dir: Path) -> dict[str, str]:
     """``/<robot>/odom`` (and ``cmd_vel``) -> the topic it was remapped to in the run, from the
     topology copy ``swarm run`` keeps in the bag (none: every topic has its default name)."""
-    from bringup_scripts.bringup import supervisor as run
     from bringup_scripts.bringup import topology_file
+    from bringup_scripts.bringup.options import TOPOLOGY_COPY
     from formation_core.topology import TopologyError
 
-    copy = Path(bag_dir) / run.TOPOLOGY_COPY
+    copy = Path(bag_dir) / TOPOLOGY_COPY
     if not copy.is_file():
         return {}
     try:

@@ -1,0 +1,134 @@
+"""Lockstep's barrier: which controllers have answered which tick (:class:`Barrier`), what the
+supervisor's clock waits for before it publishes the next one."""
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from bringup_scripts.bringup.options import READY_TIMEOUT_S
+from swarm_ros import convert
+
+
+class Barrier:
+    """Lockstep bookkeeping: the latest stamp each controller has answered (``slip_estimate`` is
+    published, stamped with the odometry's time, on every answer)."""
+
+    def __init__(self, answer_topics: list[str], ready_timeout_s: float = READY_TIMEOUT_S) -> None:
+        self.ready_timeout_s = ready_timeout_s  # how long a restarted host may take (said)
+        self._latest = {t: -1 for t in answer_topics}
+        self.answers = frozenset(answer_topics)
+        self._given_up: set[str] = set()
+        # a restarted host's topics are waited for at every tick from its first one on, until
+        # they answer one tick together: host name -> (topics, first tick, until which wall time)
+        self._rejoin: dict[str, tuple[list[str], int, float]] = {}
+        self._rejoin_since: dict[str, int] = {}  # topic -> the first tick it is waited for at
+        self._accept: dict[str, Callable[[bytes], bool]] = {}  # ... and which messages count
+        self._excused: dict[str, int] = {}  # topic -> a tick it is not waited for at
+
+    @property
+    def rejoining(self) -> bool:
+        return bool(self._rejoin)
+
+    def rejoin(self, name: str, answer_topics: list[str], since_ns: int, until_wall: float,
+               accept: dict[str, Callable[[bytes], bool]] | None = None) -> None:
+        """Wait again for a restarted host's ``answer_topics`` (more than answers, too: a
+        follower's leader estimate, of which ``accept`` counts only a real estimate) from tick
+        ``since_ns`` on, until each has answered (:meth:`rejoined`) or the wall clock passes
+        ``until_wall``."""
+        if name in self._rejoin:
+            return
+        for t in answer_topics:
+            self._latest.setdefault(t, -1)
+            self._given_up.discard(t)
+            self._rejoin_since[t] = since_ns
+        self._accept.update(accept or {})
+        self._rejoin[name] = (answer_topics, since_ns, until_wall)
+
+    def rejoined(self, now_wall: float) -> list[str]:
+        """End the rejoins that are complete (each topic has answered a tick since the restart;
+        from then on the barrier waits for them at every tick) or out of time; returns what to
+        say about each."""
+        said = []
+        for name, (names, since_ns, until) in list(self._rejoin.items()):
+            late = [t for t in names if self._latest[t] < since_ns]
+            if late and now_wall <= until:
+                continue
+            del self._rejoin[name]
+            back_ns = min(self._latest[t] for t in names)
+            for t in names:
+                del self._rejoin_since[t]
+                self._accept.pop(t, None)
+                if t not in self.answers:
+                    del self._latest[t]
+            self._given_up.update(t for t in late if t in self.answers)
+            said.append(f"{name} answers in full again at t = {back_ns / 1e9:.2f} s" if not late
+                        else f"{name} came up, but {', '.join(late)} did not answer within "
+                             f"{self.ready_timeout_s:.0f} s: the clock no longer waits for it")
+        return said
+
+    def _waited(self, t: str, now_ns: int, rejoining: bool) -> bool:
+        if t in self._given_up:
+            return False
+        since = self._rejoin_since.get(t)
+        return since is None or (rejoining and now_ns >= since)
+
+    def heard(self, topic: str, data: bytes) -> bool:
+        """Note an answer; True when ``topic`` is one of the controllers' answer topics."""
+        stamp = convert.raw_stamp_ns(data) if topic in self._latest else None
+        if stamp is None:
+            return False
+        accept = self._accept.get(topic)
+        if accept is not None and not accept(data):
+            return True  # a rejoining robot's message that does not count yet
+        if stamp > self._latest[topic]:
+            self._latest[topic] = stamp
+            self._given_up.discard(topic)  # it answers again: wait for it again
+        return True
+
+    def answered(self, now_ns: int, rejoining: bool = True) -> bool:
+        """Whether every controller waited for has answered ``now_ns`` (without ``rejoining``:
+        apart from the restarted ones that do not answer in full yet)."""
+        if not self._rejoin_since and not self._excused:  # the hot path: once per answer
+            return all(s >= now_ns for t, s in self._latest.items() if t not in self._given_up)
+        if self._excused and max(self._excused.values()) < now_ns:
+            self._excused = {}  # their tick has passed
+        return all(s >= now_ns for t, s in self._latest.items()
+                   if self._waited(t, now_ns, rejoining) and self._excused.get(t) != now_ns)
+
+    def excuse(self, answer_topics: list[str], at_ns: int) -> None:
+        """Do not wait for these controllers at tick ``at_ns`` (a neighbour of theirs died just
+        before it); ticks before it forget the excuses of older ticks."""
+        self._excused = {t: s for t, s in self._excused.items() if s >= at_ns}
+        self._excused.update((t, at_ns) for t in answer_topics if t in self.answers)
+
+    def drop(self, answer_topics: list[str]) -> None:
+        """Stop waiting for these controllers (until they answer); topics that are not answer
+        topics are ignored."""
+        self._given_up.update(t for t in answer_topics if t in self._latest)
+
+    def waiting(self, now_ns: int) -> list[str]:
+        """The controllers waited for that have not answered ``now_ns`` yet."""
+        return [t for t, s in self._latest.items() if s < now_ns and self._waited(t, now_ns, True)]
+
+    def silent(self) -> list[str]:
+        """The controllers that have never answered."""
+        return [t for t, s in self._latest.items() if s < 0 and self._waited(t, 0, False)]
+
+    def give_up(self, now_ns: int, keep_silent: bool = False) -> list[str]:
+        """Stop waiting for the controllers late at ``now_ns`` (with ``keep_silent``: except
+        those that never answered); returns them."""
+        late = [t for t, s in self._latest.items() if s < now_ns and self._waited(t, now_ns, False)
+                and not (keep_silent and s < 0)]
+        self._given_up.update(late)
+        return late
+
+
+def has_estimate(data: bytes) -> bool:
+    """Whether a raw leader_estimate holds an estimate (not the "none at this tick" marker)."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    try:
+        return not convert.is_no_estimate(deserialize_message(data, JointState))
+    except Exception:  # noqa: BLE001 - a message we cannot read is no estimate
+        return False
+
