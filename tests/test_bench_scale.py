@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from bringup_scripts.bench import probe
 from bringup_scripts.bench import scale as bench_scale
 from bringup_scripts.bringup import topology_file
 from formation_core.topology import parse_topology
@@ -102,17 +103,17 @@ def _ticks(gaps_ms: list[float]) -> list[tuple[int, int]]:
 
 
 def test_clock_figures_on_time_and_with_stalls() -> None:
-    on_time = bench_scale.clock_figures(_ticks([20.0] * 99), 50.0)
+    on_time = probe.clock_figures(_ticks([20.0] * 99), 50.0)
     assert on_time["rtf"] == pytest.approx(1.0)
     assert on_time["miss_pct"] == 0.0 and on_time["ticks"] == 100
     # jitter below a period is no miss; a tick 60 ms after the previous one is (40 ms late)
-    jittery = bench_scale.clock_figures(_ticks([20.0] * 48 + [39.0, 1.0] + [20.0] * 48 + [60.0]),
+    jittery = probe.clock_figures(_ticks([20.0] * 48 + [39.0, 1.0] + [20.0] * 48 + [60.0]),
                                         50.0)
     assert jittery["miss_pct"] == pytest.approx(100.0 / 99)
     assert jittery["max_gap_ms"] == pytest.approx(60.0)
     assert jittery["rtf"] == pytest.approx(99 * 20.0 / (96 * 20.0 + 39.0 + 1.0 + 60.0))
     # t = 0 (published when the clock starts) and repeated stamps are left out
-    assert bench_scale.clock_figures([(0, 0), *_ticks([20.0] * 9), (200_000_000, 9)],
+    assert probe.clock_figures([(0, 0), *_ticks([20.0] * 9), (200_000_000, 9)],
                                      50.0)["ticks"] == 10
 
 
@@ -123,17 +124,17 @@ def test_latency_pairs_each_command_with_the_odometry_it_answers() -> None:
     answers = [(0, 6 * ms + 10), (20 * ms, 26 * ms + ms // 2 + 10), (60 * ms, 87 * ms + 10),
                (80 * ms, 86 * ms + 10)]  # 60 ms answered after the 80 ms odometry: late
     cmd = [6 * ms, 26 * ms + ms // 2, 86 * ms, 87 * ms]
-    got = bench_scale.latency_figures(odom, answers, cmd)
+    got = probe.latency_figures(odom, answers, cmd)
     assert got.latencies_ms == pytest.approx([1.0, 1.5, 22.0, 1.0])
     assert (got.answered, got.late, got.unanswered) == (4, 1, 2)  # 40 ms and 100 ms: no answer
     # odometry published outside the window is not counted
-    got = bench_scale.latency_figures(odom, answers, cmd, since_ns=10 * ms, until_ns=70 * ms)
+    got = probe.latency_figures(odom, answers, cmd, since_ns=10 * ms, until_ns=70 * ms)
     assert got.latencies_ms == pytest.approx([1.5, 22.0]) and got.unanswered == 1
     # an answer with no command published between the odometry and it: the answer's own time
-    got = bench_scale.latency_figures([(0, 5 * ms)], [(0, 7 * ms)], [4 * ms])
+    got = probe.latency_figures([(0, 5 * ms)], [(0, 7 * ms)], [4 * ms])
     assert got.latencies_ms == pytest.approx([2.0])
-    assert bench_scale.percentile([1.0, 2.0, 3.0, 4.0], 50) == pytest.approx(2.5)
-    assert math.isnan(bench_scale.percentile([], 99))
+    assert probe.percentile([1.0, 2.0, 3.0, 4.0], 50) == pytest.approx(2.5)
+    assert math.isnan(probe.percentile([], 99))
 
 
 def _bench(*args: str, domain: int, timeout: float = 120.0) -> subprocess.CompletedProcess:

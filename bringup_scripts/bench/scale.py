@@ -12,7 +12,7 @@ outside:
   published) and the reader's ``received_timestamp``. Neither depends on when the probe's Python
   callback runs, so a loaded probe does not bias them;
 - a **sampler** thread reads ``/proc`` of the supervisor and its children (the host processes)
-  every :data:`SAMPLE_PERIOD_S`: utime + stime and VmRSS.
+  every :data:`~bringup_scripts.bench.probe.SAMPLE_PERIOD_S`: utime + stime and VmRSS.
 
 Figures (see :func:`clock_figures`, :func:`latency_figures`), over the ticking window (first to
 last ``/clock`` published):
@@ -37,7 +37,6 @@ last ``/clock`` published):
 from __future__ import annotations
 
 import argparse
-import bisect
 import contextlib
 import json
 import math
@@ -49,17 +48,16 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
-from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from functools import partial
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from swarm_ros import dds, realtime, topics
+from bringup_scripts.bench.costs import PROFILE_FLAG, codec_costs, operation_costs, profile_host
+from bringup_scripts.bench.probe import Probe, Sampler, clock_figures, latency_figures, percentile
+from swarm_ros import dds, realtime
 
 GRAPHS = ("chain", "ring", "random")
 SIZES = (4, 8, 16, 32, 64)
@@ -74,7 +72,6 @@ SPACING_M = 0.6  # grid of formation slots: distance between neighbouring slots
 GRID_COLUMNS = 8
 PROBE_ROBOTS = 6  # robots whose odometry and commands the probe hears
 WARMUP_S = 1.0  # simulated seconds left out of the latency figures
-SAMPLE_PERIOD_S = 0.25
 # wall time from starting `swarm run` to the first tick (it grows with the topic count)
 START_TIMEOUT_BASE_S = 120.0
 START_TIMEOUT_PER_ROBOT2_S = 0.5
@@ -84,7 +81,6 @@ READY_TIMEOUT_BASE_S = 60.0
 READY_TIMEOUT_PER_ROBOT_S = 2.0
 WALL_SLACK_S = 1.0  # a run still ticking this long after its wall time is interrupted
 END_GRACE_S = 180.0  # wall time after the last tick for the run to write its report and exit
-CLOCK_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
 
 
 class BenchError(RuntimeError):
@@ -193,249 +189,7 @@ def probed_robots(n: int, count: int = PROBE_ROBOTS) -> list[str]:
     return [names[k] for k in picks]
 
 
-# -- figures (pure) ---------------------------------------------------------------------------
-
-def percentile(values: Sequence[float], q: float) -> float:
-    """The ``q``-th percentile (0..100, linear interpolation); NaN without values."""
-    if not values:
-        return math.nan
-    ordered = sorted(values)
-    pos = (len(ordered) - 1) * q / 100.0
-    lo = math.floor(pos)
-    hi = min(lo + 1, len(ordered) - 1)
-    return ordered[lo] + (ordered[hi] - ordered[lo]) * (pos - lo)
-
-
-def clock_figures(ticks: Sequence[tuple[int, int]], rate_hz: float) -> dict[str, float]:
-    """RTF and deadline misses from ``(stamp_ns, wall_ns)`` of each ``/clock`` tick.
-
-    A tick is due one period (of wall time) after the previous one; a **miss** is a tick more
-    than one period late on that schedule (a gap of more than two periods: a control period lost,
-    never made up since the clock does not burst). Each stall counts once; the lateness a stall
-    leaves behind shows in the RTF. Ticks are taken from the first after t = 0 (the clock
-    publishes t = 0 when it starts and the first step one period later).
-    """
-    period_ns = 1e9 / rate_hz
-    seen: dict[int, int] = {}
-    for stamp, wall in ticks:
-        if stamp > 0 and stamp not in seen:
-            seen[stamp] = wall
-    if len(seen) < 2:
-        return {"ticks": float(len(seen)), "rtf": math.nan, "miss_pct": math.nan,
-                "max_gap_ms": math.nan, "sim_s": math.nan, "wall_s": math.nan}
-    stamps = sorted(seen)
-    sim_ns = stamps[-1] - stamps[0]
-    wall_ns = seen[stamps[-1]] - seen[stamps[0]]
-    gaps = [seen[b] - seen[a] for a, b in zip(stamps, stamps[1:], strict=False)]
-    misses = sum(1 for gap in gaps if gap > 2 * period_ns)
-    return {"ticks": float(len(stamps)), "rtf": sim_ns / wall_ns if wall_ns > 0 else math.nan,
-            "miss_pct": 100.0 * misses / len(gaps), "max_gap_ms": max(gaps) / 1e6,
-            "sim_s": sim_ns / 1e9, "wall_s": wall_ns / 1e9}
-
-
-@dataclass
-class LatencyFigures:
-    latencies_ms: list[float]
-    answered: int  # odometry messages answered by their robot's controller
-    late: int  # ... of which the command came after the robot's next odometry
-    unanswered: int  # no answer stamped with that odometry's time at all
-
-
-def latency_figures(odom: Sequence[tuple[int, int]], answers: Sequence[tuple[int, int]],
-                    cmd_ns: Sequence[int], since_ns: int = 0,
-                    until_ns: int | None = None) -> LatencyFigures:
-    """Odometry-to-command latencies of one robot, from the DDS writers' timestamps.
-
-    ``odom`` and ``answers`` are ``(stamp_ns, published_ns)`` of the robot's ``odom`` and
-    ``slip_estimate`` (every controller publishes it, stamped with the odometry's time, right
-    after the command that answers that odometry); ``cmd_ns`` the publication times of its
-    ``cmd_vel`` (unstamped). The command answering odometry ``t`` is the last ``cmd_vel``
-    published before the answer stamped ``t``; latency = its time - the odometry's. Only
-    odometry published in ``[since_ns, until_ns]`` counts."""
-    answered_at: dict[int, int] = {}
-    for stamp, published in answers:
-        answered_at.setdefault(stamp, published)
-    commands = sorted(cmd_ns)
-    ordered = sorted(dict(odom).items())
-    out = LatencyFigures([], 0, 0, 0)
-    for k, (stamp, published) in enumerate(ordered):
-        if published < since_ns or (until_ns is not None and published > until_ns):
-            continue
-        answer = answered_at.get(stamp)
-        if answer is None:
-            out.unanswered += 1
-            continue
-        before = bisect.bisect_right(commands, answer) - 1
-        command = commands[before] if before >= 0 and commands[before] >= published else answer
-        out.answered += 1
-        out.latencies_ms.append((command - published) / 1e6)
-        if k + 1 < len(ordered) and command > ordered[k + 1][1]:
-            out.late += 1
-    return out
-
-
-# -- measuring a run --------------------------------------------------------------------------
-
-def _keep(out: list[int], _data: bytes, info: dict) -> None:
-    out.append(info["source_timestamp"])
-
-
-def _keep_stamped(out: list[tuple[int, int]], data: bytes, info: dict) -> None:
-    from swarm_ros.cdr import raw_stamp_ns
-
-    stamp = raw_stamp_ns(data)
-    if stamp is not None:
-        out.append((stamp, info["source_timestamp"]))
-
-
-class _Probe:
-    """``/clock`` and a few robots' ``odom``/``cmd_vel`` with their DDS timestamps, spun in a
-    thread of this process (own context, so runs in different domains do not meet)."""
-
-    def __init__(self, domain: int, robots: list[str]) -> None:
-        import rclpy
-        from geometry_msgs.msg import Twist, Vector3Stamped
-        from nav_msgs.msg import Odometry
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-        from rosgraph_msgs.msg import Clock
-
-        self._rclpy = rclpy
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain,
-                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("bench_scale_probe", context=self.context)
-        deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200,
-                          reliability=ReliabilityPolicy.RELIABLE)
-        self.ticks: list[tuple[int, int, int]] = []  # (stamp, published, received) [ns]
-        # (stamp, published) of odometry and answers; publication times of commands [ns]
-        self.odom: dict[str, list[tuple[int, int]]] = {r: [] for r in robots}
-        self.answers: dict[str, list[tuple[int, int]]] = {r: [] for r in robots}
-        self.cmd: dict[str, list[int]] = {r: [] for r in robots}
-        # two-argument callbacks get the MessageInfo (rclpy inspects the signature; its type
-        # hints know only the one-argument form)
-        subscribe: Any = self.node.create_subscription
-        subscribe(Clock, topics.CLOCK, self._on_clock, deep, raw=True)
-        for r in robots:
-            subscribe(Odometry, topics.qualified(r, topics.ODOM),
-                      partial(_keep_stamped, self.odom[r]), deep, raw=True)
-            subscribe(Vector3Stamped, topics.qualified(r, topics.SLIP_ESTIMATE),
-                      partial(_keep_stamped, self.answers[r]), deep, raw=True)
-            subscribe(Twist, topics.qualified(r, topics.CMD_VEL), partial(_keep, self.cmd[r]),
-                      deep, raw=True)
-        self.clock_publishers = 0  # the most /clock publishers seen at once
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _on_clock(self, data: bytes, info: dict) -> None:
-        from swarm_ros.cdr import raw_stamp_ns
-
-        stamp = raw_stamp_ns(data)
-        if stamp is not None:
-            self.ticks.append((stamp, info["source_timestamp"], info["received_timestamp"]))
-
-    def _spin(self) -> None:
-        next_check = 0.0
-        while not self._stop.is_set():
-            self.executor.spin_once(timeout_sec=0.05)
-            if time.monotonic() >= next_check:  # a second clock: another run in this domain
-                next_check = time.monotonic() + 0.5
-                self.clock_publishers = max(self.clock_publishers,
-                                            self.node.count_publishers(topics.CLOCK))
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(5.0)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self._rclpy.try_shutdown(context=self.context)
-
-
-def _children(pid: int) -> list[int]:
-    out = []
-    try:
-        for task in os.listdir(f"/proc/{pid}/task"):
-            text = Path(f"/proc/{pid}/task/{task}/children").read_text()
-            out += [int(c) for c in text.split()]
-    except OSError:
-        pass
-    return out
-
-
-def _process_tree(root: int) -> list[int]:
-    pids, todo = [], [root]
-    while todo:
-        pid = todo.pop()
-        pids.append(pid)
-        todo += _children(pid)
-    return pids
-
-
-def _cpu_rss(pid: int) -> tuple[int, int] | None:
-    """(utime + stime [clock ticks], VmRSS [kB]) of a live process, None if it is gone."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-        status = Path(f"/proc/{pid}/status").read_text()
-    except OSError:
-        return None
-    fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) ": field 3 onwards
-    cpu = int(fields[11]) + int(fields[12])  # utime, stime: fields 14 and 15 of proc(5)
-    match = re.search(r"^VmRSS:\s+(\d+)\s+kB", status, re.M)
-    return cpu, int(match.group(1)) if match else 0
-
-
-@dataclass
-class _Sample:
-    wall_ns: int
-    cpu: dict[int, int]  # pid -> clock ticks
-    rss_kb: dict[int, int]
-
-
-class _Sampler:
-    def __init__(self, root: int) -> None:
-        self.root = root
-        self.samples: list[_Sample] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            cpu, rss = {}, {}
-            for pid in _process_tree(self.root):
-                got = _cpu_rss(pid)
-                if got is not None:
-                    cpu[pid], rss[pid] = got
-            if cpu:
-                self.samples.append(_Sample(time.time_ns(), cpu, rss))
-            self._stop.wait(SAMPLE_PERIOD_S)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(5.0)
-
-    def figures(self, start_ns: int, end_ns: int, robots: int) -> dict[str, float]:
-        """CPU [% of a core] and peak RSS [MB] per robot between two wall times."""
-        inside = [s for s in self.samples if start_ns <= s.wall_ns <= end_ns]
-        if len(inside) < 2:
-            return {"cpu_pct_per_robot": math.nan, "cpu_pct_supervisor": math.nan,
-                "rss_mb_per_robot": math.nan,
-                    "rss_mb_supervisor": math.nan, "processes": math.nan}
-        first, last = inside[0], inside[-1]
-        gained = sum(last.cpu[p] - first.cpu.get(p, 0) for p in last.cpu)
-        wall_s = (last.wall_ns - first.wall_ns) / 1e9
-        peak = max(sum(s.rss_kb.values()) for s in inside)
-        supervisor = last.cpu.get(self.root, 0) - first.cpu.get(self.root, 0)
-        return {"cpu_pct_per_robot": 100.0 * gained / CLOCK_TICKS_PER_S / wall_s / robots,
-                "cpu_pct_supervisor": 100.0 * supervisor / CLOCK_TICKS_PER_S / wall_s,
-                "rss_mb_per_robot": peak / 1024.0 / robots,
-                "rss_mb_supervisor": max(s.rss_kb.get(self.root, 0) for s in inside) / 1024.0,
-                "processes": float(max(len(s.cpu) for s in inside))}
-
+# -- one case, measured -----------------------------------------------------------------------
 
 @dataclass
 class CaseResult:
@@ -492,7 +246,7 @@ def run_case(graph: str, n: int, executor: str, duration_s: float, domain: int,
                         os.getloadavg(), lockstep=lockstep, intra_process=intra_process, tap=tap)
     probed = probed_robots(n)
     result.probed = probed
-    probe = _Probe(domain, probed)
+    probe = Probe(domain, probed)
     name = case_name(graph, n, k, executor)
     ready_s = READY_TIMEOUT_BASE_S + READY_TIMEOUT_PER_ROBOT_S * n
     cmd = [sys.executable, "-m", "bringup_scripts.cli", "run", str(path),
@@ -507,7 +261,7 @@ def run_case(graph: str, n: int, executor: str, duration_s: float, domain: int,
         launched_ns = time.time_ns()
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log, text=True,
                                 env=dds.environment(domain), cwd=Path(__file__).resolve().parents[2])
-        sampler = _Sampler(proc.pid)
+        sampler = Sampler(proc.pid)
         try:
             stdout, interrupted = _wait_run(proc, probe, duration_s, start_timeout_s(n))
         finally:
@@ -575,7 +329,7 @@ def start_timeout_s(n: int) -> float:
     return START_TIMEOUT_BASE_S + START_TIMEOUT_PER_ROBOT2_S * n * n
 
 
-def _wait_run(proc: subprocess.Popen, probe: _Probe, duration_s: float,
+def _wait_run(proc: subprocess.Popen, probe: Probe, duration_s: float,
               start_timeout: float) -> tuple[str, bool]:
     """Wait (bounded) for the run to tick for ``duration_s`` of wall time, then for it to exit.
 
@@ -820,137 +574,6 @@ def run(args: argparse.Namespace) -> int:
     if interrupted:
         return 130
     return 1 if any(r.error for r in results) else 0
-
-
-PROFILE_FLAG = "--profile-host"
-
-
-def profile_host(out_path: str, host_argv: list[str]) -> int:
-    """``python -m bringup_scripts.bringup.host HOST_ARGS`` under cProfile with the main thread's CPU
-    time as the clock (wall time would count the executor's waits), written to ``out_path`` when
-    the host exits (SIGINT). Start it beside a ``swarm run --robots ...`` that hosts the rest."""
-    import cProfile
-    import runpy
-
-    profiler = cProfile.Profile(time.thread_time)
-    sys.argv = ["bringup_scripts.bringup.host", *host_argv]
-    profiler.enable()
-    try:
-        runpy.run_module("bringup_scripts.bringup.host", run_name="__main__")
-    except SystemExit:
-        pass
-    finally:
-        profiler.disable()
-        profiler.dump_stats(out_path)
-    return 0
-
-
-def operation_costs(repeats: int = 3000) -> list[tuple[str, float]]:
-    """CPU time [us] (this thread, no profiler) of the pieces a robot-tick is made of."""
-    import numpy as np
-    import rclpy
-    from nav_msgs.msg import Odometry
-    from rclpy.context import Context
-    from rclpy.serialization import deserialize_message, serialize_message
-
-    from formation_core.kinematics import ConstantSlip, PlantState, WheelGeometry, integrate_plant
-    from swarm_ros import convert, qos
-
-    context = Context()
-    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-    node = rclpy.create_node("bench_scale_costs", context=context)
-    try:
-        pose = np.array([1.0, 2.0, 0.3])
-        odom = convert.odometry(10**9, pose, 0.5, 0.1, "world", "f1/base_link")
-        raw = serialize_message(odom)
-        publisher = node.create_publisher(Odometry, "/bench_scale_costs/odom", qos.STATE)
-        geometry = WheelGeometry(0.05, 0.10, 200.0)
-        plant = PlantState(pose=pose, time_s=0.0)
-        slip, wheels = ConstantSlip(1.5, 1.5), np.array([10.0, 11.0])
-        cases = [
-            ("build an Odometry (convert.odometry)",
-             lambda: convert.odometry(10**9, pose, 0.5, 0.1, "world", "f1/base_link")),
-            ("serialize an Odometry", lambda: serialize_message(odom)),
-            ("publish an Odometry (no subscriber)", lambda: publisher.publish(odom)),
-            ("deserialize an Odometry", lambda: deserialize_message(raw, Odometry)),
-            ("build a Vector3Stamped (convert.vector3)",
-             lambda: convert.vector3(10**9, (1.0, 2.0, 3.0))),
-            ("integrate one plant step (integrate_plant, 20 ms)",
-             lambda: integrate_plant(plant, wheels, slip, geometry, 0.02, 0.005)),
-        ]
-        out = []
-        for label, call in cases:
-            call()
-            start = time.thread_time()
-            for _ in range(repeats):
-                call()
-            out.append((label, (time.thread_time() - start) / repeats * 1e6))
-        return out
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
-
-
-def codec_costs(repeat: int = 20000) -> dict[str, tuple[float, float]]:
-    """Per-call time [us] of each codec function and of the rclpy path it replaces (message
-    built by :mod:`swarm_ros.convert` and serialised; deserialised and read by convert):
-    {name: (codec, rclpy)}. Printed by ``--codec``."""
-    import timeit
-
-    from rclpy.serialization import deserialize_message, serialize_message
-    from rosgraph_msgs.msg import Clock
-
-    from formation_core.observer import LeaderEstimate
-    from swarm_ros import cdr, convert
-
-    est = LeaderEstimate(12.5, (1.0, 2.0, 0.3), (0.1, 0.2, 0.01), 0.5, 0.0, 0.1, 0.0)
-    types = convert.Odometry, convert.Vector3Stamped, convert.Twist, convert.TwistStamped
-    odom, vec, tw = (serialize_message(m) for m in (
-        convert.odometry(123_456_789_012, (1.0, 2.0, 0.3), 0.5, 0.1, "odom", "robot_1/base"),
-        convert.vector3(123_456_789_012, [1.0, 2.0, 3.0], "robot_1"), convert.twist(0.5, 0.1, False)))
-    tws = serialize_message(convert.twist(0.5, 0.1, True, 123_456_789_012, "robot_1"))
-    js, clk = serialize_message(convert.leader_estimate_msg(est, "world")), cdr.encode_clock(12_345)
-    cases: dict[str, tuple[Any, Any]] = {
-        "encode_odometry": (
-            lambda: cdr.encode_odometry(123_456_789_012, 1.0, 2.0, 0.3, 0.5, 0.1, "odom",
-                                        "robot_1/base"),
-            lambda: serialize_message(convert.odometry(123_456_789_012, (1.0, 2.0, 0.3), 0.5, 0.1,
-                                                       "odom", "robot_1/base"))),
-        "encode_vector3_stamped": (
-            lambda: cdr.encode_vector3_stamped(123_456_789_012, 1.0, 2.0, 3.0, "robot_1"),
-            lambda: serialize_message(convert.vector3(123_456_789_012, [1.0, 2.0, 3.0], "robot_1"))),
-        "encode_twist": (lambda: cdr.encode_twist(0.5, 0.1),
-                         lambda: serialize_message(convert.twist(0.5, 0.1, False))),
-        "encode_twist_stamped": (
-            lambda: cdr.encode_twist_stamped(123_456_789_012, 0.5, 0.1, "robot_1"),
-            lambda: serialize_message(convert.twist(0.5, 0.1, True, 123_456_789_012, "robot_1"))),
-        "encode_leader_estimate": (
-            lambda: cdr.encode_leader_estimate(est, "world"),
-            lambda: serialize_message(convert.leader_estimate_msg(est, "world"))),
-        "encode_no_estimate": (lambda: cdr.encode_no_estimate(123_456_789_012, "world"),
-                               lambda: serialize_message(convert.no_estimate_msg(123_456_789_012,
-                                                                                 "world"))),
-        "encode_clock": (lambda: cdr.encode_clock(123_456_789_012),
-                         lambda: serialize_message(Clock(clock=convert.to_stamp(123_456_789_012)))),
-        "decode_odometry": (lambda: cdr.decode_odometry(odom),
-                            lambda: convert.odometry_state(deserialize_message(odom, types[0]))),
-        "decode_vector3_stamped": (lambda: cdr.decode_vector3_stamped(vec),
-                                   lambda: deserialize_message(vec, types[1])),
-        "decode_twist": (lambda: cdr.decode_twist(tw),
-                         lambda: convert.twist_values(deserialize_message(tw, types[2]))),
-        "decode_twist_stamped": (lambda: cdr.decode_twist_stamped(tws),
-                                 lambda: convert.twist_values(deserialize_message(tws, types[3]))),
-        "decode_leader_estimate": (
-            lambda: cdr.decode_leader_estimate(js),
-            lambda: convert.leader_estimate(deserialize_message(js, convert.JointState))),
-        "decode_clock": (lambda: cdr.decode_clock(clk), lambda: deserialize_message(clk, Clock)),
-    }
-
-    def per_call(f: Any) -> float:
-        return min(timeit.repeat(f, number=repeat // 5, repeat=5)) / (repeat // 5) * 1e6
-
-    return {name: (per_call(ours), per_call(theirs)) for name, (ours, theirs) in cases.items()}
-
 
 
 def main(argv: list[str] | None = None) -> int:
