@@ -1,0 +1,28 @@
+"""``swarm report BAG``: the metrics of a recorded bag (and, with ``--plots``, its figures)."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def handle(args: argparse.Namespace) -> int:
+    from bringup_scripts.report import metrics as report
+
+    metrics = report.compute(Path(args.bag))
+    print(report.to_json(metrics) if args.json else report.format_text(metrics))
+    if args.plots:
+        from bringup_scripts.report import plots
+
+        for path in plots.write_figures(Path(args.bag), Path(args.plots)):
+            print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser("report", help="print the metrics of a recorded bag")
+    p.add_argument("bag", help="bag directory (metadata.yaml + .mcap)")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    p.add_argument("--plots", metavar="OUT_DIR", default=None,
+                   help="also write the paper-style figures (PNG) and summary.md there")
+    p.set_defaults(func=handle)
