@@ -44,6 +44,7 @@ import numpy as np
 
 from batch_engine.trace import C_FUNCTIONS, Trace, TraceError
 from formation_core import metrics
+from formation_core.adaptation import SlipEvidence
 from formation_core.angles import components, stack_last
 from formation_core.batch import BatchLayout, BatchMetrics, BatchState
 from formation_core.follower import FollowerMode, target_of
@@ -80,12 +81,18 @@ class _Slots:
         return len(self.names)
 
 
-def _state_slots(n: int, f: int) -> _Slots:
+def _identifying(lay: BatchLayout) -> bool:
+    return lay.leader.identifier is not None or any(r.identifier is not None for r in lay.followers)
+
+
+def _state_slots(n: int, f: int, identifying: bool) -> _Slots:
+    """A lane's state; with slip identification, each robot's travel sums (its evidence's pose
+    and held wheels are the pose and wheels slots of the tick before)."""
     s = _Slots()
     for j in range(n):
         for c in range(3):
             s.add(f"pose{j}.{c}")
-        for part in ("twist", "wheels", "mu"):
+        for part in ("twist", "wheels", "mu", *(("evc", "evm") if identifying else ())):
             for c in range(2):
                 s.add(f"{part}{j}.{c}")
     for node in [*(f"est{i}" for i in range(f)), "lodom"]:
@@ -147,7 +154,8 @@ def trace_tick(config: SwarmConfig, lay: BatchLayout, sample_dt: float) -> tuple
     h = 1.0 / config.rate_hz
     substep = h
     geometry = leader.geometry
-    state, consts, ticks = _state_slots(n, f), _const_slots(n), _tick_slots()
+    identifying = _identifying(lay)
+    state, consts, ticks = _state_slots(n, f, identifying), _const_slots(n), _tick_slots()
     t = Trace()
     # traced arrays stand where the laws take a batch's arrays: typed Any here
     st: dict[str, Any] = {name: t.input("st", slot) for name, slot in state.names.items()}
@@ -156,6 +164,16 @@ def trace_tick(config: SwarmConfig, lay: BatchLayout, sample_dt: float) -> tuple
     tk: dict[str, Any] = {name: t.input("tk", slot, samples.get(name, 1.0))
                           for name, slot in ticks.names.items()}
     new: dict[str, Any] = {}
+
+    def evidence(j: int) -> SlipEvidence | None:
+        """Robot j's identifier evidence: its sums, and its pose and wheels of the last tick."""
+        if not identifying:
+            return None
+        return SlipEvidence(*(stack_last(*(st[f"{part}{j}.{c}"] for c in range(k)))
+                              for part, k in (("evc", 2), ("evm", 2), ("pose", 3), ("wheels", 2))))
+
+    evidences = [evidence(j) for j in range(n)]
+    news: list[SlipEvidence | None] = []
 
     # 1. plants to t
     pose, twist = [], []
@@ -189,7 +207,9 @@ def trace_tick(config: SwarmConfig, lay: BatchLayout, sample_dt: float) -> tuple
     step = leader_step(mu0, pose[0], lv, lw, target, tk["v_r"], tk["w_r"], tk["v_r_dot"],
                        gains=lgains, mode=LeaderMode.ADAPTIVE, geometry=geometry,
                        horizon_s=0.5 * h if leader.zoh_compensation else 0.0, dt_s=h,
-                       adapt=cs["adaptive0"] > 0.5, reference_ahead=target)
+                       adapt=cs["adaptive0"] > 0.5, reference_ahead=target,
+                       identify=leader.identifier, evidence=evidences[0])
+    news.append(step.evidence)
     wheels = [plant_wheels(step.v_command, step.omega_command, geometry)]
     mus = [components(step.next_slip_estimate)]
     offsets = []
@@ -207,7 +227,9 @@ def trace_tick(config: SwarmConfig, lay: BatchLayout, sample_dt: float) -> tuple
                                   gains=fgains, mode=FollowerMode.ADAPTIVE, geometry=geometry,
                                   horizon_s=0.5 * h if first.zoh_compensation else 0.0, dt_s=h,
                                   adapt=cs[f"adaptive{1 + i}"] > 0.5,
-                                  max_error_m=first.adaptation_max_error_m)
+                                  max_error_m=first.adaptation_max_error_m,
+                                  identify=first.identifier, evidence=evidences[1 + i])
+            news.append(fstep.evidence)
             wheels.append(plant_wheels(fstep.v_command, fstep.omega_command, geometry))
             mus.append(components(fstep.next_slip_estimate))
     # 4. the report's sums of squares
@@ -230,6 +252,11 @@ def trace_tick(config: SwarmConfig, lay: BatchLayout, sample_dt: float) -> tuple
             new[f"pose{j}.{c}"] = value
         for c, (v, u, m) in enumerate(zip(twist[j], components(wheels[j]), mus[j], strict=True)):
             new[f"twist{j}.{c}"], new[f"wheels{j}.{c}"], new[f"mu{j}.{c}"] = v, u, m
+    for j, ev in enumerate(news):
+        if ev is not None:
+            for c, (sc, sm) in enumerate(zip(components(ev.commanded), components(ev.measured),
+                                             strict=True)):
+                new[f"evc{j}.{c}"], new[f"evm{j}.{c}"] = sc, sm
     for i, e in enumerate(estimates):
         for name, value in zip(ESTIMATE_FIELDS, _fields(e), strict=True):
             new[f"est{i}.{name}"] = value
@@ -457,7 +484,8 @@ def kernel_for(config: SwarmConfig, lay: BatchLayout, sample_dt: float,
                 f"not built yet, and building it (~{cost:.0f} s) would take longer than numpy's "
                 f"ticks (~{build_budget_s:.1f} s); engine 'compiled' builds it")
     n, f = len(lay.followers) + 1, len(lay.followers)
-    kernel = Kernel(source.trace, build(source.text), _state_slots(n, f), _const_slots(n), _tick_slots())
+    kernel = Kernel(source.trace, build(source.text), _state_slots(n, f, _identifying(lay)),
+                    _const_slots(n), _tick_slots())
     _KERNELS[key] = kernel
     return kernel
 
@@ -539,6 +567,9 @@ def _columns(state: BatchState, score: BatchMetrics, f: int) -> dict[str, np.nda
             get[f"twist{j}.{c}"] = state.twist[:, j, c]
             get[f"wheels{j}.{c}"] = state.wheels[:, j, c]
             get[f"mu{j}.{c}"] = state.mu_hat[:, j, c]
+            if state.evidence is not None:
+                get[f"evc{j}.{c}"] = state.evidence.commanded[:, j, c]
+                get[f"evm{j}.{c}"] = state.evidence.measured[:, j, c]
     assert state.leader_odom is not None and state.leader_twist is not None
     nodes: list[tuple[str, EstimateArrays, int | None]] = [
         *((f"est{i}", state.estimate, i) for i in range(f)), ("lodom", state.leader_odom, None)]
@@ -578,3 +609,6 @@ def _store(st: np.ndarray, slots: _Slots, columns: dict[str, np.ndarray], state:
     state.leader_odom = EstimateArrays(np.stack(fields[0:3], axis=-1), np.stack(fields[3:6], axis=-1),
                                        *fields[6:])
     state.leader_twist = np.stack([st[slots.names["ltwist.0"]], st[slots.names["ltwist.1"]]], axis=-1)
+    if state.evidence is not None:  # the pose and wheels of the last tick, as a step leaves them
+        state.evidence.pose[...] = state.pose
+        state.evidence.wheels[...] = state.wheels

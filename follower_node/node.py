@@ -28,6 +28,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from formation_core.follower import FollowerMode, OffsetFrame, formation_target
+from formation_core.adaptation import SlipEvidence
 from formation_core.kinematics import WheelGeometry
 from formation_core.observer import LeaderEstimate
 from formation_core.steps import follower_step, valid_period
@@ -51,6 +52,8 @@ class FollowerNode(Node):
         self._timeout_s = float(p["estimate_timeout_s"])
         self._stamped = bool(p["cmd_vel_stamped"])
         self._adapt_max_error_m = float(p["adaptation_max_error_m"])
+        self._identify = params.identifier_gains(p)
+        self._evidence: SlipEvidence | None = None
         initial = 1.0 if self._mode is FollowerMode.FIXED else p["initial_slip_estimate"]
         self.slip_estimate = np.full(2, float(initial))
         self._estimate: LeaderEstimate | None = None
@@ -215,16 +218,18 @@ class FollowerNode(Node):
             self.slip_estimate, pose, v, w, target.pose, target.v, target.omega,
             gains=self._gains, mode=self._mode, geometry=self._geometry,
             horizon_s=0.5 * self._period_s if self._zoh else 0.0, dt_s=dt,
-            adapt=not overridden, max_error_m=self._adapt_max_error_m)
+            adapt=not overridden, max_error_m=self._adapt_max_error_m,
+            identify=self._identify, evidence=self._evidence)
         if not step.finite():
             self._warn("law produced a non-finite command: stopping")
             self._hold(t_ns, False)
             return
         self._publish_command(t_ns, step.v_command, step.omega_command)
-        self._slip_pub.publish(convert.vector3_cdr(t_ns, step.slip_estimate))
+        self._slip_pub.publish(convert.vector3_cdr(t_ns, step.next_slip_estimate))
         self._error_pub.publish(convert.vector3_cdr(t_ns, step.error))
         self._offset_pub.publish(convert.vector3_cdr(t_ns, target.offset_world))
         self.slip_estimate = step.next_slip_estimate
+        self._evidence = step.evidence
 
     def _publish_command(self, t_ns: int, v: float, w: float) -> None:
         self._cmd_pub.publish(convert.twist_cdr(v, w, self._stamped, t_ns))

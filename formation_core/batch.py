@@ -42,6 +42,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from formation_core import metrics
+from formation_core.adaptation import SlipEvidence
 from formation_core.angles import stack_last
 from formation_core.follower import FollowerMode, target_of
 from formation_core.kinematics import ConstantSlip, integrate_pose, plant_wheels
@@ -234,7 +235,7 @@ def layout(config: SwarmConfig) -> BatchLayout:
     _same(robots, "geometry", "every robot")
     if followers:
         for name in ("follower_gains", "observer_gains", "zoh_compensation", "offset_frame",
-                     "delay_aware", "adaptation_max_error_m"):
+                     "delay_aware", "adaptation_max_error_m", "identifier"):
             _same(followers, name, "every follower")
     index = {r.name: k for k, r in enumerate(robots)}
     lists = []
@@ -309,6 +310,7 @@ class BatchState:
     stepped: BoolArray  # (F,) has commanded before
     offset_world: FloatArray  # (B, F, 2)
     leader_odom: EstimateArrays | None = None  # the leader's odometry of the last tick
+    evidence: SlipEvidence | None = None  # (B, N, ...) the slip identifiers' (None: off)
     leader_twist: FloatArray | None = None
 
 
@@ -463,6 +465,7 @@ class BatchStepper:
         state.wheels = wheels
         if self.record:
             rec["offset_world"][:, k, 1:] = state.offset_world
+            rec["slip_estimate"][:, k] = state.mu_hat  # the estimates tick k commanded with
         self.metrics.add(k, state.pose, self.reference_pose[k], state.offset_world, state.started)
 
     def steady(self, k: int) -> bool:
@@ -514,8 +517,13 @@ def _initial_state(runs: BatchRuns, lay: BatchLayout) -> BatchState:
         mu_hat[:, k] = np.where(runs.adaptive[:, k], r.initial_slip_estimate, 1.0)[:, None]
     estimate = EstimateArrays(_robot_major((B, F, 3)), _robot_major((B, F, 3)),
                               *(_robot_major((B, F)) for _ in range(4)))
+    identifying = lay.leader.identifier is not None or any(
+        r.identifier is not None for r in lay.followers)
+    evidence = (SlipEvidence(_robot_major((B, N, 2)), _robot_major((B, N, 2)), _copy(pose),
+                             _robot_major((B, N, 2))) if identifying else None)
     return BatchState(pose, _robot_major((B, N, 2)), _robot_major((B, N, 2)), mu_hat, estimate,
-                  np.zeros(F, dtype=bool), np.zeros(F, dtype=bool), _robot_major((B, F, 2)))
+                      np.zeros(F, dtype=bool), np.zeros(F, dtype=bool), _robot_major((B, F, 2)),
+                      evidence=evidence)
 
 
 def _remember_leader_odometry(state: BatchState, h: float) -> None:
@@ -531,8 +539,7 @@ def _remember_leader_odometry(state: BatchState, h: float) -> None:
 
 
 def _record(rec: dict[str, FloatArray], k: int, state: BatchState) -> None:
-    rec["pose"][:, k], rec["twist"][:, k], rec["slip_estimate"][:, k] = (
-        state.pose, state.twist, state.mu_hat)
+    rec["pose"][:, k], rec["twist"][:, k] = state.pose, state.twist
     cols = np.flatnonzero(state.started)
     e = state.estimate
     rec["estimate"][:, k, cols + 1] = np.concatenate(
@@ -553,8 +560,10 @@ def _command_leader(state: BatchState, lay: BatchLayout, pose_ref: FloatArray, r
         state.mu_hat[:, 0], state.pose[:, 0], state.twist[:, 0, 0], state.twist[:, 0, 1], pose_ref,
         v_r, w_r, v_r_dot, gains=gains, mode=LeaderMode.ADAPTIVE, geometry=leader.geometry,
         horizon_s=0.5 * h if leader.zoh_compensation and k > 0 else 0.0,
-        dt_s=h if k > 0 else 0.0, adapt=adaptive)
+        dt_s=h if k > 0 else 0.0, adapt=adaptive, identify=leader.identifier,
+        evidence=_evidence_of(state.evidence, 0))
     state.mu_hat[:, 0] = step.next_slip_estimate
+    _put_evidence(state.evidence, 0, step.evidence)
     return plant_wheels(step.v_command, step.omega_command, leader.geometry)
 
 
@@ -578,10 +587,25 @@ def _command_followers(state: BatchState, lay: BatchLayout, wheels: FloatArray, 
         state.mu_hat[:, 1:][:, cols], state.pose[:, 1:][:, cols], twist[..., 0], twist[..., 1],
         stack_last(tx, ty, tth), tv, tw, gains=gains, mode=FollowerMode.ADAPTIVE,
         geometry=first.geometry, horizon_s=np.where(stepped & first.zoh_compensation, 0.5 * h, 0.0),
-        dt_s=h, adapt=adaptive[:, cols] & stepped, max_error_m=first.adaptation_max_error_m)
+        dt_s=h, adapt=adaptive[:, cols] & stepped, max_error_m=first.adaptation_max_error_m,
+        identify=first.identifier, evidence=_evidence_of(state.evidence, 1 + commanded))
     wheels[:, 1:][:, cols] = plant_wheels(step.v_command, step.omega_command, first.geometry)
     state.mu_hat[:, 1:][:, cols] = step.next_slip_estimate
+    _put_evidence(state.evidence, 1 + commanded, step.evidence)
     state.stepped[commanded] = True
+
+
+def _evidence_of(evidence: SlipEvidence | None, robots: Any) -> SlipEvidence | None:
+    """The identifier evidence of robots ``robots`` (an index or indices of the robot axis)."""
+    if evidence is None:
+        return None
+    return SlipEvidence(*(a[:, robots] for a in evidence))
+
+
+def _put_evidence(evidence: SlipEvidence | None, robots: Any, new: SlipEvidence | None) -> None:
+    if evidence is not None and new is not None:
+        for a, b in zip(evidence, new, strict=True):
+            a[:, robots] = b
 
 
 def _copy(a: FloatArray) -> FloatArray:

@@ -10,12 +10,16 @@ controller (:func:`leader_step`, :func:`follower_step`)
      error, half a control period ahead when ``horizon_s`` > 0 (the command is held for a
      period, so its effect is centred there: zero-order-hold compensation);
   2. the law (:mod:`formation_core.leader`, :mod:`formation_core.follower`);
-  3. the command, compensated by the current slip estimate (SPEC 1);
-  4. the slip adaptation: where ``adapt`` allows it (the runner's facts: the robot has a
-     control period behind it, its mode adapts, nothing overrode its command), over a period
-     that is one (0 < ``dt_s`` <= :data:`MAX_STEP_S`), and, for a follower, outside the dead
-     zone (no adaptation while the position error exceeds ``max_error_m``); projected on the
-     slip bounds;
+  3. the slip estimate's update, before the command (the rate and the evidence come from this
+     tick's odometry, so updating first is just as causal, and no correction waits a period):
+     where ``adapt`` allows it (the runner's facts: the robot has a control period behind it,
+     its mode adapts, nothing overrode its command), over a period that is one
+     (0 < ``dt_s`` <= :data:`MAX_STEP_S`): the gradient (tracking-error) update, for a follower
+     only outside the dead zone (no gradient update while the position error exceeds
+     ``max_error_m``), then the identification from motion (``identify``: the wheel travel
+     commanded against the travel measured from pose increments,
+     :mod:`formation_core.adaptation`); each projected on the slip bounds;
+  4. the command, compensated by the updated estimate (SPEC 1);
   5. whether the command is finite (:meth:`ControllerStep.finite`): a runner stops a robot whose
      command is not.
 observer (:func:`observe`)
@@ -35,10 +39,22 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from formation_core.adaptation import update_slip_estimate
+from formation_core.adaptation import (
+    IdentifierGains,
+    SlipEvidence,
+    first_evidence,
+    gather_evidence,
+    identified,
+    update_slip_estimate,
+)
 from formation_core.angles import FloatArray, Real, RealResult, components, is_batch, reals
 from formation_core.follower import FollowerCommand, FollowerGains, FollowerMode, follower_law
-from formation_core.kinematics import WheelGeometry, compensated_twist, unicycle_step
+from formation_core.kinematics import (
+    WheelGeometry,
+    compensated_twist,
+    plant_wheels,
+    unicycle_step,
+)
 from formation_core.leader import (
     LeaderCommand,
     LeaderGains,
@@ -63,9 +79,10 @@ class ControllerStep:
     v_command: RealResult  # [m/s] the slip-compensated twist to send
     omega_command: RealResult  # [rad/s]
     error: FloatArray  # (x_e, y_e, theta_e) to the target at the odometry's time
-    slip_estimate: FloatArray  # (..., 2) the estimate the command was compensated with
-    next_slip_estimate: FloatArray  # (..., 2) after this step's adaptation
+    slip_estimate: FloatArray  # (..., 2) the estimate before this step
+    next_slip_estimate: FloatArray  # (..., 2) after this step's adaptation: the command's
     law: LeaderCommand | FollowerCommand | None  # None: open loop (no law ran)
+    evidence: SlipEvidence | None = None  # what the slip identifier carries to the next step
 
     def finite(self) -> bool:
         """Whether the command and the adaptation are finite (a runner stops the robot if not)."""
@@ -100,17 +117,51 @@ def errors(pose: ArrayLike, v: Real, omega: Real, target: ArrayLike, target_v: R
     return error, np.where(later[..., None], ahead, error)
 
 
-def adapted(slip_estimate: ArrayLike, slip_rate: ArrayLike, dt_s: float,
-            bounds: tuple[float, float], adapt: Any) -> FloatArray:
-    """The slip estimate after a step: adapted (projected on ``bounds``) where ``adapt`` holds."""
-    if not is_batch(adapt):
-        if adapt and valid_period(dt_s):
-            return update_slip_estimate(slip_estimate, slip_rate, dt_s, bounds)
-        return reals(slip_estimate)
-    if not valid_period(dt_s):
-        return reals(slip_estimate)
-    return np.where(np.asanyarray(adapt)[..., None],
-                    update_slip_estimate(slip_estimate, slip_rate, dt_s, bounds), slip_estimate)
+def _where(mask: Any, if_true: Any, if_false: Any) -> Any:
+    """``if_true`` where ``mask`` holds (per robot, over a trailing wheel axis), else ``if_false``."""
+    if not is_batch(mask):
+        return if_true if mask else if_false
+    return np.where(np.asanyarray(mask)[..., None], if_true, if_false)
+
+
+def learn(slip_estimate: ArrayLike, slip_rate: ArrayLike, dt_s: float,
+          bounds: tuple[float, float], adapt: Any, track: Any = True,
+          identify: IdentifierGains | None = None, evidence: SlipEvidence | None = None,
+          pose: ArrayLike | None = None, geometry: WheelGeometry | None = None,
+          ) -> tuple[FloatArray, SlipEvidence | None]:
+    """The slip estimate after a step, and the identifier's evidence (its sums; the pose and held
+    wheels are the runner's to set, :func:`_held`).
+
+    Where ``adapt`` holds over a control period ``dt_s``: the gradient (tracking-error) update,
+    where ``track`` also holds (outside the dead zone), then the identifier's step on the travel
+    of the period that ended, each projected on ``bounds``. Elsewhere the estimate keeps its
+    value and the period does not enter the evidence (an overridden command is not the robot's).
+    """
+    mu = reals(slip_estimate)
+    if not valid_period(dt_s) or (not is_batch(adapt) and not adapt):
+        return mu, evidence
+    tracked = _where(track, update_slip_estimate(mu, slip_rate, dt_s, bounds), mu)
+    if identify is None or evidence is None:
+        return _where(adapt, tracked, mu), evidence
+    assert geometry is not None and pose is not None
+    commanded, measured = gather_evidence(evidence, pose, dt_s, geometry.radius_m,
+                                          geometry.half_track_m, identify)
+    keep = float(np.exp(-dt_s / identify.time_s))
+    commanded = _where(adapt, commanded, keep * evidence.commanded)
+    measured = _where(adapt, measured, keep * evidence.measured)
+    learned = identified(tracked, commanded, measured, identify, bounds)
+    return _where(adapt, learned, mu), evidence._replace(commanded=commanded, measured=measured)
+
+
+def _held(evidence: SlipEvidence | None, identify: IdentifierGains | None, pose: ArrayLike,
+          v_command: Any, omega_command: Any, geometry: WheelGeometry) -> SlipEvidence | None:
+    """The evidence carried to the next step: this step's pose and the wheels now commanded."""
+    if identify is None:
+        return None
+    wheels = plant_wheels(v_command, omega_command, geometry)
+    if evidence is None:
+        return first_evidence(pose, wheels)
+    return evidence._replace(pose=reals(pose), wheels=wheels)
 
 
 def may_adapt_at(error: ArrayLike, max_error_m: float) -> Any:
@@ -133,6 +184,7 @@ def leader_step(
     reference_pose: ArrayLike, v_r: Real, omega_r: Real, v_r_dot: Real, *,
     gains: LeaderGains, mode: LeaderMode, geometry: WheelGeometry,
     horizon_s: Real, dt_s: float, adapt: Any, reference_ahead: ArrayLike | None = None,
+    identify: IdentifierGains | None = None, evidence: SlipEvidence | None = None,
 ) -> ControllerStep:
     """The leader's step at its odometry (pose, v, omega) against the reference R_r at the same
     time (pose, v_r, omega_r and v_r' of the reversible law); see the module docstring.
@@ -148,11 +200,13 @@ def leader_step(
         v_cmd, w_cmd = compensated_twist(v_r, omega_r, mu, geometry)
         return ControllerStep(v_cmd, w_cmd, error, mu, mu, None)
     law = leader_law(law_error, v_r, omega_r, v_r_dot, gains, mode, geometry.half_track_m)
-    v_cmd, w_cmd = compensated_twist(law.v_desired, law.omega_desired, mu, geometry)
     if mode is LeaderMode.FIXED:
         adapt = False
-    return ControllerStep(v_cmd, w_cmd, error, mu,
-                          adapted(mu, law.slip_rate, dt_s, gains.slip_bounds, adapt), law)
+    new, evidence = learn(mu, law.slip_rate, dt_s, gains.slip_bounds, adapt, True, identify,
+                          evidence, pose, geometry)
+    v_cmd, w_cmd = compensated_twist(law.v_desired, law.omega_desired, new, geometry)
+    return ControllerStep(v_cmd, w_cmd, error, mu, new, law,
+                          _held(evidence, identify, pose, v_cmd, w_cmd, geometry))
 
 
 def follower_step(
@@ -160,21 +214,20 @@ def follower_step(
     target: ArrayLike, target_v: Real, target_omega: Real, *,
     gains: FollowerGains, mode: FollowerMode, geometry: WheelGeometry,
     horizon_s: Real, dt_s: float, adapt: Any, max_error_m: float = 0.0,
+    identify: IdentifierGains | None = None, evidence: SlipEvidence | None = None,
 ) -> ControllerStep:
     """A follower's step at its odometry (pose, v, omega) against its formation target (pose,
     v, omega: :func:`formation_core.follower.target_of`); see the module docstring."""
     mu = reals(slip_estimate)
     error, law_error = errors(pose, v, omega, target, target_v, target_omega, horizon_s)
     law = follower_law(law_error, target_v, target_omega, gains, mode, geometry.half_track_m)
-    v_cmd, w_cmd = compensated_twist(law.v_desired, law.omega_desired, mu, geometry)
     if mode is FollowerMode.FIXED:
         adapt = False
-    elif max_error_m > 0.0:
-        near = may_adapt_at(error, max_error_m)
-        adapt = (np.logical_and(adapt, near) if is_batch(near) or is_batch(adapt)
-                 else bool(adapt) and bool(near))
-    return ControllerStep(v_cmd, w_cmd, error, mu,
-                          adapted(mu, law.slip_rate, dt_s, gains.slip_bounds, adapt), law)
+    new, evidence = learn(mu, law.slip_rate, dt_s, gains.slip_bounds, adapt,
+                          may_adapt_at(error, max_error_m), identify, evidence, pose, geometry)
+    v_cmd, w_cmd = compensated_twist(law.v_desired, law.omega_desired, new, geometry)
+    return ControllerStep(v_cmd, w_cmd, error, mu, new, law,
+                          _held(evidence, identify, pose, v_cmd, w_cmd, geometry))
 
 
 def observe(

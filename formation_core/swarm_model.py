@@ -22,6 +22,7 @@ from typing import Any, cast
 import numpy as np
 from numpy.typing import NDArray
 
+from formation_core.adaptation import IdentifierGains, SlipEvidence
 from formation_core.follower import FollowerGains, FollowerMode, OffsetFrame, formation_target
 from formation_core.kinematics import (
     PlantState,
@@ -59,6 +60,7 @@ class RobotConfig:
     follower_gains: FollowerGains | None = None
     follower_mode: FollowerMode = FollowerMode.ADAPTIVE
     adaptation_max_error_m: float = 0.0  # the follower's dead zone (0: none)
+    identifier: IdentifierGains | None = None  # slip identification from motion (None: off)
     offset: tuple[float, float] = (0.0, 0.0)
     offset_frame: OffsetFrame = OffsetFrame.WORLD
     observer_gains: ObserverGains | None = None
@@ -110,6 +112,7 @@ def simulate_swarm(config: SwarmConfig, duration_s: float) -> SwarmRun:
                        for r in robots])
     wheels = np.zeros((count, 2))
     stepped = [False] * count  # whether each controller has answered an odometry before
+    evidence: list[SlipEvidence | None] = [None] * count
     estimates: list[LeaderEstimate | None] = [None] * count
     heard_by = {k: [(1.0, index[j]) for j, i in config.edges if index[i] == k]
                 for k in range(1, count)}
@@ -165,15 +168,14 @@ def simulate_swarm(config: SwarmConfig, duration_s: float) -> SwarmRun:
         leader_odom_prev = from_leader_state(t, states[0].pose, lv, lw, *rates)
         prev_leader_twist = (lv, lw)
 
-        # 3. controllers
-        out_mu[k] = mu_hat
+        # 3. controllers (each learns from the period that ended, then commands)
         for r_i, r in enumerate(robots):
             s = states[r_i]
             horizon = 0.5 * h if (r.zoh_compensation and stepped[r_i]) else 0.0
             dt = h if stepped[r_i] else 0.0  # the period that ended, from the second step on
             if r.role is Role.LEADER:
                 step = _leader_step(r, s, ref_pose, config.reference_profile, t, h, horizon, dt,
-                                    mu_hat[0], out_v2, out_v1r, out_refvel, k)
+                                    mu_hat[0], evidence[0], out_v2, out_v1r, out_refvel, k)
             else:
                 est = estimates[r_i]
                 if est is None:
@@ -186,10 +188,13 @@ def simulate_swarm(config: SwarmConfig, duration_s: float) -> SwarmRun:
                     mu_hat[r_i], s.pose, s.v, s.omega, target.pose, target.v, target.omega,
                     gains=r.follower_gains, mode=r.follower_mode, geometry=r.geometry,
                     horizon_s=horizon, dt_s=dt, adapt=True,
-                    max_error_m=r.adaptation_max_error_m)
+                    max_error_m=r.adaptation_max_error_m, identify=r.identifier,
+                    evidence=evidence[r_i])
             wheels[r_i] = plant_wheels(step.v_command, step.omega_command, r.geometry)
             mu_hat[r_i] = step.next_slip_estimate
+            evidence[r_i] = step.evidence
             stepped[r_i] = True
+        out_mu[k] = mu_hat  # the estimates the commands of tick k were compensated with
     return SwarmRun(names, cast(FloatArray, np.arange(n) * h), out_pose, out_twist, out_mu, out_est, out_off,
                     out_ref, out_refvel, out_v2, out_v1r)
 
@@ -201,8 +206,8 @@ def _unit_slip(r: RobotConfig) -> bool:
     return r.follower_mode is FollowerMode.FIXED
 
 
-def _leader_step(r, s, ref_pose, profile, t, h, horizon, dt, mu_hat, out_v2, out_v1r, out_refvel,
-                 k) -> ControllerStep:
+def _leader_step(r, s, ref_pose, profile, t, h, horizon, dt, mu_hat, evidence, out_v2, out_v1r,
+                 out_refvel, k) -> ControllerStep:
     """The leader's step at tick k (and its Lyapunov bookkeeping)."""
     if profile is None:
         return ControllerStep(0.0, 0.0, np.zeros(3), mu_hat, mu_hat, None)
@@ -213,7 +218,7 @@ def _leader_step(r, s, ref_pose, profile, t, h, horizon, dt, mu_hat, out_v2, out
     gains = r.leader_gains
     step = leader_step(mu_hat, s.pose, s.v, s.omega, ref_pose, v_r, w_r, v_r_dot, gains=gains,
                        mode=r.leader_mode, geometry=r.geometry, horizon_s=horizon, dt_s=dt,
-                       adapt=True)
+                       adapt=True, identify=r.identifier, evidence=evidence)
     if step.law is not None:
         mu_true = r.slip.ratios(t, s.pose[0], s.pose[1])
         kappa = lateral_weight(v_r, v_r_dot, gains, r.leader_mode)[0]

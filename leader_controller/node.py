@@ -19,6 +19,7 @@ from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
+from formation_core.adaptation import SlipEvidence
 from formation_core.kinematics import WheelGeometry, unicycle_step
 from formation_core.leader import LeaderMode
 from formation_core.steps import leader_step, valid_period
@@ -37,6 +38,8 @@ class LeaderController(Node):
         self._zoh = bool(p["zoh_compensation"])
         self._timeout_ns = int(p["reference_timeout_s"] * convert.NS_PER_S)
         self._stamped = bool(p["cmd_vel_stamped"])
+        self._identify = params.identifier_gains(p)
+        self._evidence: SlipEvidence | None = None
         initial = 1.0 if self._mode is LeaderMode.FIXED else p["initial_slip_estimate"]
         self.slip_estimate = np.full(2, float(initial))
 
@@ -135,14 +138,16 @@ class LeaderController(Node):
         step = leader_step(
             self.slip_estimate, pose, v, w, ref_now, v_r, w_r, self._v_r_dot, gains=self._gains,
             mode=self._mode, geometry=self._geometry,
-            horizon_s=0.5 * self._period_s if self._zoh else 0.0, dt_s=dt, adapt=True)
+            horizon_s=0.5 * self._period_s if self._zoh else 0.0, dt_s=dt, adapt=True,
+            identify=self._identify, evidence=self._evidence)
         if not step.finite():
             self._stop(t_ns, "law produced a non-finite command: stopping")
             return
         self._publish_command(t_ns, step.v_command, step.omega_command)
-        self._slip_pub.publish(convert.vector3_cdr(t_ns, step.slip_estimate))
+        self._slip_pub.publish(convert.vector3_cdr(t_ns, step.next_slip_estimate))
         self._error_pub.publish(convert.vector3_cdr(t_ns, step.error))
         self.slip_estimate = step.next_slip_estimate
+        self._evidence = step.evidence
 
     def _publish_command(self, t_ns: int, v: float, w: float) -> None:
         self._cmd_pub.publish(convert.twist_cdr(v, w, self._stamped, t_ns))

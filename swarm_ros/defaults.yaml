@@ -51,6 +51,15 @@
     # overshoots (mu_hat up to 2.4 during the initial transient) and settles later.
     adaptation_gain_left: 1.0
     adaptation_gain_right: 1.0
+    # Beyond the paper: slip identified from what the robot did (formation_core/adaptation.py,
+    # docs/laws.md): the wheel travel commanded against the travel measured from pose increments,
+    # forgotten over identification_time_s; identification_gain is the share of the residual
+    # taken per step (0: off, the gradient law alone); wheels that travelled less than
+    # identification_min_travel_m teach nothing. 0.15 s / 0.5 / 1 cm: every shipped scenario's
+    # estimates within 1 % in under 3 s, back within 2 % in under 1 s on patches.yaml.
+    identification_time_s: 0.15
+    identification_gain: 0.5
+    identification_min_travel_m: 0.01
     slip_min: 0.5                 # projection interval of mu_hat
     slip_max: 5.0
     initial_slip_estimate: 1.0
@@ -98,6 +107,10 @@
     adaptation_gain_right: 3.0
     adaptation_max_error_m: 1.0   # beyond the paper: no adaptation while |e| exceeds this (0: off)
     safety_filtered: false        # a safety filter sits before the plant: no adaptation on ticks it acted
+    # slip identification from motion, as the leader's
+    identification_time_s: 0.15
+    identification_gain: 0.5
+    identification_min_travel_m: 0.01
     slip_min: 0.5
     slip_max: 5.0
     initial_slip_estimate: 1.0

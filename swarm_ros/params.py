@@ -9,6 +9,7 @@ from typing import Any
 
 import yaml
 
+from formation_core.adaptation import IdentifierGains
 from formation_core.follower import FollowerGains, FollowerMode, OffsetFrame
 from formation_core.kinematics import ConstantSlip
 from formation_core.leader import LeaderGains, LeaderMode
@@ -80,6 +81,14 @@ def follower_gains(p: Mapping[str, Any]) -> FollowerGains:
     )
 
 
+def identifier_gains(p: Mapping[str, Any]) -> IdentifierGains | None:
+    """The slip identifier's gains from a controller's parameters (None: identification off)."""
+    if float(p["identification_gain"]) == 0.0:
+        return None
+    return IdentifierGains(float(p["identification_time_s"]), float(p["identification_gain"]),
+                           float(p["identification_min_travel_m"]))
+
+
 def observer_gains(p: Mapping[str, Any]) -> ObserverGains:
     """The observer's gains from ``observer_node`` parameters."""
     return ObserverGains(float(p["theta"]), float(p["alpha1"]), float(p["beta1"]),
@@ -123,6 +132,7 @@ def swarm_config(
             name=r.name, role=r.role, initial_pose=r.initial_pose, geometry=r.wheel,
             slip=slip_of(r, topology), zoh_compensation=bool(params["zoh_compensation"]),
             initial_slip_estimate=float(params["initial_slip_estimate"]),
+            identifier=identifier_gains(params),
         )
         if r.role is Role.LEADER:
             robots.append(RobotConfig(**common, leader_gains=leader_gains(params),

@@ -53,9 +53,9 @@ def test_the_adaptation_is_projected_on_the_bounds() -> None:
     assert not np.array_equal(step.next_slip_estimate, step.slip_estimate)
 
 
-def test_the_command_compensates_with_the_estimate_it_had() -> None:
-    ones = _follower((0.0, 0.0, 0.1), (0.3, 0.2, 0.0), mu=(1.0, 1.0))
-    slipping = _follower((0.0, 0.0, 0.1), (0.3, 0.2, 0.0), mu=(2.0, 2.0))
+def test_the_command_compensates_with_the_estimate() -> None:
+    ones = _follower((0.0, 0.0, 0.1), (0.3, 0.2, 0.0), mu=(1.0, 1.0), adapt=False)
+    slipping = _follower((0.0, 0.0, 0.1), (0.3, 0.2, 0.0), mu=(2.0, 2.0), adapt=False)
     assert slipping.v_command == pytest.approx(2.0 * ones.v_command, rel=1e-12)
     assert slipping.omega_command == pytest.approx(2.0 * ones.omega_command, rel=1e-12)
 
