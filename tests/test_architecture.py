@@ -3,7 +3,8 @@
 Every ``import`` of the product, at module level or inside a function, is an arrow from one
 module to another. A floor imports only from floors below it; nodes never import each other;
 and no module reaches itself through its imports (a circle, even one hidden in a function, makes
-two modules one).
+two modules one). On the top floor, a room imports only from the rooms below it; and no module
+of the product is over 800 lines.
 """
 from __future__ import annotations
 
@@ -23,6 +24,10 @@ FLOORS = {
     "bringup_scripts": 4,  # bringup and tools
 }
 NODES = {name for name, floor in FLOORS.items() if floor == 3}
+# the rooms of the top floor, bringup_scripts/<room>/ (testing is the pytest plugin's module): a
+# room imports only from its own room and the rooms below it
+ROOMS = {"bags": 1, "bringup": 2, "report": 3, "testing": 4, "bench": 5, "cli": 6}
+MAX_LINES = 800  # no module of the product is longer: past it, split it into cohesive modules
 # what the laws may import besides themselves and the standard library
 LAW_DEPENDENCIES = {"numpy"}
 
@@ -90,6 +95,31 @@ def test_no_arrow_goes_up_a_floor_or_between_nodes(module: str) -> None:
     if _floor(module) == 2:  # the two packages of floor 2 are side by side, not stacked
         beside = sorted(m for m in GRAPH[module] if _floor(m) == 2 and m.split(".")[0] != own)
         assert not beside, f"{module} imports {beside}"
+
+
+def _room(module: str) -> str:
+    return module.split(".")[1]
+
+
+TOP_FLOOR = sorted(m for m in MODULES if m.startswith("bringup_scripts."))
+
+
+def test_every_module_of_the_top_floor_is_in_a_room() -> None:
+    assert {"bringup_scripts.bags.writer", "bringup_scripts.cli.run"} <= set(TOP_FLOOR)
+    assert not [m for m in TOP_FLOOR if _room(m) not in ROOMS], "a module outside the rooms"
+
+
+@pytest.mark.parametrize("module", TOP_FLOOR)
+def test_no_arrow_goes_up_a_room(module: str) -> None:
+    up = sorted(m for m in GRAPH[module]
+                if m.startswith("bringup_scripts.") and ROOMS[_room(m)] > ROOMS[_room(module)])
+    assert not up, f"{module} (room {_room(module)}) imports a higher room: {up}"
+
+
+def test_no_module_of_the_product_is_over_800_lines() -> None:
+    long = {name: n for name, path in MODULES.items()
+            if (n := len(path.read_text().splitlines())) > MAX_LINES}
+    assert not long, f"over {MAX_LINES} lines, to split: {long}"
 
 
 @pytest.mark.parametrize("module", sorted(m for m in MODULES if m.startswith("formation_core")))
