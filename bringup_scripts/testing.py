@@ -249,7 +249,7 @@ def check_give_ups(bag: SwarmBag, expect_dropout: bool = False, what: str = "the
 def _run_bounded(args: list[str], env: dict[str, str], timeout_s: float,
                  what: str = "swarm run") -> subprocess.CompletedProcess:
     """``subprocess.run`` with a time-out after which the run is asked for its stacks (SIGUSR1,
-    bringup_scripts/bringup/supervisor.py), then killed: the error says where it hung."""
+    bringup_scripts/bringup/processes.py), then killed: the error says where it hung."""
     with subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                           text=True) as proc:
         try:
