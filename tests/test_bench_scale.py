@@ -14,7 +14,7 @@ import pytest
 from bringup_scripts.bench import probe
 from bringup_scripts.bench import scale as bench_scale
 from bringup_scripts.bringup import topology_file
-from formation_core.topology import parse_topology
+from bringup_scripts.bringup.topology_parser import parse_topology
 from swarm_ros import dds, params
 
 REPO = Path(__file__).resolve().parents[1]

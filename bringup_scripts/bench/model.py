@@ -19,7 +19,7 @@ import numpy as np
 
 from bringup_scripts.bringup.topology_file import NODE_KINDS
 from formation_core.swarm_model import simulate_swarm
-from formation_core.topology import parse_topology
+from bringup_scripts.bringup.topology_parser import parse_topology
 from swarm_ros import params
 
 
