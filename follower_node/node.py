@@ -176,6 +176,7 @@ class FollowerNode(Node):
             self._holding = True
         self._pending = None
         self._last_step_s = None
+        self._evidence = None  # the wheels held from now on are not the step's
         self._publish_command(t_ns, 0.0, 0.0)
         self._slip_pub.publish(convert.vector3_cdr(t_ns, self.slip_estimate))
 

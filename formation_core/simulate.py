@@ -6,6 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from formation_core.adaptation import IdentifierGains
 from formation_core.kinematics import ConstantSlip, SlipField, WheelGeometry
 from formation_core.leader import LeaderGains, LeaderMode
 from formation_core.profiles import VelocityProfile
@@ -47,12 +48,14 @@ def simulate_leader(
     plant_substep_s: float = 1e-3,
     initial_slip_estimate: float = 1.0,
     zoh_compensation: bool = False,
+    identifier: IdentifierGains | None = None,
 ) -> LeaderRun:
-    """Run the leader law against a slipping plant and the reference robot."""
+    """Run the leader law against a slipping plant and the reference robot (with ``identifier``,
+    the slip identification from motion as well)."""
     robot = RobotConfig(
         "leader", Role.LEADER, tuple(float(c) for c in np.asarray(pose0)),  # type: ignore[arg-type]
         geometry, slip or ConstantSlip(), zoh_compensation, initial_slip_estimate,
-        leader_gains=gains, leader_mode=mode,
+        leader_gains=gains, leader_mode=mode, identifier=identifier,
     )
     config = SwarmConfig((robot,), (), profile,
                          tuple(float(c) for c in np.asarray(reference_pose0)),  # type: ignore[arg-type]

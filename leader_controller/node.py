@@ -120,8 +120,10 @@ class LeaderController(Node):
         self._step(t_ns, pose, v, w)
 
     def _stop(self, t_ns: int, reason: str) -> None:
-        """Answer an odometry with a zero twist (and the unchanged slip estimate)."""
+        """Answer an odometry with a zero twist (and the unchanged slip estimate). The wheels
+        held from now on are not the step's: the slip identifier starts its evidence afresh."""
         self._warn(reason)
+        self._evidence = None
         self._publish_command(t_ns, 0.0, 0.0)
         self._slip_pub.publish(convert.vector3_cdr(t_ns, self.slip_estimate))
 

@@ -29,24 +29,6 @@ _BLOCK = dds.test_domains(os.getpid())
 dds.configure(_BLOCK[0])
 
 
-def _old_names_for_the_batch_tests() -> None:
-    """tests/test_batch.py and tests/test_batch_kernel.py, being edited in another change, still
-    import four names of the flat bringup_scripts that moved into its rooms: they stand for the
-    moved ones here, in the tests alone, until those files import the rooms (then delete this)."""
-    import bringup_scripts
-    from bringup_scripts import bench
-    from bringup_scripts.bench import model
-    from bringup_scripts.bringup import topology_file
-    from bringup_scripts.report import golden, tables
-
-    bringup_scripts.golden, bringup_scripts.tables = golden, tables
-    bringup_scripts.topology_file = topology_file
-    bench.SMOKE_SIZES = model.SMOKE_SIZES
-
-
-_old_names_for_the_batch_tests()
-
-
 class _UnmarkedDdsError(Exception):
     """A test not marked ``graph`` tried to start DDS."""
 

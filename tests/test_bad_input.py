@@ -30,7 +30,8 @@ from hypothesis import strategies as st
 from bringup_scripts import cli
 from bringup_scripts.bringup import plan, topology_file
 from formation_core.swarm_model import ModelError
-from formation_core.topology import Topology, TopologyError, parse_topology
+from bringup_scripts.bringup.topology_parser import parse_topology
+from formation_core.topology import Topology, TopologyError
 from swarm_ros.params import SET_BY_TOPOLOGY, swarm_config
 
 CORPUS_DIR = REPO / "tests" / "data" / "malformed"
@@ -546,7 +547,9 @@ def harness(kind: str, case: str) -> dict[str, Any]:
         outputs = {"/leader/reference": Odometry}
     elif kind == "leader_controller":
         from leader_controller.node import LeaderController as make  # noqa: N813
-        ns, params = "leader", [sim_time]
+        # the odometry here is scripted, not a plant: it moves at 0.5 m/s whatever the leader
+        # commands, which the slip identifier would rightly read as slip (here, no plant: off)
+        ns, params = "leader", [sim_time, Parameter("identification_gain", value=0.0)]
         outputs = {"/leader/cmd_vel": Twist, "/leader/slip_estimate": Vector3Stamped,
                    "/leader/tracking_error": Vector3Stamped}
     elif kind == "observer_node":

@@ -15,7 +15,8 @@ import pytest
 import yaml
 from conftest import swarm
 
-from bringup_scripts import golden, tables, topology_file
+from bringup_scripts.bringup import topology_file
+from bringup_scripts.report import golden, tables
 from formation_core.batch import BatchError, monte_carlo, runs_of, simulate_batch
 from formation_core.follower import FollowerMode, OffsetFrame
 from formation_core.kinematics import ConstantSlip
@@ -164,7 +165,7 @@ def test_bench_batch_smoke_prints_a_throughput(domain_id: int) -> None:
     out = proc.stdout
     assert "OMP_NUM_THREADS=1, OPENBLAS_NUM_THREADS=1, MKL_NUM_THREADS=1" in out
     assert re.search(r"pinned to CPU \d+", out)
-    from bringup_scripts.bench import SMOKE_SIZES
+    from bringup_scripts.bench.model import SMOKE_SIZES
 
     rows = re.findall(r"^\| (\w+) \| (\d+) \| (\d+) \| (\d+) \| [\d.]+ s \| [\d.]+ s \| ([\d.e+]+) \|",
                       out, re.M)

@@ -22,7 +22,7 @@ from test_batch import GRAPH_TOLERANCE_M, METRICS, config
 import formation_core
 from batch_engine import kernel as batch_kernel
 from batch_engine import simulate_batch, trace
-from bringup_scripts import golden
+from bringup_scripts.report import golden
 from formation_core import batch
 from formation_core.angles import components, stack_last, wrap_angle
 from formation_core.batch import BatchError, monte_carlo, runs_of

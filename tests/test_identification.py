@@ -17,7 +17,7 @@ from formation_core.adaptation import (
 )
 from formation_core.kinematics import unicycle_step
 from formation_core.swarm_model import SwarmRun, simulate_swarm
-from formation_core.topology import parse_topology
+from bringup_scripts.bringup.topology_parser import parse_topology
 from swarm_ros import params
 
 TOPOLOGIES = Path(__file__).resolve().parents[1] / "bringup_scripts" / "topologies"

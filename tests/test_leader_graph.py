@@ -174,7 +174,7 @@ def test_graph_realises_the_sampled_data_law_of_the_reference_model(leader_run) 
     from formation_core.kinematics import ConstantSlip, WheelGeometry
     from formation_core.leader import LeaderGains, LeaderMode
     from formation_core.simulate import simulate_leader
-    from swarm_ros.params import LEADER_CONTROLLER, node_defaults
+    from swarm_ros.params import LEADER_CONTROLLER, identifier_gains, node_defaults
 
     bag, metrics = leader_run
     topo = topology_file.load("leader.yaml")
@@ -187,7 +187,8 @@ def test_graph_realises_the_sampled_data_law_of_the_reference_model(leader_run) 
     model = simulate_leader(leader.reference.profile, leader.reference.initial_pose,
                             leader.initial_pose, gains, LeaderMode.ADAPTIVE,
                             WheelGeometry(0.05, 0.10, 200.0), 60.0, ConstantSlip(*leader.slip),
-                            control_period_s=1 / topo.rate_hz, zoh_compensation=True)
+                            control_period_s=1 / topo.rate_hz, zoh_compensation=True,
+                            identifier=identifier_gains(p))
     odom = load_series(bag)["/leader/odom"]
     np.testing.assert_allclose(odom[:, 0], model.time_s, atol=1e-9)
     gap = np.hypot(*(odom[:, 1:3] - model.pose[:, :2]).T)

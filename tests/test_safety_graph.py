@@ -15,7 +15,7 @@ from conftest import swarm
 from bringup_scripts.bags.reader import read_messages
 from bringup_scripts.bringup import topology_file
 from bringup_scripts.report.metrics import load_series
-from formation_core.safety import SafetyParams
+from formation_core.safety import SafetyParams, separation_tolerance, step_deviation_bound
 from swarm_ros.params import check_safety_overrides
 
 pytestmark = pytest.mark.graph
@@ -83,9 +83,18 @@ def test_crossing_keeps_the_separation_and_the_formation_converges(tmp_path: Pat
 
     # without the filter the paths do cross too close; with it the centres never come closer
     # than d, and the barrier's own quantity holds too (within a millimetre: the step bound)
-    assert free_min[0] < d - 0.1
+    assert free_min[0] < d - 0.05
     assert safe_min[0] >= d
-    assert lookahead_min[0] >= params.lookahead_separation_m - 1e-3
+    # the proven sampling tolerance (docs/safety.md): each step of a turning robot's look-ahead
+    # point is off the straight one by dt |u| |omega dt| / 2; the pair's sum over gamma dt
+    dt = 1.0 / topo.rate_hz
+    deviation = {n: step_deviation_bound(
+        np.column_stack([safe[f"/{n}/odom"][:, 4], params.lookahead_m * safe[f"/{n}/odom"][:, 5]]),
+        safe[f"/{n}/odom"][:, 5], dt) for n in names}
+    worst = max(float(np.max(deviation[a] + deviation[b])) for a, b in itertools.combinations(names, 2))
+    tolerance = separation_tolerance(worst, dt, params)
+    print(f"sampling tolerance {tolerance * 1e3:.2f} mm")
+    assert lookahead_min[0] >= params.lookahead_separation_m - tolerance
 
     # every follower's filter answered every tick (the lockstep clock waited for it), acted
     # somewhere, and passed the controller's command through untouched wherever it did not act

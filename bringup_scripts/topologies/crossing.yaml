@@ -1,7 +1,9 @@
 # Collisions (issue 7): f1 and f2 start on each other's side of the formation, so that their
-# paths to their slots cross, and f1's crosses the leader's (without a filter f1 passes 0.11 m
-# from the leader's centre at t = 2.1 s). The safety filter keeps every two robots' centres at
-# least min_separation_m apart (a control barrier function on look-ahead points, docs/safety.md);
+# paths to their slots cross, and f1's crosses the leader's (without a filter f1 passes 0.25 m
+# from the leader's centre at t = 2.4 s; f1 starts at x = -0.30 since the slip is learnt in a
+# fraction of a second and the leader no longer lags at the start). The safety filter keeps every
+# two robots' centres at least min_separation_m apart (a control barrier function on look-ahead
+# points, docs/safety.md);
 # the followers filter, the leader keeps to its reference and is given way to.
 # Links as in triangle.yaml; every wheel slips (1.5).
 name: crossing
@@ -18,7 +20,7 @@ robots:
     reference:
       initial_pose: {x: 0.0, y: 0.0, theta_deg: 0}
       profile: {type: triangle, v_amp: 1.0, w_amp: 1.0}
-  - {name: f1, role: follower, initial_pose: {x: -0.55, y: -0.45, theta_deg: 90}, offset: [-0.60, 0.40]}
+  - {name: f1, role: follower, initial_pose: {x: -0.30, y: -0.45, theta_deg: 90}, offset: [-0.60, 0.40]}
   - {name: f2, role: follower, initial_pose: {x: -0.65, y: 0.45, theta_deg: -90}, offset: [-0.60, -0.40]}
   - {name: f3, role: follower, initial_pose: {x: -1.25, y: 0.0, theta_deg: 0}, offset: [-1.20, 0.0]}
 edges:
