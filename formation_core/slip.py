@@ -6,12 +6,12 @@ ice, sand, a wet floor) the patch's ratios replace its own. Patches are checked 
 the first that contains the robot wins. Pure functions of (t, x, y): the sim samples them at the
 start of each integration substep.
 
-Parameters cross the ROS boundary as JSON strings (``slip_ramp``, ``slip_patches`` of
-``sim_robot``), so that an empty list is not an untyped ROS parameter.
+Parameters cross the ROS boundary as double arrays (``slip_ramp``: four values;
+``slip_patches``: six per patch, in a row, of ``sim_robot``).
 """
 from __future__ import annotations
 
-import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -50,15 +50,18 @@ class VaryingSlip:
         return self.base(t)
 
 
-def slip_field(left: float, right: float, ramp_json: str = "", patches_json: str = "") -> Any:
+def slip_field(left: float, right: float, ramp: Sequence[float] = (),
+               patches: Sequence[float] = ()) -> Any:
     """The slip field of a sim: :class:`ConstantSlip` when nothing varies (the sim then takes
-    one exact arc per interval), else :class:`VaryingSlip`."""
-    ramp = tuple(json.loads(ramp_json)) if ramp_json else None
-    patches = tuple(tuple(p) for p in json.loads(patches_json)) if patches_json else ()
-    if ramp is None and not patches:
+    one exact arc per interval), else :class:`VaryingSlip`. ``ramp``: empty or (left, right,
+    start_s, duration_s); ``patches``: (x0, x1, y0, y1, left, right) per patch, in a row."""
+    if len(ramp) not in (0, 4):
+        raise ValueError(f"slip_ramp must be [left, right, start_s, duration_s], got {list(ramp)}")
+    if len(patches) % 6:
+        raise ValueError(f"slip_patches must be 6 values per patch (x0, x1, y0, y1, left, right), "
+                         f"got {len(patches)}")
+    if not ramp and not patches:
         return ConstantSlip(left, right)
-    if ramp is not None and len(ramp) != 4:
-        raise ValueError(f"slip_ramp must be [left, right, start_s, duration_s], got {ramp_json}")
-    if any(len(p) != 6 for p in patches):
-        raise ValueError(f"slip_patches must be [[x0, x1, y0, y1, left, right], ...], got {patches_json}")
-    return VaryingSlip(left, right, ramp, patches)
+    rows = tuple(tuple(float(v) for v in patches[k:k + 6]) for k in range(0, len(patches), 6))
+    return VaryingSlip(left, right, tuple(float(v) for v in ramp) if ramp else None,  # type: ignore[arg-type]
+                       rows)  # type: ignore[arg-type]

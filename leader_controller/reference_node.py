@@ -29,7 +29,7 @@ class ReferenceRobot(Node):
         )
         self._pose = np.array([p["initial_x_m"], p["initial_y_m"], p["initial_theta_rad"]])
         self._t_ns = 0
-        self._period_ns = int(round(convert.NS_PER_S / p["rate_hz"]))
+        self._period_ns = convert.period_ns(p["rate_hz"])
         self._next_ns = 0
         self._frame = p["world_frame"]
         robot = self.get_namespace().strip("/")

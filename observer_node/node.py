@@ -15,7 +15,7 @@ once) and comes back when it speaks again. Bad input (malformed, non-finite or a
 ahead of the clock, a /clock tick jumping over a second ahead) is said (throttled) and ignored; a
 non-finite step result is never published (the estimate restarts from the sources).
 
-With ``link_faults`` (the topology's ``links``), every source's messages pass through a simulated
+With ``link_*`` parameters (the topology's ``links``), every source's messages pass through a simulated
 lossy, late link first (swarm_ros/links.py): lost ones never arrive, late ones arrive on a later
 tick and are carried forward from their own stamps like any other.
 """
@@ -45,11 +45,11 @@ class ObserverNode(Node):
         super().__init__(params.OBSERVER, **kwargs)
         p = params.declare(self, params.OBSERVER)
         self._gains = params.observer_gains(p)
-        self._period_ns = int(round(convert.NS_PER_S / p["rate_hz"]))
+        self._period_ns = convert.period_ns(p["rate_hz"])
         self._timeout_s = float(p["neighbour_timeout_s"])
         self._delay_aware = bool(p["delay_aware"])
         self._frame = p["world_frame"]
-        self.neighbours = [n for n in (s.strip() for s in p["neighbours"].split(",")) if n]
+        self.neighbours = [str(n).strip() for n in p["neighbours"] if str(n).strip()]
         self.leader = p["leader"].strip()
         self._weights = {j: 1.0 for j in self.neighbours}
         if self.leader:
@@ -62,7 +62,7 @@ class ObserverNode(Node):
         self._next_ns = 0
         self._now_ns = -1
         self._warn = Throttle(self.get_logger().warning)
-        self.links = links.channels(p["link_faults"], self.get_namespace().strip("/"))
+        self.links = links.channels(p, self.get_namespace().strip("/"))
         self._releasing = False
 
         self._pub = self.create_publisher(JointState, topics.LEADER_ESTIMATE, qos.state)

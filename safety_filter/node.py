@@ -58,8 +58,8 @@ MAX_GAP_NS = 100_000_000  # a longer gap between answers does not measure the wh
 Sample = tuple[int, np.ndarray, float, float]  # (stamp [ns], pose, v, omega)
 
 
-def _names(text: str) -> list[str]:
-    return [n.strip() for n in str(text).split(",") if n.strip()]
+def _names(values: list[str]) -> list[str]:
+    return [str(n).strip() for n in values if str(n).strip()]
 
 
 class SafetyFilter(Node):

@@ -3,7 +3,7 @@
 Topics (relative to the robot's namespace):
 - subscribes ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``cmd_vel_stamped``) and
   ``/clock`` (every tick: the plant integrates up to each tick's time);
-- publishes, at ``odom_rate_hz``,
+- publishes, at ``rate_hz``,
   ``odom`` (nav_msgs/Odometry: the localization-grade pose in ``world_frame`` and the actual body
   twist in ``<robot>/base_link``: what motion capture or a localization filter gives a real robot,
   and what the laws use),
@@ -74,7 +74,7 @@ class SimRobot(Node):
         self._delay_ns = int(round(p["measurement_delay_s"] * convert.NS_PER_S))
         self._history: collections.deque = collections.deque()  # (t_ns, pose, v, omega)
         self._timeout_ns = int(p["command_timeout_s"] * convert.NS_PER_S)
-        self._period_ns = int(round(convert.NS_PER_S / p["odom_rate_hz"]))
+        self._period_ns = convert.period_ns(p["rate_hz"])
         self._frame = p["world_frame"]
         robot = self.get_namespace().strip("/") or self.get_name()
         self._child_frame = f"{robot}/base_link"

@@ -25,6 +25,12 @@ from swarm_ros.cdr import raw_stamp_ns as raw_stamp_ns  # re-exported: the recor
 
 T = TypeVar("T")
 
+
+def period_ns(rate_hz: float) -> int:
+    """The swarm's control period [ns] at ``rate_hz``: the one timing value every node derives
+    its ticks from (the topology's ``rate_hz``, passed to each node under that name)."""
+    return int(round(NS_PER_S / float(rate_hz)))
+
 # Plausibility of what a node hears (bad input: said once, throttled, and ignored or answered by a
 # stop). No pose [m], speed, rate or slip of a swarm comes near MAX_INPUT (the topology files'
 # bound too); a message stamped more than MAX_STAMP_LEAD_NS ahead of the receiver's clock, or a

@@ -8,13 +8,13 @@
     max_wheel_speed_rad_s: 200.0  # clamp on |u_k|; 200 rad/s * 0.05 m = 10 m/s
     slip_left: 1.0                # true slip ratio mu_1 (wheel 1 = left) [reading]
     slip_right: 1.0               # true slip ratio mu_2 (wheel 2 = right)
-    slip_ramp: ""                 # JSON [left, right, start_s, duration_s]: slip ramps to these
-    slip_patches: ""              # JSON [[x0, x1, y0, y1, left, right], ...]: regions of own slip
+    slip_ramp: []                 # [left, right, start_s, duration_s]: slip ramps to these
+    slip_patches: []              # [x0, x1, y0, y1, left, right] per region of own slip, in a row
     pose_noise_m: 0.0             # std of Gaussian noise on the published x and y
     heading_noise_rad: 0.0        # std of Gaussian noise on the published heading
     measurement_delay_s: 0.0      # the pose published at t is the one of t - delay (stamped t)
     noise_seed: 0                 # seed of the noise (a run is reproducible)
-    odom_rate_hz: 50.0
+    rate_hz: 50.0                 # odometry (and control) rate: the swarm's one timing value
     max_substep_s: 0.001          # internal integration step (finer than the control rate)
     command_timeout_s: 0.5        # stop the robot after this long without a command
     cmd_vel_stamped: false        # geometry_msgs/TwistStamped instead of Twist
@@ -72,7 +72,12 @@
 
 /**/observer_node:
   ros__parameters:
-    link_faults: ""               # JSON {source: [drop, delay_s, [[start_s, duration_s]], seed]}: links
+    # the topology's faulty links into this observer, one entry per source (empty: perfect)
+    link_sources: []              # the sources whose links are faulty
+    link_drop: []                 # probability that a message of each source is lost
+    link_delay_s: []              # added latency of each source's messages
+    link_seed: []                 # seed of each link's losses
+    link_outages: []              # [source index, start_s, duration_s] per outage, in a row
     rate_hz: 50.0
     # Paper: Theta_i = I3, alpha1 = 800, beta1 = 20, alpha2 = 250, beta2 = 20. Integrated exactly,
     # so any gain is stable at any rate (explicit Euler diverges at these gains and 50 Hz).
@@ -81,7 +86,7 @@
     beta1: 20.0
     alpha2: 250.0
     beta2: 20.0
-    neighbours: ""                # comma-separated in-neighbours whose estimates this one hears
+    neighbours: []                # the in-neighbours whose estimates this one hears
     leader: ""                    # the leader's name when this follower is pinned
     # Weight a_i0 of the leader's own state in a pinned observer's sums. The paper has 1; 10
     # (beyond the paper) keeps H positive definite and lets the freshest information dominate
@@ -134,8 +139,8 @@
     sensing_radius_m: 2.0         # robots farther away are not constrained
     keep_right: 1.0               # deadlock breaking: turn right by this x the approach removed
     neighbour_timeout_s: 0.5      # a robot silent this long is taken at its last pose
-    robots: ""                    # set by the topology: the other robots running this filter
-    uncooperative: ""             # set by the topology: robots without one (avoided alone)
+    robots: []                    # set by the topology: the other robots running this filter
+    uncooperative: []             # set by the topology: robots without one (avoided alone)
     frame_robot: ""               # set by the topology: whose velocity is the split's frame
     wheel_radius_m: 0.05
     half_track_m: 0.10

@@ -13,9 +13,9 @@ arrived.
 """
 from __future__ import annotations
 
-import json
 import zlib
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -58,22 +58,30 @@ class LinkChannel:
         return out
 
 
-def channels(spec: str, receiver: str) -> dict[str, LinkChannel]:
-    """Channels of ``receiver`` from the observer parameter ``link_faults``: JSON
-    ``{"j": [drop, delay_s, [[start_s, duration_s], ...], seed], ...}`` (empty: perfect links)."""
-    if not spec:
-        return {}
-    out = {}
-    for source, (drop, delay, outages, seed) in json.loads(spec).items():
-        out[source] = LinkChannel(float(drop), float(delay),
-                                  tuple((float(a), float(b)) for a, b in outages), int(seed),
-                                  f"{source}->{receiver}")
-    return out
+def channels(p: Mapping[str, Any], receiver: str) -> dict[str, LinkChannel]:
+    """Channels of ``receiver`` from the observer's ``link_*`` parameters (:func:`parameters`;
+    no sources: perfect links)."""
+    sources = list(p["link_sources"])
+    columns = [list(p[k]) for k in ("link_drop", "link_delay_s", "link_seed")]
+    if any(len(c) != len(sources) for c in columns) or len(p["link_outages"]) % 3:
+        raise ValueError("link_sources, link_drop, link_delay_s and link_seed need one entry per "
+                         "source, link_outages three values (source index, start_s, duration_s) each")
+    outages: dict[int, list[tuple[float, float]]] = {}
+    rows = list(p["link_outages"])
+    for k in range(0, len(rows), 3):
+        outages.setdefault(int(rows[k]), []).append((float(rows[k + 1]), float(rows[k + 2])))
+    return {source: LinkChannel(float(drop), float(delay), tuple(outages.get(n, ())), int(seed),
+                                f"{source}->{receiver}")
+            for n, (source, drop, delay, seed) in enumerate(zip(sources, *columns, strict=True))}
 
 
-def encode(faults: dict[str, Any]) -> str:
-    """The ``link_faults`` parameter for a receiver: ``faults`` maps a source to its LinkFault."""
-    if not faults:
-        return ""
-    return json.dumps({j: [f.drop, f.delay_s, [list(o) for o in f.outages], f.seed]
-                       for j, f in sorted(faults.items())})
+def parameters(faults: Mapping[str, Any]) -> dict[str, list[Any]]:
+    """The observer's ``link_*`` parameters for a receiver: ``faults`` maps a source to its
+    LinkFault."""
+    ordered = sorted(faults.items())
+    return {"link_sources": [j for j, _ in ordered],
+            "link_drop": [f.drop for _, f in ordered],
+            "link_delay_s": [f.delay_s for _, f in ordered],
+            "link_seed": [float(f.seed) for _, f in ordered],
+            "link_outages": [v for n, (_, f) in enumerate(ordered) for start, length in f.outages
+                             for v in (float(n), start, length)]}

@@ -44,9 +44,15 @@ def node_defaults(kind: str) -> dict[str, Any]:
     return dict(_load().get(kind, {}))
 
 
+# Array parameters whose default is empty: their ROS type (an empty list has none of its own).
+STRING_ARRAYS = frozenset({"neighbours", "link_sources", "robots", "uncooperative"})
+
+
 def declare(node: Any, kind: str) -> dict[str, Any]:
-    """Declare every default parameter of ``kind`` on ``node``; return their current values."""
+    """Declare every default parameter of ``kind`` on ``node``; return their current values
+    (array parameters as lists, empty when not set)."""
     from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.parameter import Parameter
 
     values = {}
     for name, default in node_defaults(kind).items():
@@ -55,7 +61,12 @@ def declare(node: Any, kind: str) -> dict[str, Any]:
         )
         if isinstance(default, int) and not isinstance(default, bool):
             default = float(default)
-        values[name] = node.declare_parameter(name, default, descriptor).value
+        if isinstance(default, list) and not default:  # typed, valueless until set
+            default = (Parameter.Type.STRING_ARRAY if name in STRING_ARRAYS
+                       else Parameter.Type.DOUBLE_ARRAY)
+        value = node.declare_parameter(name, default, descriptor).value
+        values[name] = list(value) if isinstance(default, Parameter.Type) and value is not None \
+            else ([] if value is None else value)
     return values
 
 

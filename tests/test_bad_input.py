@@ -555,7 +555,7 @@ def harness(kind: str, case: str) -> dict[str, Any]:
     elif kind == "observer_node":
         from observer_node.node import ObserverNode as make  # noqa: N813
         ns = "f1"
-        params = [Parameter("neighbours", value="f3"), Parameter("leader", value="leader")]
+        params = [Parameter("neighbours", value=["f3"]), Parameter("leader", value="leader")]
         outputs = {"/f1/leader_estimate": JointState}
     else:
         from follower_node.node import FollowerNode as make  # noqa: N813

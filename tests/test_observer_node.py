@@ -26,7 +26,7 @@ def test_silent_neighbour_drops_out_of_the_sums_and_comes_back(domain_id: int) -
     rclpy.init(context=context)
     executor = SingleThreadedExecutor(context=context)
     observer = ObserverNode(namespace="f1", context=context, parameter_overrides=[
-        Parameter("neighbours", value="f3"), Parameter("leader", value="leader"),
+        Parameter("neighbours", value=["f3"]), Parameter("leader", value="leader"),
         Parameter("neighbour_timeout_s", value=0.5)])
     feeder = rclpy.create_node("feeder", context=context)
     clock = feeder.create_publisher(Clock, "/clock", 100)

@@ -14,7 +14,7 @@ from bringup_scripts.report import metrics as report
 from bringup_scripts.testing import run_swarm
 from formation_core.kinematics import ConstantSlip
 from formation_core.slip import VaryingSlip, slip_field
-from swarm_ros.links import LinkChannel, channels, encode
+from swarm_ros.links import LinkChannel, channels, parameters
 
 # -- pure pieces -------------------------------------------------------------------------------
 
@@ -46,7 +46,7 @@ def test_a_lossy_link_loses_its_share_delays_the_rest_and_is_seeded() -> None:
     again = LinkChannel(drop=0.3, delay_s=0.1, outages=((50.0, 10.0),), seed=4, name="f1->f2")
     kept = [m for m in range(10000) if again.offer(m, m * 0.01)]
     assert kept[:len(delivered)] == [m for _, m in delivered]  # the same seed loses the same
-    parsed = channels(encode({"f1": topology_file.load(_lossy_file()).link("f1", "f2")}), "f2")
+    parsed = channels(parameters({"f1": topology_file.load(_lossy_file()).link("f1", "f2")}), "f2")
     assert parsed["f1"].drop == 0.3 and parsed["f1"].delay_s == 0.1
 
 

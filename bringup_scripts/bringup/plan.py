@@ -5,7 +5,6 @@ read it. The single mapping from topology fields to node parameters.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from typing import Any
 
@@ -64,17 +63,15 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
             "max_wheel_speed_rad_s": robot.wheel.max_wheel_speed_rad_s,
             "slip_left": robot.slip[0],
             "slip_right": robot.slip[1],
-            "slip_ramp": "" if robot.slip_ramp is None else json.dumps([
+            "slip_ramp": [] if robot.slip_ramp is None else [
                 robot.slip_ramp.left, robot.slip_ramp.right, robot.slip_ramp.start_s,
-                robot.slip_ramp.duration_s]),
-            "slip_patches": json.dumps([[*p.x, *p.y, p.left, p.right]
-                                        for p in topology.slip_patches]) if topology.slip_patches
-            else "",
+                robot.slip_ramp.duration_s],
+            "slip_patches": [v for p in topology.slip_patches for v in (*p.x, *p.y, p.left, p.right)],
             "pose_noise_m": robot.sensing.pose_noise_m,
             "heading_noise_rad": robot.sensing.heading_noise_rad,
             "measurement_delay_s": robot.sensing.delay_s,
             "noise_seed": robot.sensing.seed,
-            "odom_rate_hz": topology.rate_hz,
+            "rate_hz": topology.rate_hz,
             "initial_x_m": x,
             "initial_y_m": y,
             "initial_theta_rad": th,
@@ -84,8 +81,8 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
         if robot.name in filtered:
             out.append(_launch(params.SAFETY_FILTER, robot.name, {
                 **dict(topology.safety or ()), **wheel, **command,
-                "robots": ",".join(n for n in filtered if n != robot.name),
-                "uncooperative": ",".join(r.name for r in topology.robots if r.name not in filtered),
+                "robots": [n for n in filtered if n != robot.name],
+                "uncooperative": [r.name for r in topology.robots if r.name not in filtered],
                 "frame_robot": topology.leader.name,
             }))
         if robot.role is Role.LEADER:
@@ -107,10 +104,9 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
             out.append(_launch(params.OBSERVER, robot.name, {
                 **dict(topology.observer),
                 "rate_hz": topology.rate_hz,
-                "neighbours": ",".join(topology.in_neighbours(robot.name)),
+                "neighbours": list(topology.in_neighbours(robot.name)),
                 "leader": leader if topology.pinned(robot.name) else "",
-                "link_faults": links.encode({j: f for (j, i), f in topology.links
-                                             if i == robot.name}),
+                **links.parameters({j: f for (j, i), f in topology.links if i == robot.name}),
             }))
             out.append(_launch(params.FOLLOWER, robot.name, {
                 **wheel, **robot.controller_overrides, **command,
@@ -173,9 +169,12 @@ def _launch(kind: str, robot: str, values: dict[str, Any]) -> NodeLaunch:
     unknown = sorted(set(values) - set(known))
     if unknown:
         raise ValueError(f"plan for {kind} sets undeclared parameters {unknown}")
-    coerced = {k: (float(v) if isinstance(known[k], (int, float)) and not isinstance(known[k], bool)
-                   and not isinstance(v, bool) else v)
-               for k, v in values.items()}
+    # an empty array is left to the node's typed default (a ROS parameter cannot be an untyped [])
+    coerced = {k: ([float(x) for x in v] if isinstance(v, (list, tuple)) and v
+                   and not isinstance(v[0], str) else list(v) if isinstance(v, (list, tuple))
+                   else float(v) if isinstance(known[k], (int, float))
+                   and not isinstance(known[k], bool) and not isinstance(v, bool) else v)
+               for k, v in values.items() if not (isinstance(v, (list, tuple)) and not v)}
     coerced["use_sim_time"] = True
     return NodeLaunch(kind, robot, tuple(sorted(coerced.items())))
 

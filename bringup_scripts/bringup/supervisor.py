@@ -176,7 +176,7 @@ class _Supervisor:
             if not options.external_clock:
                 # One /clock tick per control period: the plants publish odometry on the tick and
                 # the controllers answer before the next one, so commands apply with no delay.
-                step_ns = int(round(convert.NS_PER_S / self.topology.rate_hz))
+                step_ns = convert.period_ns(self.topology.rate_hz)
                 pace = (options.speed if (options.speed_given or not options.lockstep)
                         else math.inf)
                 self.clock = SimClock(step_ns, pace, lockstep=options.lockstep, qos=qos.DEFAULT,
