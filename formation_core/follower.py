@@ -70,19 +70,39 @@ class OffsetFrame(str, Enum):
 
 @dataclass(frozen=True)
 class FollowerGains:
-    """k1 [1/s], k2, k3 > 0 (paper: 0.9, 1.6, 5); adaptation_gain (beta_1, beta_2); slip_bounds."""
+    """k1 [1/s], k2, k3 > 0 (paper: 0.9, 1.6, 5); adaptation_gain (beta_1, beta_2); slip_bounds;
+    k3_min (beyond the paper): with 0 < k3_min < k3 the heading gain is scheduled on the target's
+    speed (:func:`heading_gain`); None or k3_min >= k3: the constant k3 of the paper."""
 
     k1: float
     k2: float
     k3: float
     adaptation_gain: tuple[float, float]
     slip_bounds: tuple[float, float]
+    k3_min: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("k1", "k2", "k3"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if self.k3_min is not None and not self.k3_min > 0.0:
+            raise ValueError(f"k3_min must be > 0, got {self.k3_min!r}")
         check_adaptation(self.adaptation_gain, self.slip_bounds)
+
+
+def heading_gain(v_target: Real, gains: FollowerGains) -> RealResult:
+    """k3 at target speed v_t: 2 |v_t| / sqrt(k2) within [k3_min, k3] (beyond the paper).
+
+    Linearised about the target, y_e' = v_t theta_e and theta_e' = -k2 v_t y_e - k2 k3 theta_e:
+    the lateral mode decays at about v_t^2 / k3, so the paper's constant k3 = 5 leaves a 0.2 m
+    lateral offset behind a 0.4 m/s target for some 30 s. At k3 = 2 |v_t| / sqrt(k2) both modes
+    are critically damped and decay at sqrt(k2) |v_t|. V_i' = -k1 x_e^2 / zeta - k3 sin^2 theta_e
+    holds for any k3(t) >= 0 (V_i does not contain k3), so the argument is unchanged.
+    """
+    if gains.k3_min is None or gains.k3_min >= gains.k3:
+        return gains.k3
+    critical = (2.0 / np.sqrt(gains.k2)) * abs(v_target)
+    return real(np.clip(critical, gains.k3_min, gains.k3))
 
 
 @dataclass(frozen=True)
@@ -160,7 +180,8 @@ def follower_law(
     zeta = sqrt(1.0 + x * x + y * y)
     sin_th = sin(th)
     v_d = v_target * cos(th) + gains.k1 * x
-    w_d = omega_target + gains.k2 * v_target * y / zeta + gains.k2 * gains.k3 * sin_th
+    k3 = heading_gain(v_target, gains)
+    w_d = omega_target + gains.k2 * v_target * y / zeta + gains.k2 * k3 * sin_th
     if mode is FollowerMode.FIXED:
         slip_rate = np.zeros(np.shape(v_d) + (2,))
     else:
@@ -172,5 +193,5 @@ def follower_law(
             lin * (v_d + big_r * w_d) / 2.0 + ang * (w_d + v_d / big_r) / 2.0,
         )
     lyap = zeta - 1.0 + (2.0 / gains.k2) * sin(0.5 * th) ** 2
-    lyap_rate = -gains.k1 * x * x / zeta - gains.k3 * sin_th * sin_th
+    lyap_rate = -gains.k1 * x * x / zeta - k3 * sin_th * sin_th
     return FollowerCommand(real(v_d), real(w_d), slip_rate, real(lyap), real(lyap_rate))

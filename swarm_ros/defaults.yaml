@@ -105,6 +105,10 @@
     k1: 0.9                       # paper Part 2 follower gains
     k2: 1.6
     k3: 5.0
+    # beyond the paper: below k3 the heading gain follows the target's speed, 2 |v_t| / sqrt(k2),
+    # down to k3_min (docs/laws.md, formation_core/follower.py heading_gain); k3_min >= k3: the
+    # paper's constant k3. reverse.yaml: followers within 5 cm after 7-8 s instead of 23-25 s.
+    k3_min: 0.3
     # [reading] the paper gives no follower slip update (derivation: formation_core/follower.py).
     # beta = 3: triangle.yaml pooled formation RMSE over 10-30 s is 0.073 / 0.028 / 0.015 / 0.025 m
     # at beta = 0.5 / 1 / 3 / 10 (numpy reference model, docs/observer.md).

@@ -88,7 +88,7 @@ def follower_gains(p: Mapping[str, Any]) -> FollowerGains:
     return FollowerGains(
         k1=float(p["k1"]), k2=float(p["k2"]), k3=float(p["k3"]),
         adaptation_gain=(float(p["adaptation_gain_left"]), float(p["adaptation_gain_right"])),
-        slip_bounds=(float(p["slip_min"]), float(p["slip_max"])),
+        slip_bounds=(float(p["slip_min"]), float(p["slip_max"])), k3_min=float(p["k3_min"]),
     )
 
 

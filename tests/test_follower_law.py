@@ -125,3 +125,17 @@ def test_world_frame_target_is_the_estimate_plus_the_offset() -> None:
     target = formation_target(est, (-0.4, 0.1))
     assert target.pose == pytest.approx((0.6, 2.1, 0.7))
     assert (target.v, target.omega) == (0.5, 0.2)
+
+
+def test_the_heading_gain_is_critical_within_its_bounds() -> None:
+    """k3(v_t) = 2 |v_t| / sqrt(k2) within [k3_min, k3]; k3_min >= k3 gives the paper's constant."""
+    from formation_core.follower import heading_gain
+
+    g = FollowerGains(0.9, 1.6, 5.0, (3.0, 3.0), (0.5, 5.0), k3_min=0.3)
+    assert heading_gain(0.0, g) == 0.3
+    assert heading_gain(-0.4, g) == pytest.approx(0.8 / np.sqrt(1.6))
+    assert heading_gain(10.0, g) == 5.0
+    np.testing.assert_allclose(heading_gain(np.array([0.0, 0.4, -0.4, 10.0]), g),
+                               [0.3, 0.8 / np.sqrt(1.6), 0.8 / np.sqrt(1.6), 5.0])
+    assert heading_gain(0.1, FollowerGains(0.9, 1.6, 5.0, (3.0, 3.0), (0.5, 5.0))) == 5.0
+    assert gains().k3_min is not None  # the shipped gains schedule it: the tests above hold V for it

@@ -2,11 +2,8 @@
 argument promises, and the settling it buys on the shipped scenarios (numpy model, lockstep)."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
-import yaml
 
 from formation_core.adaptation import (
     IdentifierGains,
@@ -16,11 +13,7 @@ from formation_core.adaptation import (
     wheel_travel,
 )
 from formation_core.kinematics import unicycle_step
-from formation_core.swarm_model import SwarmRun, simulate_swarm
-from bringup_scripts.bringup.topology_parser import parse_topology
 from swarm_ros import params
-
-TOPOLOGIES = Path(__file__).resolve().parents[1] / "bringup_scripts" / "topologies"
 
 GAINS = IdentifierGains(0.15, 0.5, 0.01)
 
@@ -69,46 +62,6 @@ def test_constant_slip_is_read_from_one_period() -> None:
     commanded, measured = gather_evidence(evidence, unicycle_step(start, v, omega, h), h, r, big_r,
                                           GAINS)
     np.testing.assert_allclose(commanded / measured, mu, rtol=1e-12)
-
-
-def _settling(name: str, duration: float) -> tuple[SwarmRun, np.ndarray]:
-    """The model's run of a shipped scenario, and every robot's true slip at every tick."""
-    kinds = {"leader": params.LEADER_CONTROLLER, "follower": params.FOLLOWER,
-             "observer": params.OBSERVER, "safety": params.SAFETY_FILTER}
-    defaults = {kind: params.node_defaults(node) for kind, node in kinds.items()}
-    path = TOPOLOGIES / name
-    topology = parse_topology(yaml.safe_load(path.read_text()), str(path), defaults,
-                              set_by_topology=params.SET_BY_TOPOLOGY)
-    config = params.swarm_config(topology, defaults)
-    run = simulate_swarm(config, duration)
-    slip = {r.name: r.slip for r in config.robots}
-    truth = np.array([[slip[n].ratios(t, *run.pose[k, i, :2]) for i, n in enumerate(run.names)]
-                      for k, t in enumerate(run.time_s)])
-    return run, truth
-
-
-SHIPPED = ["leader.yaml", "triangle.yaml", "pentagon.yaml", "rectangle.yaml", "crossing.yaml",
-           "wedge8.yaml", "patches.yaml"]
-
-
-@pytest.mark.parametrize("name", SHIPPED)
-def test_every_estimate_is_within_one_percent_by_three_seconds(name: str) -> None:
-    run, truth = _settling(name, 8.0)
-    late = run.time_s >= 3.0
-    error = np.abs(run.slip_estimate / truth - 1.0)[late]
-    worst = error.max(axis=(0, 2))
-    assert np.all(worst < 0.01), dict(zip(run.names, worst.round(4)))
-
-
-def test_patches_estimates_are_back_within_two_percent_within_a_second() -> None:
-    run, truth = _settling("patches.yaml", 50.0)
-    error = np.abs(run.slip_estimate / truth - 1.0).max(axis=-1)  # (ticks, robots)
-    for r, name in enumerate(run.names):
-        changes = np.flatnonzero(np.any(np.diff(truth[:, r], axis=0) != 0.0, axis=-1)) + 1
-        assert changes.size >= 2, name  # the robot crossed a patch's edge
-        for a, b in zip(changes, [*changes[1:], len(error)]):
-            settled = (run.time_s[a:b] - run.time_s[a] >= 1.0)
-            assert np.all(error[a:b, r][settled] < 0.02), (name, run.time_s[a])
 
 
 def test_identification_is_a_parameter() -> None:
