@@ -4,6 +4,41 @@ from __future__ import annotations
 import numpy as np
 
 from formation_core.topology import Topology
+from swarm_ros import params
+
+# Where the laws were measured (docs/laws.md, "Any rate"): every shipped scenario at 20-100 Hz
+# with the shipped gains. A gain times the control period is what the sampled loop feels; the
+# largest measured is the shipped gain at 20 Hz.
+MEASURED_RATES_HZ = (20.0, 100.0)
+_SAMPLED_GAINS = {"leader": ("k10", "k20"), "follower": ("k1",)}
+
+
+def _sampled_products(kind: str, values: dict) -> dict[str, float]:
+    out = {name: float(values[name]) for name in _SAMPLED_GAINS[kind]}
+    if kind == "follower":
+        out["k2*k3"] = float(values["k2"]) * float(values["k3"])
+    return out
+
+
+def outside_measured_region(topology: Topology) -> str | None:
+    """One line when the topology's rate or a robot's gains (per control period) lie outside the
+    region the laws were measured in; None inside it."""
+    low, high = MEASURED_RATES_HZ
+    rate = topology.rate_hz
+    if not low <= rate <= high:
+        return (f"rate_hz {rate:g} is outside the measured {low:g}-{high:g} Hz (docs/laws.md): "
+                "check the run's errors before trusting it")
+    for robot in topology.robots:
+        kind = robot.role.value
+        node = params.LEADER_CONTROLLER if kind == "leader" else params.FOLLOWER
+        shipped = _sampled_products(kind, params.node_defaults(node))
+        used = _sampled_products(kind, {**params.node_defaults(node), **robot.controller_overrides})
+        for name, value in used.items():
+            if value / rate > shipped[name] / low + 1e-12:
+                return (f"{robot.name}: {name} = {value:g} at {rate:g} Hz is {value / rate:.3g} per "
+                        f"period, beyond the measured {shipped[name] / low:.3g} (docs/laws.md): "
+                        "check the run's errors before trusting it")
+    return None
 
 
 def hops_from_leader(topology: Topology) -> dict[str, int]:
@@ -43,6 +78,11 @@ def describe(topology: Topology, source: str) -> str:
                      f"slip {r.slip[0]:g}/{r.slip[1]:g}")
     if topology.formations:
         lines.append("  formations: " + ", ".join(["initial"] + [n for n, _ in topology.formations]))
+    outside = outside_measured_region(topology)
+    if outside is not None:
+        lines.append(f"  warning: {outside}")
+    if not followers:  # a leader alone: no follower graph, no H
+        return "\n".join(lines)
     h = topology.pinning_matrix()
     eig: np.ndarray
     if topology.is_undirected():

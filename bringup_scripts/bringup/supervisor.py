@@ -30,6 +30,7 @@ from typing import Any
 from bringup_scripts.bags.writer import BagWriter
 from bringup_scripts.bringup import formation, plan, topology_file
 from bringup_scripts.bringup.barrier import Barrier, has_estimate
+from bringup_scripts.bringup.check import outside_measured_region
 from bringup_scripts.bringup.drivers import DriverError, ExternalDrivers
 from bringup_scripts.bringup.handshake import Bringups
 from bringup_scripts.bringup.options import (
@@ -79,6 +80,9 @@ def run(topology_path: str, options: RunOptions) -> RunResult:
     """Run a topology (or the ``options.robots`` part of it) and record it; see the module doc."""
     topology = topology_file.load(topology_path)
     duration_s = validate(topology, options)
+    outside = outside_measured_region(topology)
+    if outside is not None:
+        _warn(f"swarm: warning: {outside}")
     supervisor = _Supervisor(topology, topology_file.resolve(topology_path), duration_s, options)
     return supervisor.run()
 
