@@ -22,6 +22,11 @@ class RunOptionError(RunError):
     """A run asked for with a bad option (usage: the CLI exits 2, like for a bad topology)."""
 
 
+class RunInterruptedError(RunError):
+    """A run stopped (SIGINT, SIGTERM) before its clock started: no bag worth a report (the CLI
+    exits 130, as for a run interrupted later)."""
+
+
 @dataclass
 class RunOptions:
     duration_s: float | None = None

@@ -36,6 +36,7 @@ from bringup_scripts.bringup.handshake import Bringups
 from bringup_scripts.bringup.options import (
     TOPOLOGY_COPY,
     RunError,
+    RunInterruptedError,
     RunOptions,
     RunResult,
     validate,
@@ -116,8 +117,7 @@ class _Supervisor:
         self.progress = Progress(topology, hosted)
         wall_rate = 0.0 if options.lockstep or options.external_clock else \
             topology.rate_hz * options.speed
-        self.drivers = ExternalDrivers(topology, self.robots, wall_rate,
-                                       lambda text: _say(options, text))
+        self.drivers = ExternalDrivers(topology, self.robots, wall_rate, _warn)  # warnings only
         self.stop = threading.Event()
         self.now_ns = 0  # simulated time: our clock's, or the last external /clock
         self.clock_seen = False
@@ -572,7 +572,7 @@ class _Supervisor:
                 raise RunError(f"swarm did not come up within {options.ready_timeout_s:.0f} s "
                                f"(--ready-timeout): {what}")
             executor.spin_once(timeout_sec=0.02)
-        raise RunError("interrupted before the swarm came up")
+        raise RunInterruptedError("interrupted before the swarm came up")
 
     def _announce_when_matched(self, hosts: list[Host], recorder: Any) -> None:
         """Announce our robots on /swarm/bringups once every host hears all its inputs (also
