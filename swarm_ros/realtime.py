@@ -47,12 +47,14 @@ def enter(priority: int = DEFAULT_PRIORITY) -> None:
 
 
 def add_argument(parser: argparse.ArgumentParser, what: str) -> None:
-    """``--realtime [PRIORITY]`` on a command line: None when absent, DEFAULT_PRIORITY when
-    given bare; :func:`enter` checks the value."""
-    parser.add_argument("--realtime", type=int, nargs="?", const=DEFAULT_PRIORITY, default=None,
-                        metavar="PRIORITY",
-                        help=f"run {what} under SCHED_FIFO (default priority {DEFAULT_PRIORITY}; needs "
-                             "CAP_SYS_NICE or ulimit -r >= PRIORITY)")
+    """``--realtime`` (a flag: DEFAULT_PRIORITY) and ``--realtime-priority P`` on a command line,
+    both into ``realtime``: None when absent; :func:`enter` checks the value. Not one option
+    with an optional value: that would swallow a positional argument after it."""
+    parser.add_argument("--realtime", action="store_const", const=DEFAULT_PRIORITY, default=None,
+                        help=f"run {what} under SCHED_FIFO (priority {DEFAULT_PRIORITY}; needs "
+                             "CAP_SYS_NICE or ulimit -r >= the priority)")
+    parser.add_argument("--realtime-priority", type=int, dest="realtime", metavar="P",
+                        help="--realtime at priority P (1..99)")
 
 
 def enter_or_say(priority: int | None) -> bool:

@@ -6,8 +6,16 @@ import signal
 import sys
 from pathlib import Path
 
-from bringup_scripts.cli.arguments import at_spec, kill_spec, positive_float
+from bringup_scripts.cli.arguments import (
+    at_spec,
+    kill_spec,
+    non_negative_float,
+    port,
+    positive_float,
+)
 from swarm_ros import realtime
+
+FOXGLOVE_PORT = 8765  # the Foxglove WebSocket protocol's usual port
 
 
 def handle(args: argparse.Namespace) -> int:
@@ -64,10 +72,11 @@ def handle(args: argparse.Namespace) -> int:
 def add_parser(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser("run", help="run a topology, record it to an MCAP bag, print its metrics")
     p.add_argument("topology", help="a topology file, or the name of a shipped one (leader.yaml)")
-    p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: file)")
+    p.add_argument("--duration", type=positive_float, default=None, metavar="S",
+                   help="simulated seconds (default: the file's)")
     p.add_argument("--out", default="runs", help="directory for the run's bag (default: runs)")
     p.add_argument("--name", default=None, help="bag directory name (default: <topology>_<time>)")
-    p.add_argument("--speed", type=float, default=None,
+    p.add_argument("--speed", type=positive_float, default=None,
                    help="clock speed, x real time (default 1; with --lockstep: as fast as it goes)")
     p.add_argument("--lockstep", action="store_true",
                    help="advance the clock only when every robot has answered the last tick: "
@@ -88,13 +97,16 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                         "expected from other hosts, drivers or a replay")
     p.add_argument("--external-clock", action="store_true",
                    help="follow a /clock published elsewhere (another bringup, a replay)")
-    p.add_argument("--peers-timeout", type=float, default=30.0, metavar="S",
+    p.add_argument("--peers-timeout", type=non_negative_float, default=30.0, metavar="S",
                    help="with --robots and our own clock: wait up to S s for the other robots' "
                         "bringups to announce that they are ready (default 30)")
     p.add_argument("--ready-timeout", type=positive_float, default=None, metavar="S",
                    help="wall time the robot processes have to come up (default 30)")
-    p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
-                   help="serve the run over the Foxglove WebSocket protocol on 127.0.0.1:PORT")
+    p.add_argument("--foxglove", action="store_const", const=FOXGLOVE_PORT, default=None,
+                   dest="foxglove", help="serve the run over the Foxglove WebSocket protocol on "
+                                         f"127.0.0.1:{FOXGLOVE_PORT}")
+    p.add_argument("--foxglove-port", type=port, dest="foxglove", metavar="PORT",
+                   help="--foxglove on 127.0.0.1:PORT")
     p.add_argument("--process-per-node", action="store_true", help="one OS process per node")
     p.add_argument("--robots-per-process", type=int, default=0, metavar="K",
                    help="host the robots' nodes in processes of K robots each (default: one "
@@ -109,9 +121,10 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                    metavar="SHAPE@T", dest="formations",
                    help="with --lockstep: switch to formation SHAPE (the topology's, 'initial' or "
                         "'line') at simulated time T, as `swarm formation` does; repeatable")
-    p.add_argument("--respawn", type=float, default=None, metavar="S",
+    p.add_argument("--respawn", type=non_negative_float, default=None, metavar="S",
                    help="restart a robot process that died, S simulated seconds later")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: env)")
-    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress on stderr (warnings and errors are still said)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.set_defaults(func=handle)
