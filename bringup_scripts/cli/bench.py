@@ -1,24 +1,39 @@
 """``swarm bench WHAT``: measured figures (observer study, batch core, lockstep speed, scale of
-the graph, recorder throughput); the benchmarks themselves are in :mod:`bringup_scripts.bench`."""
+the graph, recorder throughput); the benchmarks themselves are in :mod:`bringup_scripts.bench`.
+Each prints a table, or with ``--json`` one JSON document of the same figures."""
 from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
-from bringup_scripts.cli.arguments import positive_float, positive_int
+from bringup_scripts.cli.arguments import json_text, positive_float, positive_int
 
 
-def handle(args: argparse.Namespace) -> int:
+def observer(args: argparse.Namespace) -> int:
     from bringup_scripts.bench import model as bench
 
-    if args.what == "observer":
-        duration = 30.0 if args.duration is None else args.duration
+    duration = 30.0 if args.duration is None else args.duration
+    if not args.json:
         print(bench.observer_study(args.hops, tuple(args.rates), duration))
         return 0
+    rows = [{"rate_hz": rate, "observer": "delay_aware" if aware else "held",
+             "hops": [{"hop": k, "position_m": p, "v_mps": v, "omega_radps": w}
+                      for k, (p, v, w) in enumerate(
+                          bench.observer_errors(args.hops, rate, aware, duration), start=1)]}
+            for rate in args.rates for aware in (False, True)]
+    print(json_text({"hops": args.hops, "duration_s": duration, "after_s": 2.0, "rows": rows}))
+    return 0
+
+
+def batch(args: argparse.Namespace) -> int:
+    from bringup_scripts.bench import model as bench
+
     if not bench.is_single_threaded():  # thread pools are sized at import: measure in a fresh process
         import subprocess
 
         flags = ["--smoke"] if args.smoke else []
+        flags += ["--json"] if args.json else []
         for name in ("runs", "duration", "cpu", "engine"):
             if getattr(args, name) is not None:
                 flags += [f"--{name}", str(getattr(args, name))]
@@ -29,11 +44,61 @@ def handle(args: argparse.Namespace) -> int:
     duration = args.duration if args.duration is not None else (0.5 if args.smoke else 10.0)
     engines = bench.ENGINES if args.engine in (None, "both") else (args.engine,)
     try:
-        print(bench.batch_bench(sizes, duration, args.cpu, engines=engines))
+        print(json_text(batch_figures(sizes, duration, args.cpu, engines)) if args.json
+              else bench.batch_bench(sizes, duration, args.cpu, engines=engines))
     except ValueError as exc:  # a CPU this process may not use
         print(f"swarm: error: {exc}", file=sys.stderr)
         return 2
     return 0
+
+
+def batch_figures(sizes: tuple[int, ...], duration_s: float, cpu: int | None,
+                  engines: tuple[str, ...], topology: str = "triangle.yaml") -> dict[str, Any]:
+    """``swarm bench batch --json``: the measured rows of :func:`bench.model.batch_bench`, and
+    its verdict against the target, pinned to one core as it is."""
+    import os
+
+    from bringup_scripts.bench import model as bench
+    from formation_core.batch import BatchError
+
+    core = bench.pin_to_one_core(cpu)
+    rows: list[dict[str, Any]] = []
+    not_measured = {}
+    for engine in engines:
+        try:
+            rows += bench.batch_throughput(sizes, duration_s, topology, engine)
+        except BatchError as error:  # no compiler here: say so, measure the rest
+            not_measured[engine] = str(error)
+    best = max((r["per_s_cpu"] for r in rows), default=0.0)
+    return {"topology": topology, "duration_s": duration_s, "cpu": core,
+            "threads": {v: os.environ.get(v) for v in bench.THREAD_VARIABLES}, "rows": rows,
+            "not_measured": not_measured, "best_per_s_cpu": best,
+            "target_per_s_cpu": bench.THROUGHPUT_TARGET, "met": best >= bench.THROUGHPUT_TARGET}
+
+
+def recorder(args: argparse.Namespace) -> int:
+    """``swarm bench recorder``: :func:`bench.recorder.run`, or its figures as JSON."""
+    from dataclasses import asdict
+
+    from bringup_scripts.bench import recorder as bench_recorder
+    from swarm_ros import dds
+
+    if not args.json:
+        return bench_recorder.run(args)
+    try:
+        config = bench_recorder.config_from_args(args)
+        if config.keep is not None and config.keep.exists():
+            raise bench_recorder.BenchError(f"--keep {config.keep}: already exists")
+        result = bench_recorder.run_bench(config)
+    except (bench_recorder.BenchError, dds.DdsConfigError) as exc:
+        print(f"swarm: error: {exc}", file=sys.stderr)
+        return 2
+    config_data = {**asdict(config), "count": config.count,
+                   "keep": None if config.keep is None else str(config.keep)}
+    print(json_text({"config": config_data, "result": asdict(result)}), flush=True)
+    complete = (result.drops == 0 and result.duplicates == 0 and result.publishers_acked
+                and not result.recorder_error and result.recorded == config.count)
+    return 1 if args.smoke and not complete else 0
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
@@ -41,12 +106,14 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                                           "lockstep speed, scale of the graph, recorder throughput)")
     benches = p.add_subparsers(dest="what", required=True,
                                metavar="{observer,batch,lockstep,scale,recorder}")
+    json_help = "print the figures as JSON"
     q = benches.add_parser("observer", help="observer error against hops and rates (numpy)")
-    q.add_argument("--hops", type=int, default=5)
-    q.add_argument("--rates", type=float, nargs="+", default=[50.0, 100.0, 200.0])
+    q.add_argument("--hops", type=positive_int, default=5)
+    q.add_argument("--rates", type=positive_float, nargs="+", default=[50.0, 100.0, 200.0])
     q.add_argument("--duration", type=positive_float, default=None,
-                   help="simulated seconds per run (default 30)")
-    q.set_defaults(func=handle)
+                   help="simulated seconds per run (default 30; the errors are taken after 2 s)")
+    q.add_argument("--json", action="store_true", help=json_help)
+    q.set_defaults(func=observer)
     q = benches.add_parser("batch", help="robot-steps/s of the batch core on one core")
     q.add_argument("--duration", type=positive_float, default=None,
                    help="simulated seconds per run (default 10, --smoke 0.5)")
@@ -58,7 +125,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                    help="the CPU to pin to (default: the first one allowed)")
     q.add_argument("--engine", choices=("numpy", "compiled", "both"), default=None,
                    help="the engine(s) to measure (default both)")
-    q.set_defaults(func=handle)
+    q.add_argument("--json", action="store_true",
+                   help=json_help + " (the measured rows and the verdict)")
+    q.set_defaults(func=batch)
     from bringup_scripts.bench import lockstep as bench_lockstep
     from bringup_scripts.bench import recorder as bench_recorder
     from bringup_scripts.bench import scale as bench_scale
@@ -74,4 +143,5 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     q.set_defaults(func=bench_scale.run)
     q = benches.add_parser("recorder", help="sustained messages/s the recorder takes with no drop")
     bench_recorder.add_arguments(q)
-    q.set_defaults(func=bench_recorder.run)
+    q.add_argument("--json", action="store_true", help=json_help)
+    q.set_defaults(func=recorder)

@@ -2,17 +2,51 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
+
+from bringup_scripts.cli.arguments import json_text
 
 
 def handle(args: argparse.Namespace) -> int:
     from bringup_scripts.bringup import check, topology_file
 
     topology = topology_file.load(args.topology)
-    print(check.describe(topology, str(topology_file.resolve(args.topology))))
+    source = str(topology_file.resolve(args.topology))
+    print(json_text(figures(topology, source)) if args.json
+          else check.describe(topology, source))
     return 0
+
+
+def figures(topology: Any, source: str) -> dict[str, Any]:
+    """What ``swarm check`` says, as data (``--json``): the graph, each follower's inputs, and
+    the eigenvalues of H = L + diag(a_i0) (real parts, ascending)."""
+    import numpy as np
+
+    from bringup_scripts.bringup.check import hops_from_leader
+
+    hops = hops_from_leader(topology)
+    h = topology.pinning_matrix()
+    undirected = topology.is_undirected()
+    eig = sorted(np.linalg.eigvalsh(h) if undirected else np.linalg.eigvals(h).real)
+    leader = topology.leader
+    return {
+        "file": source, "name": topology.name, "ok": True,
+        "duration_s": topology.duration_s, "rate_hz": topology.rate_hz,
+        "leader": {"name": leader.name, "slip": list(leader.slip),
+                   "reference": leader.reference.profile.kind.value if leader.reference else None},
+        "followers": [{"name": r.name, "hears": list(topology.in_neighbours(r.name)),
+                       "pinned": topology.pinned(r.name), "offset_m": list(r.offset or ()),
+                       "hops": hops.get(r.name), "slip": list(r.slip)}
+                      for r in topology.followers],
+        "edges": [list(e) for e in topology.edges], "undirected": undirected,
+        "formations": ["initial"] + [name for name, _ in topology.formations],
+        "eigenvalues_real": [float(e) for e in eig],
+        "positive_definite": bool(eig[0] > 0) if undirected and eig else None,
+    }
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser("check", help="validate a topology file and show who hears whom")
     p.add_argument("topology")
+    p.add_argument("--json", action="store_true", help="print it as JSON")
     p.set_defaults(func=handle)

@@ -2,10 +2,11 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
-from bringup_scripts.cli.arguments import positive_float, positive_int
+from bringup_scripts.cli.arguments import json_text, positive_float, positive_int
 
 
 def handle(args: argparse.Namespace) -> int:
@@ -27,15 +28,21 @@ def handle(args: argparse.Namespace) -> int:
         except BatchError as exc:
             print(f"swarm: error: {exc}", file=sys.stderr)
             return 2
-        print(text)
+        print(json_text(json.loads((Path(args.out) / "tables_fast.json").read_text()))
+              if args.json else text)
         say(f"computed in {time.perf_counter() - start:.1f} s, written to "
             f"{Path(args.out) / 'tables_fast.md'}")
         return 0
     base = args.domain_id if args.domain_id is not None else tables.default_domain()
-    text = tables.tables(args.topology, Path(args.out), args.duration, args.speed, args.jobs,
-                         base, say)
-    print(text)
-    print(f"written to {Path(args.out) / 'tables.md'}", file=sys.stderr)
+    try:
+        text = tables.tables(args.topology, Path(args.out), args.duration, args.speed, args.jobs,
+                             base, say)
+    except RuntimeError as exc:  # a run of the table failed (report/tables.py says which)
+        print(f"swarm: error: {exc}", file=sys.stderr)
+        return 1
+    print(json_text(json.loads((Path(args.out) / "tables.json").read_text())) if args.json
+          else text)
+    say(f"written to {Path(args.out) / 'tables.md'}")
     return 0
 
 
@@ -57,5 +64,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--engine", choices=("auto", "numpy", "compiled"), default=None,
                    help="with --fast: what steps the batch (default auto: the compiled kernel where "
                         "it is built or pays for its build, numpy otherwise; docs/batch.md)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--json", action="store_true",
+                   help="print the tables' figures as JSON (what OUT/tables.json or, with --fast, "
+                        "OUT/tables_fast.json holds, {\"LEVEL/MODE\": {METRIC: VALUE}}, "
+                        "a figure not computed as null)")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=handle)
