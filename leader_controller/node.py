@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
 from formation_core.adaptation import SlipEvidence
@@ -27,6 +28,7 @@ from swarm_ros import cdr, convert, params, topics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
 from swarm_ros.runtime import Throttle, spin
+
 
 class LeaderController(Node):
     def __init__(self, qos: NodeQoS = DEFAULT_QOS, **kwargs) -> None:
@@ -50,6 +52,8 @@ class LeaderController(Node):
         self._last_odom_ns: int | None = None
         self._period_s = 0.0
         self._warn = Throttle(self.get_logger().warning)
+        self._read_once = dict(p)  # as read above, once: nothing re-reads them
+        self.add_on_set_parameters_callback(self._on_set)
 
         self._cmd_pub = self.create_publisher(
             TwistStamped if self._stamped else Twist, topics.CMD_VEL, qos.state
@@ -60,6 +64,22 @@ class LeaderController(Node):
         self.create_subscription(Odometry, topics.REFERENCE, self._on_reference, qos.state,
                                  raw=True)
         self.create_subscription(Odometry, topics.ODOM, self._on_odom, qos.state, raw=True)
+
+    def _on_set(self, changes: list) -> SetParametersResult:
+        """The leader reads its parameters once, at construction: a change at runtime would be
+        accepted and ignored, so it is refused, with the reason (setting a parameter to the value
+        it has is no change; rclpy's own, such as ``use_sim_time``, rclpy honours)."""
+        for change in changes:
+            if change.name not in self._read_once:
+                continue
+            now = self._read_once[change.name]
+            value = list(change.value) if isinstance(now, list) and change.value is not None \
+                else change.value
+            if value != now:
+                return SetParametersResult(
+                    successful=False, reason=f"{change.name} cannot change while the leader "
+                                             "runs: restart with the new value")
+        return SetParametersResult(successful=True)
 
     def _clock_ns(self) -> int:
         return self.get_clock().now().nanoseconds
