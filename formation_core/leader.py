@@ -68,13 +68,27 @@ __all__ = ["LeaderCommand", "LeaderGains", "LeaderMode", "lateral_weight", "lead
 
 
 class LeaderMode(str, Enum):
-    """Which leader law runs (``open_loop``: drive the reference's velocities, compensated by the
-    initial slip estimate, with no tracking and no adaptation)."""
+    """Which leader law runs: ``adaptive`` (the reversible law, adapting), ``paper`` (the printed
+    law, constant k0, adapting), ``fixed`` (the reversible law believing mu_hat = 1),
+    ``paper_fixed`` (the printed law believing mu_hat = 1: the paper's non-adaptive baseline),
+    ``open_loop`` (drive the reference's velocities, compensated by the initial slip estimate,
+    with no tracking and no adaptation)."""
 
     ADAPTIVE = "adaptive"
     PAPER = "paper"
     FIXED = "fixed"
+    PAPER_FIXED = "paper_fixed"
     OPEN_LOOP = "open_loop"
+
+
+def adapts(mode: LeaderMode) -> bool:
+    """Whether the mode updates its slip estimate."""
+    return mode in (LeaderMode.ADAPTIVE, LeaderMode.PAPER)
+
+
+def believes_unit_slip(mode: LeaderMode) -> bool:
+    """Whether the mode's estimate is mu_hat = 1 (the non-adaptive baselines)."""
+    return mode in (LeaderMode.FIXED, LeaderMode.PAPER_FIXED)
 
 
 @dataclass(frozen=True)
@@ -140,7 +154,7 @@ def lateral_weight(
     v_r: Real, v_r_dot: Real, gains: LeaderGains, mode: LeaderMode
 ) -> tuple[RealResult, RealResult]:
     """kappa and kappa' for the mode: constant k0 as printed, k0 tanh(v_r/eps) otherwise."""
-    if mode is LeaderMode.PAPER:
+    if mode in (LeaderMode.PAPER, LeaderMode.PAPER_FIXED):
         return gains.k0, 0.0
     eps = gains.reverse_smoothing_m_s
     t = tanh(v_r / eps)
@@ -181,7 +195,7 @@ def leader_law(
         omega_r + m0 + alpha_explicit_rate + zeta3 * v_r * phi0 * y + gains.k20 * phi
     ) / c_coef
 
-    if mode is LeaderMode.FIXED:
+    if not adapts(mode):
         slip_rate = np.zeros(np.shape(v_d) + (2,))
     else:
         big_r = half_track_m

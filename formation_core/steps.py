@@ -59,6 +59,7 @@ from formation_core.leader import (
     LeaderCommand,
     LeaderGains,
     LeaderMode,
+    adapts,
     leader_law,
     tracking_error,
 )
@@ -200,7 +201,7 @@ def leader_step(
         v_cmd, w_cmd = compensated_twist(v_r, omega_r, mu, geometry)
         return ControllerStep(v_cmd, w_cmd, error, mu, mu, None)
     law = leader_law(law_error, v_r, omega_r, v_r_dot, gains, mode, geometry.half_track_m)
-    if mode is LeaderMode.FIXED:
+    if not adapts(mode):
         adapt = False
     new, evidence = learn(mu, law.slip_rate, dt_s, gains.slip_bounds, adapt, True, identify,
                           evidence, pose, geometry)

@@ -31,7 +31,13 @@ from formation_core.kinematics import (
     integrate_plant,
     plant_wheels,
 )
-from formation_core.leader import LeaderGains, LeaderMode, lateral_weight, lyapunov_v2
+from formation_core.leader import (
+    LeaderGains,
+    LeaderMode,
+    believes_unit_slip,
+    lateral_weight,
+    lyapunov_v2,
+)
 from formation_core.observer import LeaderEstimate, ObserverGains, from_leader_state
 from formation_core.steps import ControllerStep, follower_step, leader_step, observe
 from formation_core.profiles import VelocityProfile, integrate_reference
@@ -202,7 +208,7 @@ def simulate_swarm(config: SwarmConfig, duration_s: float) -> SwarmRun:
 def _unit_slip(r: RobotConfig) -> bool:
     """``fixed`` modes believe mu = 1 (the baseline); open loop keeps its initial estimate."""
     if r.role is Role.LEADER:
-        return r.leader_mode is LeaderMode.FIXED
+        return believes_unit_slip(r.leader_mode)
     return r.follower_mode is FollowerMode.FIXED
 
 

@@ -22,7 +22,7 @@ from rclpy.node import Node
 
 from formation_core.adaptation import SlipEvidence
 from formation_core.kinematics import WheelGeometry, unicycle_step
-from formation_core.leader import LeaderMode
+from formation_core.leader import LeaderMode, believes_unit_slip
 from formation_core.steps import leader_step, valid_period
 from swarm_ros import cdr, convert, params, topics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
@@ -42,7 +42,7 @@ class LeaderController(Node):
         self._stamped = bool(p["cmd_vel_stamped"])
         self._identify = params.identifier_gains(p)
         self._evidence: SlipEvidence | None = None
-        initial = 1.0 if self._mode is LeaderMode.FIXED else p["initial_slip_estimate"]
+        initial = 1.0 if believes_unit_slip(self._mode) else p["initial_slip_estimate"]
         self.slip_estimate = np.full(2, float(initial))
 
         self._reference: tuple[int, np.ndarray, float, float] | None = None

@@ -42,6 +42,7 @@
 /**/leader_controller:
   ros__parameters:
     mode: adaptive                # adaptive (reversible law) | paper (as printed) | fixed (mu_hat = 1)
+                                  # | paper_fixed (as printed, mu_hat = 1: the paper's baseline)
                                   # | open_loop (drive the reference velocities, no tracking)
     k0: 0.9                       # [reading] paper lists "k1 = 0.9, k2 = 10, k3 = 5"
     k10: 10.0

@@ -87,7 +87,7 @@ def test_the_leader_step_never_adapts_open_loop_or_fixed() -> None:
     kw = dict(gains=LGAINS, geometry=GEOMETRY, horizon_s=0.01, dt_s=0.02, adapt=True)
     adaptive = leader_step(*args, mode=LeaderMode.ADAPTIVE, **kw)
     assert not np.array_equal(adaptive.next_slip_estimate, adaptive.slip_estimate)
-    for mode in (LeaderMode.OPEN_LOOP, LeaderMode.FIXED):
+    for mode in (LeaderMode.OPEN_LOOP, LeaderMode.FIXED, LeaderMode.PAPER_FIXED):
         step = leader_step(*args, mode=mode, **kw)
         assert np.array_equal(step.next_slip_estimate, step.slip_estimate), mode
     open_loop = leader_step(*args, mode=LeaderMode.OPEN_LOOP, **kw)
@@ -134,3 +134,19 @@ def test_the_model_holds_the_follower_dead_zone() -> None:
     without = simulate_swarm(_one_follower(0.0), 1.0)
     assert np.all(with_zone.slip_estimate[:, 1] == 1.0)
     assert np.any(without.slip_estimate[:, 1] != 1.0)
+
+
+def test_the_papers_baseline_is_the_printed_law_without_adaptation() -> None:
+    """paper_fixed: the printed law (constant k0, even reversing) believing mu_hat = 1."""
+    from formation_core.leader import believes_unit_slip, lateral_weight
+
+    assert believes_unit_slip(LeaderMode.PAPER_FIXED) and believes_unit_slip(LeaderMode.FIXED)
+    assert not believes_unit_slip(LeaderMode.ADAPTIVE) and not believes_unit_slip(LeaderMode.PAPER)
+    assert lateral_weight(-0.5, 0.0, LGAINS, LeaderMode.PAPER_FIXED) == (LGAINS.k0, 0.0)
+    args = (np.ones(2), np.array([0.0, 0.1, 0.2]), -0.3, 0.0, np.zeros(3), -0.4, 0.1, 0.0)
+    kw = dict(gains=LGAINS, geometry=GEOMETRY, horizon_s=0.0, dt_s=0.02, adapt=True)
+    printed = leader_step(*args, mode=LeaderMode.PAPER_FIXED, **kw)
+    assert np.array_equal(printed.next_slip_estimate, np.ones(2))
+    reference = leader_step(*args, mode=LeaderMode.PAPER, **kw)  # the same law, adapting
+    assert printed.v_command == pytest.approx(reference.law.v_desired, rel=1e-12)  # mu_hat = 1
+    assert not np.array_equal(reference.next_slip_estimate, np.ones(2))

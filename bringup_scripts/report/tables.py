@@ -1,19 +1,23 @@
-"""``swarm tables``: the paper's Tables 1 and 2 regenerated through the ROS graph.
+"""``swarm tables``: the paper's Tables 1 and 2 regenerated through the ROS graph, like for like.
 
-For each slip level of SPEC 5 and each of adaptive / fixed (every robot in that mode), the
-scenario runs through the real nodes in lockstep (reproducible), is recorded, and both RMSEs are
-computed from its bag:
-Table 1 the leader's tracking RMSE, Table 2 the pooled formation RMSE of the followers.
+Table 1 (the leader's tracking RMSE) runs on the paper's Part 1 scenario, the reversing reference
+of ``leader.yaml``, and on the Part 2 swarm's leader; Table 2 (the followers' pooled formation
+RMSE) on the Part 2 swarm (``triangle.yaml`` by default). For each slip level of SPEC 5 every
+variant of :data:`VARIANTS` runs through the real nodes in lockstep (reproducible), is recorded,
+and its RMSEs are computed from its bag: the paper's printed law with mu_hat = 1 (its
+non-adaptive baseline), the reversible law with mu_hat = 1, the adaptive laws, and the adaptive
+laws with the paper's own observer (weight 1 on the leader, inputs held over a step).
 
-``swarm tables --fast`` computes the same tables with the batch core (formation_core/batch.py):
-all slip levels x modes in one batch, no ROS, in seconds; ``--runs K`` adds K Monte Carlo seeds
-per cell (initial poses and slip perturbed) and gives mean +- std.
+``swarm tables --fast`` computes the fixed and adaptive columns with the batch core
+(formation_core/batch.py): all slip levels x modes in one batch, no ROS, in seconds; ``--runs K``
+adds K Monte Carlo seeds per cell (initial poses and slip perturbed) and gives mean +- std.
 """
 from __future__ import annotations
 
 import concurrent.futures
 import json
 import os
+import queue
 import subprocess
 import sys
 from pathlib import Path
@@ -32,24 +36,47 @@ PAPER_TRACKING = {"none": (0.12, 0.11), "mild": (0.45, 0.18), "moderate": (0.83,
                   "severe": (1.37, 0.30)}
 PAPER_FORMATION = {"none": (0.10, 0.09), "mild": (0.38, 0.15), "moderate": (0.72, 0.19),
                    "severe": (1.12, 0.26)}
-MODES = ("fixed", "adaptive")
+METRIC_KEYS = ("leader_rmse_m", "formation_rmse_m", "formation_rmse_after_10s_m")
+MODES = ("fixed", "adaptive")  # the fast tables' modes (the batch core runs these two)
+
+# Like for like (docs/tables.md): the paper's Table 1 is its Part 1 scenario, the reversing
+# leader alone (leader.yaml), its Table 2 the Part 2 swarm. Each column is a variant of a run:
+# (leader mode, follower mode, observer overrides).
+PART1 = "leader.yaml"
+VARIANTS: dict[str, tuple[str, str, dict[str, Any]]] = {
+    "printed_fixed": ("paper_fixed", "fixed", {}),  # the paper's printed law, mu_hat = 1
+    "fixed": ("fixed", "fixed", {}),  # the reversible law, mu_hat = 1
+    "adaptive": ("adaptive", "adaptive", {}),
+    # the paper's own observer: weight 1 on the leader, inputs held over a step
+    "adaptive_paper_observer": ("adaptive", "adaptive", {"leader_weight": 1.0, "delay_aware": False}),
+}
+PART1_VARIANTS = ("printed_fixed", "fixed", "adaptive")
+COLUMNS = {"printed_fixed": "ours printed law, mu_hat = 1", "fixed": "ours reversible, mu_hat = 1",
+           "adaptive": "ours adaptive", "adaptive_paper_observer": "ours adaptive, paper's observer"}
 
 
-def variant(source: Path, slip: tuple[float, float], mode: str) -> dict[str, Any]:
-    """The topology with every robot's slip and controller mode replaced."""
+def variant(source: Path, slip: tuple[float, float], mode: str, leader_mode: str | None = None,
+            observer: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The topology with every robot's slip and controller mode replaced (the leader's by
+    ``leader_mode`` when given) and the observer's parameters overridden by ``observer``."""
     data = yaml.safe_load(source.read_text())
     data.setdefault("defaults", {})["slip"] = {"left": slip[0], "right": slip[1]}
     for robot in data["robots"]:
         robot.pop("slip", None)
-        robot.setdefault("controller", {})["mode"] = mode
+        own = leader_mode if leader_mode is not None and robot.get("role") == "leader" else mode
+        robot.setdefault("controller", {})["mode"] = own
+    if observer:
+        data["observer"] = {**(data.get("observer") or {}), **observer}
     return data
 
 
-def run_one(source: Path, level: str, mode: str, out_dir: Path, duration: float, speed: float,
+def run_one(source: Path, level: str, name_of: str, out_dir: Path, duration: float, speed: float,
             domain_id: int) -> dict[str, Any]:
-    name = f"{source.stem}_{level}_{mode}"
+    leader_mode, mode, observer = VARIANTS[name_of]
+    name = f"{source.stem}_{level}_{name_of}"
     topo_path = out_dir / f"{name}.yaml"
-    topo_path.write_text(yaml.safe_dump(variant(source, SLIP_LEVELS[level], mode)))
+    topo_path.write_text(yaml.safe_dump(variant(source, SLIP_LEVELS[level], mode, leader_mode,
+                                                observer)))
     proc = subprocess.run(
         [sys.executable, "-m", "bringup_scripts.cli", "run", str(topo_path), "--duration",
          str(duration), "--lockstep", *(["--speed", str(speed)] if speed else []), "--out",
@@ -64,33 +91,77 @@ def run_one(source: Path, level: str, mode: str, out_dir: Path, duration: float,
 
 def tables(topology: str, out_dir: Path, duration: float, speed: float, jobs: int,
            base_domain: int, say: Any = print) -> str:
+    """Table 1 on the Part 1 scenario and on ``topology``'s leader, Table 2 on ``topology``, each
+    variant of :data:`VARIANTS` at every slip level, through the graph in lockstep."""
     source = topology_file.resolve(topology)
-    topology_file.load(source)  # validate before starting anything
+    part1 = topology_file.resolve(PART1)
+    for path in (source, part1):
+        topology_file.load(path)  # validate before starting anything
     out_dir.mkdir(parents=True, exist_ok=True)
-    cases = [(level, mode) for level in SLIP_LEVELS for mode in MODES]
-    results: dict[tuple[str, str], dict[str, Any]] = {}
+    cases = [(part1, level, v) for level in SLIP_LEVELS for v in PART1_VARIANTS]
+    cases += [(source, level, v) for level in SLIP_LEVELS for v in VARIANTS]
+    domains: queue.Queue[int] = queue.Queue()
+    for k in range(max(1, jobs)):
+        domains.put(base_domain + k)
+
+    def job(path: Path, level: str, name_of: str) -> dict[str, Any]:
+        domain = domains.get()
+        try:
+            return run_one(path, level, name_of, out_dir, duration, speed, domain)
+        finally:
+            domains.put(domain)
+
+    results: dict[tuple[str, str, str], dict[str, Any]] = {}
     with concurrent.futures.ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        futures = {pool.submit(run_one, source, level, mode, out_dir, duration, speed,
-                               base_domain + k): (level, mode)
-                   for k, (level, mode) in enumerate(cases)}
+        futures = {pool.submit(job, *case): case for case in cases}
         for future in concurrent.futures.as_completed(futures):
-            level, mode = futures[future]
-            results[(level, mode)] = future.result()
-            r = results[(level, mode)]
-            say(f"  {level:<9} {mode:<9} tracking {r['leader_rmse_m']:.4f} m   formation "
-                f"{r.get('formation_rmse_m', float('nan')):.4f} m")
-    text = render(results, source.name, duration)
+            path, level, name_of = futures[future]
+            r = results[(path.name, level, name_of)] = future.result()
+            say(f"  {path.stem:<9} {level:<9} {name_of:<24} tracking {r['leader_rmse_m']:.4f} m"
+                f"   formation {r.get('formation_rmse_m', float('nan')):.4f} m")
+    text = render_like_for_like(results, part1.name, source.name, duration)
     (out_dir / "tables.md").write_text(text)
     (out_dir / "tables.json").write_text(json.dumps(
-        {f"{lv}/{md}": {k: results[(lv, md)].get(k) for k in
-                        ("leader_rmse_m", "formation_rmse_m", "formation_rmse_after_10s_m")}
-         for lv, md in results}, indent=2))
+        {f"{scenario}/{lv}/{v}": {k: r.get(k) for k in METRIC_KEYS}
+         for (scenario, lv, v), r in sorted(results.items())}, indent=2))
     return text
+
+
+def render_like_for_like(results: dict[tuple[str, str, str], dict[str, Any]], part1: str,
+                         part2: str, duration: float) -> str:
+    """The graph's tables beside the paper's: Table 1 on Part 1 (and Part 2's leader), Table 2
+    on Part 2, a column per variant."""
+    def table(scenario: str, key: str, paper: dict[str, tuple[float, float]],
+              variants: tuple[str, ...]) -> list[str]:
+        head = ["| slip level (left, right) | paper non-adaptive | paper adaptive | "
+                + " | ".join(COLUMNS[v] for v in variants) + " |",
+                "|---|---|---|" + "---|" * len(variants)]
+        rows = []
+        for level, s in SLIP_LEVELS.items():
+            cells = " | ".join(f"{results[(scenario, level, v)].get(key):.4f}" for v in variants)
+            rows.append(f"| {level} ({s[0]:g}, {s[1]:g}) | {paper[level][0]:.2f} | "
+                        f"{paper[level][1]:.2f} | {cells} |")
+        return head + rows
+
+    every = tuple(VARIANTS)
+    out = [f"Tables 1 and 2 of the paper, regenerated through the ROS graph in lockstep "
+           f"({duration:g} s per run; RMSE in m, computed from each run's bag).", "",
+           f"Table 1: leader tracking RMSE, Part 1 ({part1}: the reversing reference, as the "
+           "paper's Table 1)", ""]
+    out += table(part1, "leader_rmse_m", PAPER_TRACKING, PART1_VARIANTS)
+    out += ["", f"Table 1b: leader tracking RMSE, Part 2 ({part2}'s leader: a gentler reference "
+            "that never reverses and starts on the leader)", ""]
+    out += table(part2, "leader_rmse_m", PAPER_TRACKING, every)
+    out += ["", f"Table 2: pooled formation RMSE of the followers ({part2})", ""]
+    out += table(part2, "formation_rmse_m", PAPER_FORMATION, every)
+    out += ["", "Table 2b: pooled formation RMSE after 10 s (transient excluded)", ""]
+    out += table(part2, "formation_rmse_after_10s_m", PAPER_FORMATION, every)
+    return "\n".join(out) + "\n"
 
 
 def render(results: dict[tuple[str, str], dict[str, Any]], source: str, duration: float,
            how: str | None = None, spread: dict[tuple[str, str], dict[str, Any]] | None = None) -> str:
-    """The tables as markdown; ``spread`` (std per cell) is shown as mean +- std."""
+    """The fast tables as markdown; ``spread`` (std per cell) is shown as mean +- std."""
     def cell(level: str, mode: str, key: str) -> str:
         value = f"{results[(level, mode)].get(key):.4f}"
         return value if spread is None else f"{value} ± {spread[(level, mode)].get(key):.4f}"
@@ -103,9 +174,9 @@ def render(results: dict[tuple[str, str], dict[str, Any]], source: str, duration
 
     head = ("| slip level (left, right) | paper non-adaptive | paper adaptive | ours fixed "
             "| ours adaptive |\n|---|---|---|---|---|")
-    how = how or (f"regenerated through the ROS graph on {source} ({duration:g} s per run; RMSE "
-                  "in m, computed from each run's bag)")
-    out = [f"Tables 1 and 2 of the paper, {how}.", "",
+    out = [f"Tables 1 and 2 of the paper, {how}. 'fixed' is the reversible law with mu_hat = 1, "
+           "not the paper's printed non-adaptive law (`swarm tables` without --fast runs that too, "
+           "and Part 1 for Table 1: docs/tables.md).", "",
            "Table 1: leader tracking RMSE", "", head]
     out += [row(level, "leader_rmse_m", PAPER_TRACKING) for level in SLIP_LEVELS]
     out += ["", "Table 2: pooled formation RMSE of the followers", "", head]
@@ -119,7 +190,6 @@ def default_domain() -> int:
     return int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
 
 
-METRIC_KEYS = ("leader_rmse_m", "formation_rmse_m", "formation_rmse_after_10s_m")
 # Monte Carlo perturbation of --fast --runs K: initial position and heading noise, relative slip noise
 MC_POSE_SIGMA_M = 0.05
 MC_HEADING_SIGMA_DEG = 5.0
