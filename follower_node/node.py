@@ -25,7 +25,7 @@ from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
+from swarm_interfaces.msg import LeaderEstimate as LeaderEstimateMsg
 
 from formation_core.follower import FollowerMode, OffsetFrame, formation_target
 from formation_core.adaptation import SlipEvidence
@@ -74,7 +74,7 @@ class FollowerNode(Node):
         self._offset_pub = self.create_publisher(Vector3Stamped, topics.FORMATION_OFFSET,
                                                  qos.state)
         # the hot path takes and gives raw CDR (swarm_ros/cdr.py): no message objects per tick
-        self.create_subscription(JointState, topics.LEADER_ESTIMATE, self._on_estimate, qos.state,
+        self.create_subscription(LeaderEstimateMsg, topics.LEADER_ESTIMATE, self._on_estimate, qos.state,
                                  raw=True)
         self.create_subscription(Odometry, topics.ODOM, self._on_odom, qos.state, raw=True)
         # anti-windup: on a tick where the safety filter changed the command, the plant did not do
@@ -119,7 +119,7 @@ class FollowerNode(Node):
         return self.get_clock().now().nanoseconds
 
     def _on_estimate(self, data: bytes) -> None:
-        msg = convert.decoded(cdr.decode_joint_state, data, self._warn, "leader estimate")
+        msg = convert.decoded(cdr.decode_estimate, data, self._warn, "leader estimate")
         if msg is None:
             return
         problem = convert.stamp_problem(msg, self._clock_ns())

@@ -1,11 +1,11 @@
 """``observer_node``: follower i's distributed estimate of the leader's state (SPEC 3).
 
 Hears only its in-neighbours' ``/<j>/leader_estimate`` and, when pinned, the leader's
-``/<leader>/odom``; publishes ``leader_estimate`` (sensor_msgs/JointState: x, y, theta, v, omega
-with their rates) once per period of simulated time, stamped with the tick. When it has no
-estimate (before anything was heard, or with every source silent) it publishes the same message
-with no joints: "no estimate at this tick", which lets its follower hold still at once and its
-neighbours drop it from their sums.
+``/<leader>/odom``; publishes ``leader_estimate`` (swarm_interfaces/LeaderEstimate: x, y, theta,
+v, omega with their rates) once per period of simulated time, stamped with the tick. When it has
+no estimate (before anything was heard, or with every source silent) it publishes the same message
+with ``valid`` false: "no estimate at this tick", which lets its follower hold still at once and
+its neighbours drop it from their sums.
 
 At tick t_k it steps from what it heard stamped no later than t_{k-1}, each input carried to the
 time of use along its rates (formation_core.observer). It waits until every live source's t_{k-1}
@@ -28,7 +28,7 @@ from functools import partial
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
+from swarm_interfaces.msg import LeaderEstimate as LeaderEstimateMsg
 
 from formation_core.observer import LeaderEstimate, from_leader_state
 from formation_core.steps import observe
@@ -65,11 +65,11 @@ class ObserverNode(Node):
         self.links = links.channels(p, self.get_namespace().strip("/"))
         self._releasing = False
 
-        self._pub = self.create_publisher(JointState, topics.LEADER_ESTIMATE, qos.state)
+        self._pub = self.create_publisher(LeaderEstimateMsg, topics.LEADER_ESTIMATE, qos.state)
         for j in self.neighbours:
             self._heard[j] = deque(maxlen=HISTORY)
             self.create_subscription(  # raw CDR (swarm_ros/cdr.py): no message objects
-                JointState, topics.qualified(j, topics.LEADER_ESTIMATE),
+                LeaderEstimateMsg, topics.qualified(j, topics.LEADER_ESTIMATE),
                 partial(self._on_neighbour, j), qos.state, raw=True,
             )
         if self.leader:
@@ -105,7 +105,7 @@ class ObserverNode(Node):
                     self._releasing = False
 
     def _on_neighbour(self, name: str, data: bytes) -> None:
-        msg = convert.decoded(cdr.decode_joint_state, data, self._warn, f"estimate from {name}")
+        msg = convert.decoded(cdr.decode_estimate, data, self._warn, f"estimate from {name}")
         if msg is None:
             return
         problem = convert.stamp_problem(msg, self._now_ns)

@@ -4,17 +4,17 @@ Building an rclpy message and serialising it (or deserialising one) costs tens o
 message; rclpy publishes raw bytes (``Publisher.publish(bytes)``) and hands raw bytes to a
 subscription created with ``raw=True``. This module turns the values :mod:`swarm_ros.convert`
 puts into (and takes out of) nav_msgs/Odometry, geometry_msgs/Twist(Stamped), Vector3Stamped,
-sensor_msgs/JointState and rosgraph_msgs/Clock straight into (and out of) those bytes, with
-:mod:`struct` and precompiled layouts, so a node can skip message objects altogether.
+swarm_interfaces/LeaderEstimate, tf2_msgs/TFMessage and rosgraph_msgs/Clock straight into (and
+out of) those bytes, with :mod:`struct` and precompiled layouts, so a node can skip message
+objects altogether. sensor_msgs/JointState, which carried leader estimates before
+swarm_interfaces, is still decoded: the report reads older bags.
 
 The contract is the typed path, exactly:
 
 * an ``encode_*`` function returns what ``rclpy.serialization.serialize_message`` returns for the
   message :mod:`swarm_ros.convert` builds from the same values: the same length and the same
   bytes, except that alignment padding is zero here, where Fast DDS leaves whatever was in its
-  buffer. The length includes Fast DDS's size estimate's tail: it aligns to 8 after the count of
-  an *empty* float64 sequence although nothing follows, so a JointState's buffer ends with up to
-  4 bytes per empty sequence that no field uses (deserialisers ignore them);
+  buffer;
 * a ``decode_*`` function gives what ``deserialize_message`` plus the :mod:`swarm_ros.convert`
   accessor gives, bit for bit (theta through the same normalisation and NaN rules as
   ``convert._yaw``). Decoded records carry ``sec`` and ``nanosec`` under those names, so
@@ -44,7 +44,8 @@ from formation_core.angles import quaternion_from_yaw, yaw_from_quaternion
 from formation_core.observer import LeaderEstimate
 
 NS_PER_S = 1_000_000_000
-# the joint names of a leader estimate's sensor_msgs/JointState (both paths: convert imports it)
+# the joint names of a leader estimate as sensor_msgs/JointState, in bags of older versions (the
+# values in ``position``, their rates in ``velocity``; no joints: no estimate at this tick)
 ESTIMATE_FIELDS = ("x", "y", "theta", "v", "omega")
 
 _HEADER = b"\x00\x01\x00\x00"  # CDR little endian, no options
@@ -55,6 +56,11 @@ _U32 = struct.Struct("<I")
 _TWIST = struct.Struct("<4sd32xd")  # linear (v, 0, 0), angular (0, 0, omega)
 _TWIST_BODY = struct.Struct("<d32xd")
 _VECTOR3 = struct.Struct("<3d")
+# swarm_interfaces/LeaderEstimate after its frame id: bool valid, then (8-aligned) x, y, theta,
+# v, omega, x_rate, y_rate, theta_rate, v_rate, omega_rate
+_ESTIMATE_VALUES = struct.Struct("<10d")
+# geometry_msgs/Transform: translation (x, y, z), rotation (x, y, z, w)
+_TRANSFORM = struct.Struct("<7d")
 # From the 8-aligned start of an Odometry's pose: position (x, y, z), orientation (x, y, z, w),
 # pose covariance [36], twist linear (x, y, z), angular (x, y, z), twist covariance [36].
 _ODOMETRY_BODY = struct.Struct("<2d8x4d288xd32xd288x")
@@ -117,6 +123,51 @@ class Vector3StampedData(NamedTuple):
         return self.sec * NS_PER_S + self.nanosec
 
 
+class LeaderEstimateData(NamedTuple):
+    """A swarm_interfaces/LeaderEstimate's fields, in its order (``valid`` False: no estimate
+    at this tick)."""
+
+    sec: int
+    nanosec: int
+    frame_id: str
+    valid: bool
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+    x_rate: float
+    y_rate: float
+    theta_rate: float
+    v_rate: float
+    omega_rate: float
+
+    @property
+    def stamp_ns(self) -> int:
+        return self.sec * NS_PER_S + self.nanosec
+
+
+class Transform(NamedTuple):
+    """One geometry_msgs/TransformStamped of a tf2_msgs/TFMessage: ``child`` in ``parent`` at
+    (x, y, z), rotated by the quaternion (qx, qy, qz, qw)."""
+
+    sec: int
+    nanosec: int
+    parent: str
+    child: str
+    x: float
+    y: float
+    z: float
+    qx: float
+    qy: float
+    qz: float
+    qw: float
+
+    @property
+    def stamp_ns(self) -> int:
+        return self.sec * NS_PER_S + self.nanosec
+
+
 class JointStateData(NamedTuple):
     """A sensor_msgs/JointState's stamp, frame and its four sequences."""
 
@@ -154,24 +205,9 @@ def _string(text: str, offset: int) -> tuple[bytes, int]:
     return out, offset + len(out)
 
 
-def _count(count: int, offset: int) -> tuple[bytes, int]:
-    """A sequence count at absolute ``offset`` (its alignment padding first): (bytes, end)."""
-    out = bytes(-offset & 3) + _U32.pack(count)
-    return out, offset + len(out)
-
-
 def _align8(offset: int) -> int:
     """The absolute offset at or after ``offset`` that is 8-aligned relative to the header's end."""
     return offset + ((4 - offset) & 7)
-
-
-def _empty_double_sequences(offset: int, count: int) -> bytes:
-    """``count`` empty float64 sequences at ``offset``: their zero counts, and no alignment for
-    the elements there are none of. That is what a typed publisher puts on the wire (and what
-    rosbags' exact-size reader takes); ``serialize_message`` returns up to 8 bytes more, because
-    it sizes its buffer by Fast DDS's estimate, which aligns for the missing elements."""
-    out, _ = _count(0, offset)
-    return out * count if len(out) == 4 else out + _U32.pack(0) * (count - 1)
 
 
 @lru_cache(maxsize=256)
@@ -236,56 +272,73 @@ def encode_twist_stamped(t_ns: int, v: float, omega: float, frame_id: str) -> by
 
 
 @lru_cache(maxsize=256)
-def _estimate_layout(frame_id: str) -> tuple[struct.Struct, bytes, bytes]:
-    """The Struct of a leader estimate's JointState with this frame, its constant block (frame,
-    names, position count and padding) and the velocity count with its padding."""
-    block, end = _string(frame_id, 12)
-    raw, end = _count(len(ESTIMATE_FIELDS), end)
-    block += raw
-    for name in ESTIMATE_FIELDS:
-        raw, end = _string(name, end)
-        block += raw
-    raw, end = _count(5, end)  # position
-    block += raw + bytes(_align8(end) - end)
-    end = _align8(end) + 40  # five float64
-    velocity_count, end = _count(5, end)
-    velocity_count += bytes(_align8(end) - end)
-    tail = _empty_double_sequences(_align8(end) + 40, 1)  # effort
-    fmt = f"<4siI{len(block)}s5d{len(velocity_count)}s5d{len(tail)}x"
-    return struct.Struct(fmt), block, velocity_count
+def _estimate_layout(frame_id: str) -> tuple[struct.Struct, bytes]:
+    """The Struct of a LeaderEstimate with this frame and its constant frame block."""
+    head, end = _string(frame_id, 12)
+    pad = _align8(end + 1) - (end + 1)  # after the bool, to the first float64
+    return struct.Struct(f"<4siI{len(head)}s?{pad}x10d"), head
 
 
 def encode_leader_estimate(estimate: LeaderEstimate, frame_id: str) -> bytes:
-    """``serialize_message(convert.leader_estimate_msg(estimate, frame_id))``: names x, y, theta,
-    v, omega; position the values, velocity their rates; effort empty."""
-    layout, block, velocity_count = _estimate_layout(frame_id)
+    """``serialize_message(convert.leader_estimate_msg(estimate, frame_id))``: valid, the
+    values and their rates."""
+    layout, block = _estimate_layout(frame_id)
     sec, nanosec = _stamp(int(round(estimate.stamp_s * NS_PER_S)))
     p, r = estimate.pose, estimate.pose_rate
     try:
-        return layout.pack(_HEADER, sec, nanosec, block, p[0], p[1], p[2], estimate.v,
-                           estimate.omega, velocity_count, r[0], r[1], r[2], estimate.v_rate,
-                           estimate.omega_rate)
+        return layout.pack(_HEADER, sec, nanosec, block, True, p[0], p[1], p[2], estimate.v,
+                           estimate.omega, r[0], r[1], r[2], estimate.v_rate, estimate.omega_rate)
     except struct.error as exc:
         raise CdrError(f"leader estimate not encodable: {exc}") from None
 
 
-@lru_cache(maxsize=256)
-def _no_estimate_layout(frame_id: str) -> tuple[struct.Struct, bytes]:
-    """The Struct of a no-estimate JointState with this frame and its constant block."""
-    block, end = _string(frame_id, 12)
-    names, end = _count(0, end)
-    block += names + _empty_double_sequences(end, 3)
-    return struct.Struct(f"<4siI{len(block)}s"), block
-
-
 def encode_no_estimate(t_ns: int, frame_id: str) -> bytes:
-    """``serialize_message(convert.no_estimate_msg(t_ns, frame_id))``: a JointState with no joints."""
-    layout, block = _no_estimate_layout(frame_id)
+    """``serialize_message(convert.no_estimate_msg(t_ns, frame_id))``: valid false, every
+    number zero."""
+    layout, block = _estimate_layout(frame_id)
     sec, nanosec = _stamp(t_ns)
     try:
-        return layout.pack(_HEADER, sec, nanosec, block)
+        return layout.pack(_HEADER, sec, nanosec, block, False, *(0.0,) * 10)
     except struct.error as exc:
         raise CdrError(f"no-estimate not encodable: {exc}") from None
+
+
+@lru_cache(maxsize=256)
+def _transform_block(parent: str, child: str, offset: int) -> tuple[bytes, int]:
+    """A TransformStamped's frames from its (4-aligned) ``offset``, after its stamp: the bytes
+    from the frame id through the padding before the translation, and the end offset."""
+    head, end = _string(parent, offset)
+    tail, end = _string(child, end)
+    block = head + tail + bytes(_align8(end) - end)
+    return block, _align8(end)
+
+
+def encode_tf(transforms: list[Transform]) -> bytes:
+    """``serialize_message`` of a tf2_msgs/TFMessage of these transforms (what
+    ``convert.tf_message`` builds from them)."""
+    out = [_HEADER, _U32.pack(len(transforms))]
+    end = 8
+    try:
+        for t in transforms:
+            out.append(bytes(-end & 3))
+            end += -end & 3
+            out.append(_TIME.pack(t.sec, t.nanosec))
+            block, end = _transform_block(t.parent, t.child, end + 8)
+            out.append(block)
+            out.append(_TRANSFORM.pack(t.x, t.y, t.z, t.qx, t.qy, t.qz, t.qw))
+            end += 56
+    except struct.error as exc:
+        raise CdrError(f"transform not encodable: {exc}") from None
+    return b"".join(out)
+
+
+def planar_transform(t_ns: int, parent: str, child: str, x: float, y: float,
+                     theta: float) -> Transform:
+    """The transform of a pose (x, y, theta) in the plane, rotation from ``quaternion_from_yaw``
+    (as odometry's orientation)."""
+    sec, nanosec = _stamp(t_ns)
+    qx, qy, qz, qw = quaternion_from_yaw(float(theta))
+    return Transform(sec, nanosec, parent, child, float(x), float(y), 0.0, qx, qy, qz, qw)
 
 
 def encode_clock(t_ns: int) -> bytes:
@@ -464,21 +517,74 @@ def _read_doubles(data: bytes, offset: int) -> tuple[tuple[float, ...], int]:
     return struct.unpack_from(f"<{count}d", data, offset), offset + 8 * count
 
 
-# A leader estimate's JointState after its frame id, from its (4-aligned) names count: the names
-# x, y, theta, v, omega (their padding skipped, whatever it holds), the position count, 5
-# positions, the velocity count, 5 velocities, the count of an empty effort. The padding before
-# the first position depends on where the names count lies (its offset mod 8 relative to the
-# header's end: the key). One unpack and a comparison spare the general parse of the message
-# every observer sends every tick.
-_NAMES_FORMAT = "I" + "".join(f"I{len(n) + 1}s{-(len(n) + 1) & 3}x" for n in ESTIMATE_FIELDS) + "I"
-_NAMES_VALUES = (len(ESTIMATE_FIELDS), *(v for n in ESTIMATE_FIELDS
-                                         for v in (len(n) + 1, n.encode() + b"\x00")), 5)
-_NAMES_END = len(_NAMES_VALUES)
-_ESTIMATE_BODY = {
-    misalign: struct.Struct(
-        f"<{_NAMES_FORMAT}{-(misalign + struct.calcsize('<' + _NAMES_FORMAT)) & 7}x5dI4x5dI")
-    for misalign in (0, 4)
-}
+def decode_estimate(data: bytes) -> LeaderEstimateData:
+    """A serialized swarm_interfaces/LeaderEstimate -> :class:`LeaderEstimateData`."""
+    if not isinstance(data, bytes):
+        data = bytes(data)
+    if not _plain(data):
+        m = _fallback(data, "swarm_interfaces/msg/LeaderEstimate")
+        return LeaderEstimateData(m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id,
+                                  m.valid, m.x, m.y, m.theta, m.v, m.omega, m.x_rate, m.y_rate,
+                                  m.theta_rate, m.v_rate, m.omega_rate)
+    try:
+        sec, nanosec, frame_id, end = _head(data)
+        valid = data[end]
+        values = _ESTIMATE_VALUES.unpack_from(data, _align8(end + 1))
+    except (struct.error, IndexError):
+        raise _truncated("LeaderEstimate", data) from None
+    if valid > 1:  # Fast CDR refuses a bool that is neither 0 nor 1
+        raise CdrError(f"bool 'valid' at offset {end} is {valid}, not 0 or 1")
+    return LeaderEstimateData(sec, nanosec, frame_id, valid == 1, *values)
+
+
+def is_no_estimate(state: LeaderEstimateData) -> bool:
+    """``convert.is_no_estimate``: the per-tick "no estimate" marker (valid false)."""
+    return not state.valid
+
+
+def leader_estimate(state: LeaderEstimateData) -> LeaderEstimate | None:
+    """``convert.leader_estimate``: the LeaderEstimate of a decoded message, None when it says
+    "no estimate at this tick"."""
+    if not state.valid:
+        return None
+    return LeaderEstimate(state.stamp_ns / NS_PER_S, (state.x, state.y, state.theta),
+                          (state.x_rate, state.y_rate, state.theta_rate), state.v, state.v_rate,
+                          state.omega, state.omega_rate)
+
+
+def decode_leader_estimate(data: bytes) -> LeaderEstimate | None:
+    """``convert.leader_estimate(deserialize_message(data, LeaderEstimate))``."""
+    return leader_estimate(decode_estimate(data))
+
+
+def decode_tf(data: bytes) -> list[Transform]:
+    """A serialized tf2_msgs/TFMessage -> its transforms."""
+    if not isinstance(data, bytes):
+        data = bytes(data)
+    if not _plain(data):
+        m = _fallback(data, "tf2_msgs/msg/TFMessage")
+        return [Transform(t.header.stamp.sec, t.header.stamp.nanosec, t.header.frame_id,
+                          t.child_frame_id, t.transform.translation.x, t.transform.translation.y,
+                          t.transform.translation.z, t.transform.rotation.x,
+                          t.transform.rotation.y, t.transform.rotation.z, t.transform.rotation.w)
+                for t in m.transforms]
+    out = []
+    try:
+        (count,) = _U32.unpack_from(data, 4)
+        end = 8
+        if count > (len(data) - end) // 72:  # every transform takes at least 72 bytes
+            raise CdrError(f"{count} transforms cannot fit in {len(data)} bytes")
+        for _ in range(count):
+            end += -end & 3
+            sec, nanosec = _TIME.unpack_from(data, end)
+            parent, end = _read_string(data, end + 8)
+            child, end = _read_string(data, end + (-end & 3))
+            end = _align8(end)
+            out.append(Transform(sec, nanosec, parent, child, *_TRANSFORM.unpack_from(data, end)))
+            end += 56
+    except struct.error:
+        raise _truncated("TFMessage", data) from None
+    return out
 
 
 def decode_joint_state(data: bytes) -> JointStateData:
@@ -492,12 +598,6 @@ def decode_joint_state(data: bytes) -> JointStateData:
     try:
         sec, nanosec, frame_id, end = _head(data)
         end += -end & 3
-        estimate = _ESTIMATE_BODY[(end - 4) & 4]
-        if len(data) >= end + estimate.size:
-            values = estimate.unpack_from(data, end)
-            if values[:_NAMES_END] == _NAMES_VALUES and values[-7] == 5 and values[-1] == 0:
-                return JointStateData(sec, nanosec, frame_id, list(ESTIMATE_FIELDS),
-                                      values[-12:-7], values[-6:-1], ())
         (count,) = _U32.unpack_from(data, end)
         end += 4
         if count > (len(data) - end) // 4:  # every string takes at least its length field
@@ -514,24 +614,16 @@ def decode_joint_state(data: bytes) -> JointStateData:
     return JointStateData(sec, nanosec, frame_id, names, position, velocity, effort)
 
 
-def is_no_estimate(state: JointStateData) -> bool:
-    """``convert.is_no_estimate``: the per-tick "no estimate" marker (no joints)."""
-    return not state.names and not state.position and not state.velocity
-
-
-def leader_estimate(state: JointStateData) -> LeaderEstimate | None:
-    """``convert.leader_estimate``: the LeaderEstimate of a decoded JointState, None when its
-    layout is not ours (names other than x, y, theta, v, omega, or not 5 values and 5 rates)."""
+def estimate_of_joint_state(state: JointStateData) -> LeaderEstimateData | None:
+    """A leader estimate as an older version sent it (sensor_msgs/JointState: joints x, y, theta,
+    v, omega, their rates in ``velocity``; no joints: no estimate) as the record of the message
+    that replaced it; None when the JointState has another layout."""
     p, r = state.position, state.velocity
+    if not state.names and not p and not r:
+        return LeaderEstimateData(state.sec, state.nanosec, state.frame_id, False, *(0.0,) * 10)
     if tuple(state.names) != ESTIMATE_FIELDS or len(p) != 5 or len(r) != 5:
         return None
-    return LeaderEstimate(state.stamp_ns / NS_PER_S, (p[0], p[1], p[2]), (r[0], r[1], r[2]),
-                          p[3], r[3], p[4], r[4])
-
-
-def decode_leader_estimate(data: bytes) -> LeaderEstimate | None:
-    """``convert.leader_estimate(deserialize_message(data, JointState))``."""
-    return leader_estimate(decode_joint_state(data))
+    return LeaderEstimateData(state.sec, state.nanosec, state.frame_id, True, *p, *r)
 
 
 # Whole topics at once (swarm report): a topic's messages usually share one layout, the same
@@ -613,6 +705,40 @@ def odometry_columns(datas: list[bytes]) -> Any:
     layout. Offsets: position x, y; orientation x, y, z, w; twist linear x, angular z
     (``_ODOMETRY_BODY``'s fields)."""
     return _table_columns(datas, _odometry_body, _ODOMETRY_BODY, (0, 8, 24, 32, 40, 48, 344, 384))
+
+
+def _estimate_body(data: bytes) -> int:
+    """Where a LeaderEstimate's ``valid`` lies (right after its frame id)."""
+    _, _, _, end = _head(data)
+    return end
+
+
+def leader_estimate_columns(datas: list[bytes]) -> Any:
+    """LeaderEstimate messages of one layout -> (n, 12) rows (t, valid, x, y, theta, v, omega,
+    x_rate, y_rate, theta_rate, v_rate, omega_rate), the numbers :func:`decode_estimate` reads
+    message by message (valid as 0.0 or 1.0); None when they do not share a layout or one has
+    a bool that is neither 0 nor 1."""
+    import numpy as np
+
+    if not datas:
+        return None
+    first = datas[0]
+    try:
+        if not _plain(first):
+            return None
+        start = _estimate_body(first)
+        _ESTIMATE_VALUES.unpack_from(first, _align8(start + 1))  # the first message is whole
+    except (struct.error, CdrError):
+        return None
+    table = _uniform(datas, start)
+    if table is None:
+        return None
+    valid = table[:, start]
+    if (valid > 1).any():
+        return None
+    values = _align8(start + 1)
+    return np.column_stack([_stamps_s(table), valid.astype(float),
+                            *(_column(table, values + 8 * k, "<f8") for k in range(10))])
 
 
 def raw_stamp_ns(data: bytes) -> int | None:

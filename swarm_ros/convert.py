@@ -2,8 +2,8 @@
 
 With :mod:`swarm_ros.cdr` (the same conversions straight to and from serialized bytes, without
 rclpy) this is the message layer, the only place that knows message field layouts. The layer's
-constants (``NS_PER_S``, ``ESTIMATE_FIELDS``) are the codec's, imported from there: the codec
-imports nothing of this module.
+constants (``NS_PER_S``) are the codec's, imported from there: the codec imports nothing of this
+module.
 """
 from __future__ import annotations
 
@@ -13,15 +13,21 @@ from typing import Any, TypeVar
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
+from geometry_msgs.msg import TransformStamped, Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
-from sensor_msgs.msg import JointState
 
 from formation_core.angles import quaternion_from_yaw
 from formation_core.observer import LeaderEstimate
 from swarm_ros import cdr
-from swarm_ros.cdr import ESTIMATE_FIELDS, NS_PER_S
+from swarm_ros.cdr import NS_PER_S
 from swarm_ros.cdr import raw_stamp_ns as raw_stamp_ns  # re-exported: the recorder's hot path
+
+try:  # built by colcon: a Jazzy workspace, or `make interfaces` from the PyPI wheels
+    from swarm_interfaces.msg import LeaderEstimate as LeaderEstimateMsg
+    from tf2_msgs.msg import TFMessage
+except ImportError as exc:  # pragma: no cover - a venv made without `make`
+    raise ImportError(f"{exc}: the message packages swarm_interfaces and tf2_msgs are not built; "
+                      "run `make interfaces` (docs/interfaces.md)") from exc
 
 T = TypeVar("T")
 
@@ -213,38 +219,72 @@ def input_problem(stamp: Time, now_ns: int | None, *values: Any) -> str | None:
     return stamp_problem(stamp, now_ns)
 
 
-def leader_estimate_msg(estimate: LeaderEstimate, frame_id: str) -> JointState:
-    """A :class:`formation_core.observer.LeaderEstimate` as sensor_msgs/JointState.
-
-    ``name`` = x, y, theta, v, omega; ``position`` = their values; ``velocity`` = their time
-    derivatives (x', y', theta' of the pose, v', omega'): named, stamped, standard.
-    """
-    msg = JointState()
+def leader_estimate_msg(estimate: LeaderEstimate, frame_id: str) -> LeaderEstimateMsg:
+    """A :class:`formation_core.observer.LeaderEstimate` as swarm_interfaces/LeaderEstimate:
+    valid, the pose, v and omega, and their time derivatives (x', y', theta' of the pose, v',
+    omega'), stamped."""
+    msg = LeaderEstimateMsg(valid=True)
     msg.header.stamp = to_stamp(int(round(estimate.stamp_s * NS_PER_S)))
     msg.header.frame_id = frame_id
-    msg.name = list(ESTIMATE_FIELDS)
-    msg.position = [*map(float, estimate.pose), float(estimate.v), float(estimate.omega)]
-    msg.velocity = [*map(float, estimate.pose_rate), float(estimate.v_rate),
-                    float(estimate.omega_rate)]
+    msg.x, msg.y, msg.theta = (float(c) for c in estimate.pose)
+    msg.v, msg.omega = float(estimate.v), float(estimate.omega)
+    msg.x_rate, msg.y_rate, msg.theta_rate = (float(c) for c in estimate.pose_rate)
+    msg.v_rate, msg.omega_rate = float(estimate.v_rate), float(estimate.omega_rate)
     return msg
 
 
-def no_estimate_msg(t_ns: int, frame_id: str) -> JointState:
-    """The per-tick "I have no estimate" marker: a stamped JointState with no joints."""
-    msg = JointState()
+def no_estimate_msg(t_ns: int, frame_id: str) -> LeaderEstimateMsg:
+    """The per-tick "I have no estimate" marker: a stamped LeaderEstimate, valid false."""
+    msg = LeaderEstimateMsg(valid=False)
     msg.header.stamp = to_stamp(t_ns)
     msg.header.frame_id = frame_id
     return msg
 
 
-def is_no_estimate(msg: JointState) -> bool:
-    return not msg.name and not msg.position and not msg.velocity
+def is_no_estimate(msg: LeaderEstimateMsg) -> bool:
+    return not msg.valid
 
 
-def leader_estimate(msg: JointState) -> LeaderEstimate | None:
-    """sensor_msgs/JointState -> LeaderEstimate (None when the layout is not ours)."""
-    if list(msg.name) != list(ESTIMATE_FIELDS) or len(msg.position) != 5 or len(msg.velocity) != 5:
+def leader_estimate(msg: LeaderEstimateMsg) -> LeaderEstimate | None:
+    """swarm_interfaces/LeaderEstimate -> LeaderEstimate (None: no estimate at this tick)."""
+    if not msg.valid:
         return None
-    p, r = [float(c) for c in msg.position], [float(c) for c in msg.velocity]
-    return LeaderEstimate(stamp_ns(msg.header.stamp) / NS_PER_S, (p[0], p[1], p[2]),
-                          (r[0], r[1], r[2]), p[3], r[3], p[4], r[4])
+    return LeaderEstimate(stamp_ns(msg.header.stamp) / NS_PER_S, (msg.x, msg.y, msg.theta),
+                          (msg.x_rate, msg.y_rate, msg.theta_rate), msg.v, msg.v_rate, msg.omega,
+                          msg.omega_rate)
+
+
+def tf_message(transforms: list[cdr.Transform]) -> TFMessage:
+    """tf2_msgs/TFMessage of these transforms (:func:`swarm_ros.cdr.encode_tf` gives its bytes)."""
+    msg = TFMessage()
+    for t in transforms:
+        m = TransformStamped()
+        m.header.stamp = Time(sec=t.sec, nanosec=t.nanosec)
+        m.header.frame_id, m.child_frame_id = t.parent, t.child
+        tr, q = m.transform.translation, m.transform.rotation
+        tr.x, tr.y, tr.z = t.x, t.y, t.z
+        q.x, q.y, q.z, q.w = t.qx, t.qy, t.qz, t.qw
+        msg.transforms.append(m)
+    return msg
+
+
+def tf_cdr(t_ns: int, world_frame: str, robot: str, pose: Any, wheel_pose: Any) -> bytes:
+    """The two transforms a robot's TF tree gets each tick, serialized (raw CDR), as REP 105
+    and diff_drive_controller lay them out: ``<robot>/odom -> <robot>/base_link`` from the
+    wheel odometry (``wheel_pose`` in the odom frame), and ``world -> <robot>/odom`` such that
+    ``world -> <robot>/base_link`` through them is the pose source's ``pose`` (a frame has one
+    parent in tf2, so the pose source moves the odom frame, as a localization node does)."""
+    odom, base = f"{robot}/odom", f"{robot}/base_link"
+    return cdr.encode_tf([cdr.planar_transform(t_ns, world_frame, odom,
+                                               *odom_in_world(pose, wheel_pose)),
+                          cdr.planar_transform(t_ns, odom, base, *wheel_pose)])
+
+
+def odom_in_world(pose: Any, wheel_pose: Any) -> tuple[float, float, float]:
+    """The pose of a robot's odom frame in the world, given its base's pose in the world
+    (``pose``) and in the odom frame (``wheel_pose``): pose composed with wheel_pose's inverse."""
+    x, y, th = (float(c) for c in pose)
+    xo, yo, tho = (float(c) for c in wheel_pose)
+    phi = th - tho
+    c, s = math.cos(phi), math.sin(phi)
+    return x - (c * xo - s * yo), y - (s * xo + c * yo), phi

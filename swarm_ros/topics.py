@@ -17,10 +17,17 @@ REFERENCE = "reference"  # nav_msgs/Odometry of the virtual reference robot (lea
 SLIP_ESTIMATE = "slip_estimate"  # geometry_msgs/Vector3Stamped: x = mu_hat_left, y = mu_hat_right
 SLIP_TRUE = "slip_true"  # geometry_msgs/Vector3Stamped: the sim's true (mu_left, mu_right)
 TRACKING_ERROR = "tracking_error"  # geometry_msgs/Vector3Stamped: x_e, y_e, theta_e (leader)
-LEADER_ESTIMATE = "leader_estimate"  # follower's estimate of the leader's state
+LEADER_ESTIMATE = "leader_estimate"  # follower's estimate of the leader's state (ESTIMATE_TYPE)
 FORMATION_ERROR = "formation_error"  # follower's x_e, y_e, theta_e to its target
 FORMATION_OFFSET = "formation_offset"  # follower's offset in use, world frame (x, y)
-ESTIMATE_TYPE = "sensor_msgs/msg/JointState"
+ESTIMATE_TYPE = "swarm_interfaces/msg/LeaderEstimate"
+# what leader_estimate was in bags of older versions: x, y, theta, v, omega as joints, their rates
+# in ``velocity``, no joints for "no estimate" (swarm report still reads them)
+JOINT_STATE_ESTIMATE_TYPE = "sensor_msgs/msg/JointState"
+# tf2_msgs/TFMessage: every simulated robot's world -> <robot>/odom -> <robot>/base_link, each
+# tick (sim_robot/node.py), as diff_drive_controller and a localization node lay them out
+TF = "/tf"
+TF_TYPE = "tf2_msgs/msg/TFMessage"
 
 # diagnostic_msgs/DiagnosticArray: what degraded during a run (a robot lockstep stopped waiting
 # for, a robot process that died), written into the bag by the supervisor as it happens

@@ -425,37 +425,14 @@ def _twist_corruptions(stamped: bool) -> list[tuple[str, Any]]:
 
 
 def _estimate_corruptions() -> list[tuple[str, Any]]:
-    def field(name: str, i: int, value: float) -> Any:
+    def field(name: str, value: float) -> Any:
         def corrupt(msg: Any) -> Any:
-            values = list(getattr(msg, name))
-            values[i] = value
-            setattr(msg, name, values)
+            setattr(msg, name, value)
             return msg
         return corrupt
 
-    def position(i: int, value: float) -> Any:
-        return field("position", i, value)
-
-    def velocity(i: int, value: float) -> Any:
-        return field("velocity", i, value)
-
-    def fields(**changes: Any) -> Any:
-        def corrupt(msg: Any) -> Any:
-            for key, value in changes.items():
-                setattr(msg, key, value)
-            return msg
-        return corrupt
-
-    out = [(f"position[{i}]={v}", position(i, v)) for v in ABSURD for i in range(5)]
-    out += [(f"velocity[{i}]={v}", velocity(i, v)) for v in ABSURD for i in range(5)]
-    out += [("4 names", fields(name=["x", "y", "theta", "v"])),
-            ("names reordered", fields(name=["y", "x", "theta", "v", "omega"])),
-            ("unknown names", fields(name=["a", "b", "c", "d", "e"])),
-            ("4 positions", fields(position=[0.0, 0.0, 0.0, 0.0])),
-            ("no velocities", fields(velocity=[])),
-            ("7 velocities", fields(velocity=[0.0] * 7)),
-            ("names only", fields(position=[], velocity=[])),
-            ("NaN effort (unused)", fields(effort=[NAN] * 5))]
+    names = ("x", "y", "theta", "v", "omega", "x_rate", "y_rate", "theta_rate", "v_rate", "omega_rate")
+    out = [(f"{name}={v}", field(name, v)) for v in ABSURD for name in names]
     return out + _stamp_corruptions()
 
 
@@ -519,7 +496,7 @@ def harness(kind: str, case: str) -> dict[str, Any]:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
     from rosgraph_msgs.msg import Clock
-    from sensor_msgs.msg import JointState
+    from swarm_interfaces.msg import LeaderEstimate as LeaderEstimateMsg
 
     from formation_core.observer import from_leader_state
     from swarm_ros import convert, qos
@@ -556,7 +533,7 @@ def harness(kind: str, case: str) -> dict[str, Any]:
         from observer_node.node import ObserverNode as make  # noqa: N813
         ns = "f1"
         params = [Parameter("neighbours", value=["f3"]), Parameter("leader", value="leader")]
-        outputs = {"/f1/leader_estimate": JointState}
+        outputs = {"/f1/leader_estimate": LeaderEstimateMsg}
     else:
         from follower_node.node import FollowerNode as make  # noqa: N813
         ns = "f1"
@@ -597,10 +574,11 @@ def harness(kind: str, case: str) -> dict[str, Any]:
         inputs["odom"] = ("/leader/odom", Odometry, odom_of((0.05, -0.03, 0.02), "leader/base_link"))
     elif kind == "observer_node":
         inputs["leader_odom"] = ("/leader/odom", Odometry, odom_of((0, 0, 0), "leader/base_link"))
-        inputs["neighbour_estimate"] = ("/f3/leader_estimate", JointState,
+        inputs["neighbour_estimate"] = ("/f3/leader_estimate", LeaderEstimateMsg,
                                         estimate_of((0.01, 0.0, 0.0)))
     elif kind == "follower_node":
-        inputs["leader_estimate"] = ("/f1/leader_estimate", JointState, estimate_of((0, 0, 0)))
+        inputs["leader_estimate"] = ("/f1/leader_estimate", LeaderEstimateMsg,
+                                     estimate_of((0, 0, 0)))
         inputs["odom"] = ("/f1/odom", Odometry, odom_of((-0.37, 0.08, 0.05), "f1/base_link"))
     pubs = {name: feeder.create_publisher(msg_type, topic, qos.STATE)
             for name, (topic, msg_type, _) in inputs.items()}
@@ -709,7 +687,7 @@ def _liveness(kind: str, received: dict[str, list[Any]], final_from: dict[str, i
     if kind == "observer_node":
         msgs = final("/f1/leader_estimate")
         return {"estimates in the last ticks": len(msgs) >= 10,
-                "all with 5 joints": bool(msgs) and all(len(m.position) == 5 for m in msgs),
+                "all valid estimates": bool(msgs) and all(m.valid for m in msgs),
                 "stamped at the last tick": (last_stamp("/f1/leader_estimate") or -1)
                 >= last_tick_ns}
     robot = "leader" if kind == "leader_controller" else "f1"

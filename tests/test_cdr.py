@@ -21,10 +21,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message, serialize_message
-from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from swarm_interfaces.msg import LeaderEstimate as LeaderEstimateMsg
+from tf2_msgs.msg import TFMessage
 
+from bringup_scripts.bags.files import typestore
 from formation_core.observer import LeaderEstimate
 from swarm_ros import cdr, convert
 
@@ -33,9 +35,9 @@ pytestmark = pytest.mark.filterwarnings("ignore:invalid value encountered:Runtim
 FAST = settings(max_examples=150, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow])
 
-_PRIMITIVES = {"double": "d", "int32": "i", "uint32": "I"}
+_PRIMITIVES = {"double": "d", "int32": "i", "uint32": "I", "boolean": "?"}
 
-TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+TYPESTORE = typestore()  # Jazzy's and swarm_interfaces'
 
 
 def reference_cdr(msg: Any, big_endian: bool = False) -> tuple[bytes, set[int], int]:
@@ -82,6 +84,10 @@ def reference_cdr(msg: Any, big_endian: bool = False) -> tuple[bytes, set[int], 
                     put(f"{len(value)}d", *value)
                 else:  # the estimate aligns for the elements even when there are none
                     estimate[0] += -estimate[0] % 8
+            elif kind.startswith("sequence<"):  # of messages (TFMessage's transforms)
+                put("I", len(value))
+                for element in value:
+                    walk(element)
             else:
                 assert "/" in kind, kind
                 walk(value)
@@ -192,7 +198,8 @@ def test_encoders_refuse_what_rclpy_would_garble() -> None:
 
 
 def test_frame_ids_are_cut_at_a_nul_as_rclpy_cuts_them() -> None:
-    cut = deserialize_message(serialize_message(convert.no_estimate_msg(3, "ab\x00cd")), JointState)
+    cut = deserialize_message(serialize_message(convert.no_estimate_msg(3, "ab\x00cd")),
+                              LeaderEstimateMsg)
     assert cut.header.frame_id == "ab"
     assert cdr.encode_no_estimate(3, "ab\x00cd") == cdr.encode_no_estimate(3, "ab")
     assert cdr.decode_odometry(cdr.encode_odometry(0, 0, 0, 0, 0, 0, "a\x00b", "c")).frame_id == "a"
@@ -275,7 +282,7 @@ def test_decode_vector3_and_clock(time: Time, frame: str, x: float, y: float, z:
         assert cdr.decode_clock(data) == (time.sec, time.nanosec)
 
 
-names = st.lists(st.sampled_from(convert.ESTIMATE_FIELDS) | st.text(text, max_size=6), max_size=7)
+names = st.lists(st.sampled_from(cdr.ESTIMATE_FIELDS) | st.text(text, max_size=6), max_size=7)
 
 
 @st.composite
@@ -283,7 +290,7 @@ def joint_states(draw: st.DrawFn) -> JointState:
     m = JointState()
     m.header.stamp, m.header.frame_id = draw(stamps), draw(frames)
     ours = draw(st.booleans())
-    m.name = list(convert.ESTIMATE_FIELDS) if ours else draw(names)
+    m.name = list(cdr.ESTIMATE_FIELDS) if ours else draw(names)
     sizes = st.sampled_from([5]) if ours and draw(st.booleans()) else st.integers(0, 7)
     m.position = [draw(floats) for _ in range(draw(sizes))]
     m.velocity = [draw(floats) for _ in range(draw(sizes))]
@@ -300,14 +307,55 @@ def test_decode_joint_state(m: JointState) -> None:
         assert same(tuple(got), (m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id,
                                  list(m.name), tuple(typed.position), tuple(typed.velocity),
                                  tuple(typed.effort)))
-        assert cdr.is_no_estimate(got) == convert.is_no_estimate(typed)
-        assert same(cdr.decode_leader_estimate(data), convert.leader_estimate(typed))
+        # a leader estimate as older versions sent it (swarm report reads their bags)
+        old = cdr.estimate_of_joint_state(got)
+        if not m.name and not m.position and not m.velocity:
+            assert old is not None and not old.valid and old.stamp_ns == got.stamp_ns
+        elif tuple(m.name) == cdr.ESTIMATE_FIELDS and len(m.position) == len(m.velocity) == 5:
+            assert old is not None and old.valid
+            assert same(tuple(old), (*tuple(got)[:3], True, *typed.position, *typed.velocity))
+        else:
+            assert old is None
+
+
+@st.composite
+def leader_estimates(draw: st.DrawFn) -> LeaderEstimateMsg:
+    m = LeaderEstimateMsg(valid=draw(st.booleans()))
+    m.header.stamp, m.header.frame_id = draw(stamps), draw(frames)
+    for name in cdr.LeaderEstimateData._fields[4:]:
+        setattr(m, name, draw(floats))
+    return m
+
+
+@FAST
+@given(leader_estimates())
+def test_decode_leader_estimate(m: LeaderEstimateMsg) -> None:
+    fields = tuple(cdr.LeaderEstimateData._fields[3:])
+    for data in (serialize_message(m), big_endian(m)):
+        got = cdr.decode_estimate(data)
+        assert same(tuple(got), (m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id,
+                                 *(getattr(m, f) for f in fields)))
+        assert cdr.is_no_estimate(got) == convert.is_no_estimate(m)
+        assert same(cdr.decode_leader_estimate(data), convert.leader_estimate(m))
+
+
+transforms = st.builds(cdr.Transform, st.integers(-(2**31), 2**31 - 1), st.integers(0, 2**32 - 1),
+                       frames, frames, floats, floats, floats, floats, floats, floats, floats)
+
+
+@FAST
+@given(st.lists(transforms, max_size=4))
+def test_encode_and_decode_tf(ts: list[cdr.Transform]) -> None:
+    msg = convert.tf_message(ts)
+    assert_same_bytes(cdr.encode_tf(ts), msg)
+    for data in (serialize_message(msg), big_endian(msg)):
+        assert same(cdr.decode_tf(data), ts)
 
 
 def test_round_trips_of_our_messages() -> None:
     est = LeaderEstimate(12.5, (1.0, 2.0, 0.3), (0.1, 0.2, 0.01), 0.5, -0.0, math.nan, 1e300)
     assert same(cdr.decode_leader_estimate(cdr.encode_leader_estimate(est, "w")), est)
-    marker = cdr.decode_joint_state(cdr.encode_no_estimate(7, "w"))
+    marker = cdr.decode_estimate(cdr.encode_no_estimate(7, "w"))
     assert cdr.is_no_estimate(marker) and cdr.decode_leader_estimate(cdr.encode_no_estimate(7, "w")) \
         is None
     odom = cdr.decode_odometry(cdr.encode_odometry(5, 1.0, 2.0, 0.5, 0.25, -0.5, "o", "b"))
@@ -321,23 +369,29 @@ def test_round_trips_of_our_messages() -> None:
 
 _TYPES = {cdr.decode_odometry: Odometry, cdr.decode_twist: Twist,
           cdr.decode_twist_stamped: TwistStamped, cdr.decode_vector3_stamped: Vector3Stamped,
-          cdr.decode_joint_state: JointState, cdr.decode_leader_estimate: JointState,
-          cdr.decode_clock: Clock}
+          cdr.decode_joint_state: JointState, cdr.decode_leader_estimate: LeaderEstimateMsg,
+          cdr.decode_estimate: LeaderEstimateMsg, cdr.decode_tf: TFMessage, cdr.decode_clock: Clock}
 
 
 def samples() -> list[tuple[Any, Any]]:
     """(decoder, a message it takes), with frames that leave padding before the floats."""
     est = LeaderEstimate(1.0, (1, 2, 3), (4, 5, 6), 7, 8, 9, 10)
-    js = convert.leader_estimate_msg(est, "ab")
-    js.effort = [1.0]
+    js = JointState(name=list(cdr.ESTIMATE_FIELDS), position=[1.0, 2, 3, 7, 9],
+                    velocity=[4.0, 5, 6, 8, 10], effort=[1.0])
+    js.header.frame_id = "ab"
+    tf = convert.tf_message([cdr.planar_transform(5, "world", "f1/odom", 1, 2, 3),
+                             cdr.planar_transform(5, "f1/odom", "f1/base_link", 4, 5, 6)])
     return [
         (cdr.decode_odometry, convert.odometry(5, (1, 2, 3), 4, 5, "a", "bcd")),
         (cdr.decode_twist, convert.twist(1, 2, False)),
         (cdr.decode_twist_stamped, convert.twist(1, 2, True, 5, "abc")),
         (cdr.decode_vector3_stamped, convert.vector3(5, [1, 2, 3], "ab")),
         (cdr.decode_joint_state, js),
-        (cdr.decode_joint_state, convert.no_estimate_msg(5, "a")),
+        (cdr.decode_joint_state, JointState()),
         (cdr.decode_leader_estimate, convert.leader_estimate_msg(est, "x")),
+        (cdr.decode_estimate, convert.leader_estimate_msg(est, "abc")),
+        (cdr.decode_estimate, convert.no_estimate_msg(5, "abcd")),
+        (cdr.decode_tf, tf),
         (cdr.decode_clock, Clock(clock=Time(sec=3, nanosec=4))),
     ]
 

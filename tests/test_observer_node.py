@@ -18,7 +18,7 @@ def test_silent_neighbour_drops_out_of_the_sums_and_comes_back(domain_id: int) -
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rosgraph_msgs.msg import Clock
-    from sensor_msgs.msg import JointState
+    from swarm_interfaces.msg import LeaderEstimate as LeaderEstimateMsg
 
     from observer_node.node import ObserverNode
 
@@ -31,9 +31,9 @@ def test_silent_neighbour_drops_out_of_the_sums_and_comes_back(domain_id: int) -
     feeder = rclpy.create_node("feeder", context=context)
     clock = feeder.create_publisher(Clock, "/clock", 100)
     leader = feeder.create_publisher(Odometry, "/leader/odom", 100)
-    neighbour = feeder.create_publisher(JointState, "/f3/leader_estimate", 100)
-    got: list[JointState] = []
-    feeder.create_subscription(JointState, "/f1/leader_estimate", got.append, 100)
+    neighbour = feeder.create_publisher(LeaderEstimateMsg, "/f3/leader_estimate", 100)
+    got: list[LeaderEstimateMsg] = []
+    feeder.create_subscription(LeaderEstimateMsg, "/f1/leader_estimate", got.append, 100)
     for node in (observer, feeder):
         executor.add_node(node)
     try:
@@ -59,17 +59,17 @@ def test_silent_neighbour_drops_out_of_the_sums_and_comes_back(domain_id: int) -
 
         for k in range(50):  # 1 s: both sources speak; f3's wrong estimate pulls y off zero
             tick(k, True)
-        pulled = got[-1].position[1]
+        pulled = got[-1].y
         assert pulled > 0.01
         for k in range(50, 150):  # 2 s of silence from f3: it drops out, y returns to the leader
             tick(k, False)
         assert "f3" in observer._silent
-        assert abs(got[-1].position[1]) < 0.5 * pulled
+        assert abs(got[-1].y) < 0.5 * pulled
         for k in range(150, 200):  # f3 speaks again: back in the sums
             tick(k, True)
         assert "f3" not in observer._silent
-        assert got[-1].position[1] > 0.01
-        assert all(len(m.name) == 5 for m in got)  # an estimate at every tick, never "none"
+        assert got[-1].y > 0.01
+        assert all(m.valid for m in got)  # an estimate at every tick, never "none"
     finally:
         executor.shutdown()
         observer.destroy_node()

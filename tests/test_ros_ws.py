@@ -41,6 +41,7 @@ NODE_EXECUTABLES = {  # package -> executables installed in lib/<package>/, as `
     "safety_filter": ("safety_filter",),
 }
 PACKAGES = (*LIBRARIES, *NODE_EXECUTABLES, "bringup_scripts")
+INTERFACES = "swarm_interfaces"  # the stack's messages: ament_cmake + rosidl, not a symlinked source
 # Variables of the test's own process that a user's fresh shell would not have.
 _NOT_IN_A_FRESH_SHELL = ("PYTHONPATH", "AMENT_PREFIX_PATH", "COLCON_PREFIX_PATH", "CMAKE_PREFIX_PATH",
                          "LD_LIBRARY_PATH", "_ROS_WHEELS_BOOTSTRAP_COMPLETE", "ROS_DOMAIN_ID")
@@ -51,7 +52,7 @@ def _underlay_env(tmp: Path) -> dict[str, str]:
     """A fresh shell with the underlay (the venv, standing for /opt/ros/jazzy) sourced."""
     assert COLCON.is_file(), f"{COLCON}: missing; install the test extra: pip install -e '.[test]'"
     env = {k: v for k, v in os.environ.items() if k not in _NOT_IN_A_FRESH_SHELL}
-    env["AMENT_PREFIX_PATH"] = sys.prefix
+    env["AMENT_PREFIX_PATH"] = env["CMAKE_PREFIX_PATH"] = sys.prefix
     env["PATH"] = os.pathsep.join([str(VENV_BIN), env.get("PATH", "/usr/bin:/bin")])
     env["COLCON_HOME"] = str(tmp / "colcon_home")  # no user defaults.yaml changes the build
     return env
@@ -112,12 +113,15 @@ def test_every_package_is_ament_python_and_links_the_top_level_source(tmp_path: 
     found = dict(re.findall(r"^(\S+)\t\S+\t\((\S+)\)$", proc.stdout, re.MULTILINE))
     # "python" here would mean catkin_pkg rejected the package.xml and colcon fell back to plain
     # Python: its prefix would then not join AMENT_PREFIX_PATH, so `ros2 run` could not find it.
-    assert found == {name: "ros.ament_python" for name in PACKAGES}, proc.stdout
+    assert found == {**{name: "ros.ament_python" for name in PACKAGES},
+                     INTERFACES: "ros.ament_cmake"}, proc.stdout
     version = distribution_version("slipswarm")  # pyproject.toml's, as installed in the venv
-    for name in PACKAGES:
+    for name in (*PACKAGES, INTERFACES):
         manifest = ElementTree.parse(WS_SRC / name / "package.xml").getroot()
         assert manifest.get("format") == "3", name
         assert manifest.findtext("version") == version, f"{name}/package.xml: version != pyproject's"
+        if name == INTERFACES:
+            continue
         link = WS_SRC / name / name
         assert link.is_symlink() and not os.path.isabs(os.readlink(link)), f"{link}: not a relative link"
         assert link.resolve() == REPO / name, link
@@ -144,13 +148,16 @@ def test_installed_code_and_data_files_are_found_in_the_install(workspace: Works
         "from ament_index_python.packages import get_package_prefix, get_package_share_directory\n"
         "import bringup_scripts.bringup.topology_file as tf, swarm_ros.dds as dds\n"
         "import swarm_ros.params as params\n"
-        f"for name in {PACKAGES!r}:\n"
+        f"for name in {(*PACKAGES, INTERFACES)!r}:\n"
         "    print(name, get_package_prefix(name), __import__(name).__file__)\n"
+        "from swarm_interfaces.msg import LeaderEstimate\n"
+        "from rclpy.serialization import serialize_message as s, deserialize_message as d\n"
+        "assert d(s(LeaderEstimate(valid=True, x=2.0)), LeaderEstimate).x == 2.0\n"
         "print('nav_msgs', get_package_share_directory('nav_msgs'))\n"
         "print('data', params.DEFAULTS_FILE, dds.LOOPBACK_PROFILE, tf.resolve('triangle.yaml'))\n"
         "print('half_track_m', params.node_defaults(params.SIM_ROBOT)['half_track_m'])\n")
     rows = {line.split()[0]: line.split()[1:] for line in out.splitlines()}
-    for name in PACKAGES:
+    for name in (*PACKAGES, INTERFACES):  # the messages too: built by colcon (ament_cmake, rosidl)
         prefix, module = rows[name]
         assert Path(prefix) == workspace.install / name
         assert Path(module).is_relative_to(workspace.install / name), f"{name} imported from {module}"
@@ -190,7 +197,7 @@ def test_installed_node_entry_points_start_and_talk_on_simulated_time(workspace:
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rosgraph_msgs.msg import Clock
-    from sensor_msgs.msg import JointState
+    from swarm_interfaces.msg import LeaderEstimate as LeaderEstimateMsg
 
     from swarm_ros import convert, qos
 
@@ -213,7 +220,7 @@ def test_installed_node_entry_points_start_and_talk_on_simulated_time(workspace:
     executor.add_node(probe)
     heard: dict[str, list] = {}
     outputs = {"/leader/odom": Odometry, "/leader/reference": Odometry, "/leader/cmd_vel": Twist,
-               "/f1/odom": Odometry, "/f1/leader_estimate": JointState, "/f1/cmd_vel": Twist}
+               "/f1/odom": Odometry, "/f1/leader_estimate": LeaderEstimateMsg, "/f1/cmd_vel": Twist}
     for topic, kind in outputs.items():
         probe.create_subscription(kind, topic, heard.setdefault(topic, []).append, qos.STATE)
     clock = probe.create_publisher(Clock, "/clock", qos.CLOCK_PUBLISHER)
@@ -235,7 +242,7 @@ def test_installed_node_entry_points_start_and_talk_on_simulated_time(workspace:
             assert time.monotonic() < deadline, "the nodes never subscribed to /clock"
             executor.spin_once(timeout_sec=0.05)
         def estimated() -> bool:  # a real estimate (x, y, theta, v, omega), not "none at this tick"
-            return any(len(m.name) == 5 for m in heard["/f1/leader_estimate"])
+            return any(m.valid for m in heard["/f1/leader_estimate"])
 
         tick = 0
         while not (all(heard.values()) and estimated()):
@@ -279,8 +286,10 @@ def _outputs(procs: list[subprocess.Popen[str]]) -> str:
 def test_symlink_install_runs_from_the_linked_source(tmp_path: Path) -> None:
     """``colcon build --symlink-install``: code and data come from the repo through both links.
 
-    Up to sim_robot only, to keep the test short: the other packages are laid out the same way."""
-    ws = Workspace(tmp_path, "--symlink-install", "--packages-up-to", "sim_robot")
+    Up to sim_robot only, to keep the test short: the other packages are laid out the same way
+    (and the messages come from the underlay: the module's workspace builds them)."""
+    ws = Workspace(tmp_path, "--symlink-install", "--packages-up-to", "sim_robot",
+                   "--packages-skip", INTERFACES)
     out = ws.python("import swarm_ros.params as p, swarm_ros.dds as d, sim_robot.node as n\n"
                     "print(p.DEFAULTS_FILE.resolve(), d.LOOPBACK_PROFILE.resolve(),"
                     " __import__('pathlib').Path(n.__file__).resolve(), len(p.node_defaults(p.SIM_ROBOT)))")

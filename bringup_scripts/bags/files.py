@@ -13,20 +13,21 @@ and the recovery (:mod:`bringup_scripts.bags.recover`) take every file, and know
 name. :func:`bag_files` is the one place that knows which files a bag has.
 
 Here: the one error, metadata.yaml read and written (atomically, formatted like ``ros2 bag``'s),
-the MCAP files of a bag, and the Jazzy typestore.
+the MCAP files of a bag, and the Jazzy typestore with the stack's own messages.
 """
 
 from __future__ import annotations
 
 import os
 import re
+import sys
 from collections.abc import Callable
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import yaml
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 STATE_KEY = "slipswarm_bag_state"  # custom_data marker: provisional | closed | recovered
 EMPTY_START_NS = 2**63 - 1  # rosbag2 writes time_point::max() as the start of an empty bag
@@ -36,10 +37,32 @@ class BagError(RuntimeError):
     """Bag cannot be created, written, recovered or read."""
 
 
+# the stack's own messages (ros_ws/src/swarm_interfaces), registered in the typestore
+OWN_TYPES = ("swarm_interfaces/msg/LeaderEstimate",)
+_INTERFACES_SOURCE = Path(__file__).resolve().parents[2] / "ros_ws" / "src"
+
+
+def own_msg_definition(msgtype: str) -> str:
+    """The ``.msg`` text of one of :data:`OWN_TYPES`: the installed package's (in a prefix of
+    ``AMENT_PREFIX_PATH``, as on a Jazzy install, or in the venv it was built into), else the
+    repository's source."""
+    package, _, name = msgtype.split("/")
+    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    candidates = [Path(p, "share", package, "msg", f"{name}.msg") for p in (*prefixes, sys.prefix)]
+    candidates.append(_INTERFACES_SOURCE / package / "msg" / f"{name}.msg")
+    for path in candidates:
+        if path.is_file():
+            return path.read_text()
+    raise BagError(f"{msgtype}: no definition ({', '.join(map(str, candidates))} missing)")
+
+
 @lru_cache(maxsize=1)
 def typestore() -> Any:
-    """The rosbags typestore of ROS 2 Jazzy, built once."""
-    return get_typestore(Stores.ROS2_JAZZY)
+    """The rosbags typestore of ROS 2 Jazzy with :data:`OWN_TYPES`, built once."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    for msgtype in OWN_TYPES:
+        store.register(get_types_from_msg(own_msg_definition(msgtype), msgtype))
+    return store
 
 
 class _Dumper(yaml.SafeDumper):

@@ -115,12 +115,12 @@ def read_messages(bag_dir: Path | str,
     own schemas."""
     files = read_summaries(bag_dir)
     store = typestore()
-    missing = {s.name: s.data.decode() for _, summary in files for s in summary.schemas.values()
-               if s.name not in store.types}
-    if missing:
-        store = get_typestore(Stores.ROS2_JAZZY)
-        for name, text in missing.items():
-            store.register(get_types_from_msg(text, name))  # text includes its dependencies
+    schemas = {s.name: s.data.decode() for _, summary in files for s in summary.schemas.values()}
+    if any(name not in store.types for name in schemas):
+        store = get_typestore(Stores.ROS2_JAZZY)  # Jazzy's, and every other type from the bag
+        for name, text in schemas.items():
+            if name not in store.types:
+                store.register(get_types_from_msg(text, name))  # text includes its dependencies
     deserialize = store.deserialize_cdr
     wanted = None if topics is None else set(topics)
     for schema, channel, msg in _iter_files(files, wanted):

@@ -126,7 +126,7 @@ def codec_costs(repeat: int = 20000) -> dict[str, tuple[float, float]]:
                                  lambda: convert.twist_values(deserialize_message(tws, types[3]))),
         "decode_leader_estimate": (
             lambda: cdr.decode_leader_estimate(js),
-            lambda: convert.leader_estimate(deserialize_message(js, convert.JointState))),
+            lambda: convert.leader_estimate(deserialize_message(js, convert.LeaderEstimateMsg))),
         "decode_clock": (lambda: cdr.decode_clock(clk), lambda: deserialize_message(clk, Clock)),
     }
 

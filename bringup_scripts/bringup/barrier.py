@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from bringup_scripts.bringup.options import READY_TIMEOUT_S
-from swarm_ros import convert
+from swarm_ros import cdr, convert
 
 
 class Barrier:
@@ -124,11 +124,8 @@ class Barrier:
 
 def has_estimate(data: bytes) -> bool:
     """Whether a raw leader_estimate holds an estimate (not the "none at this tick" marker)."""
-    from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import JointState
-
     try:
-        return not convert.is_no_estimate(deserialize_message(data, JointState))
-    except Exception:  # noqa: BLE001 - a message we cannot read is no estimate
+        return not cdr.is_no_estimate(cdr.decode_estimate(data))
+    except cdr.CdrError:  # a message we cannot read is no estimate
         return False
 

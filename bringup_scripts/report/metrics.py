@@ -13,9 +13,11 @@ from typing import Any
 import numpy as np
 
 from bringup_scripts.bags.reader import RawMessage, bag_topics, read_messages, read_raw
+from bringup_scripts.report.raised import describe, raised
 from formation_core import metrics
 from formation_core.angles import yaw_from_quaternion
 from swarm_ros import cdr, topics
+from swarm_ros.diagnostics import ROBOT_STATUS
 
 SLIP_BAND = 0.02  # settling band of the slip estimate, relative to the true slip
 LATE_START_S = 10.0  # "after 10 s" metrics
@@ -44,17 +46,20 @@ def _columns(msgtype: str, datas: list[bytes]) -> np.ndarray | None:
         return np.column_stack([t, x, y, theta, v, omega])
     if msgtype == topics.VECTOR_TYPE:
         return cdr.vector3_stamped_columns(datas)
+    if msgtype == topics.ESTIMATE_TYPE:  # the rows of valid estimates, without the flag
+        c = cdr.leader_estimate_columns(datas)
+        return c[c[:, 1] == 1.0][:, [0, *range(2, 12)]] if c is not None and c[:, 1].any() else None
     return None
 
 
 def _decode_into(rows: dict[str, list[tuple[float, ...]]], m: RawMessage) -> None:
     """One message's row (odometry, vector or leader estimate) appended to its topic's."""
     try:
-        if m.msgtype == topics.ESTIMATE_TYPE:
-            js = cdr.decode_joint_state(m.data)
-            if js.names == ["x", "y", "theta", "v", "omega"] and len(js.position) == 5 \
-                    and len(js.velocity) == 5:
-                rows[m.topic].append((_stamp_s(js), *js.position, *js.velocity))
+        if m.msgtype in (topics.ESTIMATE_TYPE, topics.JOINT_STATE_ESTIMATE_TYPE):
+            e = (cdr.decode_estimate(m.data) if m.msgtype == topics.ESTIMATE_TYPE  # older bags: JointState
+                 else cdr.estimate_of_joint_state(cdr.decode_joint_state(m.data)))
+            if e is not None and e.valid:
+                rows[m.topic].append((_stamp_s(e), *e[4:]))
         elif m.msgtype == topics.ODOM_TYPE:
             o = cdr.decode_odometry(m.data)
             rows[m.topic].append((_stamp_s(o), o.x, o.y,
@@ -133,6 +138,7 @@ def compute(bag_dir: Path | str) -> dict[str, Any]:
         raise ReportError(f"{bag_dir}: no /<robot>/odom topic in the bag")
     result: dict[str, Any] = {"bag": str(bag_dir), "robots": robots}
     result["degraded"] = degradations(bag_dir)
+    result["warnings"] = raised(bag_dir)  # every warning and error, degradations included
     result["lockstep_give_ups"] = [
         {"topic": d["topic"], "t_s": d["t_s"]} for d in result["degraded"]
         if d["name"] == topics.LOCKSTEP_STATUS and "topic" in d]
@@ -176,15 +182,16 @@ def compute(bag_dir: Path | str) -> dict[str, Any]:
 
 
 def degradations(bag_dir: Path | str) -> list[dict[str, Any]]:
-    """What degraded during the run, from the WARN and ERROR statuses on /diagnostics: each
+    """What degraded during the run, from the WARN and ERROR statuses the supervisor wrote on
+    /diagnostics (not the robots' live health, which :func:`raised` lists): each
     ``{"name", "robot", "message", "t_s", ...its key-values}``, in the order they came."""
     if topics.DIAGNOSTICS not in bag_topics(bag_dir):  # cheaper than a typestore for nothing
         return []
     out = []
     for m in read_messages(bag_dir, [topics.DIAGNOSTICS]):
         for status in m.message.status:
-            if status.level < 1:  # OK (the typestore reads a ROS byte as an int)
-                continue
+            if status.level < 1 or status.name.startswith(ROBOT_STATUS):
+                continue  # OK (the typestore reads a ROS byte as an int), or a robot's health
             entry: dict[str, Any] = {"name": status.name, "robot": status.hardware_id,
                                      "message": status.message,
                                      "t_s": _stamp_s(m.message.header.stamp)}
@@ -309,6 +316,8 @@ def format_text(result: dict[str, Any]) -> str:
         )
     for d in result.get("degraded", []):
         lines.append(f"degraded at t = {d['t_s']:.2f} s: {d['message'].removeprefix('swarm: ')}")
+    degraded = {d["message"] for d in result.get("degraded", [])}  # said just above
+    lines += [describe(w) for w in result.get("warnings", []) if w["message"] not in degraded]
     return "\n".join(lines)
 
 

@@ -13,7 +13,7 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
-  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>swarm_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 
   <export>

@@ -12,7 +12,7 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
-  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>swarm_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 
   <export>
