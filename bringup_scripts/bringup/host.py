@@ -234,7 +234,8 @@ def build_nodes(nodes: list, launches: list, context: Any, executor: Any,
 
     classes = node_classes()
     # one /clock subscription for the whole process (swarm_ros/ticks.py): the nodes' own
-    # time sources stay off (use_sim_time False) and the hub sets their clocks instead
+    # time sources stay off (created with use_sim_time False) and the hub sets their clocks
+    # instead; each then says use_sim_time true, as it is (report_sim_time)
     hub_node = rclpy.create_node(f"clock_hub_{os.getpid()}", context=context)
     nodes.append(hub_node)
     executor.add_node(hub_node)
@@ -247,6 +248,8 @@ def build_nodes(nodes: list, launches: list, context: Any, executor: Any,
         node = cls(namespace=launch.robot, context=context, parameter_overrides=overrides,
                    cli_args=launch.ros_arguments() or None, qos=qos.DEFAULT, **ticked)
         hub.attach(node)
+        if dict(launch.parameters).get("use_sim_time"):
+            report_sim_time(node)
         nodes.append(node)
         executor.add_node(node)
     links = LocalLinks()
@@ -255,6 +258,36 @@ def build_nodes(nodes: list, launches: list, context: Any, executor: Any,
         # each robot's turn of a tick ends with its controller's answer (swarm_ros/ticks.py)
         hub.between(links.deliver)
     return links
+
+
+def report_sim_time(node: Any) -> None:
+    """Make ``node`` (created with use_sim_time False and attached to a clock hub) say
+    ``use_sim_time: true``, which it does follow (through the hub), without its own time source
+    subscribing to /clock a second time: rclpy's TimeSource subscribes when the parameter turns
+    true through its set-parameters callback (rclpy/time_source.py), so that callback goes first.
+    The node's own callbacks see the change as usual; a later change of use_sim_time is refused
+    (the hub would keep driving its clock)."""
+    from rcl_interfaces.msg import SetParametersResult
+    from rclpy.parameter import Parameter
+
+    source = getattr(node, "_time_source", None)  # rclpy.node.Node's own, since Humble
+    if source is None:
+        raise RuntimeError(f"{node.get_fully_qualified_name()}: rclpy's Node has no _time_source: "
+                           "cannot report use_sim_time without a second /clock subscription")
+    node.remove_on_set_parameters_callback(source._on_parameter_event)
+    result = node.set_parameters([Parameter("use_sim_time", value=True)])[0]
+    if not result.successful:
+        raise RuntimeError(f"{node.get_fully_qualified_name()}: use_sim_time refused: "
+                           f"{result.reason}")
+
+    def keep(changes: list) -> SetParametersResult:
+        if any(c.name == "use_sim_time" and c.value is not True for c in changes):
+            return SetParametersResult(successful=False, reason=(
+                "use_sim_time stays true: this node follows /clock through its process's clock "
+                "hub (swarm_ros/ticks.py)"))
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(keep)
 
 
 def _await_readers(spin: Callable[[float], None], nodes: list, expect: dict[str, int], deadline: float,
