@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 from conftest import REPO, children, swarm
 
-from bringup_scripts.bags.reader import bag_message_counts, bag_topics
+from bringup_scripts.bags.reader import bag_topics, read_messages
 from bringup_scripts.bringup import supervisor as run_module
 from bringup_scripts.report.metrics import compute
 from bringup_scripts.testing import SwarmBag, SwarmRunError, check_give_ups
@@ -109,7 +109,10 @@ def test_a_robot_given_up_in_lockstep_is_said_recorded_and_reported(tmp_path: Pa
     assert all(g["t_s"] >= 2.0 for g in give_ups)
     bag = tmp_path / "stopped"
     assert bag_topics(bag)[topics.DIAGNOSTICS] == topics.DIAGNOSTICS_TYPE
-    assert bag_message_counts(bag)[topics.DIAGNOSTICS] == len(give_ups)
+    # beside the robots' live health (swarm_ros/diagnostics.py), one WARN array a give-up
+    said_in_bag = [s for m in read_messages(bag, [topics.DIAGNOSTICS]) for s in m.message.status
+                   if s.name == topics.LOCKSTEP_STATUS]
+    assert len(said_in_bag) == len(give_ups) and {s.level for s in said_in_bag} == {1}
     assert "the run degraded" in err
     report = swarm("report", str(bag), domain=domain_id)
     assert report.returncode == 0, report.stderr

@@ -24,6 +24,14 @@ Zero drops at high rates also needs DDS room for bursts: see ``swarm bench recor
 :meth:`Recorder.take_over` drops the DDS subscriptions of the topics the hosts tap, before the
 clock starts, and :meth:`Recorder.record_tapped` records what the taps deliver, with the same
 hook and log time as a message taken from DDS.
+
+Two topics are always subscribed, whatever the plan: ``/rosout`` (every node's log; transient
+local, as its publishers are, so what a node said before the recorder matched it is recorded
+too) and ``/diagnostics``. A recorder given the topics of a swarm (``expected`` naming robots)
+also says how its robots are (:mod:`swarm_ros.diagnostics`): once a second of simulated time it
+publishes a ``diagnostic_msgs/DiagnosticArray`` on ``/diagnostics`` and records it (its own copy
+heard back over DDS is not recorded twice; other publishers' diagnostics are recorded as they
+come). docs/diagnostics.md.
 """
 from __future__ import annotations
 
@@ -39,8 +47,16 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from bringup_scripts.bags.files import BagError
 from bringup_scripts.bags.writer import BagWriter, qos_profile_yaml
+from swarm_ros import topics
+from swarm_ros.diagnostics import Status, SwarmHealth, encode
 
 IGNORED_TOPICS = frozenset({"/parameter_events"})
+ROSOUT, ROSOUT_TYPE = "/rosout", "rcl_interfaces/msg/Log"
+# subscribed from the start, expected or not (what nodes log; what anyone diagnoses): topic ->
+# (type, durability)
+ALWAYS = {ROSOUT: (ROSOUT_TYPE, DurabilityPolicy.TRANSIENT_LOCAL),
+          topics.DIAGNOSTICS: (topics.DIAGNOSTICS_TYPE, DurabilityPolicy.VOLATILE)}
+OWN_ECHOES = 64  # our own diagnostics awaited back over DDS, at most (not recorded twice)
 # Reader history per topic: bursts wait here while the recorder writes. Measured with
 # tests/tools/seq_publisher.py into `swarm record`: depth 1000 lost 2.6 % at 10k msgs/s; depth 20000
 # loses nothing at 10k msgs/s sustained for 10 s, and costs no memory until it is used (the
@@ -95,6 +111,9 @@ class Recorder(Node):
         Take messages in a thread of the recorder instead of the executor's callbacks.
     history_depth : int
         Reader history per topic (``swarm bench recorder`` undersizes it to show drops).
+    diagnostics : bool, optional
+        Publish and record the robots' health on /diagnostics (default: when ``expected`` names
+        robots, see :mod:`swarm_ros.diagnostics`).
     """
 
     def __init__(
@@ -108,6 +127,7 @@ class Recorder(Node):
         only: set[str] | None = None,
         reader_thread: bool = False,
         history_depth: int = RECORD_DEPTH,
+        diagnostics: bool | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__("swarm_recorder", **kwargs)
@@ -134,11 +154,29 @@ class Recorder(Node):
             self._reader_node = Node("swarm_recorder_reader", **kwargs)
         for topic, msgtype in self._expected.items():
             self._subscribe(topic, msgtype, reliable=True)
+        for topic, (msgtype, durability) in ALWAYS.items():
+            if topic not in self._subs and (only is None or topic in only):
+                self._subscribe(topic, msgtype, reliable=True, durability=durability)
+        self._start_health(diagnostics)
         self.create_timer(discovery_period_s, self._discover)
         self.create_timer(flush_period_s, lambda: self._writer.flush(wait=False))
         if reader_thread:
             self._thread = threading.Thread(target=self._read, name="recorder-reader", daemon=True)
             self._thread.start()
+
+    def _start_health(self, wanted: bool | None) -> None:
+        self._health = SwarmHealth.of_topics(self._expected) \
+            if wanted is not False else None
+        self._echoes: dict[bytes, None] = {}  # our diagnostics not yet heard back (in order)
+        self._diagnostics_pub: Any = None
+        if self._health is not None:
+            from diagnostic_msgs.msg import DiagnosticArray
+
+            self._diagnostics_pub = self.create_publisher(
+                DiagnosticArray, topics.DIAGNOSTICS,
+                QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                           reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.VOLATILE))
 
     def unmatched(self) -> list[str]:
         """Expected topics with no publisher matched yet."""
@@ -189,7 +227,8 @@ class Recorder(Node):
         work of writing schemas does not land on the first ticks of the run. metadata.yaml is
         rewritten once for all of them (:meth:`BagWriter.deferred_metadata`), not once a topic."""
         with self._writer.deferred_metadata():
-            for topic, msgtype in [*self._expected.items(), *self._tapped.items()]:
+            for topic, msgtype in [*self._expected.items(), *self._tapped.items(),
+                                   (ROSOUT, ROSOUT_TYPE)]:
                 if topic in self._registered:
                     continue
                 sub = self._subs.get(topic)
@@ -204,12 +243,13 @@ class Recorder(Node):
         self._writer.add_topic(topic, msgtype, qos_profiles_yaml=qos_text, type_hash=type_hash)
         self._registered.add(topic)
 
-    def _subscribe(self, topic: str, msgtype: str, reliable: bool) -> None:
+    def _subscribe(self, topic: str, msgtype: str, reliable: bool,
+                   durability: DurabilityPolicy = DurabilityPolicy.VOLATILE) -> None:
         profile = QoSProfile(
             history=HistoryPolicy.KEEP_LAST,
             depth=self._depth,
             reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-            durability=DurabilityPolicy.VOLATILE,
+            durability=durability,
         )
         if self._reader_node is not None:
             sub = self._reader_node.create_subscription(
@@ -219,7 +259,9 @@ class Recorder(Node):
             return
 
         def on_message(data: bytes, topic: str = topic) -> None:
-            self._record(topic, msgtype, self._subs[topic], data)
+            sub = self._subs[topic]
+            if sub is not None:  # else taken over by a tap since (take_over): the tap has it
+                self._record(topic, msgtype, sub, data)
 
         self._subs[topic] = self.create_subscription(
             message_class(msgtype), topic, on_message, profile, raw=True
@@ -288,9 +330,45 @@ class Recorder(Node):
 
     def record_own(self, topic: str, msgtype: str, data: bytes) -> None:
         """Record a message the caller made itself (not heard over DDS), at the log time now."""
-        self._write(topic, msgtype, [self._now_ns()], [data])
+        self._append(topic, msgtype, [self._now_ns()], [data])
 
     def _write(self, topic: str, msgtype: str, times: list[int], datas: list[bytes]) -> None:
+        """Record what was heard: the robots' health sees it first (and may close a second,
+        publishing and recording its diagnostics before this batch); our own diagnostics heard
+        back over DDS are dropped (recorded when made)."""
+        health = self._health
+        if health is not None:
+            if topic in health.watched:
+                for data in datas:
+                    closed = health.heard(topic, data)
+                    if closed is not None:
+                        self._diagnose(*closed)
+            elif topic == topics.DIAGNOSTICS and self._echoes:
+                kept = [(t, d) for t, d in zip(times, datas, strict=True)
+                        if not self._heard_back(d)]
+                if not kept:
+                    return
+                times, datas = [t for t, _ in kept], [d for _, d in kept]
+        self._append(topic, msgtype, times, datas)
+
+    def _heard_back(self, data: bytes) -> bool:
+        """Whether ``data`` is one of our diagnostics coming back (forgotten once it has)."""
+        key = bytes(data)
+        if key not in self._echoes:
+            return False
+        del self._echoes[key]
+        return True
+
+    def _diagnose(self, stamp_ns: int, statuses: list[Status]) -> None:
+        """Publish the robots' statuses on /diagnostics and record them, at the log time now."""
+        data = encode(statuses, stamp_ns)
+        self._echoes[data] = None
+        while len(self._echoes) > OWN_ECHOES:
+            del self._echoes[next(iter(self._echoes))]
+        self._diagnostics_pub.publish(data)
+        self.record_own(topics.DIAGNOSTICS, topics.DIAGNOSTICS_TYPE, data)
+
+    def _append(self, topic: str, msgtype: str, times: list[int], datas: list[bytes]) -> None:
         if topic not in self._registered:
             self._register(topic, msgtype)
         self._writer.write_columns(topic, times, datas)
