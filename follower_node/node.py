@@ -31,7 +31,7 @@ from formation_core.follower import FollowerMode, OffsetFrame, formation_target
 from formation_core.adaptation import SlipEvidence
 from formation_core.kinematics import WheelGeometry
 from formation_core.observer import LeaderEstimate
-from formation_core.steps import follower_step, valid_period
+from formation_core.steps import LatePoses, follower_step, valid_period
 from swarm_ros import cdr, convert, params, topics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
@@ -54,6 +54,8 @@ class FollowerNode(Node):
         self._adapt_max_error_m = float(p["adaptation_max_error_m"])
         self._identify = params.identifier_gains(p)
         self._evidence: SlipEvidence | None = None
+        self._late = LatePoses(p["pose_latency_s"], bool(p["pose_stamped_at_measurement"]),
+                               self._geometry)
         initial = 1.0 if self._mode is FollowerMode.FIXED else p["initial_slip_estimate"]
         self.slip_estimate = np.full(2, float(initial))
         self._estimate: LeaderEstimate | None = None
@@ -158,8 +160,12 @@ class FollowerNode(Node):
             return
         if not convert.all_plausible(pose, v, w):
             self._warn("non-finite or absurd odometry: stopping")
-            self._hold(t_ns, False)
+            self._hold(max(t_ns, self._clock_ns()) if self._late.late else t_ns, False)
             return
+        if self._late.late:  # a pose measured earlier: carried to now, answered now
+            t, pose, v, w = self._late.to_now(t, self._clock_ns() / convert.NS_PER_S, pose, v, w,
+                                              self.slip_estimate)
+            t_ns = int(round(t * convert.NS_PER_S))
         self._pending = (t, pose, v, w)
         est = self._estimate
         if est is not None and t - est.stamp_s > self._timeout_s:
@@ -220,7 +226,8 @@ class FollowerNode(Node):
             gains=self._gains, mode=self._mode, geometry=self._geometry,
             horizon_s=0.5 * self._period_s if self._zoh else 0.0, dt_s=dt,
             adapt=not overridden, max_error_m=self._adapt_max_error_m,
-            identify=self._identify, evidence=self._evidence)
+            identify=self._identify, evidence=self._late.evidence(self._evidence),
+            measured_pose=self._late.measured_pose)
         if not step.finite():
             self._warn("law produced a non-finite command: stopping")
             self._hold(t_ns, False)
@@ -234,6 +241,7 @@ class FollowerNode(Node):
 
     def _publish_command(self, t_ns: int, v: float, w: float) -> None:
         self._cmd_pub.publish(convert.twist_cdr(v, w, self._stamped, t_ns))
+        self._late.sent(t_ns / convert.NS_PER_S, v, w)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -10,7 +10,7 @@ motion (1 = no slip, > 1 = the wheel spins more than it rolls). The body velocit
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, cast
 
@@ -272,3 +272,80 @@ def integrate_pose(
         pose = unicycle_step(pose, v, omega, dt)
         t += dt
     return pose, v, omega
+
+
+def predict_pose(pose: ArrayLike, measured_s: float, now_s: float,
+                 commands: Sequence[tuple[float, ArrayLike]], slip_estimate: ArrayLike,
+                 geometry: WheelGeometry) -> tuple[FloatArray, float, float]:
+    """A pose measured at ``measured_s`` carried forward to ``now_s`` with the wheel speeds
+    commanded since and the slip estimate: (pose at now, v, omega of the last piece).
+
+    ``commands`` are (time [s], wheel speeds (left, right) [rad/s]) in time order, each held until
+    the next; the wheels roll the ground at r u_k / mu_hat_k. Before the first command the robot
+    is taken to stand. With ``now_s <= measured_s`` the pose is returned as it is.
+    """
+    x, y, theta = (float(c) for c in np.asarray(pose, dtype=float))
+    mu = np.asarray(slip_estimate, dtype=float)
+    v = omega = 0.0
+    t = measured_s
+    held: ArrayLike = (0.0, 0.0)
+    for start, wheels in commands:
+        if start <= t:
+            held = wheels
+            continue
+        if start >= now_s:
+            break
+        v, omega = _body_twist(*(np.asarray(held, dtype=float) / mu), geometry)
+        x, y, theta = unicycle_step_one(x, y, theta, v, omega, start - t)
+        t, held = start, wheels
+    if now_s > t:
+        v, omega = _body_twist(*(np.asarray(held, dtype=float) / mu), geometry)
+        x, y, theta = unicycle_step_one(x, y, theta, v, omega, now_s - t)
+    return np.array([x, y, theta]), float(v), float(omega)
+
+
+def held_wheels(commands: Sequence[tuple[float, ArrayLike]], from_s: float, until_s: float
+                ) -> FloatArray:
+    """The time average over [from_s, until_s] of the wheel speeds held (``commands`` as in
+    :func:`predict_pose`): what the wheels were asked over a measured interval."""
+    total = np.zeros(2)
+    span = until_s - from_s
+    if span <= 0.0:
+        return total
+    held: ArrayLike = (0.0, 0.0)
+    t = from_s
+    for start, wheels in commands:
+        if start <= t:
+            held = wheels
+            continue
+        if start >= until_s:
+            break
+        total += np.asarray(held, dtype=float) * (start - t)
+        t, held = start, wheels
+    total += np.asarray(held, dtype=float) * (until_s - t)
+    return total / span
+
+
+class CommandHistory:
+    """The wheel speeds a controller commanded, with the times they apply from: what a late pose
+    is carried forward with (:func:`predict_pose`) and what a measured interval was asked
+    (:func:`held_wheels`). Keeps ``keep_s`` of history."""
+
+    def __init__(self, keep_s: float = 2.0) -> None:
+        self.keep_s = keep_s
+        self.commands: list[tuple[float, FloatArray]] = []
+
+    def add(self, t_s: float, wheels: ArrayLike) -> None:
+        """The command sent at ``t_s`` (a repeated stamp replaces the last)."""
+        if self.commands and self.commands[-1][0] >= t_s:
+            self.commands = [c for c in self.commands if c[0] < t_s]
+        self.commands.append((t_s, np.asarray(wheels, dtype=float)))
+        while len(self.commands) > 2 and self.commands[1][0] < t_s - self.keep_s:
+            self.commands.pop(0)
+
+    def predict(self, pose: ArrayLike, measured_s: float, now_s: float, slip_estimate: ArrayLike,
+                geometry: WheelGeometry) -> tuple[FloatArray, float, float]:
+        return predict_pose(pose, measured_s, now_s, self.commands, slip_estimate, geometry)
+
+    def held(self, from_s: float, until_s: float) -> FloatArray:
+        return held_wheels(self.commands, from_s, until_s)

@@ -50,6 +50,7 @@ from formation_core.adaptation import (
 from formation_core.angles import FloatArray, Real, RealResult, components, is_batch, reals
 from formation_core.follower import FollowerCommand, FollowerGains, FollowerMode, follower_law
 from formation_core.kinematics import (
+    CommandHistory,
     WheelGeometry,
     compensated_twist,
     plant_wheels,
@@ -186,10 +187,13 @@ def leader_step(
     gains: LeaderGains, mode: LeaderMode, geometry: WheelGeometry,
     horizon_s: Real, dt_s: float, adapt: Any, reference_ahead: ArrayLike | None = None,
     identify: IdentifierGains | None = None, evidence: SlipEvidence | None = None,
+    measured_pose: ArrayLike | None = None,
 ) -> ControllerStep:
     """The leader's step at its odometry (pose, v, omega) against the reference R_r at the same
     time (pose, v_r, omega_r and v_r' of the reversible law); see the module docstring.
     ``reference_ahead``: R_r already carried ``horizon_s`` ahead (:func:`errors`).
+    ``measured_pose``: with a late pose source, the pose as measured (``pose`` is then carried
+    to now): the identifier learns from measured motion, never from its own prediction.
 
     ``open_loop`` drives the reference's velocities compensated by the estimate, which never
     adapts; ``fixed`` runs the law and never adapts (its estimate is 1, set by the runner).
@@ -203,11 +207,12 @@ def leader_step(
     law = leader_law(law_error, v_r, omega_r, v_r_dot, gains, mode, geometry.half_track_m)
     if not adapts(mode):
         adapt = False
+    seen = pose if measured_pose is None else measured_pose
     new, evidence = learn(mu, law.slip_rate, dt_s, gains.slip_bounds, adapt, True, identify,
-                          evidence, pose, geometry)
+                          evidence, seen, geometry)
     v_cmd, w_cmd = compensated_twist(law.v_desired, law.omega_desired, new, geometry)
     return ControllerStep(v_cmd, w_cmd, error, mu, new, law,
-                          _held(evidence, identify, pose, v_cmd, w_cmd, geometry))
+                          _held(evidence, identify, seen, v_cmd, w_cmd, geometry))
 
 
 def follower_step(
@@ -216,19 +221,22 @@ def follower_step(
     gains: FollowerGains, mode: FollowerMode, geometry: WheelGeometry,
     horizon_s: Real, dt_s: float, adapt: Any, max_error_m: float = 0.0,
     identify: IdentifierGains | None = None, evidence: SlipEvidence | None = None,
+    measured_pose: ArrayLike | None = None,
 ) -> ControllerStep:
     """A follower's step at its odometry (pose, v, omega) against its formation target (pose,
-    v, omega: :func:`formation_core.follower.target_of`); see the module docstring."""
+    v, omega: :func:`formation_core.follower.target_of`); see the module docstring and
+    :func:`leader_step` for ``measured_pose``."""
     mu = reals(slip_estimate)
     error, law_error = errors(pose, v, omega, target, target_v, target_omega, horizon_s)
     law = follower_law(law_error, target_v, target_omega, gains, mode, geometry.half_track_m)
     if mode is FollowerMode.FIXED:
         adapt = False
+    seen = pose if measured_pose is None else measured_pose
     new, evidence = learn(mu, law.slip_rate, dt_s, gains.slip_bounds, adapt,
-                          may_adapt_at(error, max_error_m), identify, evidence, pose, geometry)
+                          may_adapt_at(error, max_error_m), identify, evidence, seen, geometry)
     v_cmd, w_cmd = compensated_twist(law.v_desired, law.omega_desired, new, geometry)
     return ControllerStep(v_cmd, w_cmd, error, mu, new, law,
-                          _held(evidence, identify, pose, v_cmd, w_cmd, geometry))
+                          _held(evidence, identify, seen, v_cmd, w_cmd, geometry))
 
 
 def observe(
@@ -252,3 +260,50 @@ def observe(
     new = observer_step(estimate, heard, gains, t_s, delay_aware)
     values = (*new.pose, *new.pose_rate, new.v, new.v_rate, new.omega, new.omega_rate)
     return new if all(math.isfinite(float(x)) for x in values) else None
+
+
+class LatePoses:
+    """A controller's view of a late pose source (issue 18: latency, survived).
+
+    A pose stamped ``stamp`` was measured at ``stamp - latency_s`` (``latency_s``: the known
+    latency of a source that stamps on arrival; 0 for one that stamps with the measurement time,
+    whose stamp says it all). :meth:`to_now` carries it forward to now with the wheel speeds this
+    controller commanded since (:meth:`sent`) and its slip estimate, so that the step sees the
+    robot where it is, and answers at now. The identifier must learn from measured motion, so
+    the step is given the measured pose (:attr:`measured_pose`) and, through :meth:`evidence`,
+    the wheel speeds held over the measured interval.
+    """
+
+    def __init__(self, latency_s: float, stamped_at_measurement: bool, geometry: WheelGeometry,
+                 keep_s: float = 2.0) -> None:
+        self.latency_s = float(latency_s)
+        self.late = stamped_at_measurement or self.latency_s > 0.0  # else poses are taken as now
+        self.geometry = geometry
+        self.commands = CommandHistory(keep_s)
+        self.measured_pose: FloatArray | None = None  # None: the last pose was not late
+        self._measured_s: float | None = None
+        self._previous_s: float | None = None
+
+    def to_now(self, stamp_s: float, now_s: float, pose: ArrayLike, v: float, omega: float,
+               slip_estimate: ArrayLike) -> tuple[float, FloatArray, float, float]:
+        """(time, pose, v, omega) of the robot now, from a pose stamped ``stamp_s``."""
+        measured_s = stamp_s - self.latency_s
+        self._previous_s, self._measured_s = self._measured_s, measured_s
+        if not self.late or now_s - measured_s <= 1e-9:
+            self.measured_pose = None
+            return stamp_s, reals(pose), v, omega
+        self.measured_pose = reals(pose)
+        predicted, v_now, w_now = self.commands.predict(pose, measured_s, now_s, slip_estimate,
+                                                        self.geometry)
+        return now_s, predicted, v_now, w_now
+
+    def sent(self, t_s: float, v_command: float, omega_command: float) -> None:
+        """The command sent at ``t_s`` (a stop included): held from then on."""
+        self.commands.add(t_s, plant_wheels(v_command, omega_command, self.geometry))
+
+    def evidence(self, evidence: SlipEvidence | None) -> SlipEvidence | None:
+        """The identifier's evidence for a late pose: the wheels held over the measured interval."""
+        if evidence is None or self.measured_pose is None or self._previous_s is None:
+            return evidence
+        assert self._measured_s is not None
+        return evidence._replace(wheels=self.commands.held(self._previous_s, self._measured_s))

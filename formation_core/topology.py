@@ -66,13 +66,20 @@ class SlipPatch:
 
 @dataclass(frozen=True)
 class Sensing:
-    """What the localization source of a simulated robot gets wrong: Gaussian pose noise and a
-    measurement delay (the pose published at t is the one of t - delay_s, stamped t)."""
+    """What the localization source of a robot gets wrong, and what its controllers know of it.
+
+    Simulated: Gaussian pose noise and a measurement delay (the pose published at t is the one
+    of t - delay_s), stamped with the time its pose was measured (``stamp_measurement``: what a
+    good localization source does) or with the time it is published (the arrival). Known to the
+    controllers: ``latency_s``, the latency of a source that stamps on arrival (0: none known).
+    """
 
     pose_noise_m: float = 0.0
     heading_noise_rad: float = 0.0
     delay_s: float = 0.0
     seed: int = 0
+    stamp_measurement: bool = False
+    latency_s: float = 0.0
 
 
 @dataclass(frozen=True)

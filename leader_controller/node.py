@@ -23,7 +23,7 @@ from rclpy.node import Node
 from formation_core.adaptation import SlipEvidence
 from formation_core.kinematics import WheelGeometry, unicycle_step
 from formation_core.leader import LeaderMode, believes_unit_slip
-from formation_core.steps import leader_step, valid_period
+from formation_core.steps import LatePoses, leader_step, valid_period
 from swarm_ros import cdr, convert, params, topics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
@@ -42,6 +42,8 @@ class LeaderController(Node):
         self._stamped = bool(p["cmd_vel_stamped"])
         self._identify = params.identifier_gains(p)
         self._evidence: SlipEvidence | None = None
+        self._late = LatePoses(p["pose_latency_s"], bool(p["pose_stamped_at_measurement"]),
+                               self._geometry)
         initial = 1.0 if believes_unit_slip(self._mode) else p["initial_slip_estimate"]
         self.slip_estimate = np.full(2, float(initial))
 
@@ -112,8 +114,13 @@ class LeaderController(Node):
             self._warn(f"ignoring an odometry: {problem}")
             return
         if not convert.all_plausible(pose, v, w):
-            self._stop(t_ns, "non-finite or absurd odometry: stopping")
+            self._stop(self._answer_ns(t_ns), "non-finite or absurd odometry: stopping")
             return
+        if self._late.late:  # a pose measured earlier: carried to now, answered now
+            t_s, pose, v, w = self._late.to_now(t_ns / convert.NS_PER_S,
+                                                self._clock_ns() / convert.NS_PER_S, pose, v, w,
+                                                self.slip_estimate)
+            t_ns = int(round(t_s * convert.NS_PER_S))
         ref = self._reference
         age_ns = t_ns - (ref[0] if ref is not None else 0)
         if age_ns > self._timeout_ns:
@@ -161,7 +168,8 @@ class LeaderController(Node):
             self.slip_estimate, pose, v, w, ref_now, v_r, w_r, self._v_r_dot, gains=self._gains,
             mode=self._mode, geometry=self._geometry,
             horizon_s=0.5 * self._period_s if self._zoh else 0.0, dt_s=dt, adapt=True,
-            identify=self._identify, evidence=self._evidence)
+            identify=self._identify, evidence=self._late.evidence(self._evidence),
+            measured_pose=self._late.measured_pose)
         if not step.finite():
             self._stop(t_ns, "law produced a non-finite command: stopping")
             return
@@ -171,8 +179,13 @@ class LeaderController(Node):
         self.slip_estimate = step.next_slip_estimate
         self._evidence = step.evidence
 
+    def _answer_ns(self, t_ns: int) -> int:
+        """The stamp an answer to an odometry stamped ``t_ns`` carries: now, for a late source."""
+        return max(t_ns, self._clock_ns()) if self._late.late else t_ns
+
     def _publish_command(self, t_ns: int, v: float, w: float) -> None:
         self._cmd_pub.publish(convert.twist_cdr(v, w, self._stamped, t_ns))
+        self._late.sent(t_ns / convert.NS_PER_S, v, w)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -58,6 +58,9 @@ class ObserverNode(Node):
         self._spoke: dict[str, float] = {}  # latest stamp from each source, estimate or not
         self._due_s: float | None = None  # a tick whose step waits for a source
         self._silent: set[str] = set()
+        self._leader_latency_s = float(p["leader_pose_latency_s"])
+        self._leader_late = self._leader_latency_s > 0.0 or bool(p["leader_pose_stamped_at_measurement"])
+        self._lag: dict[str, float] = {}  # how far a late source's stamps trail the clock [s]
         self.estimate: LeaderEstimate | None = None
         self._next_ns = 0
         self._now_ns = -1
@@ -137,7 +140,11 @@ class ObserverNode(Node):
             return
         if not self._through_link(self.leader, data, t_ns):
             return
-        t = t_ns / convert.NS_PER_S
+        # a late pose source: measured latency_s before its stamp (arrival stamps), and late by
+        # what it lags the clock (measurement stamps): its tick's message is waited for so late
+        t = t_ns / convert.NS_PER_S - self._leader_latency_s
+        if self._leader_late:
+            self._lag[self.leader] = max(0.0, self._now_ns / convert.NS_PER_S - t)
         history = self._heard[self.leader]
         older = [e for e in history if e.stamp_s < t]
         rates = (0.0, 0.0)
@@ -187,7 +194,7 @@ class ObserverNode(Node):
         # waited for: a source that spoke for the tick before (one that missed a tick, dead or
         # cut off, is used while it is fresh but not waited for: lockstep never stalls on it)
         waiting = [name for name, stamp in self._spoke.items()
-                   if previous - period - 1e-9 <= stamp < previous - 1e-9]
+                   if previous - period - 1e-9 <= stamp + self._lag.get(name, 0.0) < previous - 1e-9]
         if not waiting:
             due, self._due_s = self._due_s, None
             self._step(due)

@@ -72,6 +72,7 @@ class SimRobot(Node):
         self._noise = (p["pose_noise_m"], p["heading_noise_rad"])
         self._rng = np.random.default_rng(int(p["noise_seed"]))
         self._delay_ns = int(round(p["measurement_delay_s"] * convert.NS_PER_S))
+        self._stamp_measurement = bool(p["stamp_measurement"])
         self._history: collections.deque = collections.deque()  # (t_ns, pose, v, omega)
         self._timeout_ns = int(p["command_timeout_s"] * convert.NS_PER_S)
         self._period_ns = convert.period_ns(p["rate_hz"])
@@ -164,10 +165,12 @@ class SimRobot(Node):
 
     def _publish(self, t_ns: int) -> None:
         s = self._state
-        pose, v, omega = self._measured(t_ns)
-        # raw CDR (swarm_ros/cdr.py): the same bytes as the messages, without building them
-        self._odom_pub.publish(
-            convert.odometry_cdr(t_ns, pose, v, omega, self._frame, self._child_frame))
+        measured_ns, pose, v, omega = self._measured(t_ns)
+        # raw CDR (swarm_ros/cdr.py): the same bytes as the messages, without building them;
+        # stamped when the pose was measured, or when it goes out (a source blind to its latency)
+        self._odom_pub.publish(convert.odometry_cdr(
+            measured_ns if self._stamp_measurement else t_ns, pose, v, omega, self._frame,
+            self._child_frame))
         if self._truth_pub is not None:
             self._truth_pub.publish(
                 convert.odometry_cdr(t_ns, s.pose, s.v, s.omega, self._frame, self._child_frame))
@@ -178,20 +181,20 @@ class SimRobot(Node):
         self._slip_pub.publish(convert.vector3_cdr(t_ns, mu))
 
 
-    def _measured(self, t_ns: int) -> tuple[np.ndarray, float, float]:
-        """The pose and twist the localization source reports at ``t_ns``: the true ones, or
-        those of ``t_ns - delay``, plus noise."""
+    def _measured(self, t_ns: int) -> tuple[int, np.ndarray, float, float]:
+        """When the pose the localization source reports at ``t_ns`` was measured, and that pose
+        and twist: the true ones, or those of ``t_ns - delay``, plus noise."""
         s = self._state
-        pose, v, omega = s.pose, s.v, s.omega
+        measured_ns, pose, v, omega = t_ns, s.pose, s.v, s.omega
         if self._delay_ns > 0:
             self._history.append((t_ns, s.pose.copy(), s.v, s.omega))
             while len(self._history) > 1 and self._history[1][0] <= t_ns - self._delay_ns:
                 self._history.popleft()
-            _, pose, v, omega = self._history[0]  # the newest state at least delay old
+            measured_ns, pose, v, omega = self._history[0]  # the newest state at least delay old
         if self._noise[0] > 0.0 or self._noise[1] > 0.0:
             pose = pose + self._rng.normal(0.0, 1.0, 3) * (self._noise[0], self._noise[0],
                                                            self._noise[1])
-        return pose, v, omega
+        return measured_ns, pose, v, omega
 
 
 def main(args: list[str] | None = None) -> None:

@@ -12,7 +12,8 @@
     slip_patches: []              # [x0, x1, y0, y1, left, right] per region of own slip, in a row
     pose_noise_m: 0.0             # std of Gaussian noise on the published x and y
     heading_noise_rad: 0.0        # std of Gaussian noise on the published heading
-    measurement_delay_s: 0.0      # the pose published at t is the one of t - delay (stamped t)
+    measurement_delay_s: 0.0      # the pose published at t is the one of t - delay
+    stamp_measurement: false      # stamp odometry with when its pose was measured (t - delay), not t
     noise_seed: 0                 # seed of the noise (a run is reproducible)
     rate_hz: 50.0                 # odometry (and control) rate: the swarm's one timing value
     max_substep_s: 0.001          # internal integration step (finer than the control rate)
@@ -69,6 +70,11 @@
     wheel_radius_m: 0.05
     half_track_m: 0.10
     reference_timeout_s: 0.5      # stop the robot when the reference is older than this
+    # the latency of a pose source that stamps on arrival (the topology's sensing.latency_s):
+    # each pose is taken as measured that long before its stamp, and carried forward to now
+    # with the commands sent since (a measurement-stamped source needs none of this)
+    pose_latency_s: 0.0
+    pose_stamped_at_measurement: false  # the pose source stamps with when it measured (sensing.stamp)
     cmd_vel_stamped: false
 
 /**/observer_node:
@@ -98,6 +104,8 @@
     # the paper); false: the printed observer with inputs held over a step (docs/observer.md).
     delay_aware: true
     neighbour_timeout_s: 0.5      # a source silent this long drops out of the sums
+    leader_pose_latency_s: 0.0    # the leader's sensing.latency_s (its odometry stamped on arrival)
+    leader_pose_stamped_at_measurement: false  # the leader's sensing.stamp is measurement
     world_frame: world
 
 /**/follower_node:
@@ -131,6 +139,8 @@
     wheel_radius_m: 0.05
     half_track_m: 0.10
     estimate_timeout_s: 0.5       # stop the robot when the leader estimate is older than this
+    pose_latency_s: 0.0           # as the leader's
+    pose_stamped_at_measurement: false
     cmd_vel_stamped: false
 
 /**/safety_filter:

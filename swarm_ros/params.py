@@ -109,9 +109,15 @@ def observer_gains(p: Mapping[str, Any]) -> ObserverGains:
 # node parameters the bringup sets from the topology itself (an override in a file would be
 # silently replaced): per node kind of a topology file, what the file gives instead
 SET_BY_TOPOLOGY: Mapping[str, Mapping[str, str]] = {
-    "observer": {"rate_hz": "the top-level rate_hz", "neighbours": "edges", "leader": "edges"},
+    "observer": {"rate_hz": "the top-level rate_hz", "neighbours": "edges", "leader": "edges",
+                 "leader_pose_latency_s": "the leader's sensing.latency_s",
+                 "leader_pose_stamped_at_measurement": "the leader's sensing.stamp"},
     "follower": {"offset_x_m": "the robot's offset", "offset_y_m": "the robot's offset",
-                 "safety_filtered": "the safety section"},
+                 "safety_filtered": "the safety section",
+                 "pose_latency_s": "the robot's sensing.latency_s",
+                 "pose_stamped_at_measurement": "the robot's sensing.stamp"},
+    "leader": {"pose_latency_s": "the robot's sensing.latency_s",
+               "pose_stamped_at_measurement": "the robot's sensing.stamp"},
 }
 SAFETY_LIVE = ("min_separation_m", "lookahead_m", "gamma", "sensing_radius_m", "keep_right")
 # safety_filter parameters the topology sets (an override in a file's ``safety:`` would be replaced)

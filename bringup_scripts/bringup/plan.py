@@ -70,6 +70,7 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
             "pose_noise_m": robot.sensing.pose_noise_m,
             "heading_noise_rad": robot.sensing.heading_noise_rad,
             "measurement_delay_s": robot.sensing.delay_s,
+            "stamp_measurement": robot.sensing.stamp_measurement,
             "noise_seed": robot.sensing.seed,
             "rate_hz": topology.rate_hz,
             "initial_x_m": x,
@@ -97,7 +98,8 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
                     "initial_x_m": rx, "initial_y_m": ry, "initial_theta_rad": rth,
                 }))
             out.append(_launch(params.LEADER_CONTROLLER, robot.name,
-                               {**wheel, **robot.controller_overrides, **command}))
+                               {**wheel, **robot.controller_overrides, **command,
+                                **_latency(robot)}))
         else:
             assert robot.offset is not None
             leader = topology.leader.name
@@ -106,12 +108,15 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
                 "rate_hz": topology.rate_hz,
                 "neighbours": list(topology.in_neighbours(robot.name)),
                 "leader": leader if topology.pinned(robot.name) else "",
+                "leader_pose_latency_s": topology.leader.sensing.latency_s,
+                "leader_pose_stamped_at_measurement": topology.leader.sensing.stamp_measurement,
                 **links.parameters({j: f for (j, i), f in topology.links if i == robot.name}),
             }))
             out.append(_launch(params.FOLLOWER, robot.name, {
                 **wheel, **robot.controller_overrides, **command,
                 "offset_x_m": robot.offset[0], "offset_y_m": robot.offset[1],
                 "safety_filtered": robot.name in filtered_robots(topology),
+                **_latency(robot),
             }))
     # a filtered robot's controller commands the filter, which commands the plant (the first
     # matching rule wins, so this one goes before the swarm's)
@@ -123,6 +128,12 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
 
 
 CONTROLLERS = (params.LEADER_CONTROLLER, params.FOLLOWER)
+
+
+def _latency(robot: Any) -> dict[str, Any]:
+    """What a robot's controllers know of its pose source's latency (the topology's sensing)."""
+    return {"pose_latency_s": robot.sensing.latency_s,
+            "pose_stamped_at_measurement": robot.sensing.stamp_measurement}
 
 
 def with_parameter(launches: list[NodeLaunch], spec: str) -> list[NodeLaunch]:

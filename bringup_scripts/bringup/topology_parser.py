@@ -99,6 +99,7 @@ CHOICE_PARAMETERS: Mapping[str, Mapping[str, type[Enum]]] = {
 # a ROS 2 topic name, absolute or relative to the robot's namespace (no substitutions)
 TOPIC_PATTERN = re.compile(r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
 MAX_FAULT_DELAY_S = 5.0  # longest sensing or link delay a file may ask for
+STAMPS = ("arrival", "measurement")  # what a localization source stamps its poses with
 EDGE_PATTERN = re.compile(r"^\s*(\S+)\s*(->|--|<-)\s*(\S+)\s*$")
 
 
@@ -193,6 +194,11 @@ def parse_topology(
     links = _links(top.section("links"), edges)
     safety = (_overrides(top.section("safety"), node_defaults.get("safety", {}), "safety",
                          set_by_topology) if "safety" in top.data else None)
+    late = [r.name for r in robots if r.sensing.stamp_measurement or r.sensing.latency_s > 0.0]
+    if safety is not None and late:
+        top.fail("safety", "the safety filter pairs poses by their arrival stamps: it cannot run "
+                 f"with sensing.stamp measurement or sensing.latency_s (robots {', '.join(late)})",
+                 "safety")
     top.done()
     topo = Topology(name, description, duration, rate, tuple(robots), edges, observer, formations,
                     patches, links, safety)
@@ -307,11 +313,19 @@ def _sensing(section: _Fields, base: Sensing) -> Sensing:
             section.fail(key, "must be >= 0", value)
         return value
 
+    stamp = section.text("stamp", default="measurement" if base.stamp_measurement else "arrival")
+    if stamp not in STAMPS:
+        section.fail("stamp", f"must be one of {', '.join(STAMPS)}", stamp)
     value = Sensing(nonneg("pose_noise_m", base.pose_noise_m),
                     nonneg("heading_noise_rad", base.heading_noise_rad),
-                    nonneg("delay_s", base.delay_s), _seed(section, base.seed))
-    if value.delay_s > MAX_FAULT_DELAY_S:
-        section.fail("delay_s", f"must be <= {MAX_FAULT_DELAY_S:g} s", value.delay_s)
+                    nonneg("delay_s", base.delay_s), _seed(section, base.seed),
+                    stamp == "measurement", nonneg("latency_s", base.latency_s))
+    for key in ("delay_s", "latency_s"):
+        if getattr(value, key) > MAX_FAULT_DELAY_S:
+            section.fail(key, f"must be <= {MAX_FAULT_DELAY_S:g} s", getattr(value, key))
+    if value.stamp_measurement and value.latency_s > 0.0:
+        section.fail("latency_s", "is for a source that stamps on arrival (stamp: arrival): a "
+                     "measurement stamp says its latency itself", value.latency_s)
     section.done()
     return value
 
