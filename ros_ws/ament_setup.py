@@ -18,6 +18,8 @@ def setup_package(here: str, **own: Any) -> None:
     """``setup()`` of the package whose ``setup.py`` is ``here``, with its ``own`` arguments
     (``entry_points``, ``package_data``) added to what its package.xml says."""
     manifest = ElementTree.parse(Path(here).with_name("package.xml")).getroot()
+    # launch files of the package's launch/ folder, where `ros2 launch <package>` finds them
+    launch = sorted(f"launch/{p.name}" for p in Path(here).with_name("launch").glob("*.launch.py"))
     name = manifest.findtext("name")
     maintainer = manifest.find("maintainer")
     if maintainer is None:
@@ -34,6 +36,7 @@ def setup_package(here: str, **own: Any) -> None:
         data_files=[
             ("share/ament_index/resource_index/packages", [f"resource/{name}"]),
             (f"share/{name}", ["package.xml"]),
+            *([(f"share/{name}/launch", launch)] if launch else []),
         ],
         install_requires=["setuptools"],
         zip_safe=False,

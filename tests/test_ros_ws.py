@@ -186,6 +186,52 @@ def test_installed_swarm_checks_a_shipped_topology_and_rejects_a_bad_one(workspa
     assert len(bad.stderr.strip().splitlines()) == 1 and "no_such_topology.yaml" in bad.stderr, bad.stderr
 
 
+# run by the install's python3 with stand-ins for launch and launch_ros (no PyPI wheels): the
+# actions the installed launch file creates for a topology, one line each
+_LAUNCHED = """
+import runpy, sys, types
+class Made:
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+for name, members in {"launch": ["LaunchDescription"], "launch_ros": [],
+                      "launch.actions": ["DeclareLaunchArgument", "OpaqueFunction",
+                                         "ExecuteProcess", "Shutdown"],
+                      "launch_ros.actions": ["Node"]}.items():
+    sys.modules[name] = types.ModuleType(name)
+    for member in members:
+        setattr(sys.modules[name], member, type(member, (Made,), {}))
+description = runpy.run_path(sys.argv[1])["generate_launch_description"]()
+declared = {e.args[0]: e.kwargs.get("default_value") for e in description.args[0]
+            if type(e).__name__ == "DeclareLaunchArgument"}
+opaque = [e for e in description.args[0] if type(e).__name__ == "OpaqueFunction"][0]
+context = types.SimpleNamespace(launch_configurations={**declared, "topology": sys.argv[2]})
+for action in opaque.kwargs["function"](context):
+    print(type(action).__name__, action.kwargs.get("package"), action.kwargs.get("executable"),
+          *action.kwargs.get("cmd", ()))
+"""
+
+
+def test_the_launch_file_is_installed_and_starts_installed_executables(workspace: Workspace) -> None:
+    """``ros2 launch bringup_scripts swarm.launch.py`` finds it in share/bringup_scripts/launch;
+    every node it starts is an installed executable, its own process an installed module."""
+    installed = workspace.install / "bringup_scripts" / "share" / "bringup_scripts" / "launch" / \
+        "swarm.launch.py"
+    assert installed.read_bytes() == (WS_SRC / "bringup_scripts/launch/swarm.launch.py").read_bytes()
+    proc = subprocess.run(["python3", "-c", _LAUNCHED, str(installed), "crossing.yaml"],
+                          env=workspace.env, cwd=workspace.base, capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    actions = [line.split() for line in proc.stdout.splitlines()]
+    nodes = [(pkg, exe) for kind, pkg, exe, *_ in actions if kind == "Node"]
+    assert {pkg for pkg, _ in nodes} == set(NODE_EXECUTABLES)  # crossing.yaml has safety filters
+    for pkg, exe in nodes:
+        assert os.access(workspace.install / pkg / "lib" / pkg / exe, os.X_OK), (pkg, exe)
+    (process,) = [cmd for kind, _, _, *cmd in actions if kind == "ExecuteProcess"]
+    module = process[process.index("-m") + 1]
+    found = workspace.python(f"import importlib.util as u; print(u.find_spec({module!r}).origin)")
+    assert Path(found.strip()).is_relative_to(workspace.install / "bringup_scripts"), found
+
+
 @pytest.mark.graph
 def test_installed_node_entry_points_start_and_talk_on_simulated_time(workspace: Workspace,
                                                                         domain_id: int) -> None:
