@@ -47,6 +47,18 @@ def test_killed_follower_cut_off_neighbour_holds_and_both_rejoin(
     log = (tmp_path / "dropout.logs" / "host_f3_controllers.log").read_text()
     assert "no fresh leader estimate: stopping (safe mode)" in log
     assert "f2 silent for more than" in log
+    # ... on /rosout and, once a second, on /diagnostics (swarm_ros/diagnostics.py): the report
+    # lists both, and f2's silent controller; the nominal run raised nothing
+    warned = faulty.metrics["warnings"]
+    safe = [w for w in warned if w["source"] == "/diagnostics" and w["robot"] == "f3"
+            and w["message"] == "safe mode: no fresh leader estimate"]
+    assert safe and KILL_S < safe[0]["t_s"] <= KILL_S + 2.0, warned
+    assert safe[-1]["until_s"] <= KILL_S + RESPAWN_S + 3.0, warned  # it ends with the rejoin
+    assert any(w["source"] == "/rosout" and w["name"] == "f3.follower_node"
+               and "safe mode" in w["message"] for w in warned), warned
+    assert any(w["robot"] == "f2" and w["level"] == "ERROR"
+               and w["message"] == "controller silent" for w in warned), warned
+    assert nominal.metrics["warnings"] == []
 
     # f2 was really gone, at the ticks asked for, and came back with what it had learned
     slip = faulty.series["/f2/slip_estimate"]
