@@ -14,7 +14,12 @@
   <exec_depend>leader_controller</exec_depend>
   <exec_depend>observer_node</exec_depend>
   <exec_depend>follower_node</exec_depend>
+  <exec_depend>safety_filter</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <!-- swarm.launch.py, on a Jazzy install (no PyPI wheels: the venv does without) -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
