@@ -5,8 +5,11 @@ Bringup remaps the controller's ``cmd_vel`` to ``cmd_vel_nominal``; this node pu
 filtered command on ``cmd_vel`` (the same type: Twist, or TwistStamped with ``cmd_vel_stamped``).
 Inputs: the controller's ``cmd_vel_nominal`` and ``slip_estimate`` (stamped with the odometry
 time it answers, carrying the mu_hat the command was compensated with), the robot's own ``odom``,
-and every other robot's ``/<j>/odom``: the neighbours' positions are sensed through the same
-localization the laws use.
+every other follower's ``/<j>/odom`` (the neighbours' positions are sensed through the same
+localization the laws use) and the robot's own ``leader_estimate``: the leader, the frame of the
+split and an obstacle like the others, is known only through this follower's observer, so no
+follower hears the leader's topics unless its observer is pinned (global information the
+distributed design does not use).
 
 Each controller answer is filtered once the node has, for its stamp t: the command and its
 ``slip_estimate`` (paired in arrival order: a controller publishes one of each per answer, the
@@ -35,6 +38,7 @@ from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from swarm_interfaces.msg import LeaderEstimate as LeaderEstimateMsg
 
 from formation_core.kinematics import WheelGeometry
 from formation_core.safety import (
@@ -47,7 +51,7 @@ from formation_core.safety import (
     safety_filter,
     wheel_speeds,
 )
-from swarm_ros import convert, params, topics
+from swarm_ros import cdr, convert, params, topics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
 from swarm_ros.runtime import Throttle, spin
@@ -96,7 +100,14 @@ class SafetyFilter(Node):
         self.create_subscription(Vector3Stamped, topics.SLIP_ESTIMATE, self._on_slip, qos.state)
         self.create_subscription(Odometry, topics.ODOM, functools.partial(self._on_odom, self._self),
                                  qos.state)
+        # the leader (the split's frame) is known to a follower only through its own observer's
+        # estimate: no follower hears the leader's own topics unless its observer is pinned
+        self._no_estimate_ns = -1
         for name in self._others:
+            if name == self._frame:
+                self.create_subscription(LeaderEstimateMsg, topics.LEADER_ESTIMATE,
+                                         self._on_estimate, qos.state, raw=True)
+                continue
             self.create_subscription(Odometry, topics.qualified(name, topics.ODOM),
                                      functools.partial(self._on_odom, name), qos.state)
 
@@ -139,6 +150,26 @@ class SafetyFilter(Node):
         history.append((t_ns, pose, v, w))
         self._try_answer()
 
+    def _on_estimate(self, data: bytes) -> None:
+        """The leader as this follower's observer estimates it, taken as the leader's odometry."""
+        msg = convert.decoded(cdr.decode_estimate, data, self._warn, "leader estimate")
+        if msg is None:
+            return
+        if cdr.is_no_estimate(msg):  # the leader is unknown at this tick: left out of it
+            self._no_estimate_ns = max(self._no_estimate_ns, msg.stamp_ns)
+            self._try_answer()
+            return
+        est = cdr.leader_estimate(msg)
+        if est is None or not convert.all_finite(est.pose, est.v, est.omega):
+            self._warn("ignoring a malformed or non-finite leader estimate")
+            return
+        history = self._odom[self._frame]
+        t_ns = int(round(est.stamp_s * convert.NS_PER_S))
+        if history and t_ns <= history[-1][0]:
+            return
+        history.append((t_ns, np.asarray(est.pose, dtype=float), float(est.v), float(est.omega)))
+        self._try_answer()
+
     # -- the step -------------------------------------------------------------------------
 
     def _try_answer(self) -> None:
@@ -151,6 +182,8 @@ class SafetyFilter(Node):
             for name in self._others:
                 sample = self._sample(name, t_ns)
                 if sample is None:
+                    if name == self._frame and self._no_estimate_ns >= t_ns:
+                        continue  # no estimate of the leader at t: it is left out
                     if not self._gone(name, t_ns):
                         return  # this robot's odometry of t is on its way
                     continue

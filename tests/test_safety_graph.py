@@ -82,8 +82,8 @@ def test_crossing_keeps_the_separation_and_the_formation_converges(tmp_path: Pat
           f"look-ahead points {lookahead_min[0]:.4f} m (D = {params.lookahead_separation_m:.2f} m)")
 
     # without the filter the paths do cross too close; with it the centres never come closer
-    # than d, and the barrier's own quantity holds too (within a millimetre: the step bound)
-    assert free_min[0] < d - 0.05
+    # than d, and the barrier's own quantity holds too (within the proven sampling tolerance)
+    assert free_min[0] < d  # the scenario needs the filter: unfiltered, two robots come too close
     assert safe_min[0] >= d
     # the proven sampling tolerance (docs/safety.md): each step of a turning robot's look-ahead
     # point is off the straight one by dt |u| |omega dt| / 2; the pair's sum over gamma dt

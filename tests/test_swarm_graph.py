@@ -145,6 +145,52 @@ def test_observers_subscribe_to_exactly_their_in_neighbours(tmp_path: Path, doma
     assert len(hubs) == 1 and graph["clock"] - hubs == {"/swarm_recorder"}, graph["clock"]
 
 
+def test_no_follower_but_a_pinned_one_hears_the_leader(tmp_path: Path, domain_id: int) -> None:
+    """Every node of every follower (observer, controller, safety filter), read from the live
+    graph of crossing.yaml (the filters on): only the pinned follower's observer subscribes to a
+    topic of the leader; the filters know the leader through their own observer's estimate."""
+    import rclpy
+    from rclpy.context import Context
+
+    topo = topology_file.load("crossing.yaml")
+    followers = [r.name for r in topo.followers]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bringup_scripts.cli", "run", "crossing.yaml", "--duration", "15",
+         "--out", str(tmp_path), "--name", "probe", "--quiet"],
+        env=dds.environment(domain_id), cwd=REPO, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True)
+    dds.configure(domain_id)
+    context = Context()
+    rclpy.init(context=context)
+    probe = rclpy.create_node("graph_probe", context=context)
+    kinds = ("observer_node", "follower_node", "safety_filter")
+    try:
+        deadline = time.monotonic() + 20.0
+        while True:
+            found = {(name, ns) for name, ns in probe.get_node_names_and_namespaces()
+                     if name in kinds and ns.strip("/") in followers}
+            subs = {(name, ns): {t for t, _ in probe.get_subscriber_names_and_types_by_node(name, ns)}
+                    for name, ns in found}
+            filters_hear_estimates = all(
+                f"/{f}/leader_estimate" in subs.get(("safety_filter", f"/{f}"), set())
+                for f in followers)
+            if (len(found) == len(kinds) * len(followers) and filters_hear_estimates) \
+                    or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
+    finally:
+        probe.destroy_node()
+        rclpy.try_shutdown(context=context)
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=60)
+    assert len(found) == len(kinds) * len(followers), sorted(found)
+    assert filters_hear_estimates, subs
+    hearing_the_leader = {(name, ns) for (name, ns), topics in subs.items()
+                          if any(t.startswith(f"/{topo.leader.name}/") for t in topics)}
+    pinned = {f for f in followers if topo.pinned(f)}
+    assert hearing_the_leader == {("observer_node", f"/{f}") for f in pinned}, hearing_the_leader
+
+
 SWITCH_AT_S = 15.0
 
 

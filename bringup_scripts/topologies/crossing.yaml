@@ -1,6 +1,6 @@
 # Collisions (issue 7): f1 and f2 start on each other's side of the formation, so that their
-# paths to their slots cross, and f1's crosses the leader's (without a filter f1 passes 0.25 m
-# from the leader's centre at t = 2.4 s; f1 starts at x = -0.30 since the slip is learnt in a
+# paths to their slots cross, and f1's crosses the leader's (without a filter f1 and f2 pass 0.26 m
+# apart at t = 1.0 s; f1 starts at x = -0.30 since the slip is learnt in a
 # fraction of a second and the leader no longer lags at the start). The safety filter keeps every
 # two robots' centres at least min_separation_m apart (a control barrier function on look-ahead
 # points, docs/safety.md);
