@@ -9,7 +9,12 @@ Topics (relative to the robot's namespace):
   and what the laws use),
   ``wheel_odom`` (nav_msgs/Odometry: encoder odometry, dead-reckoned from the wheel speeds as
   spun with the no-slip model, in ``<robot>/odom``: what a real driver's encoders give; it cannot
-  see slip and drifts, see docs/drivers.md) and ``slip_true`` (the true slip ratios).
+  see slip and drifts, see docs/drivers.md) and ``slip_true`` (the true slip ratios);
+- publishes on ``/tf`` (tf2_msgs/TFMessage), with each odometry, the robot's two transforms as
+  REP 105 lays them out: ``<robot>/odom -> <robot>/base_link`` from the wheel odometry (what
+  diff_drive_controller publishes) and ``world_frame -> <robot>/odom`` from the pose source, so
+  that ``world_frame -> <robot>/base_link`` through them is the ``odom`` pose (a frame has one
+  parent in tf2: the pose source moves the odom frame, as a localization node does).
 
 Slip may vary in time and space (``slip_ramp``, ``slip_patches``: see formation_core/slip.py),
 and the published pose may be noisy and late (``pose_noise_m``, ``heading_noise_rad``,
@@ -32,6 +37,7 @@ from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
+from tf2_msgs.msg import TFMessage
 
 from formation_core.kinematics import (
     ConstantSlip,
@@ -100,6 +106,8 @@ class SimRobot(Node):
         self._truth_pub = (self.create_publisher(Odometry, topics.GROUND_TRUTH, qos.state)
                            if self._delay_ns > 0 or any(self._noise) else None)
         self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_TRUE, qos.state)
+        self._robot = robot
+        self._tf_pub = self.create_publisher(TFMessage, topics.TF, qos.state)
         # the hot path takes and gives raw CDR (swarm_ros/cdr.py): no message objects per tick
         self.create_subscription(
             TwistStamped if self._stamped else Twist, topics.CMD_VEL, self._on_command, qos.state,
@@ -179,6 +187,7 @@ class SimRobot(Node):
             convert.odometry_cdr(t_ns, e.pose, e.v, e.omega, self._odom_frame, self._child_frame))
         mu = self._slip.ratios(s.time_s, s.pose[0], s.pose[1])
         self._slip_pub.publish(convert.vector3_cdr(t_ns, mu))
+        self._tf_pub.publish(convert.tf_cdr(t_ns, self._frame, self._robot, pose, e.pose))
 
 
     def _measured(self, t_ns: int) -> tuple[int, np.ndarray, float, float]:

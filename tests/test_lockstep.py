@@ -77,3 +77,11 @@ def test_recording_through_host_taps_changes_no_byte(reference: SwarmBag, tmp_pa
                                                         "formation_offset", "tracking_error"))
             and raw_stamp_ns(m.data) != m.log_time_ns]
     assert not late, f"{len(late)} messages logged at another tick than their stamp: {late[:3]}"
+
+
+def test_the_reference_bag_has_tf_and_a_leader_estimate_at_every_tick(reference: SwarmBag) -> None:
+    """/tf holds both transforms of every robot at every tick, and every follower's
+    leader_estimate is a swarm_interfaces/LeaderEstimate at every tick (tests/test_tf.py)."""
+    from test_tf import assert_tf_and_estimates
+
+    assert_tf_and_estimates(reference.bag_dir)

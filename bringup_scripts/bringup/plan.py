@@ -203,6 +203,7 @@ def recorded_topics(
         name = robot.name
         out[robot.topic(topics.ODOM)] = topics.ODOM_TYPE
         if robot.driver is Driver.SIM:
+            out[topics.TF] = topics.TF_TYPE  # world -> <robot>/odom -> <robot>/base_link
             out[topics.qualified(name, topics.SLIP_TRUE)] = topics.VECTOR_TYPE
             out[topics.qualified(name, topics.WHEEL_ODOM)] = topics.ODOM_TYPE
             sensing = robot.sensing

@@ -1,4 +1,5 @@
-"""``swarm report BAG``: the metrics of a recorded bag (and, with ``--plots``, its figures)."""
+"""``swarm report BAG``: the metrics of a recorded bag (and, with ``--plots``, its figures; with
+``--foxglove-layout``, a Foxglove layout for its robots)."""
 from __future__ import annotations
 
 import argparse
@@ -16,6 +17,10 @@ def handle(args: argparse.Namespace) -> int:
 
         for path in plots.write_figures(Path(args.bag), Path(args.plots)):
             print(f"wrote {path}", file=sys.stderr)
+    if args.foxglove_layout:
+        from bringup_scripts.report import foxglove
+
+        print(f"wrote {foxglove.write_layout(Path(args.bag), Path(args.foxglove_layout))}", file=sys.stderr)
     return 0
 
 
@@ -25,4 +30,6 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--plots", metavar="OUT_DIR", default=None,
                    help="also write the paper-style figures (PNG) and summary.md there")
+    p.add_argument("--foxglove-layout", metavar="OUT_JSON", default=None,
+                   help="also write a Foxglove layout for the bag's robots (3D on /tf, plots)")
     p.set_defaults(func=handle)
