@@ -98,8 +98,9 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
                     "initial_x_m": rx, "initial_y_m": ry, "initial_theta_rad": rth,
                 }))
             out.append(_launch(params.LEADER_CONTROLLER, robot.name,
-                               {**wheel, **robot.controller_overrides, **command,
-                                **_latency(robot)}))
+                               {**wheel, **params.for_a_noisy_source(
+                                   "leader", robot.sensing, robot.controller_overrides),
+                                **robot.controller_overrides, **command, **_latency(robot)}))
         else:
             assert robot.offset is not None
             leader = topology.leader.name
@@ -113,7 +114,9 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
                 **links.parameters({j: f for (j, i), f in topology.links if i == robot.name}),
             }))
             out.append(_launch(params.FOLLOWER, robot.name, {
-                **wheel, **robot.controller_overrides, **command,
+                **wheel, **params.for_a_noisy_source("follower", robot.sensing,
+                                                     robot.controller_overrides),
+                **robot.controller_overrides, **command,
                 "offset_x_m": robot.offset[0], "offset_y_m": robot.offset[1],
                 "safety_filtered": robot.name in filtered_robots(topology),
                 **_latency(robot),
