@@ -270,8 +270,28 @@ def test_a_live_run_publishes_its_health_and_its_hosted_nodes_say_use_sim_time(
             future = client.call_async(GetParameters.Request(names=["use_sim_time"]))
             executor.spin_until_future_complete(future, timeout_sec=20)
             answers[n.label] = future.result().values[0].bool_value if future.done() else None
-        clock = {f"{i.node_namespace.rstrip('/')}/{i.node_name}"
-                 for i in node.get_subscriptions_info_by_topic(topics.CLOCK)}
+        # and it stays true: the hub, not the node's own time source, drives its clock
+        from rcl_interfaces.msg import Parameter as ParameterMsg
+        from rcl_interfaces.msg import ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+
+        setter = node.create_client(SetParameters, "/f1/follower_node/set_parameters")
+        assert setter.wait_for_service(timeout_sec=20)
+        future = setter.call_async(SetParameters.Request(parameters=[ParameterMsg(
+            name="use_sim_time", value=ParameterValue(type=ParameterType.PARAMETER_BOOL,
+                                                      bool_value=False))]))
+        executor.spin_until_future_complete(future, timeout_sec=20)
+        (refused,) = future.result().results
+        assert not refused.successful and "clock hub" in refused.reason, refused
+        deadline = time.monotonic() + 30  # discovery reports endpoints one by one
+
+        def clock_readers() -> set[str]:
+            return {f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                    for i in node.get_subscriptions_info_by_topic(topics.CLOCK)}
+
+        while "/swarm_recorder" not in (clock := clock_readers()) and \
+                time.monotonic() < deadline and proc.poll() is None:
+            executor.spin_once(timeout_sec=0.1)
         deadline = time.monotonic() + 60
         while proc.poll() is None and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
@@ -288,14 +308,15 @@ def test_a_live_run_publishes_its_health_and_its_hosted_nodes_say_use_sim_time(
     hubs = {n for n in clock if n.startswith("/clock_hub_")}
     assert len(hubs) == 1 and clock - hubs == {"/swarm_recorder"}, clock  # none subscribes twice
     stamps = [m.header.stamp.sec for m in heard]
-    assert stamps == list(range(1, duration + 1)), stamps  # 1 Hz of simulated time, live
+    # 1 Hz of simulated time, live (the probe may match the recorder's writer after the first)
+    assert len(stamps) >= duration - 2 and stamps == list(range(stamps[0], duration + 1)), stamps
     robots = [r.name for r in topology_file.load("triangle.yaml").robots]
     for m in heard:
         assert [s.hardware_id for s in m.status] == robots
         assert all(s.level == bytes([OK]) for s in m.status), [(s.name, s.message) for s in m.status]
     bag = tmp_path / "live"
     recorded = [m.message for m in read_messages(bag, [topics.DIAGNOSTICS])]
-    assert [m.header.stamp.sec for m in recorded] == stamps  # recorded once each
+    assert [m.header.stamp.sec for m in recorded] == list(range(1, duration + 1))  # once each
     assert "/rosout" in bag_topics(bag)
     metrics = json.loads(out)
     assert metrics["warnings"] == [] and metrics["degraded"] == []

@@ -146,7 +146,8 @@ def _hosts_alive(domain_id: int) -> list[int]:
 @pytest.mark.graph
 def test_a_run_records_its_hosts_through_their_taps(tmp_path: Path, domain_id: int) -> None:
     """Everything the hosts publish comes through their taps; only the supervisor's own /clock
-    (one message a tick) is recorded over DDS. With --record-over-dds, nothing is tapped."""
+    (one message a tick) is recorded over DDS, and its recorder's /diagnostics (one a second)
+    as it makes them. With --record-over-dds, nothing is tapped."""
     def run(*extra: str) -> str:
         proc = subprocess.run(
             [sys.executable, "-m", "bringup_scripts.cli", "run", "triangle.yaml", "--lockstep",
@@ -159,8 +160,8 @@ def test_a_run_records_its_hosts_through_their_taps(tmp_path: Path, domain_id: i
     assert not _hosts_alive(domain_id), "swarm run exited before its hosts"
     assert said, "the run did not say that it recorded through taps"
     total, tapped = int(said.group(1)), int(said.group(2))
-    ticks = 2 * 50 + 1
-    assert total - tapped == ticks  # /clock only
+    ticks, arrays = 2 * 50 + 1, 2
+    assert total - tapped == ticks + arrays  # /clock and /diagnostics only
     over_dds = run("--record-over-dds")
     assert "through host taps" not in over_dds
     assert f"{total} messages" in over_dds
