@@ -274,6 +274,27 @@ def integrate_pose(
     return pose, v, omega
 
 
+def _held_pieces(commands: Sequence[tuple[float, ArrayLike]], from_s: float, until_s: float
+                 ) -> list[tuple[float, FloatArray]]:
+    """[from_s, until_s] cut where the command changes: (duration, wheel speeds held), in order.
+    ``commands`` are (time [s], wheel speeds) in time order, each held until the next; before
+    the first the wheels stand."""
+    pieces = []
+    held = np.zeros(2)
+    t = from_s
+    for start, wheels in commands:
+        if start <= t:
+            held = np.asarray(wheels, dtype=float)
+            continue
+        if start >= until_s:
+            break
+        pieces.append((start - t, held))
+        t, held = start, np.asarray(wheels, dtype=float)
+    if until_s > t:
+        pieces.append((until_s - t, held))
+    return pieces
+
+
 def predict_pose(pose: ArrayLike, measured_s: float, now_s: float,
                  commands: Sequence[tuple[float, ArrayLike]], slip_estimate: ArrayLike,
                  geometry: WheelGeometry) -> tuple[FloatArray, float, float]:
@@ -287,20 +308,9 @@ def predict_pose(pose: ArrayLike, measured_s: float, now_s: float,
     x, y, theta = (float(c) for c in np.asarray(pose, dtype=float))
     mu = np.asarray(slip_estimate, dtype=float)
     v = omega = 0.0
-    t = measured_s
-    held: ArrayLike = (0.0, 0.0)
-    for start, wheels in commands:
-        if start <= t:
-            held = wheels
-            continue
-        if start >= now_s:
-            break
-        v, omega = _body_twist(*(np.asarray(held, dtype=float) / mu), geometry)
-        x, y, theta = unicycle_step_one(x, y, theta, v, omega, start - t)
-        t, held = start, wheels
-    if now_s > t:
-        v, omega = _body_twist(*(np.asarray(held, dtype=float) / mu), geometry)
-        x, y, theta = unicycle_step_one(x, y, theta, v, omega, now_s - t)
+    for duration, held in _held_pieces(commands, measured_s, now_s):
+        v, omega = _body_twist(*(held / mu), geometry)
+        x, y, theta = unicycle_step_one(x, y, theta, v, omega, duration)
     return np.array([x, y, theta]), float(v), float(omega)
 
 
@@ -308,21 +318,11 @@ def held_wheels(commands: Sequence[tuple[float, ArrayLike]], from_s: float, unti
                 ) -> FloatArray:
     """The time average over [from_s, until_s] of the wheel speeds held (``commands`` as in
     :func:`predict_pose`): what the wheels were asked over a measured interval."""
-    total = np.zeros(2)
     span = until_s - from_s
     if span <= 0.0:
-        return total
-    held: ArrayLike = (0.0, 0.0)
-    t = from_s
-    for start, wheels in commands:
-        if start <= t:
-            held = wheels
-            continue
-        if start >= until_s:
-            break
-        total += np.asarray(held, dtype=float) * (start - t)
-        t, held = start, wheels
-    total += np.asarray(held, dtype=float) * (until_s - t)
+        return np.zeros(2)
+    total = sum((held * duration for duration, held in _held_pieces(commands, from_s, until_s)),
+                np.zeros(2))
     return total / span
 
 
