@@ -171,10 +171,12 @@ def test_no_follower_but_a_pinned_one_hears_the_leader(tmp_path: Path, domain_id
                      if name in kinds and ns.strip("/") in followers}
             subs = {(name, ns): {t for t, _ in probe.get_subscriber_names_and_types_by_node(name, ns)}
                     for name, ns in found}
-            filters_hear_estimates = all(
-                f"/{f}/leader_estimate" in subs.get(("safety_filter", f"/{f}"), set())
-                for f in followers)
-            if (len(found) == len(kinds) * len(followers) and filters_hear_estimates) \
+            # discovery is complete once every filter's readers of the other followers' odometry
+            # show (its own robot's leader_estimate is fed in-process: no DDS reader to see)
+            filters_seen = all(
+                {f"/{j}/odom" for j in followers if j != f}
+                <= subs.get(("safety_filter", f"/{f}"), set()) for f in followers)
+            if (len(found) == len(kinds) * len(followers) and filters_seen) \
                     or time.monotonic() > deadline:
                 break
             time.sleep(0.2)
@@ -184,7 +186,7 @@ def test_no_follower_but_a_pinned_one_hears_the_leader(tmp_path: Path, domain_id
         proc.send_signal(signal.SIGINT)
         proc.communicate(timeout=60)
     assert len(found) == len(kinds) * len(followers), sorted(found)
-    assert filters_hear_estimates, subs
+    assert filters_seen, subs
     hearing_the_leader = {(name, ns) for (name, ns), topics in subs.items()
                           if any(t.startswith(f"/{topo.leader.name}/") for t in topics)}
     pinned = {f for f in followers if topo.pinned(f)}
