@@ -27,8 +27,8 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from swarm_interfaces.msg import LeaderEstimate as LeaderEstimateMsg
 
-from formation_core.follower import FollowerMode, OffsetFrame, formation_target
 from formation_core.adaptation import SlipEvidence
+from formation_core.follower import FollowerMode, OffsetFrame, formation_target
 from formation_core.kinematics import WheelGeometry
 from formation_core.observer import LeaderEstimate
 from formation_core.steps import LatePoses, follower_step, valid_period
@@ -160,7 +160,7 @@ class FollowerNode(Node):
             return
         if not convert.all_plausible(pose, v, w):
             self._warn("non-finite or absurd odometry: stopping")
-            self._hold(max(t_ns, self._clock_ns()) if self._late.late else t_ns, False)
+            self._hold(self._late.answer_ns(t_ns, self._clock_ns()), False)
             return
         if self._late.late:  # a pose measured earlier: carried to now, answered now
             t, pose, v, w = self._late.to_now(t, self._clock_ns() / convert.NS_PER_S, pose, v, w,

@@ -99,12 +99,17 @@ def wheel_travel(previous: ArrayLike, pose: ArrayLike, half_track_m: float) -> A
 
 
 def gather_evidence(evidence: SlipEvidence, pose: ArrayLike, dt_s: float, wheel_radius_m: float,
-                    half_track_m: float, gains: IdentifierGains) -> tuple[Any, Any]:
-    """The travel sums (commanded, measured) after one more period of ``dt_s``."""
+                    half_track_m: float, gains: IdentifierGains, counted: Any = True
+                    ) -> tuple[Any, Any]:
+    """The travel sums (commanded, measured) after one more period of ``dt_s``; where
+    ``counted`` (per robot of a batch) does not hold, the period only decays them."""
     keep = float(np.exp(-dt_s / gains.time_s))
-    commanded = keep * evidence.commanded + (wheel_radius_m * dt_s) * evidence.wheels
-    measured = keep * evidence.measured + wheel_travel(evidence.pose, pose, half_track_m)
-    return commanded, measured
+    commanded = (wheel_radius_m * dt_s) * evidence.wheels
+    measured = wheel_travel(evidence.pose, pose, half_track_m)
+    if counted is not True:
+        mask = np.asanyarray(counted)[..., None]
+        commanded, measured = np.where(mask, commanded, 0.0), np.where(mask, measured, 0.0)
+    return keep * evidence.commanded + commanded, keep * evidence.measured + measured
 
 
 def identified(slip_estimate: ArrayLike, commanded: ArrayLike, measured: ArrayLike,

@@ -147,10 +147,7 @@ def learn(slip_estimate: ArrayLike, slip_rate: ArrayLike, dt_s: float,
         return _where(adapt, tracked, mu), evidence
     assert geometry is not None and pose is not None
     commanded, measured = gather_evidence(evidence, pose, dt_s, geometry.radius_m,
-                                          geometry.half_track_m, identify)
-    keep = float(np.exp(-dt_s / identify.time_s))
-    commanded = _where(adapt, commanded, keep * evidence.commanded)
-    measured = _where(adapt, measured, keep * evidence.measured)
+                                          geometry.half_track_m, identify, adapt)
     learned = identified(tracked, commanded, measured, identify, bounds)
     return _where(adapt, learned, mu), evidence._replace(commanded=commanded, measured=measured)
 
@@ -296,6 +293,10 @@ class LatePoses:
         predicted, v_now, w_now = self.commands.predict(pose, measured_s, now_s, slip_estimate,
                                                         self.geometry)
         return now_s, predicted, v_now, w_now
+
+    def answer_ns(self, stamp_ns: int, now_ns: int) -> int:
+        """The stamp of an answer to a pose stamped ``stamp_ns``: now, for a late source."""
+        return max(stamp_ns, now_ns) if self.late else stamp_ns
 
     def sent(self, t_s: float, v_command: float, omega_command: float) -> None:
         """The command sent at ``t_s`` (a stop included): held from then on."""

@@ -39,8 +39,8 @@ from formation_core.leader import (
     lyapunov_v2,
 )
 from formation_core.observer import LeaderEstimate, ObserverGains, from_leader_state
-from formation_core.steps import ControllerStep, follower_step, leader_step, observe
 from formation_core.profiles import VelocityProfile, integrate_reference
+from formation_core.steps import ControllerStep, follower_step, leader_step, observe
 from formation_core.topology import Role
 
 FloatArray = NDArray[np.float64]

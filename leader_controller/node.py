@@ -114,7 +114,8 @@ class LeaderController(Node):
             self._warn(f"ignoring an odometry: {problem}")
             return
         if not convert.all_plausible(pose, v, w):
-            self._stop(self._answer_ns(t_ns), "non-finite or absurd odometry: stopping")
+            self._stop(self._late.answer_ns(t_ns, self._clock_ns()),
+                       "non-finite or absurd odometry: stopping")
             return
         if self._late.late:  # a pose measured earlier: carried to now, answered now
             t_s, pose, v, w = self._late.to_now(t_ns / convert.NS_PER_S,
@@ -178,10 +179,6 @@ class LeaderController(Node):
         self._error_pub.publish(convert.vector3_cdr(t_ns, step.error))
         self.slip_estimate = step.next_slip_estimate
         self._evidence = step.evidence
-
-    def _answer_ns(self, t_ns: int) -> int:
-        """The stamp an answer to an odometry stamped ``t_ns`` carries: now, for a late source."""
-        return max(t_ns, self._clock_ns()) if self._late.late else t_ns
 
     def _publish_command(self, t_ns: int, v: float, w: float) -> None:
         self._cmd_pub.publish(convert.twist_cdr(v, w, self._stamped, t_ns))
