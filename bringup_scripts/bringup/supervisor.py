@@ -652,6 +652,7 @@ class _Supervisor:
             elif options.lockstep and self.barrier.answered(self.now_ns) and \
                     self.clock.may_advance() and not self._restarting:
                 self._advance()  # the speed cap held it back, the run just started, or a restart
+                last_progress_wall = now  # progress too: a paced run is not a silent one
             elif options.lockstep and self.barrier.rejoining and \
                     now - last_progress_wall > REJOIN_TICK_S and not self._restarting and \
                     self.barrier.answered(self.now_ns, rejoining=False) and \
