@@ -108,6 +108,16 @@ def stack_last(*parts: ArrayLike) -> FloatArray:
     float one; its type is that of the array part of highest ``__array_priority__``, as numpy
     chooses it for a ufunc's result.
     """
+    first = parts[0]
+    if (type(first) is np.ndarray and first.dtype == _FLOAT64 and first.ndim
+            and first.flags.c_contiguous
+            and all(type(p) is np.ndarray and p.dtype == _FLOAT64 and p.shape == first.shape
+                    for p in parts)):
+        # the common case, taken quickly: float arrays of one shape, the first in C order
+        buffer = np.empty((len(parts), *first.shape))
+        for c, p in enumerate(parts):
+            buffer[c] = p
+        return buffer.transpose(*range(1, first.ndim + 1), 0)
     arrays = [p for p in parts if isinstance(p, np.ndarray) and p.ndim > 0]
     if not arrays:
         return np.array(parts, dtype=float)
