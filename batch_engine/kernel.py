@@ -49,10 +49,9 @@ from formation_core.angles import components, stack_last
 from formation_core.batch import BatchLayout, BatchMetrics, BatchState
 from formation_core.follower import FollowerMode, target_of
 from formation_core.kinematics import integrate_pose, plant_wheels, unicycle_step
-from formation_core.leader import LeaderMode
 from formation_core.observer import EstimateArrays, carry, leader_state, observer_update
+from formation_core.scenario import SwarmConfig
 from formation_core.steps import follower_step, leader_step
-from formation_core.swarm_model import SwarmConfig
 
 BLOCK = 64  # runs stepped together through every tick: their state stays in L1/L2
 FLAGS = ("-O3", "-march=native", "-std=c11", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math",
@@ -205,7 +204,7 @@ def trace_tick(config: SwarmConfig, lay: BatchLayout, sample_dt: float) -> tuple
     target = stack_last(tk["target_x"], tk["target_y"], tk["target_th"])  # R_r, ahead with ZOH
     mu0 = stack_last(st["mu0.0"], st["mu0.1"])
     step = leader_step(mu0, pose[0], lv, lw, target, tk["v_r"], tk["w_r"], tk["v_r_dot"],
-                       gains=lgains, mode=LeaderMode.ADAPTIVE, geometry=geometry,
+                       gains=lgains, mode=lay.leader_law, geometry=geometry,
                        horizon_s=0.5 * h if leader.zoh_compensation else 0.0, dt_s=h,
                        adapt=cs["adaptive0"] > 0.5, reference_ahead=target,
                        identify=leader.identifier, evidence=evidences[0])
@@ -473,6 +472,12 @@ def kernel_for(config: SwarmConfig, lay: BatchLayout, sample_dt: float,
         return found
     if _compiler() is None:
         raise KernelUnavailableError("no C compiler (cc, gcc or $CC) on PATH")
+    mixed = lay.uniform()
+    if mixed:
+        raise KernelUnavailableError(f"{mixed}: the compiled kernel steps a swarm of one kind "
+                                     "with constant slip; numpy steps this one")
+    if config.reference_profile is None:
+        raise KernelUnavailableError("the leader has no reference (it stands): numpy steps it")
     first = lay.followers[0] if lay.followers else None
     if first is not None and not first.delay_aware:
         raise KernelUnavailableError("the printed observer (delay_aware: false) runs in numpy only")

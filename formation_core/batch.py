@@ -1,27 +1,35 @@
-"""The swarm model stepped for many runs at once: a batch axis over :mod:`swarm_model`.
+"""The swarm tick, over a batch axis: one scenario run B times in lockstep.
 
-One scenario (a :class:`~formation_core.swarm_model.SwarmConfig`: who hears whom, the gains, the
-reference) is run B times in lockstep, every run with its own true slip per robot and wheel, its
-own initial poses and its own mode per robot (adaptive or fixed). Arrays are ``(B, N, ...)`` with
-the robots in the model's order (leader first). The laws are the very functions the nodes call
-(:mod:`formation_core.kinematics`, :mod:`~formation_core.leader`, :mod:`~formation_core.observer`,
-:mod:`~formation_core.follower`), which broadcast over leading dimensions; the timing is the
-model's (its module docstring), tick by tick:
+This is the swarm's one tick (the numpy model, :func:`formation_core.swarm_model.simulate_swarm`,
+is it for a batch of one; the compiled engine, :mod:`batch_engine`, traces the same step
+functions for its steady ticks). One scenario (a :class:`~formation_core.scenario.SwarmConfig`:
+who hears whom, the gains, the reference) is run B times, every run with its own true slip per
+robot and wheel, its own initial poses and its own mode per robot (adapting or not). Arrays are
+``(B, N, ...)`` with the robots in the model's order (leader first). Every robot's step is the
+nodes' own (:mod:`formation_core.steps`), on arrays over the runs; robots whose parameters are
+the same (gains, geometry, modes) are stepped together, so a swarm of one kind is stepped as one
+array. One tick of period h at t_k = k h, with exactly the timing of the ROS graph:
 
-1. every plant integrates [t_{k-1}, t_k] under its held wheel command; the reference robot, the
-   same in every run, is integrated once for all;
-2. every observer that has started steps to t_k from what was stamped t_{k-1}; one that has not
-   starts from the mean of what it hears. Who hears whom at which tick depends only on the
-   topology, so it is the same in every run;
-3. every controller answers with a command held over [t_k, t_{k+1}] (half a period ahead with ZOH
-   compensation, from its second command on) and, from its second command on, adapts its slip
-   estimate with the period that ended.
+1. every plant integrates [t_{k-1}, t_k] under its held wheel command and reports odometry at
+   t_k (pose, and the twist of that last interval); the reference robot, the same in every run,
+   is integrated once for all;
+2. every observer that has started steps to t_k from what was stamped t_{k-1} (neighbours'
+   estimates, the leader's odometry if pinned; the leader's acceleration is the difference of
+   its last two); one that has heard nothing yet waits, and starts from the mean of what it
+   hears. Who hears whom at which tick depends only on the topology, so it is the same in every
+   run;
+3. every controller answers odometry(t_k) with a command held over [t_k, t_{k+1}], evaluated half
+   a period ahead with ZOH compensation (not on its first command, whose period it cannot know
+   yet), and from its second command on updates its slip estimate with the period that ended.
 
-Two differences from :func:`~formation_core.swarm_model.simulate_swarm`, both at the level of
-rounding: the plant, whose slip is constant here, moves along one exact arc per control period
-rather than along ``plant_substep_s`` pieces of it (``exact_substeps=True`` restores those), and a
-batch's weighted sums over an observer's sources are accumulated source by source where one
-robot's are BLAS products (fused multiply-adds).
+The plant moves along one exact arc per control period where its slip is constant (the sim
+node's ``plant_substep_s`` pieces of that arc with ``exact_substeps=True``: only rounding
+differs), and in ``plant_substep_s`` pieces, sampling the slip at each one's start as the sim
+does, wherever a robot's slip varies (a ramp, patches: the same field in every run).
+
+What the tick does not do that a node does: restart an observer whose estimate turned
+non-finite (a node's observer does, :func:`formation_core.steps.observe`; here the estimate
+stays non-finite, and so do the metrics of that run).
 
 Per run it gives the metrics of SPEC 6 that ``swarm report`` computes from a bag: the leader's
 tracking RMSE and the pooled formation RMSE of the followers (whole run and after 10 s), and the
@@ -45,8 +53,8 @@ from formation_core import metrics
 from formation_core.adaptation import SlipEvidence
 from formation_core.angles import stack_last
 from formation_core.follower import FollowerMode, target_of
-from formation_core.kinematics import ConstantSlip, integrate_pose, plant_wheels
-from formation_core.leader import LeaderMode
+from formation_core.kinematics import ConstantSlip, SlipField, WheelGeometry, integrate_pose, plant_wheels
+from formation_core.leader import LeaderMode, adapts, lateral_weight, lyapunov_v2
 from formation_core.observer import (
     EstimateArrays,
     carry,
@@ -56,8 +64,8 @@ from formation_core.observer import (
     printed_update,
 )
 from formation_core.profiles import integrate_reference
-from formation_core.steps import follower_step, leader_step
-from formation_core.swarm_model import RobotConfig, SwarmConfig
+from formation_core.scenario import RobotConfig, SwarmConfig
+from formation_core.steps import ControllerStep, follower_step, leader_step
 from formation_core.topology import Role
 
 FloatArray = NDArray[np.float64]
@@ -76,10 +84,15 @@ class BatchRuns:
 
     config: the scenario; every robot parameter not listed here is the config's.
     slip (B, N, 2): true slip ratios (left, right) of every robot in every run.
-    adaptive (B, N) bool: adaptive (True) or fixed (False) mode of every robot in every run (the
-    leader's adaptive mode is the reversible law, whatever mode the config names).
+    adaptive (B, N) bool: whether every robot adapts its slip estimate in every run (the config's
+    modes by default). A robot that does not adapt believes mu_hat = 1 (the ``fixed`` modes),
+    except an ``open_loop`` leader, which keeps its initial estimate. The leader's law is the
+    config's: the reversible law for ``adaptive`` and ``fixed``, the printed one for ``paper``
+    and ``paper_fixed``, none for ``open_loop``.
     initial_pose (B, N, 3): x [m], y [m], theta [rad] of every robot in every run.
     Robots are in :attr:`names` order: the leader first, then the followers as in the config.
+    A robot whose slip varies in the config (a ramp, patches) has that field in every run; its
+    ``slip`` is then the field's value at t = 0 at its initial pose (:func:`nominal_slip`).
     """
 
     config: SwarmConfig
@@ -160,7 +173,7 @@ def runs_of(
         except ValueError:
             raise BatchError(f"{name}: shape {np.shape(source)} does not broadcast to {shape}") from None
 
-    base_slip = [_constant_slip(r) for r in robots] if slip is None else []
+    base_slip = [nominal_slip(r) for r in robots] if slip is None else []
     base_mode = [_adaptive_mode(r) for r in robots] if adaptive is None else []
     return BatchRuns(
         config,
@@ -199,44 +212,76 @@ def monte_carlo(
     return BatchRuns(runs.config, slip, np.repeat(runs.adaptive, samples, axis=0), pose)
 
 
-def _constant_slip(r: RobotConfig) -> tuple[float, float]:
-    if not isinstance(r.slip, ConstantSlip):
-        raise BatchError(f"{r.name}: slip {type(r.slip).__name__}: the batch core models constant "
-                         "slip only (give each run's slip)")
-    return r.slip.left, r.slip.right
+def nominal_slip(r: RobotConfig) -> tuple[float, float]:
+    """A robot's slip in :attr:`BatchRuns.slip`: its constant slip, or its field's value at t = 0
+    at its initial pose (the field itself is what the batch integrates)."""
+    left, right = r.slip.ratios(0.0, r.initial_pose[0], r.initial_pose[1])
+    return float(left), float(right)
 
 
 def _adaptive_mode(r: RobotConfig) -> bool:
     if r.role is Role.LEADER:
-        if r.leader_mode not in (LeaderMode.ADAPTIVE, LeaderMode.FIXED):
-            raise BatchError(f"{r.name}: leader mode {r.leader_mode.value!r}: the batch core runs "
-                             "adaptive and fixed only")
-        return r.leader_mode is LeaderMode.ADAPTIVE
+        return adapts(r.leader_mode)
     return r.follower_mode is FollowerMode.ADAPTIVE
+
+
+def law_of(mode: LeaderMode) -> LeaderMode:
+    """The law a leader mode runs, whether it adapts or not (:attr:`BatchRuns.adaptive` says)."""
+    if mode in (LeaderMode.PAPER, LeaderMode.PAPER_FIXED):
+        return LeaderMode.PAPER
+    return LeaderMode.OPEN_LOOP if mode is LeaderMode.OPEN_LOOP else LeaderMode.ADAPTIVE
+
+
+Group = tuple[NDArray[np.intp], RobotConfig]  # robots stepped together, and one of them
+
+# what followers stepped together share: their controller's and their observer's parameters
+CONTROLLER_KEYS = ("follower_gains", "geometry", "zoh_compensation", "offset_frame",
+                   "adaptation_max_error_m", "identifier")
+OBSERVER_KEYS = ("observer_gains", "delay_aware")
 
 
 @dataclass(frozen=True)
 class BatchLayout:
-    """What the batch shares: one leader, F followers with one set of gains, who hears whom."""
+    """What the runs share: one leader, F followers, who hears whom, and which robots are stepped
+    together (the same parameters: one group each when the swarm is of one kind)."""
 
     leader: RobotConfig
     followers: list[RobotConfig]
     sources: NDArray[np.intp]  # (F, S): node index (0 leader, 1 + f follower f) of each source
     weights: FloatArray  # (F, S): a_ij, a_i0; zero for padding
     offsets: FloatArray  # (F, 2)
+    leader_law: LeaderMode = LeaderMode.ADAPTIVE  # law_of(the leader's mode)
+    controllers: tuple[Group, ...] = ()  # followers (indices into followers) by CONTROLLER_KEYS
+    observers: tuple[Group, ...] = ()  # followers by OBSERVER_KEYS
+    plants: tuple[tuple[NDArray[np.intp], WheelGeometry], ...] = ()  # robots by geometry
+    varying: tuple[tuple[int, SlipField], ...] = ()  # robots whose slip is not constant
+
+    def uniform(self) -> str:
+        """Why the swarm is not of one kind (one geometry, one set of follower parameters,
+        constant slip), or "" if it is: what the compiled kernel needs."""
+        if self.varying:
+            names = ", ".join([self.leader, *self.followers][j].name for j, _ in self.varying)
+            return f"the slip of {names} varies (a ramp or patches)"
+        for groups, what in ((self.plants, "wheel geometries"), (self.controllers, "controllers"),
+                             (self.observers, "observers")):
+            if len(groups) > 1:
+                return f"the robots have {len(groups)} different {what}"
+        return ""
+
+
+def _groups(robots: Sequence[RobotConfig], keys: Sequence[str]) -> tuple[Group, ...]:
+    """``robots`` grouped by the values of ``keys``, in order of first appearance."""
+    found: dict[str, list[int]] = {}
+    for k, r in enumerate(robots):
+        found.setdefault(repr([getattr(r, key) for key in keys]), []).append(k)
+    return tuple((np.array(members, dtype=np.intp), robots[members[0]])
+                 for members in found.values())
 
 
 def layout(config: SwarmConfig) -> BatchLayout:
     """The :class:`BatchLayout` of ``config``; :class:`BatchError` for what the batch cannot run."""
     robots = ordered_robots(config)
     leader, followers = robots[0], robots[1:]
-    if config.reference_profile is None:
-        raise BatchError("the batch core needs a reference profile for the leader")
-    _same(robots, "geometry", "every robot")
-    if followers:
-        for name in ("follower_gains", "observer_gains", "zoh_compensation", "offset_frame",
-                     "delay_aware", "adaptation_max_error_m", "identifier"):
-            _same(followers, name, "every follower")
     index = {r.name: k for k, r in enumerate(robots)}
     lists = []
     for f, r in enumerate(followers, start=1):
@@ -251,16 +296,21 @@ def layout(config: SwarmConfig) -> BatchLayout:
         for s, (j, w) in enumerate(heard):
             sources[f, s], weights[f, s] = j, w
     offsets = np.array([r.offset for r in followers], dtype=float).reshape(len(followers), 2)
-    return BatchLayout(leader, followers, sources, weights, offsets)
+    plants = tuple((members, r.geometry) for members, r in _groups(robots, ("geometry",)))
+    varying = tuple((k, r.slip) for k, r in enumerate(robots) if not isinstance(r.slip, ConstantSlip))
+    return BatchLayout(leader, followers, sources, weights, offsets, law_of(leader.leader_mode),
+                       _groups(followers, CONTROLLER_KEYS), _groups(followers, OBSERVER_KEYS),
+                       plants, varying)
 
 
-
-
-def _same(robots: Sequence[RobotConfig], name: str, who: str) -> None:
-    values = {repr(getattr(r, name)) for r in robots}
-    if len(values) > 1:
-        raise BatchError(f"{name} differs between robots ({', '.join(r.name for r in robots)}): "
-                         f"the batch core needs one for {who}")
+def _among(members: NDArray[np.intp], chosen: NDArray[np.intp], everyone: int) -> Any:
+    """The columns of a group's ``members`` among ``chosen`` (sorted indices of ``everyone``
+    followers): a slice of all when the group is everyone and all are chosen (no copies then);
+    None when none of the group is chosen."""
+    if members.size == everyone:
+        return slice(None) if chosen.size == everyone else chosen
+    cols = np.intersect1d(members, chosen, assume_unique=True)
+    return cols if cols.size else None
 
 
 def _take(e: EstimateArrays, cols: Any) -> EstimateArrays:
@@ -417,7 +467,14 @@ class BatchStepper:
         B, F = runs.runs, len(self.layout.followers)
         N = F + 1
         self.record = record
-        self.substep_s = config.plant_substep_s if exact_substeps else self.period_s
+        varying = self.layout.varying
+        for j, _ in varying:
+            robot = [self.layout.leader, *self.layout.followers][j]
+            if not np.all(runs.slip[:, j] == nominal_slip(robot)):
+                raise BatchError(f"{robot.name}: its slip varies (a ramp or patches), the same in "
+                                 "every run: per-run slip is for constant slip only")
+        # varying slip is sampled as the sim samples it, at the start of each substep
+        self.substep_s = config.plant_substep_s if exact_substeps or varying else self.period_s
         self.reference_pose, self.reference_velocity = _reference(config, self.ticks)
         self.slip = _robot_major((B, N, 2))
         self.slip[...] = runs.slip
@@ -429,10 +486,44 @@ class BatchStepper:
             self.recorded = {
                 "pose": np.empty((B, n, N, 3)), "twist": np.empty((B, n, N, 2)),
                 "slip_estimate": np.empty((B, n, N, 2)), "estimate": np.full((B, n, N, 5), np.nan),
-                "offset_world": np.zeros((B, n, N, 2)), "reference_pose": self.reference_pose}
+                "offset_world": np.zeros((B, n, N, 2)), "reference_pose": self.reference_pose,
+                "reference_velocity": self.reference_velocity,
+                "lyapunov_v2": np.full((B, n), np.nan), "lyapunov_v1_rate": np.full((B, n), np.nan)}
 
-    def _true_slip(self, t: float, x: Any, y: Any) -> FloatArray:
-        return self.slip
+    def true_slip(self, robots: NDArray[np.intp] | None) -> Any:
+        """The slip field of ``robots`` (all: None) as the plants' integrator takes it:
+        ``(t, x, y) -> (B, M, 2)`` true ratios, x and y (B, M)."""
+        constant = self.slip if robots is None else self.slip[:, robots]
+        where = list(range(constant.shape[1])) if robots is None else list(robots)
+        varying = [(where.index(j), f) for j, f in self.layout.varying if j in where]
+        if not varying:
+            return lambda _t, _x, _y: constant
+
+        def ratios(t: float, x: Any, y: Any) -> FloatArray:
+            out = np.array(constant)
+            for m, slip_field in varying:
+                for b in range(out.shape[0]):
+                    out[b, m] = slip_field.ratios(t, float(x[b, m]), float(y[b, m]))
+            return out
+
+        return ratios
+
+    def _plants(self, t_prev: float, t: float) -> None:
+        """Step 1: every plant from t_prev to t, robots of one geometry together."""
+        state = self.state
+        if len(self.layout.plants) == 1:
+            state.pose, v, w = integrate_pose(state.pose, state.twist[..., 0], state.twist[..., 1],
+                                              state.wheels, self.true_slip(None),
+                                              self.layout.plants[0][1], t_prev, t, self.substep_s)
+            state.twist = stack_last(v, w)
+            return
+        pose, twist = _copy(state.pose), _copy(state.twist)
+        for robots, geometry in self.layout.plants:
+            p, v, w = integrate_pose(state.pose[:, robots], state.twist[:, robots, 0],
+                                     state.twist[:, robots, 1], state.wheels[:, robots],
+                                     self.true_slip(robots), geometry, t_prev, t, self.substep_s)
+            pose[:, robots], twist[:, robots] = p, stack_last(v, w)
+        state.pose, state.twist = pose, twist
 
     def step(self, k: int) -> None:
         """Tick k: plants, observers, controllers, metrics."""
@@ -442,10 +533,7 @@ class BatchStepper:
         t, t_prev = k * h, (k - 1) * h
         # 1. plants to t
         if k > 0:
-            state.pose, v, w = integrate_pose(state.pose, state.twist[..., 0], state.twist[..., 1],
-                                              state.wheels, self._true_slip, lay.leader.geometry,
-                                              t_prev, t, self.substep_s)
-            state.twist = stack_last(v, w)
+            self._plants(t_prev, t)
         # 2. observers to t from what was stamped t - h, then the leader's odometry at t
         if lay.followers:
             state.estimate, now_started = _observe(state, lay, t - t_prev)
@@ -457,8 +545,12 @@ class BatchStepper:
             _record(rec, k, state)
         # 3. controllers
         wheels = _robot_major((B, N, 2))
-        wheels[:, 0] = _command_leader(state, lay, self.reference_pose[k], self.reference_velocity,
-                                       k, h, adaptive[:, 0])
+        if self.runs.config.reference_profile is not None:  # else the leader stands
+            step = _command_leader(state, lay, self.reference_pose[k], self.reference_velocity,
+                                   k, h, adaptive[:, 0])
+            wheels[:, 0] = plant_wheels(step.v_command, step.omega_command, lay.leader.geometry)
+            if self.record and step.law is not None:
+                self._lyapunov(k, step)
         commanded = np.flatnonzero(state.started)
         if commanded.size:
             _command_followers(state, lay, wheels, commanded, h, adaptive[:, 1:])
@@ -467,6 +559,20 @@ class BatchStepper:
             rec["offset_world"][:, k, 1:] = state.offset_world
             rec["slip_estimate"][:, k] = state.mu_hat  # the estimates tick k commanded with
         self.metrics.add(k, state.pose, self.reference_pose[k], state.offset_world, state.started)
+
+    def _lyapunov(self, k: int, step: ControllerStep) -> None:
+        """The leader's V2 (with its true slip) and dV1/dt at tick k, as recorded."""
+        lay, t = self.layout, k * self.period_s
+        gains = lay.leader.leader_gains
+        assert gains is not None and step.law is not None
+        v_r = self.reference_velocity[k, 0]
+        v_r_dot = 0.0 if k == 0 else (v_r - self.reference_velocity[k - 1, 0]) / self.period_s
+        kappa = lateral_weight(v_r, v_r_dot, gains, lay.leader_law)[0]
+        x, y = self.state.pose[:, :1, 0], self.state.pose[:, :1, 1]
+        mu_true = self.true_slip(np.array([0], dtype=np.intp))(t, x, y)[:, 0]
+        self.recorded["lyapunov_v2"][:, k] = lyapunov_v2(step.error, kappa, step.slip_estimate,
+                                                         mu_true, gains.adaptation_gain)
+        self.recorded["lyapunov_v1_rate"][:, k] = step.law.lyapunov_v1_rate
 
     def steady(self, k: int) -> bool:
         """Whether tick k and every later one perform the same operations: every observer runs,
@@ -493,11 +599,13 @@ def _reference(config: SwarmConfig, n: int) -> tuple[FloatArray, FloatArray]:
     """Pose and (v_r, omega_r) of R_r at every tick: the same in every run, integrated once, as
     the model integrates it."""
     profile = config.reference_profile
-    assert profile is not None
     h = 1.0 / config.rate_hz
     pose = np.empty((n, 3))
     velocity = np.zeros((n, 2))
     current = np.asarray(config.reference_pose, dtype=float)
+    if profile is None:  # no reference: R_r stands where it starts
+        pose[:] = current
+        return pose, velocity
     for k in range(n):
         t = k * h
         if k > 0:
@@ -513,8 +621,9 @@ def _initial_state(runs: BatchRuns, lay: BatchLayout) -> BatchState:
     pose = _robot_major((B, N, 3))
     pose[...] = runs.initial_pose
     mu_hat = _robot_major((B, N, 2))
-    for k, r in enumerate([lay.leader, *lay.followers]):  # fixed mode believes mu = 1
-        mu_hat[:, k] = np.where(runs.adaptive[:, k], r.initial_slip_estimate, 1.0)[:, None]
+    for k, r in enumerate([lay.leader, *lay.followers]):  # fixed modes believe mu = 1
+        keeps = k == 0 and lay.leader_law is LeaderMode.OPEN_LOOP  # its initial estimate
+        mu_hat[:, k] = np.where(runs.adaptive[:, k] | keeps, r.initial_slip_estimate, 1.0)[:, None]
     estimate = EstimateArrays(_robot_major((B, F, 3)), _robot_major((B, F, 3)),
                               *(_robot_major((B, F)) for _ in range(4)))
     identifying = lay.leader.identifier is not None or any(
@@ -547,51 +656,53 @@ def _record(rec: dict[str, FloatArray], k: int, state: BatchState) -> None:
 
 
 def _command_leader(state: BatchState, lay: BatchLayout, pose_ref: FloatArray, ref_vel: FloatArray,
-                    k: int, h: float, adaptive: BoolArray) -> FloatArray:
-    """The leader's wheel command at tick k; adapts its slip estimate from its second command."""
+                    k: int, h: float, adaptive: BoolArray) -> ControllerStep:
+    """The leader's step at tick k; adapts its slip estimate from its second command."""
     leader = lay.leader
     gains = leader.leader_gains
     assert gains is not None
     v_r, w_r = ref_vel[k]
     # as the node: v_r' is the backward difference of the last two reference samples
     v_r_dot = 0.0 if k == 0 else (v_r - ref_vel[k - 1, 0]) / h
-    # fixed and adaptive share the law; fixed runs just do not adapt (and believe mu = 1)
+    # a mode and its fixed variant share the law; fixed runs just do not adapt (and believe mu = 1)
     step = leader_step(
         state.mu_hat[:, 0], state.pose[:, 0], state.twist[:, 0, 0], state.twist[:, 0, 1], pose_ref,
-        v_r, w_r, v_r_dot, gains=gains, mode=LeaderMode.ADAPTIVE, geometry=leader.geometry,
+        v_r, w_r, v_r_dot, gains=gains, mode=lay.leader_law, geometry=leader.geometry,
         horizon_s=0.5 * h if leader.zoh_compensation and k > 0 else 0.0,
         dt_s=h if k > 0 else 0.0, adapt=adaptive, identify=leader.identifier,
         evidence=_evidence_of(state.evidence, 0))
     state.mu_hat[:, 0] = step.next_slip_estimate
     _put_evidence(state.evidence, 0, step.evidence)
-    return plant_wheels(step.v_command, step.omega_command, leader.geometry)
+    return step
 
 
 def _command_followers(state: BatchState, lay: BatchLayout, wheels: FloatArray, commanded: NDArray[np.intp],
                        h: float, adaptive: BoolArray) -> None:
-    """Wheel commands of the followers that have an estimate; each adapts its slip estimate from
-    its second command on."""
-    first = lay.followers[0]
-    gains, frame = first.follower_gains, first.offset_frame
-    assert gains is not None
-    everyone = commanded.size == len(lay.followers)
-    cols: Any = slice(None) if everyone else commanded
-    e = state.estimate if everyone else _take(state.estimate, cols)
-    tx, ty, tth, tv, tw, ox, oy = target_of(
-        e.pose[..., 0], e.pose[..., 1], e.pose[..., 2], e.v, e.omega, e.v_rate, e.omega_rate,
-        lay.offsets[cols, 0], lay.offsets[cols, 1], frame)
-    state.offset_world[:, cols] = stack_last(ox, oy)
-    twist = state.twist[:, 1:][:, cols]
-    stepped = state.stepped[commanded]  # from a follower's second command: ahead, and adapting
-    step = follower_step(
-        state.mu_hat[:, 1:][:, cols], state.pose[:, 1:][:, cols], twist[..., 0], twist[..., 1],
-        stack_last(tx, ty, tth), tv, tw, gains=gains, mode=FollowerMode.ADAPTIVE,
-        geometry=first.geometry, horizon_s=np.where(stepped & first.zoh_compensation, 0.5 * h, 0.0),
-        dt_s=h, adapt=adaptive[:, cols] & stepped, max_error_m=first.adaptation_max_error_m,
-        identify=first.identifier, evidence=_evidence_of(state.evidence, 1 + commanded))
-    wheels[:, 1:][:, cols] = plant_wheels(step.v_command, step.omega_command, first.geometry)
-    state.mu_hat[:, 1:][:, cols] = step.next_slip_estimate
-    _put_evidence(state.evidence, 1 + commanded, step.evidence)
+    """Wheel commands of the followers that have an estimate, group by group; each adapts its
+    slip estimate from its second command on."""
+    for members, first in lay.controllers:
+        cols = _among(members, commanded, len(lay.followers))
+        if cols is None:
+            continue
+        which = commanded if isinstance(cols, slice) else cols
+        gains, frame = first.follower_gains, first.offset_frame
+        assert gains is not None
+        e = state.estimate if isinstance(cols, slice) else _take(state.estimate, cols)
+        tx, ty, tth, tv, tw, ox, oy = target_of(
+            e.pose[..., 0], e.pose[..., 1], e.pose[..., 2], e.v, e.omega, e.v_rate, e.omega_rate,
+            lay.offsets[cols, 0], lay.offsets[cols, 1], frame)
+        state.offset_world[:, cols] = stack_last(ox, oy)
+        twist = state.twist[:, 1:][:, cols]
+        stepped = state.stepped[which]  # from a follower's second command: ahead, and adapting
+        step = follower_step(
+            state.mu_hat[:, 1:][:, cols], state.pose[:, 1:][:, cols], twist[..., 0], twist[..., 1],
+            stack_last(tx, ty, tth), tv, tw, gains=gains, mode=FollowerMode.ADAPTIVE,
+            geometry=first.geometry, horizon_s=np.where(stepped & first.zoh_compensation, 0.5 * h, 0.0),
+            dt_s=h, adapt=adaptive[:, cols] & stepped, max_error_m=first.adaptation_max_error_m,
+            identify=first.identifier, evidence=_evidence_of(state.evidence, 1 + which))
+        wheels[:, 1:][:, cols] = plant_wheels(step.v_command, step.omega_command, first.geometry)
+        state.mu_hat[:, 1:][:, cols] = step.next_slip_estimate
+        _put_evidence(state.evidence, 1 + which, step.evidence)
     state.stepped[commanded] = True
 
 
@@ -625,9 +736,6 @@ def _observe(state: BatchState, lay: BatchLayout, h: float) -> tuple[EstimateArr
     starting = np.flatnonzero(~started & heard)
     if not running.size and not starting.size:
         return est, started
-    first = lay.followers[0]
-    gains = first.observer_gains
-    assert gains is not None
     B, F = est.v.shape
     src = EstimateArrays(_robot_major((B, F + 1, 3)), _robot_major((B, F + 1, 3)),
                          *(_robot_major((B, F + 1)) for _ in range(4)))
@@ -638,10 +746,14 @@ def _observe(state: BatchState, lay: BatchLayout, h: float) -> tuple[EstimateArr
             node[:, 0] = lead
     later = carry(src, h)  # every source carried to t once, for all who hear it
     new = EstimateArrays(*(_copy(a) for a in est)) if starting.size else est
-    if running.size:
-        everyone = running.size == F
-        cols: Any = slice(None) if everyone else running
+    for members, first in lay.observers if running.size else ():
+        cols = _among(members, running, F)
+        if cols is None:
+            continue
+        everyone = isinstance(cols, slice)
         own = est if everyone else _take(est, cols)
+        gains = first.observer_gains
+        assert gains is not None
         if first.delay_aware:
             stepped = observer_update(own, weights[cols], _gather(src, lay.sources[cols]),
                                       _gather(later, lay.sources[cols]), gains, h)

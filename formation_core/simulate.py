@@ -10,7 +10,8 @@ from formation_core.adaptation import IdentifierGains
 from formation_core.kinematics import ConstantSlip, SlipField, WheelGeometry
 from formation_core.leader import LeaderGains, LeaderMode
 from formation_core.profiles import VelocityProfile
-from formation_core.swarm_model import RobotConfig, SwarmConfig, simulate_swarm
+from formation_core.scenario import RobotConfig, SwarmConfig
+from formation_core.swarm_model import simulate_swarm
 from formation_core.topology import Role
 
 

@@ -15,8 +15,8 @@ from formation_core.kinematics import ConstantSlip
 from formation_core.leader import LeaderGains, LeaderMode
 from formation_core.observer import ObserverGains
 from formation_core.safety import SafetyError, SafetyParams
+from formation_core.scenario import ModelError, RobotConfig, SwarmConfig
 from formation_core.slip import VaryingSlip
-from formation_core.swarm_model import ModelError, RobotConfig, SwarmConfig
 from formation_core.topology import Driver, RobotSpec, Role, Sensing, Topology
 
 DEFAULTS_FILE = Path(__file__).with_name("defaults.yaml")

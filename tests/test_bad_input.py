@@ -29,8 +29,8 @@ from hypothesis import strategies as st
 
 from bringup_scripts import cli
 from bringup_scripts.bringup import plan, topology_file
-from formation_core.swarm_model import ModelError
 from bringup_scripts.bringup.topology_parser import parse_topology
+from formation_core.scenario import ModelError
 from formation_core.topology import Topology, TopologyError
 from swarm_ros.params import SET_BY_TOPOLOGY, swarm_config
 

@@ -21,7 +21,8 @@ from formation_core.batch import BatchError, monte_carlo, runs_of, simulate_batc
 from formation_core.follower import FollowerMode, OffsetFrame
 from formation_core.kinematics import ConstantSlip
 from formation_core.leader import LeaderMode
-from formation_core.swarm_model import SwarmConfig, SwarmRun, simulate_swarm
+from formation_core.scenario import SwarmConfig
+from formation_core.swarm_model import SwarmRun, simulate_swarm
 from swarm_ros.params import swarm_config
 
 RECORDED = ("pose", "twist", "slip_estimate", "estimate", "offset_world")
@@ -52,71 +53,112 @@ def assert_run_equal(batch: dict[str, np.ndarray], run: int, model: SwarmRun, at
             np.testing.assert_allclose(got, want, rtol=0.0, atol=atol, err_msg=key)
 
 
-# (a) a batch of one is the model
+# (a) every run of a batch is its own model run: the model is the tick for one run, the batch
+# the same tick over a run axis; tests/test_swarm_graph.py holds the model to the graph
 
 
-def test_leader_alone_is_the_model_bit_for_bit() -> None:
-    cfg = config("leader.yaml")
-    batch = simulate_batch(runs_of(cfg), 10.0, record=True, exact_substeps=True)
-    assert_run_equal(batch.recorded, 0, simulate_swarm(cfg, 10.0), atol=0.0)
+def _run_of(cfg: SwarmConfig, slip: np.ndarray, adaptive: np.ndarray, pose: np.ndarray) -> SwarmConfig:
+    """``cfg`` with one run's slip, modes and initial poses (config order: leader first)."""
+    robots = []
+    for k, r in enumerate(cfg.robots):
+        r = dataclasses.replace(r, slip=ConstantSlip(*slip[k]),
+                                initial_pose=(pose[k, 0], pose[k, 1], pose[k, 2]))
+        if r.leader_gains:
+            adapting = {LeaderMode.ADAPTIVE: LeaderMode.ADAPTIVE, LeaderMode.FIXED: LeaderMode.ADAPTIVE,
+                        LeaderMode.PAPER: LeaderMode.PAPER, LeaderMode.PAPER_FIXED: LeaderMode.PAPER}
+            fixed = {LeaderMode.ADAPTIVE: LeaderMode.FIXED, LeaderMode.PAPER: LeaderMode.PAPER_FIXED}
+            mode = adapting[r.leader_mode] if adaptive[k] else fixed[adapting[r.leader_mode]]
+            robots.append(dataclasses.replace(r, leader_mode=mode))
+        else:
+            robots.append(dataclasses.replace(r, follower_mode=FollowerMode(
+                "adaptive" if adaptive[k] else "fixed")))
+    return dataclasses.replace(cfg, robots=tuple(robots))
 
 
-@pytest.mark.parametrize("name", ["triangle.yaml", "pentagon.yaml", "wedge8.yaml"])
-def test_a_swarm_in_a_batch_of_one_is_the_model_bit_for_bit(name: str) -> None:
-    """With the plant in the model's substeps, observers, controllers and plants give one robot
-    and a batch the same bits: the observer's law runs on floats for one robot and on arrays for
-    a batch through one implementation, its sums over sources added in the same order."""
-    cfg = config(name)
-    batch = simulate_batch(runs_of(cfg), 10.0, record=True, exact_substeps=True)
-    assert_run_equal(batch.recorded, 0, simulate_swarm(cfg, 10.0), atol=0.0)
-
-
-def test_triangle_batch_of_one_in_one_arc_is_the_model() -> None:
-    """In one arc per period (the default) only the plant's rounding differs: measured 3.3e-13
-    here, 2.2e-11 on leader.yaml's 3 m/s leader."""
-    cfg = config("triangle.yaml")
-    batch = simulate_batch(runs_of(cfg), 10.0, record=True)
-    assert_run_equal(batch.recorded, 0, simulate_swarm(cfg, 10.0), atol=1e-10)
-
-
-@pytest.mark.parametrize("variant", ["printed observer", "leader-frame offsets", "pentagon"])
-def test_other_laws_and_graphs_in_a_batch_of_one_are_the_model(variant: str) -> None:
+@pytest.mark.parametrize("variant", ["triangle", "printed observer", "leader-frame offsets",
+                                     "pentagon", "paper leader"])
+def test_every_run_of_a_batch_is_its_own_model_run(variant: str) -> None:
+    """Per-run slip, modes and initial poses reach the right run and robot, on every path of the
+    tick (the printed observer, leader-frame offsets, pinned followers hearing three sources,
+    the printed leader law): three runs stepped together give each one's model run, bit for bit."""
     if variant == "printed observer":
         cfg = config("triangle.yaml", delay_aware=False)
     elif variant == "pentagon":
-        cfg = config("pentagon.yaml")  # pinned followers hearing three sources
+        cfg = config("pentagon.yaml")
+    elif variant == "paper leader":
+        cfg = config("triangle.yaml")
+        paper = dataclasses.replace(cfg.robots[0], leader_mode=LeaderMode.PAPER)
+        cfg = dataclasses.replace(cfg, robots=(paper, *cfg.robots[1:]))
     else:
         cfg = config("triangle.yaml")
+    if variant == "leader-frame offsets":
         cfg = dataclasses.replace(cfg, robots=tuple(
             dataclasses.replace(r, offset_frame=OffsetFrame.LEADER) for r in cfg.robots))
-    batch = simulate_batch(runs_of(cfg), 4.0, record=True)
-    # one arc per period against the model's substeps: rounding only, which the slip identifier
-    # reads straight from the pose increments (3.5e-10 measured on leader-frame offsets)
-    assert_run_equal(batch.recorded, 0, simulate_swarm(cfg, 4.0), atol=2e-9)
-
-
-def test_every_run_of_a_batch_is_its_own_model_run() -> None:
-    """Per-run slip, modes and initial poses reach the right run and robot."""
-    cfg = config("triangle.yaml")
+    assert cfg.robots[0].leader_gains is not None  # the leader first in the config, as in the batch
     base = runs_of(cfg, 3)
     rng = np.random.default_rng(4)
     slip = rng.uniform(1.0, 2.0, base.slip.shape)
-    adaptive = np.array([[True, True, False, True], [False, False, False, False],
-                         [True, False, True, True]])
+    adaptive = rng.uniform(size=base.adaptive.shape) < 0.6
+    adaptive[1] = False
     pose = base.initial_pose + rng.normal(0.0, 0.1, base.initial_pose.shape)
     runs = runs_of(cfg, 3, slip=slip, adaptive=adaptive, initial_pose=pose)
     batch = simulate_batch(runs, 3.0, record=True)
     for b in range(3):
-        robots = []
-        for k, r in enumerate(cfg.robots):  # config order: leader first here, as in the batch
-            mode = "adaptive" if adaptive[b, k] else "fixed"
-            r = dataclasses.replace(r, slip=ConstantSlip(*slip[b, k]),
-                                    initial_pose=(pose[b, k, 0], pose[b, k, 1], pose[b, k, 2]))
-            robots.append(dataclasses.replace(r, leader_mode=LeaderMode(mode)) if r.leader_gains
-                          else dataclasses.replace(r, follower_mode=FollowerMode(mode)))
-        model = simulate_swarm(dataclasses.replace(cfg, robots=tuple(robots)), 3.0)
-        assert_run_equal(batch.recorded, b, model, atol=1e-10)
+        model = simulate_swarm(_run_of(cfg, slip[b], adaptive[b], pose[b]), 3.0)
+        assert_run_equal(batch.recorded, b, model, atol=0.0)
         assert batch.names == model.names
+    assert not np.allclose(batch.recorded["pose"][0], batch.recorded["pose"][2])  # the runs differ
+
+
+def test_the_plant_in_substeps_is_the_same_arc() -> None:
+    """``exact_substeps`` cuts each period's arc into ``plant_substep_s`` pieces (the model, as
+    the sim with constant slip, takes the one arc): only rounding differs, measured 3.3e-13 on
+    the triangle, 2.2e-11 on leader.yaml's 3 m/s leader."""
+    for name in ("triangle.yaml", "leader.yaml"):
+        cfg = config(name)
+        batch = simulate_batch(runs_of(cfg), 10.0, record=True, exact_substeps=True)
+        assert_run_equal(batch.recorded, 0, simulate_swarm(cfg, 10.0), atol=1e-10)
+
+
+def _star(cfg: SwarmConfig) -> SwarmConfig:
+    """``cfg`` with every follower hearing the leader only: no follower depends on another."""
+    return dataclasses.replace(cfg, edges=tuple(("leader", r.name) for r in cfg.robots[1:]))
+
+
+def test_robots_of_different_kinds_each_get_their_own_parameters() -> None:
+    """A follower whose gains, observer and wheels differ from the others' is stepped apart from
+    them: on a star (no follower hears another) it moves as it would among followers like it,
+    and the others as they would without it."""
+    cfg = _star(config("triangle.yaml"))
+    f2 = cfg.robots[2]
+    assert f2.name == "f2" and f2.follower_gains and f2.observer_gains
+    other = dataclasses.replace(
+        f2, follower_gains=dataclasses.replace(f2.follower_gains, k1=0.5 * f2.follower_gains.k1),
+        observer_gains=dataclasses.replace(f2.observer_gains, alpha1=2.0 * f2.observer_gains.alpha1),
+        geometry=dataclasses.replace(f2.geometry, radius_m=1.2 * f2.geometry.radius_m))
+    mixed = dataclasses.replace(cfg, robots=(*cfg.robots[:2], other, *cfg.robots[3:]))
+    like_f2 = dataclasses.replace(cfg, robots=(cfg.robots[0], *(
+        dataclasses.replace(other, name=r.name, offset=r.offset, initial_pose=r.initial_pose,
+                            slip=r.slip) for r in cfg.robots[1:])))
+    run, alone, among = (simulate_swarm(c, 3.0) for c in (mixed, cfg, like_f2))
+    for key in RECORDED:
+        for k in (0, 1, 3):
+            np.testing.assert_array_equal(getattr(run, key)[:, k], getattr(alone, key)[:, k], err_msg=key)
+        np.testing.assert_array_equal(getattr(run, key)[:, 2], getattr(among, key)[:, 2], err_msg=key)
+    assert not np.allclose(run.pose[:, 2], alone.pose[:, 2])  # f2 did move otherwise
+
+
+def test_a_leader_without_a_reference_stands_and_open_loop_keeps_its_estimate() -> None:
+    cfg = config("triangle.yaml")
+    standing = simulate_swarm(dataclasses.replace(cfg, reference_profile=None), 2.0)
+    np.testing.assert_array_equal(standing.pose[:, 0], np.broadcast_to(standing.pose[0, 0], (101, 3)))
+    assert np.all(standing.twist[:, 0] == 0.0) and np.all(np.isnan(standing.lyapunov_v2))
+    leader = dataclasses.replace(cfg.robots[0], leader_mode=LeaderMode.OPEN_LOOP,
+                                 initial_slip_estimate=1.3)
+    run = simulate_swarm(dataclasses.replace(cfg, robots=(leader, *cfg.robots[1:])), 2.0)
+    assert np.all(run.slip_estimate[:, 0] == 1.3)
+    assert np.all(np.isnan(run.lyapunov_v2))  # no law ran
+    assert np.all(np.isfinite(run.estimate[-1, 1:]))
 
 
 # (b) the batch's metrics are the graph's
@@ -270,12 +312,15 @@ def test_per_run_parameters_of_the_wrong_shape_are_refused() -> None:
         runs_of(cfg, 0)
 
 
-def test_a_leader_mode_the_batch_does_not_run_is_refused() -> None:
-    cfg = config("leader.yaml")
-    paper = dataclasses.replace(cfg, robots=(dataclasses.replace(cfg.robots[0],
-                                                                 leader_mode=LeaderMode.PAPER),))
-    with pytest.raises(BatchError, match="leader mode 'paper': the batch core runs adaptive and fixed only"):
-        runs_of(paper)
+def test_per_run_slip_for_a_robot_whose_slip_varies_is_refused() -> None:
+    """patches.yaml's followers drive through slip patches: every run takes that field, and a
+    per-run slip (or a Monte Carlo perturbation of it) for them is refused in one line."""
+    cfg = config("patches.yaml")
+    for runs in (runs_of(cfg, 2, slip=1.3), monte_carlo(runs_of(cfg), 2, seed=1)):
+        with pytest.raises(BatchError) as refused:
+            simulate_batch(runs, 1.0)
+        assert "slip varies (a ramp or patches)" in str(refused.value)
+        assert "\n" not in str(refused.value)
 
 
 def test_monte_carlo_is_seeded_and_perturbs_every_copy() -> None:

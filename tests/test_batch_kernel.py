@@ -10,6 +10,7 @@ The laws must not know the engine: formation_core imports none of it.
 from __future__ import annotations
 
 import ast
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -141,6 +142,24 @@ def test_the_printed_observer_keeps_numpy() -> None:
     assert result.engine == "numpy" and "printed observer" in result.engine_note
     with pytest.raises(BatchError, match="printed observer"):
         simulate_batch(runs, 2.0, engine="compiled")
+
+
+def test_a_swarm_of_two_kinds_or_with_varying_slip_keeps_numpy() -> None:
+    """The kernel steps a swarm of one kind with constant slip; numpy steps the others (and says
+    so), with the same result as engine numpy."""
+    cfg = config("triangle.yaml")
+    f2 = cfg.robots[2]
+    assert f2.follower_gains is not None
+    slower = dataclasses.replace(f2, follower_gains=dataclasses.replace(f2.follower_gains, k1=0.5))
+    mixed = dataclasses.replace(cfg, robots=(*cfg.robots[:2], slower, *cfg.robots[3:]))
+    for scenario, said in ((mixed, "2 different controllers"), (config("patches.yaml"), "varies")):
+        runs = runs_of(scenario, 2)
+        result = simulate_batch(runs, 1.0)
+        assert result.engine == "numpy" and said in result.engine_note, result.engine_note
+        numpy_only = simulate_batch(runs, 1.0, engine="numpy")
+        np.testing.assert_array_equal(result.leader_rmse_m, numpy_only.leader_rmse_m)
+        with pytest.raises(BatchError, match="the compiled kernel steps a swarm of one kind"):
+            simulate_batch(runs, 1.0, engine="compiled")
 
 
 def test_an_unknown_engine_is_refused() -> None:

@@ -2,10 +2,11 @@
 
 A topology's slip ramps and patches reach the model's plants (as the sim's VaryingSlip); sensing
 faults, link faults and external drivers, which the model does not simulate, are refused with one
-ModelError; the batch core, which takes constant slip only, refuses varying slip with a BatchError.
+ModelError; the batch runs varying slip run by run (per-run slip for it is refused: tests/test_batch.py).
 """
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -14,10 +15,11 @@ import yaml
 
 from bringup_scripts.bringup import topology_file
 from bringup_scripts.report import tables
-from formation_core.batch import BatchError, runs_of
+from formation_core.batch import runs_of, simulate_batch
 from formation_core.kinematics import ConstantSlip
+from formation_core.scenario import ModelError
 from formation_core.slip import VaryingSlip
-from formation_core.swarm_model import ModelError, simulate_swarm
+from formation_core.swarm_model import simulate_swarm
 from swarm_ros.params import swarm_config
 
 
@@ -74,6 +76,16 @@ def test_what_the_model_lacks_is_refused_in_one_line(tmp_path: Path, change: dic
     assert message.startswith("variant: the numpy model cannot simulate ")
 
 
-def test_the_batch_refuses_varying_slip_in_one_line() -> None:
-    with pytest.raises(BatchError, match="VaryingSlip: the batch core models constant slip only"):
-        runs_of(_config("patches.yaml"), 2)
+def test_the_batch_runs_varying_slip_run_by_run() -> None:
+    """Every run of a batch drives through the same patches from its own start: each run is its
+    own model run (the field is sampled at each run's own position)."""
+    config = _config("patches.yaml")
+    shifted = runs_of(config).initial_pose + np.array([[[0.0, 0.0, 0.0]], [[2.0, 0.5, 0.1]]])
+    batch = simulate_batch(runs_of(config, 2, initial_pose=shifted), 6.0, record=True)
+    for b in range(2):
+        robots = tuple(dataclasses.replace(r, initial_pose=tuple(shifted[b, k]))
+                       for k, r in enumerate(config.robots))
+        model = simulate_swarm(dataclasses.replace(config, robots=robots), 6.0)
+        np.testing.assert_array_equal(batch.recorded["pose"][b], model.pose)
+        np.testing.assert_array_equal(batch.recorded["slip_estimate"][b], model.slip_estimate)
+    assert not np.array_equal(batch.recorded["slip_estimate"][0], batch.recorded["slip_estimate"][1])

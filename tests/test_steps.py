@@ -11,8 +11,9 @@ from formation_core.follower import FollowerGains, FollowerMode
 from formation_core.kinematics import ConstantSlip, WheelGeometry
 from formation_core.leader import LeaderGains, LeaderMode
 from formation_core.observer import LeaderEstimate, ObserverGains, from_leader_state
+from formation_core.scenario import RobotConfig, SwarmConfig
 from formation_core.steps import MAX_STEP_S, follower_step, leader_step, observe
-from formation_core.swarm_model import RobotConfig, SwarmConfig, simulate_swarm
+from formation_core.swarm_model import simulate_swarm
 from formation_core.topology import Role
 
 GEOMETRY = WheelGeometry(0.05, 0.1)
@@ -122,7 +123,8 @@ def _one_follower(max_error_m: float) -> SwarmConfig:
                          leader_mode=LeaderMode.OPEN_LOOP, leader_gains=LGAINS)
     follower = RobotConfig(
         "f1", Role.FOLLOWER, (-3.0, 0.0, 0.0), GEOMETRY, ConstantSlip(1.4, 1.4),
-        follower_gains=FGAINS, offset=(-0.5, 0.0), observer_gains=ObserverGains(1.0, 800.0, 20.0, 250.0, 20.0),
+        follower_gains=FGAINS, offset=(-0.5, 0.0),
+        observer_gains=ObserverGains(1.0, 800.0, 20.0, 250.0, 20.0),
         adaptation_max_error_m=max_error_m)
     return SwarmConfig((leader, follower), (("leader", "f1"),), None, (0.0, 0.0, 0.0), 50.0)
 

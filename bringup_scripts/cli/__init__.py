@@ -99,7 +99,7 @@ def _run(argv: list[str] | None) -> int:
         from bringup_scripts.bringup.options import RunError, RunInterruptedError, RunOptionError
         from bringup_scripts.report.metrics import ReportError
         from formation_core.batch import BatchError
-        from formation_core.swarm_model import ModelError
+        from formation_core.scenario import ModelError
         from swarm_ros.dds import DdsConfigError
 
         try:
