@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from bringup_scripts.bringup.topology_file import NODE_KINDS
-from formation_core.swarm_model import simulate_swarm
 from bringup_scripts.bringup.topology_parser import parse_topology
+from formation_core.swarm_model import simulate_swarm
 from swarm_ros import params
 
 

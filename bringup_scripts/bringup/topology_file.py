@@ -13,8 +13,8 @@ from typing import Any
 
 import yaml
 
-from formation_core.safety import SafetyError
 from bringup_scripts.bringup.topology_parser import parse_topology, show
+from formation_core.safety import SafetyError
 from formation_core.topology import Topology, TopologyError
 from swarm_ros import params
 
