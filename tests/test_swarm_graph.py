@@ -259,12 +259,12 @@ def test_swarm_formation_switches_a_running_swarm(tmp_path: Path, domain_id: int
         assert switched.stdout.count(": ok") == 3
         time.sleep(0.5)  # a few ticks with the new offsets
         proc.send_signal(signal.SIGINT)
-        proc.communicate(timeout=60)
+        _, rest = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 130
+    assert proc.returncode == 130, rest[-2000:]  # what the run said last, if it said why
     series = load_series(tmp_path / "live")
     line = topology_file.load("triangle.yaml").formation("line")
     for f in ("f1", "f2", "f3"):
