@@ -1,5 +1,5 @@
-"""The batch core's steady ticks, compiled: the laws traced once per scenario, emitted as a C loop
-over runs, built with the system's C compiler and run through ctypes.
+"""The batch core's steady ticks, compiled: the swarm's tick traced once per scenario, emitted as
+a C loop over runs, built with the system's C compiler and run through ctypes.
 
 :class:`formation_core.batch.BatchStepper` steps the first ticks with numpy: observers start,
 followers give their first commands, the report's offsets become known. From the first tick at
@@ -7,14 +7,14 @@ which nothing changes any more from one tick to the next but the values (every o
 every follower past its first command: :meth:`~formation_core.batch.BatchStepper.steady`), every
 tick performs the same operations. This module performs those ticks for every run, on the
 stepper's state (:class:`~formation_core.batch.BatchState`,
-:class:`~formation_core.batch.BatchMetrics`): it calls the very law functions the numpy batch
-calls (:mod:`formation_core.kinematics`, :mod:`~formation_core.leader`,
-:mod:`~formation_core.observer`, :mod:`~formation_core.follower`, :mod:`~formation_core.metrics`,
-:mod:`formation_core.steps`), on a batch of one run whose values are traced
-(:mod:`batch_engine.trace`), in the order :meth:`~formation_core.batch.BatchStepper.step` calls
-them; the trace is the graph of one tick of one run. It is emitted as the body of a loop over
-runs that the compiler vectorizes (with the C library's vector sin, cos, exp, ...: libmvec), and
-the runs are stepped in blocks small enough for their state to stay in cache through every tick.
+:class:`~formation_core.batch.BatchMetrics`): it runs the swarm's one tick,
+:func:`formation_core.tick.tick`, once, on a batch of one run whose state, constants and tick
+inputs are traced (:mod:`batch_engine.trace`); the trace is the graph of one tick of one run,
+the very operations the numpy batch performs. It is emitted as the body of a loop over runs that
+the compiler vectorizes (with the C library's vector sin, cos, exp, ...: libmvec), and the runs
+are stepped in blocks small enough for their state to stay in cache through every tick. Which
+arrays a tick carries over, and in which slots, is :func:`carried`'s one list, for the traced
+state and for the numpy one alike.
 
 What may differ from the numpy batch: the last bits of the elementary functions (libmvec's are
 within 4 ulp, numpy's are its own or libm's) and hence, through the closed loop, the last
@@ -34,7 +34,6 @@ import os
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -42,23 +41,19 @@ from typing import Any
 
 import numpy as np
 
-from batch_engine.trace import C_FUNCTIONS, Trace, TraceError
-from formation_core import metrics
+from batch_engine.trace import C_FUNCTIONS, Trace, Traced, TraceError
 from formation_core.adaptation import SlipEvidence
-from formation_core.angles import components, stack_last
-from formation_core.batch import BatchLayout, BatchMetrics, BatchState
-from formation_core.follower import FollowerMode, target_of
-from formation_core.kinematics import integrate_pose, plant_wheels, unicycle_step
-from formation_core.observer import EstimateArrays, carry, leader_state, observer_update
+from formation_core.angles import stack_last
+from formation_core.batch import BatchStepper
+from formation_core.tick import BatchLayout, BatchMetrics, BatchState, TickContext, TickInputs, tick
+from formation_core.observer import EstimateArrays
 from formation_core.scenario import SwarmConfig
-from formation_core.steps import follower_step, leader_step
 
 BLOCK = 64  # runs stepped together through every tick: their state stays in L1/L2
 FLAGS = ("-O3", "-march=native", "-std=c11", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math",
          "-fno-builtin", "-fno-tree-sink", "-fopenmp-simd", "-fPIC", "-shared")
 LIBS = ("-lmvec", "-lm", "-Wl,-z,defs")
-ESTIMATE_FIELDS = ("x", "y", "th", "rx", "ry", "rth", "v", "vr", "w", "wr")
-TICK_INPUTS = ("dt", "ref_x", "ref_y", "target_x", "target_y", "target_th", "v_r", "w_r",
+TICK_INPUTS = ("dt", "ref_x", "ref_y", "ref_th", "ahead_x", "ahead_y", "ahead_th", "v_r", "w_r",
                "v_r_dot", "late")
 
 
@@ -80,190 +75,117 @@ class _Slots:
         return len(self.names)
 
 
-def _identifying(lay: BatchLayout) -> bool:
-    return lay.leader.identifier is not None or any(r.identifier is not None for r in lay.followers)
-
-
-def _state_slots(n: int, f: int, identifying: bool) -> _Slots:
-    """A lane's state; with slip identification, each robot's travel sums (its evidence's pose
-    and held wheels are the pose and wheels slots of the tick before)."""
-    s = _Slots()
-    for j in range(n):
-        for c in range(3):
-            s.add(f"pose{j}.{c}")
-        for part in ("twist", "wheels", "mu", *(("evc", "evm") if identifying else ())):
-            for c in range(2):
-                s.add(f"{part}{j}.{c}")
-    for node in [*(f"est{i}" for i in range(f)), "lodom"]:
-        for name in ESTIMATE_FIELDS:
-            s.add(f"{node}.{name}")
-    s.add("ltwist.0"), s.add("ltwist.1")
-    for i in range(f):
-        s.add(f"off{i}.0"), s.add(f"off{i}.1")
-    s.add("m.leader"), s.add("m.leader_late")
-    for i in range(f):
-        s.add(f"m.form{i}"), s.add(f"m.form_late{i}")
-    return s
-
-
-def _const_slots(n: int) -> _Slots:
-    s = _Slots()
-    for j in range(n):
-        s.add(f"slip{j}.0"), s.add(f"slip{j}.1"), s.add(f"adaptive{j}")
-    return s
-
-
-def _tick_slots() -> _Slots:
-    s = _Slots()
-    for name in TICK_INPUTS:
-        s.add(name)
-    return s
-
-
-def _estimate(get: Callable[[str], Any], node: str) -> EstimateArrays:
-    x, y, th, rx, ry, rth, v, vr, w, wr = (get(f"{node}.{k}") for k in ESTIMATE_FIELDS)
-    return EstimateArrays(stack_last(x, y, th), stack_last(rx, ry, rth), v, vr, w, wr)
-
-
-def _fields(e: EstimateArrays) -> list[Any]:
-    return [*components(e.pose), *components(e.pose_rate), e.v, e.v_rate, e.omega, e.omega_rate]
-
-
-def _sources(nodes: list[EstimateArrays], index: np.ndarray) -> EstimateArrays:
-    """The estimates of nodes ``index`` stacked along a source axis, as the numpy batch
-    gathers them: poses (1, S, 3), scalars (1, S)."""
-    picked = [nodes[int(j)] for j in index]
-    return EstimateArrays(*(np.stack([getattr(e, name) for e in picked], axis=-2 if k < 2 else -1)
-                            for k, name in enumerate(EstimateArrays._fields)))
-
-
 Outputs = list[tuple[str, int, int]]  # (space, slot, node): store node into slot of space
+Carried = list[tuple[str, tuple[int, ...], int]]  # (name, shape per run, first slot)
 
 
-def _held(slip: Any) -> Callable[[float, Any, Any], Any]:
-    """The slip field of a run: its constant (traced) slip, wherever and whenever."""
-    return lambda _t, _x, _y: slip
+def carried(state: BatchState, score: BatchMetrics) -> list[tuple[str, Any]]:
+    """Every array a steady tick reads and leaves, by name: the state's and the report's sums
+    (the same list for the numpy batch's state and for the traced one)."""
+    assert state.leader_odom is not None and state.leader_twist is not None
+    out: list[tuple[str, Any]] = [
+        ("pose", state.pose), ("twist", state.twist), ("wheels", state.wheels),
+        ("mu_hat", state.mu_hat), ("offset_world", state.offset_world),
+        ("leader_twist", state.leader_twist)]
+    for part in ("estimate", "leader_odom"):
+        value = getattr(state, part)
+        out += [(f"{part}.{name}", a) for name, a in zip(value._fields, value, strict=True)]
+    if state.evidence is not None:  # its pose and wheels are the tick's: pose, wheels (_evidence)
+        out += [("evidence.commanded", state.evidence.commanded),
+                ("evidence.measured", state.evidence.measured)]
+    return out + score.carried()
 
 
-def trace_tick(config: SwarmConfig, lay: BatchLayout, sample_dt: float) -> tuple[Trace, Outputs]:
-    """One steady tick of one run, traced: the graph and its outputs (space, slot, node). Every
-    value is a traced batch of one run, (1,) or (1, k), as the numpy batch's are (B,), (B, k)."""
-    leader, followers = lay.leader, lay.followers
-    n, f = len(followers) + 1, len(followers)
+def _evidence(state: BatchState) -> None:
+    """The identifiers' evidence of a steady state: the pose and wheels it holds are the
+    state's (every step leaves them so; a robot that does not identify never reads them)."""
+    if state.evidence is not None:
+        state.evidence = state.evidence._replace(pose=state.pose.copy(), wheels=state.wheels.copy())
+
+
+def _put(state: BatchState, score: BatchMetrics, name: str, value: np.ndarray) -> None:
+    """Array ``name`` of :func:`carried` replaced by ``value``."""
+    part, _, field = name.partition(".")
+    if part == "m":
+        setattr(score, dict(leader="leader", leader_late="leader_late", formation="formation",
+                            formation_late="formation_late")[field], value)
+    elif field:
+        setattr(state, part, getattr(state, part)._replace(**{field: value}))
+    else:
+        setattr(state, part, value)
+
+
+def _symbols(t: Trace, space: str, slots: _Slots, name: str, shape: tuple[int, ...],
+             sample: float | None = None) -> Traced:
+    """A traced batch of one run of shape (1, *shape): one input slot per value."""
+    out = np.empty((1, *shape), dtype=object)
+    for index in np.ndindex(*shape):
+        out[(0, *index)] = t.input(space, slots.add(f"{name}{list(index)}"), sample)[0]
+    return out.view(Traced)
+
+
+def _traced_state(t: Trace, slots: _Slots, lay: BatchLayout) -> tuple[BatchState, BatchMetrics]:
+    """A steady state of one traced run (every observer running, every follower past its first
+    command, every offset known): each array of :func:`carried` an input."""
+    n, f = len(lay.followers) + 1, len(lay.followers)
+
+    def est(name: str, m: int | None) -> EstimateArrays:
+        """m followers' estimates, or (None) the leader's odometry in estimate form."""
+        shapes = ((3,), (3,), (), (), (), ()) if m is None else ((m, 3), (m, 3), (m,), (m,), (m,), (m,))
+        return EstimateArrays(*(_symbols(t, "st", slots, f"{name}.{field}", shape)
+                                for field, shape in zip(EstimateArrays._fields, shapes, strict=True)))
+
+    pose = _symbols(t, "st", slots, "pose", (n, 3))
+    twist, wheels = (_symbols(t, "st", slots, name, (n, 2)) for name in ("twist", "wheels"))
+    mu_hat = _symbols(t, "st", slots, "mu_hat", (n, 2))
+    offset_world = _symbols(t, "st", slots, "offset_world", (f, 2))
+    leader_twist = _symbols(t, "st", slots, "leader_twist", (2,))
+    estimate, leader_odom = est("estimate", f), est("leader_odom", None)
+    evidence = None
+    if lay.leader.identifier is not None or any(r.identifier is not None for r in lay.followers):
+        evidence = SlipEvidence(_symbols(t, "st", slots, "evidence.commanded", (n, 2)),
+                                _symbols(t, "st", slots, "evidence.measured", (n, 2)), pose, wheels)
+    everyone = np.ones(f, dtype=bool)
+    state = BatchState(pose, twist, wheels, mu_hat, estimate, everyone, everyone.copy(),
+                       offset_world, leader_odom, evidence, leader_twist)
+    score = BatchMetrics(1, f, 0)
+    score.has_offset[:] = True
+    for name, shape in (("m.leader", ()), ("m.leader_late", ()), ("m.formation", (f,)),
+                        ("m.formation_late", (f,))):
+        _put(state, score, name, _symbols(t, "st", slots, name, shape))
+    return state, score
+
+
+def trace_tick(config: SwarmConfig, lay: BatchLayout, sample_dt: float
+               ) -> tuple[Trace, Outputs, Carried]:
+    """One steady tick of one run, traced: :func:`formation_core.tick.tick` itself, on a
+    batch of one run whose state, constants and tick inputs are symbols. Returns the trace,
+    its outputs (space, slot, node) and where each carried array's values are (its slots)."""
+    n = len(lay.followers) + 1
     h = 1.0 / config.rate_hz
-    substep = h
-    geometry = leader.geometry
-    identifying = _identifying(lay)
-    state, consts, ticks = _state_slots(n, f, identifying), _const_slots(n), _tick_slots()
     t = Trace()
-    # traced arrays stand where the laws take a batch's arrays: typed Any here
-    st: dict[str, Any] = {name: t.input("st", slot) for name, slot in state.names.items()}
-    cs: dict[str, Any] = {name: t.input("cs", slot) for name, slot in consts.names.items()}
-    samples = {"dt": sample_dt, "late": 0.0}
-    tk: dict[str, Any] = {name: t.input("tk", slot, samples.get(name, 1.0))
-                          for name, slot in ticks.names.items()}
-    new: dict[str, Any] = {}
-
-    def evidence(j: int) -> SlipEvidence | None:
-        """Robot j's identifier evidence: its sums, and its pose and wheels of the last tick."""
-        if not identifying:
-            return None
-        return SlipEvidence(*(stack_last(*(st[f"{part}{j}.{c}"] for c in range(k)))
-                              for part, k in (("evc", 2), ("evm", 2), ("pose", 3), ("wheels", 2))))
-
-    evidences = [evidence(j) for j in range(n)]
-    news: list[SlipEvidence | None] = []
-
-    # 1. plants to t
-    pose, twist = [], []
-    for j in range(n):
-        p, v, w = integrate_pose(stack_last(*(st[f"pose{j}.{c}"] for c in range(3))),
-                                 st[f"twist{j}.0"], st[f"twist{j}.1"],
-                                 stack_last(st[f"wheels{j}.0"], st[f"wheels{j}.1"]),
-                                 _held(stack_last(cs[f"slip{j}.0"], cs[f"slip{j}.1"])), geometry,
-                                 0.0, tk["dt"], substep)
-        pose.append(p)
-        twist.append((v, w))
-    # 2. observers to t from what was stamped t - h, then the leader's odometry at t
-    estimates: list[EstimateArrays] = []
-    if f:
-        gains = followers[0].observer_gains
-        assert gains is not None
-        nodes = [_estimate(st.__getitem__, "lodom"),
-                 *(_estimate(st.__getitem__, f"est{i}") for i in range(f))]
-        later = [carry(e, tk["dt"]) for e in nodes]
-        for i in range(f):
-            own = nodes[1 + i]
-            estimates.append(observer_update(own, lay.weights[i], _sources(nodes, lay.sources[i]),
-                                             _sources(later, lay.sources[i]), gains, tk["dt"]))
-    lv, lw = twist[0]
-    odom = leader_state(pose[0], lv, lw, (lv - st["ltwist.0"]) / h, (lw - st["ltwist.1"]) / h)
-    # 3. controllers: the leader, then every follower
-    lgains = leader.leader_gains
-    assert lgains is not None
-    target = stack_last(tk["target_x"], tk["target_y"], tk["target_th"])  # R_r, ahead with ZOH
-    mu0 = stack_last(st["mu0.0"], st["mu0.1"])
-    step = leader_step(mu0, pose[0], lv, lw, target, tk["v_r"], tk["w_r"], tk["v_r_dot"],
-                       gains=lgains, mode=lay.leader_law, geometry=geometry,
-                       horizon_s=0.5 * h if leader.zoh_compensation else 0.0, dt_s=h,
-                       adapt=cs["adaptive0"] > 0.5, reference_ahead=target,
-                       identify=leader.identifier, evidence=evidences[0])
-    news.append(step.evidence)
-    wheels = [plant_wheels(step.v_command, step.omega_command, geometry)]
-    mus = [components(step.next_slip_estimate)]
-    offsets = []
-    if f:
-        first = followers[0]
-        fgains = first.follower_gains
-        assert fgains is not None
-        for i, e in enumerate(estimates):
-            tx, ty, tth, tv, tw, ox, oy = target_of(
-                *components(e.pose), e.v, e.omega, e.v_rate, e.omega_rate,
-                lay.offsets[i, 0], lay.offsets[i, 1], first.offset_frame)
-            offsets.append((ox, oy))
-            (v, w), mu = twist[1 + i], stack_last(st[f"mu{1 + i}.0"], st[f"mu{1 + i}.1"])
-            fstep = follower_step(mu, pose[1 + i], v, w, stack_last(tx, ty, tth), tv, tw,
-                                  gains=fgains, mode=FollowerMode.ADAPTIVE, geometry=geometry,
-                                  horizon_s=0.5 * h if first.zoh_compensation else 0.0, dt_s=h,
-                                  adapt=cs[f"adaptive{1 + i}"] > 0.5,
-                                  max_error_m=first.adaptation_max_error_m,
-                                  identify=first.identifier, evidence=evidences[1 + i])
-            news.append(fstep.evidence)
-            wheels.append(plant_wheels(fstep.v_command, fstep.omega_command, geometry))
-            mus.append(components(fstep.next_slip_estimate))
-    # 4. the report's sums of squares
-    late = tk["late"] > 0.5
-    xy = [components(p)[:2] for p in pose]
-    e0 = metrics.position_error(stack_last(*xy[0]), stack_last(tk["ref_x"], tk["ref_y"]))
-    sq0 = e0 * e0
-    new["m.leader"] = st["m.leader"] + sq0
-    new["m.leader_late"] = np.where(late, st["m.leader_late"] + sq0, st["m.leader_late"])
-    for i, (ox, oy) in enumerate(offsets):
-        gap = (xy[0][0] - xy[1 + i][0], xy[0][1] - xy[1 + i][1])
-        ei = metrics.position_error(stack_last(gap[0] + ox, gap[1] + oy), 0.0)
-        sq = ei * ei
-        new[f"m.form{i}"] = st[f"m.form{i}"] + sq
-        new[f"m.form_late{i}"] = np.where(late, st[f"m.form_late{i}"] + sq, st[f"m.form_late{i}"])
-        new[f"off{i}.0"], new[f"off{i}.1"] = ox, oy
-
-    for j in range(n):
-        for c, value in enumerate(components(pose[j])):
-            new[f"pose{j}.{c}"] = value
-        for c, (v, u, m) in enumerate(zip(twist[j], components(wheels[j]), mus[j], strict=True)):
-            new[f"twist{j}.{c}"], new[f"wheels{j}.{c}"], new[f"mu{j}.{c}"] = v, u, m
-    for j, ev in enumerate(news):
-        if ev is not None:
-            for c, (sc, sm) in enumerate(zip(components(ev.commanded), components(ev.measured),
-                                             strict=True)):
-                new[f"evc{j}.{c}"], new[f"evm{j}.{c}"] = sc, sm
-    for i, e in enumerate(estimates):
-        for name, value in zip(ESTIMATE_FIELDS, _fields(e), strict=True):
-            new[f"est{i}.{name}"] = value
-    for name, value in zip(ESTIMATE_FIELDS, _fields(odom), strict=True):
-        new[f"lodom.{name}"] = value
-    new["ltwist.0"], new["ltwist.1"] = lv, lw
-    outputs = [("st", slot, t.lift(new[name]).index) for name, slot in state.names.items()]
-    return t, outputs
+    state_slots, const_slots, tick_slots = _Slots(), _Slots(), _Slots()
+    state, score = _traced_state(t, state_slots, lay)
+    ctx = TickContext(lay, h, h, _symbols(t, "cs", const_slots, "slip", (n, 2)),
+                      _symbols(t, "cs", const_slots, "adaptive", (n,)) > 0.5)
+    tk = {name: t.input("tk", tick_slots.add(name), {"dt": sample_dt, "late": 0.0}.get(name, 1.0))
+          for name in TICK_INPUTS}
+    ahead = (stack_last(tk["ahead_x"], tk["ahead_y"], tk["ahead_th"])
+             if lay.leader.zoh_compensation else None)
+    inputs = TickInputs(1, 0.0, tk["dt"], stack_last(tk["ref_x"], tk["ref_y"], tk["ref_th"]), ahead,
+                        tk["v_r"], tk["w_r"], tk["v_r_dot"], tk["late"] > 0.5)
+    layout_before = [(name, np.shape(a)[1:]) for name, a in carried(state, score)]
+    tick(ctx, state, score, inputs)
+    outputs: Outputs = []
+    where: Carried = []
+    for (name, a), (before, shape) in zip(carried(state, score), layout_before, strict=True):
+        if (name, np.shape(a)[1:]) != (before, shape):
+            raise TraceError(f"a tick changed the shape of {name}: {shape} -> {np.shape(a)[1:]}")
+        where.append((name, shape, state_slots.names.get(f"{name}{[0] * len(shape)}", 0)))  # none: empty
+        for index in np.ndindex(*shape):
+            node = t.lift(np.asarray(a)[(0, *index)]).index
+            outputs.append(("st", state_slots.names[f"{name}{list(index)}"], node))
+    return t, outputs, where
 
 
 def c_source(t: Trace, outputs: Outputs) -> str:
@@ -416,13 +338,14 @@ def _compile(cc: str, source: str, library: Path) -> None:
 
 @dataclass
 class Kernel:
-    """A scenario's traced tick and its compiled loop."""
+    """A scenario's traced tick and its compiled loop: where each carried array's values are
+    among the lane's state slots (``carried``), and how many slots there are of each space."""
 
     trace: Trace
     function: Any
-    state: _Slots
-    consts: _Slots
-    ticks: _Slots
+    carried: Carried
+    state_slots: int
+    const_slots: int
 
 
 _KERNELS: dict[str, Kernel] = {}
@@ -434,6 +357,7 @@ class Source:
 
     trace: Trace
     outputs: Outputs
+    carried: Carried
     text: str
 
     @property
@@ -446,11 +370,11 @@ def source_for(config: SwarmConfig, lay: BatchLayout, sample_dt: float) -> Sourc
     """The traced steady tick of ``config`` and its kernel's C; KernelUnavailableError if a law
     does something the tracer does not take."""
     try:
-        t, outputs = trace_tick(config, lay, sample_dt)
+        t, outputs, where = trace_tick(config, lay, sample_dt)
     except (TraceError, TypeError, ValueError) as error:  # an operation the tracer does not take
         line = (str(error).splitlines() or [type(error).__name__])[0]
         raise KernelUnavailableError(f"the laws could not be traced: {line}") from None
-    return Source(t, outputs, c_source(t, outputs))
+    return Source(t, outputs, where, c_source(t, outputs))
 
 
 # What building a kernel costs, per live node of its trace, rounded up: gcc 12 -O3 on this
@@ -488,9 +412,9 @@ def kernel_for(config: SwarmConfig, lay: BatchLayout, sample_dt: float,
             raise KernelUnavailableError(
                 f"not built yet, and building it (~{cost:.0f} s) would take longer than numpy's "
                 f"ticks (~{build_budget_s:.1f} s); engine 'compiled' builds it")
-    n, f = len(lay.followers) + 1, len(lay.followers)
-    kernel = Kernel(source.trace, build(source.text), _state_slots(n, f, _identifying(lay)),
-                    _const_slots(n), _tick_slots())
+    slots = sum(int(np.prod(shape)) for _, shape, _ in source.carried)
+    consts = len(source.trace.inputs.get("cs", []))
+    kernel = Kernel(source.trace, build(source.text), source.carried, slots, consts)
     _KERNELS[key] = kernel
     return kernel
 
@@ -501,45 +425,38 @@ def numpy_seconds(runs: int, robots: int, ticks: int) -> float:
     return ticks * (1e-3 + runs * robots / 2e6)
 
 
-def tick_inputs(config: SwarmConfig, lay: BatchLayout, ref_pose: np.ndarray, ref_vel: np.ndarray,
-                first_tick: int, ticks: int, late_tick: int) -> np.ndarray:
-    """(ticks, width): what ticks first_tick .. first_tick + ticks - 1 share, computed as the
-    numpy batch computes it (the period as t - t_prev, v_r' as a backward difference, the
-    reference half a period ahead with ZOH compensation)."""
-    h = 1.0 / config.rate_hz
-    names = _tick_slots().names
-    out = np.empty((ticks, len(names)))
+def tick_inputs(stepper: BatchStepper, first_tick: int, ticks: int) -> np.ndarray:
+    """(ticks, width): the :class:`~formation_core.batch.TickInputs` of ticks first_tick ..
+    first_tick + ticks - 1 (the stepper's own), in the order of :data:`TICK_INPUTS`."""
+    out = np.empty((ticks, len(TICK_INPUTS)))
     for row, k in enumerate(range(first_tick, first_tick + ticks)):
-        t, t_prev = k * h, (k - 1) * h
-        v_r, w_r = ref_vel[k]
-        target = (unicycle_step(ref_pose[k], v_r, w_r, 0.5 * h) if lay.leader.zoh_compensation
-                  else ref_pose[k])
-        values = {"dt": t - t_prev, "ref_x": ref_pose[k, 0], "ref_y": ref_pose[k, 1],
-                  "target_x": target[0], "target_y": target[1], "target_th": target[2],
-                  "v_r": v_r, "w_r": w_r, "v_r_dot": (v_r - ref_vel[k - 1, 0]) / h,
-                  "late": 1.0 if k >= late_tick else 0.0}
-        out[row] = [values[name] for name in names]
+        i = stepper.inputs(k)
+        ahead = i.reference_pose if i.reference_ahead is None else i.reference_ahead
+        values = (i.t_s - i.t_prev_s, *i.reference_pose, *ahead, i.v_r, i.omega_r, i.v_r_dot,
+                  1.0 if i.late else 0.0)
+        out[row] = values
     return out
 
 
 def run(kernel: Kernel, state: BatchState, score: BatchMetrics, slip: np.ndarray, adaptive: np.ndarray,
         ticks: np.ndarray) -> None:
-    """Step ``state`` and ``score`` (the numpy batch's, updated in place) through ``ticks``."""
+    """Step ``state`` and ``score`` (the numpy batch's) through ``ticks``: every array of
+    :func:`carried` is loaded into the lanes and replaced by the lanes' values after the last."""
     if not kernel.trace.guards_hold({"tk": ticks.T}):
         raise KernelUnavailableError("a law takes another branch at some tick than where it was traced")
     b = state.pose.shape[0]
-    n = state.pose.shape[1]
-    f = n - 1
-    columns = _columns(state, score, f)
-    st = np.empty((len(kernel.state), b))
-    for name, slot in kernel.state.names.items():
-        st[slot] = columns[name]
-    cs = np.empty((len(kernel.consts), b))
-    for j in range(n):
-        cs[kernel.consts.names[f"slip{j}.0"]] = slip[:, j, 0]
-        cs[kernel.consts.names[f"slip{j}.1"]] = slip[:, j, 1]
-        cs[kernel.consts.names[f"adaptive{j}"]] = adaptive[:, j]
-    _store(call(kernel.function, st, cs, ticks), kernel.state, columns, state)
+    arrays = dict(carried(state, score))
+    st = np.empty((kernel.state_slots, b))
+    for name, shape, first in kernel.carried:
+        size = int(np.prod(shape))
+        st[first:first + size] = np.reshape(arrays[name], (b, size)).T
+    cs = np.concatenate([np.reshape(slip, (b, -1)), np.reshape(adaptive, (b, -1))], axis=1).T
+    assert cs.shape[0] == kernel.const_slots
+    new = call(kernel.function, st, cs, ticks)
+    for name, shape, first in kernel.carried:
+        size = int(np.prod(shape))
+        _put(state, score, name, np.ascontiguousarray(new[first:first + size].T).reshape(b, *shape))
+    _evidence(state)
 
 
 def call(function: Any, st: np.ndarray, cs: np.ndarray, ticks: np.ndarray) -> np.ndarray:
@@ -553,67 +470,10 @@ def call(function: Any, st: np.ndarray, cs: np.ndarray, ticks: np.ndarray) -> np
     lanes = st.shape[1]
     width = -(-lanes // BLOCK) * BLOCK
     pad = [(0, 0), (0, width - lanes)]
-    st_p = np.pad(st, pad, mode="edge") if width != lanes else np.ascontiguousarray(st)
-    cs_p = np.pad(cs, pad, mode="edge") if width != lanes else np.ascontiguousarray(cs)
+    # C order whatever the callers' (np.pad keeps a transposed array's Fortran order)
+    st_p = np.ascontiguousarray(np.pad(st, pad, mode="edge") if width != lanes else st)
+    cs_p = np.ascontiguousarray(np.pad(cs, pad, mode="edge") if width != lanes else cs)
     tick = np.ascontiguousarray(ticks, dtype=float)
     function(width, 0, width, tick.shape[0], tick.shape[1], tick.ctypes.data, st_p.ctypes.data,
              cs_p.ctypes.data)
     return st_p[:, :lanes]
-
-
-def _columns(state: BatchState, score: BatchMetrics, f: int) -> dict[str, np.ndarray]:
-    """Each state slot's values in the numpy batch's state (views)."""
-    get: dict[str, np.ndarray] = {}
-    n = f + 1
-    for j in range(n):
-        for c in range(3):
-            get[f"pose{j}.{c}"] = state.pose[:, j, c]
-        for c in range(2):
-            get[f"twist{j}.{c}"] = state.twist[:, j, c]
-            get[f"wheels{j}.{c}"] = state.wheels[:, j, c]
-            get[f"mu{j}.{c}"] = state.mu_hat[:, j, c]
-            if state.evidence is not None:
-                get[f"evc{j}.{c}"] = state.evidence.commanded[:, j, c]
-                get[f"evm{j}.{c}"] = state.evidence.measured[:, j, c]
-    assert state.leader_odom is not None and state.leader_twist is not None
-    nodes: list[tuple[str, EstimateArrays, int | None]] = [
-        *((f"est{i}", state.estimate, i) for i in range(f)), ("lodom", state.leader_odom, None)]
-    for node, e, col in nodes:
-        for k, name in enumerate(ESTIMATE_FIELDS):
-            get[f"{node}.{name}"] = _estimate_column(e, col, k)
-    get["ltwist.0"] = state.leader_twist[:, 0]
-    get["ltwist.1"] = state.leader_twist[:, 1]
-    for i in range(f):
-        get[f"off{i}.0"] = state.offset_world[:, i, 0]
-        get[f"off{i}.1"] = state.offset_world[:, i, 1]
-        get[f"m.form{i}"] = score.formation[:, i]
-        get[f"m.form_late{i}"] = score.formation_late[:, i]
-    get["m.leader"] = score.leader
-    get["m.leader_late"] = score.leader_late
-    return get
-
-
-def _estimate_column(e: EstimateArrays, col: int | None, k: int) -> np.ndarray:
-    """Field k of ESTIMATE_FIELDS of follower ``col`` (None: a (B, ...) leader state)."""
-    pick = (lambda a: a) if col is None else (lambda a: a[:, col])
-    if k < 3:
-        return pick(e.pose)[..., k]
-    if k < 6:
-        return pick(e.pose_rate)[..., k - 3]
-    return pick((e.v, e.v_rate, e.omega, e.omega_rate)[k - 6])
-
-
-def _store(st: np.ndarray, slots: _Slots, columns: dict[str, np.ndarray], state: BatchState) -> None:
-    """The kernel's lanes back into the numpy batch's state, through the views of
-    :func:`_columns`; the leader's last odometry and twist, which the batch replaces rather than
-    updates, as new arrays."""
-    for name, slot in slots.names.items():
-        if not name.startswith(("lodom.", "ltwist.")):
-            columns[name][...] = st[slot]
-    fields = [st[slots.names[f"lodom.{name}"]] for name in ESTIMATE_FIELDS]
-    state.leader_odom = EstimateArrays(np.stack(fields[0:3], axis=-1), np.stack(fields[3:6], axis=-1),
-                                       *fields[6:])
-    state.leader_twist = np.stack([st[slots.names["ltwist.0"]], st[slots.names["ltwist.1"]]], axis=-1)
-    if state.evidence is not None:  # the pose and wheels of the last tick, as a step leaves them
-        state.evidence.pose[...] = state.pose
-        state.evidence.wheels[...] = state.wheels

@@ -65,9 +65,7 @@ def simulate_batch(runs: BatchRuns, duration_s: float, record: bool = False,
                 budget = (None if engine == "compiled" else
                           kernel.numpy_seconds(runs.runs, len(lay.followers) + 1, n - k))
                 built = kernel.kernel_for(config, lay, k * h - (k - 1) * h, budget)
-                ticks = kernel.tick_inputs(config, lay, stepper.reference_pose,
-                                           stepper.reference_velocity, k, n - k,
-                                           stepper.metrics.late_tick)
+                ticks = kernel.tick_inputs(stepper, k, n - k)
                 kernel.run(built, stepper.state, stepper.metrics, stepper.slip, runs.adaptive, ticks)
                 first_compiled = k
                 break

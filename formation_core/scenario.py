@@ -18,6 +18,10 @@ from formation_core.profiles import VelocityProfile
 from formation_core.topology import Role
 
 
+class BatchError(ValueError):
+    """A scenario or per-run parameter the batch core cannot take; one line."""
+
+
 class ModelError(ValueError):
     """A swarm the numpy model cannot simulate (it refuses, rather than drop what it lacks)."""
 

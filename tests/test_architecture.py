@@ -176,7 +176,7 @@ STEP_PIECES = {"leader_law", "follower_law", "update_slip_estimate", "observer_s
                "initial_estimate", "compensated_twist", "tracking_error"}
 RUNNERS = sorted(m for m in MODULES
                  if m.split(".")[0] in NODES | {"batch_engine"}
-                 or m in {"formation_core.swarm_model", "formation_core.batch"})
+                 or m in {"formation_core.swarm_model", "formation_core.batch", "formation_core.tick"})
 
 
 def _names_imported(path: Path) -> set[str]:
@@ -187,7 +187,8 @@ def _names_imported(path: Path) -> set[str]:
 
 def test_the_runners_are_read() -> None:
     assert {"leader_controller.node", "follower_node.node", "observer_node.node",
-            "formation_core.swarm_model", "formation_core.batch", "batch_engine.kernel"} <= set(RUNNERS)
+            "formation_core.swarm_model", "formation_core.batch", "formation_core.tick",
+            "batch_engine.kernel"} <= set(RUNNERS)
 
 
 @pytest.mark.parametrize("module", RUNNERS)

@@ -25,6 +25,7 @@ from batch_engine import kernel as batch_kernel
 from batch_engine import simulate_batch, trace
 from bringup_scripts.report import golden
 from formation_core import batch
+from formation_core import metrics as formation_metrics
 from formation_core.angles import components, stack_last, wrap_angle
 from formation_core.batch import BatchError, monte_carlo, runs_of
 from formation_core.follower import FollowerMode, follower_law
@@ -386,12 +387,12 @@ def test_a_law_the_tracer_cannot_take_keeps_numpy(monkeypatch: pytest.MonkeyPatc
     """A law changed to do something the tracer does not take (here: ``np.cbrt``, a ufunc it
     has no C for) falls back to numpy in auto mode and is one line in compiled mode, not a
     traceback."""
-    original = batch_kernel.metrics.position_error
+    original = formation_metrics.position_error
 
     def position_error(a, b):
         return np.cbrt(original(a, b))
 
-    monkeypatch.setattr(batch_kernel.metrics, "position_error", position_error)
+    monkeypatch.setattr(formation_metrics, "position_error", position_error)
     runs = runs_of(config("leader.yaml"))
     with pytest.raises(BatchError, match=r"^engine compiled: the laws could not be traced: [^\n]+$"):
         simulate_batch(runs, 1.0, engine="compiled")
