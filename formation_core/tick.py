@@ -524,7 +524,7 @@ def robot_major(shape: tuple[int, ...], like: Any = None) -> FloatArray:
     ``like``: an array whose kind the zeros take (a traced one, say; default float64)."""
     b, n, *rest = shape
     store = (*rest[::-1], n, b)
-    zeros = np.zeros(store) if like is None else np.zeros_like(like, shape=store)
+    zeros = np.zeros(store) if like is None else np.zeros_like(like, shape=store, order="C")
     return zeros.transpose(*range(len(shape) - 1, -1, -1))
 
 
@@ -535,7 +535,7 @@ def _gather(src: EstimateArrays, sources: NDArray[np.intp]) -> EstimateArrays:
 
     def take(a: FloatArray) -> FloatArray:
         columns = [a] if a.ndim == 2 else [a[..., c] for c in range(a.shape[-1])]
-        out = np.empty_like(a, shape=(len(columns), width, f, a.shape[0]))
+        out = np.empty_like(a, shape=(len(columns), width, f, a.shape[0]), order="C")
         for c, column in enumerate(columns):
             rows = column.T  # (N, B), contiguous for robot-major storage
             for s in range(width):
