@@ -227,6 +227,18 @@ def test_a_hung_shutdown_ends_in_one_line_with_its_stacks(tmp_path: Path) -> Non
     assert "destroy_node" in stacks.read_text()
 
 
+def test_a_hang_the_watchdog_cannot_end_says_where_on_stderr(tmp_path: Path) -> None:
+    """A hang that holds the GIL leaves the watchdog's timer no turn (here: the timer does
+    nothing); the backstop 5 s later exits 1, its stacks on stderr, not in a file nobody reads."""
+    silent_timer = WATCHED.replace("watchdog = processes.TeardownWatchdog",
+                                   "processes.TeardownWatchdog._fire = lambda self: None\n"
+                                   "watchdog = processes.TeardownWatchdog")
+    proc = subprocess.run([sys.executable, "-c", silent_timer, str(tmp_path / "bag"), "30"],
+                          capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 1
+    assert proc.stderr.startswith("Timeout (") and "destroy_node" in proc.stderr, proc.stderr
+
+
 def test_a_shutdown_in_time_leaves_nothing_behind(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, "-c", WATCHED, str(tmp_path / "bag"), "0"],
                           capture_output=True, text=True, timeout=20)

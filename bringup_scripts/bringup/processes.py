@@ -182,8 +182,14 @@ class TeardownWatchdog:
         self._timer.daemon = True
         self._timer.start()
         # the backstop, for a hang that holds the GIL (the timer could not run): faulthandler's
-        # own thread writes the stacks and exits (code 1) without needing the interpreter
-        self._backstop = self.stacks.with_suffix(".backstop.txt").open("w")
+        # own thread exits (code 1) without needing the interpreter. It dumps the stacks on
+        # stderr, where they are seen: in a file beside the bag they went unread, and an exit 1
+        # with nothing said (3 of 4 full suites here, each in a different graph test) could not
+        # be told from any other failure
+        try:
+            self._backstop = os.fdopen(os.dup(2), "w")
+        except OSError:  # no stderr at all: beside the bag, then
+            self._backstop = self.stacks.with_suffix(".backstop.txt").open("w")
         faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT_S + 5.0, file=self._backstop,
                                           exit=True)
 
@@ -193,7 +199,6 @@ class TeardownWatchdog:
         self._timer.cancel()
         faulthandler.cancel_dump_traceback_later()
         self._backstop.close()
-        Path(self._backstop.name).unlink(missing_ok=True)  # it fired only if we never got here
 
     def _fire(self) -> None:
         import faulthandler
