@@ -40,20 +40,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from formation_core import metrics
+from formation_core import metrics, observer
 from formation_core.adaptation import SlipEvidence
 from formation_core.angles import stack_last
 from formation_core.follower import FollowerMode, target_of
 from formation_core.kinematics import ConstantSlip, SlipField, WheelGeometry, integrate_pose, plant_wheels
 from formation_core.leader import LeaderMode, lateral_weight, lyapunov_v2
-from formation_core.observer import (
-    EstimateArrays,
-    carry,
-    initial_update,
-    leader_state,
-    observer_update,
-    printed_update,
-)
+from formation_core.observer import EstimateArrays
 from formation_core.scenario import BatchError, RobotConfig, SwarmConfig
 from formation_core.steps import ControllerStep, follower_step, leader_step
 from formation_core.topology import Role
@@ -388,7 +381,7 @@ def _observe(state: BatchState, lay: BatchLayout, h: float) -> tuple[EstimateArr
     if state.leader_odom is not None:
         for node, lead in zip(src, state.leader_odom, strict=True):
             node[:, 0] = lead
-    later = carry(src, h)  # every source carried to t once, for all who hear it
+    later = observer.carry(src, h)  # every source carried to t once, for all who hear it
     new = EstimateArrays(*(_copy(a) for a in est)) if starting.size else est
     for members, first in lay.observers if running.size else ():
         cols = _among(members, running, F)
@@ -399,10 +392,10 @@ def _observe(state: BatchState, lay: BatchLayout, h: float) -> tuple[EstimateArr
         gains = first.observer_gains
         assert gains is not None
         if first.delay_aware:
-            stepped = observer_update(own, weights[cols], _gather(src, lay.sources[cols]),
+            stepped = observer.observer_update(own, weights[cols], _gather(src, lay.sources[cols]),
                                       _gather(later, lay.sources[cols]), gains, h)
         else:
-            stepped = printed_update(own, weights[cols], _gather(src, lay.sources[cols]), gains, h)
+            stepped = observer.printed_update(own, weights[cols], _gather(src, lay.sources[cols]), gains, h)
         if everyone:
             new = stepped
         else:
@@ -411,7 +404,7 @@ def _observe(state: BatchState, lay: BatchLayout, h: float) -> tuple[EstimateArr
         w = weights[starting]
         heard_now = _gather(later, lay.sources[starting])
         around = heard_now.pose[:, np.arange(starting.size), np.argmax(w > 0.0, axis=1)]  # the first heard
-        _put(new, starting, initial_update(w, heard_now, around))
+        _put(new, starting, observer.initial_update(w, heard_now, around))
     return new, started | heard
 
 
@@ -423,7 +416,7 @@ def _remember_leader_odometry(state: BatchState, h: float) -> None:
         rates = (np.zeros_like(lv), np.zeros_like(lw))
     else:
         rates = ((lv - state.leader_twist[:, 0]) / h, (lw - state.leader_twist[:, 1]) / h)
-    state.leader_odom = leader_state(state.pose[:, 0], lv, lw, *rates)
+    state.leader_odom = observer.leader_state(state.pose[:, 0], lv, lw, *rates)
     state.leader_twist = state.twist[:, 0].copy()
 
 
