@@ -42,12 +42,12 @@ from typing import Any
 import numpy as np
 
 from batch_engine.trace import C_FUNCTIONS, Trace, Traced, TraceError
-from formation_core.adaptation import SlipEvidence
+from formation_core import tick as tick_module
 from formation_core.angles import stack_last
 from formation_core.batch import BatchStepper
-from formation_core.tick import BatchLayout, BatchMetrics, BatchState, TickContext, TickInputs, tick
-from formation_core.observer import EstimateArrays
+from formation_core.observer import leader_state
 from formation_core.scenario import SwarmConfig
+from formation_core.tick import BatchLayout, BatchMetrics, BatchState
 
 BLOCK = 64  # runs stepped together through every tick: their state stays in L1/L2
 FLAGS = ("-O3", "-march=native", "-std=c11", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math",
@@ -106,9 +106,8 @@ def _evidence(state: BatchState) -> None:
 def _put(state: BatchState, score: BatchMetrics, name: str, value: np.ndarray) -> None:
     """Array ``name`` of :func:`carried` replaced by ``value``."""
     part, _, field = name.partition(".")
-    if part == "m":
-        setattr(score, dict(leader="leader", leader_late="leader_late", formation="formation",
-                            formation_late="formation_late")[field], value)
+    if part == "m":  # the report's sums, named as BatchMetrics names them
+        setattr(score, field, value)
     elif field:
         setattr(state, part, getattr(state, part)._replace(**{field: value}))
     else:
@@ -126,33 +125,18 @@ def _symbols(t: Trace, space: str, slots: _Slots, name: str, shape: tuple[int, .
 
 def _traced_state(t: Trace, slots: _Slots, lay: BatchLayout) -> tuple[BatchState, BatchMetrics]:
     """A steady state of one traced run (every observer running, every follower past its first
-    command, every offset known): each array of :func:`carried` an input."""
-    n, f = len(lay.followers) + 1, len(lay.followers)
-
-    def est(name: str, m: int | None) -> EstimateArrays:
-        """m followers' estimates, or (None) the leader's odometry in estimate form."""
-        shapes = ((3,), (3,), (), (), (), ()) if m is None else ((m, 3), (m, 3), (m,), (m,), (m,), (m,))
-        return EstimateArrays(*(_symbols(t, "st", slots, f"{name}.{field}", shape)
-                                for field, shape in zip(EstimateArrays._fields, shapes, strict=True)))
-
-    pose = _symbols(t, "st", slots, "pose", (n, 3))
-    twist, wheels = (_symbols(t, "st", slots, name, (n, 2)) for name in ("twist", "wheels"))
-    mu_hat = _symbols(t, "st", slots, "mu_hat", (n, 2))
-    offset_world = _symbols(t, "st", slots, "offset_world", (f, 2))
-    leader_twist = _symbols(t, "st", slots, "leader_twist", (2,))
-    estimate, leader_odom = est("estimate", f), est("leader_odom", None)
-    evidence = None
-    if lay.leader.identifier is not None or any(r.identifier is not None for r in lay.followers):
-        evidence = SlipEvidence(_symbols(t, "st", slots, "evidence.commanded", (n, 2)),
-                                _symbols(t, "st", slots, "evidence.measured", (n, 2)), pose, wheels)
-    everyone = np.ones(f, dtype=bool)
-    state = BatchState(pose, twist, wheels, mu_hat, estimate, everyone, everyone.copy(),
-                       offset_world, leader_odom, evidence, leader_twist)
+    command, every offset known): a run's own state, each array of :func:`carried` replaced by
+    inputs of its shape; the evidence's pose and wheels are the state's (:func:`_evidence`)."""
+    f = len(lay.followers)
+    state = tick_module.initial_state(lay, np.zeros((1, f + 1, 3)), np.ones((1, f + 1), dtype=bool))
+    state.started[:], state.stepped[:] = True, True
+    z = np.zeros(1)
+    state.leader_odom, state.leader_twist = leader_state(state.pose[:, 0], z, z, z, z), np.zeros((1, 2))
     score = BatchMetrics(1, f, 0)
     score.has_offset[:] = True
-    for name, shape in (("m.leader", ()), ("m.leader_late", ()), ("m.formation", (f,)),
-                        ("m.formation_late", (f,))):
-        _put(state, score, name, _symbols(t, "st", slots, name, shape))
+    for name, a in carried(state, score):
+        _put(state, score, name, _symbols(t, "st", slots, name, np.shape(a)[1:]))
+    _evidence(state)
     return state, score
 
 
@@ -166,16 +150,17 @@ def trace_tick(config: SwarmConfig, lay: BatchLayout, sample_dt: float
     t = Trace()
     state_slots, const_slots, tick_slots = _Slots(), _Slots(), _Slots()
     state, score = _traced_state(t, state_slots, lay)
-    ctx = TickContext(lay, h, h, _symbols(t, "cs", const_slots, "slip", (n, 2)),
+    ctx = tick_module.TickContext(lay, h, h, _symbols(t, "cs", const_slots, "slip", (n, 2)),
                       _symbols(t, "cs", const_slots, "adaptive", (n,)) > 0.5)
     tk = {name: t.input("tk", tick_slots.add(name), {"dt": sample_dt, "late": 0.0}.get(name, 1.0))
           for name in TICK_INPUTS}
     ahead = (stack_last(tk["ahead_x"], tk["ahead_y"], tk["ahead_th"])
              if lay.leader.zoh_compensation else None)
-    inputs = TickInputs(1, 0.0, tk["dt"], stack_last(tk["ref_x"], tk["ref_y"], tk["ref_th"]), ahead,
-                        tk["v_r"], tk["w_r"], tk["v_r_dot"], tk["late"] > 0.5)
+    reference = stack_last(tk["ref_x"], tk["ref_y"], tk["ref_th"])
+    inputs = tick_module.TickInputs(1, 0.0, tk["dt"], reference, ahead, tk["v_r"], tk["w_r"],
+                                    tk["v_r_dot"], tk["late"] > 0.5)
     layout_before = [(name, np.shape(a)[1:]) for name, a in carried(state, score)]
-    tick(ctx, state, score, inputs)
+    tick_module.tick(ctx, state, score, inputs)
     outputs: Outputs = []
     where: Carried = []
     for (name, a), (before, shape) in zip(carried(state, score), layout_before, strict=True):
@@ -426,7 +411,7 @@ def numpy_seconds(runs: int, robots: int, ticks: int) -> float:
 
 
 def tick_inputs(stepper: BatchStepper, first_tick: int, ticks: int) -> np.ndarray:
-    """(ticks, width): the :class:`~formation_core.batch.TickInputs` of ticks first_tick ..
+    """(ticks, width): the :class:`~formation_core.tick.TickInputs` of ticks first_tick ..
     first_tick + ticks - 1 (the stepper's own), in the order of :data:`TICK_INPUTS`."""
     out = np.empty((ticks, len(TICK_INPUTS)))
     for row, k in enumerate(range(first_tick, first_tick + ticks)):

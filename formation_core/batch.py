@@ -234,7 +234,7 @@ class BatchStepper:
         self.record = record
         varying = self.layout.varying
         for j, _ in varying:
-            robot = [self.layout.leader, *self.layout.followers][j]
+            robot = self.layout.robots[j]
             if not np.all(runs.slip[:, j] == nominal_slip(robot)):
                 raise BatchError(f"{robot.name}: its slip varies (a ramp or patches), the same in "
                                  "every run: per-run slip is for constant slip only")
@@ -289,7 +289,7 @@ class BatchStepper:
         lay, n = self.layout, self.ticks
         B, N = self.slip.shape[:2]
         return BatchResult(
-            names=[r.name for r in [lay.leader, *lay.followers]],
+            names=[r.name for r in lay.robots],
             time_s=np.arange(n, dtype=float) * self.period_s, **self.metrics.rmse(n),
             slip_estimate_final=np.array(self.state.mu_hat), robot_steps=B * N * max(0, n - 1),
             recorded=self.recorded,

@@ -96,11 +96,21 @@ class BatchLayout:
     plants: tuple[tuple[NDArray[np.intp], WheelGeometry], ...] = ()  # robots by geometry
     varying: tuple[tuple[int, SlipField], ...] = ()  # robots whose slip is not constant
 
+    @property
+    def robots(self) -> list[RobotConfig]:
+        """Every robot in the model's order: the leader, then the followers."""
+        return [self.leader, *self.followers]
+
+    @property
+    def identifying(self) -> bool:
+        """Whether some robot identifies its slip from motion (the state then carries evidence)."""
+        return any(r.identifier is not None for r in self.robots)
+
     def uniform(self) -> str:
         """Why the swarm is not of one kind (one geometry, one set of follower parameters,
         constant slip), or "" if it is: what the compiled kernel needs."""
         if self.varying:
-            names = ", ".join([self.leader, *self.followers][j].name for j, _ in self.varying)
+            names = ", ".join(self.robots[j].name for j, _ in self.varying)
             return f"the slip of {names} varies (a ramp or patches)"
         for groups, what in ((self.plants, "wheel geometries"), (self.controllers, "controllers"),
                              (self.observers, "observers")):
@@ -169,15 +179,13 @@ def initial_state(lay: BatchLayout, initial_pose: FloatArray, adaptive: BoolArra
     pose = robot_major((B, N, 3))
     pose[...] = initial_pose
     mu_hat = robot_major((B, N, 2))
-    for k, r in enumerate([lay.leader, *lay.followers]):  # fixed modes believe mu = 1
+    for k, r in enumerate(lay.robots):  # fixed modes believe mu = 1
         keeps = k == 0 and lay.leader_law is LeaderMode.OPEN_LOOP  # its initial estimate
         mu_hat[:, k] = np.where(adaptive[:, k] | keeps, r.initial_slip_estimate, 1.0)[:, None]
     estimate = EstimateArrays(robot_major((B, F, 3)), robot_major((B, F, 3)),
                               *(robot_major((B, F)) for _ in range(4)))
-    identifying = lay.leader.identifier is not None or any(
-        r.identifier is not None for r in lay.followers)
     evidence = (SlipEvidence(robot_major((B, N, 2)), robot_major((B, N, 2)), _copy(pose),
-                             robot_major((B, N, 2))) if identifying else None)
+                             robot_major((B, N, 2))) if lay.identifying else None)
     return BatchState(pose, robot_major((B, N, 2)), robot_major((B, N, 2)), mu_hat, estimate,
                       np.zeros(F, dtype=bool), np.zeros(F, dtype=bool), robot_major((B, F, 2)),
                       evidence=evidence)
@@ -207,10 +215,9 @@ class BatchMetrics:
         self.pending: list[tuple[int, FloatArray, FloatArray, BoolArray]] = []
 
     def add(self, k: int, pose: FloatArray, reference: FloatArray, offset_world: FloatArray,
-            commanded: BoolArray, late: Any = None) -> None:
-        """Tick k: poses (B, N, 3), R_r's pose (3,), the followers' offsets (B, F, 2) and who
-        has commanded (F,); ``late`` (default: k >= late_tick) may be a traced truth value."""
-        late = k >= self.late_tick if late is None else late
+            commanded: BoolArray, late: Any) -> None:
+        """Tick k: poses (B, N, 3), R_r's pose (3,), the followers' offsets (B, F, 2), who has
+        commanded (F,), and whether k >= late_tick (a traced truth value, when traced)."""
         e0 = metrics.position_error(pose[:, 0, :2], reference[..., :2])
         self.leader += e0 * e0
         self.leader_late = _late_sum(late, self.leader_late, e0 * e0)
