@@ -91,8 +91,9 @@ def carried(state: BatchState, score: BatchMetrics) -> list[tuple[str, Any]]:
         value = getattr(state, part)
         out += [(f"{part}.{name}", a) for name, a in zip(value._fields, value, strict=True)]
     if state.evidence is not None:  # its pose and wheels are the tick's: pose, wheels (_evidence)
-        out += [("evidence.commanded", state.evidence.commanded),
-                ("evidence.measured", state.evidence.measured)]
+        out += [(f"evidence.{name}", a) for name, a in zip(state.evidence._fields, state.evidence,
+                                                            strict=True)
+                if name not in ("pose", "wheels")]
     return out + score.carried()
 
 

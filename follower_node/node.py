@@ -27,12 +27,13 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from swarm_interfaces.msg import LeaderEstimate as LeaderEstimateMsg
 
-from formation_core.adaptation import SlipEvidence
+from formation_core.adaptation import SlipEvidence, interrupted
 from formation_core.follower import FollowerMode, OffsetFrame, formation_target
 from formation_core.kinematics import WheelGeometry
 from formation_core.observer import LeaderEstimate
 from formation_core.steps import LatePoses, follower_step, valid_period
 from swarm_ros import cdr, convert, params, topics
+from swarm_ros.identifier import IdentifierTopics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
 from swarm_ros.runtime import Throttle, spin
@@ -72,6 +73,7 @@ class FollowerNode(Node):
             TwistStamped if self._stamped else Twist, topics.CMD_VEL, qos.state
         )
         self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_ESTIMATE, qos.state)
+        self._identifier = IdentifierTopics(self, self._identify, qos.state)
         self._error_pub = self.create_publisher(Vector3Stamped, topics.FORMATION_ERROR, qos.state)
         self._offset_pub = self.create_publisher(Vector3Stamped, topics.FORMATION_OFFSET,
                                                  qos.state)
@@ -182,7 +184,7 @@ class FollowerNode(Node):
             self._holding = True
         self._pending = None
         self._last_step_s = None
-        self._evidence = None  # the wheels held from now on are not the step's
+        self._evidence = interrupted(self._evidence)  # the wheels held now are not the step's
         self._publish_command(t_ns, 0.0, 0.0)
         self._slip_pub.publish(convert.vector3_cdr(t_ns, self.slip_estimate))
 
@@ -227,12 +229,13 @@ class FollowerNode(Node):
             horizon_s=0.5 * self._period_s if self._zoh else 0.0, dt_s=dt,
             adapt=not overridden, max_error_m=self._adapt_max_error_m,
             identify=self._identify, evidence=self._late.evidence(self._evidence),
-            measured_pose=self._late.measured_pose)
+            measured_pose=self._late.measured_pose, measured_dt_s=self._late.measured_interval_s)
         if not step.finite():
             self._warn("law produced a non-finite command: stopping")
             self._hold(t_ns, False)
             return
         self._publish_command(t_ns, step.v_command, step.omega_command)
+        self._identifier.publish(t_ns, step.evidence)  # before slip_estimate: lockstep's "answered"
         self._slip_pub.publish(convert.vector3_cdr(t_ns, step.next_slip_estimate))
         self._error_pub.publish(convert.vector3_cdr(t_ns, step.error))
         self._offset_pub.publish(convert.vector3_cdr(t_ns, target.offset_world))

@@ -56,6 +56,10 @@ from formation_core.angles import (
 from formation_core.observer import LeaderEstimate
 
 STANDSTILL_M_S = 1e-3  # below this target speed the leader-frame target keeps the leader heading
+# the leader-frame slot's turn rate is the path's curvature rate (v x a) / |v|^2, which is
+# unbounded as the slot stops; below about this speed it blends into the leader's own rate:
+# (v x a + V0^2 omega) / (|v|^2 + V0^2), at most |a| / (2 V0) + |omega| (1 % off at 0.5 m/s)
+SLOT_TURN_SPEED_M_S = 0.05
 
 
 class FollowerMode(str, Enum):
@@ -159,7 +163,8 @@ def target_of(
     backwards: Any = abs(cast(Any, wrap_angle(direction - th))) > np.pi / 2
     direction = select(backwards, wrap_angle(direction + np.pi), direction)
     sign = select(backwards, -1.0, 1.0)
-    turn = (vel_x * acc_y - vel_y * acc_x) / select(standstill, 1.0, speed_sq)
+    v0_sq = SLOT_TURN_SPEED_M_S * SLOT_TURN_SPEED_M_S
+    turn = (vel_x * acc_y - vel_y * acc_x + v0_sq * w) / (speed_sq + v0_sq)
     return (x + rx, y + ry, select(standstill, th, direction),
             select(standstill, 0.0, sign * sqrt(speed_sq)), select(standstill, w, turn), rx, ry)
 

@@ -42,6 +42,7 @@ from numpy.typing import ArrayLike
 from formation_core.adaptation import (
     IdentifierGains,
     SlipEvidence,
+    anchored_at,
     first_evidence,
     gather_evidence,
     identified,
@@ -130,36 +131,43 @@ def learn(slip_estimate: ArrayLike, slip_rate: ArrayLike, dt_s: float,
           bounds: tuple[float, float], adapt: Any, track: Any = True,
           identify: IdentifierGains | None = None, evidence: SlipEvidence | None = None,
           pose: ArrayLike | None = None, geometry: WheelGeometry | None = None,
-          ) -> tuple[FloatArray, SlipEvidence | None]:
-    """The slip estimate after a step, and the identifier's evidence (its sums; the pose and held
-    wheels are the runner's to set, :func:`_held`).
+          measured_dt_s: float | None = None) -> tuple[FloatArray, SlipEvidence | None]:
+    """The slip estimate after a step, and the identifier's evidence (its filter; the held wheels
+    are the runner's to set, :func:`_held`). ``measured_dt_s``: the interval the pose increment
+    covers, where it is not ``dt_s`` (a late pose source: the interval between measurements).
 
     Where ``adapt`` holds over a control period ``dt_s``: the gradient (tracking-error) update,
     where ``track`` also holds (outside the dead zone), then the identifier's step on the travel
     of the period that ended, each projected on ``bounds``. Elsewhere the estimate keeps its
-    value and the period does not enter the evidence (an overridden command is not the robot's).
+    value and the period does not enter the evidence (an overridden command is not the robot's):
+    the filter anchors its travel at ``pose`` anew.
     """
     mu = reals(slip_estimate)
-    if not valid_period(dt_s) or (not is_batch(adapt) and not adapt):
-        return mu, evidence
+    span = dt_s if measured_dt_s is None else measured_dt_s
+    if not (valid_period(dt_s) and valid_period(span)) or (not is_batch(adapt) and not adapt):
+        if identify is None or evidence is None:
+            return mu, evidence
+        assert geometry is not None and pose is not None
+        return mu, anchored_at(evidence, pose, identify, geometry.half_track_m)
     tracked = _where(track, update_slip_estimate(mu, slip_rate, dt_s, bounds), mu)
     if identify is None or evidence is None:
         return _where(adapt, tracked, mu), evidence
     assert geometry is not None and pose is not None
-    commanded, measured = gather_evidence(evidence, pose, dt_s, geometry.radius_m,
-                                          geometry.half_track_m, identify, adapt)
-    learned = identified(tracked, commanded, measured, identify, bounds)
-    return _where(adapt, learned, mu), evidence._replace(commanded=commanded, measured=measured)
+    evidence = gather_evidence(evidence, pose, span, geometry.radius_m, geometry.half_track_m,
+                               identify, bounds, adapt)
+    learned = identified(tracked, evidence, identify, bounds)
+    return _where(adapt, learned, mu), evidence
 
 
 def _held(evidence: SlipEvidence | None, identify: IdentifierGains | None, pose: ArrayLike,
-          v_command: Any, omega_command: Any, geometry: WheelGeometry) -> SlipEvidence | None:
+          v_command: Any, omega_command: Any, geometry: WheelGeometry, slip_estimate: Any
+          ) -> SlipEvidence | None:
     """The evidence carried to the next step: this step's pose and the wheels now commanded."""
     if identify is None:
         return None
     wheels = plant_wheels(v_command, omega_command, geometry)
     if evidence is None:
-        return first_evidence(pose, wheels)
+        return first_evidence(pose, wheels, slip_estimate, identify, geometry.half_track_m)
     return evidence._replace(pose=reals(pose), wheels=wheels)
 
 
@@ -184,13 +192,14 @@ def leader_step(
     gains: LeaderGains, mode: LeaderMode, geometry: WheelGeometry,
     horizon_s: Real, dt_s: float, adapt: Any, reference_ahead: ArrayLike | None = None,
     identify: IdentifierGains | None = None, evidence: SlipEvidence | None = None,
-    measured_pose: ArrayLike | None = None,
+    measured_pose: ArrayLike | None = None, measured_dt_s: float | None = None,
 ) -> ControllerStep:
     """The leader's step at its odometry (pose, v, omega) against the reference R_r at the same
     time (pose, v_r, omega_r and v_r' of the reversible law); see the module docstring.
     ``reference_ahead``: R_r already carried ``horizon_s`` ahead (:func:`errors`).
     ``measured_pose``: with a late pose source, the pose as measured (``pose`` is then carried
-    to now): the identifier learns from measured motion, never from its own prediction.
+    to now): the identifier learns from measured motion, never from its own prediction, over
+    ``measured_dt_s``, the interval between that pose's measurement and the one before.
 
     ``open_loop`` drives the reference's velocities compensated by the estimate, which never
     adapts; ``fixed`` runs the law and never adapts (its estimate is 1, set by the runner).
@@ -206,10 +215,10 @@ def leader_step(
         adapt = False
     seen = pose if measured_pose is None else measured_pose
     new, evidence = learn(mu, law.slip_rate, dt_s, gains.slip_bounds, adapt, True, identify,
-                          evidence, seen, geometry)
+                          evidence, seen, geometry, measured_dt_s)
     v_cmd, w_cmd = compensated_twist(law.v_desired, law.omega_desired, new, geometry)
     return ControllerStep(v_cmd, w_cmd, error, mu, new, law,
-                          _held(evidence, identify, seen, v_cmd, w_cmd, geometry))
+                          _held(evidence, identify, seen, v_cmd, w_cmd, geometry, new))
 
 
 def follower_step(
@@ -218,11 +227,11 @@ def follower_step(
     gains: FollowerGains, mode: FollowerMode, geometry: WheelGeometry,
     horizon_s: Real, dt_s: float, adapt: Any, max_error_m: float = 0.0,
     identify: IdentifierGains | None = None, evidence: SlipEvidence | None = None,
-    measured_pose: ArrayLike | None = None,
+    measured_pose: ArrayLike | None = None, measured_dt_s: float | None = None,
 ) -> ControllerStep:
     """A follower's step at its odometry (pose, v, omega) against its formation target (pose,
     v, omega: :func:`formation_core.follower.target_of`); see the module docstring and
-    :func:`leader_step` for ``measured_pose``."""
+    :func:`leader_step` for ``measured_pose`` and ``measured_dt_s``."""
     mu = reals(slip_estimate)
     error, law_error = errors(pose, v, omega, target, target_v, target_omega, horizon_s)
     law = follower_law(law_error, target_v, target_omega, gains, mode, geometry.half_track_m)
@@ -230,10 +239,11 @@ def follower_step(
         adapt = False
     seen = pose if measured_pose is None else measured_pose
     new, evidence = learn(mu, law.slip_rate, dt_s, gains.slip_bounds, adapt,
-                          may_adapt_at(error, max_error_m), identify, evidence, seen, geometry)
+                          may_adapt_at(error, max_error_m), identify, evidence, seen, geometry,
+                          measured_dt_s)
     v_cmd, w_cmd = compensated_twist(law.v_desired, law.omega_desired, new, geometry)
     return ControllerStep(v_cmd, w_cmd, error, mu, new, law,
-                          _held(evidence, identify, seen, v_cmd, w_cmd, geometry))
+                          _held(evidence, identify, seen, v_cmd, w_cmd, geometry, new))
 
 
 def observe(
@@ -301,6 +311,14 @@ class LatePoses:
     def sent(self, t_s: float, v_command: float, omega_command: float) -> None:
         """The command sent at ``t_s`` (a stop included): held from then on."""
         self.commands.add(t_s, plant_wheels(v_command, omega_command, self.geometry))
+
+    @property
+    def measured_interval_s(self) -> float | None:
+        """The interval between the last two measurements (what the last pose increment covers),
+        for a late pose; None otherwise (the step's own period is the interval)."""
+        if self.measured_pose is None or self._previous_s is None or self._measured_s is None:
+            return None
+        return self._measured_s - self._previous_s
 
     def evidence(self, evidence: SlipEvidence | None) -> SlipEvidence | None:
         """The identifier's evidence for a late pose: the wheels held over the measured interval."""

@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formation_core import metrics, observer
-from formation_core.adaptation import SlipEvidence
+from formation_core.adaptation import SlipEvidence, first_evidence
 from formation_core.angles import stack_last
 from formation_core.follower import FollowerMode, target_of
 from formation_core.kinematics import ConstantSlip, SlipField, WheelGeometry, integrate_pose, plant_wheels
@@ -184,11 +184,26 @@ def initial_state(lay: BatchLayout, initial_pose: FloatArray, adaptive: BoolArra
         mu_hat[:, k] = np.where(adaptive[:, k] | keeps, r.initial_slip_estimate, 1.0)[:, None]
     estimate = EstimateArrays(robot_major((B, F, 3)), robot_major((B, F, 3)),
                               *(robot_major((B, F)) for _ in range(4)))
-    evidence = (SlipEvidence(robot_major((B, N, 2)), robot_major((B, N, 2)), _copy(pose),
-                             robot_major((B, N, 2))) if lay.identifying else None)
+    evidence = _first_evidence(lay, pose, mu_hat) if lay.identifying else None
     return BatchState(pose, robot_major((B, N, 2)), robot_major((B, N, 2)), mu_hat, estimate,
                       np.zeros(F, dtype=bool), np.zeros(F, dtype=bool), robot_major((B, F, 2)),
                       evidence=evidence)
+
+
+def _first_evidence(lay: BatchLayout, pose: FloatArray, mu_hat: FloatArray) -> SlipEvidence:
+    """The identifiers' evidence before tick 0, as a robot's first step leaves it (each robot's
+    own gains; a robot that does not identify never reads its columns)."""
+    fields = [robot_major(np.shape(pose)[:2] + (3 if name == "pose" else 2,))
+              for name in SlipEvidence._fields]
+    out = SlipEvidence(*fields)
+    for k, r in enumerate(lay.robots):
+        if r.identifier is None:
+            continue
+        first = first_evidence(pose[:, k], mu_hat[:, k] * 0.0, mu_hat[:, k], r.identifier,
+                               r.geometry.half_track_m)
+        for a, b in zip(out, first, strict=True):
+            a[:, k] = b
+    return out
 
 
 def _late_sum(late: Any, total: Any, square: Any) -> Any:

@@ -20,11 +20,12 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
-from formation_core.adaptation import SlipEvidence
+from formation_core.adaptation import SlipEvidence, interrupted
 from formation_core.kinematics import WheelGeometry, unicycle_step
 from formation_core.leader import LeaderMode, believes_unit_slip
 from formation_core.steps import LatePoses, leader_step, valid_period
 from swarm_ros import cdr, convert, params, topics
+from swarm_ros.identifier import IdentifierTopics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
 from swarm_ros.runtime import Throttle, spin
@@ -61,6 +62,7 @@ class LeaderController(Node):
             TwistStamped if self._stamped else Twist, topics.CMD_VEL, qos.state
         )
         self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_ESTIMATE, qos.state)
+        self._identifier = IdentifierTopics(self, self._identify, qos.state)
         self._error_pub = self.create_publisher(Vector3Stamped, topics.TRACKING_ERROR, qos.state)
         # the hot path takes and gives raw CDR (swarm_ros/cdr.py): no message objects per tick
         self.create_subscription(Odometry, topics.REFERENCE, self._on_reference, qos.state,
@@ -151,7 +153,7 @@ class LeaderController(Node):
         """Answer an odometry with a zero twist (and the unchanged slip estimate). The wheels
         held from now on are not the step's: the slip identifier starts its evidence afresh."""
         self._warn(reason)
-        self._evidence = None
+        self._evidence = interrupted(self._evidence)
         self._publish_command(t_ns, 0.0, 0.0)
         self._slip_pub.publish(convert.vector3_cdr(t_ns, self.slip_estimate))
 
@@ -170,11 +172,12 @@ class LeaderController(Node):
             mode=self._mode, geometry=self._geometry,
             horizon_s=0.5 * self._period_s if self._zoh else 0.0, dt_s=dt, adapt=True,
             identify=self._identify, evidence=self._late.evidence(self._evidence),
-            measured_pose=self._late.measured_pose)
+            measured_pose=self._late.measured_pose, measured_dt_s=self._late.measured_interval_s)
         if not step.finite():
             self._stop(t_ns, "law produced a non-finite command: stopping")
             return
         self._publish_command(t_ns, step.v_command, step.omega_command)
+        self._identifier.publish(t_ns, step.evidence)  # before slip_estimate: lockstep's "answered"
         self._slip_pub.publish(convert.vector3_cdr(t_ns, step.next_slip_estimate))
         self._error_pub.publish(convert.vector3_cdr(t_ns, step.error))
         self.slip_estimate = step.next_slip_estimate

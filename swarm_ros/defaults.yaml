@@ -54,14 +54,20 @@
     adaptation_gain_left: 1.0
     adaptation_gain_right: 1.0
     # Beyond the paper: slip identified from what the robot did (formation_core/adaptation.py,
-    # docs/laws.md): the wheel travel commanded against the travel measured from pose increments,
-    # forgotten over identification_time_s; identification_gain is the share of the residual
-    # taken per step (0: off, the gradient law alone); wheels that travelled less than
-    # identification_min_travel_m teach nothing. 0.15 s / 0.5 / 1 cm: every shipped scenario's
-    # estimates within 1 % in under 3 s, back within 2 % in under 1 s on patches.yaml.
-    identification_time_s: 0.15
+    # docs/laws.md): a Kalman filter per wheel regresses the travel measured from pose increments
+    # on the travel commanded (the noise is in the measurement, not in the command), so pose noise
+    # does not bias it. identification_gain: the share of the way to the filter's slip taken per
+    # step (0: off, the gradient law alone), in full once the filter's relative standard
+    # deviation is under identification_confidence, none above twice that (a robot at rest
+    # learns nothing); identification_slip_drift_per_s: how fast 1/mu may wander (patches).
     identification_gain: 0.5
-    identification_min_travel_m: 0.01
+    identification_slip_drift_per_s: 0.002
+    identification_confidence: 0.01
+    # the pose source's noise: 0 = estimated online from the residuals of the pose increments
+    # (no declaration needed); a value fixes it
+    pose_source_noise_m: 0.0
+    pose_source_heading_noise_rad: 0.0
+    identification_noise_time_s: 10.0   # forgetting time of the online noise estimate
     slip_min: 0.5                 # projection interval of mu_hat
     slip_max: 5.0
     initial_slip_estimate: 1.0
@@ -126,9 +132,12 @@
     adaptation_max_error_m: 1.0   # beyond the paper: no adaptation while |e| exceeds this (0: off)
     safety_filtered: false        # a safety filter sits before the plant: no adaptation on ticks it acted
     # slip identification from motion, as the leader's
-    identification_time_s: 0.15
     identification_gain: 0.5
-    identification_min_travel_m: 0.01
+    identification_slip_drift_per_s: 0.002
+    identification_confidence: 0.01
+    pose_source_noise_m: 0.0
+    pose_source_heading_noise_rad: 0.0
+    identification_noise_time_s: 10.0
     slip_min: 0.5
     slip_max: 5.0
     initial_slip_estimate: 1.0

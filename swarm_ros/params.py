@@ -96,28 +96,11 @@ def identifier_gains(p: Mapping[str, Any]) -> IdentifierGains | None:
     """The slip identifier's gains from a controller's parameters (None: identification off)."""
     if float(p["identification_gain"]) == 0.0:
         return None
-    return IdentifierGains(float(p["identification_time_s"]), float(p["identification_gain"]),
-                           float(p["identification_min_travel_m"]))
-
-
-# A pose source the topology declares noisy (sensing.pose_noise_m or heading_noise_rad > 0): the
-# identification sums over a longer window and takes a smaller share per step, a wheel must travel
-# five noise widths to teach, and the gradient laws (which read the noisy tracking error) adapt
-# gently. Measured (lockstep, triangle, 10 mm / 20 mrad): every estimate within 1.7 % from 5 s,
-# where the clean-source defaults hit the slip bounds (docs/laws.md).
-NOISY_SOURCE_IDENTIFICATION = {"identification_time_s": 1.0, "identification_gain": 0.1}
-NOISY_SOURCE_ADAPTATION_GAIN = {"leader": 0.2, "follower": 0.5}
-
-
-def for_a_noisy_source(kind: str, sensing: Sensing, overrides: Mapping[str, Any]) -> dict[str, Any]:
-    """The controller parameters a declared pose noise sets (those the file overrides aside)."""
-    noise = max(sensing.pose_noise_m, sensing.heading_noise_rad * 0.5)  # 0.5 m: a robot's reach
-    if noise <= 0.0:
-        return {}
-    beta = NOISY_SOURCE_ADAPTATION_GAIN[kind]
-    values = {**NOISY_SOURCE_IDENTIFICATION, "identification_min_travel_m": max(0.01, 5.0 * noise),
-              "adaptation_gain_left": beta, "adaptation_gain_right": beta}
-    return {k: v for k, v in values.items() if k not in overrides}
+    return IdentifierGains(float(p["identification_gain"]),
+                           float(p["identification_slip_drift_per_s"]),
+                           float(p["identification_confidence"]),
+                           float(p["pose_source_noise_m"]), float(p["pose_source_heading_noise_rad"]),
+                           float(p["identification_noise_time_s"]))
 
 
 def observer_gains(p: Mapping[str, Any]) -> ObserverGains:

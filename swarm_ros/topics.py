@@ -15,6 +15,10 @@ WHEEL_ODOM = "wheel_odom"  # nav_msgs/Odometry: encoder dead reckoning (<robot>/
 CMD_VEL = "cmd_vel"  # geometry_msgs/Twist (TwistStamped by parameter)
 REFERENCE = "reference"  # nav_msgs/Odometry of the virtual reference robot (leader only)
 SLIP_ESTIMATE = "slip_estimate"  # geometry_msgs/Vector3Stamped: x = mu_hat_left, y = mu_hat_right
+# geometry_msgs/Vector3Stamped: x, y = 1-sigma of mu_hat_left, mu_hat_right; z = identifier share
+SLIP_UNCERTAINTY = "slip_uncertainty"
+# geometry_msgs/Vector3Stamped, 1 Hz: the pose source's noise, x [m], y [rad]; z = 1 declared
+POSE_NOISE = "pose_noise"
 SLIP_TRUE = "slip_true"  # geometry_msgs/Vector3Stamped: the sim's true (mu_left, mu_right)
 TRACKING_ERROR = "tracking_error"  # geometry_msgs/Vector3Stamped: x_e, y_e, theta_e (leader)
 LEADER_ESTIMATE = "leader_estimate"  # follower's estimate of the leader's state (ESTIMATE_TYPE)

@@ -1,6 +1,6 @@
-"""Slip learnt from a noisy pose source (issue 18, item 2): 10 mm / 20 mrad of pose noise, the
-triangle in lockstep; the declared noise sets the identification's window and gates
-(swarm_ros.params.for_a_noisy_source)."""
+"""Slip learnt from a noisy pose source (issue 24): 10 mm / 20 mrad of pose noise on every robot
+of the triangle, in lockstep, with the defaults of a clean source (nobody declares the noise: the
+identifier estimates it)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -12,7 +12,6 @@ from conftest import swarm
 
 from bringup_scripts.bags.reader import read_messages
 from bringup_scripts.bringup import plan, topology_file
-from swarm_ros import params
 
 NOISE = {"pose_noise_m": 0.01, "heading_noise_rad": 0.02, "seed": 3}
 
@@ -27,21 +26,22 @@ def _noisy(tmp_path: Path, extra: dict | None = None) -> Path:
     return path
 
 
-def test_a_declared_noise_sets_the_identification_and_an_override_wins(tmp_path: Path) -> None:
-    nodes = {n.label: dict(n.parameters) for n in plan.plan_nodes(topology_file.load(_noisy(tmp_path)))}
-    assert nodes["/leader/leader_controller"]["identification_time_s"] == 1.0
-    assert nodes["/f2/follower_node"]["identification_min_travel_m"] == pytest.approx(0.05)
+def test_a_simulated_noise_is_not_a_declaration_and_an_override_fixes_it(tmp_path: Path) -> None:
+    """The sim's noise is the sim's: the controllers estimate it online with the same defaults
+    as for a clean source (issue 24, item 2); a controller override still fixes it."""
+    noisy = {n.label: dict(n.parameters) for n in plan.plan_nodes(topology_file.load(_noisy(tmp_path)))}
     clean = {n.label: dict(n.parameters) for n in plan.plan_nodes(topology_file.load("triangle.yaml"))}
-    assert "identification_time_s" not in clean["/leader/leader_controller"]
-    mine = _noisy(tmp_path, {"leader": {"identification_time_s": 0.5}})
+    for label in ("/leader/leader_controller", "/f2/follower_node"):
+        assert noisy[label] == clean[label], label
+        assert "pose_source_noise_m" not in noisy[label]
+    mine = _noisy(tmp_path, {"leader": {"pose_source_noise_m": 0.01}})
     nodes = {n.label: dict(n.parameters) for n in plan.plan_nodes(topology_file.load(mine))}
-    assert nodes["/leader/leader_controller"]["identification_time_s"] == 0.5
-    assert params.for_a_noisy_source("leader", topology_file.load("triangle.yaml").leader.sensing,
-                                     {}) == {}
+    assert nodes["/leader/leader_controller"]["pose_source_noise_m"] == 0.01
+    assert "/leader/slip_uncertainty" in plan.recorded_topics(topology_file.load(mine))
 
 
 @pytest.mark.graph
-def test_every_estimate_is_within_3_percent_by_5_s_with_noisy_poses(tmp_path: Path,
+def test_every_estimate_is_within_2_percent_from_5_s_with_noisy_poses(tmp_path: Path,
                                                                      domain_id: int) -> None:
     proc = swarm("run", str(_noisy(tmp_path)), "--lockstep", "--duration", "12", "--out",
                  str(tmp_path), "--name", "noisy", "--quiet", domain=domain_id, timeout=240)
@@ -58,4 +58,9 @@ def test_every_estimate_is_within_3_percent_by_5_s_with_noisy_poses(tmp_path: Pa
         late = a[a[:, 0] >= 5.0, 1:]
         assert len(late) > 300, robot
         worst = float(np.max(np.abs(late / 1.5 - 1.0)))  # every wheel slips 1.5 in triangle.yaml
-        assert worst < 0.03, (robot, worst)
+        assert worst < 0.02, (robot, worst)
+    noise = [m.message.vector for m in read_messages(tmp_path / "noisy")
+             if m.topic == "/f2/pose_noise"]
+    assert len(noise) >= 10 and noise[-1].z == 0.0  # estimated, not declared
+    assert noise[-1].x == pytest.approx(0.01, rel=0.15)
+    assert noise[-1].y == pytest.approx(0.02, rel=0.15)

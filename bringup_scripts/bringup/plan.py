@@ -98,9 +98,8 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
                     "initial_x_m": rx, "initial_y_m": ry, "initial_theta_rad": rth,
                 }))
             out.append(_launch(params.LEADER_CONTROLLER, robot.name,
-                               {**wheel, **params.for_a_noisy_source(
-                                   "leader", robot.sensing, robot.controller_overrides),
-                                **robot.controller_overrides, **command, **_latency(robot)}))
+                               {**wheel, **robot.controller_overrides, **command,
+                                **_latency(robot)}))
         else:
             assert robot.offset is not None
             leader = topology.leader.name
@@ -114,9 +113,7 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
                 **links.parameters({j: f for (j, i), f in topology.links if i == robot.name}),
             }))
             out.append(_launch(params.FOLLOWER, robot.name, {
-                **wheel, **params.for_a_noisy_source("follower", robot.sensing,
-                                                     robot.controller_overrides),
-                **robot.controller_overrides, **command,
+                **wheel, **robot.controller_overrides, **command,
                 "offset_x_m": robot.offset[0], "offset_y_m": robot.offset[1],
                 "safety_filtered": robot.name in filtered_robots(topology),
                 **_latency(robot),
@@ -131,6 +128,13 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
 
 
 CONTROLLERS = (params.LEADER_CONTROLLER, params.FOLLOWER)
+
+
+def _identifies(robot: Any) -> bool:
+    """Whether the robot's controller runs the slip identifier (it then says its uncertainty)."""
+    node = params.LEADER_CONTROLLER if robot.role is Role.LEADER else params.FOLLOWER
+    return params.identifier_gains({**params.node_defaults(node),
+                                    **robot.controller_overrides}) is not None
 
 
 def _latency(robot: Any) -> dict[str, Any]:
@@ -214,6 +218,9 @@ def recorded_topics(
                 out[topics.qualified(name, topics.GROUND_TRUTH)] = topics.ODOM_TYPE
         out[robot.topic(topics.CMD_VEL)] = topics.cmd_vel_type(robot.cmd_vel_stamped)
         out[topics.qualified(name, topics.SLIP_ESTIMATE)] = topics.VECTOR_TYPE
+        if _identifies(robot):
+            out[topics.qualified(name, topics.SLIP_UNCERTAINTY)] = topics.VECTOR_TYPE
+            out[topics.qualified(name, topics.POSE_NOISE)] = topics.VECTOR_TYPE
         if robot.role is Role.LEADER:
             out[topics.qualified(name, topics.TRACKING_ERROR)] = topics.VECTOR_TYPE
             if robot.reference is not None:
