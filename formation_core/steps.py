@@ -46,6 +46,7 @@ from formation_core.adaptation import (
     first_evidence,
     gather_evidence,
     identified,
+    noise_variance,
     update_slip_estimate,
 )
 from formation_core.angles import FloatArray, Real, RealResult, components, is_batch, reals
@@ -186,6 +187,32 @@ def may_adapt_at(error: ArrayLike, max_error_m: float) -> Any:
     return x * x + y * y <= max_error_m * max_error_m
 
 
+NOISE_DEAD_ZONE = 4.0  # the gradient laws adapt only on a position error above this many noise widths
+
+
+def beyond_noise(error: ArrayLike, evidence: SlipEvidence | None,
+                 identify: IdentifierGains | None) -> Any:
+    """Whether the tracking ``error`` says more than the pose noise: the gradient laws adapt only
+    on a position error over :data:`NOISE_DEAD_ZONE` times the pose source's noise (estimated by
+    the identifier, or declared). A dead zone of the robust-adaptive kind: inside it the error is
+    the noise's, and the gradient law, which multiplies it by commands it also drives, would turn
+    its second moment into a drift of the estimate (at rest, 10 mm of noise took a follower's
+    estimate from 1.5 to 0.5 / 3.3 in 20 s). Without an identifier: always."""
+    if identify is None or evidence is None:
+        return True
+    x, y, _ = components(error)
+    width = NOISE_DEAD_ZONE * NOISE_DEAD_ZONE * noise_variance(evidence, identify)[..., 0]
+    beyond = x * x + y * y > width
+    return beyond if is_batch(beyond) else bool(beyond)
+
+
+def _both(a: Any, b: Any) -> Any:
+    """``a and b`` for flags that may be per robot of a batch."""
+    if not is_batch(a) and not is_batch(b):
+        return bool(a) and bool(b)
+    return np.logical_and(a, b)
+
+
 def leader_step(
     slip_estimate: ArrayLike, pose: ArrayLike, v: Real, omega: Real,
     reference_pose: ArrayLike, v_r: Real, omega_r: Real, v_r_dot: Real, *,
@@ -214,8 +241,9 @@ def leader_step(
     if not adapts(mode):
         adapt = False
     seen = pose if measured_pose is None else measured_pose
-    new, evidence = learn(mu, law.slip_rate, dt_s, gains.slip_bounds, adapt, True, identify,
-                          evidence, seen, geometry, measured_dt_s)
+    new, evidence = learn(mu, law.slip_rate, dt_s, gains.slip_bounds, adapt,
+                          beyond_noise(error, evidence, identify), identify, evidence, seen,
+                          geometry, measured_dt_s)
     v_cmd, w_cmd = compensated_twist(law.v_desired, law.omega_desired, new, geometry)
     return ControllerStep(v_cmd, w_cmd, error, mu, new, law,
                           _held(evidence, identify, seen, v_cmd, w_cmd, geometry, new))
@@ -239,8 +267,9 @@ def follower_step(
         adapt = False
     seen = pose if measured_pose is None else measured_pose
     new, evidence = learn(mu, law.slip_rate, dt_s, gains.slip_bounds, adapt,
-                          may_adapt_at(error, max_error_m), identify, evidence, seen, geometry,
-                          measured_dt_s)
+                          _both(may_adapt_at(error, max_error_m),
+                                beyond_noise(error, evidence, identify)),
+                          identify, evidence, seen, geometry, measured_dt_s)
     v_cmd, w_cmd = compensated_twist(law.v_desired, law.omega_desired, new, geometry)
     return ControllerStep(v_cmd, w_cmd, error, mu, new, law,
                           _held(evidence, identify, seen, v_cmd, w_cmd, geometry, new))

@@ -10,6 +10,9 @@ what it returns (bringup_scripts/bags/recorder.py, docs/diagnostics.md). Per rob
 - **controller**: the ``slip_estimate`` every answer publishes; ERROR when silent;
 - **slip-estimate convergence**: the estimate, its relative change over the last second, and
   whether that is under :data:`SETTLED_PER_S`;
+- **slip identifier**: the estimate's 1-sigma and the share of the identifier's gain in use
+  (``slip_uncertainty``), the pose source's noise and whether it was estimated or declared
+  (``pose_noise``);
 - **estimate age** (followers): how old the newest leader estimate is, and **safe mode**: a
   live controller whose estimate is missing, the observer's "no estimate" marker, or older than
   the follower's ``estimate_timeout_s`` holds its robot still (WARN).
@@ -58,6 +61,8 @@ class RobotTopics(NamedTuple):
     odom: str | None
     slip: str
     estimate: str | None
+    uncertainty: str | None = None  # the identifier's slip_uncertainty (None: not recorded)
+    noise: str | None = None  # its pose_noise
 
 
 def robot_topics(recorded: Mapping[str, str]) -> dict[str, RobotTopics]:
@@ -75,8 +80,12 @@ def robot_topics(recorded: Mapping[str, str]) -> dict[str, RobotTopics]:
         default = topics.qualified(name, topics.ODOM)
         odom = default if default in own else own[0] if len(own) == 1 else None
         estimate = topics.qualified(name, topics.LEADER_ESTIMATE)
+        uncertainty = topics.qualified(name, topics.SLIP_UNCERTAINTY)
+        noise = topics.qualified(name, topics.POSE_NOISE)
         out[name] = RobotTopics(odom, topics.qualified(name, topics.SLIP_ESTIMATE),
-                                estimate if estimate in recorded else None)
+                                estimate if estimate in recorded else None,
+                                uncertainty if uncertainty in recorded else None,
+                                noise if noise in recorded else None)
     claimed = {r.odom for r in out.values()}
     unclaimed = [t for t in odometry if t not in claimed
                  and not any(t.startswith(f"/{n}/") for n in out)]
@@ -98,9 +107,11 @@ class _Robot:
     settled_from: tuple[float, float] | None = None  # the estimate at the last status
     estimate_ns: int | None = None  # the newest stamp of a true estimate
     marker: bool = False  # the newest leader_estimate says "no estimate"
+    uncertainty: bytes | None = None  # the newest slip_uncertainty (raw)
+    noise: bytes | None = None  # the newest pose_noise (raw)
 
 
-_CLOCK, _ODOM, _SLIP, _ESTIMATE = range(4)
+_CLOCK, _ODOM, _SLIP, _ESTIMATE, _UNCERTAINTY, _NOISE = range(6)
 
 
 class SwarmHealth:
@@ -123,6 +134,10 @@ class SwarmHealth:
             self.watched[r.slip] = (robot, _SLIP)
             if r.estimate is not None:
                 self.watched[r.estimate] = (robot, _ESTIMATE)
+            if r.uncertainty is not None:
+                self.watched[r.uncertainty] = (robot, _UNCERTAINTY)
+            if r.noise is not None:
+                self.watched[r.noise] = (robot, _NOISE)
 
     @classmethod
     def of_topics(cls, recorded: Mapping[str, str]) -> SwarmHealth | None:
@@ -155,6 +170,10 @@ class SwarmHealth:
         elif kind == _SLIP:
             if robot.slip_ns is None or stamp >= robot.slip_ns:
                 robot.slip, robot.slip_ns = data, stamp
+        elif kind == _UNCERTAINTY:
+            robot.uncertainty = data
+        elif kind == _NOISE:
+            robot.noise = data
         else:
             try:
                 estimate = cdr.decode_leader_estimate(data)
@@ -194,6 +213,7 @@ class SwarmHealth:
         elif not answering:
             problems.append((ERROR, "controller silent"))
         settled = self._slip_values(robot, values, period_s)
+        _identifier_values(robot, values)
         if robot.follower:
             fresh = robot.estimate_ns is not None and not robot.marker and \
                 now_ns - robot.estimate_ns <= self._timeout_ns
@@ -225,6 +245,24 @@ class SwarmHealth:
                    ("slip_change_per_s", "none" if change is None else _number(change)),
                    ("slip_settled", "true" if settled else "false")]
         return settled
+
+
+def _identifier_values(robot: _Robot, values: list[tuple[str, str]]) -> None:
+    """The slip identifier's key-values: the estimate's 1-sigma, the share of its gain in use, and
+    the pose source's noise (estimated or declared), from the newest messages."""
+    for data, keys in ((robot.uncertainty, ("slip_sigma_left", "slip_sigma_right",
+                                            "identifier_share")),
+                       (robot.noise, ("pose_noise_m", "heading_noise_rad", None))):
+        if data is None:
+            continue
+        try:
+            v = cdr.decode_vector3_stamped(data)
+        except cdr.CdrError:
+            continue
+        values += [(k, _number(x)) for k, x in zip(keys, (v.x, v.y, v.z), strict=True)
+                   if k is not None]
+        if keys[2] is None:
+            values.append(("pose_noise_source", "declared" if v.z > 0.5 else "estimated"))
 
 
 def _number(x: float) -> str:

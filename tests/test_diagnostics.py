@@ -322,3 +322,30 @@ def test_a_live_run_publishes_its_health_and_its_hosted_nodes_say_use_sim_time(
     assert metrics["warnings"] == [] and metrics["degraded"] == []
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())
     assert meta["rosbag2_bagfile_information"]["message_count"] > 0
+
+
+def test_the_slip_identifier_is_reported_with_its_noise_estimate() -> None:
+    """Issue 24 item 2: a robot's status carries the identifier's uncertainty, the share of its
+    gain in use and the pose source's noise, from ``slip_uncertainty`` and ``pose_noise``; every
+    shipped topology records both topics for each robot."""
+    recorded = plan.recorded_topics(topology_file.load("triangle.yaml"))
+    robots = health.robot_topics(recorded)
+    assert robots["f2"].uncertainty == "/f2/slip_uncertainty"
+    assert robots["f2"].noise == "/f2/pose_noise"
+    h = SwarmHealth({"leader": robots["leader"]})
+    statuses = []
+    for k in range(60):
+        t = k * STEP
+        for topic, data in (("/clock", cdr.encode_clock(t)),
+                            ("/leader/odom", cdr.encode_odometry(t, 0, 0, 0, 1, 0, "world", "b")),
+                            ("/leader/slip_uncertainty", cdr.encode_vector3_stamped(t, 0.01, 0.02, 0.5)),
+                            ("/leader/pose_noise", cdr.encode_vector3_stamped(t, 0.003, 0.005, 0.0)),
+                            ("/leader/slip_estimate", cdr.encode_vector3_stamped(t, 1.5, 1.5, 0.0))):
+            closed = h.heard(topic, data)
+            if closed is not None:
+                statuses += closed[1]
+    values = dict(statuses[-1].values)
+    assert values["slip_sigma_left"] == "0.01" and values["slip_sigma_right"] == "0.02"
+    assert values["identifier_share"] == "0.5"
+    assert values["pose_noise_m"] == "0.003" and values["heading_noise_rad"] == "0.005"
+    assert values["pose_noise_source"] == "estimated"

@@ -11,7 +11,9 @@ import yaml
 from conftest import swarm
 
 from bringup_scripts.bags.reader import read_messages
+from bringup_scripts.bench import noise as noise_bench
 from bringup_scripts.bringup import plan, topology_file
+from bringup_scripts.testing import SwarmBag
 
 NOISE = {"pose_noise_m": 0.01, "heading_noise_rad": 0.02, "seed": 3}
 
@@ -64,3 +66,38 @@ def test_every_estimate_is_within_2_percent_from_5_s_with_noisy_poses(tmp_path: 
     assert len(noise) >= 10 and noise[-1].z == 0.0  # estimated, not declared
     assert noise[-1].x == pytest.approx(0.01, rel=0.15)
     assert noise[-1].y == pytest.approx(0.02, rel=0.15)
+    sigma = [m.message.vector for m in read_messages(tmp_path / "noisy")
+             if m.topic == "/f2/slip_uncertainty"]
+    assert len(sigma) > 500 and 0.0 < sigma[-1].x < 0.03 and sigma[-1].z == 0.5
+
+
+def _scenario_bag(tmp_path: Path, kind: str, domain_id: int, duration: float) -> Path:
+    name, data = noise_bench.scenario(kind, 0.003, 0.005)
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    proc = swarm("run", str(path), "--lockstep", "--duration", str(duration), "--out",
+                 str(tmp_path), "--name", name, "--quiet", domain=domain_id, timeout=240)
+    assert proc.returncode == 0, proc.stderr
+    return tmp_path / name
+
+
+@pytest.mark.graph
+def test_standing_robots_keep_their_estimates_under_noise(tmp_path: Path, domain_id: int) -> None:
+    """Issue 24: a leader and two followers standing in their slots, 3 mm / 5 mrad declared
+    nowhere, estimates started at the true 1.5: every estimate within 1 % of where it started
+    (at 2b2c52c every one ended at the 0.5 bound)."""
+    bag = SwarmBag(_scenario_bag(tmp_path, "rest", domain_id, 30.0))
+    figures = noise_bench.judge(bag, 1.5)
+    assert figures["drift_from_start"] < 0.01, figures
+    shares = bag.series["/f2/slip_uncertainty"][:, 3]
+    assert len(shares) > 1000 and float(shares.max()) == 0.0  # at rest nothing is learnt
+
+
+@pytest.mark.graph
+def test_a_slow_reversing_leader_is_identified_under_noise(tmp_path: Path, domain_id: int) -> None:
+    """Issue 24: a leader under 0.08 m/s that stops and reverses, 3 mm / 5 mrad declared nowhere,
+    slip 1.4 / 1.6 from estimates of 1.0: every estimate within 3 % of the truth from 10 s on and
+    the formation within 2 cm RMS after 10 s, against ground truth."""
+    figures = noise_bench.judge(SwarmBag(_scenario_bag(tmp_path, "slow", domain_id, 30.0)), None)
+    assert figures["slip_error_after_10s"] < 0.03, figures
+    assert figures["formation_rmse_after_10s_m"] < 0.02, figures

@@ -105,7 +105,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser("bench", help="print measured figures (observer study, batch core, "
                                           "lockstep speed, scale of the graph, recorder throughput)")
     benches = p.add_subparsers(dest="what", required=True,
-                               metavar="{observer,batch,lockstep,scale,recorder}")
+                               metavar="{observer,batch,lockstep,scale,recorder,noise}")
     json_help = "print the figures as JSON"
     q = benches.add_parser("observer", help="observer error against hops and rates (numpy)")
     q.add_argument("--hops", type=positive_int, default=5)
@@ -141,6 +141,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                                          "RSS, latency (BENCHMARKS.md)")
     bench_scale.add_arguments(q)
     q.set_defaults(func=bench_scale.run)
+    from bringup_scripts.bench import noise as bench_noise
+
+    q = benches.add_parser("noise", help="slip identification and formation under pose noise, "
+                                         "declared nowhere (lockstep, from bags)")
+    bench_noise.add_arguments(q)
+    q.set_defaults(func=bench_noise.run)
     q = benches.add_parser("recorder", help="sustained messages/s the recorder takes with no drop")
     bench_recorder.add_arguments(q)
     q.add_argument("--json", action="store_true", help=json_help)

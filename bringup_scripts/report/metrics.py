@@ -159,6 +159,7 @@ def compute(bag_dir: Path | str) -> dict[str, Any]:
             truth = metrics.resample(est[:, 0], true[:, 0], true[:, 1:3])
             rel = np.max(np.abs(est[:, 1:3] / truth - 1.0), axis=1)
             result["slip_settling_time_s"][robot] = metrics.settling_time(est[:, 0], rel, SLIP_BAND)
+    result["slip_uncertainty"], result["pose_noise"] = _identifier(series, robots)
     leader: str | None
     if leaders:
         leader = leaders[0]
@@ -314,11 +315,36 @@ def format_text(result: dict[str, Any]) -> str:
             + (f", within {SLIP_BAND:.0%} from t = {settle:.1f} s" if settle is not None
                else ", not settled within 2%")
         )
+    for robot, sigma in result.get("slip_uncertainty", {}).items():
+        noise = result.get("pose_noise", {}).get(robot)
+        lines.append(
+            f"identifier {robot}: 1-sigma left {sigma['left']:.4f} right {sigma['right']:.4f}, "
+            f"gain share {sigma['share']:.2f}"
+            + (f"; pose source noise {1000 * noise['position_m']:.2f} mm / "
+               f"{1000 * noise['heading_rad']:.2f} mrad ({noise['source']})" if noise else ""))
     for d in result.get("degraded", []):
         lines.append(f"degraded at t = {d['t_s']:.2f} s: {d['message'].removeprefix('swarm: ')}")
     degraded = {d["message"] for d in result.get("degraded", [])}  # said just above
     lines += [describe(w) for w in result.get("warnings", []) if w["message"] not in degraded]
     return "\n".join(lines)
+
+
+def _identifier(series: dict[str, np.ndarray], robots: list[str]
+                ) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, Any]]]:
+    """Each identifying robot's last slip 1-sigma and gain share (``slip_uncertainty``), and its
+    pose source's last noise estimate (``pose_noise``)."""
+    sigma: dict[str, dict[str, float]] = {}
+    noise: dict[str, dict[str, Any]] = {}
+    for robot in robots:
+        u = series.get(topics.qualified(robot, topics.SLIP_UNCERTAINTY))
+        if u is not None and len(u):
+            sigma[robot] = {"left": float(u[-1, 1]), "right": float(u[-1, 2]),
+                            "share": float(u[-1, 3])}
+        n = series.get(topics.qualified(robot, topics.POSE_NOISE))
+        if n is not None and len(n):
+            noise[robot] = {"position_m": float(n[-1, 1]), "heading_rad": float(n[-1, 2]),
+                            "source": "declared" if n[-1, 3] > 0.5 else "estimated"}
+    return sigma, noise
 
 
 def to_json(result: dict[str, Any]) -> str:
