@@ -5,7 +5,7 @@ rosbag2_bagfile_information:
     nanoseconds: 20000000000
   starting_time:
     nanoseconds_since_epoch: 0
-  message_count: 9029
+  message_count: 10051
   topics_with_message_count:
     - topic_metadata:
         name: /clock
@@ -161,6 +161,50 @@ rosbag2_bagfile_information:
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
       message_count: 1001
+    - topic_metadata:
+        name: /leader/slip_uncertainty
+        type: geometry_msgs/msg/Vector3Stamped
+        serialization_format: cdr
+        offered_qos_profiles:
+          - history: unknown
+            depth: 0
+            reliability: reliable
+            durability: volatile
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: automatic
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
+        type_description_hash: RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
+      message_count: 1001
+    - topic_metadata:
+        name: /leader/pose_noise
+        type: geometry_msgs/msg/Vector3Stamped
+        serialization_format: cdr
+        offered_qos_profiles:
+          - history: unknown
+            depth: 0
+            reliability: reliable
+            durability: volatile
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: automatic
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
+        type_description_hash: RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
+      message_count: 21
     - topic_metadata:
         name: /leader/tracking_error
         type: geometry_msgs/msg/Vector3Stamped
@@ -334,7 +378,7 @@ rosbag2_bagfile_information:
         nanoseconds_since_epoch: 0
       duration:
         nanoseconds: 20000000000
-      message_count: 9029
+      message_count: 10051
   custom_data:
     slipswarm_bag_state: closed
   ros_distro: jazzy
