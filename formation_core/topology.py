@@ -8,6 +8,7 @@ format and its validation (what turns a YAML file's plain data into a :class:`To
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from enum import Enum
 from typing import Any
 
@@ -157,9 +158,32 @@ class Topology:
                 return dict(offsets)
         raise KeyError(name)
 
-    @property
+    @cached_property
     def leader(self) -> RobotSpec:
         return next(r for r in self.robots if r.role is Role.LEADER)
+
+    @cached_property
+    def _hearing(self) -> dict[str, tuple[str, ...]]:
+        """Each robot's in-neighbours among the followers, in edge order (one pass over the
+        edges: a 5000-robot chain asked robot by robot was 25 million comparisons)."""
+        leader = self.leader.name
+        out: dict[str, list[str]] = {}
+        for j, i in self.edges:
+            if j != leader:
+                out.setdefault(i, []).append(j)
+        return {i: tuple(js) for i, js in out.items()}
+
+    @cached_property
+    def _edge_set(self) -> frozenset[tuple[str, str]]:
+        return frozenset(self.edges)
+
+    @cached_property
+    def out_neighbours(self) -> dict[str, tuple[str, ...]]:
+        """Who hears each robot (the robots its estimate or state goes to), in edge order."""
+        out: dict[str, list[str]] = {}
+        for j, i in self.edges:
+            out.setdefault(j, []).append(i)
+        return {j: tuple(i) for j, i in out.items()}
 
     @property
     def followers(self) -> tuple[RobotSpec, ...]:
@@ -173,12 +197,11 @@ class Topology:
 
     def in_neighbours(self, name: str) -> tuple[str, ...]:
         """Followers whose estimates ``name`` hears (the leader excluded: see :meth:`pinned`)."""
-        leader = self.leader.name
-        return tuple(j for j, i in self.edges if i == name and j != leader)
+        return self._hearing.get(name, ())
 
     def pinned(self, name: str) -> bool:
         """Whether follower ``name`` hears the leader's own state (a_i0 = 1)."""
-        return (self.leader.name, name) in self.edges
+        return (self.leader.name, name) in self._edge_set
 
     def is_undirected(self) -> bool:
         among = {(j, i) for j, i in self.edges if self.leader.name not in (j, i)}

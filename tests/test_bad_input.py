@@ -13,6 +13,8 @@ publishes is finite, and it says so in a throttled warning, not one line per bad
 from __future__ import annotations
 
 import copy
+import contextlib
+import io
 import math
 import re
 import subprocess
@@ -28,6 +30,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bringup_scripts import cli
+from bringup_scripts.bench.fuzz import CHUNKS
 from bringup_scripts.bringup import plan, topology_file
 from bringup_scripts.bringup.topology_parser import parse_topology
 from formation_core.scenario import ModelError
@@ -305,9 +308,7 @@ def test_fuzzed_topology_text_loads_or_fails_with_one_line(tmp_path_factory: Any
     for _ in range(data.draw(st.integers(1, 4))):
         at = data.draw(st.integers(0, len(text)))
         what = data.draw(st.sampled_from(["cut", "insert", "replace", "repeat"]))
-        chunk = data.draw(st.binary(min_size=1, max_size=8) | st.sampled_from(
-            [b"\t", b"\n", b"  ", b": ", b"- ", b"[", b"{", b"&a ", b"*a", b".nan", b"\xff", b"\x00",
-             b"---\n", b"<<: ", b"!!python/object ", b"'", b'"']))
+        chunk = data.draw(st.binary(min_size=1, max_size=8) | st.sampled_from(CHUNKS))
         if what == "cut":
             del text[at:at + len(chunk)]
         elif what == "insert":
@@ -788,3 +789,35 @@ if __name__ == "__main__":  # one harness case: python tests/test_bad_input.py K
 
     _dds.configure(int(sys.argv[3]))  # importing conftest picked a domain of its own
     print(json_line(harness(sys.argv[1], sys.argv[2])), flush=True)
+
+
+def test_swarm_check_on_mutated_shipped_topologies_never_crashes(tmp_path: Path) -> None:
+    """Issue 26 item 5: 200 mutants of the shipped topologies (the long run is
+    ``swarm bench fuzz``): every one refused in one line or valid, none slow."""
+    from bringup_scripts.bench import fuzz
+
+    outcomes = []
+    for name, text in fuzz.mutants(seed=26, per_file=25):
+        path = tmp_path / name
+        path.write_bytes(text)
+        outcome, seconds, said = fuzz.check_one(path)
+        assert outcome != "crash", (name, said)
+        assert seconds < 5.0, (name, seconds)
+        outcomes.append(outcome)
+    assert outcomes.count("refused") > 100 and outcomes.count("valid") > 0
+
+
+def test_a_5000_robot_swarm_is_checked_without_its_dense_eigensolve(tmp_path: Path) -> None:
+    """A valid 5000-robot chain took 41 s to check, 33 s of it in np.linalg.eigvals: past 400
+    followers the spectrum is skipped with a line (reachability already makes H stable)."""
+    lines = ["name: chain", "robots:", " - {name: l, role: leader, initial_pose: [0, 0, 0]}",
+             " - &f {name: f1, role: follower, initial_pose: [0, 0, 0], offset: [-1, 0]}"]
+    lines += [f" - {{<<: *f, name: f{i}}}" for i in range(2, 5000)]
+    lines += ["edges:", " - l -> f1"] + [f" - f{i} -> f{i + 1}" for i in range(1, 4999)]
+    path = tmp_path / "chain.yaml"
+    path.write_text("\n".join(lines) + "\n")
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert cli.main(["check", str(path)]) == 0
+    assert "eigenvalues of H not computed for 4999 followers" in out.getvalue()
+    assert "4999 hop(s)" in out.getvalue()

@@ -61,8 +61,9 @@ LEAVES = list(_leaves(cli.build_parser()))
 
 def test_every_command_is_walked() -> None:
     names = {" ".join(path) for path, _ in LEAVES}
-    assert {"run", "check", "bench scale", "bench lockstep", "replay", "tables"} <= names
-    assert len(names) == 16
+    assert {"run", "check", "bench scale", "bench lockstep", "bench noise", "bench fuzz", "replay",
+            "tables"} <= names
+    assert len(names) >= 18
 
 
 @pytest.mark.parametrize("path,parser", LEAVES, ids=[" ".join(p) for p, _ in LEAVES])

@@ -45,11 +45,12 @@ def hops_from_leader(topology: Topology) -> dict[str, int]:
     """Length of the shortest directed path from the leader to every robot."""
     hops = {topology.leader.name: 0}
     frontier = [topology.leader.name]
+    heard_by = topology.out_neighbours
     while frontier:
         nxt = []
         for j in frontier:
-            for a, b in topology.edges:
-                if a == j and b not in hops:
+            for b in heard_by.get(j, ()):
+                if b not in hops:
                     hops[b] = hops[j] + 1
                     nxt.append(b)
         frontier = nxt
@@ -83,14 +84,41 @@ def describe(topology: Topology, source: str) -> str:
         lines.append(f"  warning: {outside}")
     if not followers:  # a leader alone: no follower graph, no H
         return "\n".join(lines)
-    h = topology.pinning_matrix()
-    eig: np.ndarray
-    if topology.is_undirected():
-        eig = np.linalg.eigvalsh(h)
-        lines.append("  eigenvalues of H = L + diag(a_i0): " + ", ".join(f"{e:.4f}" for e in eig)
+    eig = spectrum(topology)
+    if eig is None:
+        lines.append(f"  eigenvalues of H not computed for {len(followers)} followers (over "
+                     f"{MAX_SPECTRUM_FOLLOWERS}: a dense eigensolve takes seconds); every follower "
+                     "has a directed path from the leader, so every eigenvalue has a positive real "
+                     "part")
+    elif topology.is_undirected():
+        lines.append("  eigenvalues of H = L + diag(a_i0): " + _listed(eig)
                      + ("  (positive definite)" if eig.min() > 0 else "  (NOT positive definite)"))
     else:
-        eig = np.linalg.eigvals(h)
         lines.append("  H is not symmetric (directed graph); real parts of its eigenvalues: "
-                     + ", ".join(f"{e:.4f}" for e in sorted(eig.real)))
+                     + _listed(eig))
     return "\n".join(lines)
+
+
+MAX_SPECTRUM_FOLLOWERS = 400  # a dense eigensolve of 400 x 400: about 0.1 s; of 5000: 30 s
+LISTED = 12  # more eigenvalues than this: the smallest and largest few
+
+
+def spectrum(topology: Topology) -> np.ndarray | None:
+    """The real parts of the eigenvalues of H = L + diag(a_i0), ascending; None for a swarm
+    too large to solve densely within a second (:data:`MAX_SPECTRUM_FOLLOWERS`). The parser has
+    checked that the leader reaches every follower, which alone makes every real part positive
+    (H is then a nonsingular M-matrix)."""
+    if len(topology.followers) > MAX_SPECTRUM_FOLLOWERS:
+        return None
+    h = topology.pinning_matrix()
+    if topology.is_undirected():
+        return np.sort(np.linalg.eigvalsh(h))
+    return np.sort(np.linalg.eigvals(h).real)
+
+
+def _listed(eig: np.ndarray) -> str:
+    if len(eig) <= LISTED:
+        return ", ".join(f"{e:.4f}" for e in eig)
+    half = LISTED // 2
+    return (", ".join(f"{e:.4f}" for e in eig[:half]) + f", ... ({len(eig) - LISTED} more), "
+            + ", ".join(f"{e:.4f}" for e in eig[-half:]))

@@ -106,6 +106,14 @@ def load(name_or_path: str | Path) -> Topology:
     except UnicodeDecodeError as exc:
         raise TopologyError(f"{path}: cannot read (not UTF-8: {exc.reason} at byte {exc.start})"
                             ) from None
+    except TopologyError:
+        raise
+    except (ValueError, KeyError, TypeError, OverflowError) as exc:
+        # a scalar PyYAML's constructors cannot turn into its tag's type: !!float 'abc',
+        # !!bool 'maybe', an integer of more than 4300 digits (Python's limit for int(str))
+        what = " ".join(str(exc).split())[:120] or exc.__class__.__name__
+        raise TopologyError(f"{path}: not valid YAML (a value that cannot be read as its type: "
+                            f"{what})") from None
     except OSError as exc:
         raise TopologyError(f"{path}: cannot read ({exc.strerror or exc})") from None
     defaults = {kind: params.node_defaults(node) for kind, node in NODE_KINDS.items()}

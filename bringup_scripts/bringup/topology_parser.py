@@ -100,7 +100,33 @@ CHOICE_PARAMETERS: Mapping[str, Mapping[str, type[Enum]]] = {
 TOPIC_PATTERN = re.compile(r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
 MAX_FAULT_DELAY_S = 5.0  # longest sensing or link delay a file may ask for
 STAMPS = ("arrival", "measurement")  # what a localization source stamps its poses with
-EDGE_PATTERN = re.compile(r"^\s*(\S+)\s*(->|--|<-)\s*(\S+)\s*$")
+EDGE_ARROWS = ("->", "<-", "--")
+MAX_PERIOD_NS = 3600 * 10**9  # a control period of an hour: beyond, no swarm; past 2^63 ns, no clock
+
+
+class EdgeText(tuple):
+    """``a ARROW b`` read from an edge's text: its parts as the old pattern's groups."""
+
+    def group(self, k: int) -> str:
+        return str(self[k - 1])
+
+    def groups(self) -> tuple[str, str, str]:
+        return self[0], self[1], self[2]
+
+
+def parse_edge(text: str) -> EdgeText | None:
+    """``(a, arrow, b)`` of an edge written ``a -> b``, ``b <- a`` or ``a -- b`` (spaces around the
+    arrow optional, none inside a name), or None. Linear in the text's length (a regular
+    expression with two unbounded groups around the arrow backtracked quadratically: 35 s for a
+    121 kB line)."""
+    first = min(((i, a) for a in EDGE_ARROWS if (i := text.find(a)) >= 0), default=None)
+    if first is None:
+        return None
+    at, arrow = first
+    a, b = text[:at].strip(), text[at + 2:].strip()
+    if not a or not b or len(a.split()) != 1 or len(b.split()) != 1:
+        return None
+    return EdgeText((a, arrow, b))
 
 
 def _short_repr() -> reprlib.Repr:
@@ -120,7 +146,12 @@ def show(value: Any) -> str:
     """A bounded, one-line repr for messages: time and length stay small whatever ``value`` is (a
     YAML alias bomb expands to 10^9 strings under plain repr; nested lists of long items add up,
     so the whole is cut too)."""
-    text = _SHORT.repr(value)
+    try:
+        text = _SHORT.repr(value)
+    except ValueError:  # an int too long for str() (Python's 4300-digit limit), inside value
+        text = "<a value too long to show>"
+    if isinstance(value, int) and value.bit_length() > 64:
+        text = f"<an integer of {value.bit_length()} bits>"
     return text if len(text) <= MAX_SHOWN else text[:MAX_SHOWN - 3] + "..."
 
 
@@ -152,6 +183,10 @@ def parse_topology(
                  "run's directory)", name)
     duration = top.number("duration_s", default=60.0, positive=True)
     rate = top.number("rate_hz", default=50.0, positive=True)
+    period = 1e9 / rate
+    if not (math.isfinite(period) and 1 <= round(period) <= MAX_PERIOD_NS):
+        top.fail("rate_hz", "must give a control period (1 / rate_hz) of a whole number of "
+                 f"nanoseconds from 1 ns to {MAX_PERIOD_NS / 1e9:g} s", rate)
     if rate > MAX_RATE_HZ:
         top.fail("rate_hz", f"must be <= {MAX_RATE_HZ:g} (one clock tick per control period)", rate)
     defaults = top.section("defaults")
@@ -403,7 +438,7 @@ def _links(section: _Fields, edges: tuple[tuple[str, str], ...]) -> tuple:
     section.done()
     out = {edge: base for edge in edges} if not base.is_perfect else {}
     for key in sorted(per_edge.data, key=str):
-        match = EDGE_PATTERN.match(key) if isinstance(key, str) else None
+        match = parse_edge(key) if isinstance(key, str) else None
         if match is None or match.group(2) != "->":
             per_edge.fail(str(key), "must name one edge as 'j -> i'", key)
         edge = (match.group(1), match.group(3))  # type: ignore[union-attr]
@@ -601,9 +636,10 @@ def _edges(top: _Fields, names: set[str], leader: str) -> tuple[tuple[str, str],
     if not isinstance(raw, list):
         top.fail("edges", "must be a list like ['leader -> f1', 'f1 -- f2']", raw)
     edges: list[tuple[str, str]] = []
+    seen: set[tuple[str, str]] = set()
     for k, text in enumerate(raw):
         key = f"edges[{k}]"
-        match = EDGE_PATTERN.match(text) if isinstance(text, str) else None
+        match = parse_edge(text) if isinstance(text, str) else None
         if match is None:
             top.fail(key, "must read 'a -> b' (b hears a), 'b <- a' or 'a -- b'", text)
         a, arrow, b = match.groups()  # type: ignore[union-attr]
@@ -616,7 +652,8 @@ def _edges(top: _Fields, names: set[str], leader: str) -> tuple[tuple[str, str],
         for j, i in pairs:
             if i == leader:
                 top.fail(key, "the leader hears no one: edges may only leave it", text)
-            if (j, i) not in edges:
+            if (j, i) not in seen:
+                seen.add((j, i))
                 edges.append((j, i))
     return tuple(edges)
 
@@ -624,10 +661,11 @@ def _edges(top: _Fields, names: set[str], leader: str) -> tuple[tuple[str, str],
 def _check_reachable(topo: Topology, source: str) -> None:
     reached = {topo.leader.name}
     frontier = [topo.leader.name]
+    heard_by = topo.out_neighbours
     while frontier:
         j = frontier.pop()
-        for a, b in topo.edges:
-            if a == j and b not in reached:
+        for b in heard_by.get(j, ()):
+            if b not in reached:
                 reached.add(b)
                 frontier.append(b)
     cut_off = [r.name for r in topo.followers if r.name not in reached]

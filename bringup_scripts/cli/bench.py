@@ -105,7 +105,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser("bench", help="print measured figures (observer study, batch core, "
                                           "lockstep speed, scale of the graph, recorder throughput)")
     benches = p.add_subparsers(dest="what", required=True,
-                               metavar="{observer,batch,lockstep,scale,recorder,noise}")
+                               metavar="{observer,batch,lockstep,scale,recorder,noise,fuzz}")
     json_help = "print the figures as JSON"
     q = benches.add_parser("observer", help="observer error against hops and rates (numpy)")
     q.add_argument("--hops", type=positive_int, default=5)
@@ -141,7 +141,13 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                                          "RSS, latency (BENCHMARKS.md)")
     bench_scale.add_arguments(q)
     q.set_defaults(func=bench_scale.run)
+    from bringup_scripts.bench import fuzz as bench_fuzz
     from bringup_scripts.bench import noise as bench_noise
+
+    q = benches.add_parser("fuzz", help="swarm check on mutated shipped topologies: refused, "
+                                        "valid, crashes, slow (exit 1 on any crash or slow one)")
+    bench_fuzz.add_arguments(q)
+    q.set_defaults(func=bench_fuzz.run)
 
     q = benches.add_parser("noise", help="slip identification and formation under pose noise, "
                                          "declared nowhere (lockstep, from bags)")

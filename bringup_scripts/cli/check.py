@@ -19,15 +19,16 @@ def handle(args: argparse.Namespace) -> int:
 
 def figures(topology: Any, source: str) -> dict[str, Any]:
     """What ``swarm check`` says, as data (``--json``): the graph, each follower's inputs, and
-    the eigenvalues of H = L + diag(a_i0) (real parts, ascending)."""
+    the eigenvalues of H = L + diag(a_i0) (real parts, ascending; None for a swarm too large to
+    solve densely, :func:`bringup_scripts.bringup.check.spectrum`)."""
     import numpy as np
 
-    from bringup_scripts.bringup.check import hops_from_leader
+    from bringup_scripts.bringup.check import hops_from_leader, spectrum
 
     hops = hops_from_leader(topology)
-    h = topology.pinning_matrix()
     undirected = topology.is_undirected()
-    eig = sorted(np.linalg.eigvalsh(h) if undirected else np.linalg.eigvals(h).real)
+    solved = spectrum(topology) if topology.followers else np.zeros(0)
+    eig = [] if solved is None else [float(e) for e in solved]
     leader = topology.leader
     return {
         "file": source, "name": topology.name, "ok": True,
@@ -40,7 +41,7 @@ def figures(topology: Any, source: str) -> dict[str, Any]:
                       for r in topology.followers],
         "edges": [list(e) for e in topology.edges], "undirected": undirected,
         "formations": ["initial"] + [name for name, _ in topology.formations],
-        "eigenvalues_real": [float(e) for e in eig],
+        "eigenvalues_real": eig if solved is not None else None,  # None: too large to solve
         "positive_definite": bool(eig[0] > 0) if undirected and eig else None,
     }
 
