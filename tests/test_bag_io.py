@@ -391,7 +391,7 @@ def test_unclosed_bag_reading_says_recover(tmp_path: Path) -> None:
     w.flush()
     copy = tmp_path / "copy"  # what a SIGKILL right now would leave behind
     shutil.copytree(tmp_path / "open", copy)
-    with pytest.raises(BagError, match="recover_bag"):
+    with pytest.raises(BagError, match="swarm recover "):
         bag_topics(copy)
     assert recover_bag(copy) == 1
     assert bag_topics(copy) == {"/a": "geometry_msgs/msg/Twist", "/late": "nav_msgs/msg/Odometry"}

@@ -305,7 +305,7 @@ def test_recover_a_split_bag_whose_second_file_was_cut(tmp_path: Path) -> None:
     n0 = file_count(paths[0])
     data = paths[1].read_bytes()
     paths[1].write_bytes(data[:len(data) * 6 // 10])  # the recorder died in the second file
-    with pytest.raises(BagError, match="split_1.mcap.*recover_bag"):
+    with pytest.raises(BagError, match="split_1.mcap.*swarm recover "):
         list(read_raw(bag))
 
     count = recover_bag(bag)

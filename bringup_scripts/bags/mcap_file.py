@@ -312,18 +312,20 @@ class McapFile:
             message_index_length=len(records), compression=self._compression,
             compressed_size=len(compressed), uncompressed_size=len(data)))
 
-    def flush(self, then: Callable[[], None] | None = None) -> None:
-        """Finish the open chunk (if it holds a message), flush the file to the OS and fsync it,
-        then call ``then`` (in the file thread)."""
+    def flush(self, then: Callable[[], None] | None = None, sync: bool = True) -> None:
+        """Finish the open chunk (if it holds a message), flush the file to the OS and, with
+        ``sync``, fsync it; then call ``then`` (in the file thread)."""
         self.finish_chunk()
+        durable = sync
 
-        def sync() -> None:
+        def sync_job() -> None:
             self._stream.flush()
-            os.fsync(self._stream.fileno())
+            if durable:
+                os.fsync(self._stream.fileno())
             if then is not None:
                 then()
 
-        self._submit(sync)
+        self._submit(sync_job)
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         record = _record(Metadata(name=name, metadata=data))

@@ -57,9 +57,11 @@ def _file_summary(path: Path) -> Summary:
         with open(path, "rb") as f:
             summary = make_reader(f).get_summary()
     except Exception as exc:  # noqa: BLE001 - truncated files fail in many ways
-        raise BagError(f"{path}: unreadable summary ({exc}); run recover_bag() first") from None
+        raise BagError(f"{path}: unreadable summary ({exc}): the recording was cut; run "
+                       f"'swarm recover {path.parent}' first") from None
     if summary is None:
-        raise BagError(f"{path}: no summary; run recover_bag() first")
+        raise BagError(f"{path}: no summary: the recording was cut; run "
+                       f"'swarm recover {path.parent}' first")
     return summary
 
 

@@ -14,7 +14,7 @@ import threading
 import time
 from pathlib import Path
 
-from bringup_scripts.bags.writer import BagWriter
+from bringup_scripts.bags.writer import FLUSH_PERIOD_S, BagWriter
 from swarm_ros import convert, dds, topics
 
 DRAIN_QUIET_S = 0.3
@@ -22,7 +22,7 @@ DRAIN_MAX_S = 5.0
 
 
 def record(bag_dir: Path, only: list[str] | None, domain_id: int | None, sim_time: bool,
-           quiet: bool = False, flush_period_s: float = 0.5) -> tuple[int, Path]:
+           quiet: bool = False, flush_period_s: float = FLUSH_PERIOD_S) -> tuple[int, Path]:
     dds.configure(domain_id)
     import rclpy
     from rclpy.context import Context

@@ -46,7 +46,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from bringup_scripts.bags.files import BagError
-from bringup_scripts.bags.writer import BagWriter, qos_profile_yaml
+from bringup_scripts.bags.writer import FLUSH_PERIOD_S, BagWriter, qos_profile_yaml
 from swarm_ros import topics
 from swarm_ros.diagnostics import Status, SwarmHealth, encode
 
@@ -123,7 +123,7 @@ class Recorder(Node):
         log_time_ns: Callable[[], int] | None = None,
         on_message: Callable[[str, bytes], None] | None = None,
         discovery_period_s: float = 0.5,
-        flush_period_s: float = 0.5,
+        flush_period_s: float = FLUSH_PERIOD_S,
         only: set[str] | None = None,
         reader_thread: bool = False,
         history_depth: int = RECORD_DEPTH,

@@ -1,9 +1,10 @@
 """Crash-tolerant rosbag2 (MCAP storage) writing without rclpy: :class:`BagWriter`.
 
 The writer writes one file of a bag (layout: :mod:`bringup_scripts.bags.files`). It finishes the
-current chunk and flushes the file at least every ``flush_period_s``; after a SIGKILL,
-:func:`bringup_scripts.bags.recover.recover_bag` salvages every intact chunk and rewrites a
-complete bag in place.
+current chunk and hands the file to the OS at least every ``flush_period_s`` (50 ms: what a killed
+process loses), and fsyncs it every ``sync_period_s`` (what a power cut loses); after a SIGKILL,
+:func:`bringup_scripts.bags.recover.recover_bag` (``swarm recover``) salvages every intact chunk and
+rewrites a complete bag in place.
 """
 
 from __future__ import annotations
@@ -81,6 +82,9 @@ class _Topic:
     last_ns: int | None = None
 
 
+FLUSH_PERIOD_S = 0.05  # what a SIGKILL of the recording process may lose, at most (wall time)
+
+
 class BagWriter:
     """Write a rosbag2 Jazzy bag directory with one chunked, compressed MCAP file.
 
@@ -91,20 +95,26 @@ class BagWriter:
     chunk_size : int
         Uncompressed bytes after which a chunk is finished regardless of time.
     flush_period_s : float
-        Max wall time between chunk finalisation + fsync. Checked in :meth:`write`;
-        call :meth:`flush` (``wait=False`` from a timer) to also cover idle periods.
+        Max wall time between chunk finalisation + a write to the OS (a SIGKILL of this
+        process loses no more). Checked in :meth:`write`; call :meth:`flush` (``wait=False``
+        from a timer) to also cover idle periods.
+    sync_period_s : float
+        Max wall time between two fsyncs of the file (a power cut loses no more).
         Thread-safe: one lock serialises :meth:`write`, :meth:`flush` and :meth:`close`.
         Finished chunks are compressed, written and fsynced by a file thread of the
         writer, so :meth:`write` never waits for the disk (unless 64 chunks are queued).
     """
 
+    sync_period_s = 1.0  # a writer opened by a recovery (no __init__) keeps this
+
     def __init__(self, bag_dir: Path | str, *, chunk_size: int = 256 * 1024,
-                 flush_period_s: float = 1.0) -> None:
+                 flush_period_s: float = FLUSH_PERIOD_S, sync_period_s: float = 1.0) -> None:
         bag_dir = Path(bag_dir)
         if bag_dir.exists() and (not bag_dir.is_dir() or any(bag_dir.iterdir())):
             raise BagError(f"refusing to write bag into non-empty path {bag_dir}")
         bag_dir.mkdir(parents=True, exist_ok=True)
         name = f"{bag_dir.name}_0.mcap"
+        self.sync_period_s = float(sync_period_s)
         self._open(bag_dir, bag_dir / name, name, chunk_size, flush_period_s, "provisional")
 
     def _open(self, bag_dir: Path, mcap_path: Path, file_name: str, chunk_size: int,
@@ -125,7 +135,7 @@ class BagWriter:
         self._mcap = McapFile(self._file, chunk_size, _pick_compression(),
                                background=state == "provisional")
         self._mcap.start(profile="ros2", library=LIBRARY)
-        self._last_flush = time.monotonic()
+        self._last_flush = self._last_sync = time.monotonic()
         if state == "provisional":
             self._write_metadata()
             self.flush()  # header on disk: a killed bag still starts with valid MCAP magic
@@ -257,22 +267,27 @@ class BagWriter:
                 self._flush_locked()
 
     def flush(self, wait: bool = True) -> None:
-        """Finish the open chunk and push it to the OS and the disk (``fsync``); with
-        ``wait=False``, return at once (:attr:`flushed_message_count` tells when it is done)."""
+        """Finish the open chunk and push it to the OS, and to the disk (``fsync``) when the
+        last fsync is ``sync_period_s`` old or ``wait`` is set; with ``wait=False``, return at
+        once (:attr:`flushed_message_count` tells when it is done)."""
         with self._lock:
             if not self._closed:
-                self._flush_locked()
+                self._flush_locked(sync=wait)
         if wait:
             self._mcap.wait()
 
-    def _flush_locked(self) -> None:
+    def _flush_locked(self, sync: bool = False) -> None:
         count = self._count
+        now = time.monotonic()
+        sync = sync or now - self._last_sync >= self.sync_period_s
 
         def done() -> None:
             self._flushed_count = max(self._flushed_count, count)
 
-        self._mcap.flush(then=done)
-        self._last_flush = time.monotonic()
+        self._mcap.flush(then=done, sync=sync)
+        self._last_flush = now
+        if sync:
+            self._last_sync = now
 
     def _check_open(self) -> None:
         if self._closed:
@@ -286,7 +301,7 @@ class BagWriter:
 
     @property
     def flushed_message_count(self) -> int:
-        """Messages guaranteed on disk, i.e. written before the last flush."""
+        """Messages that survive a kill of this process, i.e. written before the last flush."""
         return self._flushed_count
 
     def topic_stats(self) -> dict[str, tuple[int, int | None, int | None]]:

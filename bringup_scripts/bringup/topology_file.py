@@ -108,9 +108,10 @@ def load(name_or_path: str | Path) -> Topology:
                             ) from None
     except TopologyError:
         raise
-    except (ValueError, KeyError, TypeError, OverflowError) as exc:
-        # a scalar PyYAML's constructors cannot turn into its tag's type: !!float 'abc',
-        # !!bool 'maybe', an integer of more than 4300 digits (Python's limit for int(str))
+    except Exception as exc:  # noqa: BLE001 - PyYAML's constructors raise what they meet
+        # a scalar PyYAML's constructors cannot turn into its tag's type: !!float 'abc'
+        # (ValueError), !!bool 'maybe' (KeyError), !!timestamp 2020-13-45 (AttributeError), an
+        # integer of more than 4300 digits (ValueError: Python's limit for int(str))
         what = " ".join(str(exc).split())[:120] or exc.__class__.__name__
         raise TopologyError(f"{path}: not valid YAML (a value that cannot be read as its type: "
                             f"{what})") from None

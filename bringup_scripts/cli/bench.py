@@ -105,7 +105,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser("bench", help="print measured figures (observer study, batch core, "
                                           "lockstep speed, scale of the graph, recorder throughput)")
     benches = p.add_subparsers(dest="what", required=True,
-                               metavar="{observer,batch,lockstep,scale,recorder,noise,fuzz}")
+                               metavar="{observer,batch,lockstep,scale,recorder,noise,fuzz,kill}")
     json_help = "print the figures as JSON"
     q = benches.add_parser("observer", help="observer error against hops and rates (numpy)")
     q.add_argument("--hops", type=positive_int, default=5)
@@ -142,6 +142,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     bench_scale.add_arguments(q)
     q.set_defaults(func=bench_scale.run)
     from bringup_scripts.bench import fuzz as bench_fuzz
+    from bringup_scripts.bench import kill as bench_kill
     from bringup_scripts.bench import noise as bench_noise
 
     q = benches.add_parser("fuzz", help="swarm check on mutated shipped topologies: refused, "
@@ -149,6 +150,10 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     bench_fuzz.add_arguments(q)
     q.set_defaults(func=bench_fuzz.run)
 
+    q = benches.add_parser("kill", help="SIGKILL a real-time run N times: data lost, recovery "
+                                        "(exit 1 over 0.1 s)")
+    bench_kill.add_arguments(q)
+    q.set_defaults(func=bench_kill.run)
     q = benches.add_parser("noise", help="slip identification and formation under pose noise, "
                                          "declared nowhere (lockstep, from bags)")
     bench_noise.add_arguments(q)
