@@ -1,5 +1,7 @@
-"""What a controller says of its slip identifier: ``slip_uncertainty`` at every answer and
-``pose_noise`` once a second (geometry_msgs/Vector3Stamped, raw CDR; docs/interfaces.md).
+"""What a controller says of its slip identifier: ``slip_uncertainty`` ten times a second and
+``pose_noise`` once a second of the swarm's clock (geometry_msgs/Vector3Stamped, raw CDR, each
+stamped with the answer it follows; docs/guide.md). Not at every answer: each message a tick
+costs every robot tens of microseconds, and the uncertainty changes slowly.
 
 - ``slip_uncertainty``: x, y = the 1-sigma of the left and right slip estimate (the identifier's
   filter, formation_core.adaptation.slip_uncertainty); z = the share of the identifier's gain in
@@ -18,7 +20,8 @@ from formation_core.adaptation import IdentifierGains, SlipEvidence, confidence,
     slip_uncertainty
 from swarm_ros import convert, topics
 
-NOISE_PERIOD_NS = convert.NS_PER_S  # pose_noise: once a second of the swarm's clock
+UNCERTAINTY_PERIOD_NS = convert.NS_PER_S // 10  # slip_uncertainty: 10 Hz of the swarm's clock
+NOISE_PERIOD_NS = convert.NS_PER_S  # pose_noise: 1 Hz
 
 
 class IdentifierTopics:
@@ -27,7 +30,7 @@ class IdentifierTopics:
     def __init__(self, node: Node, gains: IdentifierGains | None, qos: QoSProfile) -> None:
         self._gains = gains
         self._uncertainty = self._noise = None
-        self._next_noise_ns = 0
+        self._next_ns = self._next_noise_ns = 0
         if gains is not None:
             self._uncertainty = node.create_publisher(Vector3Stamped, topics.SLIP_UNCERTAINTY, qos)
             self._noise = node.create_publisher(Vector3Stamped, topics.POSE_NOISE, qos)
@@ -36,10 +39,13 @@ class IdentifierTopics:
         """Say the identifier's state after a step answered at ``t_ns``."""
         if self._gains is None or evidence is None or self._uncertainty is None:
             return
-        sigma = slip_uncertainty(evidence)
-        share = float(np.min(confidence(evidence, self._gains))) * self._gains.gain
-        self._uncertainty.publish(convert.vector3_cdr(t_ns, (sigma[0], sigma[1], share)))
-        if t_ns >= self._next_noise_ns and self._noise is not None:
+        if t_ns >= self._next_ns or t_ns < self._next_ns - UNCERTAINTY_PERIOD_NS:
+            sigma = slip_uncertainty(evidence)
+            share = float(np.min(confidence(evidence, self._gains))) * self._gains.gain
+            self._uncertainty.publish(convert.vector3_cdr(t_ns, (sigma[0], sigma[1], share)))
+            self._next_ns = (t_ns // UNCERTAINTY_PERIOD_NS + 1) * UNCERTAINTY_PERIOD_NS
+        if (t_ns >= self._next_noise_ns or t_ns < self._next_noise_ns - NOISE_PERIOD_NS) \
+                and self._noise is not None:
             path, turn = np.sqrt(noise_variance(evidence, self._gains))
             declared = self._gains.pose_noise_m > 0.0 or self._gains.heading_noise_rad > 0.0
             self._noise.publish(convert.vector3_cdr(t_ns, (path, turn, 1.0 if declared else 0.0)))

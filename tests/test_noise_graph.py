@@ -68,7 +68,7 @@ def test_every_estimate_is_within_2_percent_from_5_s_with_noisy_poses(tmp_path: 
     assert noise[-1].y == pytest.approx(0.02, rel=0.15)
     sigma = [m.message.vector for m in read_messages(tmp_path / "noisy")
              if m.topic == "/f2/slip_uncertainty"]
-    assert len(sigma) > 500 and 0.0 < sigma[-1].x < 0.03 and sigma[-1].z == 0.5
+    assert 110 <= len(sigma) <= 125 and 0.0 < sigma[-1].x < 0.03 and sigma[-1].z == 0.5  # 10 Hz
 
 
 def _scenario_bag(tmp_path: Path, kind: str, domain_id: int, duration: float) -> Path:
@@ -90,7 +90,7 @@ def test_standing_robots_keep_their_estimates_under_noise(tmp_path: Path, domain
     figures = noise_bench.judge(bag, 1.5)
     assert figures["drift_from_start"] < 0.01, figures
     shares = bag.series["/f2/slip_uncertainty"][:, 3]
-    assert len(shares) > 1000 and float(shares.max()) == 0.0  # at rest nothing is learnt
+    assert len(shares) >= 290 and float(shares.max()) == 0.0  # at rest nothing is learnt
 
 
 @pytest.mark.graph
