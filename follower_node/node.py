@@ -32,7 +32,7 @@ from formation_core.follower import FollowerMode, OffsetFrame, formation_target
 from formation_core.kinematics import WheelGeometry
 from formation_core.observer import LeaderEstimate
 from formation_core.steps import LatePoses, follower_step, valid_period
-from swarm_ros import cdr, convert, params, topics
+from swarm_ros import cdr, convert, intruders, params, topics
 from swarm_ros.identifier import IdentifierTopics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
@@ -84,6 +84,8 @@ class FollowerNode(Node):
         # anti-windup: on a tick where the safety filter changed the command, the plant did not do
         # what the law asked, and the gap is not slip: the estimate is not updated from it
         self._filter_acted_ns = -1
+        # safe mode: while its odometry or its estimate has a second writer, the robot holds still
+        self._guard = intruders.Guard(self, [topics.ODOM, topics.LEADER_ESTIMATE])
         if p["safety_filtered"]:
             self.create_subscription(Vector3Stamped, topics.SAFETY, self._on_safety, qos.state)
 
@@ -170,6 +172,9 @@ class FollowerNode(Node):
             t_ns = int(round(t * convert.NS_PER_S))
         self._pending = (t, pose, v, w)
         est = self._estimate
+        if self._guard.active:  # an intruder on an input: hold still (said by the guard)
+            self._hold(t_ns, False)
+            return
         if est is not None and t - est.stamp_s > self._timeout_s:
             self._hold(t_ns, True)
             return

@@ -24,7 +24,7 @@ from formation_core.adaptation import SlipEvidence, interrupted
 from formation_core.kinematics import WheelGeometry, unicycle_step
 from formation_core.leader import LeaderMode, believes_unit_slip
 from formation_core.steps import LatePoses, leader_step, valid_period
-from swarm_ros import cdr, convert, params, topics
+from swarm_ros import cdr, convert, intruders, params, topics
 from swarm_ros.identifier import IdentifierTopics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
@@ -68,6 +68,8 @@ class LeaderController(Node):
         self.create_subscription(Odometry, topics.REFERENCE, self._on_reference, qos.state,
                                  raw=True)
         self.create_subscription(Odometry, topics.ODOM, self._on_odom, qos.state, raw=True)
+        # safe mode: while its odometry or its reference has a second writer, the robot stops
+        self._guard = intruders.Guard(self, [topics.ODOM, topics.REFERENCE])
 
     def _on_set(self, changes: list) -> SetParametersResult:
         """The leader reads its parameters once, at construction: a change at runtime would be
@@ -124,6 +126,11 @@ class LeaderController(Node):
                                                 self._clock_ns() / convert.NS_PER_S, pose, v, w,
                                                 self.slip_estimate)
             t_ns = int(round(t_s * convert.NS_PER_S))
+        if self._guard.active:  # an intruder on an input: stop (said by the guard)
+            self._stop(t_ns, "an input has an unexpected publisher: stopping (safe mode)")
+            self._pending = None
+            self._last_odom_ns = None
+            return
         ref = self._reference
         age_ns = t_ns - (ref[0] if ref is not None else 0)
         if age_ns > self._timeout_ns:

@@ -49,7 +49,7 @@ from formation_core.kinematics import (
     integrate_plant,
 )
 from formation_core.slip import slip_field as varying_slip
-from swarm_ros import cdr, convert, params, ticks, topics
+from swarm_ros import cdr, convert, intruders, params, ticks, topics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
 from swarm_ros.runtime import Throttle, spin
@@ -114,6 +114,8 @@ class SimRobot(Node):
             raw=True,
         )
         ticks.subscribe(self, self._on_clock, clock_hub, qos.clock_ticks)
+        # safe mode: while cmd_vel has a writer besides its controller, no command is obeyed
+        self._guard = intruders.Guard(self, [topics.CMD_VEL])
 
     # -- callbacks -------------------------------------------------------------------------
 
@@ -152,6 +154,9 @@ class SimRobot(Node):
         if self._now_ns is None:
             return  # the simulation has not started: nothing to apply the command to yet
         self._advance(self._now_ns)
+        if self._guard.active:  # safe mode: an intruder writes cmd_vel too; the robot stands
+            self.rejected_commands += 1
+            v = omega = 0.0
         wheels, limited = clamp_wheel_speeds(
             body_to_wheels(v, omega, self._geometry), self._geometry.max_wheel_speed_rad_s
         )

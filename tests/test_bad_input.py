@@ -800,7 +800,7 @@ def test_swarm_check_on_mutated_shipped_topologies_never_crashes(tmp_path: Path)
     for name, text in fuzz.mutants(seed=26, per_file=25):
         path = tmp_path / name
         path.write_bytes(text)
-        outcome, seconds, said = fuzz.check_one(path)
+        outcome, seconds, said = fuzz.check_one(path, cli.main)
         assert outcome != "crash", (name, said)
         assert seconds < 5.0, (name, seconds)
         outcomes.append(outcome)

@@ -18,6 +18,7 @@ import io
 import json
 import random
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -55,15 +56,14 @@ def mutants(seed: int, per_file: int) -> list[tuple[str, bytes]]:
     return out
 
 
-def check_one(path: Path) -> tuple[str, float, str]:
-    """(outcome, seconds, the last line said) of ``swarm check PATH`` in this process."""
-    from bringup_scripts import cli
-
+def check_one(path: Path, swarm: Callable[[list[str]], int]) -> tuple[str, float, str]:
+    """(outcome, seconds, the last line said) of ``swarm check PATH`` in this process, through
+    ``swarm`` (the CLI's entry point, ``bringup_scripts.cli.main``, handed down by the CLI)."""
     err, out = io.StringIO(), io.StringIO()
     start = time.perf_counter()
     try:
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
-            code = cli.main(["check", str(path)])
+            code = swarm(["check", str(path)])
     except BaseException as exc:  # noqa: BLE001 - what a crash is, is what this counts
         return "crash", time.perf_counter() - start, f"{exc.__class__.__name__}: {exc}"[:200]
     elapsed = time.perf_counter() - start
@@ -75,7 +75,8 @@ def check_one(path: Path) -> tuple[str, float, str]:
     return "crash", elapsed, (lines[-1] if lines else f"exit {code}")[:200]
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, swarm: Callable[[list[str]], int]) -> int:
+    """``swarm bench fuzz``; ``swarm``: the CLI's entry point (``bringup_scripts.cli.main``)."""
     cases = mutants(args.seed, args.per_file)
     folder = Path(args.write) if args.write else None
     import tempfile
@@ -92,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
         worst = (0.0, "")
         crashes: list[dict[str, Any]] = []
         for name, _ in cases:
-            outcome, seconds, said = check_one(where / name)
+            outcome, seconds, said = check_one(where / name, swarm)
             counts[outcome] += 1
             if seconds > args.limit:
                 counts["slow"] += 1

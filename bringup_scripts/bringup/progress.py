@@ -8,15 +8,19 @@ from formation_core.topology import Topology
 from swarm_ros import convert, topics
 
 
+OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
+
+
 def diagnostic(name: str, robot: str, text: str, stamp_ns: int,
-               values: dict[str, str]) -> bytes:
-    """One WARN DiagnosticStatus in a DiagnosticArray stamped ``stamp_ns``, serialized (CDR)."""
+               values: dict[str, str], level: int = WARN) -> bytes:
+    """One DiagnosticStatus (a WARN unless ``level``) in a DiagnosticArray stamped ``stamp_ns``,
+    serialized (CDR)."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from rclpy.serialization import serialize_message
 
     array = DiagnosticArray()
     array.header.stamp.sec, array.header.stamp.nanosec = divmod(stamp_ns, convert.NS_PER_S)
-    array.status = [DiagnosticStatus(level=DiagnosticStatus.WARN, name=name, message=text,
+    array.status = [DiagnosticStatus(level=bytes([level]), name=name, message=text,
                                      hardware_id=robot,
                                      values=[KeyValue(key=k, value=v) for k, v in values.items()])]
     return serialize_message(array)

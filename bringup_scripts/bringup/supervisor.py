@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from bringup_scripts.bags.writer import BagWriter
+from bringup_scripts.bringup.intruders import INTRUDER_STATUS, IntruderReport
 from bringup_scripts.bringup import formation, plan, topology_file
 from bringup_scripts.bringup.barrier import Barrier, has_estimate
 from bringup_scripts.bringup.check import outside_measured_region
@@ -47,7 +48,7 @@ from bringup_scripts.bringup.processes import (
     TeardownWatchdog,
     stacks_on_sigusr1,
 )
-from bringup_scripts.bringup.progress import Progress, diagnostic
+from bringup_scripts.bringup.progress import ERROR, OK, WARN, Progress, diagnostic
 from formation_core.topology import Topology
 from swarm_ros import convert, dds, qos, shm, topics
 
@@ -118,6 +119,7 @@ class _Supervisor:
         wall_rate = 0.0 if options.lockstep or options.external_clock else \
             topology.rate_hz * options.speed
         self.drivers = ExternalDrivers(topology, self.robots, wall_rate, _warn)  # warnings only
+        self.intruders = IntruderReport(topology, self.robots, self._intrusion)
         self.stop = threading.Event()
         self.now_ns = 0  # simulated time: our clock's, or the last external /clock
         self.clock_seen = False
@@ -697,6 +699,7 @@ class _Supervisor:
                 for text in self.barrier.rejoined(now):
                     _say(options, f"swarm: {text}")
                 self.drivers.check_running(now)
+                self.intruders.poll(recorder, now)
                 self._announce_when_matched(hosts, recorder)
             if next_report == math.inf and self.clock_seen:  # an external clock just started
                 started, next_report = self._clock_started_wall, now + 1.0
@@ -708,14 +711,20 @@ class _Supervisor:
                               f"   real-time factor {rtf:4.2f}   {recorder.received} msgs"
                               f"{self.progress.describe()}")
 
-    def _degrade(self, name: str, robot: str, text: str, values: dict[str, str]) -> None:
+    def _degrade(self, name: str, robot: str, text: str, values: dict[str, str],
+                 level: int = WARN) -> None:
         """Say what degraded (whatever ``--quiet`` says), keep it for the run's result, and write
-        it into the bag as a WARN on /diagnostics at the current simulated time."""
+        it into the bag on /diagnostics (a WARN unless ``level``) at the current simulated time."""
         _warn(text)
-        self.degraded.append(text)
+        if level > OK:
+            self.degraded.append(text)
         if self._recorder is not None:
             self._recorder.record_own(topics.DIAGNOSTICS, topics.DIAGNOSTICS_TYPE,
-                                      diagnostic(name, robot, text, self.now_ns, values))
+                                      diagnostic(name, robot, text, self.now_ns, values, level))
+
+    def _intrusion(self, robots: str, text: str, values: dict[str, str], began: bool) -> None:
+        """An unexpected publisher on an input (an ERROR), or its end (OK: said, not degraded)."""
+        self._degrade(INTRUDER_STATUS, robots, text, values, ERROR if began else OK)
 
     # -- message hook (the recorder's hot path) --------------------------------------------------
 

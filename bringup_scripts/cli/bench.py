@@ -101,6 +101,13 @@ def recorder(args: argparse.Namespace) -> int:
     return 1 if args.smoke and not complete else 0
 
 
+def _fuzz(args: argparse.Namespace) -> int:
+    from bringup_scripts import cli
+    from bringup_scripts.bench import fuzz as bench_fuzz
+
+    return bench_fuzz.run(args, cli.main)
+
+
 def add_parser(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser("bench", help="print measured figures (observer study, batch core, "
                                           "lockstep speed, scale of the graph, recorder throughput)")
@@ -148,7 +155,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     q = benches.add_parser("fuzz", help="swarm check on mutated shipped topologies: refused, "
                                         "valid, crashes, slow (exit 1 on any crash or slow one)")
     bench_fuzz.add_arguments(q)
-    q.set_defaults(func=bench_fuzz.run)
+    q.set_defaults(func=_fuzz)
 
     q = benches.add_parser("kill", help="SIGKILL a real-time run N times: data lost, recovery "
                                         "(exit 1 over 0.1 s)")

@@ -1,0 +1,71 @@
+"""The swarm's inputs watched for unexpected publishers by the run itself (issue 26, item 2).
+
+Each robot's nodes hold it in its safe mode while one of their own inputs has a second writer
+(:class:`swarm_ros.intruders.Guard`); the supervisor watches every input of the swarm the same way
+(:class:`swarm_ros.intruders.PublisherWatch`) and says each intrusion once, on stderr and as an
+ERROR on ``/diagnostics`` in the bag, naming the topic, the intruding node and the robots it
+holds still; and again when it is gone.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from formation_core.topology import Role, Topology
+from swarm_ros import topics
+from swarm_ros.intruders import POLL_PERIOD_S, PublisherWatch
+
+INTRUDER_STATUS = "swarm: intruder"  # DiagnosticStatus.name of an unexpected publisher
+
+
+def watched_inputs(topology: Topology, robots: set[str] | None = None) -> dict[str, tuple[str, ...]]:
+    """Every input topic of the swarm (of ``robots`` when given), with the robots an intruder
+    on it holds still: a plant's commands, a controller's odometry (the leader's: its pinned
+    followers' observers too), an estimate (its follower and every observer that hears it), the
+    leader's reference, and ``/clock`` (everyone)."""
+    out: dict[str, list[str]] = {}
+    names = [r.name for r in topology.robots if robots is None or r.name in robots]
+    leader = topology.leader.name
+    pinned = [r.name for r in topology.followers if topology.pinned(r.name)]
+    for r in topology.robots:
+        if r.name not in names:
+            continue
+        out.setdefault(r.topic(topics.CMD_VEL), []).append(r.name)
+        out.setdefault(r.topic(topics.ODOM), []).extend(
+            [r.name, *pinned] if r.name == leader else [r.name])
+        if r.role is Role.LEADER and r.reference is not None:
+            out.setdefault(topics.qualified(r.name, topics.REFERENCE), []).append(r.name)
+        if r.role is Role.FOLLOWER:
+            out.setdefault(topics.qualified(r.name, topics.LEADER_ESTIMATE), []).extend(
+                [r.name, *topology.out_neighbours.get(r.name, ())])
+    out[topics.CLOCK] = names
+    return {t: tuple(dict.fromkeys(rs)) for t, rs in out.items()}
+
+
+class IntruderReport:
+    """Polls the graph for the swarm's inputs every :data:`POLL_PERIOD_S` and hands each change
+    to ``say(robots, text, values, began)``."""
+
+    def __init__(self, topology: Topology, robots: set[str] | None,
+                 say: Callable[[str, str, dict[str, str], bool], None]) -> None:
+        self.inputs = watched_inputs(topology, robots)
+        self.watch = PublisherWatch(self.inputs)
+        self._say = say
+        self._next = 0.0
+
+    def poll(self, node: Any, now_s: float) -> None:
+        """Ask the graph if the last poll is :data:`POLL_PERIOD_S` old (``now_s``: steady)."""
+        if now_s < self._next:
+            return
+        self._next = now_s + POLL_PERIOD_S
+        for change in self.watch.poll(node):
+            held = self.inputs[change.topic]
+            who = ", ".join(held)
+            if change.intruders:
+                text = (f"swarm: error: {change.describe()} (holding {who} still until it is "
+                        "gone)")
+            else:
+                text = f"swarm: {change.describe()}: {who} back"
+            self._say(",".join(held), text, {"topic": change.topic,
+                                             "intruders": ",".join(change.intruders)},
+                      bool(change.intruders))

@@ -1,0 +1,115 @@
+"""One publisher per input topic: who writes a robot's inputs, asked of the ROS graph (issue 26).
+
+DDS-Security cannot run on the PyPI wheels (docs/security.md), so any process on the domain may
+publish on any topic, and rclpy's message info does not say which writer sent a message. What
+the graph does say is who the writers of a topic are: every input of a robot (its ``cmd_vel``,
+its ``odom``, the ``leader_estimate`` of each neighbour it hears, the leader's ``reference``,
+``/clock``) has exactly one in a swarm. :class:`PublisherWatch` keeps, per topic, the writer seen
+alone (its owner: the first, and again after the owner is gone and one writer is left) and calls
+every other writer an intruder, named by its node. The nodes poll it on a steady timer and hold
+their robot in its safe mode while an input is intruded (docs/guide.md, "Safe modes"); the
+supervisor polls the whole swarm's inputs and says each intrusion on stderr and ``/diagnostics``.
+
+Not seen: a writer that is the owner itself (an intruder that took over a topic before its owner
+started, which then looks like the intruder), and anything outside the graph (a process that
+forges the owner's node name is still another writer, with its own GID).
+"""
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import Any, NamedTuple
+
+POLL_PERIOD_S = 0.5  # how often the graph is asked (a steady clock: an intruded /clock too)
+
+
+class Writer(NamedTuple):
+    """One publisher of a topic, as the graph shows it."""
+
+    node: str  # the node's full name (namespace/name)
+    gid: str  # its endpoint GID (unique per publisher)
+
+
+class Change(NamedTuple):
+    """An intrusion that began (``intruders`` named) or ended (``intruders`` empty)."""
+
+    topic: str
+    intruders: tuple[str, ...]
+
+    def describe(self) -> str:
+        if not self.intruders:
+            return f"{self.topic}: the unexpected publisher is gone"
+        return (f"{self.topic} has an unexpected publisher: node "
+                f"{', '.join(self.intruders)}")
+
+
+def writers(node: Any, topic: str) -> list[Writer]:
+    """The publishers of ``topic`` from ``node``'s view of the graph."""
+    out = []
+    for info in node.get_publishers_info_by_topic(topic):
+        space = info.node_namespace.rstrip("/")
+        out.append(Writer(f"{space}/{info.node_name}", bytes(info.endpoint_gid).hex()))
+    return out
+
+
+class PublisherWatch:
+    """Per watched topic, its owner and its intruders (pure: :meth:`update` takes the writers)."""
+
+    def __init__(self, watched: Iterable[str]) -> None:
+        self._owner: dict[str, str | None] = {t: None for t in watched}
+        self.intruded: dict[str, tuple[str, ...]] = {}  # topic -> intruding nodes, while so
+
+    @property
+    def topics(self) -> list[str]:
+        return list(self._owner)
+
+    def update(self, topic: str, now: Sequence[Writer]) -> Change | None:
+        """Take the writers of ``topic`` seen now; the change of its intrusion, if any."""
+        if len(now) == 1:
+            self._owner[topic] = now[0].gid
+        elif not now:
+            self._owner[topic] = None  # the owner is gone: the next one alone is the owner
+        owner = self._owner[topic]
+        strangers = tuple(sorted({w.node for w in now if w.gid != owner})) if len(now) > 1 else ()
+        before = self.intruded.get(topic, ())
+        if strangers == before:
+            return None
+        if strangers:
+            self.intruded[topic] = strangers
+        else:
+            self.intruded.pop(topic, None)
+        return Change(topic, strangers)
+
+    def poll(self, node: Any) -> list[Change]:
+        """Ask the graph (through ``node``) for every watched topic; the changes."""
+        changes = []
+        for topic in self._owner:
+            change = self.update(topic, writers(node, topic))
+            if change is not None:
+                changes.append(change)
+        return changes
+
+
+class Guard:
+    """A node's watch of its own inputs: polls the graph every :data:`POLL_PERIOD_S` of steady
+    time, says each change (an error when one begins), and tells whether an input is intruded
+    now (:attr:`active`): the node's safe mode."""
+
+    def __init__(self, node: Any, inputs: Iterable[str]) -> None:
+        from rclpy.clock import Clock, ClockType
+
+        self._node = node
+        self.watch = PublisherWatch(node.resolve_topic_name(t) for t in inputs)
+        self.timer = node.create_timer(POLL_PERIOD_S, self.poll,
+                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    @property
+    def active(self) -> bool:
+        return bool(self.watch.intruded)
+
+    def poll(self) -> None:
+        for change in self.watch.poll(self._node):
+            log = self._node.get_logger()
+            if change.intruders:
+                log.error(f"{change.describe()}: safe mode until it is gone")
+            else:
+                log.info(f"{change.describe()}: leaving safe mode")

@@ -1,0 +1,40 @@
+"""An intruder on the swarm's domain, as any process there could be: a plain rclpy node that
+publishes on one topic for a while (issue 26 item 2 tests). Written independently of the stack.
+
+    python tests/tools/intruder.py TOPIC KIND SECONDS [RATE_HZ]
+
+KIND: cmd_vel (geometry_msgs/Twist, v = 1.4 m/s) or odom (nav_msgs/Odometry at x = 100). It
+prints READY once its publisher exists, then DONE when it stops and exits.
+"""
+import sys
+import time
+
+import rclpy
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+
+
+def main() -> None:
+    topic, kind, seconds = sys.argv[1], sys.argv[2], float(sys.argv[3])
+    rate = float(sys.argv[4]) if len(sys.argv) > 4 else 50.0
+    rclpy.init()
+    node = rclpy.create_node("intruder")
+    if kind == "cmd_vel":
+        pub, msg = node.create_publisher(Twist, topic, 10), Twist()
+        msg.linear.x = 1.4
+    else:
+        pub, msg = node.create_publisher(Odometry, topic, 10), Odometry()
+        msg.pose.pose.position.x = 100.0
+        msg.pose.pose.orientation.w = 1.0
+    print("READY", flush=True)
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        pub.publish(msg)
+        time.sleep(1.0 / rate)
+    print("DONE", flush=True)
+    node.destroy_node()
+    rclpy.shutdown()
+
+
+if __name__ == "__main__":
+    main()
