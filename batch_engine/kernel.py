@@ -45,7 +45,7 @@ from batch_engine.trace import C_FUNCTIONS, Trace, Traced, TraceError
 from formation_core import tick as tick_module
 from formation_core.angles import stack_last
 from formation_core.batch import BatchStepper
-from formation_core.observer import leader_state
+from formation_core.observer import ObserverMode, leader_state
 from formation_core.scenario import SwarmConfig
 from formation_core.tick import BatchLayout, BatchMetrics, BatchState
 
@@ -388,8 +388,8 @@ def kernel_for(config: SwarmConfig, lay: BatchLayout, sample_dt: float,
     if config.reference_profile is None:
         raise KernelUnavailableError("the leader has no reference (it stands): numpy steps it")
     first = lay.followers[0] if lay.followers else None
-    if first is not None and not first.delay_aware:
-        raise KernelUnavailableError("the printed observer (delay_aware: false) runs in numpy only")
+    if first is not None and first.observer_mode is ObserverMode.PAPER:
+        raise KernelUnavailableError("the printed observer (mode: paper) runs in numpy only")
     source = source_for(config, lay, sample_dt)
     if build_budget_s is not None and not is_built(source.text):
         cost = BUILD_S_PER_NODE * source.nodes

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import Enum
 from typing import Any, NamedTuple, cast
 
 import numpy as np
@@ -51,6 +52,51 @@ from formation_core.angles import (
     weighted_sum,
     wrap_angle,
 )
+
+
+class ObserverMode(str, Enum):
+    """Which observer a follower runs (``observer_node`` parameter ``mode``; docs/observer.md).
+
+    ``paper``: SPEC 3 as printed, inputs held over a step (integrated exactly).
+    ``delay_aware``: every input carried from its stamp along its rates, rate feedforward; each
+    observer steps at t_k from what was stamped t_{k-1}, so each hop adds a period of age.
+    ``ordered`` (the default): the delay-aware law, answered in the graph's order within a tick:
+    an observer at hop depth d steps at t_k from the estimates *of t_k* of its in-neighbours of
+    depth < d (and the leader's odometry of t_k when pinned), and uses its other in-neighbours
+    only while none of those is alive. The age of what every follower acts on is then that of
+    the leader's odometry, whatever its depth (:func:`ordered_update`).
+    """
+
+    PAPER = "paper"
+    DELAY_AWARE = "delay_aware"
+    ORDERED = "ordered"
+
+
+FRESH_TOLERANCE_S = 1e-9  # a sample stamped this close to a tick is of that tick
+
+
+class Source(NamedTuple):
+    """What an observer heard from one source for its step to t_k.
+
+    weight (a_ij or a_i0); estimate: the latest usable (stamped t_k: fresh, of this tick, for an
+    upstream source; else at or before t_{k-1}); previous: that source's sample one period
+    before a fresh ``estimate`` (None: not heard; it is then carried back); upstream: whether the
+    source is nearer the leader (:func:`formation_core.topology.hop_depths`)."""
+
+    weight: float
+    estimate: LeaderEstimate
+    previous: LeaderEstimate | None = None
+    upstream: bool = False
+
+
+def ordered_weights(weights: FloatArray, upstream: Any, alive: Any) -> FloatArray:
+    """The weights an ordered observer sums with: those of its upstream sources (``upstream``,
+    source axis last) where any of them is ``alive``, else every alive source's (the
+    delay-aware fallback when everything nearer the leader is silent). Zero where not alive."""
+    w = np.where(alive, weights, 0.0)
+    up = np.where(upstream, w, 0.0)
+    any_up = (up > 0.0).any(axis=-1, keepdims=True)
+    return np.where(any_up, up, w)
 
 
 @dataclass(frozen=True)
@@ -308,6 +354,72 @@ def observer_step(
     return LeaderEstimate(t_s, pose, rate, v, v_rate, omega, omega_rate)
 
 
+def ordered_step(
+    estimate: LeaderEstimate,
+    sources: Sequence[Source],
+    gains: ObserverGains,
+    t_s: float,
+) -> LeaderEstimate:
+    """The ordered observer's step (:class:`ObserverMode`) from its stamp t_{k-1} to ``t_s`` = t_k.
+
+    The sources summed are chosen by :func:`ordered_weights`. A fresh source (stamped ``t_s``) is
+    taken as it is at the step's end and as its ``previous`` sample at the step's start (carried
+    back along its rates when that is missing); any other is carried from its stamp, as in the
+    delay-aware step. With nothing usable the estimate coasts.
+    """
+    t0 = estimate.stamp_s
+    h = t_s - t0
+    if h <= 0.0:
+        return estimate
+    alive = [s.weight > 0.0 for s in sources]
+    weights = ordered_weights(np.array([s.weight for s in sources], dtype=float),
+                              np.array([s.upstream for s in sources], dtype=bool),
+                              np.array(alive, dtype=bool)) if sources else np.zeros(0)
+    used = [(float(w), s) for w, s in zip(weights.tolist(), sources, strict=True) if w > 0.0]
+    if not used:
+        return estimate.carried_to(t_s)
+    now, later = [], []
+    for _, s in used:
+        start, end = _ends(s, t0, t_s)
+        now.append(start)
+        later.append(end)
+    each = [w for w, _ in used]
+    pose, rate, v, v_rate, omega, omega_rate = _update_components(
+        estimate.pose, estimate.v, estimate.omega, each, _sum_in_order(each),
+        [(e.pose, e.v, e.v_rate, e.omega, e.omega_rate) for e in now],
+        [(e.pose, e.pose_rate) for e in later], gains, h,
+        [(e.v, e.v_rate, e.omega, e.omega_rate) for e in later])
+    return LeaderEstimate(t_s, pose, rate, v, v_rate, omega, omega_rate)
+
+
+def is_fresh(e: LeaderEstimate, t_s: float) -> bool:
+    """Whether ``e`` is of tick ``t_s`` (not older than it by the stamps' rounding)."""
+    return e.stamp_s >= t_s - FRESH_TOLERANCE_S
+
+
+def _ends(s: Source, t0: float, t_s: float) -> tuple[LeaderEstimate, LeaderEstimate]:
+    """A source at the start and at the end of the step from ``t0`` to ``t_s``."""
+    e = s.estimate
+    if not is_fresh(e, t_s):
+        return e.carried_to(t0), e.carried_to(t_s)
+    before = s.previous
+    if before is None or abs(before.stamp_s - t0) > FRESH_TOLERANCE_S:
+        before = e.carried_to(t0)
+    return before, e
+
+
+def first_sources(sources: Sequence[Source]) -> list[tuple[float, LeaderEstimate]]:
+    """What an ordered observer starts from (:func:`initial_estimate`): the sources
+    :func:`ordered_weights` chooses, each as heard."""
+    if not sources:
+        return []
+    weights = ordered_weights(np.array([s.weight for s in sources], dtype=float),
+                              np.array([s.upstream for s in sources], dtype=bool),
+                              np.array([s.weight > 0.0 for s in sources], dtype=bool))
+    return [(float(w), s.estimate) for w, s in zip(weights.tolist(), sources, strict=True)
+            if w > 0.0]
+
+
 def observer_update(
     own: EstimateArrays,
     weights: FloatArray,
@@ -315,10 +427,14 @@ def observer_update(
     later: EstimateArrays,
     gains: ObserverGains,
     h: float,
+    ordered: bool = False,
 ) -> EstimateArrays:
     """:func:`observer_step` (delay-aware) on arrays: one step of ``h`` > 0 from estimates ``own``
     given the sources at the step's start (``now``) and carried to its end (``later``), with
-    weights of the source axis last (zero for a source not heard)."""
+    weights of the source axis last (zero for a source not heard).
+
+    ``ordered``: :func:`ordered_step` on arrays (:func:`ordered_update`): ``later`` is then what
+    the sources are at the step's end (fresh, or carried), speeds and their rates included."""
     sources = range(weights.shape[-1])
     pose, rate, v, v_rate, omega, omega_rate = _update_components(
         components(own.pose), own.v, own.omega, [weights[..., k] for k in sources],
@@ -326,8 +442,22 @@ def observer_update(
         [(components(now.pose[..., k, :]), now.v[..., k], now.v_rate[..., k], now.omega[..., k],
           now.omega_rate[..., k]) for k in sources],
         [(components(later.pose[..., k, :]), components(later.pose_rate[..., k, :]))
-         for k in sources], gains, h)
+         for k in sources], gains, h,
+        [(later.v[..., k], later.v_rate[..., k], later.omega[..., k], later.omega_rate[..., k])
+         for k in sources] if ordered else None)
     return EstimateArrays(stack_last(*pose), stack_last(*rate), v, v_rate, omega, omega_rate)
+
+
+def ordered_update(own: EstimateArrays, weights: FloatArray, now: EstimateArrays,
+                   later: EstimateArrays, gains: ObserverGains, h: float) -> EstimateArrays:
+    """The ordered observer's step on arrays: ``now`` the sources at t_{k-1}, ``later`` at t_k
+    (weights already chosen by :func:`ordered_weights`).
+
+    With fresh sources this is exact consensus tracking: the pose's disagreement with the mean of
+    its sources, p_i - pbar, is multiplied by exp(-Theta h) per step, and the speeds' disagreement
+    e = v_i - vbar follows e' = -alpha d e - beta sat(d e) over the step, whatever the sources
+    did in between (docs/observer.md)."""
+    return observer_update(own, weights, now, later, gains, h, ordered=True)
 
 
 def _sum_in_order(terms: Sequence[RealResult]) -> RealResult:
@@ -342,10 +472,13 @@ def _update_components(
     own_pose: Triple, own_v: Real, own_omega: Real, weights: Sequence[Real], d: Real,
     now: Sequence[tuple[Triple, Real, Real, Real, Real]],
     later: Sequence[tuple[Triple, Triple]], gains: ObserverGains, h: float,
+    later_speeds: Sequence[tuple[Real, Real, Real, Real]] | None = None,
 ) -> tuple[Triple, Triple, RealResult, RealResult, RealResult, RealResult]:
     """:func:`observer_update` by components, source by source: floats for one robot, arrays
     of one shape for a batch (``now``: pose, v, v', omega, omega' of each source at the step's
-    start; ``later``: pose and pose rate at its end; ``d`` the sum of the weights)."""
+    start; ``later``: pose and pose rate at its end; ``d`` the sum of the weights).
+    ``later_speeds``: v, v', omega, omega' of each source at the step's end (the ordered
+    observer's); without them the speeds are carried from ``now`` along their rates."""
     x_i, y_i, th_i = own_pose
     # weighted means, angles as wrapped differences around our own heading
     sx, sy, sth, sv, svr, sw, swr = (_sum_in_order(terms) for terms in zip(*(
@@ -368,9 +501,17 @@ def _update_components(
 
     e_v = _decay_saturated(own_v - v_bar, gains.alpha1 * d, gains.beta1, d, h)
     e_w = _decay_saturated(own_omega - w_bar, gains.alpha2 * d, gains.beta2, d, h)
+    if later_speeds is None:
+        v_end, w_end = v_bar + h * v_bar_rate, w_bar + h * w_bar_rate
+    else:  # the sources' own speeds at the step's end, and their rates there
+        ev, evr, ew, ewr = (_sum_in_order(terms) for terms in zip(*(
+            (w * v, w * v_rate, w * omega, w * omega_rate)
+            for w, (v, v_rate, omega, omega_rate) in zip(weights, later_speeds, strict=True)),
+            strict=True))
+        v_end, v_bar_rate, w_end, w_bar_rate = ev / d, evr / d, ew / d, ewr / d
     v_rate = v_bar_rate - gains.alpha1 * d * e_v - gains.beta1 * clip_unit(d * e_v)
     w_rate = w_bar_rate - gains.alpha2 * d * e_w - gains.beta2 * clip_unit(d * e_w)
-    return pose, rate, v_bar + h * v_bar_rate + e_v, v_rate, w_bar + h * w_bar_rate + e_w, w_rate
+    return pose, rate, v_end + e_v, v_rate, w_end + e_w, w_rate
 
 
 def printed_update(

@@ -13,7 +13,7 @@ from formation_core.adaptation import IdentifierGains
 from formation_core.follower import FollowerGains, FollowerMode, OffsetFrame
 from formation_core.kinematics import SlipField, WheelGeometry
 from formation_core.leader import LeaderGains, LeaderMode
-from formation_core.observer import ObserverGains
+from formation_core.observer import ObserverGains, ObserverMode
 from formation_core.profiles import VelocityProfile
 from formation_core.topology import Role
 
@@ -47,7 +47,7 @@ class RobotConfig:
     offset_frame: OffsetFrame = OffsetFrame.WORLD
     observer_gains: ObserverGains | None = None
     leader_weight: float = 1.0  # a_i0 of a pinned observer
-    delay_aware: bool = True  # False: the printed observer (inputs held, no v/omega feedforward)
+    observer_mode: ObserverMode = ObserverMode.ORDERED  # docs/observer.md
 
 
 @dataclass(frozen=True)

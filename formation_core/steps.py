@@ -67,8 +67,12 @@ from formation_core.leader import (
 from formation_core.observer import (
     LeaderEstimate,
     ObserverGains,
+    ObserverMode,
+    Source,
+    first_sources,
     initial_estimate,
     observer_step,
+    ordered_step,
 )
 
 MAX_STEP_S = 0.1  # a longer gap between two steps is not a control period: no adaptation over it
@@ -238,23 +242,36 @@ def follower_step(
 
 def observe(
     estimate: LeaderEstimate | None,
-    heard: Sequence[tuple[float, LeaderEstimate]],
+    heard: Sequence[Source] | Sequence[tuple[float, LeaderEstimate]],
     gains: ObserverGains,
     t_s: float,
-    delay_aware: bool = True,
+    mode: ObserverMode = ObserverMode.ORDERED,
     restart_after_s: float = math.inf,
 ) -> LeaderEstimate | None:
     """An observer's estimate at tick ``t_s`` from its previous one and what it heard (weight,
-    estimate stamped at or before the previous tick).
+    estimate, and for the ordered mode the source's previous sample and whether it is upstream:
+    :class:`formation_core.observer.Source`; pairs are sources that are not upstream).
 
+    In the paper's and the delay-aware modes every estimate heard is stamped at or before the
+    previous tick; in the ordered mode an upstream source's may be of ``t_s`` itself.
     A first estimate, or one older than ``restart_after_s`` (back from isolation), starts from
-    the weighted mean of what is heard; otherwise the law steps (with nothing heard, the estimate
-    coasts along its rates). None: nothing to start from, or a non-finite step result (the
-    observer then starts again from its sources).
+    the weighted mean of what is heard (the ordered mode: of the sources it sums,
+    :func:`formation_core.observer.ordered_weights`); otherwise the law steps (with nothing
+    heard, the estimate coasts along its rates). None: nothing to start from, or a non-finite
+    step result (the observer then starts again from its sources).
     """
+    sources = [s if isinstance(s, Source) else Source(s[0], s[1]) for s in heard]
     if estimate is None or t_s - estimate.stamp_s > restart_after_s:
-        return initial_estimate(heard, t_s) if heard else None
-    new = observer_step(estimate, heard, gains, t_s, delay_aware)
+        if mode is ObserverMode.ORDERED:
+            first = first_sources(sources)
+        else:
+            first = [(s.weight, s.estimate) for s in sources]
+        return initial_estimate(first, t_s) if first else None
+    if mode is ObserverMode.ORDERED:
+        new = ordered_step(estimate, sources, gains, t_s)
+    else:
+        new = observer_step(estimate, [(s.weight, s.estimate) for s in sources], gains, t_s,
+                            mode is ObserverMode.DELAY_AWARE)
     values = (*new.pose, *new.pose_rate, new.v, new.v_rate, new.omega, new.omega_rate)
     return new if all(math.isfinite(float(x)) for x in values) else None
 

@@ -46,10 +46,10 @@ from formation_core.angles import stack_last
 from formation_core.follower import FollowerMode, target_of
 from formation_core.kinematics import ConstantSlip, SlipField, WheelGeometry, integrate_pose, plant_wheels
 from formation_core.leader import LeaderMode, lateral_weight, lyapunov_v2
-from formation_core.observer import EstimateArrays
+from formation_core.observer import EstimateArrays, ObserverMode
 from formation_core.scenario import BatchError, RobotConfig, SwarmConfig
 from formation_core.steps import ControllerStep, follower_step, leader_step
-from formation_core.topology import Role
+from formation_core.topology import Role, hop_depths
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -77,7 +77,7 @@ Group = tuple[NDArray[np.intp], RobotConfig]  # robots stepped together, and one
 # what followers stepped together share: their controller's and their observer's parameters
 CONTROLLER_KEYS = ("follower_gains", "geometry", "zoh_compensation", "offset_frame",
                    "adaptation_max_error_m", "identifier")
-OBSERVER_KEYS = ("observer_gains", "delay_aware")
+OBSERVER_KEYS = ("observer_gains", "observer_mode")
 
 
 @dataclass(frozen=True)
@@ -95,6 +95,15 @@ class BatchLayout:
     observers: tuple[Group, ...] = ()  # followers by OBSERVER_KEYS
     plants: tuple[tuple[NDArray[np.intp], WheelGeometry], ...] = ()  # robots by geometry
     varying: tuple[tuple[int, SlipField], ...] = ()  # robots whose slip is not constant
+    # the ordered observer's (ObserverMode.ORDERED): which sources are upstream (F, S), and the
+    # followers of each hop depth 1, 2, ... in turn (formation_core.topology.hop_depths)
+    upstream: BoolArray | None = None
+    levels: tuple[NDArray[np.intp], ...] = ()
+
+    @property
+    def ordered(self) -> bool:
+        """Whether the followers' observers answer in the graph's order within a tick."""
+        return any(first.observer_mode is ObserverMode.ORDERED for _, first in self.observers)
 
     @property
     def robots(self) -> list[RobotConfig]:
@@ -148,9 +157,19 @@ def layout(config: SwarmConfig) -> BatchLayout:
     offsets = np.array([r.offset for r in followers], dtype=float).reshape(len(followers), 2)
     plants = tuple((members, r.geometry) for members, r in _groups(robots, ("geometry",)))
     varying = tuple((k, r.slip) for k, r in enumerate(robots) if not isinstance(r.slip, ConstantSlip))
+    observers = _groups(followers, OBSERVER_KEYS)
+    upstream, levels = None, ()
+    if any(first.observer_mode is ObserverMode.ORDERED for _, first in observers):
+        if len({r.observer_mode for r in followers}) > 1:
+            raise BatchError("the ordered observer needs every follower in that mode")
+        hops = hop_depths(list(config.edges), leader.name)
+        depth = np.array([hops.get(r.name, 0) for r in robots], dtype=np.intp)
+        upstream = (depth[sources] < depth[1:, None]) & (weights > 0.0)
+        levels = tuple(np.flatnonzero(depth[1:] == d) for d in range(1, int(depth.max()) + 1)
+                       if (depth[1:] == d).any())
     return BatchLayout(leader, followers, sources, weights, offsets, law_of(leader.leader_mode),
-                       _groups(followers, CONTROLLER_KEYS), _groups(followers, OBSERVER_KEYS),
-                       plants, varying)
+                       _groups(followers, CONTROLLER_KEYS), observers, plants, varying,
+                       upstream, levels)
 
 
 @dataclass
@@ -328,10 +347,17 @@ def tick(ctx: TickContext, state: BatchState, score: BatchMetrics, inputs: TickI
     # 1. plants to t
     if k > 0:
         _plants(ctx, state, inputs.t_prev_s, inputs.t_s)
-    # 2. observers to t from what was stamped t - h, then the leader's odometry at t
-    if lay.followers:
-        state.estimate, state.started = _observe(state, lay, inputs.t_s - inputs.t_prev_s)
+    # 2. the leader's odometry at t; observers to t from what was stamped t - h (the ordered
+    # observer: from its upstream sources' of t, depth by depth)
+    previous_odom = state.leader_odom
     _remember_leader_odometry(state, h)
+    if lay.followers:
+        if lay.ordered:
+            state.estimate, state.started = _observe_ordered(
+                state, lay, inputs.t_s - inputs.t_prev_s, previous_odom)
+        else:
+            state.estimate, state.started = _observe(state, lay, inputs.t_s - inputs.t_prev_s,
+                                                     previous_odom)
     if record is not None:
         _record(record, k, state)
     # 3. controllers
@@ -369,11 +395,12 @@ def _plants(ctx: TickContext, state: BatchState, t_prev: Any, t: Any) -> None:
     state.pose, state.twist = pose, twist
 
 
-def _observe(state: BatchState, lay: BatchLayout, h: float) -> tuple[EstimateArrays, BoolArray]:
+def _observe(state: BatchState, lay: BatchLayout, h: float, leader_odom: EstimateArrays | None
+             ) -> tuple[EstimateArrays, BoolArray]:
     """Step 2 for every follower: the estimates at t and who has one. A follower hears each
     in-neighbour that had an estimate at t - h and, if pinned, the leader's odometry of t - h."""
     est, started = state.estimate, state.started
-    available = np.concatenate([[state.leader_odom is not None], started])  # per node, at t - h
+    available = np.concatenate([[leader_odom is not None], started])  # per node, at t - h
     weights = lay.weights * available[lay.sources]
     heard = weights.sum(axis=1) > 0.0
     running = np.flatnonzero(started)
@@ -385,8 +412,8 @@ def _observe(state: BatchState, lay: BatchLayout, h: float) -> tuple[EstimateArr
                          *(robot_major((B, F + 1), like=est.v) for _ in range(4)))
     for node, mine in zip(src, est, strict=True):
         node[:, 1:] = mine
-    if state.leader_odom is not None:
-        for node, lead in zip(src, state.leader_odom, strict=True):
+    if leader_odom is not None:
+        for node, lead in zip(src, leader_odom, strict=True):
             node[:, 0] = lead
     later = observer.carry(src, h)  # every source carried to t once, for all who hear it
     new = EstimateArrays(*(_copy(a) for a in est)) if starting.size else est
@@ -398,7 +425,7 @@ def _observe(state: BatchState, lay: BatchLayout, h: float) -> tuple[EstimateArr
         own = est if everyone else _take(est, cols)
         gains = first.observer_gains
         assert gains is not None
-        if first.delay_aware:
+        if first.observer_mode is ObserverMode.DELAY_AWARE:
             stepped = observer.observer_update(own, weights[cols], _gather(src, lay.sources[cols]),
                                       _gather(later, lay.sources[cols]), gains, h)
         else:
@@ -413,6 +440,64 @@ def _observe(state: BatchState, lay: BatchLayout, h: float) -> tuple[EstimateArr
         around = heard_now.pose[:, np.arange(starting.size), np.argmax(w > 0.0, axis=1)]  # the first heard
         _put(new, starting, observer.initial_update(w, heard_now, around))
     return new, started | heard
+
+
+def _node_states(est: EstimateArrays, leader: EstimateArrays | None) -> EstimateArrays:
+    """(B, 1 + F, ...) every node's state: the leader's (zeros when None), then the followers'."""
+    B, F = est.v.shape
+    src = EstimateArrays(robot_major((B, F + 1, 3), like=est.v), robot_major((B, F + 1, 3), like=est.v),
+                         *(robot_major((B, F + 1), like=est.v) for _ in range(4)))
+    for node, mine in zip(src, est, strict=True):
+        node[:, 1:] = mine
+    if leader is not None:
+        for node, lead in zip(src, leader, strict=True):
+            node[:, 0] = lead
+    return src
+
+
+def _observe_ordered(state: BatchState, lay: BatchLayout, h: float,
+                     leader_then: EstimateArrays | None) -> tuple[EstimateArrays, BoolArray]:
+    """Step 2 in the ordered mode (:class:`formation_core.observer.ObserverMode`): followers
+    depth by depth, each from its upstream sources at t - h (``now``) and at t (``later``: the
+    leader's odometry of t, the estimates of t of followers nearer the leader).
+
+    As the nodes do it: a source's sample of t is used where that source spoke at t - h (the
+    leader: it had an odometry then; a follower's observer publishes from its first tick on), so
+    nothing is used at the first tick, and every follower starts at the second from what its
+    upstream sources have at that tick. Upstream sources are then always alive here, so the
+    delay-aware fallback of :func:`formation_core.observer.ordered_weights` never applies."""
+    est, started = state.estimate, state.started
+    if leader_then is None:  # the first tick: nobody spoke before it
+        return est, started
+    assert lay.upstream is not None and state.leader_odom is not None
+    now = _node_states(est, leader_then)
+    later = _node_states(est, state.leader_odom)
+    new = EstimateArrays(*(_copy(a) for a in est))
+    has = np.concatenate([[True], started])  # who has a state at t (so far)
+    gains = lay.observers[0][1].observer_gains
+    assert gains is not None
+    for members in lay.levels:
+        alive = lay.upstream[members] & has[lay.sources[members]]
+        w = observer.ordered_weights(lay.weights[members], lay.upstream[members], alive)
+        heard = (w > 0.0).any(axis=1)
+        running = members[started[members] & heard]
+        starting = members[~started[members] & heard]
+        if running.size:
+            wr = w[np.searchsorted(members, running)]
+            stepped = observer.ordered_update(
+                _take(est, running), wr, _gather(now, lay.sources[running]),
+                _gather(later, lay.sources[running]), gains, h)
+            _put(new, running, stepped)
+        if starting.size:
+            ws = w[np.searchsorted(members, starting)]
+            heard_now = _gather(later, lay.sources[starting])
+            around = heard_now.pose[:, np.arange(starting.size), np.argmax(ws > 0.0, axis=1)]
+            _put(new, starting, observer.initial_update(ws, heard_now, around))
+        done = members[heard]
+        for node, mine in zip(later, new, strict=True):
+            node[:, 1 + done] = mine[:, done]
+        has[1 + done] = True
+    return new, has[1:].copy()
 
 
 def _remember_leader_odometry(state: BatchState, h: float) -> None:

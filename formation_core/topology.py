@@ -25,6 +25,28 @@ class TopologyError(ValueError):
     """A topology file that cannot describe a swarm; the message is one line."""
 
 
+def hop_depths(edges: tuple[tuple[str, str], ...] | list[tuple[str, str]], leader: str
+               ) -> dict[str, int]:
+    """Hops from ``leader`` to every robot it reaches along ``edges`` ((j, i): i hears j),
+    breadth first: the leader 0, a pinned follower 1, ... Robots it does not reach are left out.
+
+    An ordered observer (:class:`formation_core.observer.ObserverMode`) at depth d waits for the
+    estimates of this tick of its in-neighbours of depth < d: every such wait goes to a strictly
+    smaller depth, so the waits form no cycle, whatever cycles the graph has.
+    """
+    depth = {leader: 0}
+    frontier = [leader]
+    while frontier:
+        nxt = []
+        for j in frontier:
+            for a, b in edges:
+                if a == j and b not in depth:
+                    depth[b] = depth[j] + 1
+                    nxt.append(b)
+        frontier = nxt
+    return depth
+
+
 class Role(str, Enum):
     LEADER = "leader"
     FOLLOWER = "follower"
@@ -175,6 +197,13 @@ class Topology:
         """Followers whose estimates ``name`` hears (the leader excluded: see :meth:`pinned`)."""
         leader = self.leader.name
         return tuple(j for j, i in self.edges if i == name and j != leader)
+
+    def upstream(self, name: str) -> tuple[str, ...]:
+        """The in-neighbours of ``name`` nearer the leader than it (fewer hops, :func:`hop_depths`):
+        the sources whose estimate of this very tick an ordered observer waits for."""
+        depth = hop_depths(self.edges, self.leader.name)
+        return tuple(j for j in self.in_neighbours(name) if depth.get(j, -1) < depth.get(name, -1)
+                     and j in depth)
 
     def pinned(self, name: str) -> bool:
         """Whether follower ``name`` hears the leader's own state (a_i0 = 1)."""

@@ -10,7 +10,10 @@ its neighbours drop it from their sums.
 At tick t_k it steps from what it heard stamped no later than t_{k-1}, each input carried to the
 time of use along its rates (formation_core.observer). It waits until every live source's t_{k-1}
 message is in (at the latest until the next tick), so the result does not depend on the order in
-which messages arrive. A source silent for ``neighbour_timeout_s`` drops out of the sums (logged
+which messages arrive. In the ordered mode (``mode: ordered``, the default) it also waits for the
+t_k message of every ``upstream`` source (an in-neighbour nearer the leader, and the leader's
+odometry when pinned) that spoke at t_{k-1}, and steps from those (docs/observer.md): the waits go
+to strictly fewer hops, so they end on any graph, cycles included. A source silent for ``neighbour_timeout_s`` drops out of the sums (logged
 once) and comes back when it speaks again. Bad input (malformed, non-finite or absurd, stamped far
 ahead of the clock, a /clock tick jumping over a second ahead) is said (throttled) and ignored; a
 non-finite step result is never published (the estimate restarts from the sources).
@@ -30,7 +33,13 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from swarm_interfaces.msg import LeaderEstimate as LeaderEstimateMsg
 
-from formation_core.observer import LeaderEstimate, from_leader_state
+from formation_core.observer import (
+    FRESH_TOLERANCE_S,
+    LeaderEstimate,
+    ObserverMode,
+    Source,
+    from_leader_state,
+)
 from formation_core.steps import observe
 from swarm_ros import cdr, convert, links, params, ticks, topics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
@@ -47,13 +56,18 @@ class ObserverNode(Node):
         self._gains = params.observer_gains(p)
         self._period_ns = convert.period_ns(p["rate_hz"])
         self._timeout_s = float(p["neighbour_timeout_s"])
-        self._delay_aware = bool(p["delay_aware"])
+        self._mode = ObserverMode(p["mode"])
         self._frame = p["world_frame"]
         self.neighbours = [str(n).strip() for n in p["neighbours"] if str(n).strip()]
         self.leader = p["leader"].strip()
         self._weights = {j: 1.0 for j in self.neighbours}
         if self.leader:
             self._weights[self.leader] = float(p["leader_weight"])
+        # nearer the leader: their estimate of this tick is waited for (the ordered mode)
+        self._upstream = {str(n).strip() for n in p["upstream"]} & set(self.neighbours)
+        if self.leader:
+            self._upstream.add(self.leader)
+        self._stamps: dict[str, deque[float]] = {}  # recent stamps of each source, estimate or not
         self._heard: dict[str, deque[LeaderEstimate]] = {}
         self._spoke: dict[str, float] = {}  # latest stamp from each source, estimate or not
         self._due_s: float | None = None  # a tick whose step waits for a source
@@ -88,7 +102,7 @@ class ObserverNode(Node):
         if link is None or self._releasing:
             return True
         link.offer(msg, max(self._now_ns, 0) / convert.NS_PER_S)
-        self._spoke[name] = max(self._spoke.get(name, -math.inf), stamp_ns / convert.NS_PER_S)
+        self._spoken(name, stamp_ns / convert.NS_PER_S)
         self._release()
         self._try_step()
         return False
@@ -119,6 +133,7 @@ class ObserverNode(Node):
             return
         if cdr.is_no_estimate(msg):
             self._spoke[name] = msg.stamp_ns / convert.NS_PER_S
+            self._stamps.setdefault(name, deque(maxlen=HISTORY)).append(self._spoke[name])
             self._try_step()
             return
         est = cdr.leader_estimate(msg)
@@ -164,8 +179,24 @@ class ObserverNode(Node):
             ordered = sorted(history, key=lambda e: e.stamp_s)
             history.clear()
             history.extend(ordered)
-        self._spoke[name] = max(self._spoke.get(name, -math.inf), est.stamp_s)
+        self._spoken(name, est.stamp_s)
         self._try_step()
+
+    def _spoken(self, name: str, stamp_s: float) -> None:
+        """``name`` spoke for ``stamp_s`` (an estimate, a "none", or a message a link holds)."""
+        self._spoke[name] = max(self._spoke.get(name, -math.inf), stamp_s)
+        self._stamps.setdefault(name, deque(maxlen=HISTORY)).append(stamp_s)
+
+    def _fresh(self, name: str, t: float) -> bool:
+        """Whether the ordered step at ``t`` takes ``name``'s sample of ``t``: an upstream source
+        (not a late pose source: its samples are never of this tick) that spoke for the tick
+        before; that one is waited for, so the choice does not depend on arrival order."""
+        if self._mode is not ObserverMode.ORDERED or name not in self._upstream:
+            return False
+        if name == self.leader and self._leader_late:
+            return False
+        before = t - self._period_ns / convert.NS_PER_S
+        return any(abs(s - before) <= FRESH_TOLERANCE_S for s in self._stamps.get(name, ()))
 
     def _on_clock(self, msg: Clock) -> None:
         problem = convert.clock_problem(msg.clock, self._now_ns)
@@ -194,19 +225,25 @@ class ObserverNode(Node):
         # waited for: a source that spoke for the tick before (one that missed a tick, dead or
         # cut off, is used while it is fresh but not waited for: lockstep never stalls on it)
         waiting = [name for name, stamp in self._spoke.items()
-                   if previous - period - 1e-9 <= stamp + self._lag.get(name, 0.0) < previous - 1e-9]
+                   if previous - period - 1e-9 <= stamp + self._lag.get(name, 0.0) < previous - 1e-9
+                   or (stamp < self._due_s - FRESH_TOLERANCE_S and self._fresh(name, self._due_s))]
         if not waiting:
             due, self._due_s = self._due_s, None
             self._step(due)
 
     def _step(self, t: float) -> None:
-        cutoff = t - 0.5 * self._period_ns / convert.NS_PER_S
+        half = 0.5 * self._period_ns / convert.NS_PER_S
         heard = []
         for name, history in self._heard.items():
+            fresh = self._fresh(name, t)
+            cutoff = t + half if fresh else t - half
             usable = [e for e in history if e.stamp_s <= cutoff]
             alive = bool(usable) and t - usable[-1].stamp_s <= self._timeout_s
             if alive:
-                heard.append((self._weights[name], usable[-1]))
+                latest = usable[-1]
+                previous = (usable[-2] if fresh and len(usable) > 1 and latest.stamp_s > t - half
+                            else None)
+                heard.append(Source(self._weights[name], latest, previous, name in self._upstream))
                 if name in self._silent:
                     self._silent.discard(name)
                     self.get_logger().info(f"{name} speaks again: back in the sums")
@@ -220,7 +257,7 @@ class ObserverNode(Node):
                 self._warn("no live source: publishing no estimate")
             self._pub.publish(cdr.encode_no_estimate(t_ns, self._frame))
             return
-        estimate = observe(self.estimate, heard, self._gains, t, self._delay_aware,
+        estimate = observe(self.estimate, heard, self._gains, t, self._mode,
                            restart_after_s=self._timeout_s)
         if estimate is None:
             self._warn("the observer step gave a non-finite estimate: restarting from the sources")

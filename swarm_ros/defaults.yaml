@@ -94,15 +94,21 @@
     alpha2: 250.0
     beta2: 20.0
     neighbours: []                # the in-neighbours whose estimates this one hears
+    # those of them nearer the leader (fewer hops): an ordered observer waits for their estimate
+    # of this tick (formation_core.topology.hop_depths; the leader, when pinned, is always one)
+    upstream: []
     leader: ""                    # the leader's name when this follower is pinned
     # Weight a_i0 of the leader's own state in a pinned observer's sums. The paper has 1; 10
     # (beyond the paper) keeps H positive definite and lets the freshest information dominate
     # the neighbours' older estimates: on rectangle.yaml it cuts the observer's v error from
     # 0.068 to 0.016 m/s RMS (docs/observer.md).
     leader_weight: 10.0
-    # true: inputs carried from their stamps along their rates, v/omega rate feedforward (beyond
-    # the paper); false: the printed observer with inputs held over a step (docs/observer.md).
-    delay_aware: true
+    # ordered | delay_aware | paper (docs/observer.md). paper: SPEC 3 as printed, inputs held
+    # over a step; delay_aware: inputs carried from their stamps along their rates, v/omega rate
+    # feedforward (beyond the paper), each hop a period older; ordered: the delay-aware law
+    # answered in the graph's order within a tick, so every follower acts on the leader's
+    # odometry of this tick whatever its hops (63-hop chain: 0.62 m -> ~1e-15 m).
+    mode: ordered
     neighbour_timeout_s: 0.5      # a source silent this long drops out of the sums
     leader_pose_latency_s: 0.0    # the leader's sensing.latency_s (its odometry stamped on arrival)
     leader_pose_stamped_at_measurement: false  # the leader's sensing.stamp is measurement

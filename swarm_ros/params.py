@@ -13,7 +13,7 @@ from formation_core.adaptation import IdentifierGains
 from formation_core.follower import FollowerGains, FollowerMode, OffsetFrame
 from formation_core.kinematics import ConstantSlip
 from formation_core.leader import LeaderGains, LeaderMode
-from formation_core.observer import ObserverGains
+from formation_core.observer import ObserverGains, ObserverMode
 from formation_core.safety import SafetyError, SafetyParams
 from formation_core.scenario import ModelError, RobotConfig, SwarmConfig
 from formation_core.slip import VaryingSlip
@@ -45,7 +45,7 @@ def node_defaults(kind: str) -> dict[str, Any]:
 
 
 # Array parameters whose default is empty: their ROS type (an empty list has none of its own).
-STRING_ARRAYS = frozenset({"neighbours", "link_sources", "robots", "uncooperative"})
+STRING_ARRAYS = frozenset({"neighbours", "upstream", "link_sources", "robots", "uncooperative"})
 
 
 def declare(node: Any, kind: str) -> dict[str, Any]:
@@ -130,6 +130,7 @@ def observer_gains(p: Mapping[str, Any]) -> ObserverGains:
 # silently replaced): per node kind of a topology file, what the file gives instead
 SET_BY_TOPOLOGY: Mapping[str, Mapping[str, str]] = {
     "observer": {"rate_hz": "the top-level rate_hz", "neighbours": "edges", "leader": "edges",
+                 "upstream": "edges",
                  "leader_pose_latency_s": "the leader's sensing.latency_s",
                  "leader_pose_stamped_at_measurement": "the leader's sensing.stamp"},
     "follower": {"offset_x_m": "the robot's offset", "offset_y_m": "the robot's offset",
@@ -183,7 +184,7 @@ def swarm_config(
                 offset_frame=OffsetFrame(params["offset_frame"]),
                 observer_gains=observer_gains(observer_params),
                 leader_weight=float(observer_params["leader_weight"]),
-                delay_aware=bool(observer_params["delay_aware"]),
+                observer_mode=ObserverMode(observer_params["mode"]),
             ))
     ref = topology.leader.reference
     return SwarmConfig(

@@ -169,7 +169,7 @@ VALID: dict[str, Any] = {
     "defaults": {"slip": {"left": 1.5, "right": 1.4},
                  "wheel": {"radius_m": 0.05, "half_track_m": 0.1, "max_wheel_speed_rad_s": 200},
                  "leader": {"k10": 10.0}, "follower": {"k1": 0.9, "offset_frame": "world"}},
-    "observer": {"alpha1": 800, "delay_aware": True},
+    "observer": {"alpha1": 800, "mode": "delay_aware"},
     "robots": [
         {"name": "leader", "role": "leader", "initial_pose": {"x": 0.1, "y": 0.3, "theta_deg": 0},
          "controller": {"mode": "adaptive"},

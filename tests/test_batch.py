@@ -82,7 +82,7 @@ def test_every_run_of_a_batch_is_its_own_model_run(variant: str) -> None:
     tick (the printed observer, leader-frame offsets, pinned followers hearing three sources,
     the printed leader law): three runs stepped together give each one's model run, bit for bit."""
     if variant == "printed observer":
-        cfg = config("triangle.yaml", delay_aware=False)
+        cfg = config("triangle.yaml", mode="paper")
     elif variant == "pentagon":
         cfg = config("pentagon.yaml")
     elif variant == "paper leader":

@@ -138,7 +138,7 @@ def test_recording_or_substeps_keep_numpy() -> None:
 
 
 def test_the_printed_observer_keeps_numpy() -> None:
-    runs = runs_of(config("triangle.yaml", delay_aware=False))
+    runs = runs_of(config("triangle.yaml", mode="paper"))
     result = simulate_batch(runs, 2.0)
     assert result.engine == "numpy" and "printed observer" in result.engine_note
     with pytest.raises(BatchError, match="printed observer"):

@@ -305,8 +305,8 @@ def test_bench_observer_json(capsys: pytest.CaptureFixture[str]) -> None:
     data = _json(capsys, ["bench", "observer", "--hops", "2", "--rates", "50", "--duration", "2.5",
                           "--json"])
     assert (data["hops"], data["duration_s"]) == (2, 2.5)
-    assert [(r["rate_hz"], r["observer"]) for r in data["rows"]] == [(50.0, "held"),
-                                                                      (50.0, "delay_aware")]
+    assert [(r["rate_hz"], r["observer"]) for r in data["rows"]] == [
+        (50.0, "paper"), (50.0, "delay_aware"), (50.0, "ordered")]
     assert [h["hop"] for h in data["rows"][0]["hops"]] == [1, 2]
     assert all(h["position_m"] >= 0 for r in data["rows"] for h in r["hops"])
 

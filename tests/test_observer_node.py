@@ -12,7 +12,8 @@ from swarm_ros import convert
 pytestmark = pytest.mark.graph
 
 
-def test_silent_neighbour_drops_out_of_the_sums_and_comes_back(domain_id: int) -> None:
+@pytest.mark.parametrize("mode", ["ordered", "delay_aware"])
+def test_silent_neighbour_drops_out_of_the_sums_and_comes_back(domain_id: int, mode: str) -> None:
     import rclpy
     from nav_msgs.msg import Odometry
     from rclpy.context import Context
@@ -27,7 +28,9 @@ def test_silent_neighbour_drops_out_of_the_sums_and_comes_back(domain_id: int) -
     executor = SingleThreadedExecutor(context=context)
     observer = ObserverNode(namespace="f1", context=context, parameter_overrides=[
         Parameter("neighbours", value=["f3"]), Parameter("leader", value="leader"),
-        Parameter("neighbour_timeout_s", value=0.5)])
+        Parameter("neighbour_timeout_s", value=0.5), Parameter("mode", value=mode),
+        # ordered: f3 counts as nearer the leader, so that it is summed (and waited for)
+        Parameter("upstream", value=["f3"])])
     feeder = rclpy.create_node("feeder", context=context)
     clock = feeder.create_publisher(Clock, "/clock", 100)
     leader = feeder.create_publisher(Odometry, "/leader/odom", 100)

@@ -36,11 +36,15 @@ def chain_topology(hops: int, rate_hz: float) -> Any:
     return parse_topology(data, f"chain{hops}", defaults, set_by_topology=params.SET_BY_TOPOLOGY)
 
 
-def observer_errors(hops: int, rate_hz: float, delay_aware: bool, duration_s: float = 30.0):
-    """RMS after 2 s of (position m, v m/s, omega rad/s) errors per hop."""
+def observer_errors(hops: int, rate_hz: float, mode: str | bool = "ordered",
+                    duration_s: float = 30.0):
+    """RMS after 2 s of (position m, v m/s, omega rad/s) errors per hop, observer ``mode``
+    (ordered, delay_aware or paper; True / False: delay_aware / paper, as before modes)."""
+    if isinstance(mode, bool):
+        mode = "delay_aware" if mode else "paper"
     topo = chain_topology(hops, rate_hz)
     defaults = {kind: params.node_defaults(node) for kind, node in NODE_KINDS.items()}
-    defaults["observer"] = {**defaults["observer"], "delay_aware": delay_aware}
+    defaults["observer"] = {**defaults["observer"], "mode": mode}
     run = simulate_swarm(params.swarm_config(topo, defaults), duration_s)
     late = run.time_s >= 2.0
     truth = np.column_stack([run.pose[:, 0], run.twist[:, 0]])  # x, y, theta, v, omega
@@ -52,6 +56,10 @@ def observer_errors(hops: int, rate_hz: float, delay_aware: bool, duration_s: fl
     return out
 
 
+OBSERVER_MODES = ("paper", "delay_aware", "ordered")  # formation_core.observer.ObserverMode
+MODE_LABELS = {"paper": "printed (held)", "delay_aware": "delay-aware", "ordered": "ordered"}
+
+
 def observer_study(hops: int = 5, rates: tuple[float, ...] = (50.0, 100.0, 200.0),
                    duration_s: float = 30.0) -> str:
     lines = [f"Observer RMS error after 2 s on a chain of {hops} followers (triangle leader, "
@@ -59,11 +67,41 @@ def observer_study(hops: int = 5, rates: tuple[float, ...] = (50.0, 100.0, 200.0
              "| rate | observer | " + " | ".join(f"hop {k}" for k in range(1, hops + 1)) + " |",
              "|---|---|" + "---|" * hops]
     for rate in rates:
-        for aware in (False, True):
-            errs = observer_errors(hops, rate, aware, duration_s)
-            label = "delay-aware" if aware else "printed (held)"
+        for mode in OBSERVER_MODES:
+            errs = observer_errors(hops, rate, mode, duration_s)
             cells = [f"{p:.4f} m, {v:.4f} m/s, {w:.4f} rad/s" for p, v, w in errs]
-            lines.append(f"| {rate:g} Hz | {label} | " + " | ".join(cells) + " |")
+            lines.append(f"| {rate:g} Hz | {MODE_LABELS[mode]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+HOP_COUNTS = (3, 15, 63)
+
+
+def hop_errors(hop_counts: tuple[int, ...] = HOP_COUNTS, rate_hz: float = 50.0,
+               duration_s: float = 30.0, modes: tuple[str, ...] = OBSERVER_MODES
+               ) -> list[dict[str, Any]]:
+    """The last follower's RMS errors after 2 s on chains of ``hop_counts`` hops, per mode."""
+    rows = []
+    for mode in modes:
+        for hops in hop_counts:
+            p, v, w = observer_errors(hops, rate_hz, mode, duration_s)[-1]
+            rows.append({"observer": mode, "hops": hops, "position_m": p, "v_mps": v,
+                         "omega_radps": w})
+    return rows
+
+
+def hops_table(rows: list[dict[str, Any]], rate_hz: float, duration_s: float) -> str:
+    """``swarm bench hops``: the rows of :func:`hop_errors` as a table, a mode per line."""
+    counts = sorted({r["hops"] for r in rows})
+    lines = [f"Observer RMS error after 2 s of the last follower of a chain, against hops "
+             f"(triangle leader, slip 1.5, {rate_hz:g} Hz, {duration_s:g} s, numpy model)", "",
+             "| observer | " + " | ".join(f"{n} hops" for n in counts) + " |",
+             "|---|" + "---|" * len(counts)]
+    for mode in dict.fromkeys(r["observer"] for r in rows):
+        cells = {r["hops"]: f"{r['position_m']:.3g} m, {r['omega_radps']:.3g} rad/s"
+                 for r in rows if r["observer"] == mode}
+        lines.append(f"| {MODE_LABELS.get(mode, mode)} | "
+                     + " | ".join(cells.get(n, "") for n in counts) + " |")
     return "\n".join(lines)
 
 

@@ -108,6 +108,7 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
                 **dict(topology.observer),
                 "rate_hz": topology.rate_hz,
                 "neighbours": list(topology.in_neighbours(robot.name)),
+                "upstream": list(topology.upstream(robot.name)),
                 "leader": leader if topology.pinned(robot.name) else "",
                 "leader_pose_latency_s": topology.leader.sensing.latency_s,
                 "leader_pose_stamped_at_measurement": topology.leader.sensing.stamp_measurement,

@@ -17,7 +17,8 @@ File format (see ``bringup_scripts/topologies/*.yaml``)::
       wheel: {radius_m: 0.05, half_track_m: 0.10, max_wheel_speed_rad_s: 200}
       leader: {k10: 10}            # leader_controller parameter overrides
       follower: {k1: 0.9}          # follower_node parameter overrides
-    observer: {alpha1: 800}        # observer_node parameter overrides (every follower)
+    observer: {alpha1: 800, mode: ordered}  # observer_node overrides (every follower); mode:
+                                   # ordered | delay_aware | paper (docs/observer.md)
     robots:
       - name: leader
         role: leader               # exactly one leader
@@ -64,6 +65,7 @@ from typing import Any
 from formation_core.follower import FollowerMode, OffsetFrame
 from formation_core.kinematics import WheelGeometry
 from formation_core.leader import LeaderMode
+from formation_core.observer import ObserverMode
 from formation_core.profiles import ProfileKind, VelocityProfile
 from formation_core.topology import (
     DEFAULT_DRIVER_TIMEOUT_S,
@@ -95,6 +97,7 @@ POSITIVE_SUFFIXES = ("_s", "_hz")
 CHOICE_PARAMETERS: Mapping[str, Mapping[str, type[Enum]]] = {
     "leader": {"mode": LeaderMode},
     "follower": {"mode": FollowerMode, "offset_frame": OffsetFrame},
+    "observer": {"mode": ObserverMode},
 }
 # a ROS 2 topic name, absolute or relative to the robot's namespace (no substitutions)
 TOPIC_PATTERN = re.compile(r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")

@@ -17,12 +17,25 @@ def observer(args: argparse.Namespace) -> int:
     if not args.json:
         print(bench.observer_study(args.hops, tuple(args.rates), duration))
         return 0
-    rows = [{"rate_hz": rate, "observer": "delay_aware" if aware else "held",
+    rows = [{"rate_hz": rate, "observer": mode,
              "hops": [{"hop": k, "position_m": p, "v_mps": v, "omega_radps": w}
                       for k, (p, v, w) in enumerate(
-                          bench.observer_errors(args.hops, rate, aware, duration), start=1)]}
-            for rate in args.rates for aware in (False, True)]
+                          bench.observer_errors(args.hops, rate, mode, duration), start=1)]}
+            for rate in args.rates for mode in bench.OBSERVER_MODES]
     print(json_text({"hops": args.hops, "duration_s": duration, "after_s": 2.0, "rows": rows}))
+    return 0
+
+
+def hops(args: argparse.Namespace) -> int:
+    """``swarm bench hops``: the last follower's observer error against hops, for each mode."""
+    from bringup_scripts.bench import model as bench
+
+    rows = bench.hop_errors(tuple(args.hops), args.rate, args.duration, tuple(args.modes))
+    if args.json:
+        print(json_text({"rate_hz": args.rate, "duration_s": args.duration, "after_s": 2.0,
+                         "rows": rows}))
+    else:
+        print(bench.hops_table(rows, args.rate, args.duration))
     return 0
 
 
@@ -105,7 +118,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser("bench", help="print measured figures (observer study, batch core, "
                                           "lockstep speed, scale of the graph, recorder throughput)")
     benches = p.add_subparsers(dest="what", required=True,
-                               metavar="{observer,batch,lockstep,scale,recorder}")
+                               metavar="{observer,hops,batch,lockstep,scale,recorder}")
     json_help = "print the figures as JSON"
     q = benches.add_parser("observer", help="observer error against hops and rates (numpy)")
     q.add_argument("--hops", type=positive_int, default=5)
@@ -114,6 +127,16 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                    help="simulated seconds per run (default 30; the errors are taken after 2 s)")
     q.add_argument("--json", action="store_true", help=json_help)
     q.set_defaults(func=observer)
+    q = benches.add_parser("hops", help="the last follower's observer error against hops, each "
+                                        "observer mode (numpy; docs/observer.md)")
+    q.add_argument("--hops", type=positive_int, nargs="+", default=[3, 15, 63])
+    q.add_argument("--modes", nargs="+", choices=("paper", "delay_aware", "ordered"),
+                   default=["paper", "delay_aware", "ordered"])
+    q.add_argument("--rate", type=positive_float, default=50.0)
+    q.add_argument("--duration", type=positive_float, default=30.0,
+                   help="simulated seconds per run (default 30; the errors are taken after 2 s)")
+    q.add_argument("--json", action="store_true", help=json_help)
+    q.set_defaults(func=hops)
     q = benches.add_parser("batch", help="robot-steps/s of the batch core on one core")
     q.add_argument("--duration", type=positive_float, default=None,
                    help="simulated seconds per run (default 10, --smoke 0.5)")

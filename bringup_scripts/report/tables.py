@@ -48,7 +48,7 @@ VARIANTS: dict[str, tuple[str, str, dict[str, Any]]] = {
     "fixed": ("fixed", "fixed", {}),  # the reversible law, mu_hat = 1
     "adaptive": ("adaptive", "adaptive", {}),
     # the paper's own observer: weight 1 on the leader, inputs held over a step
-    "adaptive_paper_observer": ("adaptive", "adaptive", {"leader_weight": 1.0, "delay_aware": False}),
+    "adaptive_paper_observer": ("adaptive", "adaptive", {"leader_weight": 1.0, "mode": "paper"}),
 }
 PART1_VARIANTS = ("printed_fixed", "fixed", "adaptive")
 COLUMNS = {"printed_fixed": "ours printed law, mu_hat = 1", "fixed": "ours reversible, mu_hat = 1",
