@@ -27,6 +27,7 @@ Theta is a positive scalar times identity here (the paper's Theta_i = I3 is the 
 from __future__ import annotations
 
 from collections.abc import Sequence
+import math
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any, NamedTuple, cast
@@ -87,6 +88,62 @@ class Source(NamedTuple):
     estimate: LeaderEstimate
     previous: LeaderEstimate | None = None
     upstream: bool = False
+
+
+@dataclass(frozen=True)
+class SampleLimits:
+    """What an estimate of the leader's state can say, from the leader's kind and its sender's
+    own earlier samples (the ordered observer's plausibility check, :func:`sample_problem`).
+
+    max_speed_m_s, max_turn_rate_rad_s: |v|, |omega| the leader's wheels allow (r u_max and
+    r u_max / R; inf: unknown), taken with ``margin`` (slip below 1, transients);
+    tolerance_m, tolerance_rad: how far a sample's pose may stray from where its sender's
+    previous sample and the two samples' own rates put it (the pose moves with a rate between
+    the two ends' over the interval, up to the curvature of the path).
+    """
+
+    max_speed_m_s: float = math.inf
+    max_turn_rate_rad_s: float = math.inf
+    margin: float = 2.0
+    tolerance_m: float = 0.05
+    tolerance_rad: float = 0.1
+
+
+def sample_problem(sample: LeaderEstimate, previous: LeaderEstimate | None,
+                   limits: SampleLimits) -> str | None:
+    """Why ``sample`` is not a sample its sender could give after ``previous`` (the last sample
+    of the same sender that was taken; None: none recent), or None when it could.
+
+    Refused: speeds no robot of the leader's kind reaches; a pose that jumped (each component of
+    its change since ``previous`` outside what the rates at both ends, over the interval, allow,
+    with the tolerance); a sample not later than ``previous``. A sender can then move its claim
+    at most as fast as the leader could move, whatever stamps it claims: a relay in which the
+    freshest sample wins is what this prevents (docs/observer.md, issue 26).
+    """
+    if abs(sample.v) > limits.margin * limits.max_speed_m_s:
+        return f"speed {sample.v:.3g} m/s beyond the leader's {limits.max_speed_m_s:.3g} m/s"
+    if abs(sample.omega) > limits.margin * limits.max_turn_rate_rad_s:
+        return (f"turn rate {sample.omega:.3g} rad/s beyond the leader's "
+                f"{limits.max_turn_rate_rad_s:.3g} rad/s")
+    if previous is None:
+        return None
+    h = sample.stamp_s - previous.stamp_s
+    if h <= 0.0:
+        return "not later than the sender's previous sample"
+    # the rates turn between the ends: allow their own second-order term over the interval
+    curving = 0.5 * h * h * max(abs(e.v * e.omega) + abs(e.v_rate) for e in (previous, sample))
+    turning = 0.5 * h * h * max(abs(previous.omega_rate), abs(sample.omega_rate))
+    for c, name, tol in ((0, "x", limits.tolerance_m + curving),
+                         (1, "y", limits.tolerance_m + curving),
+                         (2, "theta", limits.tolerance_rad + turning)):
+        moved = sample.pose[c] - previous.pose[c]
+        if c == 2:
+            moved = float(wrap_angle(moved))
+        a, b = h * previous.pose_rate[c], h * sample.pose_rate[c]
+        if not min(a, b) - tol <= moved <= max(a, b) + tol:
+            return (f"{name} moved {moved:.3g} in {h:.3g} s where its rates say "
+                    f"{min(a, b):.3g} to {max(a, b):.3g}")
+    return None
 
 
 def ordered_weights(weights: FloatArray, upstream: Any, alive: Any) -> FloatArray:

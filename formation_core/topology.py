@@ -34,13 +34,16 @@ def hop_depths(edges: tuple[tuple[str, str], ...] | list[tuple[str, str]], leade
     estimates of this tick of its in-neighbours of depth < d: every such wait goes to a strictly
     smaller depth, so the waits form no cycle, whatever cycles the graph has.
     """
+    heard_by: dict[str, list[str]] = {}
+    for a, b in edges:
+        heard_by.setdefault(a, []).append(b)
     depth = {leader: 0}
     frontier = [leader]
-    while frontier:
+    while frontier:  # each edge is looked at once: linear in the graph's size
         nxt = []
         for j in frontier:
-            for a, b in edges:
-                if a == j and b not in depth:
+            for b in heard_by.get(j, ()):
+                if b not in depth:
                     depth[b] = depth[j] + 1
                     nxt.append(b)
         frontier = nxt
@@ -198,10 +201,12 @@ class Topology:
         leader = self.leader.name
         return tuple(j for j, i in self.edges if i == name and j != leader)
 
-    def upstream(self, name: str) -> tuple[str, ...]:
-        """The in-neighbours of ``name`` nearer the leader than it (fewer hops, :func:`hop_depths`):
-        the sources whose estimate of this very tick an ordered observer waits for."""
-        depth = hop_depths(self.edges, self.leader.name)
+    def upstream(self, name: str, depth: dict[str, int] | None = None) -> tuple[str, ...]:
+        """The in-neighbours of ``name`` nearer the leader than it (fewer hops, :func:`hop_depths`;
+        ``depth``: those already computed): the sources whose estimate of this very tick an
+        ordered observer waits for."""
+        if depth is None:
+            depth = hop_depths(self.edges, self.leader.name)
         return tuple(j for j in self.in_neighbours(name) if depth.get(j, -1) < depth.get(name, -1)
                      and j in depth)
 

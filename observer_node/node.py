@@ -37,8 +37,10 @@ from formation_core.observer import (
     FRESH_TOLERANCE_S,
     LeaderEstimate,
     ObserverMode,
+    SampleLimits,
     Source,
     from_leader_state,
+    sample_problem,
 )
 from formation_core.steps import observe
 from swarm_ros import cdr, convert, links, params, ticks, topics
@@ -68,6 +70,12 @@ class ObserverNode(Node):
         if self.leader:
             self._upstream.add(self.leader)
         self._stamps: dict[str, deque[float]] = {}  # recent stamps of each source, estimate or not
+        # the ordered mode's plausibility of a neighbour's sample (formation_core.observer)
+        self._limits = SampleLimits(float(p["leader_max_speed_m_s"]),
+                                    float(p["leader_max_turn_rate_rad_s"]),
+                                    tolerance_m=float(p["plausibility_tolerance_m"]),
+                                    tolerance_rad=float(p["plausibility_tolerance_rad"]))
+        self._accepted: dict[str, LeaderEstimate] = {}  # each neighbour's last sample taken
         self._heard: dict[str, deque[LeaderEstimate]] = {}
         self._spoke: dict[str, float] = {}  # latest stamp from each source, estimate or not
         self._due_s: float | None = None  # a tick whose step waits for a source
@@ -79,6 +87,7 @@ class ObserverNode(Node):
         self._next_ns = 0
         self._now_ns = -1
         self._warn = Throttle(self.get_logger().warning)
+        self._refuse = Throttle(self.get_logger().warning)  # implausible samples, counted
         self.links = links.channels(p, self.get_namespace().strip("/"))
         self._releasing = False
 
@@ -141,7 +150,31 @@ class ObserverNode(Node):
                                                     est.omega_rate):
             self._warn(f"ignoring a malformed, non-finite or absurd estimate from {name}")
             return
+        if self._mode is ObserverMode.ORDERED and not self._plausible(name, est):
+            self._spoken(name, est.stamp_s)  # it spoke for that tick (no wait), nothing taken
+            self._try_step()
+            return
         self._remember(name, est)
+
+    @property
+    def refused_samples(self) -> int:
+        """Neighbours' samples refused as implausible so far (:func:`sample_problem`)."""
+        return self._refuse.count
+
+    def _plausible(self, name: str, est: LeaderEstimate) -> bool:
+        """Whether ``est`` could follow what ``name`` said before (its last sample taken, within
+        the neighbour timeout; none: only the leader's physics); said and counted if not."""
+        last = self._accepted.get(name)
+        if last is not None and est.stamp_s <= last.stamp_s:
+            return True  # a duplicate or a late one: _remember orders or drops it
+        if last is not None and est.stamp_s - last.stamp_s > self._timeout_s:
+            last = None
+        problem = sample_problem(est, last, self._limits)
+        if problem is not None:
+            self._refuse(f"refusing an estimate from {name} stamped {est.stamp_s:.3f} s: {problem}")
+            return False
+        self._accepted[name] = est
+        return True
 
     def _on_leader(self, data: bytes) -> None:
         msg = convert.decoded(cdr.decode_odometry, data, self._warn,

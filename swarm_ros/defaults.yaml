@@ -110,6 +110,13 @@
     # odometry of this tick whatever its hops (63-hop chain: 0.62 m -> ~1e-15 m).
     mode: ordered
     neighbour_timeout_s: 0.5      # a source silent this long drops out of the sums
+    # the ordered mode refuses (and counts) a neighbour's sample that no robot of the leader's
+    # kind could give, or that jumped from that neighbour's previous sample beyond what the two
+    # samples' rates allow plus these tolerances (formation_core.observer.sample_problem)
+    leader_max_speed_m_s: .inf    # the leader's wheel: r u_max (set by the topology)
+    leader_max_turn_rate_rad_s: .inf  # r u_max / R
+    plausibility_tolerance_m: 0.05
+    plausibility_tolerance_rad: 0.1
     leader_pose_latency_s: 0.0    # the leader's sensing.latency_s (its odometry stamped on arrival)
     leader_pose_stamped_at_measurement: false  # the leader's sensing.stamp is measurement
     world_frame: world

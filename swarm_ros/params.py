@@ -130,7 +130,8 @@ def observer_gains(p: Mapping[str, Any]) -> ObserverGains:
 # silently replaced): per node kind of a topology file, what the file gives instead
 SET_BY_TOPOLOGY: Mapping[str, Mapping[str, str]] = {
     "observer": {"rate_hz": "the top-level rate_hz", "neighbours": "edges", "leader": "edges",
-                 "upstream": "edges",
+                 "upstream": "edges", "leader_max_speed_m_s": "the leader's wheel",
+                 "leader_max_turn_rate_rad_s": "the leader's wheel",
                  "leader_pose_latency_s": "the leader's sensing.latency_s",
                  "leader_pose_stamped_at_measurement": "the leader's sensing.stamp"},
     "follower": {"offset_x_m": "the robot's offset", "offset_y_m": "the robot's offset",

@@ -153,7 +153,8 @@ class _Rig:
     """An ordered observer node ``f2`` hearing ``f1`` (upstream) and ``f3`` (not), and a feeder
     that plays the clock, the neighbours and the leader."""
 
-    def __init__(self, neighbours: list[str], upstream: list[str], leader: str = "") -> None:
+    def __init__(self, neighbours: list[str], upstream: list[str], leader: str = "",
+                 **parameters: object) -> None:
         import rclpy
         from nav_msgs.msg import Odometry
         from rclpy.context import Context
@@ -171,6 +172,7 @@ class _Rig:
                      Parameter("mode", value="ordered")]
         if upstream:  # an empty list has no ROS type: the typed default is empty
             overrides.append(Parameter("upstream", value=upstream))
+        overrides += [Parameter(k, value=v) for k, v in parameters.items()]
         self.node = ObserverNode(namespace="f2", context=self.context,
                                  parameter_overrides=overrides)
         self.feeder = rclpy.create_node("feeder", context=self.context)
@@ -284,3 +286,52 @@ def test_an_ordered_node_does_not_depend_on_arrival_order(domain_id: int) -> Non
     assert sum(1 for r in results[0] if r[0]) >= 20
     # and what was used is the upstream's estimate of each tick, not of the tick before
     assert results[0][-1][1] == pytest.approx(math.sin(24 * 0.02), abs=1e-9)
+
+
+# -- plausibility of a neighbour's sample (issue 26: the freshest sample must not simply win) ---
+
+
+def test_a_sample_that_jumps_or_outruns_the_leader_is_refused() -> None:
+    limits = observer.SampleLimits(max_speed_m_s=10.0, max_turn_rate_rad_s=100.0)
+    before = _sample(1.0)
+    assert observer.sample_problem(_sample(1.02), before, limits) is None  # along the arc
+    assert observer.sample_problem(_sample(1.5), before, limits) is None  # a few lost between
+    jumped = from_leader_state(1.02, (before.pose[0] + 1.0, before.pose[1], before.pose[2]), 1.0, 1.0)
+    assert "x moved" in str(observer.sample_problem(jumped, before, limits))
+    injected = from_leader_state(1.02, (100.0, -100.0, 0.0), 50.0, 40.0)  # issue 26's injection
+    assert "speed" in str(observer.sample_problem(injected, None, limits))
+    # claiming the jump with matching rates takes speeds the leader's kind cannot reach
+    claimed = from_leader_state(1.02, (before.pose[0] + 1.0, before.pose[1], 0.0), 50.0, 0.0)
+    assert "speed" in str(observer.sample_problem(claimed, before, limits))
+    assert "not later" in str(observer.sample_problem(before, _sample(1.02), limits))
+
+
+@pytest.mark.graph
+def test_an_implausible_upstream_sample_is_refused_and_counted(domain_id: int) -> None:
+    """An upstream neighbour that starts to claim the leader 140 m away (issue 26's injection,
+    with fresh stamps): every such sample is refused and counted, and the estimate keeps to
+    the honest neighbour's track meanwhile."""
+    rig = _Rig(["f1", "f3"], ["f1", "f3"], leader_max_speed_m_s=10.0,
+               leader_max_turn_rate_rad_s=100.0)
+    try:
+        bad = 0
+        for k in range(40):
+            t_ns = k * 20_000_000
+            t = t_ns / 1e9
+            rig.estimate("f1", _sample(t))
+            if 15 <= k < 25:  # f3 lies
+                rig.estimate("f3", from_leader_state(t, (100.0, -100.0, 0.0), 50.0, 40.0))
+                bad += 1
+            else:
+                rig.estimate("f3", _sample(t))
+            rig.spin_until(lambda: False, 0.01)
+            rig.publish_clock(t_ns)
+            assert rig.spin_until(lambda k=k: len(rig.got) > k), f"tick {k} not answered"
+            last = rig.got[-1]
+            if last.valid and k > 1:
+                t_est = convert.stamp_ns(last.header.stamp) / 1e9
+                assert abs(last.x - math.sin(t_est)) < 0.05, (k, last.x)
+                assert abs(last.y - (1.0 - math.cos(t_est))) < 0.05, (k, last.y)
+        assert rig.node.refused_samples == bad
+    finally:
+        rig.close()

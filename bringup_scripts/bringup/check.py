@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from formation_core.topology import Topology
+from formation_core.topology import Topology, hop_depths
 from swarm_ros import params
 
 # Where the laws were measured (docs/laws.md, "Any rate"): every shipped scenario at 20-100 Hz
@@ -43,17 +43,7 @@ def outside_measured_region(topology: Topology) -> str | None:
 
 def hops_from_leader(topology: Topology) -> dict[str, int]:
     """Length of the shortest directed path from the leader to every robot."""
-    hops = {topology.leader.name: 0}
-    frontier = [topology.leader.name]
-    while frontier:
-        nxt = []
-        for j in frontier:
-            for a, b in topology.edges:
-                if a == j and b not in hops:
-                    hops[b] = hops[j] + 1
-                    nxt.append(b)
-        frontier = nxt
-    return hops
+    return hop_depths(topology.edges, topology.leader.name)
 
 
 def describe(topology: Topology, source: str) -> str:

@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from formation_core.topology import Driver, Role, Topology
+from formation_core.topology import Driver, Role, Topology, hop_depths
 from swarm_ros import links, params, topics
 
 
@@ -50,6 +50,7 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
     out: list[NodeLaunch] = []
     remaps = remap_rules(topology)
     filtered = filtered_robots(topology)
+    depth = hop_depths(topology.edges, topology.leader.name)  # once, not per robot
     for robot in topology.robots:
         if robots is not None and robot.name not in robots:
             continue
@@ -108,7 +109,8 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
                 **dict(topology.observer),
                 "rate_hz": topology.rate_hz,
                 "neighbours": list(topology.in_neighbours(robot.name)),
-                "upstream": list(topology.upstream(robot.name)),
+                "upstream": list(topology.upstream(robot.name, depth)),
+                **_leader_limits(topology),
                 "leader": leader if topology.pinned(robot.name) else "",
                 "leader_pose_latency_s": topology.leader.sensing.latency_s,
                 "leader_pose_stamped_at_measurement": topology.leader.sensing.stamp_measurement,
@@ -132,6 +134,13 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
 
 
 CONTROLLERS = (params.LEADER_CONTROLLER, params.FOLLOWER)
+
+
+def _leader_limits(topology: Topology) -> dict[str, float]:
+    """What the leader's wheels allow (an ordered observer's plausibility of a sample)."""
+    wheel = topology.leader.wheel
+    top = wheel.radius_m * wheel.max_wheel_speed_rad_s
+    return {"leader_max_speed_m_s": top, "leader_max_turn_rate_rad_s": top / wheel.half_track_m}
 
 
 def _latency(robot: Any) -> dict[str, Any]:
