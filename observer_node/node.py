@@ -13,10 +13,13 @@ message is in (at the latest until the next tick), so the result does not depend
 which messages arrive. In the ordered mode (``mode: ordered``, the default) it also waits for the
 t_k message of every ``upstream`` source (an in-neighbour nearer the leader, and the leader's
 odometry when pinned) that spoke at t_{k-1}, and steps from those (docs/observer.md): the waits go
-to strictly fewer hops, so they end on any graph, cycles included. A source silent for ``neighbour_timeout_s`` drops out of the sums (logged
-once) and comes back when it speaks again. Bad input (malformed, non-finite or absurd, stamped far
-ahead of the clock, a /clock tick jumping over a second ahead) is said (throttled) and ignored; a
-non-finite step result is never published (the estimate restarts from the sources).
+to strictly fewer hops, so they end on any graph, cycles included. A source silent for
+``neighbour_timeout_s`` drops out of the sums (logged once) and comes back when it speaks again.
+Bad input (malformed, non-finite or absurd, stamped far ahead of the clock, a /clock tick jumping
+over a second ahead) is said (throttled) and ignored; so is, in the ordered mode, a neighbour's
+sample it could not give after its previous one (``formation_core.observer.sample_problem``,
+counted in :attr:`ObserverNode.refused_samples`). A non-finite step result is never published
+(the estimate restarts from the sources).
 
 With ``link_*`` parameters (the topology's ``links``), every source's messages pass through a simulated
 lossy, late link first (swarm_ros/links.py): lost ones never arrive, late ones arrive on a later

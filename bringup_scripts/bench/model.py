@@ -98,7 +98,8 @@ def hops_table(rows: list[dict[str, Any]], rate_hz: float, duration_s: float) ->
              "| observer | " + " | ".join(f"{n} hops" for n in counts) + " |",
              "|---|" + "---|" * len(counts)]
     for mode in dict.fromkeys(r["observer"] for r in rows):
-        cells = {r["hops"]: f"{r['position_m']:.3g} m, {r['omega_radps']:.3g} rad/s"
+        cells = {r["hops"]: (f"{r['position_m']:.2g} m, {r['v_mps']:.2g} m/s, "
+                             f"{r['omega_radps']:.2g} rad/s")
                  for r in rows if r["observer"] == mode}
         lines.append(f"| {MODE_LABELS.get(mode, mode)} | "
                      + " | ".join(cells.get(n, "") for n in counts) + " |")
