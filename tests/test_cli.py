@@ -450,3 +450,15 @@ def test_the_leader_refuses_every_parameter_change_with_its_reason(domain_id: in
         leader.destroy_node()
         asker.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def test_bench_hops_json(capsys: pytest.CaptureFixture[str]) -> None:
+    data = _json(capsys, ["bench", "hops", "--hops", "2", "3", "--duration", "2.5", "--json"])
+    rows = {(r["observer"], r["hops"]): r for r in data["rows"]}
+    assert set(rows) == {(m, n) for m in ("paper", "delay_aware", "ordered") for n in (2, 3)}
+    assert rows[("ordered", 3)]["position_m"] < 1e-9 < rows[("delay_aware", 3)]["position_m"]
+    data = _json(capsys, ["bench", "hops", "--graphs", "ring", "--robots", "5", "--duration", "2.5",
+                          "--modes", "ordered", "--json"])
+    (row,) = data["rows"]
+    assert (row["graph"], row["robots"], row["observer"]) == ("ring", 5, "ordered")
+    assert row["position_max_m"] < 1e-9 and row["formation_rmse_after_10s_m"] is None  # no 10 s

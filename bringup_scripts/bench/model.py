@@ -11,6 +11,7 @@ core, numpy and compiled (batch_engine/kernel.py) engines, for a few batch sizes
 """
 from __future__ import annotations
 
+import math
 import os
 import time
 from typing import Any
@@ -103,6 +104,43 @@ def hops_table(rows: list[dict[str, Any]], rate_hz: float, duration_s: float) ->
                  for r in rows if r["observer"] == mode}
         lines.append(f"| {MODE_LABELS.get(mode, mode)} | "
                      + " | ".join(cells.get(n, "") for n in counts) + " |")
+    return "\n".join(lines)
+
+
+def graph_errors(graph: str, robots: int, mode: str, duration_s: float = 20.0) -> dict[str, Any]:
+    """``swarm bench scale``'s topology ``graph`` of ``robots`` in the numpy model (which the
+    lockstep graph reproduces), observer ``mode``: the largest estimate errors over every
+    follower after 2 s (against the leader's odometry) and the formation RMSE after 10 s."""
+    from bringup_scripts.bench.scale import topology_data
+    from formation_core import metrics
+
+    defaults = {kind: params.node_defaults(node) for kind, node in NODE_KINDS.items()}
+    topo = parse_topology(topology_data(graph, robots), f"{graph}{robots}", defaults,
+                          set_by_topology=params.SET_BY_TOPOLOGY)
+    defaults["observer"] = {**defaults["observer"], "mode": mode}
+    run = simulate_swarm(params.swarm_config(topo, defaults), duration_s)
+    late = run.time_s >= 2.0
+    truth = np.column_stack([run.pose[:, 0], run.twist[:, 0]])
+    e = run.estimate[late, 1:] - truth[late, None, :]
+    slots = run.time_s >= 10.0
+    gap = run.pose[slots, :1, :2] + run.offset_world[slots, 1:] - run.pose[slots, 1:, :2]
+    return {"graph": graph, "robots": robots, "observer": mode,
+            "position_max_m": float(np.nanmax(np.hypot(e[..., 0], e[..., 1]))),
+            "omega_max_radps": float(np.nanmax(np.abs(e[..., 4]))),
+            "formation_rmse_after_10s_m": float(np.sqrt(np.mean(
+                metrics.position_error(gap, 0.0) ** 2))) if slots.any() else math.nan}
+
+
+def graphs_table(rows: list[dict[str, Any]], duration_s: float) -> str:
+    """``swarm bench hops --graphs``: the rows of :func:`graph_errors` as a table."""
+    lines = [f"Observer and formation on swarm bench scale's topologies ({duration_s:g} s, numpy "
+             "model; estimate errors: the largest over every follower after 2 s)", "",
+             "| graph | robots | observer | position error | omega error | formation RMSE after 10 s |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['graph']} | {r['robots']} | {MODE_LABELS.get(r['observer'], r['observer'])} "
+                     f"| {r['position_max_m']:.3g} m | {r['omega_max_radps']:.3g} rad/s "
+                     f"| {r['formation_rmse_after_10s_m']:.4f} m |")
     return "\n".join(lines)
 
 

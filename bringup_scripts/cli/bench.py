@@ -30,6 +30,14 @@ def hops(args: argparse.Namespace) -> int:
     """``swarm bench hops``: the last follower's observer error against hops, for each mode."""
     from bringup_scripts.bench import model as bench
 
+    if args.graphs:
+        duration = 20.0 if args.duration is None else args.duration
+        found = [bench.graph_errors(g, args.robots, m, duration)
+                 for g in args.graphs for m in args.modes]
+        print(json_text({"duration_s": duration, "rows": found}) if args.json
+              else bench.graphs_table(found, duration))
+        return 0
+    args.duration = 30.0 if args.duration is None else args.duration
     rows = bench.hop_errors(tuple(args.hops), args.rate, args.duration, tuple(args.modes))
     if args.json:
         print(json_text({"rate_hz": args.rate, "duration_s": args.duration, "after_s": 2.0,
@@ -133,8 +141,13 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     q.add_argument("--modes", nargs="+", choices=("paper", "delay_aware", "ordered"),
                    default=["paper", "delay_aware", "ordered"])
     q.add_argument("--rate", type=positive_float, default=50.0)
-    q.add_argument("--duration", type=positive_float, default=30.0,
-                   help="simulated seconds per run (default 30; the errors are taken after 2 s)")
+    q.add_argument("--duration", type=positive_float, default=None,
+                   help="simulated seconds per run (default 30, with --graphs 20; the errors "
+                        "are taken after 2 s)")
+    q.add_argument("--graphs", nargs="+", choices=("chain", "ring", "random"), default=None,
+                   help="instead: swarm bench scale's topologies, every follower's largest "
+                        "error and the formation RMSE after 10 s")
+    q.add_argument("--robots", type=positive_int, default=64, help="with --graphs (default 64)")
     q.add_argument("--json", action="store_true", help=json_help)
     q.set_defaults(func=hops)
     q = benches.add_parser("batch", help="robot-steps/s of the batch core on one core")
