@@ -157,11 +157,19 @@ def test_what_a_callback_publishes_is_delivered_in_the_same_turn(contexts: Any) 
     assert order == ["a1", "a2", "b10", "b20"]  # publication order
 
 
-def test_each_robot_answers_its_odometry_before_the_next_robot_moves(contexts: Any) -> None:
+@pytest.mark.parametrize("mode", ["delay_aware", "ordered"])
+def test_each_robot_answers_its_odometry_before_the_next_robot_moves(contexts: Any, mode: str) -> None:
     """The triangle's nodes, built as a host builds them: on every tick each robot's plant,
     observer and controller run in turn (odometry, then the command and the slip estimate that
     answer it) before the next robot's plant, so a robot's answer never waits for the rest of its
-    process. Order read from the DDS writers' source timestamps of ``odom`` and ``slip_estimate``."""
+    process. Order read from the DDS writers' source timestamps of ``odom`` and ``slip_estimate``.
+
+    The ordered observer answers with its upstream's estimate of the same tick (docs/observer.md),
+    so a follower's answer waits for the leader's odometry of the tick, which the local links
+    deliver in publication order, after every plant of the host has moved: there each robot
+    answers after its own odometry, and the robots answer in the graph's order."""
+    import dataclasses
+
     import rclpy
     from geometry_msgs.msg import Vector3Stamped
     from nav_msgs.msg import Odometry
@@ -175,6 +183,7 @@ def test_each_robot_answers_its_odometry_before_the_next_robot_moves(contexts: A
     from swarm_ros.convert import raw_stamp_ns
 
     topology = topology_file.load(str(TOPOLOGIES / "triangle.yaml"))
+    topology = dataclasses.replace(topology, observer=(*topology.observer, ("mode", mode)))
     robots = [r.name for r in topology.robots]
     here, elsewhere = contexts(), contexts()
     host = EventsExecutor(context=here)
@@ -231,7 +240,12 @@ def test_each_robot_answers_its_odometry_before_the_next_robot_moves(contexts: A
                     if len(got) == len(interleaved)}
         assert len(complete) >= 4, f"too few ticks answered by every robot: {sorted(by_tick)}"
         for stamp, order in sorted(complete.items()):
-            assert order == interleaved, f"tick {stamp} ns: {order}"
+            if mode == "ordered":
+                assert all(order.index(f"answer {r}") > order.index(f"odom {r}") for r in robots)
+                assert [w for w in order if w.startswith("answer")] == [
+                    f"answer {r}" for r in robots], f"tick {stamp} ns: {order}"
+            else:
+                assert order == interleaved, f"tick {stamp} ns: {order}"
     finally:
         host.shutdown()
         outside.shutdown()
