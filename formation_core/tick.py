@@ -15,8 +15,10 @@ timing of the ROS graph:
 2. every observer that has started steps to t_k from what was stamped t_{k-1} (neighbours'
    estimates, the leader's odometry if pinned; the leader's acceleration is the difference of
    its last two); one that has heard nothing yet waits, and starts from the mean of what it
-   hears. Who hears whom at which tick depends only on the topology, so it is the same in every
-   run;
+   hears. In the ordered mode (the default, :class:`formation_core.observer.ObserverMode`) the
+   observers step depth by depth instead, each from its upstream sources' estimates of t_k
+   itself (the leader's odometry of t_k for a pinned one). Who hears whom at which tick depends
+   only on the topology, so it is the same in every run;
 3. every controller answers odometry(t_k) with a command held over [t_k, t_{k+1}], evaluated half
    a period ahead with ZOH compensation (not on its first command, whose period it cannot know
    yet), and from its second command on updates its slip estimate with the period that ended;
@@ -407,14 +409,8 @@ def _observe(state: BatchState, lay: BatchLayout, h: float, leader_odom: Estimat
     starting = np.flatnonzero(~started & heard)
     if not running.size and not starting.size:
         return est, started
-    B, F = est.v.shape
-    src = EstimateArrays(robot_major((B, F + 1, 3), like=est.v), robot_major((B, F + 1, 3), like=est.v),
-                         *(robot_major((B, F + 1), like=est.v) for _ in range(4)))
-    for node, mine in zip(src, est, strict=True):
-        node[:, 1:] = mine
-    if leader_odom is not None:
-        for node, lead in zip(src, leader_odom, strict=True):
-            node[:, 0] = lead
+    F = est.v.shape[1]
+    src = _node_states(est, leader_odom)
     later = observer.carry(src, h)  # every source carried to t once, for all who hear it
     new = EstimateArrays(*(_copy(a) for a in est)) if starting.size else est
     for members, first in lay.observers if running.size else ():

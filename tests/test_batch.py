@@ -75,14 +75,16 @@ def _run_of(cfg: SwarmConfig, slip: np.ndarray, adaptive: np.ndarray, pose: np.n
     return dataclasses.replace(cfg, robots=tuple(robots))
 
 
-@pytest.mark.parametrize("variant", ["triangle", "printed observer", "leader-frame offsets",
-                                     "pentagon", "paper leader"])
+@pytest.mark.parametrize("variant", ["triangle", "printed observer", "delay-aware observer",
+                                     "leader-frame offsets", "pentagon", "paper leader"])
 def test_every_run_of_a_batch_is_its_own_model_run(variant: str) -> None:
     """Per-run slip, modes and initial poses reach the right run and robot, on every path of the
-    tick (the printed observer, leader-frame offsets, pinned followers hearing three sources,
+    tick (the printed and the delay-aware observers, leader-frame offsets, pinned followers hearing three sources,
     the printed leader law): three runs stepped together give each one's model run, bit for bit."""
     if variant == "printed observer":
         cfg = config("triangle.yaml", mode="paper")
+    elif variant == "delay-aware observer":
+        cfg = config("triangle.yaml", mode="delay_aware")
     elif variant == "pentagon":
         cfg = config("pentagon.yaml")
     elif variant == "paper leader":
