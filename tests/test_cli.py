@@ -62,7 +62,7 @@ LEAVES = list(_leaves(cli.build_parser()))
 def test_every_command_is_walked() -> None:
     names = {" ".join(path) for path, _ in LEAVES}
     assert {"run", "check", "bench scale", "bench lockstep", "replay", "tables"} <= names
-    assert len(names) == 16
+    assert len(names) == 17  # bench hops (docs/observer.md) is the 17th
 
 
 @pytest.mark.parametrize("path,parser", LEAVES, ids=[" ".join(p) for p, _ in LEAVES])
