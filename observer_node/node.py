@@ -223,13 +223,17 @@ class ObserverNode(Node):
         self._spoke[name] = max(self._spoke.get(name, -math.inf), stamp_s)
         self._stamps.setdefault(name, deque(maxlen=HISTORY)).append(stamp_s)
 
+    def _waits_fresh(self, name: str) -> bool:
+        """Whether ``name`` is waited for as a fresh source (the ordered mode's upstream, not a
+        late pose source), its messages then waited for in their own tick."""
+        return (self._mode is ObserverMode.ORDERED and name in self._upstream
+                and not (name == self.leader and self._leader_late))
+
     def _fresh(self, name: str, t: float) -> bool:
         """Whether the ordered step at ``t`` takes ``name``'s sample of ``t``: an upstream source
         (not a late pose source: its samples are never of this tick) that spoke for the tick
         before; that one is waited for, so the choice does not depend on arrival order."""
-        if self._mode is not ObserverMode.ORDERED or name not in self._upstream:
-            return False
-        if name == self.leader and self._leader_late:
+        if not self._waits_fresh(name):
             return False
         before = t - self._period_ns / convert.NS_PER_S
         return any(abs(s - before) <= FRESH_TOLERANCE_S for s in self._stamps.get(name, ()))
@@ -260,8 +264,11 @@ class ObserverNode(Node):
         previous = self._due_s - period
         # waited for: a source that spoke for the tick before (one that missed a tick, dead or
         # cut off, is used while it is fresh but not waited for: lockstep never stalls on it)
+        # (an ordered observer waited for an upstream source's t_{k-1} message a tick ago, as
+        # fresh: that one is not waited for twice)
         waiting = [name for name, stamp in self._spoke.items()
-                   if previous - period - 1e-9 <= stamp + self._lag.get(name, 0.0) < previous - 1e-9
+                   if (previous - period - 1e-9 <= stamp + self._lag.get(name, 0.0) < previous - 1e-9
+                       and not self._waits_fresh(name))
                    or (stamp < self._due_s - FRESH_TOLERANCE_S and self._fresh(name, self._due_s))]
         if not waiting:
             due, self._due_s = self._due_s, None

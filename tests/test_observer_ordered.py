@@ -335,3 +335,41 @@ def test_an_implausible_upstream_sample_is_refused_and_counted(domain_id: int) -
         assert rig.node.refused_samples == bad
     finally:
         rig.close()
+
+
+@pytest.mark.graph
+def test_with_its_upstream_silent_an_ordered_node_falls_back_to_its_other_neighbours(
+        domain_id: int) -> None:
+    """Today's handling of a silent source, kept: f1 (upstream) goes silent. Its first missing
+    estimate is waited for until the next tick (as the lockstep barrier, giving up on a silent
+    robot, then sends it), then never again; once f1 has timed out the observer sums f3 (deeper,
+    carried from its stamps: the delay-aware step) rather than coast, and takes f1 back when it
+    speaks again."""
+    rig = _Rig(["f1", "f3"], ["f1"], neighbour_timeout_s=0.2)
+    try:
+        def offset(t: float) -> LeaderEstimate:  # f3 claims the leader 0.5 m to the left
+            s = _sample(t)
+            return from_leader_state(t, (s.pose[0], s.pose[1] + 0.5, s.pose[2]), 1.0, 1.0)
+
+        late = []
+        for k in range(80):
+            t_ns = k * 20_000_000
+            t = t_ns / 1e9
+            if not 15 <= k < 40:
+                rig.estimate("f1", _sample(t))
+            rig.estimate("f3", offset(t - 0.02) if k else offset(0.0))
+            rig.spin_until(lambda: False, 0.01)
+            rig.publish_clock(t_ns)
+            if not rig.spin_until(lambda k=k: len(rig.got) > k, 0.5):
+                late.append(k)  # answered once the next tick comes
+        assert rig.spin_until(lambda: len(rig.got) >= 79)
+        assert late == [15]  # the one tick f1 had spoken for the tick before
+        pulled = {round(convert.stamp_ns(m.header.stamp) / 2e7):
+                  m.y - (1.0 - math.cos(convert.stamp_ns(m.header.stamp) / 1e9)) for m in rig.got}
+        assert abs(pulled[14]) < 1e-6  # f1 alone: f3 (deeper) is not summed
+        assert pulled[39] > 0.05  # f1 timed out: f3's estimate pulls
+        # f1 back: alone again in the sums, the disagreement decays at exp(-Theta t) (1 s)
+        assert abs(pulled[78]) < 0.6 * pulled[39]
+        assert all(m.valid for m in rig.got[2:])  # never "no estimate"
+    finally:
+        rig.close()
