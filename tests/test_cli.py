@@ -61,9 +61,9 @@ LEAVES = list(_leaves(cli.build_parser()))
 
 def test_every_command_is_walked() -> None:
     names = {" ".join(path) for path, _ in LEAVES}
-    assert {"run", "check", "bench scale", "bench lockstep", "bench noise", "bench fuzz", "replay",
-            "tables"} <= names
-    assert len(names) >= 18
+    assert {"run", "check", "bench scale", "bench lockstep", "bench hops", "bench noise",
+            "bench fuzz", "bench kill", "replay", "tables"} <= names
+    assert len(names) == 20
 
 
 @pytest.mark.parametrize("path,parser", LEAVES, ids=[" ".join(p) for p, _ in LEAVES])
@@ -306,8 +306,8 @@ def test_bench_observer_json(capsys: pytest.CaptureFixture[str]) -> None:
     data = _json(capsys, ["bench", "observer", "--hops", "2", "--rates", "50", "--duration", "2.5",
                           "--json"])
     assert (data["hops"], data["duration_s"]) == (2, 2.5)
-    assert [(r["rate_hz"], r["observer"]) for r in data["rows"]] == [(50.0, "held"),
-                                                                      (50.0, "delay_aware")]
+    assert [(r["rate_hz"], r["observer"]) for r in data["rows"]] == [
+        (50.0, "paper"), (50.0, "delay_aware"), (50.0, "ordered")]
     assert [h["hop"] for h in data["rows"][0]["hops"]] == [1, 2]
     assert all(h["position_m"] >= 0 for r in data["rows"] for h in r["hops"])
 
@@ -451,3 +451,15 @@ def test_the_leader_refuses_every_parameter_change_with_its_reason(domain_id: in
         leader.destroy_node()
         asker.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def test_bench_hops_json(capsys: pytest.CaptureFixture[str]) -> None:
+    data = _json(capsys, ["bench", "hops", "--hops", "2", "3", "--duration", "2.5", "--json"])
+    rows = {(r["observer"], r["hops"]): r for r in data["rows"]}
+    assert set(rows) == {(m, n) for m in ("paper", "delay_aware", "ordered") for n in (2, 3)}
+    assert rows[("ordered", 3)]["position_m"] < 1e-9 < rows[("delay_aware", 3)]["position_m"]
+    data = _json(capsys, ["bench", "hops", "--graphs", "ring", "--robots", "5", "--duration", "2.5",
+                          "--modes", "ordered", "--json"])
+    (row,) = data["rows"]
+    assert (row["graph"], row["robots"], row["observer"]) == ("ring", 5, "ordered")
+    assert row["position_max_m"] < 1e-9 and row["formation_rmse_after_10s_m"] is None  # no 10 s
