@@ -28,7 +28,9 @@ class ReferenceRobot(Node):
             **{k: p[k] for k in ("v_amp", "v_freq", "v_offset", "w_amp", "w_freq", "w_offset")},
         )
         self._pose = np.array([p["initial_x_m"], p["initial_y_m"], p["initial_theta_rad"]])
-        self._t_ns = 0
+        # the profile's time is the clock's less _origin_ns (from_first_tick: the first tick's)
+        self._origin_ns: int | None = None if p["from_first_tick"] else 0
+        self._t_ns = -1 if p["from_first_tick"] else 0
         self._period_ns = convert.period_ns(p["rate_hz"])
         self._next_ns = 0
         self._frame = p["world_frame"]
@@ -44,14 +46,18 @@ class ReferenceRobot(Node):
             self._warn(f"ignoring a /clock tick: {problem}")
             return
         now_ns = convert.stamp_ns(msg.clock)
+        if self._origin_ns is None:
+            self._origin_ns = self._t_ns = self._next_ns = now_ns
         if now_ns < self._t_ns:
             return
+        origin = self._origin_ns
         self._pose = integrate_reference(
-            self._pose, self._profile, self._t_ns / convert.NS_PER_S, now_ns / convert.NS_PER_S
+            self._pose, self._profile, (self._t_ns - origin) / convert.NS_PER_S,
+            (now_ns - origin) / convert.NS_PER_S
         )
         self._t_ns = now_ns
         if now_ns >= self._next_ns:
-            v, w, _, _ = self._profile.evaluate(now_ns / convert.NS_PER_S)
+            v, w, _, _ = self._profile.evaluate((now_ns - origin) / convert.NS_PER_S)
             self._pub.publish(convert.odometry_cdr(now_ns, self._pose, v, w, self._frame,
                                                    self._child))
             self._next_ns = (now_ns // self._period_ns + 1) * self._period_ns  # next multiple

@@ -39,6 +39,9 @@
     initial_y_m: 0.0
     initial_theta_rad: 0.5235987755982988   # pi/6
     world_frame: world
+    # the profile's t = 0 at the first tick heard, not at clock time 0: a swarm on system time
+    # (swarm run --system-time) starts at no particular time of it
+    from_first_tick: false
 
 /**/leader_controller:
   ros__parameters:

@@ -112,7 +112,8 @@ class SwarmHealth:
             estimate_timeout_s = float(params.node_defaults(params.FOLLOWER)["estimate_timeout_s"])
         self._timeout_ns = int(round(estimate_timeout_s * cdr.NS_PER_S))
         self._period_ns = int(period_ns)
-        self._due = self._period_ns  # the end of the second being gathered
+        self._due: int | None = None  # the end of the second being gathered (from the first
+        #   message: a run on system time starts at no whole second of it)
         self._ticks = 0  # /clock ticks stamped in the current second
         self._robots = [_Robot(name, r.estimate is not None, r.odom is not None)
                         for name, r in robots.items()]
@@ -143,6 +144,8 @@ class SwarmHealth:
         if entry is None or stamp is None:
             return None
         out = None
+        if self._due is None:
+            self._due = (stamp // self._period_ns + 1) * self._period_ns
         if stamp >= self._due:
             out = (self._due, self.close(self._due))
             self._due = (stamp // self._period_ns + 1) * self._period_ns

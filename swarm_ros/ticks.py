@@ -19,9 +19,15 @@ handler: alone (``ros2 run``, a node per process) they subscribe themselves, as 
 attached to a hub must be created with ``use_sim_time`` False, or its own time source would
 subscribe too; the hub makes its clock follow ``/clock`` instead (``bringup_scripts.host`` does
 both).
+
+On system time (``swarm run --system-time``, a fleet without ``/clock``) a hub made with
+``wall_period_ns`` subscribes nothing: a timer on the wall clock makes the ticks, stamped with
+the system time rounded down to the period (every process of the swarm on one grid), and the
+nodes' clocks are left on system time.
 """
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -39,16 +45,29 @@ TickHandler = Callable[[Clock], None]
 class ClockHub:
     """The one ``/clock`` subscription of a process, owned by ``node`` (a node of its own)."""
 
-    def __init__(self, node: Node) -> None:
+    def __init__(self, node: Node, wall_period_ns: int | None = None) -> None:
         self._time_source = TimeSource()  # no node of its own: it never subscribes itself
-        self._time_source.ros_time_is_active = True
+        self._time_source.ros_time_is_active = wall_period_ns is None
         self._handlers: list[TickHandler] = []
         self._between: Callable[[], object] = _nothing
-        self.subscription = node.create_subscription(Clock, topics.CLOCK, self._on_clock,
-                                                     qos.CLOCK_TICKS)
+        self.subscription: Any = None
+        self._period_ns = wall_period_ns
+        self._last_tick_ns = -1
+        if wall_period_ns is None:
+            self.subscription = node.create_subscription(Clock, topics.CLOCK, self._on_clock,
+                                                         qos.CLOCK_TICKS)
+        else:  # the node's clock is system time (use_sim_time false): its timer is a wall one
+            self.timer = node.create_timer(wall_period_ns / 1e9, self._on_wall_timer)
+
+    @property
+    def system_time(self) -> bool:
+        return self._period_ns is not None
 
     def attach(self, node: Node) -> None:
-        """Make ``node``'s clock follow ``/clock`` (the node was created with use_sim_time False)."""
+        """Make ``node``'s clock follow ``/clock`` (the node was created with use_sim_time False);
+        on system time, leave it on system time."""
+        if self._period_ns is not None:
+            return
         clock = node.get_clock()
         assert isinstance(clock, ROSClock)  # a node's clock is ROS time unless told otherwise
         self._time_source.attach_clock(clock)
@@ -60,9 +79,22 @@ class ClockHub:
         """Run ``settle`` after every handler of a tick (once per handler, in their order)."""
         self._between = settle
 
+    def _on_wall_timer(self) -> None:
+        assert self._period_ns is not None
+        tick_ns = time.time_ns() // self._period_ns * self._period_ns
+        if tick_ns <= self._last_tick_ns:
+            return
+        self._last_tick_ns = tick_ns
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(tick_ns, 1_000_000_000)
+        self._dispatch(msg)
+
     def _on_clock(self, msg: Clock) -> None:
         # time first: a handler that publishes (or a callback it triggers) reads the new time
         self._time_source.clock_callback(msg)
+        self._dispatch(msg)
+
+    def _dispatch(self, msg: Clock) -> None:
         settle = self._between
         for handler in self._handlers:
             handler(msg)

@@ -1,5 +1,13 @@
 """Lockstep's barrier: which controllers have answered which tick (:class:`Barrier`), what the
-supervisor's clock waits for before it publishes the next one."""
+supervisor's clock waits for before it publishes the next one.
+
+A robot on an external driver is *provisional* until its controllers first answer: the driver
+publishes when it publishes (a sim-time timer first fires one period after t = 0, a plant
+stepped by its commands may publish later still), so the clock does not wait for an answer the
+driver will never prompt. At each tick before the first answer the clock waits for the driver's
+odometry of that tick for at most ``first_odometry_s`` (wall time); once one has come it waits
+for the answer to it, and from the first answer on the robot is waited for at every tick like
+any other (docs/drivers.md, "Lockstep")."""
 from __future__ import annotations
 
 from collections.abc import Callable
@@ -12,9 +20,13 @@ class Barrier:
     """Lockstep bookkeeping: the latest stamp each controller has answered (``slip_estimate`` is
     published, stamped with the odometry's time, on every answer)."""
 
-    def __init__(self, answer_topics: list[str], ready_timeout_s: float = READY_TIMEOUT_S) -> None:
+    def __init__(self, answer_topics: list[str], ready_timeout_s: float = READY_TIMEOUT_S,
+                 provisional: dict[str, str] | None = None) -> None:
         self.ready_timeout_s = ready_timeout_s  # how long a restarted host may take (said)
-        self._latest = {t: -1 for t in answer_topics}
+        # an external robot's answer topic -> its driver's odometry topic, until it answers
+        self._provisional = {t: o for t, o in (provisional or {}).items() if t in answer_topics}
+        self._odometry_ns = {o: -1 for o in self._provisional.values()}  # latest driver stamps
+        self._latest = {t: -1 for t in answer_topics if t not in self._provisional}
         self.answers = frozenset(answer_topics)
         self._given_up: set[str] = set()
         # a restarted host's topics are waited for at every tick from its first one on, until
@@ -71,8 +83,31 @@ class Barrier:
         since = self._rejoin_since.get(t)
         return since is None or (rejoining and now_ns >= since)
 
+    @property
+    def provisional(self) -> list[str]:
+        """The external robots' answer topics that have not answered yet."""
+        return list(self._provisional)
+
+    def driver_heard(self, odometry_topic: str, stamp_ns: int) -> None:
+        """Note a provisional robot's driver odometry (stamp only)."""
+        if stamp_ns > self._odometry_ns.get(odometry_topic, stamp_ns):
+            self._odometry_ns[odometry_topic] = stamp_ns
+
+    def first_answers_due(self, now_ns: int) -> tuple[list[str], list[str]]:
+        """Provisional robots at tick ``now_ns``: (those whose driver's odometry of the tick has
+        come, so that their answer is due; those whose driver has sent none of it yet)."""
+        due, quiet = [], []
+        for t, odom in self._provisional.items():
+            (due if self._odometry_ns[odom] >= now_ns else quiet).append(t)
+        return due, quiet
+
     def heard(self, topic: str, data: bytes) -> bool:
         """Note an answer; True when ``topic`` is one of the controllers' answer topics."""
+        if topic in self._provisional:  # its first answer: from now on it is waited for
+            if convert.raw_stamp_ns(data) is None:
+                return False
+            del self._provisional[topic]
+            self._latest[topic] = -1
         stamp = convert.raw_stamp_ns(data) if topic in self._latest else None
         if stamp is None:
             return False
@@ -103,6 +138,9 @@ class Barrier:
     def drop(self, answer_topics: list[str]) -> None:
         """Stop waiting for these controllers (until they answer); topics that are not answer
         topics are ignored."""
+        for t in answer_topics:
+            if self._provisional.pop(t, None) is not None:
+                self._latest[t] = -1
         self._given_up.update(t for t in answer_topics if t in self._latest)
 
     def waiting(self, now_ns: int) -> list[str]:

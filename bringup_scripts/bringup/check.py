@@ -1,9 +1,11 @@
 """``swarm check``: validate a topology without running it and show who hears whom."""
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
-from formation_core.topology import Topology
+from formation_core.topology import Driver, Topology
 from swarm_ros import params
 
 # Where the laws were measured (docs/laws.md, "Any rate"): every shipped scenario at 20-100 Hz
@@ -56,6 +58,14 @@ def hops_from_leader(topology: Topology) -> dict[str, int]:
     return hops
 
 
+def _driver(robot: object) -> str:
+    """What ``swarm check`` says of a robot on an external driver (nothing for a simulated one)."""
+    r: Any = robot
+    if r.driver is not Driver.EXTERNAL:
+        return ""
+    return f"  driver: external (odometry {r.topic('odom')}, commands {r.topic('cmd_vel')})"
+
+
 def describe(topology: Topology, source: str) -> str:
     followers = topology.followers
     kind = "undirected" if topology.is_undirected() else "directed"
@@ -64,8 +74,11 @@ def describe(topology: Topology, source: str) -> str:
              f"{topology.duration_s:g} s at {topology.rate_hz:g} Hz"]
     leader = topology.leader
     ref = leader.reference
-    lines.append(f"  {leader.name} (leader): slip {leader.slip[0]:g}/{leader.slip[1]:g}"
-                 + (f", tracks a {ref.profile.kind.value} reference" if ref else ", no reference"))
+    lines.append(f"  {leader.name} (leader): "
+                 + (f"slip {leader.slip[0]:g}/{leader.slip[1]:g}" if not _driver(leader)
+                    else "slip: the robot's own")
+                 + (f", tracks a {ref.profile.kind.value} reference" if ref else ", no reference")
+                 + _driver(leader))
     hops = hops_from_leader(topology)
     width = max(len(r.name) for r in topology.robots)
     for r in followers:
@@ -75,7 +88,12 @@ def describe(topology: Topology, source: str) -> str:
         assert r.offset is not None
         lines.append(f"  {r.name:<{width}} hears {', '.join(heard):<28} offset "
                      f"({r.offset[0]:+.2f}, {r.offset[1]:+.2f}) m  {hops[r.name]} hop(s)  "
-                     f"slip {r.slip[0]:g}/{r.slip[1]:g}")
+                     + (f"slip {r.slip[0]:g}/{r.slip[1]:g}" if not _driver(r) else
+                        f"slip: the robot's own{_driver(r)}"))
+    external = [r.name for r in topology.robots if r.driver is Driver.EXTERNAL]
+    lines.append("  external drivers: " + (", ".join(external) + " (start them before `swarm "
+                                            "run`: docs/drivers.md)" if external
+                                            else "none (every robot on sim_robot)"))
     if topology.formations:
         lines.append("  formations: " + ", ".join(["initial"] + [n for n, _ in topology.formations]))
     outside = outside_measured_region(topology)

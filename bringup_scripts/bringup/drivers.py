@@ -14,6 +14,9 @@ and once the clock runs:
 
 - a first odometry message within ``driver_timeout_s`` (wall time), then messages at least at
   ``MIN_RATE_FRACTION`` of the swarm's rate (a warning, once, if slower);
+- stamps on the swarm's clock: an odometry stamped more than ``CLOCK_MISMATCH_S`` away from it (a
+  driver on system time in a swarm on /clock, or the reverse) is an error naming both clocks,
+  also before the clock starts (the controllers would drop every such message);
 - every odometry message: finite pose and twist, ``header.frame_id`` the world frame (warning).
 """
 from __future__ import annotations
@@ -30,6 +33,8 @@ from swarm_ros import params, topics
 MIN_RATE_FRACTION = 0.8  # an external odometry slower than this fraction of rate_hz is reported
 RATE_WINDOW_S = 2.0  # judged over windows of this wall time, from the first message on
 WORLD_FRAME = params.node_defaults(params.SIM_ROBOT)["world_frame"]
+CLOCK_MISMATCH_S = 10.0  # an odometry stamped this far from the swarm's clock is on another one
+SYSTEM_TIME_SPAN_S = 86400.0  # a stamp within a day of the wall clock is read as system time
 
 
 class DriverError(RuntimeError):
@@ -48,14 +53,16 @@ class _Watch:
     window_start_s: float = 0.0
     window_count: int = 0
     warned: set[str] = field(default_factory=set)
+    other_clock: str | None = None  # what an odometry on another clock said (an error)
 
 
 class ExternalDrivers:
     """The external-driver robots a bringup hosts the controllers of, and their checks."""
 
     def __init__(self, topology: Topology, robots: set[str] | None, rate_hz: float,
-                 say: Callable[[str], None]) -> None:
+                 say: Callable[[str], None], system_time: bool = False) -> None:
         self.rate_hz = rate_hz
+        self.system_time = system_time  # the swarm's clock: system time, or /clock
         self._say = say
         self.watches = {
             r.topic(topics.ODOM): _Watch(r.name, r.topic(topics.ODOM), r.topic(topics.CMD_VEL),
@@ -76,6 +83,7 @@ class ExternalDrivers:
         driver that is up but wrong, or one that did not come up within its time-out."""
         now_s = time.monotonic() if now_s is None else now_s
         waiting = []
+        self._raise_other_clock()
         for w in self.watches.values():
             problem = self._graph_problem(node, w)
             if problem is None:
@@ -117,12 +125,18 @@ class ExternalDrivers:
     def clock_started(self, now_s: float | None = None) -> None:
         self._clock_started_s = time.monotonic() if now_s is None else now_s
 
-    def heard(self, topic: str, msg: Any, now_s: float | None = None) -> None:
-        """Note one odometry message of an external driver (decoded)."""
+    def heard(self, topic: str, msg: Any, clock_ns: int | None = None,
+              now_s: float | None = None) -> None:
+        """Note one odometry message of an external driver (decoded), heard when the swarm's
+        clock read ``clock_ns`` (None: its stamp is not checked)."""
         w = self.watches.get(topic)
         if w is None:
             return
         now_s = time.monotonic() if now_s is None else now_s
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if w.other_clock is None and clock_ns is not None and \
+                abs(stamp_ns - clock_ns) > CLOCK_MISMATCH_S * 1e9:
+            w.other_clock = self._other_clock(w, stamp_ns, clock_ns)
         if w.first_s is None:
             w.first_s = w.window_start_s = now_s
         w.count += 1
@@ -140,6 +154,7 @@ class ExternalDrivers:
     def check_running(self, now_s: float | None = None) -> None:
         """Raise :class:`DriverError` for a driver that never sent odometry; warn (once) for one
         that sends it too slowly."""
+        self._raise_other_clock()
         if self._clock_started_s is None:
             return
         now_s = time.monotonic() if now_s is None else now_s
@@ -147,9 +162,13 @@ class ExternalDrivers:
             if w.first_s is None:
                 if now_s - self._clock_started_s > w.timeout_s:
                     raise DriverError(
-                        f"robot {w.robot} (driver: external): {w.odom} has a publisher but no "
-                        f"message came in {w.timeout_s:g} s after the clock started (does the "
-                        f"driver run on the swarm's /clock with use_sim_time?)")
+                        f"robot {w.robot} (driver: external): {w.odom} has a publisher but not "
+                        f"one message came in {w.timeout_s:g} s after the clock started"
+                        + (" (a driver on system time publishes without a clock: is it stuck?)"
+                           if self.system_time else
+                           " (a driver on use_sim_time publishes once it hears /clock: does it, "
+                           "on this ROS_DOMAIN_ID? a driver stepped by its commands must publish "
+                           "its pose once before the first command)"))
                 continue
             span = now_s - w.window_start_s
             if span >= RATE_WINDOW_S:
@@ -159,6 +178,30 @@ class ExternalDrivers:
                                                f"(wall), below {MIN_RATE_FRACTION:.0%} of the swarm's "
                                                f"{self.rate_hz:g} Hz")
                 w.window_start_s, w.window_count = now_s, 0
+
+    def _raise_other_clock(self) -> None:
+        for w in self.watches.values():
+            if w.other_clock is not None:
+                raise DriverError(w.other_clock)
+
+    def _other_clock(self, w: _Watch, stamp_ns: int, clock_ns: int) -> str:
+        """The one line for a driver whose odometry is stamped on another clock than the swarm's."""
+        stamp_s, clock_s = stamp_ns / 1e9, clock_ns / 1e9
+        if abs(stamp_s - time.time()) < SYSTEM_TIME_SPAN_S:
+            theirs = "system time (the wall clock)"
+        elif stamp_s < time.time() - SYSTEM_TIME_SPAN_S:
+            theirs = "a simulated clock"
+        else:
+            theirs = "a clock of its own"
+        ours = (f"system time (now {clock_s:.3f} s)" if self.system_time else
+                f"simulated time from /clock (now {clock_s:.3f} s)")
+        fix = ("run the driver with use_sim_time:=false, stamping system time"
+               if self.system_time else
+               "run the driver with use_sim_time:=true, or the swarm on system time "
+               "(swarm run --system-time)")
+        return (f"robot {w.robot} (driver: external): {w.odom} is stamped {stamp_s:.3f} s, on "
+                f"{theirs}, but the swarm runs on {ours}: its controllers drop every such "
+                f"message; {fix}")
 
     def _warn_once(self, w: _Watch, key: str, text: str) -> None:
         if key not in w.warned:

@@ -63,6 +63,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--match-timeout", type=float, default=15.0)
     parser.add_argument("--external-clock", action="store_true",
                         help="do not wait for a /clock publisher before READY")
+    parser.add_argument("--system-time", action="store_true",
+                        help="no /clock: the nodes on system time, ticks from a wall timer")
     parser.add_argument("--executor", choices=("events", "single"), default="events",
                         help="rclpy.experimental.EventsExecutor (default) or SingleThreadedExecutor")
     parser.add_argument("--no-intra-process", action="store_true",
@@ -134,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     nodes: list = []
     tap = None
     try:
-        links = build_nodes(nodes, launches, context, executor, not args.no_intra_process)
+        links = build_nodes(nodes, launches, context, executor, not args.no_intra_process,
+                            rate_hz=topology.rate_hz if args.system_time else None)
         if args.tap_fd >= 0:
             from swarm_ros.tap import Tap
 
@@ -218,17 +221,19 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def build_nodes(nodes: list, launches: list, context: Any, executor: Any,
-                intra_process: bool = True) -> LocalLinks:
+                intra_process: bool = True, rate_hz: float | None = None) -> LocalLinks:
     """Create the planned nodes in ``context``, append them to ``nodes`` as they are made (the
     caller destroys them, also after an error) and add them to ``executor``: a clock hub first
     (one ``/clock`` subscription for all, swarm_ros/ticks.py), then ``launches`` in their order.
     Returns the in-process links between each robot's own nodes (left empty when not
     ``intra_process``: every link on DDS), which the hub delivers after each tick handler, so
-    each robot's controller answers within its robot's turn of a tick."""
+    each robot's controller answers within its robot's turn of a tick. With ``rate_hz`` the
+    swarm is on system time: no /clock, the hub ticks from a wall timer at that rate, and every
+    node stays on system time (use_sim_time false)."""
     import rclpy
     from rclpy.parameter import Parameter
 
-    from swarm_ros import qos
+    from swarm_ros import convert, params, qos
     from swarm_ros.local_links import LocalLinks
     from swarm_ros.ticks import ClockHub
 
@@ -239,16 +244,18 @@ def build_nodes(nodes: list, launches: list, context: Any, executor: Any,
     hub_node = rclpy.create_node(f"clock_hub_{os.getpid()}", context=context)
     nodes.append(hub_node)
     executor.add_node(hub_node)
-    hub = ClockHub(hub_node)
+    hub = ClockHub(hub_node, None if rate_hz is None else convert.period_ns(rate_hz))
     for launch in launches:
         overrides = [Parameter(k, value=False if k == "use_sim_time" else v)
                      for k, v in launch.parameters]
+        if rate_hz is not None and launch.kind == params.REFERENCE_ROBOT:
+            overrides.append(Parameter("from_first_tick", value=True))  # system time
         cls = classes[launch.kind]
         ticked = {"clock_hub": hub} if "clock_hub" in inspect.signature(cls).parameters else {}
         node = cls(namespace=launch.robot, context=context, parameter_overrides=overrides,
                    cli_args=launch.ros_arguments() or None, qos=qos.DEFAULT, **ticked)
         hub.attach(node)
-        if dict(launch.parameters).get("use_sim_time"):
+        if dict(launch.parameters).get("use_sim_time") and not hub.system_time:
             report_sim_time(node)
         nodes.append(node)
         executor.add_node(node)

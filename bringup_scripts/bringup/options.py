@@ -50,6 +50,7 @@ class RunOptions:
     #   then waits for the host processes to exit (the CLI writes its report meanwhile)
     robots: set[str] | None = None  # host only these robots (a swarm spread over processes)
     external_clock: bool = False  # follow a /clock published elsewhere (replay, another host)
+    system_time: bool = False  # no /clock: every node on system time, in real time (real fleets)
     foxglove_port: int | None = None
     peers_timeout_s: float = PEERS_TIMEOUT_S  # with --robots: how long the clock waits for the rest
     ready_timeout_s: float = READY_TIMEOUT_S  # --ready-timeout: wall time for the hosts to come up
@@ -109,6 +110,14 @@ def validate(topology: Topology, options: RunOptions) -> float:
         raise RunOptionError(f"--ready-timeout must be > 0 s, got {options.ready_timeout_s}")
     if not options.peers_timeout_s >= 0:
         raise RunOptionError(f"--peers-timeout must be >= 0 s, got {options.peers_timeout_s}")
+    if options.system_time:
+        refused = ("--lockstep" if options.lockstep else "--speed" if options.speed_given else
+                   "--external-clock" if options.external_clock else
+                   "--kill" if options.kills else
+                   "--respawn" if options.respawn_s is not None else None)
+        if refused is not None:
+            raise RunOptionError(f"{refused} needs the swarm's simulated clock: --system-time "
+                                 "runs on the wall clock, in real time only")
     if options.lockstep and options.external_clock:
         raise RunOptionError("--lockstep needs the supervisor's own clock, not --external-clock")
     return duration_s

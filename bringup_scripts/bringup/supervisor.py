@@ -61,6 +61,9 @@ DRAIN_MAX_S = 3.0
 CHECK_PERIOD_S = 0.02  # wall time between checks of the hosts and drivers while the clock runs
 LOCKSTEP_TIMEOUT_S = 2.0  # wall time a robot may take to answer one tick before it is given up
 FIRST_ANSWER_TIMEOUT_S = 30.0  # ... and, from the clock's start, to give its first answer
+# lockstep, an external robot that has not answered yet (barrier.py): wall time a tick waits for
+# its driver's odometry of the tick (a driver stepped by /clock sends it within milliseconds)
+FIRST_ODOMETRY_S = 0.25
 DRIVER_SETTLE_S = 1.0  # wall time between the drivers' last match and the first tick
 EXTERNAL_IDLE_S = 5.0  # an external /clock silent this long (wall time) ends the run
 EXTERNAL_START_S = 60.0  # ... and one that never starts
@@ -102,8 +105,10 @@ class _Supervisor:
         # subscribe to every topic of the swarm from the start (also those of robots hosted
         # elsewhere), but wait only for ours (and for the clock only when it is ours)
         self.expected = plan.recorded_topics(topology)
+        if options.system_time:  # no /clock at all
+            self.expected.pop(topics.CLOCK, None)
         self.optional = set(self.expected) - set(plan.recorded_topics(
-            topology, self.robots, with_clock=not options.external_clock))
+            topology, self.robots, with_clock=not (options.external_clock or options.system_time)))
         hosted = [r.name for r in topology.robots if self.robots is None or r.name in self.robots]
         # lockstep waits for every controller of the swarm, also those hosted by other bringups
         # (a swarm spread over hosts runs in lockstep on the clock's host); one that does not
@@ -113,11 +118,17 @@ class _Supervisor:
                                 for r in topology.robots]
                                + [topics.qualified(name, topics.SAFETY)
                                   for name in plan.filtered_robots(topology)],
-                               options.ready_timeout_s)
+                               options.ready_timeout_s,
+                               provisional={topics.qualified(robot, topics.SLIP_ESTIMATE): odom
+                                            for odom, (robot, _) in
+                                            plan.external_topics(topology).items()})
+        self._tick_wall = 0.0  # lockstep: wall time the current tick went out
         self.progress = Progress(topology, hosted)
         wall_rate = 0.0 if options.lockstep or options.external_clock else \
             topology.rate_hz * options.speed
-        self.drivers = ExternalDrivers(topology, self.robots, wall_rate, _warn)  # warnings only
+        self.drivers = ExternalDrivers(topology, self.robots, wall_rate, _warn,
+                                       system_time=options.system_time)
+        self.start_ns = 0  # on system time: the system time the run started at
         self.stop = threading.Event()
         self.now_ns = 0  # simulated time: our clock's, or the last external /clock
         self.clock_seen = False
@@ -177,7 +188,7 @@ class _Supervisor:
                        signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
             executor = (EventsExecutor(context=context) if options.executor == "events"
                         else SingleThreadedExecutor(context=context))
-            if not options.external_clock:
+            if not (options.external_clock or options.system_time):
                 # One /clock tick per control period: the plants publish odometry on the tick and
                 # the controllers answer before the next one, so commands apply with no delay.
                 step_ns = convert.period_ns(self.topology.rate_hz)
@@ -186,7 +197,8 @@ class _Supervisor:
                 self.clock = SimClock(step_ns, pace, lockstep=options.lockstep, qos=qos.DEFAULT,
                                       context=context)
                 nodes.append(self.clock)
-            recorder = Recorder(writer, self.expected, log_time_ns=lambda: self.now_ns,
+            recorder = Recorder(writer, self.expected, log_time_ns=(
+                                    time.time_ns if options.system_time else lambda: self.now_ns),
                                 on_message=self._on_message, context=context)
             nodes.append(recorder)
             self._recorder = recorder
@@ -215,6 +227,7 @@ class _Supervisor:
             _say(options, f"swarm: {self.topology.name}: {len(self.launches)} nodes in "
                           f"{len(hosts)} process(es), recording to {self.bag_dir}"
                           + (" (external clock)" if options.external_clock else "")
+                          + (" (on system time)" if options.system_time else "")
                           + (" (lockstep)" if options.lockstep else ""))
             self._wait_ready(executor, hosts, recorder)
             self._wait_for_other_bringups(executor, hosts, recorder)
@@ -224,6 +237,11 @@ class _Supervisor:
                 self._settle_drivers(executor)
             if self.clock is not None:
                 self.clock.start()
+                self._tick_wall = time.monotonic()
+            elif options.system_time:
+                self.start_ns = time.time_ns()
+                _say(options, f"swarm: ready, running on system time from "
+                              f"{self.start_ns / convert.NS_PER_S:.3f} s")
             else:
                 _say(options, "swarm: ready, waiting for the external /clock")
             self.drivers.clock_started()
@@ -324,6 +342,8 @@ class _Supervisor:
             base.append("--no-intra-process")
         if options.external_clock:
             base.append("--external-clock")
+        if options.system_time:
+            base.append("--system-time")
         hosted = [r.name for r in self.topology.robots
                   if self.robots is None or r.name in self.robots]
         mine = [] if self.robots is None else ["--robots", ",".join(hosted)]
@@ -417,6 +437,17 @@ class _Supervisor:
             return  # _loop advances once they are READY
         self.clock.advance()
         self.now_ns = self.clock.now_ns
+        self._tick_wall = time.monotonic()
+
+    def _first_answers_in(self, now_wall: float) -> bool:
+        """Lockstep: whether the external robots that have not answered yet let the clock move
+        on from this tick (see barrier.py): one whose driver sent the tick's odometry is waited
+        for (at most LOCKSTEP_TIMEOUT_S), one whose driver sent none FIRST_ODOMETRY_S."""
+        if not self.barrier.provisional:
+            return True
+        due, quiet = self.barrier.first_answers_due(self.now_ns)
+        waited = now_wall - self._tick_wall
+        return waited > (LOCKSTEP_TIMEOUT_S if due else FIRST_ODOMETRY_S if quiet else 0.0)
 
     def _switched(self, next_ns: int) -> bool:
         """Lockstep ``--formation``: whether every switch due by the tick ``next_ns`` has been
@@ -638,20 +669,25 @@ class _Supervisor:
         options = self.options
         started = time.monotonic()
         next_report = started + 1.0
-        if self.clock is None:
+        if self.clock is None and not options.system_time:
             next_report = math.inf
         last_progress_wall = last_tick_wall = next_check = started
         last_tick_ns = self.now_ns
         self._hosts = hosts
         while self.now_ns < self.duration_ns and not self.stop.is_set():
+            if options.system_time:
+                self.now_ns = min(time.time_ns() - self.start_ns, self.duration_ns)
             before = self.now_ns
             executor.spin_once(timeout_sec=0.01 if options.lockstep else 0.05)
             now = time.monotonic()
             if self.now_ns != before:
                 last_progress_wall = now
             elif options.lockstep and self.barrier.answered(self.now_ns) and \
-                    self.clock.may_advance() and not self._restarting:
-                self._advance()  # the speed cap held it back, the run just started, or a restart
+                    self.clock.may_advance() and not self._restarting and \
+                    self._first_answers_in(now):
+                # the speed cap held it back, the run just started, a restart, or an external
+                # driver that has not answered yet sent no odometry of this tick in time
+                self._advance()
                 last_progress_wall = now  # progress too: a paced run is not a silent one
             elif options.lockstep and self.barrier.rejoining and \
                     now - last_progress_wall > REJOIN_TICK_S and not self._restarting and \
@@ -715,12 +751,16 @@ class _Supervisor:
         self.degraded.append(text)
         if self._recorder is not None:
             self._recorder.record_own(topics.DIAGNOSTICS, topics.DIAGNOSTICS_TYPE,
-                                      diagnostic(name, robot, text, self.now_ns, values))
+                                      diagnostic(name, robot, text,
+                                                 self.now_ns + self.start_ns, values))
 
     # -- message hook (the recorder's hot path) --------------------------------------------------
 
     def _on_message(self, topic: str, data: bytes) -> None:
-        if self.clock is None:
+        if self.options.system_time:
+            if self.start_ns and self.now_ns < self.duration_ns:  # the run's time, until its end
+                self.now_ns = min(time.time_ns() - self.start_ns, self.duration_ns)
+        elif self.clock is None:
             stamp = convert.raw_stamp_ns(data) if topic == topics.CLOCK else None
             if stamp is not None:
                 self.now_ns = max(self.now_ns, stamp)
@@ -735,14 +775,19 @@ class _Supervisor:
             self._last_slip[topic] = data
         if topic in self.drivers.watches:
             from nav_msgs.msg import Odometry
+
+            stamp = convert.raw_stamp_ns(data)
+            if stamp is not None:
+                self.barrier.driver_heard(topic, stamp)
             from rclpy.serialization import deserialize_message
 
-            self.drivers.heard(topic, deserialize_message(data, Odometry))
+            self.drivers.heard(topic, deserialize_message(data, Odometry),
+                               time.time_ns() if self.options.system_time else self.now_ns)
         for hook in self.hooks:
             hook(topic, data)
         # lockstep: the answer that completes a tick releases the next one at once
         if self.barrier.heard(topic, data) and self.options.lockstep \
                 and self.now_ns < self.duration_ns and not self.stop.is_set() \
                 and self.barrier.answered(self.now_ns) and self.clock.may_advance() \
-                and not self._restarting:
+                and not self._restarting and self._first_answers_in(time.monotonic()):
             self._advance()

@@ -32,11 +32,12 @@ def figures(topology: Any, source: str) -> dict[str, Any]:
     return {
         "file": source, "name": topology.name, "ok": True,
         "duration_s": topology.duration_s, "rate_hz": topology.rate_hz,
-        "leader": {"name": leader.name, "slip": list(leader.slip),
+        "external": [r.name for r in topology.robots if r.driver.value == "external"],
+        "leader": {"name": leader.name, "slip": list(leader.slip), "driver": leader.driver.value,
                    "reference": leader.reference.profile.kind.value if leader.reference else None},
         "followers": [{"name": r.name, "hears": list(topology.in_neighbours(r.name)),
                        "pinned": topology.pinned(r.name), "offset_m": list(r.offset or ()),
-                       "hops": hops.get(r.name), "slip": list(r.slip)}
+                       "hops": hops.get(r.name), "slip": list(r.slip), "driver": r.driver.value}
                       for r in topology.followers],
         "edges": [list(e) for e in topology.edges], "undirected": undirected,
         "formations": ["initial"] + [name for name, _ in topology.formations],

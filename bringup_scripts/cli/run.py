@@ -39,6 +39,7 @@ def handle(args: argparse.Namespace) -> int:
         run_name=args.name, lockstep=args.lockstep, speed_given=args.speed is not None,
         executor=args.executor, intra_process=not args.no_intra_process,
         tap=not args.record_over_dds, wait_for_hosts=False, external_clock=args.external_clock,
+        system_time=args.system_time,
         robots=set(args.robots.split(",")) if args.robots else None,
         foxglove_port=args.foxglove, peers_timeout_s=args.peers_timeout,
         ready_timeout_s=(RunOptions.ready_timeout_s if args.ready_timeout is None
@@ -49,7 +50,9 @@ def handle(args: argparse.Namespace) -> int:
     finally:
         realtime.leave()  # the report and the exit need no real-time priority
     if not args.quiet:
-        print(f"swarm: {result.sim_time_s:.1f} s simulated in {result.wall_time_s:.1f} s wall, "
+        print(f"swarm: {result.sim_time_s:.1f} s "
+              f"{'on system time' if options.system_time else 'simulated'} in "
+              f"{result.wall_time_s:.1f} s wall, "
               f"{result.messages} messages"
               + (f" ({result.tapped} through host taps)" if result.tapped else "")
               + f" -> {result.bag_dir}"
@@ -97,6 +100,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                         "expected from other hosts, drivers or a replay")
     p.add_argument("--external-clock", action="store_true",
                    help="follow a /clock published elsewhere (another bringup, a replay)")
+    p.add_argument("--system-time", action="store_true",
+                   help="no /clock: every node on system time (use_sim_time false), stamps in "
+                        "system time, real time only; for drivers on hardware clocks")
     p.add_argument("--peers-timeout", type=non_negative_float, default=30.0, metavar="S",
                    help="with --robots and our own clock: wait up to S s for the other robots' "
                         "bringups to announce that they are ready (default 30)")

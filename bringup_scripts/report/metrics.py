@@ -24,6 +24,9 @@ LATE_START_S = 10.0  # "after 10 s" metrics
 OBSERVER_START_S = 2.0  # observer errors are judged after this
 FORMATION_BAND_M = 0.05  # settling band of formation errors
 OBSERVER_BAND = 0.03  # settling band of observer errors (m, m/s, rad/s)
+# a bag without /clock whose stamps start past this is on system time (swarm run --system-time):
+# its times are reported from its first message (no simulation is stamped three years in)
+SYSTEM_TIME_FROM_S = 1e8
 
 
 class ReportError(RuntimeError):
@@ -124,6 +127,39 @@ def remapped_topics(bag_dir: Path) -> dict[str, str]:
     return {f"/{r.name}/{key}": target for r in topology.robots for key, target in r.remaps}
 
 
+def system_time_origin(series: dict[str, np.ndarray], has_clock: bool) -> float | None:
+    """The first message's stamp [s] of a bag on system time (no /clock, stamps past
+    SYSTEM_TIME_FROM_S); None for a bag on simulated time."""
+    if has_clock or not series:
+        return None
+    first = min(float(s[0, 0]) for s in series.values() if len(s))
+    return first if first > SYSTEM_TIME_FROM_S else None
+
+
+def absent_robots(bag_dir: Path, series: dict[str, np.ndarray]) -> dict[str, str]:
+    """The robots of the run's topology (its copy in the bag) that took no part: robot -> why,
+    so that none is silently missing from the report."""
+    from bringup_scripts.bringup import topology_file
+    from bringup_scripts.bringup.options import TOPOLOGY_COPY
+    from formation_core.topology import Driver, TopologyError
+
+    copy = Path(bag_dir) / TOPOLOGY_COPY
+    try:
+        topology = topology_file.load(copy) if copy.is_file() else None
+    except TopologyError:
+        topology = None
+    out = {}
+    for r in topology.robots if topology is not None else ():
+        driven = r.driver is Driver.EXTERNAL
+        if topics.qualified(r.name, topics.ODOM) not in series:
+            out[r.name] = ("no odometry in the bag" + (f" (its driver never published "
+                                                        f"{r.topic(topics.ODOM)})" if driven else ""))
+        elif topics.qualified(r.name, topics.SLIP_ESTIMATE) not in series:
+            out[r.name] = ("its controllers never answered its odometry (no slip_estimate in "
+                           "the bag; the run's warnings say why)")
+    return out
+
+
 def robots_in(series: dict[str, np.ndarray]) -> list[str]:
     suffix = "/" + topics.ODOM
     return sorted(t[1:-len(suffix)] for t in series if t.endswith(suffix))
@@ -137,8 +173,19 @@ def compute(bag_dir: Path | str) -> dict[str, Any]:
     if not robots:
         raise ReportError(f"{bag_dir}: no /<robot>/odom topic in the bag")
     result: dict[str, Any] = {"bag": str(bag_dir), "robots": robots}
+    origin = system_time_origin(series, topics.CLOCK in bag_topics(bag_dir))
+    if origin is not None:  # (keys of a bag on system time only: sim bags' metrics unchanged)
+        result["clock"] = "system"
+        result["started_at_s"] = origin  # the first message's stamp [s]
+        for s in series.values():
+            s[:, 0] -= origin
     result["degraded"] = degradations(bag_dir)
     result["warnings"] = raised(bag_dir)  # every warning and error, degradations included
+    if origin is not None:
+        for entry in result["degraded"] + result["warnings"]:
+            for key in ("t_s", "until_s"):
+                if entry.get(key, 0.0) > SYSTEM_TIME_FROM_S:
+                    entry[key] -= origin
     result["lockstep_give_ups"] = [
         {"topic": d["topic"], "t_s": d["t_s"]} for d in result["degraded"]
         if d["name"] == topics.LOCKSTEP_STATUS and "topic" in d]
@@ -159,6 +206,9 @@ def compute(bag_dir: Path | str) -> dict[str, Any]:
             truth = metrics.resample(est[:, 0], true[:, 0], true[:, 1:3])
             rel = np.max(np.abs(est[:, 1:3] / truth - 1.0), axis=1)
             result["slip_settling_time_s"][robot] = metrics.settling_time(est[:, 0], rel, SLIP_BAND)
+    absent = absent_robots(bag_dir, series)
+    if absent:  # robot -> why it took no part (the key only when one did not)
+        result["absent"] = absent
     leader: str | None
     if leaders:
         leader = leaders[0]
@@ -276,7 +326,14 @@ def _observer_error(series: dict[str, np.ndarray], follower: str, lodom: np.ndar
 
 
 def format_text(result: dict[str, Any]) -> str:
-    lines = [f"bag: {result['bag']}  ({result['duration_s']:.1f} s simulated)"]
+    if result.get("clock") == "system":
+        import datetime as dt
+
+        began = dt.datetime.fromtimestamp(result["started_at_s"], dt.timezone.utc)
+        lines = [f"bag: {result['bag']}  ({result['duration_s']:.1f} s on system time, times "
+                 f"from its first message at {began:%Y-%m-%d %H:%M:%S} UTC)"]
+    else:
+        lines = [f"bag: {result['bag']}  ({result['duration_s']:.1f} s simulated)"]
     if "leader" in result:
         lines.append(
             f"leader {result['leader']}: tracking RMSE {result['leader_rmse_m']:.4f} m"
@@ -305,6 +362,8 @@ def format_text(result: dict[str, Any]) -> str:
             tfe = result["total_formation_error"]
             lines.append(f"  E(t): mean {tfe['mean']:.3f}, max {tfe['max']:.3f}, "
                          f"final {tfe['final']:.3f}")
+    for robot, why in result.get("absent", {}).items():
+        lines.append(f"robot {robot} took no part: {why}")
     for robot, est in result["slip_estimate"].items():
         true = result["slip_true"].get(robot)
         settle = result["slip_settling_time_s"].get(robot)
@@ -312,7 +371,9 @@ def format_text(result: dict[str, Any]) -> str:
             f"slip {robot}: estimate left {est['left']:.3f} right {est['right']:.3f}"
             + (f" (true {true['left']:.3f} / {true['right']:.3f})" if true else "")
             + (f", within {SLIP_BAND:.0%} from t = {settle:.1f} s" if settle is not None
-               else ", not settled within 2%")
+               else ", not settled within 2%" if true else
+               "; no true slip was recorded (an external driver's robot): nothing to judge "
+               "the estimate against")
         )
     for d in result.get("degraded", []):
         lines.append(f"degraded at t = {d['t_s']:.2f} s: {d['message'].removeprefix('swarm: ')}")
