@@ -164,8 +164,9 @@ class ExternalDrivers:
                     raise DriverError(
                         f"robot {w.robot} (driver: external): {w.odom} has a publisher but not "
                         f"one message came in {w.timeout_s:g} s after the clock started"
-                        + (" (a driver on system time publishes without a clock: is it stuck?)"
-                           if self.system_time else
+                        + (" (the swarm is on system time and publishes no /clock: a driver "
+                           "with use_sim_time:=true waits for one for ever; run it with "
+                           "use_sim_time:=false)" if self.system_time else
                            " (a driver on use_sim_time publishes once it hears /clock: does it, "
                            "on this ROS_DOMAIN_ID? a driver stepped by its commands must publish "
                            "its pose once before the first command)"))

@@ -84,6 +84,8 @@ def one_run(path: Path, kind: str, out: Path, name: str, domain: int, args: argp
            str(args.duration), "--out", str(out), "--name", name, "--json", "--quiet"]
     if args.lockstep:
         cmd.append("--lockstep")
+    if args.system_time:
+        cmd.append("--system-time")
     started = time.monotonic()
     try:
         run = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True,
@@ -102,13 +104,18 @@ def one_run(path: Path, kind: str, out: Path, name: str, domain: int, args: argp
            "error": stderr.strip().splitlines()[-1] if code and stderr.strip() else ""}
     if code == 0:
         m = json.loads(stdout)
-        est = m["slip_estimate"].get(ROBOT, {})
+        est = m["slip_estimate"].get(ROBOT)
         row.update(formation=m["formation_rmse_after_10s_m"],
                    f2=m["follower_rmse_after_10s_m"].get(ROBOT),
-                   slip_error=max(abs(est.get("left", 0) - SLIP[0]),
-                                  abs(est.get("right", 0) - SLIP[1])),
+                   absent=m.get("absent", {}).get(ROBOT),
+                   slip_error=None if est is None else max(abs(est["left"] - SLIP[0]),
+                                                           abs(est["right"] - SLIP[1])),
                    digest=robot_digest(out / name, [r.name for r in topo.robots]))
     return row
+
+
+def _m(value: float | None, unit: str = " m") -> str:
+    return "none" if value is None else f"{value:.4f}{unit}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -117,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
                    required=True)
     p.add_argument("--runs", type=int, default=10)
     p.add_argument("--lockstep", action="store_true")
+    p.add_argument("--system-time", action="store_true", help="the swarm on system time")
     p.add_argument("--duration", type=float, default=20.0)
     p.add_argument("--timeout", type=float, default=240.0, help="wall seconds a run may take")
     p.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "150")))
@@ -134,20 +142,24 @@ def main(argv: list[str] | None = None) -> int:
         if row["code"] == 0:
             first = first or row["digest"]
             print(f"run {k + 1}: ok in {row['wall_s']:.0f} s, formation RMSE after 10 s "
-                  f"{row['formation']:.4f} m (f2 {row['f2']:.4f} m), f2 slip error "
-                  f"{row['slip_error']:.4f}, robot topics "
-                  f"{'identical' if row['digest'] == first else 'DIFFER'} ({row['digest']})",
-                  flush=True)
+                  f"{_m(row['formation'])} (f2 {_m(row['f2'])}), f2 slip error "
+                  f"{_m(row['slip_error'], '')}, robot topics "
+                  f"{'identical' if row['digest'] == first else 'DIFFER'} ({row['digest']})"
+                  + (f"; f2 took no part: {row['absent']}" if row["absent"] else ""), flush=True)
         else:
             print(f"run {k + 1}: FAILED (exit {row['code']}): {row['error']}", flush=True)
     done = [r for r in rows if r["code"] == 0]
+    took_part = [r for r in done if r["f2"] is not None and r["slip_error"] is not None]
     same = sum(r["digest"] == first for r in done)
-    print(f"{args.kind}{' lockstep' if args.lockstep else ' real time'}: {len(done)} of "
-          f"{len(rows)} runs completed, {same} of {len(done)} with identical robot topics"
-          + (f", formation after 10 s {min(r['formation'] for r in done):.4f}-"
-             f"{max(r['formation'] for r in done):.4f} m, f2 slip error <= "
-             f"{max(r['slip_error'] for r in done):.4f}" if done else "") + f" (bags: {out})")
-    return 0 if len(done) == len(rows) else 1
+    clock = " lockstep" if args.lockstep else " system time" if args.system_time else " real time"
+    print(f"{args.kind}{clock}: {len(done)} of {len(rows)} runs completed, {same} of {len(done)} "
+          f"with identical robot topics, f2 took part in {len(took_part)}"
+          + (f", formation after 10 s {min(r['formation'] for r in took_part):.4f}-"
+             f"{max(r['formation'] for r in took_part):.4f} m (f2 "
+             f"{min(r['f2'] for r in took_part):.4f}-{max(r['f2'] for r in took_part):.4f} m), "
+             f"f2 slip error <= {max(r['slip_error'] for r in took_part):.4f}"
+             if took_part else "") + f" (bags: {out})")
+    return 0 if len(took_part) == len(rows) else 1
 
 
 if __name__ == "__main__":
