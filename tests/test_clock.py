@@ -90,8 +90,11 @@ def test_an_external_robot_is_waited_for_only_from_its_first_answer() -> None:
     b.heard("/f1/slip_estimate", _answer(0))
     assert b.answered(0)  # f2's driver has said nothing: t = 0 is not waited for on its account
     assert b.first_answers_due(0) == ([], ["/f2/slip_estimate"])
+    assert not b.first_answers_in(0, 0.1, odometry_s=0.25, answer_s=2.0)  # its grace runs
+    assert b.first_answers_in(0, 0.3, odometry_s=0.25, answer_s=2.0)  # no odometry came in it
     b.driver_heard("/f2/odom", 20_000_000)  # a sim-time timer's first odometry, one period late
     assert b.first_answers_due(20_000_000) == (["/f2/slip_estimate"], [])
+    assert not b.first_answers_in(20_000_000, 0.3, odometry_s=0.25, answer_s=2.0)  # its answer
     b.heard("/f1/slip_estimate", _answer(20_000_000))
     b.heard("/f2/slip_estimate", _answer(20_000_000))
     assert b.provisional == [] and b.answered(20_000_000)

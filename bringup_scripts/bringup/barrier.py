@@ -101,6 +101,16 @@ class Barrier:
             (due if self._odometry_ns[odom] >= now_ns else quiet).append(t)
         return due, quiet
 
+    def first_answers_in(self, now_ns: int, waited_s: float, odometry_s: float,
+                         answer_s: float) -> bool:
+        """Whether the provisional robots let the clock move on from tick ``now_ns``, the tick
+        having gone out ``waited_s`` ago: one whose driver sent the tick's odometry is waited for
+        ``answer_s``, one whose driver sent none ``odometry_s``."""
+        if not self._provisional:
+            return True
+        due, quiet = self.first_answers_due(now_ns)
+        return waited_s > (answer_s if due else odometry_s if quiet else 0.0)
+
     def heard(self, topic: str, data: bytes) -> bool:
         """Note an answer; True when ``topic`` is one of the controllers' answer topics."""
         if topic in self._provisional:  # its first answer: from now on it is waited for

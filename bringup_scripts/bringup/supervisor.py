@@ -61,9 +61,7 @@ DRAIN_MAX_S = 3.0
 CHECK_PERIOD_S = 0.02  # wall time between checks of the hosts and drivers while the clock runs
 LOCKSTEP_TIMEOUT_S = 2.0  # wall time a robot may take to answer one tick before it is given up
 FIRST_ANSWER_TIMEOUT_S = 30.0  # ... and, from the clock's start, to give its first answer
-# lockstep, an external robot that has not answered yet (barrier.py): wall time a tick waits for
-# its driver's odometry of the tick (a driver stepped by /clock sends it within milliseconds)
-FIRST_ODOMETRY_S = 0.25
+FIRST_ODOMETRY_S = 0.25  # lockstep: a tick waits this long for a silent driver's odometry
 DRIVER_SETTLE_S = 1.0  # wall time between the drivers' last match and the first tick
 EXTERNAL_IDLE_S = 5.0  # an external /clock silent this long (wall time) ends the run
 EXTERNAL_START_S = 60.0  # ... and one that never starts
@@ -132,6 +130,7 @@ class _Supervisor:
         self.stop = threading.Event()
         self.now_ns = 0  # simulated time: our clock's, or the last external /clock
         self.clock_seen = False
+        self._last_clock_ns = 0  # the latest external /clock
         self._clock_started_wall = 0.0
         self._last_clock_wall = 0.0
         self.clock: Any = None
@@ -439,15 +438,20 @@ class _Supervisor:
         self.now_ns = self.clock.now_ns
         self._tick_wall = time.monotonic()
 
+    def _clock_now_ns(self) -> int | None:
+        """The swarm's clock now, which external drivers' stamps must be near: system time, our
+        /clock, or the latest external /clock (None before one came: nothing to judge by)."""
+        if self.options.system_time:
+            return time.time_ns()
+        if self.clock is None:
+            return self._last_clock_ns if self.clock_seen else None
+        return self.now_ns
+
     def _first_answers_in(self, now_wall: float) -> bool:
         """Lockstep: whether the external robots that have not answered yet let the clock move
-        on from this tick (see barrier.py): one whose driver sent the tick's odometry is waited
-        for (at most LOCKSTEP_TIMEOUT_S), one whose driver sent none FIRST_ODOMETRY_S."""
-        if not self.barrier.provisional:
-            return True
-        due, quiet = self.barrier.first_answers_due(self.now_ns)
-        waited = now_wall - self._tick_wall
-        return waited > (LOCKSTEP_TIMEOUT_S if due else FIRST_ODOMETRY_S if quiet else 0.0)
+        on from this tick (:meth:`Barrier.first_answers_in`)."""
+        return self.barrier.first_answers_in(self.now_ns, now_wall - self._tick_wall,
+                                             FIRST_ODOMETRY_S, LOCKSTEP_TIMEOUT_S)
 
     def _switched(self, next_ns: int) -> bool:
         """Lockstep ``--formation``: whether every switch due by the tick ``next_ns`` has been
@@ -685,8 +689,7 @@ class _Supervisor:
             elif options.lockstep and self.barrier.answered(self.now_ns) and \
                     self.clock.may_advance() and not self._restarting and \
                     self._first_answers_in(now):
-                # the speed cap held it back, the run just started, a restart, or an external
-                # driver that has not answered yet sent no odometry of this tick in time
+                # the speed cap, the run's start, a restart, or a silent driver's grace ended
                 self._advance()
                 last_progress_wall = now  # progress too: a paced run is not a silent one
             elif options.lockstep and self.barrier.rejoining and \
@@ -764,6 +767,7 @@ class _Supervisor:
             stamp = convert.raw_stamp_ns(data) if topic == topics.CLOCK else None
             if stamp is not None:
                 self.now_ns = max(self.now_ns, stamp)
+                self._last_clock_ns = stamp  # a replay's --loop goes back in time
                 self._last_clock_wall = time.monotonic()
                 if not self.clock_seen:
                     self.clock_seen = True
@@ -781,8 +785,7 @@ class _Supervisor:
                 self.barrier.driver_heard(topic, stamp)
             from rclpy.serialization import deserialize_message
 
-            self.drivers.heard(topic, deserialize_message(data, Odometry),
-                               time.time_ns() if self.options.system_time else self.now_ns)
+            self.drivers.heard(topic, deserialize_message(data, Odometry), self._clock_now_ns())
         for hook in self.hooks:
             hook(topic, data)
         # lockstep: the answer that completes a tick releases the next one at once
