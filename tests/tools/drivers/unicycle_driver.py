@@ -19,11 +19,13 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 
 import rclpy
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
+from rclpy.exceptions import InvalidNamespaceException, InvalidTopicNameException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -134,8 +136,14 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     if not all(s > 0 and math.isfinite(s) for s in (*a.slip, a.rate, a.wheel_radius, a.half_track)):
         p.error("--slip, --rate, --wheel-radius and --half-track must be finite and > 0")
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", a.ns):
+        p.error(f"--ns {a.ns!r}: a robot name is letters, digits and '_', not starting with a digit")
     rclpy.init()
-    node = UnicycleDriver(a)
+    try:
+        node = UnicycleDriver(a)
+    except (InvalidNamespaceException, InvalidTopicNameException) as exc:
+        rclpy.try_shutdown()
+        p.error(str(exc).splitlines()[0])
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
