@@ -44,6 +44,7 @@ class UnicycleDriver(Node):
         self.kind, self.slip, self.r, self.b = a.kind, a.slip, a.wheel_radius, a.half_track
         self.pose = [a.x, a.y, math.radians(a.theta_deg)]
         self.wheels = (0.0, 0.0)  # rad/s, as last commanded
+        self.twist = (0.0, 0.0)  # (v [m/s], omega [rad/s]) over the last interval
         self.period_ns = round(1e9 / a.rate)
         self.t_ns: int | None = None  # time of self.pose
         self.sent_ns = -1  # stamp of the last odometry
@@ -115,7 +116,7 @@ class UnicycleDriver(Node):
         p, q = msg.pose.pose.position, msg.pose.pose.orientation
         p.x, p.y, q.z, q.w = self.pose[0], self.pose[1], math.sin(self.pose[2] / 2), \
             math.cos(self.pose[2] / 2)
-        msg.twist.twist.linear.x, msg.twist.twist.angular.z = getattr(self, "twist", (0.0, 0.0))
+        msg.twist.twist.linear.x, msg.twist.twist.angular.z = self.twist
         self.pub.publish(msg)
 
 
