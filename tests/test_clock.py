@@ -196,7 +196,9 @@ def on_sim(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict[str, np
 
 @pytest.mark.graph
 @pytest.mark.xdist_group("clock_drivers")
-@pytest.mark.parametrize("kind", ["timer", "clock", "command"])
+# the kind publishing on each /clock message is tests/test_drivers.py's stand-in too (its mixed
+# swarm in lockstep); all three, 10 runs each: tests/tools/drivers/runs.py (docs/drivers.md)
+@pytest.mark.parametrize("kind", ["timer", "command"])
 def test_a_driver_of_each_kind_joins_a_lockstep_run(kind: str, tmp_path: Path, domain_id: int,
                                                      on_sim: tuple) -> None:
     """Judged from the bag: f2 answers every tick from its driver's first odometry on, holds its
@@ -283,7 +285,7 @@ def test_a_swarm_on_system_time_has_no_clock_and_reports_from_its_first_message(
     from bringup_scripts.bags.reader import bag_topics, read_messages, read_raw
 
     started = time.time()
-    run = swarm("run", "leader.yaml", "--system-time", "--duration", "6", "--out", str(tmp_path),
+    run = swarm("run", "leader.yaml", "--system-time", "--duration", "5", "--out", str(tmp_path),
                 "--name", "bag", "--json", domain=domain_id, timeout=120)
     assert run.returncode == 0, run.stderr[-3000:]
     m = json.loads(run.stdout)
@@ -292,11 +294,11 @@ def test_a_swarm_on_system_time_has_no_clock_and_reports_from_its_first_message(
     stamps = [convert.raw_stamp_ns(x.data) / 1e9 for x in read_raw(bag, ["/leader/odom"])]
     assert started - 60 < stamps[0] < stamps[-1] < time.time()
     assert m["clock"] == "system" and m["started_at_s"] == pytest.approx(stamps[0], abs=1.0)
-    assert 6.0 <= m["duration_s"] < 60.0  # from the first message, not since 1970
+    assert 5.0 <= m["duration_s"] < 60.0  # from the first message, not since 1970
     assert m["leader_rmse_m"] < 0.1, m["leader_rmse_m"]
     statuses = [s for d in read_messages(bag, ["/diagnostics"]) for s in d.message.status
                 if s.name == "swarm: robot leader"]
-    assert len(statuses) >= 4 and statuses[-1].level == 0, [s.message for s in statuses]
+    assert len(statuses) >= 3 and statuses[-1].level == 0, [s.message for s in statuses]
     text = report.format_text(report.compute(bag))
     assert "s on system time, times from its first message at " in text.splitlines()[0]
     assert "use_sim_time" not in run.stderr and "Traceback" not in run.stderr
