@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from bringup_scripts.bringup.progress import ERROR, OK
 from formation_core.topology import Role, Topology
 from swarm_ros import topics
 from swarm_ros.intruders import POLL_PERIOD_S, PublisherWatch
@@ -44,10 +45,11 @@ def watched_inputs(topology: Topology, robots: set[str] | None = None) -> dict[s
 
 class IntruderReport:
     """Polls the graph for the swarm's inputs every :data:`POLL_PERIOD_S` and hands each change
-    to ``say(robots, text, values, began)``."""
+    to ``say(INTRUDER_STATUS, robots, text, values, level)``: an ERROR when an intrusion begins,
+    OK when it ends (the supervisor's ``_degrade``)."""
 
     def __init__(self, topology: Topology, robots: set[str] | None,
-                 say: Callable[[str, str, dict[str, str], bool], None]) -> None:
+                 say: Callable[[str, str, str, dict[str, str], int], None]) -> None:
         self.inputs = watched_inputs(topology, robots)
         self.watch = PublisherWatch(self.inputs)
         self._say = say
@@ -66,6 +68,6 @@ class IntruderReport:
                         "gone)")
             else:
                 text = f"swarm: {change.describe()}: {who} back"
-            self._say(",".join(held), text, {"topic": change.topic,
-                                             "intruders": ",".join(change.intruders)},
-                      bool(change.intruders))
+            self._say(INTRUDER_STATUS, ",".join(held), text,
+                      {"topic": change.topic, "intruders": ",".join(change.intruders)},
+                      ERROR if change.intruders else OK)

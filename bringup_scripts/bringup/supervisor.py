@@ -28,12 +28,12 @@ from pathlib import Path
 from typing import Any
 
 from bringup_scripts.bags.writer import BagWriter
-from bringup_scripts.bringup.intruders import INTRUDER_STATUS, IntruderReport
 from bringup_scripts.bringup import formation, plan, topology_file
 from bringup_scripts.bringup.barrier import Barrier, has_estimate
 from bringup_scripts.bringup.check import outside_measured_region
 from bringup_scripts.bringup.drivers import DriverError, ExternalDrivers
 from bringup_scripts.bringup.handshake import Bringups
+from bringup_scripts.bringup.intruders import IntruderReport
 from bringup_scripts.bringup.options import (
     TOPOLOGY_COPY,
     RunError,
@@ -42,13 +42,8 @@ from bringup_scripts.bringup.options import (
     RunResult,
     validate,
 )
-from bringup_scripts.bringup.processes import (
-    Host,
-    TappedExecutor,
-    TeardownWatchdog,
-    stacks_on_sigusr1,
-)
-from bringup_scripts.bringup.progress import ERROR, OK, WARN, Progress, diagnostic
+from bringup_scripts.bringup.processes import Host, TappedExecutor, TeardownWatchdog, stacks_on_sigusr1
+from bringup_scripts.bringup.progress import OK, WARN, Progress, diagnostic
 from formation_core.topology import Topology
 from swarm_ros import convert, dds, qos, shm, topics
 
@@ -62,6 +57,7 @@ DRAIN_MAX_S = 3.0
 CHECK_PERIOD_S = 0.02  # wall time between checks of the hosts and drivers while the clock runs
 LOCKSTEP_TIMEOUT_S = 2.0  # wall time a robot may take to answer one tick before it is given up
 FIRST_ANSWER_TIMEOUT_S = 30.0  # ... and, from the clock's start, to give its first answer
+FIRST_ODOMETRY_S = 0.25  # lockstep: a tick waits this long for a silent driver's odometry
 DRIVER_SETTLE_S = 1.0  # wall time between the drivers' last match and the first tick
 EXTERNAL_IDLE_S = 5.0  # an external /clock silent this long (wall time) ends the run
 EXTERNAL_START_S = 60.0  # ... and one that never starts
@@ -103,8 +99,10 @@ class _Supervisor:
         # subscribe to every topic of the swarm from the start (also those of robots hosted
         # elsewhere), but wait only for ours (and for the clock only when it is ours)
         self.expected = plan.recorded_topics(topology)
+        if options.system_time:  # no /clock at all
+            self.expected.pop(topics.CLOCK, None)
         self.optional = set(self.expected) - set(plan.recorded_topics(
-            topology, self.robots, with_clock=not options.external_clock))
+            topology, self.robots, with_clock=not (options.external_clock or options.system_time)))
         hosted = [r.name for r in topology.robots if self.robots is None or r.name in self.robots]
         # lockstep waits for every controller of the swarm, also those hosted by other bringups
         # (a swarm spread over hosts runs in lockstep on the clock's host); one that does not
@@ -114,15 +112,22 @@ class _Supervisor:
                                 for r in topology.robots]
                                + [topics.qualified(name, topics.SAFETY)
                                   for name in plan.filtered_robots(topology)],
-                               options.ready_timeout_s)
+                               options.ready_timeout_s,
+                               provisional={topics.qualified(robot, topics.SLIP_ESTIMATE): odom
+                                            for odom, (robot, _) in
+                                            plan.external_topics(topology).items()})
+        self._tick_wall = 0.0  # lockstep: wall time the current tick went out
         self.progress = Progress(topology, hosted)
         wall_rate = 0.0 if options.lockstep or options.external_clock else \
             topology.rate_hz * options.speed
-        self.drivers = ExternalDrivers(topology, self.robots, wall_rate, _warn)  # warnings only
-        self.intruders = IntruderReport(topology, self.robots, self._intrusion)
+        self.drivers = ExternalDrivers(topology, self.robots, wall_rate, _warn,
+                                       system_time=options.system_time)
+        self.start_ns = 0  # on system time: the system time the run started at
+        self.intruders = IntruderReport(topology, self.robots, self._degrade)
         self.stop = threading.Event()
         self.now_ns = 0  # simulated time: our clock's, or the last external /clock
         self.clock_seen = False
+        self._last_clock_ns = 0  # the latest external /clock
         self._clock_started_wall = 0.0
         self._last_clock_wall = 0.0
         self.clock: Any = None
@@ -179,7 +184,7 @@ class _Supervisor:
                        signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
             executor = (EventsExecutor(context=context) if options.executor == "events"
                         else SingleThreadedExecutor(context=context))
-            if not options.external_clock:
+            if not (options.external_clock or options.system_time):
                 # One /clock tick per control period: the plants publish odometry on the tick and
                 # the controllers answer before the next one, so commands apply with no delay.
                 step_ns = convert.period_ns(self.topology.rate_hz)
@@ -188,7 +193,8 @@ class _Supervisor:
                 self.clock = SimClock(step_ns, pace, lockstep=options.lockstep, qos=qos.DEFAULT,
                                       context=context)
                 nodes.append(self.clock)
-            recorder = Recorder(writer, self.expected, log_time_ns=lambda: self.now_ns,
+            recorder = Recorder(writer, self.expected, log_time_ns=(
+                                    time.time_ns if options.system_time else lambda: self.now_ns),
                                 on_message=self._on_message, context=context)
             nodes.append(recorder)
             self._recorder = recorder
@@ -217,6 +223,7 @@ class _Supervisor:
             _say(options, f"swarm: {self.topology.name}: {len(self.launches)} nodes in "
                           f"{len(hosts)} process(es), recording to {self.bag_dir}"
                           + (" (external clock)" if options.external_clock else "")
+                          + (" (on system time)" if options.system_time else "")
                           + (" (lockstep)" if options.lockstep else ""))
             self._wait_ready(executor, hosts, recorder)
             self._wait_for_other_bringups(executor, hosts, recorder)
@@ -226,6 +233,11 @@ class _Supervisor:
                 self._settle_drivers(executor)
             if self.clock is not None:
                 self.clock.start()
+                self._tick_wall = time.monotonic()
+            elif options.system_time:
+                self.start_ns = time.time_ns()
+                _say(options, f"swarm: ready, running on system time from "
+                              f"{self.start_ns / convert.NS_PER_S:.3f} s")
             else:
                 _say(options, "swarm: ready, waiting for the external /clock")
             self.drivers.clock_started()
@@ -326,6 +338,8 @@ class _Supervisor:
             base.append("--no-intra-process")
         if options.external_clock:
             base.append("--external-clock")
+        if options.system_time:
+            base.append("--system-time")
         hosted = [r.name for r in self.topology.robots
                   if self.robots is None or r.name in self.robots]
         mine = [] if self.robots is None else ["--robots", ",".join(hosted)]
@@ -419,6 +433,22 @@ class _Supervisor:
             return  # _loop advances once they are READY
         self.clock.advance()
         self.now_ns = self.clock.now_ns
+        self._tick_wall = time.monotonic()
+
+    def _clock_now_ns(self) -> int | None:
+        """The swarm's clock now, which external drivers' stamps must be near: system time, our
+        /clock, or the latest external /clock (None before one came: nothing to judge by)."""
+        if self.options.system_time:
+            return time.time_ns()
+        if self.clock is None:
+            return self._last_clock_ns if self.clock_seen else None
+        return self.now_ns
+
+    def _first_answers_in(self, now_wall: float) -> bool:
+        """Lockstep: whether the external robots that have not answered yet let the clock move
+        on from this tick (:meth:`Barrier.first_answers_in`)."""
+        return self.barrier.first_answers_in(self.now_ns, now_wall - self._tick_wall,
+                                             FIRST_ODOMETRY_S, LOCKSTEP_TIMEOUT_S)
 
     def _switched(self, next_ns: int) -> bool:
         """Lockstep ``--formation``: whether every switch due by the tick ``next_ns`` has been
@@ -640,20 +670,24 @@ class _Supervisor:
         options = self.options
         started = time.monotonic()
         next_report = started + 1.0
-        if self.clock is None:
+        if self.clock is None and not options.system_time:
             next_report = math.inf
         last_progress_wall = last_tick_wall = next_check = started
         last_tick_ns = self.now_ns
         self._hosts = hosts
         while self.now_ns < self.duration_ns and not self.stop.is_set():
+            if options.system_time:
+                self.now_ns = min(time.time_ns() - self.start_ns, self.duration_ns)
             before = self.now_ns
             executor.spin_once(timeout_sec=0.01 if options.lockstep else 0.05)
             now = time.monotonic()
             if self.now_ns != before:
                 last_progress_wall = now
             elif options.lockstep and self.barrier.answered(self.now_ns) and \
-                    self.clock.may_advance() and not self._restarting:
-                self._advance()  # the speed cap held it back, the run just started, or a restart
+                    self.clock.may_advance() and not self._restarting and \
+                    self._first_answers_in(now):
+                # the speed cap, the run's start, a restart, or a silent driver's grace ended
+                self._advance()
                 last_progress_wall = now  # progress too: a paced run is not a silent one
             elif options.lockstep and self.barrier.rejoining and \
                     now - last_progress_wall > REJOIN_TICK_S and not self._restarting and \
@@ -711,28 +745,29 @@ class _Supervisor:
                               f"   real-time factor {rtf:4.2f}   {recorder.received} msgs"
                               f"{self.progress.describe()}")
 
-    def _degrade(self, name: str, robot: str, text: str, values: dict[str, str],
-                 level: int = WARN) -> None:
-        """Say what degraded (whatever ``--quiet`` says), keep it for the run's result, and write
-        it into the bag on /diagnostics (a WARN unless ``level``) at the current simulated time."""
+    def _degrade(self, name: str, robot: str, text: str, values: dict[str, str], level: int = WARN
+                 ) -> None:
+        """Say what degraded (whatever ``--quiet`` says; an OK ``level``: what ended), keep it for
+        the run's result, and write it into the bag on /diagnostics at the current time."""
         _warn(text)
         if level > OK:
             self.degraded.append(text)
         if self._recorder is not None:
+            stamp = self.now_ns + self.start_ns
             self._recorder.record_own(topics.DIAGNOSTICS, topics.DIAGNOSTICS_TYPE,
-                                      diagnostic(name, robot, text, self.now_ns, values, level))
-
-    def _intrusion(self, robots: str, text: str, values: dict[str, str], began: bool) -> None:
-        """An unexpected publisher on an input (an ERROR), or its end (OK: said, not degraded)."""
-        self._degrade(INTRUDER_STATUS, robots, text, values, ERROR if began else OK)
+                                      diagnostic(name, robot, text, stamp, values, level))
 
     # -- message hook (the recorder's hot path) --------------------------------------------------
 
     def _on_message(self, topic: str, data: bytes) -> None:
-        if self.clock is None:
+        if self.options.system_time:
+            if self.start_ns and self.now_ns < self.duration_ns:  # the run's time, until its end
+                self.now_ns = min(time.time_ns() - self.start_ns, self.duration_ns)
+        elif self.clock is None:
             stamp = convert.raw_stamp_ns(data) if topic == topics.CLOCK else None
             if stamp is not None:
                 self.now_ns = max(self.now_ns, stamp)
+                self._last_clock_ns = stamp  # a replay's --loop goes back in time
                 self._last_clock_wall = time.monotonic()
                 if not self.clock_seen:
                     self.clock_seen = True
@@ -744,14 +779,18 @@ class _Supervisor:
             self._last_slip[topic] = data
         if topic in self.drivers.watches:
             from nav_msgs.msg import Odometry
+
+            stamp = convert.raw_stamp_ns(data)
+            if stamp is not None:
+                self.barrier.driver_heard(topic, stamp)
             from rclpy.serialization import deserialize_message
 
-            self.drivers.heard(topic, deserialize_message(data, Odometry))
+            self.drivers.heard(topic, deserialize_message(data, Odometry), self._clock_now_ns())
         for hook in self.hooks:
             hook(topic, data)
         # lockstep: the answer that completes a tick releases the next one at once
         if self.barrier.heard(topic, data) and self.options.lockstep \
                 and self.now_ns < self.duration_ns and not self.stop.is_set() \
                 and self.barrier.answered(self.now_ns) and self.clock.may_advance() \
-                and not self._restarting:
+                and not self._restarting and self._first_answers_in(time.monotonic()):
             self._advance()
