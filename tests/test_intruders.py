@@ -91,7 +91,8 @@ def test_an_intruder_on_a_plants_commands_is_named_and_the_robot_holds_still(
     assert entries[0]["intruders"] == "/intruder" and entries[0]["robot"] == "f2"
     began = entries[0]["t_s"]
     odom = SwarmBag(bag).series["/f2/odom"]  # t, x, y, theta, v, omega
-    held = odom[(odom[:, 0] > began + 0.5) & (odom[:, 0] < began + 3.0)]
+    # the plant polls the graph on its own, every 0.5 s of wall time (1 s of this run's time)
+    held = odom[(odom[:, 0] > began + 1.5) & (odom[:, 0] < began + 4.0)]
     assert len(held) > 50 and np.max(np.abs(held[:, 4])) < 1e-9  # the plant obeyed no one
     later = odom[odom[:, 0] > began + 8.0]
     assert len(later) > 50 and np.max(np.abs(later[:, 4])) > 0.05  # and moves again after
