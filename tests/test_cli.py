@@ -62,7 +62,7 @@ LEAVES = list(_leaves(cli.build_parser()))
 def test_every_command_is_walked() -> None:
     names = {" ".join(path) for path, _ in LEAVES}
     assert {"run", "check", "bench scale", "bench lockstep", "replay", "tables"} <= names
-    assert len(names) == 16
+    assert len(names) == 17
 
 
 @pytest.mark.parametrize("path,parser", LEAVES, ids=[" ".join(p) for p, _ in LEAVES])
@@ -85,7 +85,9 @@ def test_every_flag_of_every_command_leaves_the_positionals_alone(
     for flag in flags:
         args = parse(*path, *required, flag, *[f"positional{k}" for k in range(len(positionals))])
         got = [getattr(args, a.dest) for a in positionals]
-        assert got == [f"positional{k}" for k in range(len(positionals))], (path, flag, got)
+        expected = [[f"positional{k}"] if a.nargs in ("*", "+") else f"positional{k}"
+                    for k, a in enumerate(positionals)]  # a list positional: its one word
+        assert got == expected, (path, flag, got)
 
 
 @pytest.mark.parametrize("argv,port", [

@@ -88,29 +88,20 @@ class ExternalDrivers:
         return waiting
 
     def _graph_problem(self, node: Any, w: _Watch) -> str | None:
-        from rclpy.qos import ReliabilityPolicy
-
         pubs = node.get_publishers_info_by_topic(w.odom)
         if not pubs:
             return (f"no publisher of {w.odom} ({topics.ODOM_TYPE}): start its driver, or point "
                     f"topics.odom of the topology at the driver's odometry")
-        for info in pubs:
-            if info.topic_type != topics.ODOM_TYPE:
-                return f"!{w.odom} is published as {info.topic_type}, the contract needs {topics.ODOM_TYPE}"
-            if info.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
-                return (f"!{w.odom} is published best effort by {info.node_name}: the contract needs "
-                        f"RELIABLE odometry (the controllers and the recorder subscribe reliably)")
+        problem = odometry_publisher_problem(pubs, w.odom)
+        if problem is not None:
+            return "!" + problem
         subs = [i for i in node.get_subscriptions_info_by_topic(w.cmd_vel)
                 if i.node_name != node.get_name()]
         if not subs:
             return (f"nothing subscribes {w.cmd_vel}: start its driver, or point topics.cmd_vel of "
                     f"the topology at the driver's command input")
-        for info in subs:
-            if info.topic_type != w.cmd_type:
-                other = "twist_stamped" if info.topic_type.endswith("TwistStamped") else "twist"
-                return (f"!its driver subscribes {w.cmd_vel} as {info.topic_type} but the topology "
-                        f"sends {w.cmd_type}: set cmd_vel_type: {other}")
-        return None
+        problem = command_subscriber_problem(subs, w.cmd_vel, w.cmd_type)
+        return None if problem is None else "!" + problem
 
     # -- once the clock runs ---------------------------------------------------------------------
 
@@ -127,15 +118,8 @@ class ExternalDrivers:
             w.first_s = w.window_start_s = now_s
         w.count += 1
         w.window_count += 1
-        p, q, tw = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
-        values = (p.x, p.y, q.z, q.w, tw.linear.x, tw.angular.z)
-        if not all(math.isfinite(v) for v in values):
-            self._warn_once(w, "finite", f"robot {w.robot}: non-finite odometry on {w.odom} "
-                                         f"(the controllers stop the robot on it)")
-        if msg.header.frame_id != WORLD_FRAME:
-            self._warn_once(w, "frame", f"robot {w.robot}: {w.odom} has frame_id "
-                                        f"{msg.header.frame_id!r}, the swarm's world frame is "
-                                        f"{WORLD_FRAME!r}: poses of different robots must share it")
+        for key, problem in odometry_message_problems(msg, w.odom).items():
+            self._warn_once(w, key, f"robot {w.robot}: {problem}")
 
     def check_running(self, now_s: float | None = None) -> None:
         """Raise :class:`DriverError` for a driver that never sent odometry; warn (once) for one
@@ -164,3 +148,54 @@ class ExternalDrivers:
         if key not in w.warned:
             w.warned.add(key)
             self._say(f"swarm: warning: {text}")
+
+
+# -- the checks themselves, on what the graph and a message show (also swarm driver-check's) ----
+
+
+def odometry_publisher_problem(publishers: list[Any], topic: str) -> str | None:
+    """What breaks the contract in the publishers of an odometry ``topic`` (rclpy's
+    ``TopicEndpointInfo`` list, non-empty), in one line; None if nothing does."""
+    return odometry_type_problem(publishers, topic) or odometry_qos_problem(publishers, topic)
+
+
+def odometry_type_problem(publishers: list[Any], topic: str) -> str | None:
+    for info in publishers:
+        if info.topic_type != topics.ODOM_TYPE:
+            return f"{topic} is published as {info.topic_type}, the contract needs {topics.ODOM_TYPE}"
+    return None
+
+
+def odometry_qos_problem(publishers: list[Any], topic: str) -> str | None:
+    from rclpy.qos import ReliabilityPolicy
+
+    for info in publishers:
+        if info.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
+            return (f"{topic} is published best effort by {info.node_name}: the contract needs "
+                    f"RELIABLE odometry (the controllers and the recorder subscribe reliably)")
+    return None
+
+
+def command_subscriber_problem(subscribers: list[Any], topic: str, cmd_type: str) -> str | None:
+    """What breaks the contract in the subscribers of a command ``topic`` that the swarm sends
+    as ``cmd_type``, in one line; None if nothing does."""
+    for info in subscribers:
+        if info.topic_type != cmd_type:
+            other = "twist_stamped" if info.topic_type.endswith("TwistStamped") else "twist"
+            return (f"its driver subscribes {topic} as {info.topic_type} but the topology "
+                    f"sends {cmd_type}: set cmd_vel_type: {other}")
+    return None
+
+
+def odometry_message_problems(msg: Any, topic: str) -> dict[str, str]:
+    """What breaks the contract in one odometry message (decoded) of ``topic``: ``finite`` and
+    ``frame`` -> one line each; empty if nothing does."""
+    problems = {}
+    p, q, tw = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist
+    values = (p.x, p.y, q.z, q.w, tw.linear.x, tw.angular.z)
+    if not all(math.isfinite(v) for v in values):
+        problems["finite"] = f"non-finite odometry on {topic} (the controllers stop the robot on it)"
+    if msg.header.frame_id != WORLD_FRAME:
+        problems["frame"] = (f"{topic} has frame_id {msg.header.frame_id!r}, the swarm's world "
+                             f"frame is {WORLD_FRAME!r}: poses of different robots must share it")
+    return problems

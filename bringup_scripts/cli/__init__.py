@@ -15,6 +15,7 @@ from bringup_scripts.cli import (
     bench,
     check,
     dds_profile,
+    driver_check,
     formation,
     golden,
     info,
@@ -29,8 +30,8 @@ from bringup_scripts.cli.arguments import SwarmParser
 from formation_core.topology import TopologyError
 
 # in the order `swarm --help` lists them
-COMMANDS = (run, check, formation, tables, bench, replay, record, recover, golden, dds_profile,
-            report, info)
+COMMANDS = (run, check, driver_check, formation, tables, bench, replay, record, recover, golden,
+            dds_profile, report, info)
 
 
 # One scheme for every command (`swarm --help` says it): what a script may rely on.
