@@ -108,7 +108,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                    help="sim (default): publish /clock and expect stamps on it (use_sim_time); "
                         "system: no /clock, expect system-time stamps")
     p.add_argument("--move", action="store_true",
-                   help="also drive 20 cm straight ahead: tells a real pose from encoder odometry")
+                   help="also drive 15 cm straight ahead: tells a real pose from encoder odometry")
     p.add_argument("--no-motion", action="store_true",
                    help="send no command at all (the watchdog check is skipped)")
     p.add_argument("--slip-free", action="store_true",
