@@ -268,7 +268,8 @@ def test_sim_robot_stand_ins_and_broken_drivers(tmp_path: Path, domain_id: int,
         failed = _failed(report, fault)
         assert check in failed, (fault, report[fault]["checks"][check])
         assert set(failed) - {check} <= LOAD_SENSITIVE, (fault, failed)
-    assert "8.0 Hz by its stamps" in _failed(report, "slow")["rate"]
+    slow = _failed(report, "slow")["rate"]  # 40 % of the rate, on the clock's ticks
+    assert 6.0 < float(slow.split(" Hz by its stamps")[0]) < 10.0, slow
     clock = _failed(report, "other_clock")["clock"]
     assert "system clock" in clock and "use_sim_time:=true" in clock
     assert "encoder odometry" in _failed(report, "encoder_odom")["motion"]
@@ -285,3 +286,24 @@ def test_on_a_quiet_machine_the_good_drivers_pass_every_check(tmp_path: Path, do
         assert report[robot]["rc"] == 0 and not _failed(report, robot), report[robot]
     for fault, check in BROKEN.items():
         assert set(_failed(report, fault)) == {check}, (fault, _failed(report, fault))
+
+
+@pytest.mark.graph
+def test_a_driver_on_system_time_passes_with_clock_system(domain_id: int) -> None:
+    """--clock system: no /clock, system-time stamps expected (hardware, a swarm on system
+    time); the same driver fails the clock check on the swarm's /clock (above)."""
+    driver = _start([sys.executable, str(TOOLS / "broken_drivers.py"), "hw", "--fault",
+                     "other_clock"], domain_id)
+    try:
+        _await_up([driver])
+        check = _start([sys.executable, "-m", "bringup_scripts.cli", "driver-check", "hw",
+                        "--clock", "system", "--no-motion", "--json"], domain_id)
+        out, err = check.communicate(timeout=60)
+    finally:
+        _stop([driver])
+    (robot,) = json.loads(out)["robots"]
+    checks = {c["name"]: c for c in robot["checks"]}
+    failed = {name for name, c in checks.items() if c["ok"] is False}
+    assert failed <= LOAD_SENSITIVE and check.returncode == int(bool(failed)), out + err
+    assert checks["clock"]["ok"] and "system clock" in checks["clock"]["detail"]
+    assert checks["watchdog"]["ok"] is None and checks["motion"]["ok"] is None  # not commanded

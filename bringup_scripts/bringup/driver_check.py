@@ -6,7 +6,8 @@ paced at real time from t = 0 as a swarm's is), listens, commands a little, and 
 
 1. the graph (up to :data:`DISCOVERY_S`): the odometry publisher's type and QoS, the command
    subscriber's type and QoS, with bringup's own checks (``bringup.drivers``);
-2. the odometry stream, the robot standing (:data:`STREAM_S`): rate and jitter of its stamps,
+2. the odometry stream, the robot standing (:data:`STREAM_S`, a zero command each period as a
+   swarm's controllers send, for a driver stepped by its commands): rate and jitter of its stamps,
    which clock the stamps are on, frame ids and finite numbers, and the robot's TF if it
    publishes any;
 3. the watchdog: a small turn in place (:data:`WATCHDOG_OMEGA` for :data:`COMMAND_S`), then no
@@ -404,9 +405,12 @@ def judge_motion(rec: Recording, slip_free: bool = False) -> Check:
     before = [s for s in rec.samples if s.swarm_s <= start]
     moving = [s for s in rec.samples if start < s.swarm_s <= stop]
     after = [s for s in rec.samples if s.swarm_s > stop + SETTLE_S * 0.6]
-    if not before or not moving or not after:
-        return Check("motion", None, rec.cut_short or "no odometry of the contract's type to "
-                                                       "judge it by")
+    missing = [what for what, got in (("before", before), ("during", moving), ("after", after))
+               if not got]
+    if missing:
+        return Check("motion", None, rec.cut_short or (
+            "no odometry of the contract's type to judge it by" if len(missing) == 3 else
+            f"no odometry {' or '.join(missing)} the run"))
     p0, p1 = before[-1], after[-1]
     commanded = MOVE_V * commanded_s
     moved = math.hypot(p1.x - p0.x, p1.y - p0.y)
@@ -577,12 +581,8 @@ def check_drivers(targets: Sequence[DriverTarget], *, clock: str = "sim", move: 
         spin_until(lambda: False, now + 0.2)  # the match's other side (at the driver) settles
         clocks = node.get_publishers_info_by_topic(topics.CLOCK)  # ours, and any other
         others = [_node(i) for i in clocks] if sim_clock is not None and len(clocks) > 1 else []
-        start = time.monotonic()
-        spin_until(lambda: False, start + STREAM_S)
         commandable = []
         for rec in probe.recordings.values():
-            rec.stream = (start, time.monotonic())
-            rec.standing_transforms = dict(rec.transforms)
             rec.other_clocks = others
             rec.commandable = bool(rec.subscribers) and drivers.command_subscriber_problem(
                 rec.subscribers, rec.target.cmd_vel, rec.target.cmd_type) is None
@@ -602,6 +602,13 @@ def check_drivers(targets: Sequence[DriverTarget], *, clock: str = "sim", move: 
                 for rec in commandable:
                     rec.cut_short = rec.cut_short or f"cut short by the {BUDGET_S:g} s budget{pace}"
 
+        if motion:  # standing as in a swarm: the controllers send a command each period
+            command((0.0, 0.0))
+        start = time.monotonic()
+        spin_until(lambda: False, start + STREAM_S)
+        for rec in probe.recordings.values():
+            rec.stream = (start, time.monotonic())
+            rec.standing_transforms = dict(rec.transforms)
         if motion and commandable:
             say(f"swarm: driver-check: turning {', '.join(r.target.robot for r in commandable)} "
                 f"in place ({WATCHDOG_OMEGA:g} rad/s for {COMMAND_S:g} s), then no command")
@@ -615,12 +622,11 @@ def check_drivers(targets: Sequence[DriverTarget], *, clock: str = "sim", move: 
                 say(f"swarm: driver-check: driving {MOVE_V * MOVE_S * 100:.0f} cm straight ahead")
                 begun = command((MOVE_V, 0.0))
                 hold(begun + MOVE_S)
-                stopped = command((0.0, 0.0))
-                hold(stopped + 0.1)
-                command(None)
+                stopped = command((0.0, 0.0))  # a controller stopping it: zero commands
                 for rec in commandable:
                     rec.move = (begun, stopped, stopped - begun)
                 hold(stopped + SETTLE_S)
+                command(None)
         results = {robot: judge(rec, slip_free) for robot, rec in probe.recordings.items()}
         elapsed = time.monotonic() - began
         if elapsed > BUDGET_S:  # pragma: no cover - the phases are bounded by the budget
