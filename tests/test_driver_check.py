@@ -20,6 +20,7 @@ import yaml
 from conftest import REPO
 
 from bringup_scripts.bringup import driver_check as dc
+from bringup_scripts.testing import next_domain
 from bringup_scripts.cli import main
 from swarm_ros import dds
 
@@ -194,21 +195,23 @@ def _stop(procs: list[subprocess.Popen]) -> None:
 
 
 def _check(args: list[str], domain: int) -> subprocess.Popen:
-    return _start([sys.executable, "-m", "bringup_scripts.cli", "driver-check", *args, "--move",
-                   "--json"], domain)
+    return _start([sys.executable, "-m", "bringup_scripts.cli", "driver-check", *args, "--json"],
+                  domain)
 
 
 GOOD = ["sim", "user", "standin"]
-# the swarm's rate of these checks: 20 Hz rather than 50 keeps the fourteen processes light on
+# the swarm's rate of these checks: 20 Hz rather than 50 keeps the fifteen processes light on
 # the shared machines (a loaded machine slows the clock, and the commanded phases with it)
 RATE = "20"
 LOAD_SENSITIVE = {"rate", "jitter"}  # how often a driver's timer fires: the machine's load says
 
 
-def _live_check(tmp_path: Path, good_domain: int, broken_domain: int) -> dict[str, dict]:
-    """sim_robot, a user's driver and the TwistStamped stand-in in one domain, one broken driver
-    of each fault in another; ``swarm driver-check --move --json`` on both at once: robot ->
-    its report. Asserts the exit codes (0 for the good, 1 for the broken) and the time taken."""
+def _live_check(tmp_path: Path, domains: tuple[int, int, int]) -> dict[str, dict]:
+    """Three checks at once, each in a domain of its own: sim_robot, a user's driver and the
+    TwistStamped stand-in (``--move``); one broken driver of each fault (``--move``); and a
+    driver on system time checked with ``--clock system`` (robot ``hw``). Robot -> its exit code
+    and checks by name."""
+    good_domain, broken_domain, system_domain = domains
     good = tmp_path / "good.yaml"  # the stand-in's remapped topics and type come from here
     good.write_text(yaml.safe_dump({"name": "good", "rate_hz": float(RATE), "robots": [
         {"name": "sim", "role": "leader", "initial_pose": [0, 0, 0]},
@@ -218,14 +221,15 @@ def _live_check(tmp_path: Path, good_domain: int, broken_domain: int) -> dict[st
          "driver": "external", "cmd_vel_type": "twist_stamped",
          "topics": {"odom": "driver/odom", "cmd_vel": "driver/cmd_vel"}},
     ], "edges": ["sim -> user", "sim -> standin"]}))
+    broken = [sys.executable, str(TOOLS / "broken_drivers.py")]
     drivers = [
-        _start([sys.executable, str(TOOLS / "broken_drivers.py"), "user", "--rate", RATE],
-               good_domain),
+        _start([*broken, "user", "--rate", RATE], good_domain),
         _start([sys.executable, str(TOOLS / "standin_driver.py"), "standin", "--slip", "1.5", "1.5",
                 "--rate", RATE, "--odom", "/standin/driver/odom",
                 "--cmd-vel", "/standin/driver/cmd_vel"], good_domain),
-        *[_start([sys.executable, str(TOOLS / "broken_drivers.py"), fault, "--fault", fault,
-                  "--rate", RATE], broken_domain) for fault in BROKEN],
+        *[_start([*broken, fault, "--fault", fault, "--rate", RATE], broken_domain)
+          for fault in BROKEN],
+        _start([*broken, "hw", "--fault", "other_clock", "--rate", RATE], system_domain),
     ]
     sim = _start([sys.executable, "-c", "from sim_robot.node import main; main()", "--ros-args",
                   "-r", "__ns:=/sim", "-p", "slip_left:=1.5", "-p", "slip_right:=1.5",
@@ -233,19 +237,22 @@ def _live_check(tmp_path: Path, good_domain: int, broken_domain: int) -> dict[st
     try:
         _await_up(drivers)
         began = time.monotonic()
-        checks = [_check([*GOOD, "--topology", str(good)], good_domain),
-                  _check([*BROKEN, "--rate", RATE], broken_domain)]
+        checks = [_check([*GOOD, "--topology", str(good), "--move"], good_domain),
+                  _check([*BROKEN, "--rate", RATE, "--move"], broken_domain),
+                  _check(["hw", "--rate", RATE, "--clock", "system", "--move"], system_domain)]
         outs = [c.communicate(timeout=60) for c in checks]
         took = time.monotonic() - began
     finally:
         _stop([*drivers, sim])
-    (good_out, good_err), (broken_out, broken_err) = outs
-    report = {r["robot"]: r for out in (good_out, broken_out) if out.strip()
-              for r in json.loads(out)["robots"]}
-    assert checks[1].returncode == 1, broken_out + broken_err
-    assert took < 30.0  # each within its 15 s, two side by side, plus the interpreters' start
-    return {robot: {"rc": checks[0].returncode if robot in GOOD else checks[1].returncode,
-                    "checks": {c["name"]: c for c in r["checks"]}} for robot, r in report.items()}
+    assert checks[1].returncode == 1, outs[1]
+    assert took < 30.0  # each within its 15 s, side by side, plus the interpreters' start
+    report = {}
+    for check, (out, err) in zip(checks, outs, strict=True):
+        assert out.strip(), err
+        for r in json.loads(out)["robots"]:
+            report[r["robot"]] = {"rc": check.returncode,
+                                  "checks": {c["name"]: c for c in r["checks"]}}
+    return report
 
 
 def _failed(report: dict, robot: str) -> dict[str, str]:
@@ -256,14 +263,16 @@ def _failed(report: dict, robot: str) -> dict[str, str]:
 def test_sim_robot_stand_ins_and_broken_drivers(tmp_path: Path, domain_id: int,
                                                 second_domain_id: int) -> None:
     """Each broken driver fails the check of its fault, and no other but the load-sensitive
-    rate and jitter (the machines are shared: a loaded one delays a driver's timer); sim_robot
-    and both stand-ins pass every check but those two. The realtime test below holds those too."""
-    report = _live_check(tmp_path, domain_id, second_domain_id)
-    for robot in GOOD:
+    rate and jitter (the machines are shared: a loaded one delays a driver's timer); sim_robot,
+    both stand-ins and a driver on system time checked as one pass every check but those two.
+    The realtime test below holds those too."""
+    report = _live_check(tmp_path, (domain_id, second_domain_id, next_domain()))
+    for robot in [*GOOD, "hw"]:
         checks = report[robot]["checks"]
         skipped = {n: c["detail"] for n, c in checks.items() if c["ok"] is None}
         assert not skipped, (robot, skipped)
         assert set(_failed(report, robot)) <= LOAD_SENSITIVE, (robot, _failed(report, robot))
+        assert report[robot]["rc"] == int(bool(_failed(report, robot)))
     for fault, check in BROKEN.items():
         failed = _failed(report, fault)
         assert check in failed, (fault, report[fault]["checks"][check])
@@ -272,6 +281,7 @@ def test_sim_robot_stand_ins_and_broken_drivers(tmp_path: Path, domain_id: int,
     assert 6.0 < float(slow.split(" Hz by its stamps")[0]) < 10.0, slow
     clock = _failed(report, "other_clock")["clock"]
     assert "system clock" in clock and "use_sim_time:=true" in clock
+    assert "system clock" in report["hw"]["checks"]["clock"]["detail"]  # --clock system: passes
     assert "encoder odometry" in _failed(report, "encoder_odom")["motion"]
     assert "twist-only" in _failed(report, "twist_only")["motion"]
     assert "set cmd_vel_type: twist_stamped" in _failed(report, "stamped_cmd")["commands"]
@@ -281,29 +291,8 @@ def test_sim_robot_stand_ins_and_broken_drivers(tmp_path: Path, domain_id: int,
 @pytest.mark.realtime
 def test_on_a_quiet_machine_the_good_drivers_pass_every_check(tmp_path: Path, domain_id: int,
                                                              second_domain_id: int) -> None:
-    report = _live_check(tmp_path, domain_id, second_domain_id)
-    for robot in GOOD:
+    report = _live_check(tmp_path, (domain_id, second_domain_id, next_domain()))
+    for robot in [*GOOD, "hw"]:
         assert report[robot]["rc"] == 0 and not _failed(report, robot), report[robot]
     for fault, check in BROKEN.items():
         assert set(_failed(report, fault)) == {check}, (fault, _failed(report, fault))
-
-
-@pytest.mark.graph
-def test_a_driver_on_system_time_passes_with_clock_system(domain_id: int) -> None:
-    """--clock system: no /clock, system-time stamps expected (hardware, a swarm on system
-    time); the same driver fails the clock check on the swarm's /clock (above)."""
-    driver = _start([sys.executable, str(TOOLS / "broken_drivers.py"), "hw", "--fault",
-                     "other_clock"], domain_id)
-    try:
-        _await_up([driver])
-        check = _start([sys.executable, "-m", "bringup_scripts.cli", "driver-check", "hw",
-                        "--clock", "system", "--no-motion", "--json"], domain_id)
-        out, err = check.communicate(timeout=60)
-    finally:
-        _stop([driver])
-    (robot,) = json.loads(out)["robots"]
-    checks = {c["name"]: c for c in robot["checks"]}
-    failed = {name for name, c in checks.items() if c["ok"] is False}
-    assert failed <= LOAD_SENSITIVE and check.returncode == int(bool(failed)), out + err
-    assert checks["clock"]["ok"] and "system clock" in checks["clock"]["detail"]
-    assert checks["watchdog"]["ok"] is None and checks["motion"]["ok"] is None  # not commanded

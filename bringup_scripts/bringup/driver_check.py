@@ -122,8 +122,8 @@ class Recording:
     publishers: list[Any] = field(default_factory=list)  # TopicEndpointInfo of the odometry
     subscribers: list[Any] = field(default_factory=list)  # ... of the command topic
     samples: list[Sample] = field(default_factory=list)
-    transforms: dict[str, Transform] = field(default_factory=dict)  # child -> latest
-    standing_transforms: dict[str, Transform] = field(default_factory=dict)  # at stream end
+    # /tf as it stood at the end of the standing recording: child frame -> its latest transform
+    standing_transforms: dict[str, Transform] = field(default_factory=dict)
     other_clocks: list[str] = field(default_factory=list)  # other nodes publishing /clock
     clock: str = "sim"  # sim: the probe's /clock; system: no /clock
     stream: tuple[float, float] = (0.0, 0.0)  # wall span of the standing recording
@@ -277,10 +277,11 @@ def judge_jitter(samples: Sequence[Sample], rate_hz: float) -> Check:
     wall_gaps = [b - a for a, b in zip(arrivals, arrivals[1:], strict=False)]
     wall_stray = _p95([abs(g - statistics.median(wall_gaps)) for g in wall_gaps])
     period = max(1.0 / rate_hz, typical)  # a driver's own slower rate is judged by the rate check
-    ok = stray <= JITTER_FRACTION * period + 1e-6 and max(gaps) <= MAX_GAP_PERIODS * period + 1e-6
+    allowed, longest = JITTER_FRACTION * period, MAX_GAP_PERIODS * period
+    ok = stray <= allowed + 1e-6 and max(gaps) <= longest + 1e-6
     return Check("jitter", ok, f"stamp intervals {typical * 1e3:.1f} ms, 95 % within "
                                f"{stray * 1e3:.1f} ms, longest {max(gaps) * 1e3:.1f} ms (allowed: "
-                               f"{JITTER_FRACTION * period * 1e3:.0f} ms, {MAX_GAP_PERIODS * period * 1e3:.0f} ms); "
+                               f"{allowed * 1e3:.0f} ms, {longest * 1e3:.0f} ms); "
                                f"arrivals 95 % within {wall_stray * 1e3:.1f} ms")
 
 
@@ -454,6 +455,7 @@ class _Probe:
         from geometry_msgs.msg import Twist, TwistStamped
         from nav_msgs.msg import Odometry
         from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from tf2_msgs.msg import TFMessage
 
         from swarm_ros.qos import STATE
 
@@ -461,22 +463,17 @@ class _Probe:
         self.recordings = {t.robot: Recording(t, clock="sim" if clock is not None else "system")
                            for t in targets}
         self.commands: dict[str, tuple[float, float] | None] = {t.robot: None for t in targets}
+        self.transforms: dict[str, Transform] = {}  # every /tf child frame -> its latest
         self.publishers = {}
         for t in targets:
-            kind = TwistStamped if t.cmd_type == topics.cmd_vel_type(True) else Twist
-            self.publishers[t.robot] = (node.create_publisher(kind, t.cmd_vel, STATE), kind)
+            stamped = t.cmd_type == topics.cmd_vel_type(True)
+            self.publishers[t.robot] = (node.create_publisher(
+                TwistStamped if stamped else Twist, t.cmd_vel, STATE), stamped)
             node.create_subscription(Odometry, t.odom,
                                      lambda msg, robot=t.robot: self._on_odom(robot, msg), STATE)
-        try:
-            from tf2_msgs.msg import TFMessage
-        except ImportError:  # pragma: no cover - the interfaces build installs it
-            self.tf = False
-        else:
-            self.tf = True
-            node.create_subscription(TFMessage, topics.TF, self._on_tf, QoSProfile(
-                depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
-        rate = max(t.rate_hz for t in targets)
-        node.create_timer(1.0 / rate, self._send)
+        node.create_subscription(TFMessage, topics.TF, self._on_tf, QoSProfile(
+            depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))  # hears reliable ones too
+        node.create_timer(1.0 / max(t.rate_hz for t in targets), self._send)
 
     def now_s(self) -> float:
         """The swarm's time: the probe's /clock, or the system clock without one."""
@@ -500,22 +497,15 @@ class _Probe:
             tr, q = t.transform.translation, t.transform.rotation
             transform = Transform(t.header.frame_id, t.child_frame_id, tr.x, tr.y,
                                   yaw_of(q.z, q.w, q.x, q.y))
-            for rec in self.recordings.values():
-                rec.transforms[t.child_frame_id] = transform
+            self.transforms[t.child_frame_id] = transform
 
     def _send(self) -> None:
         from swarm_ros import convert
 
-        for robot, command in list(self.commands.items()):
-            if command is None:
-                continue
-            pub, kind = self.publishers[robot]
-            msg = kind()
-            twist = msg.twist if hasattr(msg, "twist") else msg
-            if hasattr(msg, "header"):
-                msg.header.stamp = convert.to_stamp(int(self.now_s() * 1e9))
-            twist.linear.x, twist.angular.z = command
-            pub.publish(msg)
+        for robot, command in self.commands.items():
+            if command is not None:
+                pub, stamped = self.publishers[robot]
+                pub.publish(convert.twist(*command, stamped, int(self.now_s() * 1e9)))
 
     def graph(self) -> bool:
         """Read each target's endpoints from the graph; whether all are there."""
@@ -608,7 +598,7 @@ def check_drivers(targets: Sequence[DriverTarget], *, clock: str = "sim", move: 
         spin_until(lambda: False, start + STREAM_S)
         for rec in probe.recordings.values():
             rec.stream = (start, time.monotonic())
-            rec.standing_transforms = dict(rec.transforms)
+            rec.standing_transforms = dict(probe.transforms)
         if motion and commandable:
             say(f"swarm: driver-check: turning {', '.join(r.target.robot for r in commandable)} "
                 f"in place ({WATCHDOG_OMEGA:g} rad/s for {COMMAND_S:g} s), then no command")
