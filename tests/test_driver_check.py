@@ -249,6 +249,7 @@ def _live_check(tmp_path: Path, domains: tuple[int, int, int]) -> dict[str, dict
     report = {}
     for check, (out, err) in zip(checks, outs, strict=True):
         assert out.strip(), err
+        assert json.loads(out)["elapsed_s"] <= dc.BUDGET_S  # the check, after Python's start
         for r in json.loads(out)["robots"]:
             report[r["robot"]] = {"rc": check.returncode,
                                   "checks": {c["name"]: c for c in r["checks"]}}

@@ -25,7 +25,7 @@ import statistics
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 from bringup_scripts.bringup import drivers
 from swarm_ros import topics
@@ -80,6 +80,13 @@ class Check:
     @property
     def word(self) -> str:
         return {True: "pass", False: "FAIL", None: "skip"}[self.ok]
+
+
+class Checked(NamedTuple):
+    """What :func:`check_drivers` found: robot -> its checks, and the wall time it took [s]."""
+
+    results: dict[str, list[Check]]
+    elapsed_s: float
 
 
 @dataclass(frozen=True)
@@ -521,8 +528,8 @@ class _Probe:
 
 def check_drivers(targets: Sequence[DriverTarget], *, clock: str = "sim", move: bool = False,
                   motion: bool = True, slip_free: bool = False,
-                  say: Callable[[str], None] | None = None) -> dict[str, list[Check]]:
-    """Probe ``targets`` (each robot's driver, running) and judge them: robot -> checks.
+                  say: Callable[[str], None] | None = None) -> Checked:
+    """Probe ``targets`` (each robot's driver, running) and judge them.
 
     ``clock``: ``sim`` publishes /clock (real-time pace, from 0) and expects stamps on it;
     ``system`` publishes none and expects system-time stamps. ``motion`` False sends no command
@@ -618,10 +625,7 @@ def check_drivers(targets: Sequence[DriverTarget], *, clock: str = "sim", move: 
                 hold(stopped + SETTLE_S)
                 command(None)
         results = {robot: judge(rec, slip_free) for robot, rec in probe.recordings.items()}
-        elapsed = time.monotonic() - began
-        if elapsed > BUDGET_S:  # pragma: no cover - the phases are bounded by the budget
-            say(f"swarm: warning: driver-check took {elapsed:.1f} s")
-        return results
+        return Checked(results, time.monotonic() - began)
     finally:
         executor.shutdown()
         for n in nodes:
@@ -629,24 +633,26 @@ def check_drivers(targets: Sequence[DriverTarget], *, clock: str = "sim", move: 
         rclpy.try_shutdown(context=context)
 
 
-def as_data(results: dict[str, list[Check]], targets: Sequence[DriverTarget]) -> dict[str, Any]:
-    """``--json``: every robot's checks; ``ok`` when none failed."""
+def as_data(checked: Checked, targets: Sequence[DriverTarget]) -> dict[str, Any]:
+    """``--json``: every robot's checks; ``ok`` when none failed; the time the check took."""
     robots = []
     for t in targets:
-        checks = results[t.robot]
+        checks = checked.results[t.robot]
         robots.append({**asdict(t), "ok": all(c.ok is not False for c in checks),
                        "checks": [asdict(c) for c in checks]})
-    return {"ok": all(r["ok"] for r in robots), "robots": robots}
+    return {"ok": all(r["ok"] for r in robots), "elapsed_s": round(checked.elapsed_s, 3),
+            "robots": robots}
 
 
-def format_text(results: dict[str, list[Check]], targets: Sequence[DriverTarget]) -> str:
+def format_text(checked: Checked, targets: Sequence[DriverTarget]) -> str:
     lines = []
     width = max(len(n) for n in CHECKS)
     for t in targets:
-        checks = results[t.robot]
+        checks = checked.results[t.robot]
         lines.append(f"{t.robot}: odometry {t.odom}, commands {t.cmd_vel} ({t.cmd_type}), "
                      f"{t.rate_hz:g} Hz")
         lines += [f"  {c.word}  {c.name:<{width}}  {c.detail}" for c in checks]
         counts = [sum(c.ok is k for c in checks) for k in (True, False, None)]
         lines.append(f"{t.robot}: {counts[0]} pass, {counts[1]} fail, {counts[2]} skip")
+    lines.append(f"driver-check: {checked.elapsed_s:.1f} s")
     return "\n".join(lines)

@@ -76,11 +76,11 @@ def handle(args: argparse.Namespace) -> int:
         return USAGE
     say = (lambda line: None) if args.quiet or args.json else (
         lambda line: print(line, file=sys.stderr, flush=True))
-    results = driver_check.check_drivers(chosen, clock=args.clock, move=args.move,
+    checked = driver_check.check_drivers(chosen, clock=args.clock, move=args.move,
                                          motion=not args.no_motion, slip_free=args.slip_free,
                                          say=say)
-    data = driver_check.as_data(results, chosen)
-    print(json_text(data) if args.json else driver_check.format_text(results, chosen))
+    data = driver_check.as_data(checked, chosen)
+    print(json_text(data) if args.json else driver_check.format_text(checked, chosen))
     return 0 if data["ok"] else 1
 
 
