@@ -242,8 +242,9 @@ def judge_stream(rec: Recording) -> list[Check]:
             why, ok = "no odometry received: its QoS does not match (odometry_qos)", None
         else:
             why, ok = f"no odometry message in {STREAM_S:g} s", False
-            why += (" (a driver on /clock publishes once it hears /clock: use_sim_time:=true?)"
-                    if rec.clock == "sim" else
+            why += (" (a driver on /clock publishes once it hears /clock: use_sim_time:=true? "
+                    "one that saw a later /clock, of an earlier check or run, may wait until this "
+                    "one passes it: restart it)" if rec.clock == "sim" else
                     " (with --clock system no /clock runs: a driver on use_sim_time waits for one)")
         return [Check("rate", ok, why)] + [
             Check(name, None, "no odometry") for name in ("jitter", "clock", "frames")]
