@@ -133,6 +133,17 @@ def test_the_motion_tells_a_real_pose_from_encoder_odometry(speed: float, pose_f
         assert dc.judge_motion(rec, slip_free=True).ok
 
 
+def test_a_motion_not_made_says_why() -> None:
+    deaf = _recording(_samples())  # its command input has another type: nothing was sent
+    assert dc.judge_motion(deaf).detail == "no command input of the swarm's type to command"
+    assert dc.judge_watchdog(deaf).detail == "no command input of the swarm's type to command"
+    quiet = _recording(_samples(), commandable=True)
+    assert dc.judge_motion(quiet).detail.startswith("not asked (--move drives the robot 15 cm")
+    assert dc.judge_watchdog(quiet).detail == "not commanded (--no-motion)"
+    late = _recording(_samples(), commandable=True, cut_short="cut short by the 15 s budget")
+    assert dc.judge_motion(late).detail == "cut short by the 15 s budget"
+
+
 def test_tf_is_optional_but_must_agree_with_the_odometry() -> None:
     rec = _recording(_samples(motion=lambda t: (1.0, 2.0, 0.5, 0.0, 0.0)))
     assert "no TF" in dc.judge_tf(rec).detail and dc.judge_tf(rec).ok

@@ -375,7 +375,7 @@ def _moving(a: Sample, b: Sample) -> bool:
 
 def judge_watchdog(rec: Recording) -> Check:
     if rec.turn is None:
-        return Check("watchdog", None, "not commanded" if rec.commandable else
+        return Check("watchdog", None, "not commanded (--no-motion)" if rec.commandable else
                      "no command input of the swarm's type to command")
     first, last = rec.turn
     during = [s for s in rec.samples if first + 0.3 <= s.swarm_s <= last]
@@ -408,8 +408,10 @@ def judge_watchdog(rec: Recording) -> Check:
 def judge_motion(rec: Recording, slip_free: bool = False) -> Check:
     """--move: a straight run of ``MOVE_V`` for ``move[2]`` s of the swarm's clock."""
     if rec.move is None:
-        return Check("motion", None, "not asked (--move drives the robot "
-                                     f"{MOVE_V * MOVE_S * 100:.0f} cm straight ahead)")
+        return Check("motion", None, (
+            "no command input of the swarm's type to command" if not rec.commandable else
+            rec.cut_short or f"not asked (--move drives the robot {MOVE_V * MOVE_S * 100:.0f} cm "
+                             "straight ahead)"))
     start, stop, commanded_s = rec.move
     before = [s for s in rec.samples if s.swarm_s <= start]
     moving = [s for s in rec.samples if start < s.swarm_s <= stop]

@@ -171,7 +171,8 @@ def odometry_qos_problem(publishers: list[Any], topic: str) -> str | None:
 
     for info in publishers:
         if info.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
-            return (f"{topic} is published best effort by {info.node_name}: the contract needs "
+            who = "a node" if info.node_name.startswith("_NODE_NAME_UNKNOWN") else info.node_name
+            return (f"{topic} is published best effort by {who}: the contract needs "
                     f"RELIABLE odometry (the controllers and the recorder subscribe reliably)")
     return None
 
