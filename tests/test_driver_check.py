@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import subprocess
 import sys
 import time
@@ -308,3 +309,20 @@ def test_on_a_quiet_machine_the_good_drivers_pass_every_check(tmp_path: Path, do
         assert report[robot]["rc"] == 0 and not _failed(report, robot), report[robot]
     for fault, check in BROKEN.items():
         assert set(_failed(report, fault)) == {check}, (fault, _failed(report, fault))
+
+
+@pytest.mark.graph
+def test_ctrl_c_ends_a_check_in_order(domain_id: int) -> None:
+    check = _start([sys.executable, "-m", "bringup_scripts.cli", "driver-check", "nobody"],
+                   domain_id)
+    try:
+        deadline = time.monotonic() + 30.0
+        line = ""
+        while "waiting up to" not in line and time.monotonic() < deadline:
+            line = check.stderr.readline()  # its DDS is up: the probe waits for the graph
+        check.send_signal(signal.SIGINT)
+        out, err = check.communicate(timeout=10)
+    finally:
+        _stop([check])
+    assert check.returncode == 130, err
+    assert err.strip() == "swarm: interrupted" and out == "", err

@@ -21,7 +21,9 @@ they take what the probe recorded, so they are tested without DDS.
 from __future__ import annotations
 
 import math
+import signal
 import statistics
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -553,10 +555,16 @@ def check_drivers(targets: Sequence[DriverTarget], *, clock: str = "sim", move: 
     executor = EventsExecutor(context=context)
     nodes: list[Any] = []
 
+    signalled: list[int] = []  # SIGINT or SIGTERM: end the phases, tear down, then say so
+
     def spin_until(done: Callable[[], bool], wall_deadline: float) -> None:
-        while not done() and time.monotonic() < min(wall_deadline, budget_end):
+        while not done() and not signalled and time.monotonic() < min(wall_deadline, budget_end):
             executor.spin_once(timeout_sec=0.01)
 
+    handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            handlers[sig] = signal.signal(sig, lambda number, _frame: signalled.append(number))
     try:
         node = rclpy.create_node("swarm_driver_check", context=context)
         nodes.append(node)
@@ -602,10 +610,13 @@ def check_drivers(targets: Sequence[DriverTarget], *, clock: str = "sim", move: 
                 for rec in commandable:
                     rec.cut_short = rec.cut_short or f"cut short by the {BUDGET_S:g} s budget{pace}"
 
+        if not any(rec.publishers for rec in probe.recordings.values()):
+            motion = False  # no odometry anywhere: nothing to record or command
         if motion:  # standing as in a swarm: the controllers send a command each period
             command((0.0, 0.0))
         start = time.monotonic()
-        spin_until(lambda: False, start + STREAM_S)
+        spin_until(lambda: not any(rec.publishers for rec in probe.recordings.values()),
+                   start + STREAM_S)
         for rec in probe.recordings.values():
             rec.stream = (start, time.monotonic())
             rec.standing_transforms = dict(probe.transforms)
@@ -628,12 +639,16 @@ def check_drivers(targets: Sequence[DriverTarget], *, clock: str = "sim", move: 
                 hold(stopped + SETTLE_S)
                 command(None)
         results = {robot: judge(rec, slip_free) for robot, rec in probe.recordings.items()}
-        return Checked(results, time.monotonic() - began)
     finally:
         executor.shutdown()
         for n in nodes:
             n.destroy_node()
         rclpy.try_shutdown(context=context)
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+    if signalled:
+        raise KeyboardInterrupt
+    return Checked(results, time.monotonic() - began)
 
 
 def as_data(checked: Checked, targets: Sequence[DriverTarget]) -> dict[str, Any]:
