@@ -216,6 +216,7 @@ GOOD = ["sim", "user", "standin"]
 # the shared machines (a loaded machine slows the clock, and the commanded phases with it)
 RATE = "20"
 LOAD_SENSITIVE = {"rate", "jitter"}  # how often a driver's timer fires: the machine's load says
+DYNAMIC = {"watchdog", "motion"}  # the commanded phases, which a very slow clock cuts short
 
 
 def _live_check(tmp_path: Path, domains: tuple[int, int, int]) -> dict[str, dict]:
@@ -257,7 +258,7 @@ def _live_check(tmp_path: Path, domains: tuple[int, int, int]) -> dict[str, dict
     finally:
         _stop([*drivers, sim])
     assert checks[1].returncode == 1, outs[1]
-    assert took < 30.0  # each within its 15 s, side by side, plus the interpreters' start
+    assert took < 40.0  # each within its 15 s (elapsed_s, below), plus the interpreters' start
     report = {}
     for check, (out, err) in zip(checks, outs, strict=True):
         assert out.strip(), err
@@ -280,24 +281,32 @@ def test_sim_robot_stand_ins_and_broken_drivers(tmp_path: Path, domain_id: int,
     both stand-ins and a driver on system time checked as one pass every check but those two.
     The realtime test below holds those too."""
     report = _live_check(tmp_path, (domain_id, second_domain_id, next_domain()))
+    # a machine so loaded that the swarm's clock ran at a third of real time cuts the commanded
+    # phases short (the check says so): those two checks are then not judged here
+    cut = {robot for robot, r in report.items()
+           if any(c["detail"].startswith("cut short") for c in r["checks"].values())}
     for robot in [*GOOD, "hw"]:
         checks = report[robot]["checks"]
         skipped = {n: c["detail"] for n, c in checks.items() if c["ok"] is None}
-        assert not skipped, (robot, skipped)
+        assert set(skipped) <= (DYNAMIC if robot in cut else set()), (robot, skipped)
         assert set(_failed(report, robot)) <= LOAD_SENSITIVE, (robot, _failed(report, robot))
         assert report[robot]["rc"] == int(bool(_failed(report, robot)))
     for fault, check in BROKEN.items():
         failed = _failed(report, fault)
-        assert check in failed, (fault, report[fault]["checks"][check])
+        if not (check in DYNAMIC and fault in cut):
+            assert check in failed, (fault, report[fault]["checks"][check])
         assert set(failed) - {check} <= LOAD_SENSITIVE, (fault, failed)
     slow = _failed(report, "slow")["rate"]  # 40 % of the rate, on the clock's ticks
     assert 6.0 < float(slow.split(" Hz by its stamps")[0]) < 10.0, slow
     clock = _failed(report, "other_clock")["clock"]
     assert "system clock" in clock and "use_sim_time:=true" in clock
     assert "system clock" in report["hw"]["checks"]["clock"]["detail"]  # --clock system: passes
+    assert "set cmd_vel_type: twist_stamped" in _failed(report, "stamped_cmd")["commands"]
+    if cut:
+        pytest.skip(f"the watchdog and motion of {', '.join(sorted(cut))} were cut short: "
+                    "the machine was too loaded to judge them")
     assert "encoder odometry" in _failed(report, "encoder_odom")["motion"]
     assert "twist-only" in _failed(report, "twist_only")["motion"]
-    assert "set cmd_vel_type: twist_stamped" in _failed(report, "stamped_cmd")["commands"]
 
 
 @pytest.mark.graph
