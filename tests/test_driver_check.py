@@ -262,8 +262,10 @@ def _live_check(tmp_path: Path, domains: tuple[int, int, int]) -> dict[str, dict
     report = {}
     for check, (out, err) in zip(checks, outs, strict=True):
         assert out.strip(), err
-        assert json.loads(out)["elapsed_s"] <= dc.BUDGET_S  # the check, after Python's start
-        for r in json.loads(out)["robots"]:
+        data = json.loads(out)
+        assert data["elapsed_s"] <= dc.BUDGET_S  # the check, after Python's start
+        assert check.returncode == (0 if data["ok"] else 1), err  # 1: a check of a robot failed
+        for r in data["robots"]:
             report[r["robot"]] = {"rc": check.returncode,
                                   "checks": {c["name"]: c for c in r["checks"]}}
     return report
@@ -290,7 +292,6 @@ def test_sim_robot_stand_ins_and_broken_drivers(tmp_path: Path, domain_id: int,
         skipped = {n: c["detail"] for n, c in checks.items() if c["ok"] is None}
         assert set(skipped) <= (DYNAMIC if robot in cut else set()), (robot, skipped)
         assert set(_failed(report, robot)) <= LOAD_SENSITIVE, (robot, _failed(report, robot))
-        assert report[robot]["rc"] == int(bool(_failed(report, robot)))
     for fault, check in BROKEN.items():
         failed = _failed(report, fault)
         if not (check in DYNAMIC and fault in cut):
