@@ -7,10 +7,14 @@ Installed as a pytest plugin (entry point ``pytest11``), so any test can ask for
         assert run.formation_error("f2", after=10).max() < 0.05
 
 A run is recorded in lockstep by default (reproducible, independent of machine load), with DDS on
-loopback and a ROS domain of its own, set in the environment of the run's process only: loading
-the plugin changes nothing in the test process. The run's bag stays in pytest's ``tmp_path`` for
-inspection. The same judging works on any existing bag: ``SwarmBag(path)``, or
-``SwarmBag(path, topology=FILE)`` for a bag that does not carry its topology (docs/testing.md).
+loopback and a ROS domain of its own (an exported ``ROS_DOMAIN_ID``, else one of this test
+process's block), set in the environment of the run's process only: loading the plugin changes
+nothing in the test process. The run's bag stays in pytest's ``tmp_path`` for inspection;
+``module_swarm_run`` is the same for a fixture shared by a test file. The same judging works on any
+existing bag: ``SwarmBag(path)``, ``SwarmBag(golden_bag("triangle"))``, or
+``SwarmBag(path, topology=FILE)`` for a bag that does not carry its topology. What ``metrics`` and
+``series`` hold: :data:`METRICS`, :data:`SERIES` (docs/testing.md is generated from them). A
+:class:`SwarmBagError` is its test's failure in one line (``pytest_runtest_makereport``).
 """
 from __future__ import annotations
 
@@ -39,13 +43,35 @@ if TYPE_CHECKING:
 _DOMAINS = itertools.cycle(dds.test_domains(os.getpid()))
 
 
+class SwarmRunError(AssertionError):
+    """The run itself failed (a test failure, with the run's last error line)."""
+
+
 def next_domain() -> int:
     """The next domain of this test process's block."""
     return next(_DOMAINS)
 
 
-class SwarmRunError(AssertionError):
-    """The run itself failed (a test failure, with the run's last error line)."""
+# ROS_DOMAIN_ID as exported when pytest started (the plugin loads before any conftest, which may
+# set the variable for its own nodes): every run of the fixtures takes it. pytest-xdist workers
+# get the controller's (``pytest_configure_node``), not what a conftest left in their environment.
+_EXPORTED_DOMAIN = os.environ.get("ROS_DOMAIN_ID")
+_WORKER_INPUT_KEY = "slipswarm_exported_domain"
+
+
+def exported_domain(text: str | None) -> int | None:
+    """The domain an exported ``ROS_DOMAIN_ID`` of value ``text`` asks for (None: not exported,
+    or empty); a value that is no domain is a :class:`SwarmRunError` in one line."""
+    if text is None or not text.strip():
+        return None
+    try:
+        domain = int(text)
+    except ValueError:
+        domain = -1
+    if not 0 <= domain <= dds.MAX_DOMAIN_ID:
+        raise SwarmRunError(f"ROS_DOMAIN_ID={text!r} (exported): a ROS domain is an integer in "
+                            f"0..{dds.MAX_DOMAIN_ID}")
+    return domain
 
 
 class SwarmBagError(AssertionError):
@@ -218,6 +244,38 @@ class SwarmBag:
         target = np.column_stack([np.interp(t, ref[:, 0], ref[:, c]) for c in (1, 2)])
         return np.hypot(*(target - odom[keep, 1:3]).T)
 
+    def observer_error(self, follower: str, after: float = 0.0, until: float | None = None,
+                       component: str = "position") -> np.ndarray:
+        """How far ``follower``'s observer is from the leader's recorded state, at the stamps of
+        its valid estimates in [after, until] [s]: ``component`` ``position`` |(x, y) - p_0| [m],
+        ``heading`` |theta - theta_0| wrapped [rad], ``v`` [m/s] or ``omega`` [rad/s] (absolute
+        errors). The leader's odometry is interpolated at the estimates' stamps, as the report's
+        ``observer_error`` metrics are computed."""
+        from formation_core.metrics import resample
+
+        columns = {"position": None, "heading": 2, "v": 3, "omega": 4}
+        if component not in columns:
+            raise SwarmBagError(f"{self.bag_dir}: observer_error component {component!r}: one of "
+                                f"{', '.join(columns)}")
+        what = f"observer_error({follower!r})"
+        est = self._topic(topics.qualified(follower, topics.LEADER_ESTIMATE), what)
+        lead = self._topic(topics.qualified(self.leader, topics.ODOM), what)
+        t = est[:, 0]
+        keep = self._window(t, after, until, topics.qualified(follower, topics.LEADER_ESTIMATE))
+        keep &= (t >= lead[0, 0]) & (t <= lead[-1, 0])  # no extrapolation of the leader
+        if not keep.any():
+            raise SwarmBagError(f"{self.bag_dir}: no {follower}'s estimates within the leader's "
+                                f"odometry ({lead[0, 0]:g} to {lead[-1, 0]:g} s)")
+        t = t[keep]
+        truth = resample(t, lead[:, 0], lead[:, 1:6], angle_columns=(2,))
+        error = est[keep, 1:6] - truth
+        column = columns[component]
+        if column is None:
+            return np.hypot(error[:, 0], error[:, 1])
+        if component == "heading":
+            return np.abs(np.angle(np.exp(1j * error[:, 2])))
+        return np.abs(error[:, column])
+
     def slip_estimate(self, robot: str, at: float | None = None) -> tuple[float, float] | None:
         """(left, right) slip ratio estimate of ``robot`` [1] in force at time ``at`` [s] (the
         latest sample stamped at or before it; default: the last one); None before the first."""
@@ -227,6 +285,113 @@ class SwarmBag:
         if k < 0:
             return None
         return float(est[k, 1]), float(est[k, 2])
+
+
+# -- what a bag answers: the keys of ``metrics`` and the columns of ``series`` ---------------------
+# One place: docs/testing.md's tables are :func:`reference_tables`' output, and
+# tests/test_plugin_user.py regenerates them and checks every key and column against what the
+# report computes on the golden bags. ``<robot>``: a key per robot (``<follower>``: per follower).
+
+METRICS: dict[str, str] = {
+    "bag": "the bag directory (str)",
+    "robots": "every robot with a `/<robot>/odom` topic, sorted (list of str)",
+    "duration_s": "the last stamp of any topic [s]",
+    "degraded": "what degraded during the run, as the supervisor wrote it on `/diagnostics`: "
+                "each `{name, robot, message, t_s, ...}` (list)",
+    "warnings": "every warning and error on `/diagnostics` and `/rosout`: each `{source, level, "
+                "name, robot, message, t_s, until_s, count}` (list)",
+    "lockstep_give_ups": "the robots lockstep stopped waiting for: each `{topic, t_s}` (list)",
+    "slip_estimate[<robot>].left": "the robot's last slip estimate, left wheel [1]",
+    "slip_estimate[<robot>].right": "... right wheel [1]",
+    "slip_true[<robot>].left": "the sim's last true slip ratio, left wheel [1] (sim robots only)",
+    "slip_true[<robot>].right": "... right wheel [1]",
+    "slip_settling_time_s[<robot>]": "from when the estimate stays within 2 % of the true slip "
+                                     "[s] (null: never; only where a true slip is recorded)",
+    "leader": "the leader: the robot with a `/<robot>/reference` topic",
+    "leader_rmse_m": "RMS of the leader's distance to its reference [m]",
+    "leader_rmse_after_10s_m": "... after t = 10 s [m] (null for a shorter run)",
+    "leader_max_error_m": "the largest distance of the leader to its reference [m]",
+    "leader_final_error_m": "... at the leader's last odometry [m]",
+    "followers": "every robot with a `/<robot>/leader_estimate` topic (list of str)",
+    "follower_rmse_m[<follower>]": "RMS of \\|p_0 + Delta_i - p_i\\| with the offset the follower "
+                                   "published (`formation_offset`) [m]",
+    "follower_rmse_after_10s_m[<follower>]": "... after t = 10 s [m]",
+    "formation_settling_time_s[<follower>]": "from when that error stays within 5 cm [s] (null: never)",
+    "formation_rmse_m": "RMS of every follower's formation error, pooled [m]",
+    "formation_rmse_after_10s_m": "... after t = 10 s [m]",
+    "observer_error[<follower>].position_m_rms_after_2s": "RMS of \\|(x, y) - p_0\\| of the "
+        "follower's leader estimate, after t = 2 s [m] (`SwarmBag.observer_error`)",
+    "observer_error[<follower>].position_m_max_after_2s": "... its largest value after 2 s [m]",
+    "observer_error[<follower>].position_m_settling_time_s": "... from when it stays within 0.03 [s]",
+    "observer_error[<follower>].heading_rad_rms_after_2s": "the same for the heading [rad]",
+    "observer_error[<follower>].heading_rad_max_after_2s": "[rad]",
+    "observer_error[<follower>].heading_rad_settling_time_s": "[s]",
+    "observer_error[<follower>].v_m_s_rms_after_2s": "the same for the speed v [m/s]",
+    "observer_error[<follower>].v_m_s_max_after_2s": "[m/s]",
+    "observer_error[<follower>].v_m_s_settling_time_s": "[s]",
+    "observer_error[<follower>].omega_rad_s_rms_after_2s": "the same for the turn rate omega [rad/s]",
+    "observer_error[<follower>].omega_rad_s_max_after_2s": "[rad/s]",
+    "observer_error[<follower>].omega_rad_s_settling_time_s": "[s]",
+    "total_formation_error.mean": "E(t), the sum over followers of \\|(p_i, theta_i) - (p_r + "
+                                  "Delta_i, theta_r)\\| against the reference: its mean",
+    "total_formation_error.max": "... its largest value",
+    "total_formation_error.final": "... its last value",
+    "total_formation_error.settling_time_s": "... from when it stays within 5 cm per follower [s]",
+}
+
+_ODOMETRY = ("t", "x", "y", "theta", "v", "omega")
+# topic (under /<robot>/) -> (message type, the columns of its rows, what it is)
+SERIES: dict[str, tuple[str, tuple[str, ...], str]] = {
+    topics.ODOM: (topics.ODOM_TYPE, _ODOMETRY, "the pose the laws use (world frame; the sim's "
+                  "exact pose where its sensing is noisy or late) and the body twist"),
+    "odom_measured": (topics.ODOM_TYPE, _ODOMETRY, "what the controllers saw, where the sim's "
+                      "sensing is noisy or late (then `odom` is the truth)"),
+    topics.WHEEL_ODOM: (topics.ODOM_TYPE, _ODOMETRY, "the sim's encoder odometry, blind to slip "
+                        "(`<robot>/odom` frame)"),
+    topics.REFERENCE: (topics.ODOM_TYPE, _ODOMETRY, "the leader's virtual reference robot"),
+    topics.SLIP_ESTIMATE: (topics.VECTOR_TYPE, ("t", "left", "right", "z"),
+                           "the controller's slip estimate [1] (z unused)"),
+    topics.SLIP_TRUE: (topics.VECTOR_TYPE, ("t", "left", "right", "z"), "the sim's true slip [1]"),
+    topics.TRACKING_ERROR: (topics.VECTOR_TYPE, ("t", "x_e", "y_e", "theta_e"),
+                            "the leader law's error to its reference [m, m, rad]"),
+    topics.FORMATION_ERROR: (topics.VECTOR_TYPE, ("t", "x_e", "y_e", "theta_e"),
+                             "the follower law's error to its target [m, m, rad]"),
+    topics.FORMATION_OFFSET: (topics.VECTOR_TYPE, ("t", "x", "y", "z"),
+                              "the offset the follower uses, world frame [m] (z unused)"),
+    topics.SAFETY: (topics.VECTOR_TYPE, ("t", "nearest_m", "constraints", "correction_m_s"),
+                    "the safety filter: nearest robot [m] (-1: none), constraints acting, "
+                    "\\|u - u_nom\\| [m/s]"),
+    topics.LEADER_ESTIMATE: (topics.ESTIMATE_TYPE, _ODOMETRY + (
+        "x_rate", "y_rate", "theta_rate", "v_rate", "omega_rate"),
+        "the follower's estimate of the leader's state and its rates (valid estimates only)"),
+}
+
+
+def reference_tables() -> str:
+    """The two tables of docs/testing.md that say what ``metrics`` and ``series`` hold."""
+    lines = ["| `metrics` key | what |", "|---|---|"]
+    lines += [f"| `{key}` | {what} |" for key, what in METRICS.items()]
+    lines += ["", "| `series` topic | type | columns | what |", "|---|---|---|---|"]
+    lines += [f"| `/<robot>/{topic}` | `{kind}` | `{', '.join(columns)}` | {what} |"
+              for topic, (kind, columns, what) in SERIES.items()]
+    return "\n".join(lines) + "\n"
+
+
+def golden_bag(name: str) -> Path:
+    """The golden bag ``name`` (``triangle``, ``leader``) that comes with slipswarm's sources
+    (``bags/golden/``, refreshed by ``make golden``), wherever the test runs from; a
+    :class:`SwarmBagError` in one line if there is none (an install without the sources)."""
+    from bringup_scripts.report.golden import GOLDEN_DIR
+
+    path = GOLDEN_DIR / name
+    if not (path / "metadata.yaml").is_file():
+        have = sorted(p.name for p in GOLDEN_DIR.glob("*") if (p / "metadata.yaml").is_file()) \
+            if GOLDEN_DIR.is_dir() else []
+        raise SwarmBagError(
+            f"{path}: no golden bag {name!r} " + (f"(there are: {', '.join(have)})" if have else
+                                                  "(the golden bags come with the source tree: "
+                                                  "install it with pip install -e)"))
+    return path
 
 
 def check_give_ups(bag: SwarmBag, expect_dropout: bool = False, what: str = "the run") -> None:
@@ -294,14 +459,77 @@ except ImportError:  # pragma: no cover - the plugin is only loaded by pytest
 
 if pytest is not None:
 
-    @pytest.fixture
-    def swarm_run(tmp_path: Path) -> Iterator[Callable[..., SwarmBag]]:
-        """``swarm_run(topology, duration=20, *, lockstep=True, extra=(), expect_dropout=False,
-        timeout_s=900, domain_id=None)`` -> :class:`SwarmBag` (bags ``run0``, ``run1``, ... in
-        ``tmp_path``)."""
+    def _fixture_domain(config: Any) -> int | None:
+        """The exported domain, as the controller saw it under pytest-xdist."""
+        worker_input = getattr(config, "workerinput", None)
+        if worker_input is not None and _WORKER_INPUT_KEY in worker_input:
+            return exported_domain(worker_input[_WORKER_INPUT_KEY])
+        return exported_domain(_EXPORTED_DOMAIN)
+
+    def _starter(out_dir: Callable[[], Path], config: Any) -> Callable[..., SwarmBag]:
         count = itertools.count()
+        domain = _fixture_domain(config)
 
         def start(topology: str | Path, duration: float = 20.0, **kwargs: Any) -> SwarmBag:
-            return run_swarm(topology, tmp_path, duration, name=f"run{next(count)}", **kwargs)
+            if domain is not None:
+                kwargs.setdefault("domain_id", domain)
+            return run_swarm(topology, out_dir(), duration, name=f"run{next(count)}", **kwargs)
 
-        yield start
+        return start
+
+    @pytest.fixture
+    def swarm_run(tmp_path: Path, pytestconfig: Any) -> Iterator[Callable[..., SwarmBag]]:
+        """``swarm_run(topology, duration=20, *, lockstep=True, extra=(), expect_dropout=False,
+        timeout_s=900, domain_id=None)`` -> :class:`SwarmBag` (bags ``run0``, ``run1``, ... in
+        ``tmp_path``). The domain: ``domain_id``, else an exported ``ROS_DOMAIN_ID``, else the
+        next of this test process's block."""
+        yield _starter(lambda: tmp_path, pytestconfig)
+
+    @pytest.fixture(scope="module")
+    def module_swarm_run(tmp_path_factory: Any, request: Any,
+                         pytestconfig: Any) -> Iterator[Callable[..., SwarmBag]]:
+        """``swarm_run`` for fixtures of a whole test file (``@pytest.fixture(scope="module")``):
+        one run judged by many tests. Its bags are in a directory of the module's own."""
+        made: list[Path] = []
+
+        def out_dir() -> Path:
+            if not made:
+                made.append(tmp_path_factory.mktemp(request.module.__name__.rpartition(".")[2]))
+            return made[0]
+
+        yield _starter(out_dir, pytestconfig)
+
+    @pytest.hookimpl(optionalhook=True)
+    def pytest_configure_node(node: Any) -> None:
+        """pytest-xdist: the workers take the ROS_DOMAIN_ID the controller was started with."""
+        node.workerinput[_WORKER_INPUT_KEY] = _EXPORTED_DOMAIN
+
+    @pytest.hookimpl(wrapper=True)
+    def pytest_runtest_makereport(item: Any, call: Any) -> Any:
+        """A :class:`SwarmBagError` (and a one-line :class:`SwarmRunError`) is its test's
+        failure in one line, ``file:line: SwarmBagError: message``, at the test's own line:
+        the traceback through this plugin says nothing the message does not."""
+        report = yield
+        excinfo = call.excinfo
+        if (report.failed and excinfo is not None
+                and isinstance(excinfo.value, (SwarmBagError, SwarmRunError))
+                and "\n" not in str(excinfo.value)):
+            report.longrepr = one_line_failure(excinfo, Path(str(item.path)))
+        return report
+
+
+def one_line_failure(excinfo: Any, test_file: Path) -> str:
+    """``path:line: Kind: message`` at the deepest frame of ``test_file`` in the traceback (the
+    test's line that asked), or at the raise when the test file is not in it."""
+    entries = list(excinfo.traceback)
+    ours = [e for e in entries if Path(str(e.path)) == test_file] or entries[-1:]
+    where = ""
+    if ours:
+        entry = ours[-1]
+        path = Path(str(entry.path))
+        try:
+            path = path.relative_to(Path.cwd())
+        except ValueError:
+            pass
+        where = f"{path}:{entry.lineno + 1}: "
+    return f"{where}{type(excinfo.value).__name__}: {excinfo.value}"
