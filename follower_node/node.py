@@ -3,7 +3,9 @@
 Uses only its own ``odom`` and its own observer's ``leader_estimate``. Each odometry message is
 answered by the first estimate at least as recent and at most one estimate interval newer (carried
 back to the odometry's stamp), so the step does not depend on message order; with the graph's tick
-timing the two have equal stamps, and a driver's off-tick odometry waits at most one interval.
+timing the two have equal stamps, and a driver's off-tick odometry waits at most one interval. On
+system time (no /clock: a hardware driver stamps when it measures, off any tick) it waits for
+nothing: the newest estimate, carried forward to the odometry's stamp, answers it at once.
 Safe mode: an estimate older than ``estimate_timeout_s``, or the observer's "no estimate" marker,
 stops the robot (zero twist, said once) until an estimate arrives again. Every answer, a stop
 included, publishes ``slip_estimate`` stamped with the odometry's time (the lockstep clock's
@@ -19,6 +21,7 @@ Publishes ``cmd_vel``, ``slip_estimate``, ``formation_error`` (x_e, y_e, theta_e
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
@@ -205,8 +208,10 @@ class FollowerNode(Node):
         if self._estimate is None:
             return
         lead = self._estimate.stamp_s - t
-        if lead < 0.0:
+        if lead < 0.0 and not self._on_system_time():
             return  # the estimate for this instant is on its way
+        # on system time no tick pairs an odometry with an estimate (a driver stamps when it
+        # measures): the newest estimate answers at once, carried to the odometry's stamp
         if lead > self._estimate_interval_s + 1e-9:
             # an odometry from before the estimates began: nothing to answer it with
             self._hold(int(round(t * convert.NS_PER_S)), False)
@@ -216,6 +221,11 @@ class FollowerNode(Node):
             self.get_logger().info("leader estimate back: holding formation again")
             self._holding = False
         self._step(t, pose, v, w, self._estimate.carried_to(t))
+
+    def _on_system_time(self) -> bool:
+        """Whether this node runs on system time (no /clock: ``swarm run --system-time``)."""
+        clock: Any = self.get_clock()
+        return not getattr(clock, "ros_time_is_active", False)
 
     def _step(self, t: float, pose: np.ndarray, v: float, w: float, est: LeaderEstimate) -> None:
         t_ns = int(round(t * convert.NS_PER_S))

@@ -148,8 +148,8 @@ class LeaderController(Node):
             return
         t_ns, pose, v, w = self._pending
         lead_ns = self._reference[0] - t_ns
-        if lead_ns < 0:
-            return  # this instant's reference is on its way
+        if lead_ns < 0 and getattr(self.get_clock(), "ros_time_is_active", False):
+            return  # this instant's reference is on its way (on system time: carried to now)
         self._pending = None
         if lead_ns > self._reference_interval_ns:
             self._stop(t_ns, "odometry from before the reference began: holding still")

@@ -302,3 +302,23 @@ def test_a_swarm_on_system_time_has_no_clock_and_reports_from_its_first_message(
     text = report.format_text(report.compute(bag))
     assert "s on system time, times from its first message at " in text.splitlines()[0]
     assert "use_sim_time" not in run.stderr and "Traceback" not in run.stderr
+
+
+@pytest.mark.graph
+def test_a_stand_in_driver_on_system_time_holds_its_slot(tmp_path: Path, domain_id: int) -> None:
+    """Item 2: a hardware-style driver (system time, its own timer, off any tick) in a swarm
+    on system time. Before the follower answered at once on system time, every odometry waited
+    for an estimate that arrived after the next one, and f2 was 0.4-3.7 m off its slot."""
+    from bringup_scripts.report import metrics as report_metrics
+
+    driver = start_driver("system", domain_id)
+    try:
+        run = swarm("run", str(triangle_with_f2(tmp_path, external=True)), "--system-time",
+                    "--duration", "20", "--out", str(tmp_path), "--name", "bag", "--json",
+                    domain=domain_id, timeout=180)
+    finally:
+        said = stop(driver)
+    assert run.returncode == 0, run.stderr[-3000:] + said
+    m = report_metrics.compute(tmp_path / "bag")
+    assert "f2" in m["followers"] and not m.get("absent"), m.get("absent")
+    assert m["follower_rmse_after_10s_m"]["f2"] < 0.02, m["follower_rmse_after_10s_m"]
