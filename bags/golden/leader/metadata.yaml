@@ -5,7 +5,7 @@ rosbag2_bagfile_information:
     nanoseconds: 20000000000
   starting_time:
     nanoseconds_since_epoch: 0
-  message_count: 10051
+  message_count: 9251
   topics_with_message_count:
     - topic_metadata:
         name: /clock
@@ -182,7 +182,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
-      message_count: 1001
+      message_count: 201
     - topic_metadata:
         name: /leader/pose_noise
         type: geometry_msgs/msg/Vector3Stamped
@@ -378,7 +378,7 @@ rosbag2_bagfile_information:
         nanoseconds_since_epoch: 0
       duration:
         nanoseconds: 20000000000
-      message_count: 10051
+      message_count: 9251
   custom_data:
     slipswarm_bag_state: closed
   ros_distro: jazzy

@@ -5,7 +5,7 @@ rosbag2_bagfile_information:
     nanoseconds: 20000000000
   starting_time:
     nanoseconds_since_epoch: 0
-  message_count: 40126
+  message_count: 36938
   topics_with_message_count:
     - topic_metadata:
         name: /clock
@@ -227,7 +227,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
-      message_count: 1001
+      message_count: 201
     - topic_metadata:
         name: /leader/pose_noise
         type: geometry_msgs/msg/Vector3Stamped
@@ -425,7 +425,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
-      message_count: 1000
+      message_count: 201
     - topic_metadata:
         name: /f1/pose_noise
         type: geometry_msgs/msg/Vector3Stamped
@@ -645,7 +645,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
-      message_count: 999
+      message_count: 201
     - topic_metadata:
         name: /f2/pose_noise
         type: geometry_msgs/msg/Vector3Stamped
@@ -711,7 +711,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
-      message_count: 999
+      message_count: 1000
     - topic_metadata:
         name: /f2/formation_offset
         type: geometry_msgs/msg/Vector3Stamped
@@ -733,7 +733,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
-      message_count: 999
+      message_count: 1000
     - topic_metadata:
         name: /f3/odom
         type: nav_msgs/msg/Odometry
@@ -865,7 +865,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
-      message_count: 998
+      message_count: 201
     - topic_metadata:
         name: /f3/pose_noise
         type: geometry_msgs/msg/Vector3Stamped
@@ -931,7 +931,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
-      message_count: 998
+      message_count: 1000
     - topic_metadata:
         name: /f3/formation_offset
         type: geometry_msgs/msg/Vector3Stamped
@@ -953,7 +953,7 @@ rosbag2_bagfile_information:
               nsec: 854775807
             avoid_ros_namespace_conventions: false
         type_description_hash: RIHS01_d4829622288cbb443886e7ea94ea5671a3b1be6bab4ad04224432a65f7d7887a
-      message_count: 998
+      message_count: 1000
     - topic_metadata:
         name: /rosout
         type: rcl_interfaces/msg/Log
@@ -1218,7 +1218,7 @@ rosbag2_bagfile_information:
         nanoseconds_since_epoch: 0
       duration:
         nanoseconds: 20000000000
-      message_count: 40126
+      message_count: 36938
   custom_data:
     slipswarm_bag_state: closed
   ros_distro: jazzy
