@@ -126,6 +126,7 @@ class SwarmHealth:
         self._due: int | None = None  # the end of the second being gathered (from the first
         #   message: a run on system time starts at no whole second of it)
         self._ticks = 0  # /clock ticks stamped in the current second
+        self._clock_ns = -1  # the newest tick
         self._robots = [_Robot(name, r.estimate is not None, r.odom is not None)
                         for name, r in robots.items()]
         self.watched: dict[str, tuple[_Robot | None, int]] = {topics.CLOCK: (None, _CLOCK)}
@@ -166,7 +167,9 @@ class SwarmHealth:
             self._due = (stamp // self._period_ns + 1) * self._period_ns
         robot, kind = entry
         if robot is None:
-            self._ticks += 1
+            if stamp >= self._clock_ns:  # a tick that goes back (refused by the nodes) is no tick
+                self._ticks += 1
+                self._clock_ns = stamp
         elif kind == _ODOM:
             robot.odom_count += 1
             robot.odom_ns = stamp if robot.odom_ns is None else max(robot.odom_ns, stamp)

@@ -20,6 +20,7 @@ from collections.abc import Iterable, Sequence
 from typing import Any, NamedTuple
 
 POLL_PERIOD_S = 0.5  # how often the graph is asked (a steady clock: an intruded /clock too)
+UNKNOWN = "_NODE_NAME_UNKNOWN_"  # rmw's name for a writer whose node is not discovered yet
 
 
 class Writer(NamedTuple):
@@ -57,6 +58,7 @@ class PublisherWatch:
     def __init__(self, watched: Iterable[str]) -> None:
         self._owner: dict[str, str | None] = {t: None for t in watched}
         self.intruded: dict[str, tuple[str, ...]] = {}  # topic -> intruding nodes, while so
+        self._waited: set[str] = set()  # GIDs of writers once not named by the graph yet
 
     @property
     def topics(self) -> list[str]:
@@ -69,7 +71,11 @@ class PublisherWatch:
         elif not now:
             self._owner[topic] = None  # the owner is gone: the next one alone is the owner
         owner = self._owner[topic]
-        strangers = tuple(sorted({w.node for w in now if w.gid != owner})) if len(now) > 1 else ()
+        others = [w for w in now if w.gid != owner] if len(now) > 1 else []
+        # a writer whose node the graph does not know yet is named a poll later (once)
+        unnamed = {w.gid for w in others if UNKNOWN in w.node and w.gid not in self._waited}
+        self._waited |= unnamed
+        strangers = tuple(sorted({w.node for w in others if w.gid not in unnamed}))
         before = self.intruded.get(topic, ())
         if strangers == before:
             return None

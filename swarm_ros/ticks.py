@@ -38,8 +38,48 @@ from rclpy.time_source import TimeSource
 from rosgraph_msgs.msg import Clock
 
 from swarm_ros import qos, topics
+from swarm_ros.runtime import Throttle
 
 TickHandler = Callable[[Clock], None]
+RESTART_S = 1.0  # a clock going back that then runs on this long is a restart (a replay's loop)
+
+
+class ClockGuard:
+    """Which ``/clock`` ticks a process takes (issue 26 item 4). A tick older than the last one
+    taken is refused and said, counted in :attr:`refused`: taken, it would set every node's time
+    back, and each later valid message would look stamped "ahead of the clock" and be dropped
+    (an intruder's ticks at t = 0 did that to f3). A clock that goes back and then runs on by
+    itself for :data:`RESTART_S` (a replay starting over, a simulator reset) is taken again from
+    there, and said: a lone publisher's restart, not a glitch. Pure: :meth:`take` is given each
+    tick's stamp."""
+
+    def __init__(self) -> None:
+        self.last_ns = -1  # the last tick taken
+        self.refused = 0
+        self.taken = True  # whether the last tick given to take() was taken
+        self._since_ns: int | None = None  # where a run of refused ticks, each later, began
+        self._run_ns = -1  # the last tick of that run
+
+    def take(self, stamp_ns: int) -> str | None:
+        """Take the tick stamped ``stamp_ns`` or refuse it (:attr:`taken`); what to say, if
+        anything."""
+        if stamp_ns >= self.last_ns:
+            self.last_ns, self.taken, self._since_ns = stamp_ns, True, None
+            return None
+        if self._since_ns is not None and stamp_ns > self._run_ns:
+            self._run_ns = stamp_ns
+            if stamp_ns - self._since_ns >= RESTART_S * 1e9:
+                back_from = self.last_ns
+                self.last_ns, self.taken, self._since_ns = stamp_ns, True, None
+                return (f"/clock went back from {back_from / 1e9:.3f} s and ran on for "
+                        f"{RESTART_S:g} s: taken as a restart of the clock, at {stamp_ns / 1e9:.3f} s")
+        else:
+            self._since_ns = self._run_ns = stamp_ns
+        self.refused += 1
+        self.taken = False
+        return (f"refusing a /clock tick that goes back, from {self.last_ns / 1e9:.3f} s to "
+                f"{stamp_ns / 1e9:.3f} s")
+
 
 
 class ClockHub:
@@ -53,6 +93,8 @@ class ClockHub:
         self.subscription: Any = None
         self._period_ns = wall_period_ns
         self._last_tick_ns = -1
+        self.guard = ClockGuard()
+        self._warn = Throttle(node.get_logger().warning)
         if wall_period_ns is None:
             self.subscription = node.create_subscription(Clock, topics.CLOCK, self._on_clock,
                                                          qos.CLOCK_TICKS)
@@ -90,6 +132,12 @@ class ClockHub:
         self._dispatch(msg)
 
     def _on_clock(self, msg: Clock) -> None:
+        stamp_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+        said = self.guard.take(stamp_ns)
+        if said is not None:
+            self._warn(said)
+        if not self.guard.taken:
+            return  # a tick that goes back: neither the time nor a handler sees it
         # time first: a handler that publishes (or a callback it triggers) reads the new time
         self._time_source.clock_callback(msg)
         self._dispatch(msg)

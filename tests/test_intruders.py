@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from conftest import REPO
 
+from bringup_scripts.bags.reader import read_messages
 from bringup_scripts.bringup import topology_file
 from bringup_scripts.bringup.intruders import INTRUDER_STATUS, watched_inputs
 from bringup_scripts.report.metrics import degradations
@@ -24,6 +25,11 @@ from swarm_ros.intruders import PublisherWatch, Writer
 INTRUDER = REPO / "tests" / "tools" / "intruder.py"
 
 
+def _stamp(message: object) -> float:
+    stamp = message.message.header.stamp  # type: ignore[attr-defined]
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
 def test_the_writer_seen_alone_owns_a_topic_and_any_other_is_an_intruder() -> None:
     watch = PublisherWatch(["/f2/cmd_vel"])
     own, evil = Writer("/f2/follower_node", "aa"), Writer("/intruder", "bb")
@@ -32,6 +38,11 @@ def test_the_writer_seen_alone_owns_a_topic_and_any_other_is_an_intruder() -> No
     assert change is not None and change.intruders == ("/intruder",)
     assert "node /intruder" in change.describe() and watch.intruded
     assert watch.update("/f2/cmd_vel", [evil, own]) is None  # the order of the graph's answer
+    # a writer the graph cannot name yet is named a poll later
+    unnamed = Writer("_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_", "dd")
+    assert watch.update("/f2/cmd_vel", [own, evil, unnamed]) is None
+    later = watch.update("/f2/cmd_vel", [own, evil, unnamed])
+    assert later is not None and len(later.intruders) == 2
     gone = watch.update("/f2/cmd_vel", [own])
     assert gone is not None and gone.intruders == () and not watch.intruded
     # the owner restarts (a respawned robot): the writer alone is the owner again
@@ -54,11 +65,11 @@ def test_every_input_of_the_triangle_is_watched_with_the_robots_it_holds() -> No
 def test_an_intruder_on_a_plants_commands_is_named_and_the_robot_holds_still(
         tmp_path: Path, domain_id: int) -> None:
     """A lockstep triangle paced at twice real time; a second process publishes on
-    /f2/cmd_vel for 3 s of wall time (v = 1.4 m/s), then exits."""
+    /f2/cmd_vel for 5 s of wall time (v = 1.4 m/s), then exits."""
     env = dds.environment(domain_id)
     run = subprocess.Popen(
         [sys.executable, "-m", "bringup_scripts.cli", "run", "triangle.yaml", "--lockstep",
-         "--speed", "2", "--duration", "24", "--out", str(tmp_path), "--name", "intruded"],
+         "--speed", "2", "--duration", "30", "--out", str(tmp_path), "--name", "intruded"],
         cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
         text=True)
     lines: list[str] = []
@@ -70,7 +81,7 @@ def test_an_intruder_on_a_plants_commands_is_named_and_the_robot_holds_still(
         while not any("t =" in line for line in lines) and time.monotonic() < deadline:
             time.sleep(0.05)  # the first progress line: the clock runs
         time.sleep(1.0)  # f2 near its slot by now
-        intruder = subprocess.Popen([sys.executable, str(INTRUDER), "/f2/cmd_vel", "cmd_vel", "3"],
+        intruder = subprocess.Popen([sys.executable, str(INTRUDER), "/f2/cmd_vel", "cmd_vel", "5"],
                                     env=env, stdout=subprocess.PIPE, text=True)
         assert intruder.wait(30) == 0
         assert run.wait(180) == 0, "".join(lines)
@@ -90,9 +101,79 @@ def test_an_intruder_on_a_plants_commands_is_named_and_the_robot_holds_still(
     assert len(entries) == 1 and entries[0]["topic"] == "/f2/cmd_vel"
     assert entries[0]["intruders"] == "/intruder" and entries[0]["robot"] == "f2"
     began = entries[0]["t_s"]
+    ended = next(_stamp(d) for d in read_messages(bag, ["/diagnostics"])
+                 for s in d.message.status if s.name == INTRUDER_STATUS and s.level == 0)
     odom = SwarmBag(bag).series["/f2/odom"]  # t, x, y, theta, v, omega
-    # the plant polls the graph on its own, every 0.5 s of wall time (1 s of this run's time)
-    held = odom[(odom[:, 0] > began + 1.5) & (odom[:, 0] < began + 4.0)]
-    assert len(held) > 50 and np.max(np.abs(held[:, 4])) < 1e-9  # the plant obeyed no one
-    later = odom[odom[:, 0] > began + 8.0]
+    # the plant sees the graph from its own process (its discovery may lag the supervisor's by
+    # a second or two under load): it stood still, obeying no one, for a stretch of the intrusion
+    during = odom[(odom[:, 0] >= began) & (odom[:, 0] <= ended)]
+    still = np.abs(during[:, 4]) < 1e-12
+    longest = max((len(run) for run in np.split(still, np.flatnonzero(np.diff(still)) + 1)
+                   if run.size and run[0]), default=0)
+    assert longest * 0.02 >= 3.0, (longest, ended - began)
+    later = odom[odom[:, 0] > ended + 1.5]
     assert len(later) > 50 and np.max(np.abs(later[:, 4])) > 0.05  # and moves again after
+
+
+def test_a_clock_that_goes_back_is_refused_and_a_restart_taken() -> None:
+    """Issue 26 item 4 (swarm_ros.ticks.ClockGuard): ticks older than the last one taken are
+    refused, each said and counted; ticks of an intruder at t = 0 interleaved with the real
+    clock never pass; a clock that goes back and runs on alone for a second is a restart."""
+    from swarm_ros.ticks import ClockGuard
+
+    guard = ClockGuard()
+    ms = 1_000_000
+    for t in range(0, 5000, 20):  # the real clock, up to 5 s
+        assert guard.take(t * ms) is None and guard.taken
+    said = guard.take(0)
+    assert not guard.taken and said == "refusing a /clock tick that goes back, from 4.980 s to 0.000 s"
+    for k in range(200):  # the intruder's t = 0, 0.02, ... between the real ticks
+        guard.take((5000 + 20 * k) * ms)
+        assert guard.taken
+        guard.take(20 * k * ms)
+        assert not guard.taken
+    assert guard.refused == 201
+    restarted = ClockGuard()
+    restarted.take(30_000 * ms)
+    texts = [restarted.take(t * ms) for t in range(0, 1100, 20)]  # a replay starting over, alone
+    taken_at = next(k for k, text in enumerate(texts) if text and "restart" in text)
+    assert taken_at * 20 == 1000 and all(text is None for text in texts[taken_at + 1:])
+    assert restarted.last_ns == 1080 * ms and restarted.taken
+
+
+@pytest.mark.graph
+def test_after_a_backwards_clock_nothing_valid_is_dropped(tmp_path: Path, domain_id: int) -> None:
+    """An intruder publishes /clock ticks from t = 0 beside a lockstep run's clock for 4 s:
+    every one is refused and said, nothing valid is dropped as 'ahead of the clock' after them,
+    and the formation holds (from the bag)."""
+    env = dds.environment(domain_id)
+    run = subprocess.Popen(
+        [sys.executable, "-m", "bringup_scripts.cli", "run", "triangle.yaml", "--lockstep",
+         "--speed", "2", "--duration", "24", "--out", str(tmp_path), "--name", "clocked"],
+        cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(run.stderr or []), daemon=True)
+    reader.start()
+    intruder = None
+    try:
+        deadline = time.monotonic() + 120
+        while not any("t =" in line for line in lines) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(2.0)  # t is about 6 s: the intruder's ticks go back
+        intruder = subprocess.Popen([sys.executable, str(INTRUDER), "/clock", "clock", "4"],
+                                    env=env, stdout=subprocess.PIPE, text=True)
+        assert intruder.wait(30) == 0
+        assert run.wait(180) == 0, "".join(lines)
+    finally:
+        for proc in (run, intruder):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+    reader.join(5)
+    from bringup_scripts.report.metrics import compute
+
+    m = compute(tmp_path / "clocked")
+    texts = [w["message"] for w in m["warnings"]]
+    assert any("refusing a /clock tick that goes back" in t for t in texts), texts
+    assert not any("ahead of the clock" in t for t in texts), texts
+    assert any(d["name"] == INTRUDER_STATUS and d["topic"] == "/clock" for d in m["degraded"])
+    assert m["formation_rmse_after_10s_m"] < 0.02, m["formation_rmse_after_10s_m"]

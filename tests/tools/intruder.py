@@ -3,7 +3,8 @@ publishes on one topic for a while (issue 26 item 2 tests). Written independentl
 
     python tests/tools/intruder.py TOPIC KIND SECONDS [RATE_HZ]
 
-KIND: cmd_vel (geometry_msgs/Twist, v = 1.4 m/s) or odom (nav_msgs/Odometry at x = 100). It
+KIND: cmd_vel (geometry_msgs/Twist, v = 1.4 m/s), odom (nav_msgs/Odometry at x = 100) or clock
+(rosgraph_msgs/Clock ticks going back: t = 0, 0.02, ... from the start). It
 prints READY once its publisher exists, then DONE when it stops and exits.
 """
 import sys
@@ -12,6 +13,7 @@ import time
 import rclpy
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
 
 
 def main() -> None:
@@ -22,6 +24,8 @@ def main() -> None:
     if kind == "cmd_vel":
         pub, msg = node.create_publisher(Twist, topic, 10), Twist()
         msg.linear.x = 1.4
+    elif kind == "clock":
+        pub, msg = node.create_publisher(Clock, topic, 10), Clock()
     else:
         pub, msg = node.create_publisher(Odometry, topic, 10), Odometry()
         msg.pose.pose.position.x = 100.0
@@ -29,6 +33,8 @@ def main() -> None:
     print("READY", flush=True)
     end = time.monotonic() + seconds
     while time.monotonic() < end:
+        if kind == "clock":
+            msg.clock.nanosec = (msg.clock.nanosec + 20_000_000) % 1_000_000_000
         pub.publish(msg)
         time.sleep(1.0 / rate)
     print("DONE", flush=True)
