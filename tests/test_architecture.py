@@ -197,3 +197,26 @@ def test_a_runner_takes_each_step_whole(module: str) -> None:
     step of formation_core.steps, where the dead zone, the horizon and the projection live."""
     pieces = sorted(_names_imported(MODULES[module]) & STEP_PIECES)
     assert not pieces, f"{module} imports {pieces}: call formation_core.steps instead"
+
+
+VENDOR = REPO / "tests" / "vendor"  # third-party sources the tests run (README.md in each)
+# the only product module that imports launch or launch_ros, inside its functions: a Jazzy
+# install has them; the tests run it with tests/vendor's (tests/test_launch_real.py)
+LAUNCH_USERS = {"bringup_scripts.bringup.launch"}
+
+
+def test_the_vendored_sources_are_not_product_code() -> None:
+    import tomllib
+
+    vendored = {p.name for p in VENDOR.iterdir() if p.is_dir()}
+    assert vendored == {"launch", "launch_ros"}
+    for name in vendored:
+        assert {"LICENSE", "README.md"} <= {p.name for p in (VENDOR / name).iterdir()}, name
+    packaged = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    assert not {p.split(".")[0] for p in packaged} & (vendored | {"tests", "vendor"})
+    assert not [m for m, path in MODULES.items() if path.is_relative_to(REPO / "tests")]
+    reaching = {m: sorted(i for i in _imports(m, path) if i.split(".")[0] in
+                          vendored | {"tests", "vendor", "conftest"})
+                for m, path in MODULES.items()}
+    users = {m for m, names in reaching.items() if names}
+    assert users <= LAUNCH_USERS, {m: reaching[m] for m in users - LAUNCH_USERS}

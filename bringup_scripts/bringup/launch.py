@@ -216,6 +216,8 @@ def run(args: argparse.Namespace) -> int:
             executor.add_node(clock)
             ours = set(plan.recorded_topics(topology, robots, with_clock=False))
             _await_swarm(executor, clock, recorder, wanted, ours, args.wait, stop)
+            if recorder is not None:  # as swarm run's supervisor does: /rosout and every
+                recorder.register_expected()  # matched topic in the bag before the first tick
             clock.start()
         end_ns = int(round(duration_s * convert.NS_PER_S))
         while not stop["now"] and (clock is None or end_ns <= 0 or clock.now_ns < end_ns):
