@@ -109,15 +109,15 @@ def test_the_real_launch_reads_the_arguments_of_the_launch_file(prefix: Path, tm
 
 # `swarm report --json` metrics held equal between the launch and `swarm run` of the same
 # topology and duration, both in real time: (dotted path, "*" = every follower, absolute
-# tolerance). swarm run's real-time metrics are the same run after run (its hosts hear the
-# clock through one hub); a launched swarm's are not: each node hears /clock and its inputs over
-# DDS on its own, and on a loaded machine a message now and then comes a tick late. Tolerances:
+# tolerance). swarm run's real-time metrics are the same run after run (a clock hub in each of
+# its processes); a launched swarm's are not: each node hears /clock by itself, and on a loaded
+# machine a node now and then acts on an input a tick old. Tolerances:
 # about twice the largest difference of 10 launches of triangle.yaml at load average 7-13 on
 # 2 cores (docs/launch.md, "Under the real launch"). Not compared, as they hang on when each
-# message came: the observer's speed and rate errors (3-15x swarm run's) and the instants a
-# metric first stays within its band (slip within 2 %: 1-7 s later).
+# message came: the observer's speed and rate errors (2-18x swarm run's) and the instants a
+# metric first stays within its band (slip within 2 %: from 2.5-7.5 s, not 0.4-1.7 s).
 COMPARED: tuple[tuple[str, float], ...] = (
-    ("leader_rmse_m", 0.005),  # measured: 0.0012 m (leader.yaml), 0.0008 m (triangle.yaml)
+    ("leader_rmse_m", 0.005),  # largest seen: 0.0012 m (leader.yaml), 0.0008 m (triangle)
     ("leader_max_error_m", 0.03),  # 0.013 m
     ("slip_estimate.leader.left", 0.03),  # the 2 % band; measured: 0.002
     ("slip_estimate.leader.right", 0.03),
