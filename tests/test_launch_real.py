@@ -23,9 +23,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import REPO
+from conftest import REPO, swarm
 
-from bringup_scripts.bringup import launch
+from bringup_scripts.bringup import launch, topology_file
 from swarm_ros import dds
 
 WS_SRC = REPO / "ros_ws" / "src"
@@ -183,17 +183,15 @@ def test_the_launch_file_under_the_real_launch_records_what_swarm_run_records(
     assert output.count("process has finished cleanly") == len(entities), output[-4000:]
     assert "sending signal 'SIGTERM'" not in output and "SIGKILL" not in output, output[-4000:]
     assert "swarm: warning" not in output, output[-4000:]  # every node came up before the clock
-    from conftest import swarm
-
     ran = swarm("run", name, "--duration", str(DURATION_S), "--out", str(tmp_path / "run"),
                 "--name", "run", "--quiet", domain=second_domain_id, timeout=240)
     assert ran.returncode == 0, ran.stderr[-3000:]
     run_bag = tmp_path / "run" / "run"
     assert bag_topics(launched) == bag_topics(run_bag)
-    robots = {e.namespace for e in nodes}
-    for robot in robots:  # every tick of each plant, from t = 0 (as in swarm run)
-        odom = load_series(launched)[f"/{robot}/odom"]
-        assert len(odom) == DURATION_S * 50 + 1 and odom[0, 0] == 0.0, robot
+    series, rate_hz = load_series(launched), topology_file.load(name).rate_hz
+    for robot in {e.namespace for e in nodes}:  # every tick of each plant from t = 0, as swarm run
+        odom = series[f"/{robot}/odom"]
+        assert len(odom) == DURATION_S * rate_hz + 1 and odom[0, 0] == 0.0, robot
     ours, theirs = _report(launched), _report(run_bag)
     assert ours.get("followers") == theirs.get("followers")
     far = [f"{where}: launch {a:.4g}, swarm run {b:.4g} (tolerance {tol:g})"
