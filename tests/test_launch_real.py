@@ -19,6 +19,7 @@ import shutil
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +27,7 @@ import pytest
 from conftest import REPO, swarm
 
 from bringup_scripts.bringup import launch, topology_file
+from bringup_scripts.testing import next_domain
 from swarm_ros import dds
 
 WS_SRC = REPO / "ros_ws" / "src"
@@ -111,23 +113,24 @@ def test_the_real_launch_reads_the_arguments_of_the_launch_file(prefix: Path, tm
 # topology and duration, both in real time: (dotted path, "*" = every follower, absolute
 # tolerance). swarm run's real-time metrics are the same run after run (a clock hub in each of
 # its processes); a launched swarm's are not: each node hears /clock by itself, and on a loaded
-# machine a node now and then acts on an input a tick old. Tolerances:
-# about twice the largest difference of 10 launches of triangle.yaml at load average 7-13 on
-# 2 cores (docs/launch.md, "Under the real launch"). Not compared, as they hang on when each
-# message came: the observer's speed and rate errors (2-18x swarm run's) and the instants a
-# metric first stays within its band (slip within 2 %: from 2.5-7.5 s, not 0.4-1.7 s).
+# machine a node now and then acts on an input a tick old. Tolerances: about twice the largest
+# difference of 11 launches of triangle.yaml at load average 5-13 on 2 cores (docs/launch.md,
+# "Under the real launch"); in make test-realtime, as more load could take a launched swarm past
+# them (make test holds what does not hang on the load). Not compared at all, as they hang on
+# when each message came: the observer's speed and rate errors (2-18x swarm run's) and the
+# instants a metric first stays within its band (slip within 2 %: from 2.5-7.5 s, not 0.4-1.7 s).
 COMPARED: tuple[tuple[str, float], ...] = (
-    ("leader_rmse_m", 0.005),  # largest seen: 0.0012 m (leader.yaml), 0.0008 m (triangle)
-    ("leader_max_error_m", 0.03),  # 0.013 m
-    ("slip_estimate.leader.left", 0.03),  # the 2 % band; measured: 0.002
+    ("leader_rmse_m", 0.02),  # largest seen: 0.0012 m (leader.yaml), 0.0091 m (triangle)
+    ("leader_max_error_m", 0.12),  # 0.059 m (a stale input at t = 0.5 s, while slip adapts)
+    ("slip_estimate.leader.left", 0.03),  # the 2 % band; largest seen: 0.0027
     ("slip_estimate.leader.right", 0.03),
     ("formation_rmse_m", 0.03),  # 0.014 m
     ("follower_rmse_m.*", 0.04),  # 0.020 m
     ("total_formation_error.mean", 0.06),  # 0.029
     ("total_formation_error.final", 0.02),  # 0.007
-    ("slip_estimate.*.left", 0.03),  # 0.002
+    ("slip_estimate.*.left", 0.03),  # 0.0022
     ("slip_estimate.*.right", 0.03),
-    ("observer_error.*.position_m_rms_after_2s", 0.003),  # 0.0009 m
+    ("observer_error.*.position_m_rms_after_2s", 0.003),  # 0.0010 m
 )
 
 
@@ -161,41 +164,69 @@ def _launch(name: str, prefix: Path, out: Path, domain: int) -> tuple[Path, str]
     return bag, output
 
 
-@pytest.mark.graph  # in make test: what it compares held at load 7-13 (COMPARED)
-@pytest.mark.xdist_group("real_launch")  # one worker: the two real-time launches one at a time
-@pytest.mark.parametrize("name", ["leader.yaml", "triangle.yaml"])
-def test_the_launch_file_under_the_real_launch_records_what_swarm_run_records(
-        name: str, prefix: Path, tmp_path: Path, domain_id: int, second_domain_id: int) -> None:
+@dataclass(frozen=True)
+class Runs:
+    """One topology launched under the real launch, then run by ``swarm run`` (real time, the
+    same duration): the two bags, the launch's output and its wall time."""
+
+    name: str
+    launched: Path
+    output: str
+    launch_s: float
+    run_bag: Path
+
+
+@pytest.fixture(scope="module", params=["leader.yaml", "triangle.yaml"])
+def runs(request: pytest.FixtureRequest, prefix: Path,
+         tmp_path_factory: pytest.TempPathFactory) -> Runs:
+    """Both runs of a topology, once for the tests of this module (DDS: the tests are graph)."""
+    name, base = request.param, tmp_path_factory.mktemp(request.param.split(".")[0])
+    started = time.monotonic()
+    launched, output = _launch(name, prefix, base / "launch", next_domain())
+    launch_s = time.monotonic() - started
+    ran = swarm("run", name, "--duration", str(DURATION_S), "--out", str(base / "run"),
+                "--name", "run", "--quiet", domain=next_domain(), timeout=240)
+    assert ran.returncode == 0, ran.stderr[-3000:]
+    return Runs(name, launched, output, launch_s, base / "run" / "run")
+
+
+@pytest.mark.graph  # in make test: nothing here hangs on the machine's load
+@pytest.mark.xdist_group("real_launch")  # one worker: the runs fixture made once
+def test_the_real_launch_starts_the_swarm_ends_it_and_records_what_swarm_run_records(
+        runs: Runs) -> None:
     """The real LaunchService starts every planned node (a ``launch_ros`` Node each, found in
-    the install prefix) and the clock and recorder process; that process's exit shuts the
-    launch down, and every node ends cleanly on the SIGINT it sends. Its bag has the topics (and
-    types) of ``swarm run``'s bag, every tick of every plant, and metrics that agree with
-    ``swarm run``'s (:data:`COMPARED`)."""
+    the install prefix) and the clock and recorder process; the clock waits for them all; that
+    process's exit shuts the launch down, and every node ends cleanly on the SIGINT it sends.
+    Its bag has the topics (and types) of ``swarm run``'s, every tick of every plant from t = 0,
+    and what the parameters set as swarm run's nodes have it (initial poses, true slip)."""
     from bringup_scripts.bags.reader import bag_topics
     from bringup_scripts.report.metrics import load_series
 
-    started = time.monotonic()
-    launched, output = _launch(name, prefix, tmp_path / "launch", domain_id)
-    launch_s = time.monotonic() - started
-    entities = launch.launch_entities(name)
-    nodes = [e for e in entities if e.executable]
+    entities, output = launch.launch_entities(runs.name), runs.output
     assert output.count("process started with pid") == len(entities), output[-4000:]
     assert output.count("process has finished cleanly") == len(entities), output[-4000:]
     assert "sending signal 'SIGTERM'" not in output and "SIGKILL" not in output, output[-4000:]
     assert "swarm: warning" not in output, output[-4000:]  # every node came up before the clock
-    ran = swarm("run", name, "--duration", str(DURATION_S), "--out", str(tmp_path / "run"),
-                "--name", "run", "--quiet", domain=second_domain_id, timeout=240)
-    assert ran.returncode == 0, ran.stderr[-3000:]
-    run_bag = tmp_path / "run" / "run"
-    assert bag_topics(launched) == bag_topics(run_bag)
-    series, rate_hz = load_series(launched), topology_file.load(name).rate_hz
-    for robot in {e.namespace for e in nodes}:  # every tick of each plant from t = 0, as swarm run
-        odom = series[f"/{robot}/odom"]
+    assert bag_topics(runs.launched) == bag_topics(runs.run_bag)
+    ours, theirs = load_series(runs.launched), load_series(runs.run_bag)
+    rate_hz = topology_file.load(runs.name).rate_hz
+    for robot in {e.namespace for e in entities if e.executable}:
+        odom = ours[f"/{robot}/odom"]
         assert len(odom) == DURATION_S * rate_hz + 1 and odom[0, 0] == 0.0, robot
-    ours, theirs = _report(launched), _report(run_bag)
+        assert (odom[0] == theirs[f"/{robot}/odom"][0]).all(), robot  # the initial pose
+        assert (ours[f"/{robot}/slip_true"][:, 1:] == theirs[f"/{robot}/slip_true"][:, 1:]).all()
+
+
+@pytest.mark.realtime  # make test-realtime: how a launched swarm does hangs on the load (COMPARED)
+@pytest.mark.graph
+@pytest.mark.xdist_group("real_launch")
+def test_the_metrics_of_the_real_launch_agree_with_swarm_run(runs: Runs) -> None:
+    """``swarm report --json`` of both bags: each metric of :data:`COMPARED` within its
+    tolerance."""
+    ours, theirs = _report(runs.launched), _report(runs.run_bag)
     assert ours.get("followers") == theirs.get("followers")
     far = [f"{where}: launch {a:.4g}, swarm run {b:.4g} (tolerance {tol:g})"
            for path, tol in COMPARED if path.split(".")[0] in theirs
            for (where, a), (_, b) in zip(_metric(ours, path), _metric(theirs, path), strict=True)
            if not abs(a - b) <= tol]
-    assert not far, f"{name} (launch {launch_s:.0f} s wall): " + "; ".join(far)
+    assert not far, f"{runs.name} (launch {runs.launch_s:.0f} s wall): " + "; ".join(far)
