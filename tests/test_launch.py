@@ -3,7 +3,8 @@
 ``launch`` and ``launch_ros`` have no PyPI wheels: the launch file is run here with stand-ins for
 them that record the actions it creates, and those are compared with the plan; the clock and
 recorder processes it adds are run for real beside the node entry points, as ``ros2 launch``
-would start them. tests/test_ros_ws.py checks that colcon installs the launch file.
+would start them. tests/test_ros_ws.py checks that colcon installs the launch file;
+tests/test_launch_real.py runs it under the real (vendored) launch and launch_ros.
 """
 from __future__ import annotations
 
