@@ -307,6 +307,15 @@ METRICS: dict[str, str] = {
     "slip_true[<robot>].right": "... right wheel [1]",
     "slip_settling_time_s[<robot>]": "from when the estimate stays within 2 % of the true slip "
                                      "[s] (null: never; only where a true slip is recorded)",
+    "slip_uncertainty[<robot>].left": "the 1-sigma of the robot's last slip estimate, left wheel "
+                                      "[1] (the identifier's filter; robots that identify)",
+    "slip_uncertainty[<robot>].right": "... right wheel [1]",
+    "slip_uncertainty[<robot>].share": "the share of the identifier's gain in use then, in [0, 1] "
+                                       "(0: the evidence was too weak to learn from)",
+    "pose_noise[<robot>].position_m": "the last estimate of the robot's pose-source noise, "
+                                      "position [m] (1-sigma)",
+    "pose_noise[<robot>].heading_rad": "... heading [rad]",
+    "pose_noise[<robot>].source": "`estimated` (online) or `declared` (by the topology)",
     "leader": "the leader: the robot with a `/<robot>/reference` topic",
     "leader_rmse_m": "RMS of the leader's distance to its reference [m]",
     "leader_rmse_after_10s_m": "... after t = 10 s [m] (null for a shorter run)",
@@ -352,6 +361,12 @@ SERIES: dict[str, tuple[str, tuple[str, ...], str]] = {
     topics.SLIP_ESTIMATE: (topics.VECTOR_TYPE, ("t", "left", "right", "z"),
                            "the controller's slip estimate [1] (z unused)"),
     topics.SLIP_TRUE: (topics.VECTOR_TYPE, ("t", "left", "right", "z"), "the sim's true slip [1]"),
+    topics.SLIP_UNCERTAINTY: (topics.VECTOR_TYPE, ("t", "left", "right", "share"),
+                              "the slip estimate's 1-sigma [1] and the identifier's gain share "
+                              "(10 Hz)"),
+    topics.POSE_NOISE: (topics.VECTOR_TYPE, ("t", "position_m", "heading_rad", "declared"),
+                        "the pose source's noise, estimated online (1 Hz; declared: 1 where the "
+                        "topology fixed it)"),
     topics.TRACKING_ERROR: (topics.VECTOR_TYPE, ("t", "x_e", "y_e", "theta_e"),
                             "the leader law's error to its reference [m, m, rad]"),
     topics.FORMATION_ERROR: (topics.VECTOR_TYPE, ("t", "x_e", "y_e", "theta_e"),

@@ -11,8 +11,9 @@ their robot in its safe mode while an input is intruded (docs/guide.md, "Safe mo
 supervisor polls the whole swarm's inputs and says each intrusion on stderr and ``/diagnostics``.
 
 Not seen: a writer that is the owner itself (an intruder that took over a topic before its owner
-started, which then looks like the intruder), and anything outside the graph (a process that
-forges the owner's node name is still another writer, with its own GID).
+started, which then looks like the intruder), and a writer under the owner's own node name: that
+is how a restarted robot comes back (``--respawn``), while its killed process's writers linger in
+the graph until their lease runs out, so a process that forges the owner's node name passes.
 """
 from __future__ import annotations
 
@@ -56,7 +57,7 @@ class PublisherWatch:
     """Per watched topic, its owner and its intruders (pure: :meth:`update` takes the writers)."""
 
     def __init__(self, watched: Iterable[str]) -> None:
-        self._owner: dict[str, str | None] = {t: None for t in watched}
+        self._owner: dict[str, Writer | None] = {t: None for t in watched}
         self.intruded: dict[str, tuple[str, ...]] = {}  # topic -> intruding nodes, while so
         self._waited: set[str] = set()  # GIDs of writers once not named by the graph yet
 
@@ -67,11 +68,13 @@ class PublisherWatch:
     def update(self, topic: str, now: Sequence[Writer]) -> Change | None:
         """Take the writers of ``topic`` seen now; the change of its intrusion, if any."""
         if len(now) == 1:
-            self._owner[topic] = now[0].gid
+            self._owner[topic] = now[0]
         elif not now:
             self._owner[topic] = None  # the owner is gone: the next one alone is the owner
         owner = self._owner[topic]
-        others = [w for w in now if w.gid != owner] if len(now) > 1 else []
+        # a writer under the owner's node name is the owner restarted (module doc)
+        others = [w for w in now if owner is None or (w.gid != owner.gid and w.node != owner.node)
+                  ] if len(now) > 1 else []
         # a writer whose node the graph does not know yet is named a poll later (once)
         unnamed = {w.gid for w in others if UNKNOWN in w.node and w.gid not in self._waited}
         self._waited |= unnamed

@@ -74,10 +74,11 @@ def test_metric_comparison_has_tolerances_and_still_sees_a_change() -> None:
     rounded["observer_error"]["f1"]["heading_rad_rms_after_2s"] += 1e-18
     assert golden.metric_differences(stored, rounded) == []
     changed = json.loads(json.dumps(stored))
-    changed["observer_error"]["f1"]["heading_rad_rms_after_2s"] *= 1 + 1e-6
+    changed["follower_rmse_m"]["f1"] *= 1 + 1e-6  # (the ordered observer's errors may be 0)
     changed["formation_settling_time_s"]["f2"] = None
     diffs = golden.metric_differences(stored, changed)
-    assert len(diffs) == 2 and diffs[0].startswith(".formation_settling_time_s.f2"), diffs
+    assert len(diffs) == 2 and {d.split(":")[0] for d in diffs} == {
+        ".formation_settling_time_s.f2", ".follower_rmse_m.f1"}, diffs
 
 
 def test_series_comparison_has_tolerances_and_still_sees_a_change(

@@ -45,11 +45,13 @@ def test_the_writer_seen_alone_owns_a_topic_and_any_other_is_an_intruder() -> No
     assert later is not None and len(later.intruders) == 2
     gone = watch.update("/f2/cmd_vel", [own])
     assert gone is not None and gone.intruders == () and not watch.intruded
-    # the owner restarts (a respawned robot): the writer alone is the owner again
+    # the owner restarts (a respawned robot) while its killed process's writer lingers in the
+    # graph: a writer under the owner's node name is not an intruder
+    assert watch.update("/f2/cmd_vel", [own, Writer("/f2/follower_node", "cc")]) is None
     assert watch.update("/f2/cmd_vel", []) is None
     assert watch.update("/f2/cmd_vel", [Writer("/f2/follower_node", "cc")]) is None
-    again = watch.update("/f2/cmd_vel", [Writer("/f2/follower_node", "cc"), own])
-    assert again is not None and again.intruders == ("/f2/follower_node",)  # by GID, not name
+    again = watch.update("/f2/cmd_vel", [Writer("/f2/follower_node", "cc"), evil])
+    assert again is not None and again.intruders == ("/intruder",)
 
 
 def test_every_input_of_the_triangle_is_watched_with_the_robots_it_holds() -> None:
