@@ -30,7 +30,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bringup_scripts import cli
-from bringup_scripts.bench.fuzz import CHUNKS
+from bringup_scripts.bench.fuzz import CHUNKS, DAMAGE, damage
 from bringup_scripts.bringup import plan, topology_file
 from bringup_scripts.bringup.topology_parser import parse_topology
 from formation_core.scenario import ModelError
@@ -307,16 +307,9 @@ def test_fuzzed_topology_text_loads_or_fails_with_one_line(tmp_path_factory: Any
     text = bytearray(yaml.safe_dump(VALID, sort_keys=False).encode())
     for _ in range(data.draw(st.integers(1, 4))):
         at = data.draw(st.integers(0, len(text)))
-        what = data.draw(st.sampled_from(["cut", "insert", "replace", "repeat"]))
+        what = data.draw(st.sampled_from(DAMAGE))
         chunk = data.draw(st.binary(min_size=1, max_size=8) | st.sampled_from(CHUNKS))
-        if what == "cut":
-            del text[at:at + len(chunk)]
-        elif what == "insert":
-            text[at:at] = chunk
-        elif what == "replace":
-            text[at:at + len(chunk)] = chunk
-        else:
-            text[at:at] = text[at:at + 40]
+        damage(text, at, what, chunk)
     path = tmp_path_factory.mktemp("fuzz") / "fuzz.yaml"
     path.write_bytes(bytes(text))
     try:

@@ -30,6 +30,36 @@ def _stamp(message: object) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 
 
+def _run_with_intruder(tmp_path: Path, domain_id: int, name: str, duration_s: float,
+                       intruder_args: tuple[str, ...], after_s: float) -> list[str]:
+    """A lockstep triangle paced at twice real time; ``after_s`` of wall time after its clock
+    starts, tests/tools/intruder.py with ``intruder_args``; the run's stderr lines."""
+    env = dds.environment(domain_id)
+    run = subprocess.Popen(
+        [sys.executable, "-m", "bringup_scripts.cli", "run", "triangle.yaml", "--lockstep",
+         "--speed", "2", "--duration", str(duration_s), "--out", str(tmp_path), "--name", name],
+        cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(run.stderr or []), daemon=True)
+    reader.start()
+    intruder = None
+    try:
+        deadline = time.monotonic() + 120
+        while not any("t =" in line for line in lines) and time.monotonic() < deadline:
+            time.sleep(0.05)  # the first progress line: the clock runs
+        time.sleep(after_s)
+        intruder = subprocess.Popen([sys.executable, str(INTRUDER), *intruder_args], env=env,
+                                    stdout=subprocess.PIPE, text=True)
+        assert intruder.wait(30) == 0
+        assert run.wait(180) == 0, "".join(lines)
+    finally:
+        for proc in (run, intruder):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+    reader.join(5)
+    return lines
+
+
 def test_the_writer_seen_alone_owns_a_topic_and_any_other_is_an_intruder() -> None:
     watch = PublisherWatch(["/f2/cmd_vel"])
     own, evil = Writer("/f2/follower_node", "aa"), Writer("/intruder", "bb")
@@ -68,30 +98,8 @@ def test_an_intruder_on_a_plants_commands_is_named_and_the_robot_holds_still(
         tmp_path: Path, domain_id: int) -> None:
     """A lockstep triangle paced at twice real time; a second process publishes on
     /f2/cmd_vel for 5 s of wall time (v = 1.4 m/s), then exits."""
-    env = dds.environment(domain_id)
-    run = subprocess.Popen(
-        [sys.executable, "-m", "bringup_scripts.cli", "run", "triangle.yaml", "--lockstep",
-         "--speed", "2", "--duration", "30", "--out", str(tmp_path), "--name", "intruded"],
-        cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-        text=True)
-    lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.extend(run.stderr or []), daemon=True)
-    reader.start()
-    intruder = None
-    try:
-        deadline = time.monotonic() + 120
-        while not any("t =" in line for line in lines) and time.monotonic() < deadline:
-            time.sleep(0.05)  # the first progress line: the clock runs
-        time.sleep(1.0)  # f2 near its slot by now
-        intruder = subprocess.Popen([sys.executable, str(INTRUDER), "/f2/cmd_vel", "cmd_vel", "5"],
-                                    env=env, stdout=subprocess.PIPE, text=True)
-        assert intruder.wait(30) == 0
-        assert run.wait(180) == 0, "".join(lines)
-    finally:
-        for proc in (run, intruder):
-            if proc is not None and proc.poll() is None:
-                proc.kill()
-    reader.join(5)
+    lines = _run_with_intruder(tmp_path, domain_id, "intruded", 30.0,
+                               ("/f2/cmd_vel", "cmd_vel", "5"), 1.0)
     said = [line.strip() for line in lines if line.startswith(("swarm: error: /f2/cmd_vel",
                                                                 "swarm: /f2/cmd_vel"))]
     assert len(said) == 2, "".join(lines)
@@ -148,29 +156,7 @@ def test_after_a_backwards_clock_nothing_valid_is_dropped(tmp_path: Path, domain
     """An intruder publishes /clock ticks from t = 0 beside a lockstep run's clock for 4 s:
     every one is refused and said, nothing valid is dropped as 'ahead of the clock' after them,
     and the formation holds (from the bag)."""
-    env = dds.environment(domain_id)
-    run = subprocess.Popen(
-        [sys.executable, "-m", "bringup_scripts.cli", "run", "triangle.yaml", "--lockstep",
-         "--speed", "2", "--duration", "24", "--out", str(tmp_path), "--name", "clocked"],
-        cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.extend(run.stderr or []), daemon=True)
-    reader.start()
-    intruder = None
-    try:
-        deadline = time.monotonic() + 120
-        while not any("t =" in line for line in lines) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(2.0)  # t is about 6 s: the intruder's ticks go back
-        intruder = subprocess.Popen([sys.executable, str(INTRUDER), "/clock", "clock", "4"],
-                                    env=env, stdout=subprocess.PIPE, text=True)
-        assert intruder.wait(30) == 0
-        assert run.wait(180) == 0, "".join(lines)
-    finally:
-        for proc in (run, intruder):
-            if proc is not None and proc.poll() is None:
-                proc.kill()
-    reader.join(5)
+    _run_with_intruder(tmp_path, domain_id, "clocked", 24.0, ("/clock", "clock", "4"), 2.0)
     from bringup_scripts.report.metrics import compute
 
     m = compute(tmp_path / "clocked")

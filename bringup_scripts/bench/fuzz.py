@@ -29,6 +29,22 @@ CHUNKS = (b"\t", b"\n", b"  ", b": ", b"- ", b"[", b"{", b"&a ", b"*a", b".nan",
           b"f" * 120_000, b"0o777", b"0b101", b"1_000", b"~", b"!!set ", b"!!omap ")
 
 
+DAMAGE = ("cut", "insert", "replace", "repeat")
+
+
+def damage(text: bytearray, at: int, what: str, chunk: bytes) -> None:
+    """Damage ``text`` in place at ``at``: cut ``chunk``'s length, insert or overwrite ``chunk``,
+    or repeat the 40 bytes there."""
+    if what == "cut":
+        del text[at:at + len(chunk)]
+    elif what == "insert":
+        text[at:at] = chunk
+    elif what == "replace":
+        text[at:at + len(chunk)] = chunk
+    else:
+        text[at:at] = text[at:at + 40]
+
+
 def mutants(seed: int, per_file: int) -> list[tuple[str, bytes]]:
     """(name, text) of ``per_file`` mutants of each shipped topology."""
     from bringup_scripts.bringup import topology_file
@@ -43,15 +59,7 @@ def mutants(seed: int, per_file: int) -> list[tuple[str, bytes]]:
                 at = rng.randint(0, len(text))
                 chunk = rng.choice(CHUNKS) if rng.random() < 0.7 else bytes(
                     rng.randrange(256) for _ in range(rng.randint(1, 8)))
-                what = rng.choice(("cut", "insert", "replace", "repeat"))
-                if what == "cut":
-                    del text[at:at + len(chunk)]
-                elif what == "insert":
-                    text[at:at] = chunk
-                elif what == "replace":
-                    text[at:at + len(chunk)] = chunk
-                else:
-                    text[at:at] = text[at:at + 40]
+                damage(text, at, rng.choice(DAMAGE), chunk)
             out.append((f"{Path(name).stem}_{k:04d}.yaml", bytes(text)))
     return out
 
