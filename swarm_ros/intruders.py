@@ -14,6 +14,9 @@ Not seen: a writer that is the owner itself (an intruder that took over a topic 
 started, which then looks like the intruder), and a writer under the owner's own node name: that
 is how a restarted robot comes back (``--respawn``), while its killed process's writers linger in
 the graph until their lease runs out, so a process that forges the owner's node name passes.
+Nor is anything said while a topic has never had a writer alone: a process killed in the same
+domain leaves such a ghost writer for its lease (seconds), and an intruder there first is not
+told from the owner; the graph's later answers are, once one writer is left.
 """
 from __future__ import annotations
 
@@ -72,9 +75,10 @@ class PublisherWatch:
         elif not now:
             self._owner[topic] = None  # the owner is gone: the next one alone is the owner
         owner = self._owner[topic]
-        # a writer under the owner's node name is the owner restarted (module doc)
-        others = [w for w in now if owner is None or (w.gid != owner.gid and w.node != owner.node)
-                  ] if len(now) > 1 else []
+        # a writer under the owner's node name is the owner restarted; before any writer was
+        # seen alone there is no owner to tell an intruder from (module doc)
+        others = [w for w in now if w.gid != owner.gid and w.node != owner.node
+                  ] if owner is not None and len(now) > 1 else []
         # a writer whose node the graph does not know yet is named a poll later (once)
         unnamed = {w.gid for w in others if UNKNOWN in w.node and w.gid not in self._waited}
         self._waited |= unnamed

@@ -63,6 +63,10 @@ def _run_with_intruder(tmp_path: Path, domain_id: int, name: str, duration_s: fl
 def test_the_writer_seen_alone_owns_a_topic_and_any_other_is_an_intruder() -> None:
     watch = PublisherWatch(["/f2/cmd_vel"])
     own, evil = Writer("/f2/follower_node", "aa"), Writer("/intruder", "bb")
+    # two writers before one was ever alone (a killed process's lingering writer, say): no owner
+    # to tell an intruder from, nothing said
+    assert watch.update("/f2/cmd_vel", [Writer("/ghost", "ee"), own]) is None
+    assert not watch.intruded
     assert watch.update("/f2/cmd_vel", [own]) is None  # its owner: nothing to say
     change = watch.update("/f2/cmd_vel", [own, evil])
     assert change is not None and change.intruders == ("/intruder",)
