@@ -21,7 +21,6 @@ Publishes ``cmd_vel``, ``slip_estimate``, ``formation_error`` (x_e, y_e, theta_e
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
@@ -35,7 +34,7 @@ from formation_core.follower import FollowerMode, OffsetFrame, formation_target
 from formation_core.kinematics import WheelGeometry
 from formation_core.observer import LeaderEstimate
 from formation_core.steps import LatePoses, follower_step, valid_period
-from swarm_ros import cdr, convert, intruders, params, topics
+from swarm_ros import cdr, convert, intruders, params, ticks, topics
 from swarm_ros.identifier import IdentifierTopics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
@@ -208,7 +207,7 @@ class FollowerNode(Node):
         if self._estimate is None:
             return
         lead = self._estimate.stamp_s - t
-        if lead < 0.0 and not self._on_system_time():
+        if lead < 0.0 and not ticks.on_system_time(self):
             return  # the estimate for this instant is on its way
         # on system time no tick pairs an odometry with an estimate (a driver stamps when it
         # measures): the newest estimate answers at once, carried to the odometry's stamp
@@ -221,11 +220,6 @@ class FollowerNode(Node):
             self.get_logger().info("leader estimate back: holding formation again")
             self._holding = False
         self._step(t, pose, v, w, self._estimate.carried_to(t))
-
-    def _on_system_time(self) -> bool:
-        """Whether this node runs on system time (no /clock: ``swarm run --system-time``)."""
-        clock: Any = self.get_clock()
-        return not getattr(clock, "ros_time_is_active", False)
 
     def _step(self, t: float, pose: np.ndarray, v: float, w: float, est: LeaderEstimate) -> None:
         t_ns = int(round(t * convert.NS_PER_S))

@@ -89,8 +89,9 @@ RELEARN_RELATIVE_STD = 0.1
 class IdentifierGains:
     """gain (gamma) in (0, 1]: the share of the way to the identified slip taken per step;
     slip_drift_per_s [1/sqrt(s)] > 0: how fast the inverse slip may wander, relative to itself
-    (the filter's random walk; a patch, a jump, is caught by the filter's surprise); confidence (s0) > 0: the filter's relative standard deviation
-    below which its result is taken in full (nothing above 2 s0); pose_noise_m [m],
+    (the filter's random walk; a patch, a jump, is caught by the filter's surprise);
+    confidence (s0) > 0: the filter's relative standard deviation below which its result is
+    taken in full (nothing above 2 s0); pose_noise_m [m],
     heading_noise_rad [rad] >= 0: the pose source's noise, if known (0: estimated online);
     noise_time_s [s] > 0: forgetting time of the online noise estimate."""
 

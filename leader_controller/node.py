@@ -24,7 +24,7 @@ from formation_core.adaptation import SlipEvidence, interrupted
 from formation_core.kinematics import WheelGeometry, unicycle_step
 from formation_core.leader import LeaderMode, believes_unit_slip
 from formation_core.steps import LatePoses, leader_step, valid_period
-from swarm_ros import cdr, convert, intruders, params, topics
+from swarm_ros import cdr, convert, intruders, params, ticks, topics
 from swarm_ros.identifier import IdentifierTopics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
@@ -126,15 +126,12 @@ class LeaderController(Node):
                                                 self._clock_ns() / convert.NS_PER_S, pose, v, w,
                                                 self.slip_estimate)
             t_ns = int(round(t_s * convert.NS_PER_S))
-        if self._guard.active:  # an intruder on an input: stop (said by the guard)
-            self._stop(t_ns, "an input has an unexpected publisher: stopping (safe mode)")
-            self._pending = None
-            self._last_odom_ns = None
-            return
         ref = self._reference
         age_ns = t_ns - (ref[0] if ref is not None else 0)
-        if age_ns > self._timeout_ns:
-            self._stop(t_ns, "no fresh reference: stopping")
+        stop = ("an input has an unexpected publisher: stopping (safe mode)" if self._guard.active
+                else "no fresh reference: stopping" if age_ns > self._timeout_ns else None)
+        if stop is not None:  # safe mode (an intruder is said by the guard too)
+            self._stop(t_ns, stop)
             self._pending = None
             self._last_odom_ns = None
             return
@@ -148,7 +145,7 @@ class LeaderController(Node):
             return
         t_ns, pose, v, w = self._pending
         lead_ns = self._reference[0] - t_ns
-        if lead_ns < 0 and getattr(self.get_clock(), "ros_time_is_active", False):
+        if lead_ns < 0 and not ticks.on_system_time(self):
             return  # this instant's reference is on its way (on system time: carried to now)
         self._pending = None
         if lead_ns > self._reference_interval_ns:

@@ -82,6 +82,12 @@ class ClockGuard:
 
 
 
+def on_system_time(node: Node) -> bool:
+    """Whether ``node``'s clock is system time, not ``/clock`` (``swarm run --system-time``):
+    no tick pairs its inputs then."""
+    return not getattr(node.get_clock(), "ros_time_is_active", False)
+
+
 class ClockHub:
     """The one ``/clock`` subscription of a process, owned by ``node`` (a node of its own)."""
 
