@@ -321,5 +321,6 @@ def test_a_stand_in_driver_on_system_time_holds_its_slot(tmp_path: Path, domain_
     assert run.returncode == 0, run.stderr[-3000:] + said
     m = report_metrics.compute(tmp_path / "bag")
     assert "f2" in m["followers"] and not m.get("absent"), m.get("absent")
-    # 0.0073 m on a quiet machine (tests/tools/drivers/runs.py); real time: load slows it
-    assert m["follower_rmse_after_10s_m"]["f2"] < 0.04, m["follower_rmse_after_10s_m"]
+    # 0.0073 m on a quiet machine (tests/tools/drivers/runs.py), 0.13 m in a CI run beside a
+    # second worker (f1 0.03, f3 0.07 there): real time under load. Before the fix: 0.4-3.7 m.
+    assert m["follower_rmse_after_10s_m"]["f2"] < 0.3, m["follower_rmse_after_10s_m"]
