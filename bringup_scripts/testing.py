@@ -316,6 +316,12 @@ METRICS: dict[str, str] = {
                                       "position [m] (1-sigma)",
     "pose_noise[<robot>].heading_rad": "... heading [rad]",
     "pose_noise[<robot>].source": "`estimated` (online) or `declared` (by the topology)",
+    "refused_inputs[<robot>].refused_odometry": "odometries the robot's controller refused as no "
+        "robot of its kind could give them (issue 26; robots that refused or gated anything)",
+    "refused_inputs[<robot>].refused_estimates": "neighbours' estimates (and the leader's "
+        "odometries) its observer refused as implausible",
+    "refused_inputs[<robot>].gated_estimates": "neighbours' estimates its observer gated: too far "
+        "from its own prediction",
     "leader": "the leader: the robot with a `/<robot>/reference` topic",
     "leader_rmse_m": "RMS of the leader's distance to its reference [m]",
     "leader_rmse_after_10s_m": "... after t = 10 s [m] (null for a shorter run)",
@@ -376,6 +382,11 @@ SERIES: dict[str, tuple[str, tuple[str, ...], str]] = {
     topics.SAFETY: (topics.VECTOR_TYPE, ("t", "nearest_m", "constraints", "correction_m_s"),
                     "the safety filter: nearest robot [m] (-1: none), constraints acting, "
                     "\\|u - u_nom\\| [m/s]"),
+    topics.REFUSED_ODOMETRY: (topics.VECTOR_TYPE, ("t", "refused", "y", "z"),
+                              "odometries the controller refused so far, on the ticks it rose"),
+    topics.REFUSED_ESTIMATES: (topics.VECTOR_TYPE, ("t", "refused", "gated", "z"),
+                               "estimates the observer refused and gated so far, on the ticks "
+                               "a count rose"),
     topics.LEADER_ESTIMATE: (topics.ESTIMATE_TYPE, _ODOMETRY + (
         "x_rate", "y_rate", "theta_rate", "v_rate", "omega_rate"),
         "the follower's estimate of the leader's state and its rates (valid estimates only)"),

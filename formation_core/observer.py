@@ -107,6 +107,7 @@ class SampleLimits:
     margin: float = 2.0
     tolerance_m: float = 0.05
     tolerance_rad: float = 0.1
+    period_s: float = 0.0  # a sample carried this far along its rates stays within the speeds
 
 
 def sample_problem(sample: LeaderEstimate, previous: LeaderEstimate | None,
@@ -120,11 +121,17 @@ def sample_problem(sample: LeaderEstimate, previous: LeaderEstimate | None,
     at most as fast as the leader could move, whatever stamps it claims: a relay in which the
     freshest sample wins is what this prevents (docs/observer.md, issue 26).
     """
-    if abs(sample.v) > limits.margin * limits.max_speed_m_s:
+    top_v, top_w = limits.margin * limits.max_speed_m_s, limits.margin * limits.max_turn_rate_rad_s
+    if abs(sample.v) > top_v or math.hypot(*sample.pose_rate[:2]) > top_v:
         return f"speed {sample.v:.3g} m/s beyond the leader's {limits.max_speed_m_s:.3g} m/s"
-    if abs(sample.omega) > limits.margin * limits.max_turn_rate_rad_s:
+    if abs(sample.omega) > top_w or abs(sample.pose_rate[2]) > top_w:
         return (f"turn rate {sample.omega:.3g} rad/s beyond the leader's "
                 f"{limits.max_turn_rate_rad_s:.3g} rad/s")
+    # carried over one period (what a receiver does with it), the speeds stay possible
+    if (abs(sample.v) + limits.period_s * abs(sample.v_rate) > top_v
+            or abs(sample.omega) + limits.period_s * abs(sample.omega_rate) > top_w):
+        return (f"rates v' {sample.v_rate:.3g}, omega' {sample.omega_rate:.3g} take the leader "
+                f"beyond its speeds within a period")
     if previous is None:
         return None
     h = sample.stamp_s - previous.stamp_s
@@ -144,6 +151,97 @@ def sample_problem(sample: LeaderEstimate, previous: LeaderEstimate | None,
             return (f"{name} moved {moved:.3g} in {h:.3g} s where its rates say "
                     f"{min(a, b):.3g} to {max(a, b):.3g}")
     return None
+
+
+@dataclass(frozen=True)
+class Gate:
+    """How far an estimate of the leader's state may disagree with an observer's own
+    prediction (:func:`disagreement_problem`).
+
+    An established estimate predicts the leader's pose within ``gate_m`` / ``gate_rad`` and its
+    speeds within ``gate_m_s`` / ``gate_rad_s``; while no source agrees with it, the prediction
+    coasts and its pose can be wrong by the speed gates times the time coasted more, so the pose
+    gates widen at those speeds. After ``hold_s`` with no source agreeing, the prediction is the
+    one in doubt: the observer starts again from its sources (docs/observer.md)."""
+
+    gate_m: float = 1.0
+    gate_rad: float = 1.0
+    gate_m_s: float = 2.0
+    gate_rad_s: float = 2.0
+    hold_s: float = 2.0
+
+
+def disagreement_problem(sample: LeaderEstimate, own: LeaderEstimate, gate: Gate,
+                         coasted_s: float = 0.0) -> str | None:
+    """Why ``sample`` (a source's estimate, carried to ``own``'s stamp) cannot be the leader
+    ``own`` predicts, having coasted ``coasted_s`` since a source last agreed; None: it can."""
+    dx, dy = sample.pose[0] - own.pose[0], sample.pose[1] - own.pose[1]
+    apart = math.hypot(dx, dy)
+    reach_m = gate.gate_m + gate.gate_m_s * coasted_s
+    if apart > reach_m:
+        return f"{apart:.3g} m from this observer's prediction (gate {reach_m:.3g} m)"
+    turned = abs(float(wrap_angle(sample.pose[2] - own.pose[2])))
+    reach_rad = gate.gate_rad + gate.gate_rad_s * coasted_s
+    if turned > reach_rad:
+        return f"heading {turned:.3g} rad from this observer's prediction (gate {reach_rad:.3g})"
+    if abs(sample.v - own.v) > gate.gate_m_s:
+        return f"speed {sample.v - own.v:+.3g} m/s from this observer's (gate {gate.gate_m_s:.3g})"
+    if abs(sample.omega - own.omega) > gate.gate_rad_s:
+        return (f"turn rate {sample.omega - own.omega:+.3g} rad/s from this observer's "
+                f"(gate {gate.gate_rad_s:.3g})")
+    return None
+
+
+def msr_keep(values: Sequence[float], f: int) -> list[bool]:
+    """W-MSR's choice for one component (values relative to the observer's own, so 0 is its
+    own value): the ``f`` largest values above 0 are dropped (all of them if fewer), and the
+    ``f`` smallest below 0. What is kept then lies between the smallest and the largest of the
+    correct values and the observer's own, whatever up to ``f`` faulty sources say (LeBlanc et
+    al., "Resilient asymptotic consensus in robust networks", IEEE JSAC 2013)."""
+    order = sorted(range(len(values)), key=lambda k: values[k])
+    keep = [True] * len(values)
+    below = [k for k in order if values[k] < 0.0][:f]
+    above = [k for k in reversed(order) if values[k] > 0.0][:f]
+    for k in below + above:
+        keep[k] = False
+    return keep
+
+
+def msr_trimmed(own: LeaderEstimate, weights: Sequence[float], now: Sequence[LeaderEstimate],
+                later: Sequence[LeaderEstimate], f: int
+                ) -> tuple[float, LeaderEstimate, LeaderEstimate]:
+    """The sources of one step reduced by W-MSR (:func:`msr_keep`, per component: x, y, theta,
+    v, omega) to one source: each component the weighted mean of the values kept, at the step's
+    start (``now``) and end (``later``), with its rates (the same sources kept for a component
+    and its rate). Headings are differences from ``own``'s, wrapped. The source's weight is the
+    least weight kept of any component (the speed errors decay with it). Needs ``len(now) >= 2 f + 1``: something is then kept of every component.
+
+    The observer law depends on its sources only through their weighted means and their total
+    weight (:func:`_update_components`), so this one source is exactly W-MSR's update."""
+    x_i, y_i, th_i = own.pose
+
+    def offsets(e: LeaderEstimate) -> tuple[float, ...]:
+        return (e.pose[0] - x_i, e.pose[1] - y_i, float(wrap_angle(e.pose[2] - th_i)),
+                e.v - own.v, e.omega - own.omega)
+
+    rel = [offsets(e) for e in now]
+    keeps = [msr_keep([r[c] for r in rel], f) for c in range(5)]
+    kept_weight = [sum(w for w, k in zip(weights, keep, strict=True) if k) for keep in keeps]
+
+    def mean(c: int, values: Sequence[float]) -> float:
+        keep = keeps[c]
+        return sum(w * x for w, x, k in zip(weights, values, keep, strict=True) if k) / kept_weight[c]
+
+    def source(es: Sequence[LeaderEstimate], stamp_s: float) -> LeaderEstimate:
+        heading = [float(wrap_angle(e.pose[2] - th_i)) for e in es]
+        pose = (mean(0, [e.pose[0] for e in es]), mean(1, [e.pose[1] for e in es]),
+                float(wrap_angle(th_i + mean(2, heading))))
+        rate = tuple(mean(c, [e.pose_rate[c] for e in es]) for c in range(3))
+        return LeaderEstimate(stamp_s, pose, (rate[0], rate[1], rate[2]),
+                              mean(3, [e.v for e in es]), mean(3, [e.v_rate for e in es]),
+                              mean(4, [e.omega for e in es]), mean(4, [e.omega_rate for e in es]))
+
+    return min(kept_weight), source(now, now[0].stamp_s), source(later, later[0].stamp_s)
 
 
 def ordered_weights(weights: FloatArray, upstream: Any, alive: Any) -> FloatArray:
@@ -379,6 +477,7 @@ def observer_step(
     gains: ObserverGains,
     t_s: float,
     delay_aware: bool = True,
+    tolerate: int = 0,
 ) -> LeaderEstimate:
     """Advance follower i's estimate from its stamp to ``t_s``.
 
@@ -389,6 +488,10 @@ def observer_step(
     ``delay_aware=False`` is the printed observer, still integrated exactly: inputs are held at
     their stamped values (no carry) and v, omega get no rate feedforward. It is the baseline of
     docs/observer.md.
+
+    ``tolerate`` = F > 0 (delay-aware only): with at least 2F + 1 sources, the F most extreme
+    values above and below the estimate's own are dropped per component first (W-MSR,
+    :func:`msr_trimmed`).
     """
     t0 = estimate.stamp_s
     h = t_s - t0
@@ -404,6 +507,7 @@ def observer_step(
     now = [e.carried_to(t0) for _, e in heard]
     later = [e.carried_to(t_s) for _, e in heard]
     each = [float(w) for w, _ in heard]
+    now, later, each = _resilient(estimate, each, now, later, tolerate)
     pose, rate, v, v_rate, omega, omega_rate = _update_components(
         estimate.pose, estimate.v, estimate.omega, each, _sum_in_order(each),
         [(e.pose, e.v, e.v_rate, e.omega, e.omega_rate) for e in now],
@@ -416,13 +520,15 @@ def ordered_step(
     sources: Sequence[Source],
     gains: ObserverGains,
     t_s: float,
+    tolerate: int = 0,
 ) -> LeaderEstimate:
     """The ordered observer's step (:class:`ObserverMode`) from its stamp t_{k-1} to ``t_s`` = t_k.
 
     The sources summed are chosen by :func:`ordered_weights`. A fresh source (stamped ``t_s``) is
     taken as it is at the step's end and as its ``previous`` sample at the step's start (carried
     back along its rates when that is missing); any other is carried from its stamp, as in the
-    delay-aware step. With nothing usable the estimate coasts.
+    delay-aware step. With nothing usable the estimate coasts. ``tolerate``: as in
+    :func:`observer_step`, over the sources chosen.
     """
     t0 = estimate.stamp_s
     h = t_s - t0
@@ -441,12 +547,24 @@ def ordered_step(
         now.append(start)
         later.append(end)
     each = [w for w, _ in used]
+    now, later, each = _resilient(estimate, each, now, later, tolerate)
     pose, rate, v, v_rate, omega, omega_rate = _update_components(
         estimate.pose, estimate.v, estimate.omega, each, _sum_in_order(each),
         [(e.pose, e.v, e.v_rate, e.omega, e.omega_rate) for e in now],
         [(e.pose, e.pose_rate) for e in later], gains, h,
         [(e.v, e.v_rate, e.omega, e.omega_rate) for e in later])
     return LeaderEstimate(t_s, pose, rate, v, v_rate, omega, omega_rate)
+
+
+def _resilient(own: LeaderEstimate, each: list[float], now: list[LeaderEstimate],
+               later: list[LeaderEstimate], tolerate: int
+               ) -> tuple[list[LeaderEstimate], list[LeaderEstimate], list[float]]:
+    """The step's sources after W-MSR when ``tolerate`` = F > 0 and there are 2F + 1 of them;
+    else as they are (an observer with fewer sources cannot outvote a faulty one)."""
+    if tolerate <= 0 or len(now) < 2 * tolerate + 1:
+        return now, later, each
+    weight, start, end = msr_trimmed(own, each, now, later, tolerate)
+    return [start], [end], [weight]
 
 
 def is_fresh(e: LeaderEstimate, t_s: float) -> bool:

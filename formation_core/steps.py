@@ -286,6 +286,7 @@ def observe(
     t_s: float,
     mode: ObserverMode = ObserverMode.ORDERED,
     restart_after_s: float = math.inf,
+    tolerate: int = 0,
 ) -> LeaderEstimate | None:
     """An observer's estimate at tick ``t_s`` from its previous one and what it heard (weight,
     estimate, and for the ordered mode the source's previous sample and whether it is upstream:
@@ -297,7 +298,8 @@ def observe(
     the weighted mean of what is heard (the ordered mode: of the sources it sums,
     :func:`formation_core.observer.ordered_weights`); otherwise the law steps (with nothing
     heard, the estimate coasts along its rates). None: nothing to start from, or a non-finite
-    step result (the observer then starts again from its sources).
+    step result (the observer then starts again from its sources). ``tolerate`` = F: the
+    resilient step (W-MSR, :func:`formation_core.observer.msr_trimmed`; not the paper's mode).
     """
     sources = [s if isinstance(s, Source) else Source(s[0], s[1]) for s in heard]
     if estimate is None or t_s - estimate.stamp_s > restart_after_s:
@@ -307,10 +309,10 @@ def observe(
             first = [(s.weight, s.estimate) for s in sources]
         return initial_estimate(first, t_s) if first else None
     if mode is ObserverMode.ORDERED:
-        new = ordered_step(estimate, sources, gains, t_s)
+        new = ordered_step(estimate, sources, gains, t_s, tolerate)
     else:
         new = observer_step(estimate, [(s.weight, s.estimate) for s in sources], gains, t_s,
-                            mode is ObserverMode.DELAY_AWARE)
+                            mode is ObserverMode.DELAY_AWARE, tolerate)
     values = (*new.pose, *new.pose_rate, new.v, new.v_rate, new.omega, new.omega_rate)
     return new if all(math.isfinite(float(x)) for x in values) else None
 

@@ -109,6 +109,22 @@ class Sensing:
 
 
 @dataclass(frozen=True)
+class Lie:
+    """A window in which a link delivers false estimates (a lying or broken neighbour, for
+    tests and benchmarks of the observer's resilience, docs/observer.md). Each value given
+    replaces the estimate's (None: kept); ``shift_m`` moves the pose. Speeds replaced give the
+    pose the rates they imply, and v', omega' 0."""
+
+    start_s: float
+    duration_s: float
+    x: float | None = None
+    y: float | None = None
+    v: float | None = None
+    omega: float | None = None
+    shift_m: tuple[float, float] = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
 class LinkFault:
     """Faults of one communication link (a neighbour's estimate as its receiver gets it)."""
 
@@ -116,10 +132,11 @@ class LinkFault:
     delay_s: float = 0.0  # added latency
     outages: tuple[tuple[float, float], ...] = ()  # (start_s, duration_s): nothing gets through
     seed: int = 0
+    lies: tuple[Lie, ...] = ()  # windows of false estimates
 
     @property
     def is_perfect(self) -> bool:
-        return self.drop == 0.0 and self.delay_s == 0.0 and not self.outages
+        return self.drop == 0.0 and self.delay_s == 0.0 and not self.outages and not self.lies
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,7 @@ import math
 from collections import deque
 from functools import partial
 
+from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -38,13 +39,16 @@ from swarm_interfaces.msg import LeaderEstimate as LeaderEstimateMsg
 
 from formation_core.observer import (
     FRESH_TOLERANCE_S,
+    Gate,
     LeaderEstimate,
     ObserverMode,
     SampleLimits,
     Source,
+    disagreement_problem,
     from_leader_state,
     sample_problem,
 )
+from formation_core.plausibility import MotionLimits, OdometryCheck, OdometrySample
 from formation_core.steps import observe
 from swarm_ros import cdr, convert, links, params, ticks, topics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
@@ -77,7 +81,16 @@ class ObserverNode(Node):
         self._limits = SampleLimits(float(p["leader_max_speed_m_s"]),
                                     float(p["leader_max_turn_rate_rad_s"]),
                                     tolerance_m=float(p["plausibility_tolerance_m"]),
-                                    tolerance_rad=float(p["plausibility_tolerance_rad"]))
+                                    tolerance_rad=float(p["plausibility_tolerance_rad"]),
+                                    period_s=self._period_ns / convert.NS_PER_S)
+        self._leader_odometry = OdometryCheck(MotionLimits(
+            float(p["leader_max_speed_m_s"]), float(p["leader_max_turn_rate_rad_s"]),
+            restart_s=self._timeout_s))
+        self._gate = Gate(float(p["gate_m"]), float(p["gate_rad"]), float(p["gate_m_s"]),
+                          float(p["gate_rad_s"]), float(p["gate_hold_s"]))
+        self._agreed_s = -math.inf  # latest stamp of a neighbour's sample that agreed
+        self._gate_started_s = -math.inf  # when the estimate last started from its sources
+        self._tolerate = int(p["faulty_neighbours"])
         self._accepted: dict[str, LeaderEstimate] = {}  # each neighbour's last sample taken
         self._heard: dict[str, deque[LeaderEstimate]] = {}
         self._spoke: dict[str, float] = {}  # latest stamp from each source, estimate or not
@@ -91,10 +104,14 @@ class ObserverNode(Node):
         self._now_ns = -1
         self._warn = Throttle(self.get_logger().warning)
         self._refuse = Throttle(self.get_logger().warning)  # implausible samples, counted
+        self._gated = Throttle(self.get_logger().warning)  # samples outside the gate, counted
+        self._counted = (0, 0)  # the counts last published on refused_estimates
         self.links = links.channels(p, self.get_namespace().strip("/"))
         self._releasing = False
 
         self._pub = self.create_publisher(LeaderEstimateMsg, topics.LEADER_ESTIMATE, qos.state)
+        self._refused_pub = self.create_publisher(Vector3Stamped, topics.REFUSED_ESTIMATES,
+                                                  qos.state)
         for j in self.neighbours:
             self._heard[j] = deque(maxlen=HISTORY)
             self.create_subscription(  # raw CDR (swarm_ros/cdr.py): no message objects
@@ -149,11 +166,14 @@ class ObserverNode(Node):
             self._try_step()
             return
         est = cdr.leader_estimate(msg)
-        if est is None or not convert.all_plausible(est.pose, est.v, est.omega, est.pose_rate, est.v_rate,
-                                                    est.omega_rate):
+        if est is None or not convert.all_plausible(est.pose, est.v, est.omega, est.pose_rate,
+                                                    est.v_rate, est.omega_rate):
             self._warn(f"ignoring a malformed, non-finite or absurd estimate from {name}")
             return
-        if self._mode is ObserverMode.ORDERED and not self._plausible(name, est):
+        link = self.links.get(name)
+        if link is not None and link.lies:  # a lying neighbour (the topology's links.lies)
+            est = link.falsified(est, max(self._now_ns, 0) / convert.NS_PER_S)
+        if not (self._plausible(name, est) and self._agrees(name, est)):
             self._spoken(name, est.stamp_s)  # it spoke for that tick (no wait), nothing taken
             self._try_step()
             return
@@ -161,8 +181,14 @@ class ObserverNode(Node):
 
     @property
     def refused_samples(self) -> int:
-        """Neighbours' samples refused as implausible so far (:func:`sample_problem`)."""
+        """Samples refused so far: neighbours' no leader could give (:func:`sample_problem`),
+        and the leader's odometries no robot of its kind could (:class:`OdometryCheck`)."""
         return self._refuse.count
+
+    @property
+    def gated_samples(self) -> int:
+        """Neighbours' samples gated so far (:func:`disagreement_problem`)."""
+        return self._gated.count
 
     def _plausible(self, name: str, est: LeaderEstimate) -> bool:
         """Whether ``est`` could follow what ``name`` said before (its last sample taken, within
@@ -176,8 +202,38 @@ class ObserverNode(Node):
         if problem is not None:
             self._refuse(f"refusing an estimate from {name} stamped {est.stamp_s:.3f} s: {problem}")
             return False
+        return True
+
+    def _agrees(self, name: str, est: LeaderEstimate) -> bool:
+        """Whether ``est`` is within the gate of this observer's own prediction (always, with no
+        estimate of its own, or once nothing agreed for ``gate_hold_s``: the prediction is then
+        the one in doubt, and the observer starts again from its sources); said and counted if
+        not. A sample taken becomes its sender's reference for :meth:`_plausible`."""
+        own = self.estimate
+        if own is not None:
+            coasted = max(0.0, own.stamp_s - self._agreed_s)
+            if coasted > self._gate.hold_s and own.stamp_s - self._gate_started_s > self._gate.hold_s:
+                self.get_logger().warning(
+                    f"no source agreed with this observer's prediction for {coasted:.1f} s: "
+                    "starting again from the sources")
+                self.estimate = own = None
+        if own is not None and est.stamp_s - own.stamp_s <= self._timeout_s:  # else it restarts
+            problem = disagreement_problem(est.carried_to(own.stamp_s), own, self._gate,
+                                           max(0.0, own.stamp_s - self._agreed_s))
+            if problem is not None:
+                self._gated(f"gating an estimate from {name} stamped {est.stamp_s:.3f} s: {problem}")
+                return False
+        self._agreed_s = max(self._agreed_s, est.stamp_s)
         self._accepted[name] = est
         return True
+
+    def _publish_counts(self, t_ns: int) -> None:
+        """``refused_estimates`` (x: refused, y: gated so far), stamped with the tick, on the
+        ticks where a count changed: what /diagnostics and the report count."""
+        counts = (self._refuse.count, self._gated.count)
+        if counts != self._counted:
+            self._counted = counts
+            self._refused_pub.publish(convert.vector3_cdr(t_ns, (*counts, 0.0)))
 
     def _on_leader(self, data: bytes) -> None:
         msg = convert.decoded(cdr.decode_odometry, data, self._warn,
@@ -189,6 +245,14 @@ class ObserverNode(Node):
         if problem is not None:
             self._warn(f"ignoring an odometry of the leader {self.leader}: {problem}")
             return
+        problem = self._leader_odometry.problem(OdometrySample(t_ns / convert.NS_PER_S, tuple(pose), v, w))
+        if problem is not None:
+            self._refuse(f"refusing an odometry of the leader {self.leader} stamped "
+                         f"{t_ns / convert.NS_PER_S:.3f} s: {problem}")
+            self._spoken(self.leader, t_ns / convert.NS_PER_S)
+            self._try_step()
+            return
+        self._agreed_s = max(self._agreed_s, t_ns / convert.NS_PER_S)  # the leader itself
         if not self._through_link(self.leader, data, t_ns):
             return
         # a late pose source: measured latency_s before its stamp (arrival stamps), and late by
@@ -296,12 +360,17 @@ class ObserverNode(Node):
                     f"{name} silent for more than {self._timeout_s:.2f} s: dropped from the sums")
         t_ns = int(round(t * convert.NS_PER_S))
         if not heard:
+            self._publish_counts(t_ns)
             if self.estimate is not None:
                 self._warn("no live source: publishing no estimate")
             self._pub.publish(cdr.encode_no_estimate(t_ns, self._frame))
             return
+        self._publish_counts(t_ns)
+        restarted = self.estimate is None
         estimate = observe(self.estimate, heard, self._gains, t, self._mode,
-                           restart_after_s=self._timeout_s)
+                           restart_after_s=self._timeout_s, tolerate=self._tolerate)
+        if restarted:
+            self._gate_started_s = t
         if estimate is None:
             self._warn("the observer step gave a non-finite estimate: restarting from the sources")
             self.estimate = None

@@ -79,6 +79,15 @@
     wheel_radius_m: 0.05
     half_track_m: 0.10
     reference_timeout_s: 0.5      # stop the robot when the reference is older than this
+    # what the robot can do (set by the topology from its wheel: r u_max, r u_max / R; here the
+    # default wheel's): an odometry beyond twice it, or whose pose moved more than twice its
+    # speeds allow (plus the tolerances), is refused and counted (refused_odometry); refused
+    # this long, the next is taken afresh
+    max_speed_m_s: 10.0
+    max_turn_rate_rad_s: 100.0
+    odometry_tolerance_m: 0.1
+    odometry_tolerance_rad: 0.2
+    odometry_restart_s: 0.5
     # the latency of a pose source that stamps on arrival (the topology's sensing.latency_s):
     # each pose is taken as measured that long before its stamp, and carried forward to now
     # with the commands sent since (a measurement-stamped source needs none of this)
@@ -94,6 +103,9 @@
     link_delay_s: []              # added latency of each source's messages
     link_seed: []                 # seed of each link's losses
     link_outages: []              # [source index, start_s, duration_s] per outage, in a row
+    # [source index, start_s, duration_s, x, y, v, omega, dx, dy] per window of false estimates
+    # (NaN: the estimate's value kept; dx, dy shift the pose): a lying neighbour, for tests
+    link_lies: []
     rate_hz: 50.0
     # Paper: Theta_i = I3, alpha1 = 800, beta1 = 20, alpha2 = 250, beta2 = 20. Integrated exactly,
     # so any gain is stable at any rate (explicit Euler diverges at these gains and 50 Hz).
@@ -126,6 +138,18 @@
     leader_max_turn_rate_rad_s: .inf  # r u_max / R
     plausibility_tolerance_m: 0.05
     plausibility_tolerance_rad: 0.1
+    # every observer gates a neighbour whose estimate, carried to its own, disagrees with its
+    # own prediction beyond these (the pose gates widen at the speed gates while nothing agrees;
+    # after gate_hold_s of that, it starts again from its sources; formation_core.observer.Gate)
+    gate_m: 1.0
+    gate_rad: 1.0
+    gate_m_s: 2.0
+    gate_rad_s: 2.0
+    gate_hold_s: 2.0
+    # F: faulty neighbours to tolerate. An observer with at least 2F + 1 sources drops the F
+    # most extreme values above and below its own per component before its step (W-MSR,
+    # docs/observer.md); 0: every source summed (the paper)
+    faulty_neighbours: 0
     leader_pose_latency_s: 0.0    # the leader's sensing.latency_s (its odometry stamped on arrival)
     leader_pose_stamped_at_measurement: false  # the leader's sensing.stamp is measurement
     world_frame: world
@@ -164,6 +188,15 @@
     wheel_radius_m: 0.05
     half_track_m: 0.10
     estimate_timeout_s: 0.5       # stop the robot when the leader estimate is older than this
+    # what the robot can do (set by the topology from its wheel: r u_max, r u_max / R; here the
+    # default wheel's): an odometry beyond twice it, or whose pose moved more than twice its
+    # speeds allow (plus the tolerances), is refused and counted (refused_odometry); refused
+    # this long, the next is taken afresh
+    max_speed_m_s: 10.0
+    max_turn_rate_rad_s: 100.0
+    odometry_tolerance_m: 0.1
+    odometry_tolerance_rad: 0.2
+    odometry_restart_s: 0.5
     pose_latency_s: 0.0           # as the leader's
     pose_stamped_at_measurement: false
     cmd_vel_stamped: false

@@ -13,6 +13,10 @@ what it returns (bringup_scripts/bags/recorder.py, docs/diagnostics.md). Per rob
 - **slip identifier**: the estimate's 1-sigma and the share of the identifier's gain in use
   (``slip_uncertainty``), the pose source's noise and whether it was estimated or declared
   (``pose_noise``);
+- **refused inputs**: once a robot's controller refused an odometry or its observer refused
+  or gated a neighbour's estimate as implausible (issue 26), the counts so far
+  (``refused_odometry``, ``refused_estimates``, ``gated_estimates``), WARN in a second in which
+  one rose;
 - **estimate age** (followers): how old the newest leader estimate is, and **safe mode**: a
   live controller whose estimate is missing, the observer's "no estimate" marker, or older than
   the follower's ``estimate_timeout_s`` holds its robot still (WARN).
@@ -63,6 +67,7 @@ class RobotTopics(NamedTuple):
     estimate: str | None
     uncertainty: str | None = None  # the identifier's slip_uncertainty (None: not recorded)
     noise: str | None = None  # its pose_noise
+    refused: tuple[str, ...] = ()  # its refused_odometry and refused_estimates (recorded ones)
 
 
 def robot_topics(recorded: Mapping[str, str]) -> dict[str, RobotTopics]:
@@ -82,10 +87,13 @@ def robot_topics(recorded: Mapping[str, str]) -> dict[str, RobotTopics]:
         estimate = topics.qualified(name, topics.LEADER_ESTIMATE)
         uncertainty = topics.qualified(name, topics.SLIP_UNCERTAINTY)
         noise = topics.qualified(name, topics.POSE_NOISE)
+        refused = tuple(t for t in (topics.qualified(name, topics.REFUSED_ODOMETRY),
+                                    topics.qualified(name, topics.REFUSED_ESTIMATES))
+                        if t in recorded)
         out[name] = RobotTopics(odom, topics.qualified(name, topics.SLIP_ESTIMATE),
                                 estimate if estimate in recorded else None,
                                 uncertainty if uncertainty in recorded else None,
-                                noise if noise in recorded else None)
+                                noise if noise in recorded else None, refused)
     claimed = {r.odom for r in out.values()}
     unclaimed = [t for t in odometry if t not in claimed
                  and not any(t.startswith(f"/{n}/") for n in out)]
@@ -109,9 +117,12 @@ class _Robot:
     marker: bool = False  # the newest leader_estimate says "no estimate"
     uncertainty: bytes | None = None  # the newest slip_uncertainty (raw)
     noise: bytes | None = None  # the newest pose_noise (raw)
+    # inputs refused so far (refused_odometry x; refused_estimates x, y), and at the last status
+    refused: dict[str, int] | None = None
+    refused_before: dict[str, int] | None = None
 
 
-_CLOCK, _ODOM, _SLIP, _ESTIMATE, _UNCERTAINTY, _NOISE = range(6)
+_CLOCK, _ODOM, _SLIP, _ESTIMATE, _UNCERTAINTY, _NOISE, _REFUSED = range(7)
 
 
 class SwarmHealth:
@@ -140,6 +151,8 @@ class SwarmHealth:
                 self.watched[r.uncertainty] = (robot, _UNCERTAINTY)
             if r.noise is not None:
                 self.watched[r.noise] = (robot, _NOISE)
+            for t in r.refused:
+                self.watched[t] = (robot, _REFUSED)
 
     @classmethod
     def of_topics(cls, recorded: Mapping[str, str]) -> SwarmHealth | None:
@@ -180,6 +193,8 @@ class SwarmHealth:
             robot.uncertainty = data
         elif kind == _NOISE:
             robot.noise = data
+        elif kind == _REFUSED:
+            _count_refused(robot, topic, data)
         else:
             try:
                 estimate = cdr.decode_leader_estimate(data)
@@ -227,6 +242,11 @@ class SwarmHealth:
                        ("safe_mode", "true" if answering and not fresh else "false")]
             if answering and not fresh:
                 problems.append((WARN, "safe mode: no fresh leader estimate"))
+        if robot.refused:  # only once something was refused: a clean run's statuses unchanged
+            values += [(k, str(n)) for k, n in sorted(robot.refused.items())]
+            if robot.refused != robot.refused_before:
+                problems.append((WARN, "inputs refused as implausible"))
+            robot.refused_before = dict(robot.refused)
         problems.sort(key=lambda p: -p[0])  # the worst first (a stable sort: in order of checks)
         level = problems[0][0] if problems else OK
         message = "; ".join(text for _, text in problems) if problems else (
@@ -251,6 +271,22 @@ class SwarmHealth:
                    ("slip_change_per_s", "none" if change is None else _number(change)),
                    ("slip_settled", "true" if settled else "false")]
         return settled
+
+
+def _count_refused(robot: _Robot, topic: str, data: bytes) -> None:
+    """Take a robot's newest count of refused inputs (``refused_odometry``: odometries its
+    controller refused; ``refused_estimates``: samples its observer refused, and gated)."""
+    try:
+        v = cdr.decode_vector3_stamped(data)
+    except cdr.CdrError:
+        return
+    counts = robot.refused if robot.refused is not None else {}
+    if topic.endswith("/" + topics.REFUSED_ODOMETRY):
+        counts["refused_odometry"] = max(counts.get("refused_odometry", 0), int(v.x))
+    else:
+        counts["refused_estimates"] = max(counts.get("refused_estimates", 0), int(v.x))
+        counts["gated_estimates"] = max(counts.get("gated_estimates", 0), int(v.y))
+    robot.refused = counts
 
 
 def _identifier_values(robot: _Robot, values: list[tuple[str, str]]) -> None:

@@ -13,6 +13,7 @@ arrived.
 """
 from __future__ import annotations
 
+import math
 import zlib
 from collections import deque
 from collections.abc import Mapping
@@ -20,6 +21,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from formation_core.observer import LeaderEstimate
+from formation_core.topology import Lie
+
+LIE_FIELDS = 9  # link_lies per lie: source index, start_s, duration_s, x, y, v, omega, dx, dy
 
 
 @dataclass
@@ -29,8 +35,10 @@ class LinkChannel:
     outages: tuple[tuple[float, float], ...] = ()
     seed: int = 0
     name: str = ""  # the link, e.g. "f1->f2": with the seed, it picks the random stream
+    lies: tuple[Lie, ...] = ()
     sent: int = 0
     lost: int = 0
+    lied: int = 0  # estimates this link made false
     _queue: deque = field(default_factory=deque)
     _rng: Any = None
 
@@ -49,6 +57,23 @@ class LinkChannel:
             return False
         self._queue.append((now_s + self.delay_s, payload))
         return True
+
+    def falsified(self, est: LeaderEstimate, now_s: float) -> LeaderEstimate:
+        """``est`` as a lie in force at ``now_s`` (the receiver's time) makes it (:class:`Lie`)."""
+        lie = next((x for x in self.lies if x.start_s <= now_s < x.start_s + x.duration_s), None)
+        if lie is None:
+            return est
+        self.lied += 1
+        x = est.pose[0] + lie.shift_m[0] if lie.x is None else lie.x
+        y = est.pose[1] + lie.shift_m[1] if lie.y is None else lie.y
+        th = est.pose[2]
+        if lie.v is None and lie.omega is None:
+            return LeaderEstimate(est.stamp_s, (x, y, th), est.pose_rate, est.v, est.v_rate,
+                                  est.omega, est.omega_rate)
+        v = est.v if lie.v is None else lie.v
+        w = est.omega if lie.omega is None else lie.omega
+        return LeaderEstimate(est.stamp_s, (x, y, th), (v * math.cos(th), v * math.sin(th), w),
+                              v, 0.0, w, 0.0)
 
     def due(self, now_s: float) -> list[Any]:
         """The messages whose delivery time has come, in the order they were sent."""
@@ -70,8 +95,17 @@ def channels(p: Mapping[str, Any], receiver: str) -> dict[str, LinkChannel]:
     rows = list(p["link_outages"])
     for k in range(0, len(rows), 3):
         outages.setdefault(int(rows[k]), []).append((float(rows[k + 1]), float(rows[k + 2])))
+    lies: dict[int, list[Lie]] = {}
+    rows = [float(v) for v in p["link_lies"]]
+    if len(rows) % LIE_FIELDS:
+        raise ValueError(f"link_lies needs {LIE_FIELDS} values per lie (source index, start_s, "
+                         "duration_s, x, y, v, omega, dx, dy; NaN: kept)")
+    for k in range(0, len(rows), LIE_FIELDS):
+        n, start, length, x, y, v, w, dx, dy = rows[k:k + LIE_FIELDS]
+        lies.setdefault(int(n), []).append(Lie(start, length, *(
+            None if math.isnan(c) else c for c in (x, y, v, w)), shift_m=(dx, dy)))
     return {source: LinkChannel(float(drop), float(delay), tuple(outages.get(n, ())), int(seed),
-                                f"{source}->{receiver}")
+                                f"{source}->{receiver}", tuple(lies.get(n, ())))
             for n, (source, drop, delay, seed) in enumerate(zip(sources, *columns, strict=True))}
 
 
@@ -84,4 +118,9 @@ def parameters(faults: Mapping[str, Any]) -> dict[str, list[Any]]:
             "link_delay_s": [f.delay_s for _, f in ordered],
             "link_seed": [float(f.seed) for _, f in ordered],
             "link_outages": [v for n, (_, f) in enumerate(ordered) for start, length in f.outages
-                             for v in (float(n), start, length)]}
+                             for v in (float(n), start, length)],
+            "link_lies": [v for n, (_, f) in enumerate(ordered) for lie in f.lies
+                          for v in (float(n), lie.start_s, lie.duration_s,
+                                    *(math.nan if c is None else float(c)
+                                      for c in (lie.x, lie.y, lie.v, lie.omega)),
+                                    *map(float, lie.shift_m))]}

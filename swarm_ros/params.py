@@ -14,6 +14,7 @@ from formation_core.follower import FollowerGains, FollowerMode, OffsetFrame
 from formation_core.kinematics import ConstantSlip
 from formation_core.leader import LeaderGains, LeaderMode
 from formation_core.observer import ObserverGains, ObserverMode
+from formation_core.plausibility import MotionLimits
 from formation_core.safety import SafetyError, SafetyParams
 from formation_core.scenario import ModelError, RobotConfig, SwarmConfig
 from formation_core.slip import VaryingSlip
@@ -103,6 +104,14 @@ def identifier_gains(p: Mapping[str, Any]) -> IdentifierGains | None:
                            float(p["identification_noise_time_s"]))
 
 
+def motion_limits(p: Mapping[str, Any]) -> MotionLimits:
+    """What a controller's own robot can do (its odometry's plausibility), from its parameters."""
+    return MotionLimits(float(p["max_speed_m_s"]), float(p["max_turn_rate_rad_s"]),
+                        tolerance_m=float(p["odometry_tolerance_m"]),
+                        tolerance_rad=float(p["odometry_tolerance_rad"]),
+                        restart_s=float(p["odometry_restart_s"]))
+
+
 def observer_gains(p: Mapping[str, Any]) -> ObserverGains:
     """The observer's gains from ``observer_node`` parameters."""
     return ObserverGains(float(p["theta"]), float(p["alpha1"]), float(p["beta1"]),
@@ -119,9 +128,11 @@ SET_BY_TOPOLOGY: Mapping[str, Mapping[str, str]] = {
                  "leader_pose_stamped_at_measurement": "the leader's sensing.stamp"},
     "follower": {"offset_x_m": "the robot's offset", "offset_y_m": "the robot's offset",
                  "safety_filtered": "the safety section",
+                 "max_speed_m_s": "the robot's wheel", "max_turn_rate_rad_s": "the robot's wheel",
                  "pose_latency_s": "the robot's sensing.latency_s",
                  "pose_stamped_at_measurement": "the robot's sensing.stamp"},
-    "leader": {"pose_latency_s": "the robot's sensing.latency_s",
+    "leader": {"max_speed_m_s": "the robot's wheel", "max_turn_rate_rad_s": "the robot's wheel",
+               "pose_latency_s": "the robot's sensing.latency_s",
                "pose_stamped_at_measurement": "the robot's sensing.stamp"},
 }
 SAFETY_LIVE = ("min_separation_m", "lookahead_m", "gamma", "sensing_radius_m", "keep_right")
@@ -198,6 +209,8 @@ def _refuse_what_the_model_lacks(topology: Topology) -> None:
         lacks.append(f"sensing faults of {', '.join(noisy)}")
     if topology.links:
         lacks.append(f"faults of {len(topology.links)} link(s)")
+    if float(dict(topology.observer).get("faulty_neighbours", 0)) > 0:
+        lacks.append("the resilient observer (observer.faulty_neighbours)")
     external = [r.name for r in topology.robots if r.driver is not Driver.SIM]
     if external:
         lacks.append(f"the external driver(s) of {', '.join(external)}")

@@ -14,6 +14,11 @@ GROUND_TRUTH = "ground_truth"  # nav_msgs/Odometry: the exact pose, when odom is
 WHEEL_ODOM = "wheel_odom"  # nav_msgs/Odometry: encoder dead reckoning (<robot>/odom frame), sim
 CMD_VEL = "cmd_vel"  # geometry_msgs/Twist (TwistStamped by parameter)
 REFERENCE = "reference"  # nav_msgs/Odometry of the virtual reference robot (leader only)
+# geometry_msgs/Vector3Stamped on the ticks a count changed: x = inputs refused as no robot of
+# their kind could give them, y = neighbours' estimates gated (observer_node: REFUSED_ESTIMATES;
+# the controllers: REFUSED_ODOMETRY, x only)
+REFUSED_ESTIMATES = "refused_estimates"
+REFUSED_ODOMETRY = "refused_odometry"
 SLIP_ESTIMATE = "slip_estimate"  # geometry_msgs/Vector3Stamped: x = mu_hat_left, y = mu_hat_right
 # geometry_msgs/Vector3Stamped: x, y = 1-sigma of mu_hat_left, mu_hat_right; z = identifier share
 SLIP_UNCERTAINTY = "slip_uncertainty"

@@ -78,3 +78,69 @@ def test_silent_neighbour_drops_out_of_the_sums_and_comes_back(domain_id: int, m
         observer.destroy_node()
         feeder.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def test_a_followers_teleported_odometry_is_refused_counted_and_never_answered(
+        domain_id: int) -> None:
+    """Issue 26 item 1 in a node: between true odometries, one 100 m away (finite, under the
+    old 1e6 bound) is refused: not answered (no command steers the robot from it), said, and
+    counted on ``refused_odometry``."""
+    import rclpy
+    from geometry_msgs.msg import Twist, Vector3Stamped
+    from nav_msgs.msg import Odometry
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rosgraph_msgs.msg import Clock
+    from swarm_interfaces.msg import LeaderEstimate as LeaderEstimateMsg
+
+    from follower_node.node import FollowerNode
+
+    context = Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    follower = FollowerNode(namespace="f1", context=context, parameter_overrides=[
+        Parameter("use_sim_time", value=True), Parameter("max_speed_m_s", value=10.0),
+        Parameter("max_turn_rate_rad_s", value=100.0)])
+    feeder = rclpy.create_node("feeder", context=context)
+    clock = feeder.create_publisher(Clock, "/clock", 100)
+    odom = feeder.create_publisher(Odometry, "/f1/odom", 100)
+    estimate = feeder.create_publisher(LeaderEstimateMsg, "/f1/leader_estimate", 100)
+    commands: list[Twist] = []
+    counts: list[Vector3Stamped] = []
+    feeder.create_subscription(Twist, "/f1/cmd_vel", commands.append, 100)
+    feeder.create_subscription(Vector3Stamped, "/f1/refused_odometry", counts.append, 100)
+    for node in (follower, feeder):
+        executor.add_node(node)
+    try:
+        deadline = time.monotonic() + 20
+        while odom.get_subscription_count() == 0 or estimate.get_subscription_count() == 0:
+            assert time.monotonic() < deadline, "the follower never subscribed"
+            executor.spin_once(timeout_sec=0.05)
+
+        def spin() -> None:
+            for _ in range(8):
+                executor.spin_once(timeout_sec=0.002)
+
+        for k in range(40):
+            t = k * 0.02
+            t_ns = int(round(t * 1e9))
+            clock.publish(Clock(clock=convert.to_stamp(t_ns)))
+            spin()
+            lead = from_leader_state(t, (t, 0.0, 0.0), 1.0, 0.0)
+            estimate.publish(convert.leader_estimate_msg(lead, "world"))
+            odom.publish(convert.odometry(t_ns, (t - 0.4, 0.0, 0.0), 1.0, 0.0, "world", "f1"))
+            spin()
+            if k == 20:  # an intruder's pose, stamped between two ticks
+                before = len(commands)
+                odom.publish(convert.odometry(t_ns + 5_000_000, (100.0, -100.0, 0.0), 1.0, 0.0,
+                                              "world", "f1"))
+                spin()
+                assert len(commands) == before, "the teleported odometry was answered"
+        assert follower._refuse.count == 1
+        assert len(commands) >= 35  # every true odometry answered
+        assert counts and counts[-1].vector.x == 1.0
+    finally:
+        executor.shutdown()
+        follower.destroy_node()
+        feeder.destroy_node()
+        rclpy.try_shutdown(context=context)

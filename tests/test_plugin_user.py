@@ -183,7 +183,12 @@ def _keys(value: object, robots: set[str], followers: set[str], prefix: str = ""
 
 
 # topics of SERIES that the golden runs have no robot for: a sim with noisy sensing, a safety filter
-NOT_IN_GOLDEN = {"odom_measured", "safety"}
+NOT_IN_GOLDEN = {"odom_measured", "safety", "refused_odometry", "refused_estimates"}
+# metrics of runs that refused an input (issue 26): a golden run refuses nothing
+# (tests/test_resilience_graph.py computes them)
+NOT_IN_GOLDEN_METRICS = {"refused_inputs[<robot>].refused_odometry",
+                         "refused_inputs[<robot>].refused_estimates",
+                         "refused_inputs[<robot>].gated_estimates"}
 
 
 def test_every_metric_key_and_series_column_is_documented() -> None:
@@ -195,9 +200,10 @@ def test_every_metric_key_and_series_column_is_documented() -> None:
         keys |= _keys(m, set(m["robots"]), set(m.get("followers", [])))
         for topic, rows in bag.series.items():
             seen[topic.split("/", 2)[2]] = rows.shape[1]
-    assert keys == set(testing.METRICS), (
+    assert keys | NOT_IN_GOLDEN_METRICS == set(testing.METRICS), (
         f"undocumented: {sorted(keys - set(testing.METRICS))}; documented but never computed: "
-        f"{sorted(set(testing.METRICS) - keys)} (bringup_scripts.testing.METRICS)")
+        f"{sorted(set(testing.METRICS) - keys - NOT_IN_GOLDEN_METRICS)} "
+        "(bringup_scripts.testing.METRICS)")
     assert set(seen) | NOT_IN_GOLDEN == set(testing.SERIES)
     for topic, width in seen.items():
         assert len(testing.SERIES[topic][1]) == width, topic

@@ -100,7 +100,7 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
                 }))
             out.append(_launch(params.LEADER_CONTROLLER, robot.name,
                                {**wheel, **robot.controller_overrides, **command,
-                                **_latency(robot)}))
+                                **_latency(robot), **_own_limits(robot)}))
         else:
             assert robot.offset is not None
             leader = topology.leader.name
@@ -119,7 +119,7 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
                 **wheel, **robot.controller_overrides, **command,
                 "offset_x_m": robot.offset[0], "offset_y_m": robot.offset[1],
                 "safety_filtered": robot.name in filtered_robots(topology),
-                **_latency(robot),
+                **_latency(robot), **_own_limits(robot),
             }))
     # a filtered robot's controller commands the filter, which commands the plant (the first
     # matching rule wins, so this one goes before the swarm's)
@@ -138,6 +138,12 @@ def _identifies(robot: Any) -> bool:
     node = params.LEADER_CONTROLLER if robot.role is Role.LEADER else params.FOLLOWER
     return params.identifier_gains({**params.node_defaults(node),
                                     **robot.controller_overrides}) is not None
+
+
+def _own_limits(robot: Any) -> dict[str, float]:
+    """What a robot's wheels allow (its controller's plausibility of its odometry)."""
+    top = robot.wheel.radius_m * robot.wheel.max_wheel_speed_rad_s
+    return {"max_speed_m_s": top, "max_turn_rate_rad_s": top / robot.wheel.half_track_m}
 
 
 def _leader_limits(topology: Topology) -> dict[str, float]:
@@ -228,6 +234,9 @@ def recorded_topics(
                 out[topics.qualified(name, topics.GROUND_TRUTH)] = topics.ODOM_TYPE
         out[robot.topic(topics.CMD_VEL)] = topics.cmd_vel_type(robot.cmd_vel_stamped)
         out[topics.qualified(name, topics.SLIP_ESTIMATE)] = topics.VECTOR_TYPE
+        out[topics.qualified(name, topics.REFUSED_ODOMETRY)] = topics.VECTOR_TYPE
+        if robot.role is Role.FOLLOWER:
+            out[topics.qualified(name, topics.REFUSED_ESTIMATES)] = topics.VECTOR_TYPE
         if _identifies(robot):
             out[topics.qualified(name, topics.SLIP_UNCERTAINTY)] = topics.VECTOR_TYPE
             out[topics.qualified(name, topics.POSE_NOISE)] = topics.VECTOR_TYPE

@@ -71,6 +71,7 @@ from formation_core.topology import (
     DEFAULT_DRIVER_TIMEOUT_S,
     REMAPPABLE,
     Driver,
+    Lie,
     LinkFault,
     ReferenceSpec,
     RobotSpec,
@@ -429,7 +430,31 @@ def _link_fault(section: _Fields, base: LinkFault) -> LinkFault:
             o.done()
             items.append((start, length))
         outages = tuple(items)
-    value = LinkFault(drop, delay, outages, _seed(section, base.seed))
+    lies = base.lies
+    if "lies" in section.data:
+        raw = section.get("lies")
+        if not isinstance(raw, list):
+            section.fail("lies", "must be a list of {start_s, duration_s, x, y, v, omega, "
+                         "shift_m}", raw)
+        found = []
+        for k, item in enumerate(raw):
+            o = _Fields(item, section.where(f"lies[{k}]"), section.source)
+            start, length = o.number("start_s"), o.number("duration_s", positive=True)
+            if start < 0:
+                o.fail("start_s", "must be >= 0", start)
+            values = {key: o.number(key) if key in o.data else None
+                      for key in ("x", "y", "v", "omega")}
+            shift = (0.0, 0.0)
+            if "shift_m" in o.data:
+                raw_shift = o.get("shift_m")
+                if not (isinstance(raw_shift, list) and len(raw_shift) == 2):
+                    o.fail("shift_m", "must be [dx, dy]", raw_shift)
+                shift = tuple(_as_number(v, False, lambda p, v: o.fail("shift_m", p, v))
+                              for v in raw_shift)  # type: ignore[assignment]
+            o.done()
+            found.append(Lie(start, length, shift_m=shift, **values))
+        lies = tuple(found)
+    value = LinkFault(drop, delay, outages, _seed(section, base.seed), lies)
     return value
 
 

@@ -207,6 +207,9 @@ def compute(bag_dir: Path | str) -> dict[str, Any]:
             rel = np.max(np.abs(est[:, 1:3] / truth - 1.0), axis=1)
             result["slip_settling_time_s"][robot] = metrics.settling_time(est[:, 0], rel, SLIP_BAND)
     result["slip_uncertainty"], result["pose_noise"] = _identifier(series, robots)
+    refused = refused_inputs(series, robots)
+    if refused:  # robot -> its counts (the key only when something was refused)
+        result["refused_inputs"] = refused
     absent = absent_robots(bag_dir, series)
     if absent:  # robot -> why it took no part (the key only when one did not)
         result["absent"] = absent
@@ -383,6 +386,9 @@ def format_text(result: dict[str, Any]) -> str:
             f"gain share {sigma['share']:.2f}"
             + (f"; pose source noise {1000 * noise['position_m']:.2f} mm / "
                f"{1000 * noise['heading_rad']:.2f} mrad ({noise['source']})" if noise else ""))
+    for robot, counts in result.get("refused_inputs", {}).items():
+        lines.append(f"refused inputs {robot}: " + ", ".join(
+            f"{n} {key.replace('_', ' ')}" for key, n in sorted(counts.items()) if n))
     for d in result.get("degraded", []):
         lines.append(f"degraded at t = {d['t_s']:.2f} s: {d['message'].removeprefix('swarm: ')}")
     degraded = {d["message"] for d in result.get("degraded", [])}  # said just above
@@ -406,6 +412,25 @@ def _identifier(series: dict[str, np.ndarray], robots: list[str]
             noise[robot] = {"position_m": float(n[-1, 1]), "heading_rad": float(n[-1, 2]),
                             "source": "declared" if n[-1, 3] > 0.5 else "estimated"}
     return sigma, noise
+
+
+def refused_inputs(series: dict[str, np.ndarray], robots: list[str]) -> dict[str, dict[str, int]]:
+    """Per robot, the inputs refused as implausible over the run (issue 26): odometries its
+    controller refused, neighbours' estimates its observer refused or gated (the last counts of
+    ``refused_odometry`` and ``refused_estimates``); robots with none are left out."""
+    out: dict[str, dict[str, int]] = {}
+    for robot in robots:
+        counts = {}
+        odom = series.get(topics.qualified(robot, topics.REFUSED_ODOMETRY))
+        if odom is not None and len(odom):
+            counts["refused_odometry"] = int(odom[:, 1].max())
+        est = series.get(topics.qualified(robot, topics.REFUSED_ESTIMATES))
+        if est is not None and len(est):
+            counts["refused_estimates"] = int(est[:, 1].max())
+            counts["gated_estimates"] = int(est[:, 2].max())
+        if any(counts.values()):
+            out[robot] = counts
+    return out
 
 
 def to_json(result: dict[str, Any]) -> str:
