@@ -50,7 +50,7 @@ from formation_core.observer import (
 )
 from formation_core.plausibility import MotionLimits, OdometryCheck, OdometrySample
 from formation_core.steps import observe
-from swarm_ros import cdr, convert, links, params, ticks, topics
+from swarm_ros import cdr, convert, intruders, links, params, ticks, topics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
 from swarm_ros.runtime import Throttle, spin
@@ -123,6 +123,15 @@ class ObserverNode(Node):
             self.create_subscription(Odometry, topics.qualified(self.leader, topics.ODOM),
                                      self._on_leader, qos.state, raw=True)
         ticks.subscribe(self, self._on_clock, clock_hub, qos.clock_ticks)
+        # a source whose topic has a second writer is dropped from the sums until it is gone:
+        # which writer sent a message cannot be told (swarm_ros/intruders.py)
+        self._source_topics = {j: topics.qualified(j, topics.LEADER_ESTIMATE)
+                               for j in self.neighbours}
+        if self.leader:
+            self._source_topics[self.leader] = topics.qualified(self.leader, topics.ODOM)
+        self._guard = intruders.Guard(self, self._source_topics.values(),
+                                      "dropped from this observer's sums until it is gone",
+                                      "back in this observer's sums")
 
     def _through_link(self, name: str, msg: bytes, stamp_ns: int) -> bool:
         """Whether ``msg`` goes on now; a faulty link keeps it (or loses it) and says only that
@@ -342,6 +351,8 @@ class ObserverNode(Node):
         half = 0.5 * self._period_ns / convert.NS_PER_S
         heard = []
         for name, history in self._heard.items():
+            if self._guard.intruded(self._source_topics[name]):
+                continue  # an intruder writes its topic too (said by the guard)
             fresh = self._fresh(name, t)
             cutoff = t + half if fresh else t - half
             usable = [e for e in history if e.stamp_s <= cutoff]

@@ -107,11 +107,14 @@ class Guard:
     time, says each change (an error when one begins), and tells whether an input is intruded
     now (:attr:`active`): the node's safe mode."""
 
-    def __init__(self, node: Any, inputs: Iterable[str]) -> None:
+    def __init__(self, node: Any, inputs: Iterable[str], meaning: str = "safe mode until it is gone",
+                 ending: str = "leaving safe mode") -> None:
         from rclpy.clock import Clock, ClockType
 
         self._node = node
-        self.watch = PublisherWatch(node.resolve_topic_name(t) for t in inputs)
+        self._meaning, self._ending = meaning, ending
+        self.names = {t: node.resolve_topic_name(t) for t in inputs}
+        self.watch = PublisherWatch(self.names.values())
         self.timer = node.create_timer(POLL_PERIOD_S, self.poll,
                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
 
@@ -119,10 +122,14 @@ class Guard:
     def active(self) -> bool:
         return bool(self.watch.intruded)
 
+    def intruded(self, topic: str) -> bool:
+        """Whether ``topic`` (as given to the guard) has an intruder now."""
+        return self.names[topic] in self.watch.intruded
+
     def poll(self) -> None:
         for change in self.watch.poll(self._node):
             log = self._node.get_logger()
             if change.intruders:
-                log.error(f"{change.describe()}: safe mode until it is gone")
+                log.error(f"{change.describe()}: {self._meaning}")
             else:
-                log.info(f"{change.describe()}: leaving safe mode")
+                log.info(f"{change.describe()}: {self._ending}")

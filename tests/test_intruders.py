@@ -16,7 +16,7 @@ from conftest import REPO
 
 from bringup_scripts.bags.reader import read_messages
 from bringup_scripts.bringup import topology_file
-from bringup_scripts.bringup.intruders import INTRUDER_STATUS, watched_inputs
+from bringup_scripts.bringup.intruders import INTRUDER_STATUS, watched_inputs, what_it_does
 from bringup_scripts.report.metrics import degradations
 from bringup_scripts.testing import SwarmBag
 from swarm_ros import dds
@@ -95,6 +95,14 @@ def test_every_input_of_the_triangle_is_watched_with_the_robots_it_holds() -> No
     assert inputs["/f1/leader_estimate"] == ("f1", "f2")  # its follower and f2, who hears f1
     assert inputs["/leader/reference"] == ("leader",)
     assert inputs["/clock"] == ("leader", "f1", "f2", "f3")
+
+
+def test_what_the_supervisor_says_each_intrusion_does_is_what_the_nodes_do() -> None:
+    inputs = watched_inputs(topology_file.load("triangle.yaml"))
+    assert what_it_does("/f2/cmd_vel", inputs["/f2/cmd_vel"]) == "holding f2 still until it is gone"
+    assert what_it_does("/f1/leader_estimate", inputs["/f1/leader_estimate"]) == (
+        "holding f1 still, and out of the sums of f2's observer, until it is gone")
+    assert what_it_does("/clock", inputs["/clock"]) == "every robot refuses its ticks that go back"
 
 
 @pytest.mark.graph

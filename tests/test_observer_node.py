@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import pytest
 from rclpy.parameter import Parameter
@@ -142,5 +143,86 @@ def test_a_followers_teleported_odometry_is_refused_counted_and_never_answered(
     finally:
         executor.shutdown()
         follower.destroy_node()
+        feeder.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def test_a_source_whose_topic_gains_a_second_writer_leaves_the_sums_until_it_is_gone(
+        domain_id: int) -> None:
+    """Issue 26 item 2 for an observer: which writer sent a message cannot be told, so while
+    /f3/leader_estimate has a second writer (a node of another name), f3 is out of f1's sums
+    (f3's estimate 1 m off then pulls nothing), and back once that writer is gone."""
+    import rclpy
+    from nav_msgs.msg import Odometry
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rosgraph_msgs.msg import Clock
+    from swarm_interfaces.msg import LeaderEstimate as LeaderEstimateMsg
+
+    from observer_node.node import ObserverNode
+
+    context = Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    observer = ObserverNode(namespace="f1", context=context, parameter_overrides=[
+        Parameter("neighbours", value=["f3"]), Parameter("leader", value="leader"),
+        Parameter("mode", value="delay_aware")])
+    feeder = rclpy.create_node("feeder", context=context)
+    clock = feeder.create_publisher(Clock, "/clock", 100)
+    leader = feeder.create_publisher(Odometry, "/leader/odom", 100)
+    neighbour = feeder.create_publisher(LeaderEstimateMsg, "/f3/leader_estimate", 100)
+    got: list[LeaderEstimateMsg] = []
+    feeder.create_subscription(LeaderEstimateMsg, "/f1/leader_estimate", got.append, 100)
+    for node in (observer, feeder):
+        executor.add_node(node)
+    intruder = None
+    try:
+        deadline = time.monotonic() + 20
+        while leader.get_subscription_count() == 0 or neighbour.get_subscription_count() == 0:
+            assert time.monotonic() < deadline, "the observer never subscribed"
+            executor.spin_once(timeout_sec=0.05)
+        k = 0
+
+        def ticks(seconds: float, until: Any = None, then: int = 0) -> None:
+            """Ticks for ``seconds`` of wall time, or until ``until()`` (at most 20 s), then
+            ``then`` ticks more (sim time, whatever the load)."""
+            nonlocal k
+            end = time.monotonic() + (20.0 if until else seconds)
+            more = None
+            while more is None or more > 0:
+                if more is None and (until() if until else time.monotonic() >= end):
+                    more = then
+                elif more is not None:
+                    more -= 1
+                assert time.monotonic() < end + 30, "the guard never saw the change"
+                t = k * 0.02
+                t_ns = int(round(t * 1e9))
+                leader.publish(convert.odometry(t_ns, (t, 0.0, 0.0), 1.0, 0.0, "world", "leader"))
+                wrong = from_leader_state(t, (t, 0.6, 0.0), 1.0, 0.0)  # f3: 0.6 m to the left
+                neighbour.publish(convert.leader_estimate_msg(wrong, "world"))
+                for _ in range(4):
+                    executor.spin_once(timeout_sec=0.002)
+                clock.publish(Clock(clock=convert.to_stamp(t_ns + 20_000_000)))
+                for _ in range(4):
+                    executor.spin_once(timeout_sec=0.005)
+                k += 1
+
+        ticks(1.5)  # the guard has seen f3's writer alone: the owner
+        pulled = got[-1].y
+        assert pulled > 0.01  # f3 is summed (weight 1 against the leader's 10)
+        intruder = rclpy.create_node("intruder", context=context)
+        intruder.create_publisher(LeaderEstimateMsg, "/f3/leader_estimate", 10)
+        # polled every 0.5 s of steady time; then 3 s: f3 out, y back to the leader's
+        ticks(0.0, lambda: observer._guard.intruded("/f3/leader_estimate"), 150)
+        assert abs(got[-1].y) < 0.2 * pulled  # exp(-3) of it with f3 out; all of it if summed
+        intruder.destroy_node()
+        intruder = None
+        ticks(0.0, lambda: not observer._guard.intruded("/f3/leader_estimate"), 150)
+        assert got[-1].y > 0.5 * pulled  # back in the sums
+    finally:
+        executor.shutdown()
+        if intruder is not None:
+            intruder.destroy_node()
+        observer.destroy_node()
         feeder.destroy_node()
         rclpy.try_shutdown(context=context)

@@ -43,6 +43,20 @@ def watched_inputs(topology: Topology, robots: set[str] | None = None) -> dict[s
     return {t: tuple(dict.fromkeys(rs)) for t, rs in out.items()}
 
 
+def what_it_does(topic: str, robots: tuple[str, ...]) -> str:
+    """What the robots an intruder on ``topic`` affects do about it (docs/guide.md, "Safe
+    modes"): a robot's own input holds it still; an observer that hears the topic drops that
+    source from its sums (its follower holds still only if no other source is left); a /clock
+    tick that goes back is refused by every node."""
+    if topic == topics.CLOCK:
+        return "every robot refuses its ticks that go back"
+    owner, hearers = robots[0], robots[1:]
+    if not hearers:
+        return f"holding {owner} still until it is gone"
+    return (f"holding {owner} still, and out of the sums of {', '.join(hearers)}'s "
+            f"observer{'s' if len(hearers) > 1 else ''}, until it is gone")
+
+
 class IntruderReport:
     """Polls the graph for the swarm's inputs every :data:`POLL_PERIOD_S` and hands each change
     to ``say(INTRUDER_STATUS, robots, text, values, level)``: an ERROR when an intrusion begins,
@@ -64,8 +78,7 @@ class IntruderReport:
             held = self.inputs[change.topic]
             who = ", ".join(held)
             if change.intruders:
-                text = (f"swarm: error: {change.describe()} (holding {who} still until it is "
-                        "gone)")
+                text = f"swarm: error: {change.describe()} ({what_it_does(change.topic, held)})"
             else:
                 text = f"swarm: {change.describe()}: {who} back"
             self._say(INTRUDER_STATUS, ",".join(held), text,
