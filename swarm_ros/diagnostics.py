@@ -67,7 +67,7 @@ class RobotTopics(NamedTuple):
     estimate: str | None
     uncertainty: str | None = None  # the identifier's slip_uncertainty (None: not recorded)
     noise: str | None = None  # its pose_noise
-    refused: tuple[str, ...] = ()  # its refused_odometry and refused_estimates (recorded ones)
+    refused: tuple[str, ...] = ()  # its refused_odometry and refused_estimates
 
 
 def robot_topics(recorded: Mapping[str, str]) -> dict[str, RobotTopics]:
@@ -87,9 +87,9 @@ def robot_topics(recorded: Mapping[str, str]) -> dict[str, RobotTopics]:
         estimate = topics.qualified(name, topics.LEADER_ESTIMATE)
         uncertainty = topics.qualified(name, topics.SLIP_UNCERTAINTY)
         noise = topics.qualified(name, topics.POSE_NOISE)
-        refused = tuple(t for t in (topics.qualified(name, topics.REFUSED_ODOMETRY),
-                                    topics.qualified(name, topics.REFUSED_ESTIMATES))
-                        if t in recorded)
+        # published only once something is refused: watched whether or not recorded yet
+        refused = (topics.qualified(name, topics.REFUSED_ODOMETRY),
+                   topics.qualified(name, topics.REFUSED_ESTIMATES))
         out[name] = RobotTopics(odom, topics.qualified(name, topics.SLIP_ESTIMATE),
                                 estimate if estimate in recorded else None,
                                 uncertainty if uncertainty in recorded else None,
