@@ -96,6 +96,7 @@ class ClockHub:
         self._time_source.ros_time_is_active = wall_period_ns is None
         self._handlers: list[TickHandler] = []
         self._between: Callable[[], object] = _nothing
+        self._before: Callable[[], object] = _nothing
         self.subscription: Any = None
         self._period_ns = wall_period_ns
         self._last_tick_ns = -1
@@ -127,6 +128,11 @@ class ClockHub:
         """Run ``settle`` after every handler of a tick (once per handler, in their order)."""
         self._between = settle
 
+    def before(self, prepare: Callable[[], object]) -> None:
+        """Run ``prepare`` once at every tick, before its first handler (the host's reader gate
+        reads its writers' reader counts there, swarm_ros/reader_gate.py)."""
+        self._before = prepare
+
     def _on_wall_timer(self) -> None:
         assert self._period_ns is not None
         tick_ns = time.time_ns() // self._period_ns * self._period_ns
@@ -149,6 +155,7 @@ class ClockHub:
         self._dispatch(msg)
 
     def _dispatch(self, msg: Clock) -> None:
+        self._before()
         settle = self._between
         for handler in self._handlers:
             handler(msg)

@@ -25,7 +25,8 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from swarm_ros import dds, realtime
+from swarm_ros import convert, dds, realtime
+from swarm_ros import profile as profiling
 
 REPO = Path(__file__).resolve().parents[2]
 TARGET_S = 6.0  # issue 6: the triangle's 60 s in at most 6 s of wall time
@@ -57,9 +58,15 @@ class LockstepRun:
 
 
 def run_once(topology: str, duration_s: float, domain: int, out_dir: Path,
-             name: str, realtime_priority: int | None = None) -> LockstepRun:
+             name: str, realtime_priority: int | None = None,
+             profile_dir: Path | None = None, extra: tuple[str, ...] = ()) -> LockstepRun:
     """``swarm run TOPOLOGY --lockstep --duration D`` once (``--realtime P`` if given), timed
-    from outside."""
+    from outside; with ``profile_dir`` its processes profile themselves into it
+    (swarm_ros/profile.py)."""
+    env = dds.environment(domain)
+    if profile_dir is not None:
+        profile_dir.mkdir(parents=True, exist_ok=True)
+        env[profiling.ENV] = str(profile_dir)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     load = os.getloadavg()[0]
     start = time.monotonic()
@@ -67,8 +74,8 @@ def run_once(topology: str, duration_s: float, domain: int, out_dir: Path,
         [sys.executable, "-m", "bringup_scripts.cli", "run", topology, "--lockstep",
          "--duration", f"{duration_s:g}", "--out", str(out_dir), "--name", name,
          "--domain-id", str(domain), "--json",
-         *([] if realtime_priority is None else ["--realtime", str(realtime_priority)])],
-        env=dds.environment(domain), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+         *([] if realtime_priority is None else ["--realtime", str(realtime_priority)]), *extra],
+        env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True)
     stderr: list[str] = []
     said_at: list[float] = []
@@ -129,6 +136,15 @@ def table(runs: list[LockstepRun], target_s: float | None) -> str:
     return "\n".join([*rows, "", *lines])
 
 
+def _profile_table(topology: str, run: LockstepRun, directory: Path) -> str:
+    from bringup_scripts.bench import profile
+    from bringup_scripts.bringup import topology_file
+
+    rate_hz = topology_file.load(topology).rate_hz
+    ticks = int(round(run.simulated_s * 1e9 / convert.period_ns(rate_hz))) + 1
+    return profile.table(profile.load(directory), ticks, run.messages)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``swarm bench lockstep`` (on the ``swarm bench`` parser)."""
     parser.add_argument("topology", nargs="?", default="triangle.yaml",
@@ -146,6 +162,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="DDS domain of the runs (default: one derived from the process id)")
     parser.add_argument("--keep", type=Path, default=None, help="keep the bags in this directory")
     parser.add_argument("--json", action="store_true", help="print the runs as JSON")
+    parser.add_argument("--profile", action="store_true",
+                        help="profile the run (one unless --repeats): where a tick's time goes, "
+                             "per message kind, node, barrier and recorder (swarm_ros/profile.py)")
+    parser.add_argument("--run-arg", action="append", default=[], metavar="ARG",
+                        help="pass ARG on to swarm run (e.g. --run-arg=--publish-unread)")
     realtime.add_argument(parser, "the runs (swarm run --realtime)")
 
 
@@ -153,7 +174,8 @@ def run(args: argparse.Namespace) -> int:
     """``swarm bench lockstep``: print the table (or JSON); 2 on bad options, 1 on a failed run."""
     base = SMOKE if args.smoke else FULL
     duration = float(args.duration if args.duration is not None else base["duration"])
-    repeats = int(args.repeats if args.repeats is not None else base["repeats"])
+    repeats = int(args.repeats if args.repeats is not None else
+                  1 if args.profile else base["repeats"])
     if not duration > 0.0 or repeats < 1:
         print("swarm: error: --duration must be > 0 and --repeats >= 1", file=sys.stderr)
         return 2
@@ -164,17 +186,22 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     runs: list[LockstepRun] = []
+    profiles: list[str] = []
     with tempfile.TemporaryDirectory(prefix="bench_lockstep_") as scratch:
         out_dir = args.keep if args.keep is not None else Path(scratch)
         stamp = time.strftime("%Y%m%d_%H%M%S")
         for k in range(repeats):
+            profile_dir = Path(scratch) / f"profile_{k + 1}" if args.profile else None
             try:
                 runs.append(run_once(args.topology, duration, domain, out_dir,
-                                     f"bench_lockstep_{stamp}_{k + 1}", args.realtime))
+                                     f"bench_lockstep_{stamp}_{k + 1}", args.realtime,
+                                     profile_dir, tuple(args.run_arg)))
             except BenchError as exc:
                 print(f"swarm: error: {exc}", file=sys.stderr)
                 return 1
             print(f"  run {k + 1}/{repeats}: {runs[-1].wall_s:.2f} s wall", file=sys.stderr)
+            if profile_dir is not None:
+                profiles.append(_profile_table(args.topology, runs[-1], profile_dir))
     is_triangle = Path(args.topology).name == "triangle.yaml" and duration == FULL["duration"]
     if args.json:
         print(json.dumps([asdict(r) for r in runs], indent=2))
@@ -182,6 +209,8 @@ def run(args: argparse.Namespace) -> int:
         if args.realtime is not None:
             print(f"swarm run --realtime {args.realtime} (SCHED_FIFO)\n")
         print(table(runs, TARGET_S if is_triangle else None))
+        for k, text in enumerate(profiles, 1):
+            print(f"\nprofile of run {k}: {text}")
     if args.smoke and not all(abs(r.simulated_s - duration) < 0.05 and r.messages > 0
                               for r in runs):
         return 1
