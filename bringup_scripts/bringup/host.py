@@ -24,6 +24,7 @@ from swarm_ros import dds, topics
 
 if TYPE_CHECKING:
     from swarm_ros.local_links import LocalLinks
+    from swarm_ros.profile import Profile
 
 READY = "READY"
 TAPPED = "TAPPED"  # followed by the topics our tap hands to the supervisor: {"topic": "type"}
@@ -70,6 +71,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-intra-process", action="store_true",
                         help="keep every link between our own nodes on DDS (default: a robot's "
                              "links between its own nodes in-process, swarm_ros/local_links.py)")
+    parser.add_argument("--publish-unread", action="store_true",
+                        help="write every message to DDS, also on topics no DDS reader reads "
+                             "(default: only while one does, swarm_ros/reader_gate.py)")
     parser.add_argument("--tap-fd", type=int, default=-1, metavar="FD",
                         help="also hand every message we publish to the supervisor's recorder "
                              "through this pipe (swarm_ros/tap.py)")
@@ -135,19 +139,30 @@ def main(argv: list[str] | None = None) -> int:
         executor = SingleThreadedExecutor(context=context)
     nodes: list = []
     tap = None
+    from swarm_ros import profile as profiling
+
+    profile = profiling.start("host")
+    spin_once = executor.spin_once
     try:
         links = build_nodes(nodes, launches, context, executor, not args.no_intra_process,
-                            rate_hz=topology.rate_hz if args.system_time else None)
+                            rate_hz=topology.rate_hz if args.system_time else None,
+                            gate=not args.publish_unread, profile=profile)
         if args.tap_fd >= 0:
             from swarm_ros.tap import Tap
 
             tap = Tap(args.tap_fd)
             print(TAPPED, json.dumps(tap.connect(nodes)), flush=True)
+        if profile is not None:  # what the links and the tap add to a publish, and the loop's parts
+            profiling.publishers(profile, nodes, "links + tap")
+            spin_once = profile.wrap(spin_once, ("loop", "executor", "spin_once"), cpu=True)
+            profile.patch(links, "deliver", ("loop", "links", "deliver"))
+            if tap is not None:
+                profile.patch(tap, "flush", ("loop", "tap", "flush (pipe write)"), cpu=True)
 
         def spin(timeout_sec: float) -> None:
             """One turn of the executor, then what our nodes sent each other meanwhile, then
             what they published to the supervisor's recorder (if tapped)."""
-            executor.spin_once(timeout_sec=timeout_sec)
+            spin_once(timeout_sec=timeout_sec)
             links.deliver()
             if tap is not None:
                 tap.flush()
@@ -213,6 +228,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if tap is not None:
             tap.close()
+        if profile is not None:
+            profile.dump(os.environ[profiling.ENV])
         executor.shutdown()
         for node in nodes:
             node.destroy_node()
@@ -221,7 +238,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def build_nodes(nodes: list, launches: list, context: Any, executor: Any,
-                intra_process: bool = True, rate_hz: float | None = None) -> LocalLinks:
+                intra_process: bool = True, rate_hz: float | None = None, gate: bool = True,
+                profile: Profile | None = None) -> LocalLinks:
     """Create the planned nodes in ``context``, append them to ``nodes`` as they are made (the
     caller destroys them, also after an error) and add them to ``executor``: a clock hub first
     (one ``/clock`` subscription for all, swarm_ros/ticks.py), then ``launches`` in their order.
@@ -229,7 +247,10 @@ def build_nodes(nodes: list, launches: list, context: Any, executor: Any,
     ``intra_process``: every link on DDS), which the hub delivers after each tick handler, so
     each robot's controller answers within its robot's turn of a tick. With ``rate_hz`` the
     swarm is on system time: no /clock, the hub ticks from a wall timer at that rate, and every
-    node stays on system time (use_sim_time false)."""
+    node stays on system time (use_sim_time false). With ``gate``, a message goes to DDS only
+    while its writer has a DDS reader (swarm_ros/reader_gate.py), read by the hub at each tick;
+    the links get every message either way. With ``profile``, the nodes' callbacks, the codec
+    and the DDS writes are timed (swarm_ros/profile.py)."""
     import rclpy
     from rclpy.parameter import Parameter
 
@@ -259,11 +280,30 @@ def build_nodes(nodes: list, launches: list, context: Any, executor: Any,
             report_sim_time(node)
         nodes.append(node)
         executor.add_node(node)
+    if profile is not None:
+        from swarm_ros import profile as profiling
+
+        profiling.codec(profile)
+        profiling.publishers(profile, nodes, "publish")
+    before: list[Callable[[], object]] = [] if profile is None else [profile.tick]
+    if gate:
+        from swarm_ros.reader_gate import ReaderGate
+
+        readers = ReaderGate()
+        readers.connect(nodes)
+        before.append(readers.refresh if profile is None else
+                      profile.wrap(readers.refresh, ("loop", "reader gate", "refresh")))
+    if len(before) == 1:
+        hub.before(before[0])
+    elif before:
+        hub.before(lambda: [prepare() for prepare in before])
     links = LocalLinks()
     if intra_process:
         links.connect(nodes)
         # each robot's turn of a tick ends with its controller's answer (swarm_ros/ticks.py)
         hub.between(links.deliver)
+    if profile is not None:
+        profiling.callbacks(profile, nodes, hub, links)
     return links
 
 

@@ -45,6 +45,7 @@ class RunOptions:
     speed_given: bool = False
     executor: str = "events"
     intra_process: bool = True  # a robot's links between its own nodes in-process (local_links)
+    publish_unread: bool = False  # write to DDS also what no DDS reader reads (reader_gate)
     tap: bool = True  # hosts hand their messages to the recorder through a pipe (swarm_ros/tap.py)
     wait_for_hosts: bool = True  # False: run() returns once the bag is closed; RunResult.finish()
     #   then waits for the host processes to exit (the CLI writes its report meanwhile)

@@ -334,8 +334,8 @@ class _Supervisor:
     def _start_hosts(self) -> list[Host]:
         options = self.options
         base = [str(self.path), "--executor", options.executor]
-        if not options.intra_process:
-            base.append("--no-intra-process")
+        base += [flag for flag, on in (("--no-intra-process", not options.intra_process),
+                                       ("--publish-unread", options.publish_unread)) if on]
         if options.external_clock:
             base.append("--external-clock")
         if options.system_time:

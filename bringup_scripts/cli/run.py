@@ -19,9 +19,12 @@ FOXGLOVE_PORT = 8765  # the Foxglove WebSocket protocol's usual port
 
 
 def handle(args: argparse.Namespace) -> int:
+    from bringup_scripts.bench import profile
     from bringup_scripts.bringup.options import RunOptions
     from bringup_scripts.bringup.supervisor import run
     from bringup_scripts.report import metrics as report
+
+    profile.install()  # only with SWARM_PROFILE set (swarm bench lockstep --profile)
 
     if not realtime.enter_or_say(args.realtime):  # before any thread or process: they inherit it
         return 2
@@ -38,6 +41,7 @@ def handle(args: argparse.Namespace) -> int:
         respawn_s=args.respawn, quiet=args.quiet, domain_id=args.domain_id,
         run_name=args.name, lockstep=args.lockstep, speed_given=args.speed is not None,
         executor=args.executor, intra_process=not args.no_intra_process,
+        publish_unread=args.publish_unread,
         tap=not args.record_over_dds, wait_for_hosts=False, external_clock=args.external_clock,
         system_time=args.system_time,
         robots=set(args.robots.split(",")) if args.robots else None,
@@ -91,6 +95,10 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--no-intra-process", action="store_true",
                    help="keep a robot's links between its own nodes on DDS (default: "
                         "in-process, as rclcpp's intra-process communication)")
+    p.add_argument("--publish-unread", action="store_true",
+                   help="write every message to DDS, also on topics no DDS reader reads "
+                        "(default: a topic goes to DDS only while a reader is matched, read "
+                        "at every tick; the bag is the same, swarm_ros/reader_gate.py)")
     p.add_argument("--record-over-dds", action="store_true",
                    help="the recorder subscribes to every topic over DDS (default: each host "
                         "process hands it what it publishes through a pipe, swarm_ros/tap.py; "
