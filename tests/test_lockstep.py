@@ -56,6 +56,20 @@ def test_in_process_links_change_no_byte(reference: SwarmBag, tmp_path: Path,
         assert a[topic] == b[topic], f"{topic}: in-process and DDS links recorded different bytes"
 
 
+def test_the_reader_gate_changes_no_byte(reference: SwarmBag, tmp_path: Path,
+                                         domain_id: int) -> None:
+    """By default a host writes to DDS only the topics a DDS reader reads (29 of the triangle's
+    36 have none: swarm_ros/reader_gate.py); with every write to DDS (``--publish-unread``,
+    as before the gate) the bag is the same to the byte."""
+    gated = reference
+    everything = run_swarm("triangle.yaml", tmp_path, 5.0, name="unread", domain_id=domain_id,
+                           extra=("--publish-unread",))
+    a, b = payloads(gated.bag_dir), payloads(everything.bag_dir)
+    assert set(a) == set(b)
+    for topic in sorted(a):
+        assert a[topic] == b[topic], f"{topic}: the gate changed what was recorded"
+
+
 def test_recording_through_host_taps_changes_no_byte(reference: SwarmBag, tmp_path: Path,
                                                     domain_id: int) -> None:
     """The hosts hand their messages to the recorder through pipes by default (swarm_ros/tap.py);
