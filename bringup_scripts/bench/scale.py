@@ -238,7 +238,8 @@ def case_name(graph: str, n: int, k: int, executor: str) -> str:
 def run_case(graph: str, n: int, executor: str, duration_s: float, domain: int,
              robots_per_process: int, work_dir: Path, seed: int = 0,
              say: Any = None, stock_startup: bool = False,
-             lockstep: bool = False, intra_process: bool = True, tap: bool = True) -> CaseResult:
+             lockstep: bool = False, intra_process: bool = True, tap: bool = True,
+             publish_unread: bool = False) -> CaseResult:
     """Run one topology through ``swarm run`` and measure it (see the module doc)."""
     k = robots_per_process or auto_robots_per_process(n)
     path = write_topology(graph, n, work_dir, seed)
@@ -255,7 +256,8 @@ def run_case(graph: str, n: int, executor: str, duration_s: float, domain: int,
            "--out", str(work_dir), "--name", name, "--domain-id", str(domain), "--json",
            *(["--lockstep"] if lockstep else []),
            *([] if intra_process else ["--no-intra-process"]),
-           *([] if tap else ["--record-over-dds"])]
+           *([] if tap else ["--record-over-dds"]),
+           *(["--publish-unread"] if publish_unread else [])]
     log_path = work_dir / f"{name}.stderr"
     with log_path.open("w") as log:
         launched_ns = time.time_ns()
@@ -458,6 +460,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record-over-dds", action="store_true",
                         help="the recorder subscribes over DDS (swarm run --record-over-dds) "
                              "instead of hearing the hosts through pipes, for comparison")
+    parser.add_argument("--publish-unread", action="store_true",
+                        help="the hosts write every message to DDS, also those no DDS reader "
+                             "reads (swarm run --publish-unread), for comparison")
     parser.add_argument("--lockstep", action="store_true",
                         help="run the swarms in lockstep (as fast as every robot answers each "
                              "tick): the RTF is then the lockstep speed, and the CPU per "
@@ -540,7 +545,7 @@ def run(args: argparse.Namespace) -> int:
             try:
                 result = run_case(graph, n, executor, duration, domain, k, work, args.seed, say,
                                   args.stock_startup, args.lockstep, not args.no_intra_process,
-                                  not args.record_over_dds)
+                                  not args.record_over_dds, args.publish_unread)
             except BenchError as exc:
                 result = CaseResult(graph, n, k, math.ceil(n / k), executor, duration, domain,
                                     os.getloadavg(), lockstep=args.lockstep,
