@@ -17,7 +17,7 @@ import time
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from swarm_ros import convert, topics
+from swarm_ros import cdr, convert, topics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
 
@@ -80,7 +80,8 @@ class SimClock(Node):
             self._publish_now()
 
     def _publish_now(self) -> None:
-        self._pub.publish(Clock(clock=convert.to_stamp(self.now_ns)))
+        # raw CDR (swarm_ros/cdr.py), the same bytes as the message: none built per tick
+        self._pub.publish(cdr.encode_clock(self.now_ns))
 
     def _tick(self) -> None:
         if self._running:
