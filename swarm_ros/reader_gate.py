@@ -54,6 +54,7 @@ class ReaderGate:
 
     def __init__(self) -> None:
         self._gated: list[_Gated] = []
+        self._counts: list[tuple[_Gated, Callable[[], int]]] = []  # bound once: read each tick
         self.skipped = 0  # writes not made: no reader at the time
         self.written = 0
 
@@ -71,6 +72,7 @@ class ReaderGate:
                     continue
                 gated = _Gated(pub)
                 self._gated.append(gated)
+                self._counts.append((gated, gated.handle.get_subscription_count))
                 pub.publish = self._publisher(gated)
         return len(self._gated)
 
@@ -95,5 +97,5 @@ class ReaderGate:
 
     def refresh(self) -> None:
         """Read every gated writer's matched reader count (once a tick)."""
-        for gated in self._gated:
-            gated.count = gated.handle.get_subscription_count()
+        for gated, count in self._counts:
+            gated.count = count()
