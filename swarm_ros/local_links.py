@@ -16,7 +16,8 @@ type, out of DDS: the DDS subscription is destroyed and the callback is fed by t
 directly. Links between robots stay on DDS, even within one process: the observers exchange
 their estimates over the neighbour topics only, as the graph shows (``ros2 node info``).
 
-Every publication still goes to DDS as well (the recorder, other processes, a user's tools).
+Every publication still goes to DDS as well, while a DDS reader reads it (other processes, a
+user's tools: :mod:`swarm_ros.reader_gate`), and to the recorder's tap.
 Messages wait in a queue per subscription, as deep as its QoS history (KEEP_LAST: the oldest is
 dropped, as DDS would), and :meth:`LocalLinks.deliver` runs their callbacks in publication
 order; the process's spin loop calls it after every ``spin_once``, so a callback never runs

@@ -3,7 +3,8 @@
 rosbag2 lets a recorder run as a component in the process of the nodes it records, so that
 recording costs no middleware delivery; a ``swarm run`` host is a Python process apart from the
 recorder, so it does the next best thing. Every message a host's nodes publish still goes to
-DDS (the other robots, the user's tools, another bringup's recorder), but the supervisor's
+DDS while a DDS reader reads it (the other robots, the user's tools, another bringup's recorder:
+:mod:`swarm_ros.reader_gate`), but the supervisor's
 recorder no longer subscribes to those topics: the host also appends each message to a
 :class:`Tap`, which writes what a turn of the host's executor published to a pipe in one
 ``write``, and the supervisor's :class:`TapReader` hands them to the recorder in publication
