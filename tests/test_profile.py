@@ -71,7 +71,7 @@ def test_a_profiled_smoke_run_names_every_part_of_a_tick(domain_id: int) -> None
     assert done.returncode == 0, done.stderr[-2000:]
     out = done.stdout
     assert "profile of run 1: 2 processes, 51 ticks" in out
-    for row in ("| message | odom | build", "| message | **all kinds** | publish",
+    for row in ("| message | odometry | build", "| message | **all kinds** | publish",
                 "| message | odom | links + tap", "| node | follower_node |",
                 "| node | observer_node |", "| node | sim_robot | tick",
                 "| loop | reader gate | refresh", "| supervisor | barrier | heard",
