@@ -6,6 +6,7 @@ run beside a demo) do not hear each other; each graph test takes the next id of 
 from __future__ import annotations
 
 import atexit
+import json
 import os
 import shutil
 import subprocess
@@ -70,6 +71,37 @@ def swarm(*args: str, domain: int, timeout: float = 300.0, **kwargs) -> subproce
         env=dds.environment(domain), cwd=REPO, capture_output=True, text=True, timeout=timeout,
         **kwargs,
     )
+
+
+# Longest first: the measured seconds of the slowest tests (setup + call + teardown), refreshed
+# with tests/tools/durations.py from a run with --durations=0. pytest-xdist hands tests out in
+# collection order, so a long test collected last keeps one worker busy while the other idles;
+# sorted longest first, the short tests fill in at the end and both workers finish together.
+# Only the order comes from this file: a stale or missing entry changes no result.
+DURATIONS = Path(__file__).with_name("durations.json")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    seconds = json.loads(DURATIONS.read_text()) if DURATIONS.is_file() else {}
+
+    def measured(item: pytest.Item) -> float:
+        nodeid = item.nodeid  # pytest-xdist's loadgroup may have appended "@<group>"
+        if item.get_closest_marker("xdist_group") is not None:
+            nodeid = nodeid.rsplit("@", 1)[0]
+        return seconds.get(nodeid, 0.0)
+
+    items.sort(key=lambda item: -measured(item))  # stable: the rest keep collection order
+
+
+@pytest.fixture(scope="session")
+def fresh_triangle(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The golden triangle scenario (triangle.yaml, 20 s, lockstep, every default) run afresh,
+    once for the tests that judge it (mark them ``xdist_group("fresh_triangle")``, so one worker
+    makes it): tests/test_golden.py holds it to its golden bag, tests/test_swarm_graph.py to the
+    formation's promises and to the numpy model."""
+    from bringup_scripts.report import golden
+
+    return golden.record("triangle", tmp_path_factory.mktemp("fresh_triangle"), next_domain())
 
 
 def children(pid: int) -> list[int]:
