@@ -96,10 +96,12 @@ def test_series_comparison_has_tolerances_and_still_sees_a_change(
 
 
 @pytest.mark.graph
+@pytest.mark.xdist_group("fresh_triangle")  # the triangle's run is tests/conftest.py's, shared
 @pytest.mark.parametrize("name", sorted(golden.SCENARIOS))
-def test_fresh_lockstep_run_equals_its_golden_bag(tmp_path: Path, domain_id: int,
-                                                  name: str) -> None:
-    fresh = golden.record(name, tmp_path, domain_id)
+def test_fresh_lockstep_run_equals_its_golden_bag(tmp_path: Path, domain_id: int, name: str,
+                                                  request: pytest.FixtureRequest) -> None:
+    fresh = (request.getfixturevalue("fresh_triangle") if name == "triangle" else
+             golden.record(name, tmp_path, domain_id))
     diffs = golden.differences(golden.GOLDEN_DIR / name, fresh)
     assert not diffs, "results changed (refresh on purpose with `make golden`):\n" + "\n".join(diffs)
     assert golden.broken_promises(name, compute(fresh)) == []

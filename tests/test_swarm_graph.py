@@ -17,6 +17,7 @@ from conftest import REPO, swarm
 
 from bringup_scripts.bringup import topology_file
 from bringup_scripts.report.metrics import load_series
+from bringup_scripts.testing import SwarmBag, check_give_ups
 from swarm_ros import dds
 
 pytestmark = pytest.mark.graph
@@ -30,8 +31,12 @@ def run_json(topology: str | Path, duration: float, out: Path, name: str, domain
     return json.loads(proc.stdout)
 
 
-def test_triangle_converges_observers_and_formation(swarm_run) -> None:
-    run = swarm_run("triangle.yaml", duration=20)  # the users' fixture (bringup_scripts.testing)
+@pytest.mark.xdist_group("fresh_triangle")
+def test_triangle_converges_observers_and_formation(fresh_triangle: Path) -> None:
+    """triangle.yaml, 20 s in lockstep: the run tests/test_golden.py holds to its golden bag (one
+    run for both, tests/conftest.py; the users' swarm_run fixture is test_other_shapes_converge's)."""
+    run = SwarmBag(fresh_triangle)
+    check_give_ups(run)
     m = run.metrics
     print(json.dumps({k: m[k] for k in ("formation_rmse_m", "formation_rmse_after_10s_m",
                                         "follower_rmse_m", "observer_error")}, indent=1))
@@ -290,18 +295,22 @@ def test_swarm_check_rejects_an_unreachable_follower(tmp_path: Path, domain_id: 
                                   f"'leader' to f1, f2, f3 (got 3 edges)")
 
 
-def test_lockstep_reproduces_the_numpy_model_exactly(tmp_path: Path, domain_id: int) -> None:
-    """Through the full graph in lockstep, every pose equals the reference model's."""
+@pytest.mark.xdist_group("fresh_triangle")
+def test_lockstep_reproduces_the_numpy_model_exactly(fresh_triangle: Path) -> None:
+    """Through the full graph in lockstep, every pose equals the reference model's: the first
+    10 s of the 20 s triangle run of tests/conftest.py (lockstep: the same ticks as a 10 s run)."""
     from formation_core.swarm_model import simulate_swarm
     from swarm_ros.params import node_defaults, swarm_config
 
-    m = run_json("triangle.yaml", 10, tmp_path, "lock", domain_id)
+    m = SwarmBag(fresh_triangle).metrics
     topo = topology_file.load("triangle.yaml")
     defaults = {"leader": node_defaults("leader_controller"),
                 "follower": node_defaults("follower_node"),
                 "observer": node_defaults("observer_node")}
     model = simulate_swarm(swarm_config(topo, defaults), 10.0)
-    series = load_series(tmp_path / "lock")
+    series = load_series(fresh_triangle)
+    series = {t: series[t][series[t][:, 0] <= 10.0 + 1e-9] for t in
+              [f"/{name}/odom" for name in model.names] + ["/f3/leader_estimate"]}
     for k, name in enumerate(model.names):
         odom = series[f"/{name}/odom"]
         assert len(odom) == len(model.time_s)
@@ -309,5 +318,5 @@ def test_lockstep_reproduces_the_numpy_model_exactly(tmp_path: Path, domain_id: 
     late = model.time_s >= 2.0
     est = series["/f3/leader_estimate"]
     np.testing.assert_allclose(est[:, 1:6], model.estimate[-len(est):, 3], atol=1e-9)
-    assert m["duration_s"] == pytest.approx(10.0)
+    assert m["duration_s"] == pytest.approx(20.0)
     assert late.any()
