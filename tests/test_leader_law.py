@@ -30,6 +30,13 @@ def shipped_gains() -> LeaderGains:
     return leader_gains(node_defaults(LEADER_CONTROLLER))
 
 
+# Simulated seconds of the 1 kHz runs that check V2's sign. 15 s hold the forward reference's
+# whole decay (V2 falls by 0.17 by then, 0.19 by 30 s) and three reversals of the paper's
+# (v_r = 3.25 cos(0.55 t) crosses zero at 2.9, 8.6 and 14.3 s); the printed law's V2 first
+# rises at 5.1 s there. Each second costs about 0.5 s of CPU.
+V2_CHECK_S = 15.0
+
+
 def near_continuous(profile: VelocityProfile, mode: LeaderMode, duration: float = 30.0):
     """The closed loop at 1 kHz: close enough to continuous time to check a derivative's sign."""
     return simulate_leader(profile, START_REF, START_ROBOT, shipped_gains(), mode, GEOMETRY,
@@ -38,7 +45,7 @@ def near_continuous(profile: VelocityProfile, mode: LeaderMode, duration: float 
 
 @pytest.mark.parametrize("mode", [LeaderMode.PAPER, LeaderMode.ADAPTIVE])
 def test_v2_never_increases_while_the_reference_drives_forward(mode: LeaderMode) -> None:
-    run = near_continuous(FORWARD_REFERENCE, mode)
+    run = near_continuous(FORWARD_REFERENCE, mode, V2_CHECK_S)
     assert run.reference_velocity[:, 0].min() > 0
     steps = np.diff(run.lyapunov_v2)
     assert steps.max() <= 1e-6, f"V2 rose by {steps.max():.3g}"
@@ -54,7 +61,8 @@ def test_printed_law_loses_its_guarantee_when_the_reference_reverses() -> None:
 
 
 def test_reversible_law_keeps_v2_non_increasing_on_the_paper_reference() -> None:
-    run = near_continuous(PAPER_REFERENCE, LeaderMode.ADAPTIVE)
+    run = near_continuous(PAPER_REFERENCE, LeaderMode.ADAPTIVE, V2_CHECK_S)
+    assert run.reference_velocity[:, 0].min() < 0  # the reference did reverse
     steps = np.diff(run.lyapunov_v2)
     assert steps.max() <= 1e-6, f"V2 rose by {steps.max():.3g} at t={run.time_s[steps.argmax()]}"
     assert run.lyapunov_v1_rate.max() <= 1e-12
