@@ -54,7 +54,9 @@ def test_triangle_converges_observers_and_formation(fresh_triangle: Path) -> Non
 
 @pytest.mark.parametrize("name", ["rectangle", "pentagon", "wedge8"])
 def test_other_shapes_converge(swarm_run, name: str) -> None:
-    run = swarm_run(f"{name}.yaml", duration=20)
+    # 15 s: every follower of the three is within 5 cm of its slot from 3.2 s on; over 10-15 s
+    # the worst is 0.012 m (the same as over 15-20 s of a 20 s run) against the 0.05 m bound
+    run = swarm_run(f"{name}.yaml", duration=15)
     m = run.metrics
     print(name, "formation RMSE after 10 s:", m["formation_rmse_after_10s_m"],
           "observer v RMS:", {f: round(o["v_m_s_rms_after_2s"], 4)
@@ -62,8 +64,8 @@ def test_other_shapes_converge(swarm_run, name: str) -> None:
     assert len(m["followers"]) == len(topology_file.load(f"{name}.yaml").followers)
     assert m["formation_rmse_after_10s_m"] <= 0.05
     for f in m["followers"]:  # every follower spends its last 5 s within 5 cm of its slot
-        worst = run.formation_error(f, after=15).max()
-        assert worst < 0.05, f"{f} strays {worst:.3f} m from its slot after 15 s"
+        worst = run.formation_error(f, after=10).max()
+        assert worst < 0.05, f"{f} strays {worst:.3f} m from its slot after 10 s"
 
 
 def test_adaptive_beats_fixed_at_severe_slip(tmp_path: Path, domain_id: int) -> None:
