@@ -31,11 +31,12 @@ $(IFACES): $(wildcard $(IFACES_SRC)/*.* $(IFACES_SRC)/msg/* $(IFACES_SRC)/vendor
 demo: $(IFACES)
 	$(BIN)/swarm run triangle.yaml --out runs
 
-# the gating suite: laws, bags and every graph test, in lockstep or on simulated time
+# the gating suite: laws, bags and every graph test, in lockstep or on simulated time; the
+# longest tests first (tests/conftest.py, tests/durations.json), so both workers end together
 test: $(IFACES)
 	$(BIN)/python -m pytest -n $(WORKERS) --dist loadgroup -m "not realtime" $(PYTEST_ARGS)
 
-# laws, topology, bag I/O: no DDS, no colcon build (under a minute)
+# laws, topology, bag I/O: no DDS, no colcon build (CPU-bound: docs/testing.md, "Where the time goes")
 test-fast: $(IFACES)
 	$(BIN)/python -m pytest -n $(WORKERS) --dist loadgroup -m "not graph and not realtime and not workspace" $(PYTEST_ARGS)
 
