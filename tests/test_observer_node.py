@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import pytest
@@ -13,39 +15,57 @@ from swarm_ros import convert
 pytestmark = pytest.mark.graph
 
 
-@pytest.mark.parametrize("mode", ["ordered", "delay_aware"])
-def test_silent_neighbour_drops_out_of_the_sums_and_comes_back(domain_id: int, mode: str) -> None:
+@contextmanager
+def running(make: Callable[[Any], Any]) -> Iterator[tuple[Any, Any, Any]]:
+    """A node made by ``make(context)`` and a ``feeder`` node in a context of their own, on one
+    executor: (node, feeder, executor); all shut down after."""
     import rclpy
-    from nav_msgs.msg import Odometry
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
+
+    context = Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    node = make(context)
+    feeder = rclpy.create_node("feeder", context=context)
+    for n in (node, feeder):
+        executor.add_node(n)
+    try:
+        yield node, feeder, executor
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        feeder.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def matched(executor: Any, publishers: list[Any], what: str) -> None:
+    """Spin until every publisher has its subscriber (at most 20 s)."""
+    deadline = time.monotonic() + 20
+    while any(p.get_subscription_count() == 0 for p in publishers):
+        assert time.monotonic() < deadline, f"the {what} never subscribed"
+        executor.spin_once(timeout_sec=0.05)
+
+
+@pytest.mark.parametrize("mode", ["ordered", "delay_aware"])
+def test_silent_neighbour_drops_out_of_the_sums_and_comes_back(domain_id: int, mode: str) -> None:
+    from nav_msgs.msg import Odometry
     from rosgraph_msgs.msg import Clock
     from swarm_interfaces.msg import LeaderEstimate as LeaderEstimateMsg
 
     from observer_node.node import ObserverNode
 
-    context = Context()
-    rclpy.init(context=context)
-    executor = SingleThreadedExecutor(context=context)
-    observer = ObserverNode(namespace="f1", context=context, parameter_overrides=[
-        Parameter("neighbours", value=["f3"]), Parameter("leader", value="leader"),
-        Parameter("neighbour_timeout_s", value=0.5), Parameter("mode", value=mode),
-        # ordered: f3 counts as nearer the leader, so that it is summed (and waited for)
-        Parameter("upstream", value=["f3"])])
-    feeder = rclpy.create_node("feeder", context=context)
-    clock = feeder.create_publisher(Clock, "/clock", 100)
-    leader = feeder.create_publisher(Odometry, "/leader/odom", 100)
-    neighbour = feeder.create_publisher(LeaderEstimateMsg, "/f3/leader_estimate", 100)
-    got: list[LeaderEstimateMsg] = []
-    feeder.create_subscription(LeaderEstimateMsg, "/f1/leader_estimate", got.append, 100)
-    for node in (observer, feeder):
-        executor.add_node(node)
-    try:
-        deadline = time.monotonic() + 20
-        while (leader.get_subscription_count() == 0 or neighbour.get_subscription_count() == 0
-               or clock.get_subscription_count() == 0):
-            assert time.monotonic() < deadline, "the observer never subscribed"
-            executor.spin_once(timeout_sec=0.05)
+    with running(lambda context: ObserverNode(namespace="f1", context=context, parameter_overrides=[
+            Parameter("neighbours", value=["f3"]), Parameter("leader", value="leader"),
+            Parameter("neighbour_timeout_s", value=0.5), Parameter("mode", value=mode),
+            # ordered: f3 counts as nearer the leader, so that it is summed (and waited for)
+            Parameter("upstream", value=["f3"])])) as (observer, feeder, executor):
+        clock = feeder.create_publisher(Clock, "/clock", 100)
+        leader = feeder.create_publisher(Odometry, "/leader/odom", 100)
+        neighbour = feeder.create_publisher(LeaderEstimateMsg, "/f3/leader_estimate", 100)
+        got: list[LeaderEstimateMsg] = []
+        feeder.create_subscription(LeaderEstimateMsg, "/f1/leader_estimate", got.append, 100)
+        matched(executor, [leader, neighbour, clock], "observer")
 
         def tick(k: int, neighbour_speaks: bool) -> None:
             t = k * 0.02
@@ -74,11 +94,6 @@ def test_silent_neighbour_drops_out_of_the_sums_and_comes_back(domain_id: int, m
         assert "f3" not in observer._silent
         assert got[-1].y > 0.01
         assert all(m.valid for m in got)  # an estimate at every tick, never "none"
-    finally:
-        executor.shutdown()
-        observer.destroy_node()
-        feeder.destroy_node()
-        rclpy.try_shutdown(context=context)
 
 
 def test_a_followers_teleported_odometry_is_refused_counted_and_never_answered(
@@ -86,37 +101,24 @@ def test_a_followers_teleported_odometry_is_refused_counted_and_never_answered(
     """Issue 26 item 1 in a node: between true odometries, one 100 m away (finite, under the
     old 1e6 bound) is refused: not answered (no command steers the robot from it), said, and
     counted on ``refused_odometry``."""
-    import rclpy
     from geometry_msgs.msg import Twist, Vector3Stamped
     from nav_msgs.msg import Odometry
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
     from rosgraph_msgs.msg import Clock
     from swarm_interfaces.msg import LeaderEstimate as LeaderEstimateMsg
 
     from follower_node.node import FollowerNode
 
-    context = Context()
-    rclpy.init(context=context)
-    executor = SingleThreadedExecutor(context=context)
-    follower = FollowerNode(namespace="f1", context=context, parameter_overrides=[
-        Parameter("use_sim_time", value=True), Parameter("max_speed_m_s", value=10.0),
-        Parameter("max_turn_rate_rad_s", value=100.0)])
-    feeder = rclpy.create_node("feeder", context=context)
-    clock = feeder.create_publisher(Clock, "/clock", 100)
-    odom = feeder.create_publisher(Odometry, "/f1/odom", 100)
-    estimate = feeder.create_publisher(LeaderEstimateMsg, "/f1/leader_estimate", 100)
-    commands: list[Twist] = []
-    counts: list[Vector3Stamped] = []
-    feeder.create_subscription(Twist, "/f1/cmd_vel", commands.append, 100)
-    feeder.create_subscription(Vector3Stamped, "/f1/refused_odometry", counts.append, 100)
-    for node in (follower, feeder):
-        executor.add_node(node)
-    try:
-        deadline = time.monotonic() + 20
-        while odom.get_subscription_count() == 0 or estimate.get_subscription_count() == 0:
-            assert time.monotonic() < deadline, "the follower never subscribed"
-            executor.spin_once(timeout_sec=0.05)
+    with running(lambda context: FollowerNode(namespace="f1", context=context, parameter_overrides=[
+            Parameter("use_sim_time", value=True), Parameter("max_speed_m_s", value=10.0),
+            Parameter("max_turn_rate_rad_s", value=100.0)])) as (follower, feeder, executor):
+        clock = feeder.create_publisher(Clock, "/clock", 100)
+        odom = feeder.create_publisher(Odometry, "/f1/odom", 100)
+        estimate = feeder.create_publisher(LeaderEstimateMsg, "/f1/leader_estimate", 100)
+        commands: list[Twist] = []
+        counts: list[Vector3Stamped] = []
+        feeder.create_subscription(Twist, "/f1/cmd_vel", commands.append, 100)
+        feeder.create_subscription(Vector3Stamped, "/f1/refused_odometry", counts.append, 100)
+        matched(executor, [odom, estimate], "follower")
 
         def spin() -> None:
             for _ in range(8):
@@ -140,11 +142,6 @@ def test_a_followers_teleported_odometry_is_refused_counted_and_never_answered(
         assert follower._refuse.count == 1
         assert len(commands) >= 35  # every true odometry answered
         assert counts and counts[-1].vector.x == 1.0
-    finally:
-        executor.shutdown()
-        follower.destroy_node()
-        feeder.destroy_node()
-        rclpy.try_shutdown(context=context)
 
 
 def test_a_source_whose_topic_gains_a_second_writer_leaves_the_sums_until_it_is_gone(
@@ -154,33 +151,20 @@ def test_a_source_whose_topic_gains_a_second_writer_leaves_the_sums_until_it_is_
     (f3's estimate 1 m off then pulls nothing), and back once that writer is gone."""
     import rclpy
     from nav_msgs.msg import Odometry
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
     from rosgraph_msgs.msg import Clock
     from swarm_interfaces.msg import LeaderEstimate as LeaderEstimateMsg
 
     from observer_node.node import ObserverNode
 
-    context = Context()
-    rclpy.init(context=context)
-    executor = SingleThreadedExecutor(context=context)
-    observer = ObserverNode(namespace="f1", context=context, parameter_overrides=[
-        Parameter("neighbours", value=["f3"]), Parameter("leader", value="leader"),
-        Parameter("mode", value="delay_aware")])
-    feeder = rclpy.create_node("feeder", context=context)
-    clock = feeder.create_publisher(Clock, "/clock", 100)
-    leader = feeder.create_publisher(Odometry, "/leader/odom", 100)
-    neighbour = feeder.create_publisher(LeaderEstimateMsg, "/f3/leader_estimate", 100)
-    got: list[LeaderEstimateMsg] = []
-    feeder.create_subscription(LeaderEstimateMsg, "/f1/leader_estimate", got.append, 100)
-    for node in (observer, feeder):
-        executor.add_node(node)
-    intruder = None
-    try:
-        deadline = time.monotonic() + 20
-        while leader.get_subscription_count() == 0 or neighbour.get_subscription_count() == 0:
-            assert time.monotonic() < deadline, "the observer never subscribed"
-            executor.spin_once(timeout_sec=0.05)
+    with running(lambda context: ObserverNode(namespace="f1", context=context, parameter_overrides=[
+            Parameter("neighbours", value=["f3"]), Parameter("leader", value="leader"),
+            Parameter("mode", value="delay_aware")])) as (observer, feeder, executor):
+        clock = feeder.create_publisher(Clock, "/clock", 100)
+        leader = feeder.create_publisher(Odometry, "/leader/odom", 100)
+        neighbour = feeder.create_publisher(LeaderEstimateMsg, "/f3/leader_estimate", 100)
+        got: list[LeaderEstimateMsg] = []
+        feeder.create_subscription(LeaderEstimateMsg, "/f1/leader_estimate", got.append, 100)
+        matched(executor, [leader, neighbour], "observer")
         k = 0
 
         def ticks(seconds: float, until: Any = None, then: int = 0) -> None:
@@ -210,19 +194,11 @@ def test_a_source_whose_topic_gains_a_second_writer_leaves_the_sums_until_it_is_
         ticks(1.5)  # the guard has seen f3's writer alone: the owner
         pulled = got[-1].y
         assert pulled > 0.01  # f3 is summed (weight 1 against the leader's 10)
-        intruder = rclpy.create_node("intruder", context=context)
+        intruder = rclpy.create_node("intruder", context=observer.context)
         intruder.create_publisher(LeaderEstimateMsg, "/f3/leader_estimate", 10)
         # polled every 0.5 s of steady time; then 3 s: f3 out, y back to the leader's
         ticks(0.0, lambda: observer._guard.intruded("/f3/leader_estimate"), 150)
         assert abs(got[-1].y) < 0.2 * pulled  # exp(-3) of it with f3 out; all of it if summed
         intruder.destroy_node()
-        intruder = None
         ticks(0.0, lambda: not observer._guard.intruded("/f3/leader_estimate"), 150)
         assert got[-1].y > 0.5 * pulled  # back in the sums
-    finally:
-        executor.shutdown()
-        if intruder is not None:
-            intruder.destroy_node()
-        observer.destroy_node()
-        feeder.destroy_node()
-        rclpy.try_shutdown(context=context)

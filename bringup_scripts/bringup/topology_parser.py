@@ -418,30 +418,16 @@ def _link_fault(section: _Fields, base: LinkFault) -> LinkFault:
         section.fail("delay_s", f"must be in [0, {MAX_FAULT_DELAY_S:g}] s", delay)
     outages = base.outages
     if "outages" in section.data:
-        raw = section.get("outages")
-        if not isinstance(raw, list):
-            section.fail("outages", "must be a list of {start_s, duration_s}", raw)
         items = []
-        for k, item in enumerate(raw):
-            o = _Fields(item, section.where(f"outages[{k}]"), section.source)
-            start, length = o.number("start_s"), o.number("duration_s", positive=True)
-            if start < 0:
-                o.fail("start_s", "must be >= 0", start)
+        for o in _windows(section, "outages", "{start_s, duration_s}"):
+            items.append(_window(o))
             o.done()
-            items.append((start, length))
         outages = tuple(items)
     lies = base.lies
     if "lies" in section.data:
-        raw = section.get("lies")
-        if not isinstance(raw, list):
-            section.fail("lies", "must be a list of {start_s, duration_s, x, y, v, omega, "
-                         "shift_m}", raw)
         found = []
-        for k, item in enumerate(raw):
-            o = _Fields(item, section.where(f"lies[{k}]"), section.source)
-            start, length = o.number("start_s"), o.number("duration_s", positive=True)
-            if start < 0:
-                o.fail("start_s", "must be >= 0", start)
+        for o in _windows(section, "lies", "{start_s, duration_s, x, y, v, omega, shift_m}"):
+            start, length = _window(o)
             values = {key: o.number(key) if key in o.data else None
                       for key in ("x", "y", "v", "omega")}
             shift = (0.0, 0.0)
@@ -456,6 +442,23 @@ def _link_fault(section: _Fields, base: LinkFault) -> LinkFault:
         lies = tuple(found)
     value = LinkFault(drop, delay, outages, _seed(section, base.seed), lies)
     return value
+
+
+def _windows(section: _Fields, key: str, shape: str) -> list[_Fields]:
+    """The items of a list of time windows under ``key`` (outages, lies)."""
+    raw = section.get(key)
+    if not isinstance(raw, list):
+        section.fail(key, f"must be a list of {shape}", raw)
+    return [_Fields(item, section.where(f"{key}[{k}]"), section.source)
+            for k, item in enumerate(raw)]
+
+
+def _window(o: _Fields) -> tuple[float, float]:
+    """(start_s >= 0, duration_s > 0) of a time window."""
+    start, length = o.number("start_s"), o.number("duration_s", positive=True)
+    if start < 0:
+        o.fail("start_s", "must be >= 0", start)
+    return start, length
 
 
 def _links(section: _Fields, edges: tuple[tuple[str, str], ...]) -> tuple:
