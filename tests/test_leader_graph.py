@@ -17,7 +17,7 @@ from rosbags.highlevel import AnyReader
 
 from bringup_scripts.bringup import plan, topology_file
 from bringup_scripts.report.metrics import load_series
-from swarm_ros import dds
+from swarm_ros import dds, topics
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore", DeprecationWarning)
@@ -69,6 +69,9 @@ def test_recorded_bag_opens_with_two_independent_readers_and_holds_every_topic(l
             per_topic[conn.topic] = per_topic.get(conn.topic, 0) + 1
     for topic, msgtype in expected.items():
         assert seen[topic] == msgtype
+        if topic.rsplit("/", 1)[-1] in topics.ON_EVENT:  # nothing refused in a clean run
+            assert counts[topic] == 0 and topic not in per_topic, topic
+            continue
         assert per_topic[topic] == counts[topic] > 0
     # 60 s at 50 Hz: every odometry sample from t = 0 to t = 60 s is there
     assert counts["/leader/odom"] == 3001

@@ -234,6 +234,10 @@ def recorded_topics(
                 out[topics.qualified(name, topics.GROUND_TRUTH)] = topics.ODOM_TYPE
         out[robot.topic(topics.CMD_VEL)] = topics.cmd_vel_type(robot.cmd_vel_stamped)
         out[topics.qualified(name, topics.SLIP_ESTIMATE)] = topics.VECTOR_TYPE
+        # on event (something refused): declared so that every recorder of the run has them
+        out[topics.qualified(name, topics.REFUSED_ODOMETRY)] = topics.VECTOR_TYPE
+        if robot.role is Role.FOLLOWER:
+            out[topics.qualified(name, topics.REFUSED_ESTIMATES)] = topics.VECTOR_TYPE
         if _identifies(robot):
             out[topics.qualified(name, topics.SLIP_UNCERTAINTY)] = topics.VECTOR_TYPE
             out[topics.qualified(name, topics.POSE_NOISE)] = topics.VECTOR_TYPE
