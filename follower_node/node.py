@@ -33,9 +33,8 @@ from formation_core.adaptation import SlipEvidence, interrupted
 from formation_core.follower import FollowerMode, OffsetFrame, formation_target
 from formation_core.kinematics import WheelGeometry
 from formation_core.observer import LeaderEstimate
-from formation_core.plausibility import OdometryCheck, OdometrySample
 from formation_core.steps import LatePoses, follower_step, valid_period
-from swarm_ros import cdr, convert, intruders, params, ticks, topics
+from swarm_ros import cdr, convert, intruders, params, refusals, ticks, topics
 from swarm_ros.identifier import IdentifierTopics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
@@ -70,9 +69,6 @@ class FollowerNode(Node):
         self._period_s = 0.0
         self._holding = False
         self._warn = Throttle(self.get_logger().warning)
-        self._odometry = OdometryCheck(params.motion_limits(p))  # what the robot can do
-        self._refuse = Throttle(self.get_logger().warning)
-        self._refused = 0  # the count last published on refused_odometry
         self.add_on_set_parameters_callback(self._on_set)
 
         self._cmd_pub = self.create_publisher(
@@ -81,8 +77,7 @@ class FollowerNode(Node):
         self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_ESTIMATE, qos.state)
         self._identifier = IdentifierTopics(self, self._identify, qos.state)
         self._error_pub = self.create_publisher(Vector3Stamped, topics.FORMATION_ERROR, qos.state)
-        self._refused_pub = self.create_publisher(Vector3Stamped, topics.REFUSED_ODOMETRY,
-                                                  qos.state)
+        self._own_odometry = refusals.OwnOdometry(self, p, qos.state)
         self._offset_pub = self.create_publisher(Vector3Stamped, topics.FORMATION_OFFSET,
                                                  qos.state)
         # the hot path takes and gives raw CDR (swarm_ros/cdr.py): no message objects per tick
@@ -174,10 +169,8 @@ class FollowerNode(Node):
             self._warn("non-finite or absurd odometry: stopping")
             self._hold(self._late.answer_ns(t_ns, self._clock_ns()), False)
             return
-        problem = self._odometry.problem(OdometrySample(t, tuple(pose), v, w))
-        if problem is not None:  # not answered: the robot is not steered by it
-            self._refuse(f"refusing an odometry stamped {t:.3f} s: {problem}")
-            return
+        if self._own_odometry.refused(t, pose, v, w):
+            return  # not answered: the robot is not steered by it
         if self._late.late:  # a pose measured earlier: carried to now, answered now
             t, pose, v, w = self._late.to_now(t, self._clock_ns() / convert.NS_PER_S, pose, v, w,
                                               self.slip_estimate)
@@ -264,9 +257,7 @@ class FollowerNode(Node):
     def _publish_command(self, t_ns: int, v: float, w: float) -> None:
         self._cmd_pub.publish(convert.twist_cdr(v, w, self._stamped, t_ns))
         self._late.sent(t_ns / convert.NS_PER_S, v, w)
-        if self._refuse.count != self._refused:  # at most once an answer: a flood is not echoed
-            self._refused = self._refuse.count
-            self._refused_pub.publish(convert.vector3_cdr(t_ns, (self._refused, 0.0, 0.0)))
+        self._own_odometry.publish(t_ns)  # the count, if it rose
 
 
 def main(args: list[str] | None = None) -> None:

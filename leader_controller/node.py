@@ -23,9 +23,8 @@ from rclpy.node import Node
 from formation_core.adaptation import SlipEvidence, interrupted
 from formation_core.kinematics import WheelGeometry, unicycle_step
 from formation_core.leader import LeaderMode, believes_unit_slip
-from formation_core.plausibility import OdometryCheck, OdometrySample
 from formation_core.steps import LatePoses, leader_step, valid_period
-from swarm_ros import cdr, convert, intruders, params, ticks, topics
+from swarm_ros import cdr, convert, intruders, params, refusals, ticks, topics
 from swarm_ros.identifier import IdentifierTopics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
@@ -65,11 +64,7 @@ class LeaderController(Node):
         self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_ESTIMATE, qos.state)
         self._identifier = IdentifierTopics(self, self._identify, qos.state)
         self._error_pub = self.create_publisher(Vector3Stamped, topics.TRACKING_ERROR, qos.state)
-        self._refused_pub = self.create_publisher(Vector3Stamped, topics.REFUSED_ODOMETRY,
-                                                  qos.state)
-        self._odometry = OdometryCheck(params.motion_limits(p))  # what the robot can do
-        self._refuse = Throttle(self.get_logger().warning)
-        self._refused = 0  # the count last published on refused_odometry
+        self._own_odometry = refusals.OwnOdometry(self, p, qos.state)
         # the hot path takes and gives raw CDR (swarm_ros/cdr.py): no message objects per tick
         self.create_subscription(Odometry, topics.REFERENCE, self._on_reference, qos.state,
                                  raw=True)
@@ -127,10 +122,8 @@ class LeaderController(Node):
             self._stop(self._late.answer_ns(t_ns, self._clock_ns()),
                        "non-finite or absurd odometry: stopping")
             return
-        problem = self._odometry.problem(OdometrySample(t_ns / convert.NS_PER_S, tuple(pose), v, w))
-        if problem is not None:  # not answered: the robot is not steered by it
-            self._refuse(f"refusing an odometry stamped {t_ns / convert.NS_PER_S:.3f} s: {problem}")
-            return
+        if self._own_odometry.refused(t_ns / convert.NS_PER_S, pose, v, w):
+            return  # not answered: the robot is not steered by it
         if self._late.late:  # a pose measured earlier: carried to now, answered now
             t_s, pose, v, w = self._late.to_now(t_ns / convert.NS_PER_S,
                                                 self._clock_ns() / convert.NS_PER_S, pose, v, w,
@@ -200,9 +193,7 @@ class LeaderController(Node):
     def _publish_command(self, t_ns: int, v: float, w: float) -> None:
         self._cmd_pub.publish(convert.twist_cdr(v, w, self._stamped, t_ns))
         self._late.sent(t_ns / convert.NS_PER_S, v, w)
-        if self._refuse.count != self._refused:  # at most once an answer: a flood is not echoed
-            self._refused = self._refuse.count
-            self._refused_pub.publish(convert.vector3_cdr(t_ns, (self._refused, 0.0, 0.0)))
+        self._own_odometry.publish(t_ns)  # the count, if it rose
 
 
 def main(args: list[str] | None = None) -> None:

@@ -16,10 +16,10 @@ odometry when pinned) that spoke at t_{k-1}, and steps from those (docs/observer
 to strictly fewer hops, so they end on any graph, cycles included. A source silent for
 ``neighbour_timeout_s`` drops out of the sums (logged once) and comes back when it speaks again.
 Bad input (malformed, non-finite or absurd, stamped far ahead of the clock, a /clock tick jumping
-over a second ahead) is said (throttled) and ignored; so is, in the ordered mode, a neighbour's
-sample it could not give after its previous one (``formation_core.observer.sample_problem``,
-counted in :attr:`ObserverNode.refused_samples`). A non-finite step result is never published
-(the estimate restarts from the sources).
+over a second ahead) is said (throttled) and ignored; so is a neighbour's sample it could not
+give after its previous one (``formation_core.observer.sample_problem``), or one too far from its
+own prediction (``disagreement_problem``), both counted on ``refused_estimates``. A non-finite
+step result is never published (the estimate restarts from the sources).
 
 With ``link_*`` parameters (the topology's ``links``), every source's messages pass through a simulated
 lossy, late link first (swarm_ros/links.py): lost ones never arrive, late ones arrive on a later
@@ -31,7 +31,6 @@ import math
 from collections import deque
 from functools import partial
 
-from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -50,7 +49,7 @@ from formation_core.observer import (
 )
 from formation_core.plausibility import MotionLimits, OdometryCheck, OdometrySample
 from formation_core.steps import observe
-from swarm_ros import cdr, convert, intruders, links, params, ticks, topics
+from swarm_ros import cdr, convert, intruders, links, params, refusals, ticks, topics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
 from swarm_ros.runtime import Throttle, spin
@@ -77,7 +76,7 @@ class ObserverNode(Node):
         if self.leader:
             self._upstream.add(self.leader)
         self._stamps: dict[str, deque[float]] = {}  # recent stamps of each source, estimate or not
-        # the ordered mode's plausibility of a neighbour's sample (formation_core.observer)
+        # the plausibility of a neighbour's sample (formation_core.observer), every mode
         self._limits = SampleLimits(float(p["leader_max_speed_m_s"]),
                                     float(p["leader_max_turn_rate_rad_s"]),
                                     tolerance_m=float(p["plausibility_tolerance_m"]),
@@ -105,13 +104,11 @@ class ObserverNode(Node):
         self._warn = Throttle(self.get_logger().warning)
         self._refuse = Throttle(self.get_logger().warning)  # implausible samples, counted
         self._gated = Throttle(self.get_logger().warning)  # samples outside the gate, counted
-        self._counted = (0, 0)  # the counts last published on refused_estimates
         self.links = links.channels(p, self.get_namespace().strip("/"))
         self._releasing = False
 
         self._pub = self.create_publisher(LeaderEstimateMsg, topics.LEADER_ESTIMATE, qos.state)
-        self._refused_pub = self.create_publisher(Vector3Stamped, topics.REFUSED_ESTIMATES,
-                                                  qos.state)
+        self._counts = refusals.Counts(self, topics.REFUSED_ESTIMATES, qos.state)
         for j in self.neighbours:
             self._heard[j] = deque(maxlen=HISTORY)
             self.create_subscription(  # raw CDR (swarm_ros/cdr.py): no message objects
@@ -170,8 +167,7 @@ class ObserverNode(Node):
         if not self._through_link(name, data, msg.stamp_ns):
             return
         if cdr.is_no_estimate(msg):
-            self._spoke[name] = msg.stamp_ns / convert.NS_PER_S
-            self._stamps.setdefault(name, deque(maxlen=HISTORY)).append(self._spoke[name])
+            self._spoken(name, msg.stamp_ns / convert.NS_PER_S)
             self._try_step()
             return
         est = cdr.leader_estimate(msg)
@@ -219,30 +215,21 @@ class ObserverNode(Node):
         the one in doubt, and the observer starts again from its sources); said and counted if
         not. A sample taken becomes its sender's reference for :meth:`_plausible`."""
         own = self.estimate
-        if own is not None:
-            coasted = max(0.0, own.stamp_s - self._agreed_s)
-            if coasted > self._gate.hold_s and own.stamp_s - self._gate_started_s > self._gate.hold_s:
-                self.get_logger().warning(
-                    f"no source agreed with this observer's prediction for {coasted:.1f} s: "
-                    "starting again from the sources")
-                self.estimate = own = None
+        coasted = 0.0 if own is None else max(0.0, own.stamp_s - self._agreed_s)
+        if (own is not None and coasted > self._gate.hold_s
+                and own.stamp_s - self._gate_started_s > self._gate.hold_s):
+            self.get_logger().warning(
+                f"no source agreed with this observer's prediction for {coasted:.1f} s: "
+                "starting again from the sources")
+            self.estimate = own = None
         if own is not None and est.stamp_s - own.stamp_s <= self._timeout_s:  # else it restarts
-            problem = disagreement_problem(est.carried_to(own.stamp_s), own, self._gate,
-                                           max(0.0, own.stamp_s - self._agreed_s))
+            problem = disagreement_problem(est.carried_to(own.stamp_s), own, self._gate, coasted)
             if problem is not None:
                 self._gated(f"gating an estimate from {name} stamped {est.stamp_s:.3f} s: {problem}")
                 return False
         self._agreed_s = max(self._agreed_s, est.stamp_s)
         self._accepted[name] = est
         return True
-
-    def _publish_counts(self, t_ns: int) -> None:
-        """``refused_estimates`` (x: refused, y: gated so far), stamped with the tick, on the
-        ticks where a count changed: what /diagnostics and the report count."""
-        counts = (self._refuse.count, self._gated.count)
-        if counts != self._counted:
-            self._counted = counts
-            self._refused_pub.publish(convert.vector3_cdr(t_ns, (*counts, 0.0)))
 
     def _on_leader(self, data: bytes) -> None:
         msg = convert.decoded(cdr.decode_odometry, data, self._warn,
@@ -370,13 +357,13 @@ class ObserverNode(Node):
                 self.get_logger().warning(
                     f"{name} silent for more than {self._timeout_s:.2f} s: dropped from the sums")
         t_ns = int(round(t * convert.NS_PER_S))
+        # refused_estimates (x: refused, y: gated so far) on the ticks a count rose
+        self._counts.publish(t_ns, (self._refuse.count, self._gated.count))
         if not heard:
-            self._publish_counts(t_ns)
             if self.estimate is not None:
                 self._warn("no live source: publishing no estimate")
             self._pub.publish(cdr.encode_no_estimate(t_ns, self._frame))
             return
-        self._publish_counts(t_ns)
         restarted = self.estimate is None
         estimate = observe(self.estimate, heard, self._gains, t, self._mode,
                            restart_after_s=self._timeout_s, tolerate=self._tolerate)

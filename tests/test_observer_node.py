@@ -139,7 +139,7 @@ def test_a_followers_teleported_odometry_is_refused_counted_and_never_answered(
                                               "world", "f1"))
                 spin()
                 assert len(commands) == before, "the teleported odometry was answered"
-        assert follower._refuse.count == 1
+        assert follower._own_odometry.count == 1
         assert len(commands) >= 35  # every true odometry answered
         assert counts and counts[-1].vector.x == 1.0
 

@@ -140,17 +140,17 @@ def _identifies(robot: Any) -> bool:
                                     **robot.controller_overrides}) is not None
 
 
-def _own_limits(robot: Any) -> dict[str, float]:
-    """What a robot's wheels allow (its controller's plausibility of its odometry)."""
+def _own_limits(robot: Any, prefix: str = "") -> dict[str, float]:
+    """What a robot's wheels allow, r u_max and r u_max / R (its controller's plausibility of
+    its odometry; with ``prefix`` "leader_", an observer's of the leader's samples)."""
     top = robot.wheel.radius_m * robot.wheel.max_wheel_speed_rad_s
-    return {"max_speed_m_s": top, "max_turn_rate_rad_s": top / robot.wheel.half_track_m}
+    return {f"{prefix}max_speed_m_s": top,
+            f"{prefix}max_turn_rate_rad_s": top / robot.wheel.half_track_m}
 
 
 def _leader_limits(topology: Topology) -> dict[str, float]:
-    """What the leader's wheels allow (an ordered observer's plausibility of a sample)."""
-    wheel = topology.leader.wheel
-    top = wheel.radius_m * wheel.max_wheel_speed_rad_s
-    return {"leader_max_speed_m_s": top, "leader_max_turn_rate_rad_s": top / wheel.half_track_m}
+    """What the leader's wheels allow (an observer's plausibility of a sample)."""
+    return _own_limits(topology.leader, "leader_")
 
 
 def _latency(robot: Any) -> dict[str, Any]:
