@@ -34,7 +34,7 @@ from formation_core.follower import FollowerMode, OffsetFrame, formation_target
 from formation_core.kinematics import WheelGeometry
 from formation_core.observer import LeaderEstimate
 from formation_core.steps import LatePoses, follower_step, valid_period
-from swarm_ros import cdr, convert, intruders, params, refusals, ticks, topics
+from swarm_ros import cdr, convert, intruders, params, refusals, slip_map, ticks, topics
 from swarm_ros.identifier import IdentifierTopics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
@@ -76,6 +76,8 @@ class FollowerNode(Node):
         )
         self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_ESTIMATE, qos.state)
         self._identifier = IdentifierTopics(self, self._identify, qos.state)
+        self._map = slip_map.for_controller(self, p, self._identify is not None,
+                                            self._gains.slip_bounds, qos.state)
         self._error_pub = self.create_publisher(Vector3Stamped, topics.FORMATION_ERROR, qos.state)
         self._own_odometry = refusals.OwnOdometry(self, p, qos.state)
         self._offset_pub = self.create_publisher(Vector3Stamped, topics.FORMATION_OFFSET,
@@ -241,13 +243,16 @@ class FollowerNode(Node):
             horizon_s=0.5 * self._period_s if self._zoh else 0.0, dt_s=dt,
             adapt=not overridden, max_error_m=self._adapt_max_error_m,
             identify=self._identify, evidence=self._late.evidence(self._evidence),
-            measured_pose=self._late.measured_pose, measured_dt_s=self._late.measured_interval_s)
+            measured_pose=self._late.measured_pose, measured_dt_s=self._late.measured_interval_s,
+            slip_map=None if self._map is None else self._map.inputs(t, 0.5 * self._period_s))
         if not step.finite():
             self._warn("law produced a non-finite command: stopping")
             self._hold(t_ns, False)
             return
         self._publish_command(t_ns, step.v_command, step.omega_command)
         self._identifier.publish(t_ns, step.evidence)  # before slip_estimate: lockstep's "answered"
+        if self._map is not None:
+            self._map.after(step, t_ns)
         self._slip_pub.publish(convert.vector3_cdr(t_ns, step.next_slip_estimate))
         self._error_pub.publish(convert.vector3_cdr(t_ns, step.error))
         self._offset_pub.publish(convert.vector3_cdr(t_ns, target.offset_world))

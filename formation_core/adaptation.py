@@ -187,6 +187,24 @@ def wheel_travel(previous: ArrayLike, pose: ArrayLike, half_track_m: float,
     return stack_last(along - half_track_m * turn, along + half_track_m * turn)
 
 
+def period_travel(evidence: SlipEvidence, pose: ArrayLike, dt_s: float, wheel_radius_m: float,
+                  half_track_m: float, counted: Any = True) -> tuple[Any, Any, Any]:
+    """What the period of ``dt_s`` [s] that ended at ``pose`` tells: whether it counts (``counted``
+    and the wheels held known), the wheels' travel commanded at mu = 1 [m] (zero where it does not
+    count) and their ground travel measured from the pose increment [m] (the turn taken nearest
+    the one the filter expects): the identifier's inputs, and the slip map's."""
+    e = evidence
+    held = ~np.isnan(e.wheels[..., 0])
+    if counted is not True:
+        held = held & np.asanyarray(counted)
+    wheels = np.where(held[..., None], e.wheels, 0.0)
+    commanded = (wheel_radius_m * dt_s) * wheels
+    ground = commanded * e.inverse
+    measured = wheel_travel(e.pose, pose, half_track_m,
+                            (ground[..., 1] - ground[..., 0]) / (2.0 * half_track_m))
+    return held, commanded, measured
+
+
 def gather_evidence(evidence: SlipEvidence, pose: ArrayLike, dt_s: float, wheel_radius_m: float,
                     half_track_m: float, gains: IdentifierGains, bounds: tuple[float, float],
                     counted: Any = True) -> SlipEvidence:
@@ -197,13 +215,8 @@ def gather_evidence(evidence: SlipEvidence, pose: ArrayLike, dt_s: float, wheel_
     travel at ``pose`` and keeps what it knows of the slip."""
     e = evidence
     big_r = half_track_m
-    held = ~np.isnan(e.wheels[..., 0])
-    if counted is not True:
-        held = held & np.asanyarray(counted)
-    wheels = np.where(held[..., None], e.wheels, 0.0)
-    commanded = (wheel_radius_m * dt_s) * wheels
+    held, commanded, measured = period_travel(e, pose, dt_s, wheel_radius_m, big_r, counted)
     ground = commanded * e.inverse
-    measured = wheel_travel(e.pose, pose, big_r, (ground[..., 1] - ground[..., 0]) / (2.0 * big_r))
     # the noise: the lag-1 autocovariance of the residuals is -sigma^2 (module comment)
     d = measured - ground
     residual = stack_last(0.5 * (d[..., 0] + d[..., 1]), (d[..., 1] - d[..., 0]) / (2.0 * big_r))
@@ -251,6 +264,18 @@ def anchored_at(evidence: SlipEvidence, pose: ArrayLike, gains: IdentifierGains,
     return e._replace(pose=reals(pose), travel=e.travel * 0.0,
                       var_travel=wheel_noise(e, gains, half_track_m) + e.travel * 0.0,
                       cov=e.cov * 0.0, residual=e.residual * 0.0)
+
+
+def restarted(evidence: SlipEvidence, slip: Any, variance: Any, where: Any) -> SlipEvidence:
+    """The evidence with its filter's 1/mu restarted, where ``where`` (..., 2) holds, from the
+    slip ``slip`` of variance ``variance`` (a prior from elsewhere: the slip map's, issue 28):
+    uncorrelated with the travel, no surprise pending. Identification goes on from there."""
+    e = evidence
+    inverse = 1.0 / reals(slip)
+    var_inverse = variance * inverse**4
+    return e._replace(inverse=np.where(where, inverse, e.inverse),
+                      var_inverse=np.where(where, var_inverse, e.var_inverse),
+                      cov=np.where(where, 0.0, e.cov), surprise=np.where(where, 0.0, e.surprise))
 
 
 def slip_uncertainty(evidence: SlipEvidence) -> Any:

@@ -15,6 +15,7 @@ from formation_core.kinematics import SlipField, WheelGeometry
 from formation_core.leader import LeaderGains, LeaderMode
 from formation_core.observer import ObserverGains, ObserverMode
 from formation_core.profiles import VelocityProfile
+from formation_core.slipmap import MapGrid, SlipMap
 from formation_core.topology import Role
 
 
@@ -58,3 +59,5 @@ class SwarmConfig:
     reference_pose: tuple[float, float, float]
     rate_hz: float = 50.0
     plant_substep_s: float = 1e-3
+    slip_map: MapGrid | None = None  # the robots keep and share a slip map (issue 28)
+    slip_map_known: SlipMap | None = None  # what every robot's map starts with (a saved map)

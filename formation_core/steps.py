@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from formation_core import slipmap
 from formation_core.adaptation import (
     IdentifierGains,
     SlipEvidence,
@@ -47,7 +48,11 @@ from formation_core.adaptation import (
     gather_evidence,
     identified,
     noise_variance,
+    period_travel,
+    restarted,
+    slip_uncertainty,
     update_slip_estimate,
+    wheel_noise,
 )
 from formation_core.angles import FloatArray, Real, RealResult, components, is_batch, reals
 from formation_core.follower import FollowerCommand, FollowerGains, FollowerMode, follower_law
@@ -76,6 +81,7 @@ from formation_core.observer import (
     observer_step,
     ordered_step,
 )
+from formation_core.slipmap import MapGrid, MapState
 
 MAX_STEP_S = 0.1  # a longer gap between two steps is not a control period: no adaptation over it
 
@@ -91,6 +97,8 @@ class ControllerStep:
     next_slip_estimate: FloatArray  # (..., 2) after this step's adaptation: the command's
     law: LeaderCommand | FollowerCommand | None  # None: open loop (no law ran)
     evidence: SlipEvidence | None = None  # what the slip identifier carries to the next step
+    slip_map: MapState | None = None  # the robot's slip map after this step (None: no map)
+    fed: Any = False  # (..., 2) where the map's slip was fed forward into the estimate
 
     def finite(self) -> bool:
         """Whether the command and the adaptation are finite (a runner stops the robot if not)."""
@@ -164,6 +172,44 @@ def learn(slip_estimate: ArrayLike, slip_rate: ArrayLike, dt_s: float,
     return _where(adapt, learned, mu), evidence
 
 
+@dataclass(frozen=True)
+class MapInputs:
+    """What a step needs for the slip map (issue 28): the robot's map state, its grid, the time
+    of the odometry [s] and how far ahead the feed-forward looks (half the control period)."""
+
+    state: MapState
+    grid: MapGrid
+    t_s: float
+    lead_s: Any
+
+
+def mapped(slip_map: MapInputs | None, before_mu: Any, new: Any, before: SlipEvidence | None,
+           after: SlipEvidence | None, identify: IdentifierGains | None, pose: ArrayLike,
+           seen: ArrayLike, v: Real, omega: Real, dt_s: float, measured_dt_s: float | None,
+           adapt: Any, geometry: WheelGeometry
+           ) -> tuple[Any, SlipEvidence | None, MapState | None, Any]:
+    """The slip map's part of a step, after :func:`learn`: the period that ended is recorded in
+    the cell it was spent in (where it counts: as the identifier learnt from it), then the map's
+    slip of the cell ahead is fed forward into the estimate and the filter
+    (:mod:`formation_core.slipmap`). Returns the estimate, the evidence, the map state and where
+    it fed forward. Without a map or an identifier (the map is built from its evidence): as is."""
+    if slip_map is None or identify is None or before is None or after is None:
+        return new, after, None if slip_map is None else slip_map.state, False
+    span = dt_s if measured_dt_s is None else measured_dt_s
+    counting = valid_period(dt_s) and valid_period(span)
+    counted, commanded, measured = period_travel(
+        before, seen, span if counting else 0.0, geometry.radius_m, geometry.half_track_m,
+        adapt if counting else False)
+    state = slipmap.record(slip_map.state, seen, counted, commanded, measured,
+                           wheel_noise(after, identify, geometry.half_track_m), slip_map.t_s,
+                           slip_map.grid)
+    variance = slip_uncertainty(after) ** 2
+    fed = slipmap.feed_forward(state, new, variance, pose, v, omega, slip_map.lead_s,
+                               slip_map.t_s, slip_map.grid, slip_map.state.visit.cell, before_mu)
+    return fed.slip_estimate, restarted(after, fed.slip_estimate, fed.variance, fed.fed), state, \
+        fed.fed
+
+
 def _held(evidence: SlipEvidence | None, identify: IdentifierGains | None, pose: ArrayLike,
           v_command: Any, omega_command: Any, geometry: WheelGeometry, slip_estimate: Any
           ) -> SlipEvidence | None:
@@ -224,6 +270,7 @@ def leader_step(
     horizon_s: Real, dt_s: float, adapt: Any, reference_ahead: ArrayLike | None = None,
     identify: IdentifierGains | None = None, evidence: SlipEvidence | None = None,
     measured_pose: ArrayLike | None = None, measured_dt_s: float | None = None,
+    slip_map: MapInputs | None = None,
 ) -> ControllerStep:
     """The leader's step at its odometry (pose, v, omega) against the reference R_r at the same
     time (pose, v_r, omega_r and v_r' of the reversible law); see the module docstring.
@@ -240,17 +287,21 @@ def leader_step(
                               reference_ahead)
     if mode is LeaderMode.OPEN_LOOP:
         v_cmd, w_cmd = compensated_twist(v_r, omega_r, mu, geometry)
-        return ControllerStep(v_cmd, w_cmd, error, mu, mu, None)
+        return ControllerStep(v_cmd, w_cmd, error, mu, mu, None,
+                              slip_map=None if slip_map is None else slip_map.state)
     law = leader_law(law_error, v_r, omega_r, v_r_dot, gains, mode, geometry.half_track_m)
     if not adapts(mode):
         adapt = False
     seen = pose if measured_pose is None else measured_pose
+    before = evidence
     new, evidence = learn(mu, law.slip_rate, dt_s, gains.slip_bounds, adapt,
                           beyond_noise(error, evidence, identify), identify, evidence, seen,
                           geometry, measured_dt_s)
+    new, evidence, state, fed = mapped(slip_map, mu, new, before, evidence, identify, pose, seen, v,
+                                       omega, dt_s, measured_dt_s, adapt, geometry)
     v_cmd, w_cmd = compensated_twist(law.v_desired, law.omega_desired, new, geometry)
     return ControllerStep(v_cmd, w_cmd, error, mu, new, law,
-                          _held(evidence, identify, seen, v_cmd, w_cmd, geometry, new))
+                          _held(evidence, identify, seen, v_cmd, w_cmd, geometry, new), state, fed)
 
 
 def follower_step(
@@ -260,6 +311,7 @@ def follower_step(
     horizon_s: Real, dt_s: float, adapt: Any, max_error_m: float = 0.0,
     identify: IdentifierGains | None = None, evidence: SlipEvidence | None = None,
     measured_pose: ArrayLike | None = None, measured_dt_s: float | None = None,
+    slip_map: MapInputs | None = None,
 ) -> ControllerStep:
     """A follower's step at its odometry (pose, v, omega) against its formation target (pose,
     v, omega: :func:`formation_core.follower.target_of`); see the module docstring and
@@ -270,13 +322,16 @@ def follower_step(
     if mode is FollowerMode.FIXED:
         adapt = False
     seen = pose if measured_pose is None else measured_pose
+    before = evidence
     new, evidence = learn(mu, law.slip_rate, dt_s, gains.slip_bounds, adapt,
                           _both(may_adapt_at(error, max_error_m),
                                 beyond_noise(error, evidence, identify)),
                           identify, evidence, seen, geometry, measured_dt_s)
+    new, evidence, state, fed = mapped(slip_map, mu, new, before, evidence, identify, pose, seen, v,
+                                       omega, dt_s, measured_dt_s, adapt, geometry)
     v_cmd, w_cmd = compensated_twist(law.v_desired, law.omega_desired, new, geometry)
     return ControllerStep(v_cmd, w_cmd, error, mu, new, law,
-                          _held(evidence, identify, seen, v_cmd, w_cmd, geometry, new))
+                          _held(evidence, identify, seen, v_cmd, w_cmd, geometry, new), state, fed)
 
 
 def observe(

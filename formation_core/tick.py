@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from formation_core import metrics, observer
+from formation_core import metrics, observer, slipmap
 from formation_core.adaptation import SlipEvidence, first_evidence
 from formation_core.angles import stack_last
 from formation_core.follower import FollowerMode, target_of
@@ -50,7 +50,8 @@ from formation_core.kinematics import ConstantSlip, SlipField, WheelGeometry, in
 from formation_core.leader import LeaderMode, lateral_weight, lyapunov_v2
 from formation_core.observer import EstimateArrays, ObserverMode
 from formation_core.scenario import BatchError, RobotConfig, SwarmConfig
-from formation_core.steps import ControllerStep, follower_step, leader_step
+from formation_core.slipmap import MapGrid, MapState, SlipMap
+from formation_core.steps import ControllerStep, MapInputs, follower_step, leader_step
 from formation_core.topology import Role, hop_depths
 
 FloatArray = NDArray[np.float64]
@@ -101,6 +102,11 @@ class BatchLayout:
     # followers of each hop depth 1, 2, ... in turn (formation_core.topology.hop_depths)
     upstream: BoolArray | None = None
     levels: tuple[NDArray[np.intp], ...] = ()
+    # the slip map (issue 28; None: off), what every robot starts with, and each robot's
+    # in-neighbours (node indices, in edge order): whose maps it merges
+    slip_map: MapGrid | None = None
+    slip_map_known: SlipMap | None = None
+    map_sources: tuple[tuple[int, ...], ...] = ()
 
     @property
     def ordered(self) -> bool:
@@ -123,6 +129,8 @@ class BatchLayout:
         if self.varying:
             names = ", ".join(self.robots[j].name for j, _ in self.varying)
             return f"the slip of {names} varies (a ramp or patches)"
+        if self.slip_map is not None:
+            return "the robots keep a slip map"
         for groups, what in ((self.plants, "wheel geometries"), (self.controllers, "controllers"),
                              (self.observers, "observers")):
             if len(groups) > 1:
@@ -169,9 +177,11 @@ def layout(config: SwarmConfig) -> BatchLayout:
         upstream = (depth[sources] < depth[1:, None]) & (weights > 0.0)
         levels = tuple(np.flatnonzero(depth[1:] == d) for d in range(1, int(depth.max()) + 1)
                        if (depth[1:] == d).any())
+    map_sources = tuple(tuple(index[j] for j, i in config.edges if index[i] == k)
+                        for k in range(len(robots)))
     return BatchLayout(leader, followers, sources, weights, offsets, law_of(leader.leader_mode),
                        _groups(followers, CONTROLLER_KEYS), observers, plants, varying,
-                       upstream, levels)
+                       upstream, levels, config.slip_map, config.slip_map_known, map_sources)
 
 
 @dataclass
@@ -189,6 +199,10 @@ class BatchState:
     leader_odom: EstimateArrays | None = None  # the leader's odometry of the last tick
     evidence: SlipEvidence | None = None  # (B, N, ...) the slip identifiers' (None: off)
     leader_twist: FloatArray | None = None
+    maps: MapState | None = None  # (B, N, ...) the robots' slip maps (None: off)
+    published: SlipMap | None = None  # (B, N, C, 2) each robot's last published map
+    published_s: FloatArray | None = None  # (N,) its stamp [s] (-inf: none yet)
+    merged_s: FloatArray | None = None  # (N, N) [i, j]: the stamp of j's map i merged last
 
 
 def initial_state(lay: BatchLayout, initial_pose: FloatArray, adaptive: BoolArray) -> BatchState:
@@ -206,9 +220,15 @@ def initial_state(lay: BatchLayout, initial_pose: FloatArray, adaptive: BoolArra
     estimate = EstimateArrays(robot_major((B, F, 3)), robot_major((B, F, 3)),
                               *(robot_major((B, F)) for _ in range(4)))
     evidence = _first_evidence(lay, pose, mu_hat) if lay.identifying else None
-    return BatchState(pose, robot_major((B, N, 2)), robot_major((B, N, 2)), mu_hat, estimate,
-                      np.zeros(F, dtype=bool), np.zeros(F, dtype=bool), robot_major((B, F, 2)),
-                      evidence=evidence)
+    state = BatchState(pose, robot_major((B, N, 2)), robot_major((B, N, 2)), mu_hat, estimate,
+                       np.zeros(F, dtype=bool), np.zeros(F, dtype=bool), robot_major((B, F, 2)),
+                       evidence=evidence)
+    if lay.slip_map is not None:
+        state.maps = slipmap.first_state(lay.slip_map, lay.slip_map_known, (B, N))
+        state.published = SlipMap(*(np.array(a) for a in state.maps.map))
+        state.published_s = np.full(N, -np.inf)
+        state.merged_s = np.full((N, N), -np.inf)
+    return state
 
 
 def _first_evidence(lay: BatchLayout, pose: FloatArray, mu_hat: FloatArray) -> SlipEvidence:
@@ -377,7 +397,9 @@ def tick(ctx: TickContext, state: BatchState, score: BatchMetrics, inputs: TickI
                                                      previous_odom)
     if record is not None:
         _record(record, k, state)
-    # 3. controllers
+    # 3. controllers (each first merges the neighbours' maps that are due)
+    if state.maps is not None:
+        _merge_maps(lay, state, float(inputs.t_s))
     wheels = robot_major((B, N, 2), like=state.pose)
     if ctx.has_reference:  # else the leader stands
         step = _command_leader(state, lay, inputs, h, ctx.adaptive[:, 0])
@@ -386,8 +408,12 @@ def tick(ctx: TickContext, state: BatchState, score: BatchMetrics, inputs: TickI
             _lyapunov(ctx, state, inputs, step, record)
     commanded = np.flatnonzero(state.started)
     if commanded.size:
-        _command_followers(state, lay, wheels, commanded, h, ctx.adaptive[:, 1:])
+        _command_followers(state, lay, wheels, commanded, h, ctx.adaptive[:, 1:],
+                           float(inputs.t_s) if state.maps is not None else 0.0)
     state.wheels = wheels
+    if state.maps is not None:
+        _publish_maps(lay, state, float(inputs.t_s),
+                      np.concatenate([[ctx.has_reference], state.started]))
     if record is not None:
         record["offset_world"][:, k, 1:] = state.offset_world
         record["slip_estimate"][:, k] = state.mu_hat  # the estimates tick k commanded with
@@ -544,14 +570,17 @@ def _command_leader(state: BatchState, lay: BatchLayout, inputs: TickInputs, h: 
         mode=lay.leader_law, geometry=leader.geometry,
         horizon_s=0.5 * h if leader.zoh_compensation and not first else 0.0,
         dt_s=0.0 if first else h, adapt=adaptive, reference_ahead=inputs.reference_ahead,
-        identify=leader.identifier, evidence=_evidence_of(state.evidence, 0))
+        identify=leader.identifier, evidence=_evidence_of(state.evidence, 0),
+        slip_map=None if state.maps is None else _map_inputs(
+            lay, state, 0, float(inputs.t_s), 0.0 if first else 0.5 * h))
     state.mu_hat[:, 0] = step.next_slip_estimate
     _put_evidence(state.evidence, 0, step.evidence)
+    _put_map(state, 0, step.slip_map)
     return step
 
 
 def _command_followers(state: BatchState, lay: BatchLayout, wheels: FloatArray, commanded: NDArray[np.intp],
-                       h: float, adaptive: BoolArray) -> None:
+                       h: float, adaptive: BoolArray, t_s: float = 0.0) -> None:
     """Wheel commands of the followers that have an estimate, group by group; each adapts its
     slip estimate from its second command on."""
     for members, first in lay.controllers:
@@ -573,10 +602,13 @@ def _command_followers(state: BatchState, lay: BatchLayout, wheels: FloatArray, 
             stack_last(tx, ty, tth), tv, tw, gains=gains, mode=FollowerMode.ADAPTIVE,
             geometry=first.geometry, horizon_s=np.where(stepped & first.zoh_compensation, 0.5 * h, 0.0),
             dt_s=h, adapt=adaptive[:, cols] & stepped, max_error_m=first.adaptation_max_error_m,
-            identify=first.identifier, evidence=_evidence_of(state.evidence, 1 + which))
+            identify=first.identifier, evidence=_evidence_of(state.evidence, 1 + which),
+            slip_map=_map_inputs(lay, state, 1 + which, t_s,
+                                 np.where(stepped, 0.5 * h, 0.0)))
         wheels[:, 1:][:, cols] = plant_wheels(step.v_command, step.omega_command, first.geometry)
         state.mu_hat[:, 1:][:, cols] = step.next_slip_estimate
         _put_evidence(state.evidence, 1 + which, step.evidence)
+        _put_map(state, 1 + which, step.slip_map)
     state.stepped[commanded] = True
 
 
@@ -652,6 +684,63 @@ def _put_evidence(evidence: SlipEvidence | None, robots: Any, new: SlipEvidence 
     if evidence is not None and new is not None:
         for a, b in zip(evidence, new, strict=True):
             a[:, robots] = b
+
+
+def _map_inputs(lay: BatchLayout, state: BatchState, robots: Any, t_s: float, lead_s: Any
+                ) -> MapInputs | None:
+    """The slip map's inputs of ``robots`` (an index or indices of the robot axis)."""
+    if state.maps is None or lay.slip_map is None:
+        return None
+    return MapInputs(_map_state(state.maps, robots), lay.slip_map, t_s, lead_s)
+
+
+def _map_state(maps: MapState, robots: Any) -> MapState:
+    m, v = maps
+    return MapState(SlipMap(*(a[:, robots] for a in m)),
+                    v._replace(**{f: getattr(v, f)[:, robots] for f in v._fields if f != "prior"},
+                               prior=SlipMap(*(a[:, robots] for a in v.prior))))
+
+
+def _put_map(state: BatchState, robots: Any, new: MapState | None) -> None:
+    if state.maps is None or new is None:
+        return
+    for a, b in zip(state.maps.map, new.map, strict=True):
+        a[:, robots] = b
+    old, visit = state.maps.visit, new.visit
+    for f in visit._fields:
+        if f == "prior":
+            for a, b in zip(old.prior, visit.prior, strict=True):
+                a[:, robots] = b
+        else:
+            getattr(old, f)[:, robots] = getattr(visit, f)
+
+
+def _merge_maps(lay: BatchLayout, state: BatchState, t_s: float) -> None:
+    """Every robot merges each in-neighbour's last published map once it is due (its stamp plus
+    the grid's latency), in edge order, as a node merges what it has heard before its step."""
+    grid = lay.slip_map
+    assert grid is not None and state.maps is not None and state.published is not None
+    assert state.published_s is not None and state.merged_s is not None
+    for i, sources in enumerate(lay.map_sources):
+        for j in sources:
+            stamp = state.published_s[j]
+            if stamp > state.merged_s[i, j] and slipmap.due(stamp, t_s, grid):
+                theirs = SlipMap(*(a[:, j] for a in state.published))
+                _put_map(state, i, slipmap.merge_into(_map_state(state.maps, i), theirs, t_s,
+                                                      grid.drift_per_s))
+                state.merged_s[i, j] = stamp
+
+
+def _publish_maps(lay: BatchLayout, state: BatchState, t_s: float, stepped: Any) -> None:
+    """Every robot that stepped publishes its map at its first step of each map period."""
+    grid = lay.slip_map
+    assert grid is not None and state.maps is not None and state.published is not None
+    assert state.published_s is not None
+    for j in np.flatnonzero(stepped):
+        if slipmap.publishes(state.published_s[j], t_s, grid):
+            for a, b in zip(state.published, state.maps.map, strict=True):
+                a[:, j] = b[:, j]
+            state.published_s[j] = t_s
 
 
 def _copy(a: FloatArray) -> FloatArray:

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from formation_core.kinematics import WheelGeometry
 from formation_core.profiles import VelocityProfile
+from formation_core.slipmap import MapGrid
 
 REMAPPABLE = ("odom", "cmd_vel")  # the topics a driver may publish or take under other names
 DEFAULT_DRIVER_TIMEOUT_S = 20.0
@@ -186,6 +187,8 @@ class Topology:
     slip_patches: tuple[SlipPatch, ...] = ()
     links: tuple[tuple[tuple[str, str], LinkFault], ...] = ()  # every edge with a fault
     safety: tuple[tuple[str, Any], ...] | None = None  # safety_filter parameters; None: off
+    slip_map: MapGrid | None = None  # the robots keep and share a slip map (issue 28); None: off
+    slip_map_file: str = ""  # a saved slip map every robot starts from ("": none)
 
     def link(self, j: str, i: str) -> LinkFault:
         """The faults of the link on which ``i`` hears ``j`` (perfect unless the file says)."""

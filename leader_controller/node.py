@@ -24,7 +24,7 @@ from formation_core.adaptation import SlipEvidence, interrupted
 from formation_core.kinematics import WheelGeometry, unicycle_step
 from formation_core.leader import LeaderMode, believes_unit_slip
 from formation_core.steps import LatePoses, leader_step, valid_period
-from swarm_ros import cdr, convert, intruders, params, refusals, ticks, topics
+from swarm_ros import cdr, convert, intruders, params, refusals, slip_map, ticks, topics
 from swarm_ros.identifier import IdentifierTopics
 from swarm_ros.qos import DEFAULT as DEFAULT_QOS
 from swarm_ros.qos import NodeQoS
@@ -63,6 +63,8 @@ class LeaderController(Node):
         )
         self._slip_pub = self.create_publisher(Vector3Stamped, topics.SLIP_ESTIMATE, qos.state)
         self._identifier = IdentifierTopics(self, self._identify, qos.state)
+        self._map = slip_map.for_controller(self, p, self._identify is not None,
+                                            self._gains.slip_bounds, qos.state)
         self._error_pub = self.create_publisher(Vector3Stamped, topics.TRACKING_ERROR, qos.state)
         self._own_odometry = refusals.OwnOdometry(self, p, qos.state)
         # the hot path takes and gives raw CDR (swarm_ros/cdr.py): no message objects per tick
@@ -179,12 +181,16 @@ class LeaderController(Node):
             mode=self._mode, geometry=self._geometry,
             horizon_s=0.5 * self._period_s if self._zoh else 0.0, dt_s=dt, adapt=True,
             identify=self._identify, evidence=self._late.evidence(self._evidence),
-            measured_pose=self._late.measured_pose, measured_dt_s=self._late.measured_interval_s)
+            measured_pose=self._late.measured_pose, measured_dt_s=self._late.measured_interval_s,
+            slip_map=None if self._map is None else self._map.inputs(t_ns / convert.NS_PER_S,
+                                                                       0.5 * self._period_s))
         if not step.finite():
             self._stop(t_ns, "law produced a non-finite command: stopping")
             return
         self._publish_command(t_ns, step.v_command, step.omega_command)
         self._identifier.publish(t_ns, step.evidence)  # before slip_estimate: lockstep's "answered"
+        if self._map is not None:
+            self._map.after(step, t_ns)
         self._slip_pub.publish(convert.vector3_cdr(t_ns, step.next_slip_estimate))
         self._error_pub.publish(convert.vector3_cdr(t_ns, step.error))
         self.slip_estimate = step.next_slip_estimate

@@ -94,6 +94,17 @@
     pose_latency_s: 0.0
     pose_stamped_at_measurement: false  # the pose source stamps with when it measured (sensing.stamp)
     cmd_vel_stamped: false
+    # the slip map (issue 28, docs/slip_map.md), set by the topology's slip_map section:
+    # slip_map_cell_m 0 = no map; else cells of that size over slip_map_bounds [x0, x1, y0, y1],
+    # published every slip_map_period_s, the in-neighbours' (slip_map_neighbours) merged
+    # slip_map_latency_s after their stamp; slip_map_file: a saved map to start from ("": none)
+    slip_map_cell_m: 0.0
+    slip_map_bounds: [-32.0, 32.0, -32.0, 32.0]
+    slip_map_period_s: 0.2
+    slip_map_latency_s: 0.1
+    slip_map_drift_per_s: 0.002
+    slip_map_neighbours: []
+    slip_map_file: ""
 
 /**/observer_node:
   ros__parameters:
@@ -198,6 +209,17 @@
     odometry_tolerance_rad: 0.2
     odometry_restart_s: 0.5
     pose_latency_s: 0.0           # as the leader's
+    # the slip map (issue 28, docs/slip_map.md), set by the topology's slip_map section:
+    # slip_map_cell_m 0 = no map; else cells of that size over slip_map_bounds [x0, x1, y0, y1],
+    # published every slip_map_period_s, the in-neighbours' (slip_map_neighbours) merged
+    # slip_map_latency_s after their stamp; slip_map_file: a saved map to start from ("": none)
+    slip_map_cell_m: 0.0
+    slip_map_bounds: [-32.0, 32.0, -32.0, 32.0]
+    slip_map_period_s: 0.2
+    slip_map_latency_s: 0.1
+    slip_map_drift_per_s: 0.002
+    slip_map_neighbours: []
+    slip_map_file: ""
     pose_stamped_at_measurement: false
     cmd_vel_stamped: false
 

@@ -18,6 +18,7 @@ from formation_core.plausibility import MotionLimits
 from formation_core.safety import SafetyError, SafetyParams
 from formation_core.scenario import ModelError, RobotConfig, SwarmConfig
 from formation_core.slip import VaryingSlip
+from formation_core.slipmap import MapGrid
 from formation_core.topology import Driver, RobotSpec, Role, Sensing, Topology
 
 DEFAULTS_FILE = Path(__file__).with_name("defaults.yaml")
@@ -46,7 +47,8 @@ def node_defaults(kind: str) -> dict[str, Any]:
 
 
 # Array parameters whose default is empty: their ROS type (an empty list has none of its own).
-STRING_ARRAYS = frozenset({"neighbours", "upstream", "link_sources", "robots", "uncooperative"})
+STRING_ARRAYS = frozenset({"neighbours", "upstream", "link_sources", "robots", "uncooperative",
+                           "slip_map_neighbours"})
 
 
 def declare(node: Any, kind: str) -> dict[str, Any]:
@@ -104,6 +106,18 @@ def identifier_gains(p: Mapping[str, Any]) -> IdentifierGains | None:
                            float(p["identification_noise_time_s"]))
 
 
+def map_grid(p: Mapping[str, Any]) -> MapGrid | None:
+    """A controller's slip map grid from its parameters (None: no map)."""
+    if not float(p["slip_map_cell_m"]) > 0.0:
+        return None
+    bounds = [float(v) for v in p["slip_map_bounds"]]
+    if len(bounds) != 4:
+        raise ValueError(f"slip_map_bounds must be [x0, x1, y0, y1], got {bounds}")
+    return MapGrid(float(p["slip_map_cell_m"]), (bounds[0], bounds[1]), (bounds[2], bounds[3]),
+                   float(p["slip_map_period_s"]), float(p["slip_map_latency_s"]),
+                   float(p["slip_map_drift_per_s"]))
+
+
 def motion_limits(p: Mapping[str, Any]) -> MotionLimits:
     """What a controller's own robot can do (its odometry's plausibility), from its parameters."""
     return MotionLimits(float(p["max_speed_m_s"]), float(p["max_turn_rate_rad_s"]),
@@ -128,10 +142,20 @@ SET_BY_TOPOLOGY: Mapping[str, Mapping[str, str]] = {
                  "leader_pose_stamped_at_measurement": "the leader's sensing.stamp"},
     "follower": {"offset_x_m": "the robot's offset", "offset_y_m": "the robot's offset",
                  "safety_filtered": "the safety section",
+                 "slip_map_cell_m": "the slip_map section", "slip_map_bounds": "the slip_map section",
+                 "slip_map_period_s": "the slip_map section",
+                 "slip_map_latency_s": "the slip_map section",
+                 "slip_map_drift_per_s": "the slip_map section",
+                 "slip_map_neighbours": "edges", "slip_map_file": "swarm run --slip-map",
                  "max_speed_m_s": "the robot's wheel", "max_turn_rate_rad_s": "the robot's wheel",
                  "pose_latency_s": "the robot's sensing.latency_s",
                  "pose_stamped_at_measurement": "the robot's sensing.stamp"},
-    "leader": {"max_speed_m_s": "the robot's wheel", "max_turn_rate_rad_s": "the robot's wheel",
+    "leader": {"slip_map_cell_m": "the slip_map section", "slip_map_bounds": "the slip_map section",
+               "slip_map_period_s": "the slip_map section",
+               "slip_map_latency_s": "the slip_map section",
+               "slip_map_drift_per_s": "the slip_map section",
+               "slip_map_neighbours": "edges", "slip_map_file": "swarm run --slip-map",
+               "max_speed_m_s": "the robot's wheel", "max_turn_rate_rad_s": "the robot's wheel",
                "pose_latency_s": "the robot's sensing.latency_s",
                "pose_stamped_at_measurement": "the robot's sensing.stamp"},
 }
@@ -185,6 +209,7 @@ def swarm_config(
     return SwarmConfig(
         tuple(robots), topology.edges, ref.profile if ref else None,
         ref.initial_pose if ref else topology.leader.initial_pose, topology.rate_hz,
+        slip_map=topology.slip_map,
     )
 
 

@@ -19,7 +19,11 @@ REFERENCE = "reference"  # nav_msgs/Odometry of the virtual reference robot (lea
 # the controllers: REFUSED_ODOMETRY, x only)
 REFUSED_ESTIMATES = "refused_estimates"
 REFUSED_ODOMETRY = "refused_odometry"
-ON_EVENT = (REFUSED_ESTIMATES, REFUSED_ODOMETRY)  # topics a clean run leaves without a message
+REFUSED_MAPS = "refused_maps"  # geometry_msgs/Vector3Stamped: x = neighbours' slip maps refused
+# topics a clean run leaves without a message
+ON_EVENT = (REFUSED_ESTIMATES, REFUSED_ODOMETRY, REFUSED_MAPS)
+SLIP_MAP = "slip_map"  # swarm_interfaces/SlipMap: a controller's slip map (issue 28)
+SLIP_MAP_TYPE = "swarm_interfaces/msg/SlipMap"
 SLIP_ESTIMATE = "slip_estimate"  # geometry_msgs/Vector3Stamped: x = mu_hat_left, y = mu_hat_right
 # geometry_msgs/Vector3Stamped: x, y = 1-sigma of mu_hat_left, mu_hat_right; z = identifier share
 SLIP_UNCERTAINTY = "slip_uncertainty"

@@ -398,6 +398,8 @@ def _another(value: object) -> object:
         return value + 1.0
     if isinstance(value, str):
         return value + "_other"
+    if isinstance(value, list):  # the slip map's bounds (doubles) and neighbours (strings)
+        return [*value, 1.0] if value and isinstance(value[0], float) else [*value, "other"]
     raise AssertionError(f"a parameter of type {type(value)}")
 
 
@@ -407,6 +409,7 @@ def test_the_leader_refuses_every_parameter_change_with_its_reason(domain_id: in
     from rcl_interfaces.srv import SetParameters
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.exceptions import ParameterUninitializedException
     from rclpy.parameter import Parameter
 
     from leader_controller.node import LeaderController
@@ -421,14 +424,18 @@ def test_the_leader_refuses_every_parameter_change_with_its_reason(domain_id: in
         executor.add_node(node)
     try:
         declared = params.node_defaults(params.LEADER_CONTROLLER)
-        for name in declared:  # booleans, numbers and strings, every one
-            value = leader.get_parameter(name).value
+        for name in declared:  # booleans, numbers, strings and arrays, every one
+            try:
+                value = leader.get_parameter(name).value
+            except ParameterUninitializedException:  # a typed array left empty
+                value = []
             (result,) = leader.set_parameters([Parameter(name, value=_another(value))])
             assert not result.successful, name
             if name not in params.READ_ONLY:  # those rclpy refuses before asking the node
                 assert result.reason == (f"{name} cannot change while the leader runs: restart "
                                          "with the new value"), (name, result.reason)
-            assert leader.get_parameter(name).value == value or name in params.READ_ONLY
+            kept = leader.get_parameter_or(name, Parameter(name, value=[])).value
+            assert kept == value or name in params.READ_ONLY
         k0 = leader.get_parameter("k0").value
         (same,) = leader.set_parameters([Parameter("k0", value=k0)])
         assert same.successful  # setting what it has is no change

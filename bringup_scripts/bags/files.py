@@ -38,7 +38,8 @@ class BagError(RuntimeError):
 
 
 # the stack's own messages (ros_ws/src/swarm_interfaces), registered in the typestore
-OWN_TYPES = ("swarm_interfaces/msg/LeaderEstimate",)
+OWN_TYPES = ("swarm_interfaces/msg/LeaderEstimate", "swarm_interfaces/msg/SlipMapCell",
+             "swarm_interfaces/msg/SlipMap")
 _INTERFACES_SOURCE = Path(__file__).resolve().parents[2] / "ros_ws" / "src"
 
 

@@ -100,7 +100,8 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
                 }))
             out.append(_launch(params.LEADER_CONTROLLER, robot.name,
                                {**wheel, **robot.controller_overrides, **command,
-                                **_latency(robot), **_own_limits(robot)}))
+                                **_latency(robot), **_own_limits(robot),
+                                **_slip_map(topology, robot.name)}))
         else:
             assert robot.offset is not None
             leader = topology.leader.name
@@ -120,6 +121,7 @@ def plan_nodes(topology: Topology, robots: set[str] | None = None) -> list[NodeL
                 "offset_x_m": robot.offset[0], "offset_y_m": robot.offset[1],
                 "safety_filtered": robot.name in filtered_robots(topology),
                 **_latency(robot), **_own_limits(robot),
+                **_slip_map(topology, robot.name),
             }))
     # a filtered robot's controller commands the filter, which commands the plant (the first
     # matching rule wins, so this one goes before the swarm's)
@@ -146,6 +148,19 @@ def _own_limits(robot: Any, prefix: str = "") -> dict[str, float]:
     top = robot.wheel.radius_m * robot.wheel.max_wheel_speed_rad_s
     return {f"{prefix}max_speed_m_s": top,
             f"{prefix}max_turn_rate_rad_s": top / robot.wheel.half_track_m}
+
+
+def _slip_map(topology: Topology, name: str) -> dict[str, Any]:
+    """A controller's slip map parameters (none without the topology's ``slip_map``): the grid,
+    the robots it hears (every in-neighbour, the leader included), and the saved map."""
+    grid = topology.slip_map
+    if grid is None:
+        return {}
+    return {"slip_map_cell_m": grid.cell_m, "slip_map_bounds": [*grid.x_m, *grid.y_m],
+            "slip_map_period_s": grid.period_s, "slip_map_latency_s": grid.latency_s,
+            "slip_map_drift_per_s": grid.drift_per_s,
+            "slip_map_neighbours": [j for j, i in topology.edges if i == name],
+            "slip_map_file": topology.slip_map_file}
 
 
 def _leader_limits(topology: Topology) -> dict[str, float]:
@@ -241,6 +256,9 @@ def recorded_topics(
         if _identifies(robot):
             out[topics.qualified(name, topics.SLIP_UNCERTAINTY)] = topics.VECTOR_TYPE
             out[topics.qualified(name, topics.POSE_NOISE)] = topics.VECTOR_TYPE
+            if topology.slip_map is not None:
+                out[topics.qualified(name, topics.SLIP_MAP)] = topics.SLIP_MAP_TYPE
+                out[topics.qualified(name, topics.REFUSED_MAPS)] = topics.VECTOR_TYPE
         if robot.role is Role.LEADER:
             out[topics.qualified(name, topics.TRACKING_ERROR)] = topics.VECTOR_TYPE
             if robot.reference is not None:

@@ -60,6 +60,7 @@ import reprlib
 from collections.abc import Mapping
 from dataclasses import replace
 from enum import Enum
+from pathlib import Path
 from typing import Any
 
 from formation_core.follower import FollowerMode, OffsetFrame
@@ -67,6 +68,7 @@ from formation_core.kinematics import WheelGeometry
 from formation_core.leader import LeaderMode
 from formation_core.observer import ObserverMode
 from formation_core.profiles import ProfileKind, VelocityProfile
+from formation_core.slipmap import MapGrid
 from formation_core.topology import (
     DEFAULT_DRIVER_TIMEOUT_S,
     REMAPPABLE,
@@ -230,6 +232,7 @@ def parse_topology(
     followers = {r.name for r in robots if r.role is Role.FOLLOWER}
     formations = _formations(top.section("formations"), followers)
     patches = _slip_patches(top)
+    slip_map, slip_map_file = _slip_map(top)
     links = _links(top.section("links"), edges)
     safety = (_overrides(top.section("safety"), node_defaults.get("safety", {}), "safety",
                          set_by_topology) if "safety" in top.data else None)
@@ -240,7 +243,7 @@ def parse_topology(
                  "safety")
     top.done()
     topo = Topology(name, description, duration, rate, tuple(robots), edges, observer, formations,
-                    patches, links, safety)
+                    patches, links, safety, slip_map, slip_map_file)
     _check_reachable(topo, source)
     return topo
 
@@ -397,6 +400,32 @@ def _slip_patches(top: _Fields) -> tuple[SlipPatch, ...]:
                              patch.number("right", positive=True)))
         patch.done()
     return tuple(out)
+
+
+def _slip_map(top: _Fields) -> tuple[MapGrid | None, str]:
+    """The ``slip_map:`` section (issue 28): present (even empty, ``slip_map: {}``), the robots
+    keep and share a slip map on its grid (docs/slip_map.md); ``file``: a saved map every robot
+    starts from (relative to the topology file's directory)."""
+    if "slip_map" not in top.data:
+        return None, ""
+    fields = top.section("slip_map")
+    saved = fields.text("file", default="")
+    if saved and not Path(saved).is_absolute():
+        saved = str((Path(top.source).parent / saved).resolve())
+    defaults = MapGrid()
+    values = dict(
+        cell_m=fields.number("cell_m", default=defaults.cell_m, positive=True),
+        x_m=_span(fields, "x") if "x" in fields.data else defaults.x_m,
+        y_m=_span(fields, "y") if "y" in fields.data else defaults.y_m,
+        period_s=fields.number("period_s", default=defaults.period_s, positive=True),
+        latency_s=fields.number("latency_s", default=defaults.latency_s),
+        drift_per_s=fields.number("drift_per_s", default=defaults.drift_per_s))
+    fields.done()
+    try:
+        return MapGrid(**values), saved
+    except ValueError as error:
+        top.fail("slip_map", str(error), top.get("slip_map"))
+        raise
 
 
 def _span(fields: _Fields, key: str) -> tuple[float, float]:

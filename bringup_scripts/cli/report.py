@@ -17,6 +17,16 @@ def handle(args: argparse.Namespace) -> int:
 
         for path in plots.write_figures(Path(args.bag), Path(args.plots)):
             print(f"wrote {path}", file=sys.stderr)
+    if args.save_slip_map:
+        from bringup_scripts.bringup import slip_maps
+
+        try:
+            cells = slip_maps.save_merged(Path(args.bag), args.save_slip_map)
+        except (slip_maps.SlipMapError, OSError) as error:
+            print(f"swarm: error: --save-slip-map: {error}", file=sys.stderr)
+            return 2
+        print(f"wrote {args.save_slip_map} (the run's merged slip map, {cells} cells)",
+              file=sys.stderr)
     if args.foxglove_layout:
         from bringup_scripts.report import foxglove
 
@@ -32,4 +42,6 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                    help="also write the paper-style figures (PNG) and summary.md there")
     p.add_argument("--foxglove-layout", metavar="OUT_JSON", default=None,
                    help="also write a Foxglove layout for the bag's robots (3D on /tf, plots)")
+    p.add_argument("--save-slip-map", metavar="FILE", default=None,
+                   help="also save the run's merged slip map (every robot's last) to FILE")
     p.set_defaults(func=handle)

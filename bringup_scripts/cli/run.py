@@ -49,10 +49,26 @@ def handle(args: argparse.Namespace) -> int:
         ready_timeout_s=(RunOptions.ready_timeout_s if args.ready_timeout is None
                          else args.ready_timeout),
     )
+    topology_path, cleanup = args.topology, None
+    if args.slip_map or args.save_slip_map:
+        from bringup_scripts.bringup import slip_maps, topology_file
+
+        try:
+            if args.slip_map:
+                path, cleanup = slip_maps.with_saved_map(args.topology, args.slip_map)
+                topology_path = str(path)
+            elif topology_file.load(args.topology).slip_map is None:
+                raise slip_maps.SlipMapError(f"--save-slip-map: {args.topology} has no slip_map "
+                                             "section: its robots keep no map")
+        except (slip_maps.SlipMapError, ValueError) as error:
+            print(f"swarm: error: {error}", file=sys.stderr)
+            return 2
     try:
-        result = run(args.topology, options)
+        result = run(topology_path, options)
     finally:
         realtime.leave()  # the report and the exit need no real-time priority
+        if cleanup is not None:
+            cleanup()
     if not args.quiet:
         print(f"swarm: {result.sim_time_s:.1f} s "
               f"{'on system time' if options.system_time else 'simulated'} in "
@@ -65,6 +81,15 @@ def handle(args: argparse.Namespace) -> int:
         print(f"swarm: the run degraded {len(result.degraded)} time(s), recorded on /diagnostics "
               f"in the bag: {result.degraded[0].removeprefix('swarm: ')}"
               + (" (and more above)" if len(result.degraded) > 1 else ""), file=sys.stderr)
+    if args.save_slip_map:
+        from bringup_scripts.bringup import slip_maps
+
+        try:
+            cells = slip_maps.save_merged(result.bag_dir, args.save_slip_map)
+            print(f"swarm: saved the run's merged slip map ({cells} cells) -> "
+                  f"{args.save_slip_map}", file=sys.stderr)
+        except (slip_maps.SlipMapError, OSError) as error:
+            print(f"swarm: error: --save-slip-map: {error}", file=sys.stderr)
     try:  # the host processes finish exiting meanwhile
         metrics = report.compute(result.bag_dir)
         print(report.to_json(metrics) if args.json else report.format_text(metrics), flush=True)
@@ -140,5 +165,10 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: env)")
     p.add_argument("--quiet", action="store_true",
                    help="no progress on stderr (warnings and errors are still said)")
+    p.add_argument("--slip-map", metavar="FILE", default=None,
+                   help="start every robot from this saved slip map (docs/slip_map.md); the "
+                        "topology's slip_map grid, or the file's where it has none")
+    p.add_argument("--save-slip-map", metavar="FILE", default=None,
+                   help="at the end, save the run's merged slip map to FILE (JSON)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.set_defaults(func=handle)

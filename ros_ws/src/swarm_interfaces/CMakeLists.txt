@@ -7,6 +7,8 @@ find_package(std_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/LeaderEstimate.msg"
+  "msg/SlipMap.msg"
+  "msg/SlipMapCell.msg"
   DEPENDENCIES std_msgs
 )
 
