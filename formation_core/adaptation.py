@@ -207,15 +207,17 @@ def period_travel(evidence: SlipEvidence, pose: ArrayLike, dt_s: float, wheel_ra
 
 def gather_evidence(evidence: SlipEvidence, pose: ArrayLike, dt_s: float, wheel_radius_m: float,
                     half_track_m: float, gains: IdentifierGains, bounds: tuple[float, float],
-                    counted: Any = True) -> SlipEvidence:
+                    counted: Any = True, travel: tuple[Any, Any, Any] | None = None) -> SlipEvidence:
     """The evidence after one more period of ``dt_s`` [s] (the measured interval) ending at
     ``pose``: the filter's predict and update on the wheels' commanded and measured travel, and
     the noise estimate's. Where ``counted`` (per robot of a batch) does not hold, or the wheels
     held are unknown (:func:`interrupted`), the period teaches nothing: the filter anchors its
-    travel at ``pose`` and keeps what it knows of the slip."""
+    travel at ``pose`` and keeps what it knows of the slip. ``travel``: :func:`period_travel` of
+    this period with these arguments, where the caller has it already (the slip map's step)."""
     e = evidence
     big_r = half_track_m
-    held, commanded, measured = period_travel(e, pose, dt_s, wheel_radius_m, big_r, counted)
+    held, commanded, measured = (period_travel(e, pose, dt_s, wheel_radius_m, big_r, counted)
+                                 if travel is None else travel)
     ground = commanded * e.inverse
     # the noise: the lag-1 autocovariance of the residuals is -sigma^2 (module comment)
     d = measured - ground

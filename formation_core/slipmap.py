@@ -43,13 +43,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from formation_core.angles import components, reals
-from formation_core.kinematics import unicycle_step
 
 MAP_TOLERANCE = 0.03  # relative slip difference always taken as agreement (cells that straddle)
 MAP_STEP = 0.02  # relative slip step between two cells below which the map says "no change"
@@ -92,11 +92,11 @@ class MapGrid:
         if self.drift_per_s < 0.0:
             raise ValueError(f"drift_per_s must be >= 0, got {self.drift_per_s}")
 
-    @property
+    @cached_property
     def columns(self) -> int:
         return max(1, math.ceil((self.x_m[1] - self.x_m[0]) / self.cell_m - 1e-9))
 
-    @property
+    @cached_property
     def rows(self) -> int:
         return max(1, math.ceil((self.y_m[1] - self.y_m[0]) / self.cell_m - 1e-9))
 
@@ -105,12 +105,18 @@ class MapGrid:
         return self.columns * self.rows
 
     def cell_of(self, x: Any, y: Any) -> Any:
-        """The index (row-major: iy * columns + ix) of the cell holding (x, y), -1 outside."""
+        """The index (row-major: iy * columns + ix) of the cell holding (x, y), -1 outside (and
+        for a coordinate that is not finite)."""
+        if np.ndim(x) == 0 and np.ndim(y) == 0:  # one robot's: the same, without arrays
+            fx = (float(x) - self.x_m[0]) / self.cell_m
+            fy = (float(y) - self.y_m[0]) / self.cell_m
+            if not (0.0 <= fx < self.columns and 0.0 <= fy < self.rows):
+                return np.intp(-1)
+            return np.intp(int(fy) * self.columns + int(fx))
         ix = np.floor((reals(x) - self.x_m[0]) / self.cell_m)
         iy = np.floor((reals(y) - self.y_m[0]) / self.cell_m)
         inside = (ix >= 0) & (ix < self.columns) & (iy >= 0) & (iy < self.rows)
-        index = np.where(inside, iy * self.columns + ix, -1.0)
-        return np.nan_to_num(index, nan=-1.0).astype(np.intp)
+        return np.where(inside, iy * self.columns + ix, -1.0).astype(np.intp)
 
     def centre(self, cell: Any) -> tuple[Any, Any]:
         """(x, y) [m] of the centre of ``cell``."""
@@ -143,6 +149,7 @@ class MapVisit(NamedTuple):
     distrust_s: Any  # (..., 2) [s] knowledge of the doubted slip measured before this is not
     #                  fed forward (-inf: all is trusted)
     doubted: Any  # (..., 2) the slip a newer measurement contradicted
+    noise: Any  # (..., 2) [m^2] the noise of a wheel's measured travel at one pose (the latest)
 
 
 class MapState(NamedTuple):
@@ -166,7 +173,7 @@ def first_state(grid: MapGrid, known: SlipMap | None = None, shape: tuple[int, .
     wheels = np.zeros((*shape, 2))
     visit = MapVisit(np.full(shape, -1, dtype=np.intp), wheels, wheels.copy(),
                      SlipMap(wheels + 1.0, wheels + np.inf, wheels - np.inf), wheels - np.inf,
-                     wheels + 1.0)
+                     wheels + 1.0, wheels + 0.0)
     return MapState(m, visit)
 
 
@@ -182,24 +189,40 @@ def aged(m: SlipMap, t_s: float, drift_per_s: float) -> Any:
     return np.where(known(m), grown, np.inf)
 
 
+def _rows(a: Any, cell: Any) -> Any:
+    """``a`` (..., C, 2) at ``cell``, whose leading dimensions are ``a``'s, then any more:
+    (..., E..., 2). Plain indexing over the flattened leading dimensions (cells < 0 read 0)."""
+    lead, cells = a.shape[:-2], a.shape[-2]
+    index = np.maximum(np.asarray(cell), 0)
+    extra = index.shape[len(lead):]
+    flat = np.reshape(a, (-1, cells, 2))
+    rows = flat[np.arange(flat.shape[0])[:, None], np.reshape(index, (flat.shape[0], -1))]
+    return np.reshape(rows, (*lead, *extra, 2))
+
+
 def at(m: SlipMap, cell: Any) -> SlipMap:
-    """(..., 2) what ``m`` holds at ``cell`` (...,); unknown outside the grid (-1)."""
-    index = np.maximum(np.asarray(cell), 0)[..., None, None]
-    got = SlipMap(*(np.take_along_axis(a, index, axis=-2)[..., 0, :] for a in m))
+    """(..., 2) what ``m`` holds at ``cell`` (...,), or at cells (..., E) of each: (..., E, 2);
+    unknown outside the grid (-1)."""
     inside = (np.asarray(cell) >= 0)[..., None]
-    return SlipMap(np.where(inside, got.slip, 1.0), np.where(inside, got.variance, np.inf),
-                   np.where(inside, got.stamp, -np.inf))
+    return SlipMap(np.where(inside, _rows(m.slip, cell), 1.0),
+                   np.where(inside, _rows(m.variance, cell), np.inf),
+                   np.where(inside, _rows(m.stamp, cell), -np.inf))
 
 
 def put(m: SlipMap, cell: Any, value: SlipMap, where: Any) -> SlipMap:
-    """``m`` with ``value`` (..., 2) written at ``cell`` (...,) where ``where`` (..., 2) holds."""
-    old = at(m, cell)
-    index = np.maximum(np.asarray(cell), 0)[..., None, None]
+    """``m`` with ``value`` (..., 2) written at ``cell`` (...,) where ``where`` (..., 2) holds
+    (a new map; ``m`` itself is not changed, nor copied where nothing is written)."""
     ok = np.asarray(where) & (np.asarray(cell) >= 0)[..., None]
+    if not ok.any():
+        return m
+    old = at(m, cell)
     out = []
     for a, new, was in zip(m, value, old, strict=True):
         a = np.array(a)
-        np.put_along_axis(a, index, np.where(ok, new, was)[..., None, :], axis=-2)
+        flat = a.reshape(-1, a.shape[-2], 2)
+        rows = np.arange(flat.shape[0])
+        flat[rows, np.reshape(np.maximum(np.asarray(cell), 0), -1)] = np.reshape(
+            np.where(ok, new, was), (-1, 2))
         out.append(a)
     return SlipMap(*out)
 
@@ -240,36 +263,59 @@ def record(state: MapState, pose: ArrayLike, counted: Any, commanded: Any, measu
     """The state after a period that ended at ``pose`` (the module doc, "What a robot writes"):
     ``counted`` (...,) whether the period counts (the identifier learnt from it), ``commanded``
     and ``measured`` (..., 2) its travel (:func:`formation_core.adaptation.period_travel`),
-    ``wheel_variance`` (..., 2) [m^2] the noise of a wheel's measured travel at one pose."""
+    ``wheel_variance`` (..., 2) [m^2] the noise of a wheel's measured travel at one pose.
+
+    While the visit goes on its sums grow, and its cell is written when it is read (the map is
+    published, the robot crosses into another cell: :func:`settle`); a visit that ends (another
+    cell, or a period that does not count) is written at once, and the next begins with what its
+    cell holds then as its prior."""
     x, y, _ = components(pose)
     cell = grid.cell_of(x, y)
     v = state.visit
     going_on = np.asarray(counted) & (cell == v.cell) & (cell >= 0)
+    noise = wheel_variance + 0.0 * v.noise
+    if going_on.all():
+        return MapState(state.map, v._replace(commanded=v.commanded + commanded,
+                                               measured=v.measured + measured, noise=noise))
+    ended = settle(state, t_s, grid, ~going_on)
     on = going_on[..., None]
-    now = at(state.map, cell)
-    prior = SlipMap(*(np.where(on, p, n) for p, n in zip(v.prior, now, strict=True)))
-    visit = MapVisit(cell, np.where(on, v.commanded + commanded, 0.0),
-                     np.where(on, v.measured + measured, 0.0), prior, v.distrust_s, v.doubted)
-    slip, var = visit_slip(visit, wheel_variance)
+    now = at(ended.map, cell)
+    prior = SlipMap(*(np.where(on, p, n) for p, n in zip(ended.visit.prior, now, strict=True)))
+    return MapState(ended.map, ended.visit._replace(
+        cell=cell, commanded=np.where(on, v.commanded + commanded, 0.0),
+        measured=np.where(on, v.measured + measured, 0.0), prior=prior, noise=noise))
+
+
+def settle(state: MapState, t_s: float, grid: MapGrid, where: Any = True) -> MapState:
+    """The state with its visit's evidence written into the visit's cell at ``t_s`` (where
+    ``where`` (...,) holds): the visit's slip fused with the cell's prior (inverse-variance), or
+    alone where there was none or where it contradicts it (the robot's own evidence wins, and it
+    doubts the contradicted slip's older knowledge); a visit that matches old knowledge of a
+    doubted slip ends the doubt. Written only from :data:`WRITE_RELATIVE_STD` on; writing again
+    later recomputes the same fusion with more evidence (nothing is counted twice)."""
+    v = state.visit
+    mask = (np.asarray(where) & (np.asarray(v.cell) >= 0))[..., None]
+    slip, var = visit_slip(v, v.noise)
+    prior = v.prior
     prior_var = aged(prior, t_s, grid.drift_per_s)
     decisive = var < (DECISIVE_RELATIVE_STD * slip) ** 2
     matched = agree(slip, var, prior.slip, prior_var)
-    contradicts = decisive & np.isfinite(prior_var) & ~matched
-    confirms = (decisive & np.isfinite(prior_var) & matched & (prior.stamp < v.distrust_s)
-                & agree(prior.slip, prior_var, v.doubted, 0.0))
+    contradicts = mask & decisive & np.isfinite(prior_var) & ~matched
+    confirms = (mask & decisive & np.isfinite(prior_var) & matched
+                & (prior.stamp < v.distrust_s) & agree(prior.slip, prior_var, v.doubted, 0.0))
     fused_slip, fused_var = fuse(prior.slip, prior_var, slip, var)
     alone = contradicts | ~np.isfinite(prior_var)
     value = SlipMap(np.where(alone, slip, fused_slip), np.where(alone, var, fused_var),
                     np.zeros_like(slip) + t_s)
-    writes = var < (WRITE_RELATIVE_STD * slip) ** 2
+    writes = mask & (var < (WRITE_RELATIVE_STD * slip) ** 2)
     distrust = np.where(contradicts, t_s, np.where(confirms, -np.inf, v.distrust_s))
     doubted = np.where(contradicts, prior.slip, v.doubted)
     # a judged visit's prior is gone: it is the cell's own from now on (judged once)
     judged = SlipMap(*(np.where(contradicts, u, p) for u, p in zip(
         (prior.slip * 0.0 + 1.0, prior.slip * 0.0 + np.inf, prior.slip * 0.0 - np.inf),
         prior, strict=True)))
-    return MapState(put(state.map, cell, value, writes),
-                    visit._replace(prior=judged, distrust_s=distrust, doubted=doubted))
+    return MapState(put(state.map, v.cell, value, writes),
+                    v._replace(prior=judged, distrust_s=distrust, doubted=doubted))
 
 
 def merge(mine: SlipMap, theirs: SlipMap, t_s: float, drift_per_s: float) -> SlipMap:
@@ -315,33 +361,51 @@ class Fed(NamedTuple):
     variance: Any
 
 
-def feed_forward(state: MapState, slip_estimate: ArrayLike, slip_variance: Any, pose: ArrayLike,
-                 v: Any, omega: Any, lead_s: Any, t_s: float, grid: MapGrid,
-                 previous_cell: Any = -1, estimate_before: ArrayLike | None = None) -> Fed:
-    """Each wheel's estimate blended with the map's value of the cell the robot crosses into
-    (module doc): the cell its centre will be in ``lead_s`` ahead at (v, omega) (half the
-    control period: the command is held over it), or, where it is not another cell, the one the
-    centre is in now if it was in ``previous_cell`` at the last step (it crossed in the second
-    half of the last period). ``estimate_before``: the estimate before this step's learning (what
-    is compared with the cell it came from; the period of the crossing is a mix of two grounds).
-    A crossing seen at both steps is blended once: after the first, the estimate no longer agrees
-    with the cell it came from. Where the map does not know the cell crossed into, the crossing
-    beside it is asked (:func:`beside`)."""
-    mu = reals(slip_estimate)
-    before = mu if estimate_before is None else reals(estimate_before)
-    x, y, _ = components(pose)
+class Crossing(NamedTuple):
+    """Where a robot crosses from one cell into another (:func:`crossing`): (...,) whether it
+    does, the cell it comes from and the one it goes into."""
+
+    crossing: Any
+    src: Any
+    dst: Any
+
+
+def crossing(pose: ArrayLike, v: Any, lead_s: Any, grid: MapGrid, previous_cell: Any = -1
+             ) -> Crossing:
+    """The crossing a robot at ``pose`` driving at ``v`` makes: into the cell its centre will be
+    in ``lead_s`` ahead (half the control period: the command is held over it; the distance is
+    that of a few millimetres, taken straight), or, where that is its cell, the one it is in now
+    if it was in ``previous_cell`` at the last step (it crossed in the second half of the last
+    period)."""
+    x, y, theta = components(pose)
     here = grid.cell_of(x, y)
-    ax, ay, _ = components(unicycle_step(pose, v, omega, lead_s))
-    ahead = grid.cell_of(ax, ay)
+    reach = v * lead_s
+    ahead = grid.cell_of(x + reach * np.cos(theta), y + reach * np.sin(theta))
     previous = np.asarray(previous_cell)
     soon = (ahead != here) & (ahead >= 0)
     entered = ~soon & (previous != here) & (previous >= 0) & (here >= 0)
-    src = np.where(soon, here, previous)
-    dst = np.where(soon, ahead, here)
-    crossing = (soon | entered)[..., None]
-    cur, p_cur = trusted(state, src, t_s, grid)
-    nxt, p_next = trusted(state, dst, t_s, grid)
-    side, p_side = beside(state, src, dst, cur, p_cur, before, slip_variance, t_s, grid)
+    return Crossing(soon | entered, np.where(soon, here, previous), np.where(soon, ahead, here))
+
+
+def feed_forward(state: MapState, slip_estimate: ArrayLike, slip_variance: Any, where: Crossing,
+                 t_s: float, grid: MapGrid, estimate_before: ArrayLike | None = None) -> Fed:
+    """Each wheel's estimate blended with the map's value of the cell the robot crosses into
+    (module doc; ``where``: :func:`crossing`, on a map whose visit is written: :func:`settle`).
+    ``estimate_before``: the estimate before this step's learning (what is compared with the
+    cell it came from; the period of the crossing is a mix of two grounds). A crossing seen at
+    both steps is blended once: after the first, the estimate no longer agrees with the cell it
+    came from. Where the map does not know the cell crossed into, the crossing beside it is
+    asked (:func:`beside`)."""
+    mu = reals(slip_estimate)
+    before = mu if estimate_before is None else reals(estimate_before)
+    src, dst = where.src, where.dst
+    crossing = np.asarray(where.crossing)[..., None]
+    sides = side_cells(src, dst, grid)
+    got, p = trusted(state, np.stack([src, dst, *sides], axis=-1), t_s, grid)
+    cur, nxt = SlipMap(*(a[..., 0, :] for a in got)), SlipMap(*(a[..., 1, :] for a in got))
+    p_cur, p_next = p[..., 0, :], p[..., 1, :]
+    side, p_side = beside(cur, p_cur, before, slip_variance,
+                          SlipMap(*(a[..., 2:, :] for a in got)), p[..., 2:, :])
     use_side = ~np.isfinite(p_next) & np.isfinite(p_side)
     nxt_slip = np.where(use_side, side, nxt.slip)
     p_next = np.where(use_side, p_side, p_next)
@@ -361,47 +425,58 @@ def feed_forward(state: MapState, slip_estimate: ArrayLike, slip_variance: Any, 
 
 
 def trusted(state: MapState, cell: Any, t_s: float, grid: MapGrid) -> tuple[SlipMap, Any]:
-    """What the map holds at ``cell`` and its variance at ``t_s``, inf where it is unknown or
-    doubted: a slip like the one a newer measurement contradicted, measured before that
-    (:attr:`MapVisit.distrust_s`, :attr:`MapVisit.doubted`)."""
+    """What the map holds at ``cell`` (...,) or cells (..., E) and its variance at ``t_s``, inf
+    where it is unknown or doubted: a slip like the one a newer measurement contradicted,
+    measured before that (:attr:`MapVisit.distrust_s`, :attr:`MapVisit.doubted`)."""
     got = at(state.map, cell)
     variance = aged(got, t_s, grid.drift_per_s)
-    doubted = (got.stamp < state.visit.distrust_s) & agree(got.slip, variance,
-                                                           state.visit.doubted, 0.0)
+    more = np.ndim(cell) - np.ndim(state.visit.cell)  # the cells' own axis, if any
+    distrust, doubted_slip = (np.expand_dims(a, -2) if more else a
+                              for a in (state.visit.distrust_s, state.visit.doubted))
+    doubted = (got.stamp < distrust) & agree(got.slip, variance, doubted_slip, 0.0)
     return got, np.where(doubted, np.inf, variance)
 
 
 SIDEWAYS_RELATIVE_STD = 0.03  # a crossing one cell over, taken for this one: its std grows by this
 
 
-def beside(state: MapState, src: Any, dst: Any, cur: SlipMap, p_cur: Any, before: Any,
-           variance: Any, t_s: float, grid: MapGrid) -> tuple[Any, Any]:
-    """The slip beyond a crossing from cell ``src`` into ``dst`` (edge neighbours) learnt from the
-    parallel crossing one cell to either side: where the map knows both cells of that crossing
-    and its near cell agrees with ``src`` (or, with ``src`` unknown, with the robot's estimate
-    ``before``), its far cell is taken for ``dst``, its variance grown by
-    :data:`SIDEWAYS_RELATIVE_STD` (a patch's edge runs on beside a robot's path). Returns the
-    slip and its variance (inf: no such crossing), the more certain side of the two."""
+def side_cells(src: Any, dst: Any, grid: MapGrid) -> tuple[Any, Any, Any, Any]:
+    """The crossings one cell to either side of a crossing from ``src`` into ``dst`` (edge
+    neighbours), perpendicular to it: (near, far) on one side, then on the other (-1: none)."""
     sy, sx = np.divmod(np.asarray(src), grid.columns)
     dy, dx = np.divmod(np.asarray(dst), grid.columns)
     step_x, step_y = dx - sx, dy - sy
     adjacent = (np.abs(step_x) + np.abs(step_y) == 1) & (np.asarray(src) >= 0) & (np.asarray(dst) >= 0)
-    near_slip = np.where(np.isfinite(p_cur), cur.slip, before)
-    near_var = np.where(np.isfinite(p_cur), p_cur, variance)
-    best_slip, best_var = np.ones_like(near_slip), np.full_like(near_slip, np.inf)
+    out = []
     for sign in (1, -1):
         ox, oy = sign * step_y, sign * step_x  # perpendicular to the crossing
         inside = (adjacent & (sx + ox >= 0) & (sx + ox < grid.columns) & (sy + oy >= 0)
                   & (sy + oy < grid.rows) & (dx + ox >= 0) & (dx + ox < grid.columns)
                   & (dy + oy >= 0) & (dy + oy < grid.rows))
-        side_src = np.where(inside, (sy + oy) * grid.columns + sx + ox, -1)
-        side_dst = np.where(inside, (dy + oy) * grid.columns + dx + ox, -1)
-        a, pa = trusted(state, side_src, t_s, grid)
-        b, pb = trusted(state, side_dst, t_s, grid)
-        ok = inside[..., None] & np.isfinite(pa) & np.isfinite(pb) & agree(near_slip, near_var, a.slip, pa)
-        pb = np.where(ok, pb + (SIDEWAYS_RELATIVE_STD * b.slip) ** 2, np.inf)
+        out += [np.where(inside, (sy + oy) * grid.columns + sx + ox, -1),
+                np.where(inside, (dy + oy) * grid.columns + dx + ox, -1)]
+    return out[0], out[1], out[2], out[3]
+
+
+def beside(cur: SlipMap, p_cur: Any, before: Any, variance: Any, sides: SlipMap,
+           p_sides: Any) -> tuple[Any, Any]:
+    """The slip beyond a crossing learnt from the parallel crossing one cell to either side
+    (:func:`side_cells`; ``sides`` and ``p_sides`` (..., 4, 2) what the map holds there and its
+    trusted variance): where the map knows both cells of that crossing and its near cell agrees
+    with the crossing's own near cell (``cur``, or, unknown, with the robot's estimate
+    ``before``), its far cell is taken, its variance grown by :data:`SIDEWAYS_RELATIVE_STD` (a
+    patch's edge runs on beside a robot's path). Returns the slip and its variance (inf: no such
+    crossing), the more certain side of the two."""
+    near_slip = np.where(np.isfinite(p_cur), cur.slip, before)
+    near_var = np.where(np.isfinite(p_cur), p_cur, variance)
+    best_slip, best_var = np.ones_like(near_slip), np.full_like(near_slip, np.inf)
+    for k in (0, 2):
+        a, pa = sides.slip[..., k, :], p_sides[..., k, :]
+        b, pb = sides.slip[..., k + 1, :], p_sides[..., k + 1, :]
+        ok = np.isfinite(pa) & np.isfinite(pb) & agree(near_slip, near_var, a, pa)
+        pb = np.where(ok, pb + (SIDEWAYS_RELATIVE_STD * b) ** 2, np.inf)
         better = pb < best_var
-        best_slip, best_var = np.where(better, b.slip, best_slip), np.where(better, pb, best_var)
+        best_slip, best_var = np.where(better, b, best_slip), np.where(better, pb, best_var)
     return best_slip, best_var
 
 

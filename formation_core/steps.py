@@ -144,7 +144,8 @@ def learn(slip_estimate: ArrayLike, slip_rate: ArrayLike, dt_s: float,
           bounds: tuple[float, float], adapt: Any, track: Any = True,
           identify: IdentifierGains | None = None, evidence: SlipEvidence | None = None,
           pose: ArrayLike | None = None, geometry: WheelGeometry | None = None,
-          measured_dt_s: float | None = None) -> tuple[FloatArray, SlipEvidence | None]:
+          measured_dt_s: float | None = None, travel: tuple[Any, Any, Any] | None = None
+          ) -> tuple[FloatArray, SlipEvidence | None]:
     """The slip estimate after a step, and the identifier's evidence (its filter; the held wheels
     are the runner's to set, :func:`_held`). ``measured_dt_s``: the interval the pose increment
     covers, where it is not ``dt_s`` (a late pose source: the interval between measurements).
@@ -153,7 +154,8 @@ def learn(slip_estimate: ArrayLike, slip_rate: ArrayLike, dt_s: float,
     where ``track`` also holds (outside the dead zone), then the identifier's step on the travel
     of the period that ended, each projected on ``bounds``. Elsewhere the estimate keeps its
     value and the period does not enter the evidence (an overridden command is not the robot's):
-    the filter anchors its travel at ``pose`` anew.
+    the filter anchors its travel at ``pose`` anew. ``travel``: the period's
+    (:func:`period_travel_of`), where the step has it already.
     """
     mu = reals(slip_estimate)
     span = dt_s if measured_dt_s is None else measured_dt_s
@@ -167,7 +169,7 @@ def learn(slip_estimate: ArrayLike, slip_rate: ArrayLike, dt_s: float,
         return _where(adapt, tracked, mu), evidence
     assert geometry is not None and pose is not None
     evidence = gather_evidence(evidence, pose, span, geometry.radius_m, geometry.half_track_m,
-                               identify, bounds, adapt)
+                               identify, bounds, adapt, travel)
     learned = identified(tracked, evidence, identify, bounds)
     return _where(adapt, learned, mu), evidence
 
@@ -183,29 +185,44 @@ class MapInputs:
     lead_s: Any
 
 
-def mapped(slip_map: MapInputs | None, before_mu: Any, new: Any, before: SlipEvidence | None,
-           after: SlipEvidence | None, identify: IdentifierGains | None, pose: ArrayLike,
-           seen: ArrayLike, v: Real, omega: Real, dt_s: float, measured_dt_s: float | None,
-           adapt: Any, geometry: WheelGeometry
+def period_travel_of(evidence: SlipEvidence | None, seen: ArrayLike, dt_s: float,
+                     measured_dt_s: float | None, adapt: Any, geometry: WheelGeometry
+                     ) -> tuple[Any, Any, Any] | None:
+    """What the period that ended tells the identifier and the slip map
+    (:func:`formation_core.adaptation.period_travel`), or None where it is not a control period
+    (nothing is learnt from it)."""
+    span = dt_s if measured_dt_s is None else measured_dt_s
+    if evidence is None or not (valid_period(dt_s) and valid_period(span)) or (
+            not is_batch(adapt) and not adapt):
+        return None
+    return period_travel(evidence, seen, span, geometry.radius_m, geometry.half_track_m, adapt)
+
+
+def mapped(slip_map: MapInputs | None, before_mu: Any, new: Any, after: SlipEvidence | None,
+           identify: IdentifierGains | None, travel: tuple[Any, Any, Any] | None,
+           pose: ArrayLike, seen: ArrayLike, v: Real, geometry: WheelGeometry
            ) -> tuple[Any, SlipEvidence | None, MapState | None, Any]:
     """The slip map's part of a step, after :func:`learn`: the period that ended is recorded in
-    the cell it was spent in (where it counts: as the identifier learnt from it), then the map's
-    slip of the cell ahead is fed forward into the estimate and the filter
-    (:mod:`formation_core.slipmap`). Returns the estimate, the evidence, the map state and where
-    it fed forward. Without a map or an identifier (the map is built from its evidence): as is."""
-    if slip_map is None or identify is None or before is None or after is None:
+    the cell it was spent in (``travel``: :func:`period_travel_of`; None: it does not count),
+    then, where the robot crosses into another cell, the map's slip there is fed forward into the
+    estimate and the filter (:mod:`formation_core.slipmap`). Returns the estimate, the evidence,
+    the map state and where it fed forward. Without a map or an identifier (the map is built
+    from its evidence): as is."""
+    if slip_map is None or identify is None or after is None:
         return new, after, None if slip_map is None else slip_map.state, False
-    span = dt_s if measured_dt_s is None else measured_dt_s
-    counting = valid_period(dt_s) and valid_period(span)
-    counted, commanded, measured = period_travel(
-        before, seen, span if counting else 0.0, geometry.radius_m, geometry.half_track_m,
-        adapt if counting else False)
+    grid, t_s = slip_map.grid, slip_map.t_s
+    if travel is None:
+        zeros = np.zeros(np.shape(after.inverse))
+        travel = (False, zeros, zeros)
+    counted, commanded, measured = travel
     state = slipmap.record(slip_map.state, seen, counted, commanded, measured,
-                           wheel_noise(after, identify, geometry.half_track_m), slip_map.t_s,
-                           slip_map.grid)
+                           wheel_noise(after, identify, geometry.half_track_m), t_s, grid)
+    where = slipmap.crossing(pose, v, slip_map.lead_s, grid, slip_map.state.visit.cell)
+    if not np.any(where.crossing):  # most steps: nothing to blend
+        return new, after, state, False
+    state = slipmap.settle(state, t_s, grid)  # the cell it leaves, read
     variance = slip_uncertainty(after) ** 2
-    fed = slipmap.feed_forward(state, new, variance, pose, v, omega, slip_map.lead_s,
-                               slip_map.t_s, slip_map.grid, slip_map.state.visit.cell, before_mu)
+    fed = slipmap.feed_forward(state, new, variance, where, t_s, grid, before_mu)
     return fed.slip_estimate, restarted(after, fed.slip_estimate, fed.variance, fed.fed), state, \
         fed.fed
 
@@ -293,12 +310,13 @@ def leader_step(
     if not adapts(mode):
         adapt = False
     seen = pose if measured_pose is None else measured_pose
-    before = evidence
+    travel = None if slip_map is None else period_travel_of(evidence, seen, dt_s, measured_dt_s,
+                                                            adapt, geometry)
     new, evidence = learn(mu, law.slip_rate, dt_s, gains.slip_bounds, adapt,
                           beyond_noise(error, evidence, identify), identify, evidence, seen,
-                          geometry, measured_dt_s)
-    new, evidence, state, fed = mapped(slip_map, mu, new, before, evidence, identify, pose, seen, v,
-                                       omega, dt_s, measured_dt_s, adapt, geometry)
+                          geometry, measured_dt_s, travel)
+    new, evidence, state, fed = mapped(slip_map, mu, new, evidence, identify, travel, pose, seen,
+                                       v, geometry)
     v_cmd, w_cmd = compensated_twist(law.v_desired, law.omega_desired, new, geometry)
     return ControllerStep(v_cmd, w_cmd, error, mu, new, law,
                           _held(evidence, identify, seen, v_cmd, w_cmd, geometry, new), state, fed)
@@ -322,13 +340,14 @@ def follower_step(
     if mode is FollowerMode.FIXED:
         adapt = False
     seen = pose if measured_pose is None else measured_pose
-    before = evidence
+    travel = None if slip_map is None else period_travel_of(evidence, seen, dt_s, measured_dt_s,
+                                                            adapt, geometry)
     new, evidence = learn(mu, law.slip_rate, dt_s, gains.slip_bounds, adapt,
                           _both(may_adapt_at(error, max_error_m),
                                 beyond_noise(error, evidence, identify)),
-                          identify, evidence, seen, geometry, measured_dt_s)
-    new, evidence, state, fed = mapped(slip_map, mu, new, before, evidence, identify, pose, seen, v,
-                                       omega, dt_s, measured_dt_s, adapt, geometry)
+                          identify, evidence, seen, geometry, measured_dt_s, travel)
+    new, evidence, state, fed = mapped(slip_map, mu, new, evidence, identify, travel, pose, seen,
+                                       v, geometry)
     v_cmd, w_cmd = compensated_twist(law.v_desired, law.omega_desired, new, geometry)
     return ControllerStep(v_cmd, w_cmd, error, mu, new, law,
                           _held(evidence, identify, seen, v_cmd, w_cmd, geometry, new), state, fed)

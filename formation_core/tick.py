@@ -738,6 +738,7 @@ def _publish_maps(lay: BatchLayout, state: BatchState, t_s: float, stepped: Any)
     assert state.published_s is not None
     for j in np.flatnonzero(stepped):
         if slipmap.publishes(state.published_s[j], t_s, grid):
+            _put_map(state, j, slipmap.settle(_map_state(state.maps, j), t_s, grid))
             for a, b in zip(state.published, state.maps.map, strict=True):
                 a[:, j] = b[:, j]
             state.published_s[j] = t_s

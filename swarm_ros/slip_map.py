@@ -213,6 +213,7 @@ class MapTopics:
             self.state = step.slip_map
         t_s = t_ns / convert.NS_PER_S
         if slipmap.publishes(self._last_s, t_s, self.grid):
+            self.state = slipmap.settle(self.state, t_s, self.grid)  # its visit's cell, read
             self._pub.publish(to_message(self.state.map, self.grid, t_ns))
             self._last_s = t_s
         self._counts.publish(t_ns, (self._refuse.count,))

@@ -54,7 +54,7 @@ def test_a_visit_is_unbiased_with_an_honest_variance_under_pose_noise() -> None:
         g = np.diff(seen)
         visit = slipmap.MapVisit(np.array(1), np.array([c.sum()] * 2), np.array([g.sum()] * 2),
                                  slipmap.at(slipmap.empty_map(GRID), np.array(1)),
-                                 np.full(2, -np.inf), np.ones(2))
+                                 np.full(2, -np.inf), np.ones(2), np.zeros(2))
         slip, var = slipmap.visit_slip(visit, np.full(2, sigma**2))
         z.append((slip[0] - mu) / np.sqrt(var[0]))
     z = np.array(z)
@@ -66,7 +66,7 @@ def test_a_visit_against_the_command_or_without_travel_says_nothing() -> None:
     e = slipmap.at(slipmap.empty_map(GRID), np.array(1))
     for c, g in ((0.0, 0.0), (0.1, -0.1)):
         visit = slipmap.MapVisit(np.array(1), np.array([c, c]), np.array([g, g]), e,
-                                 np.full(2, -np.inf), np.ones(2))
+                                 np.full(2, -np.inf), np.ones(2), np.zeros(2))
         _, var = slipmap.visit_slip(visit, np.full(2, 1e-6))
         assert np.all(np.isinf(var))
 
@@ -111,7 +111,7 @@ def _drive(state, cell_xy, mu_true, periods, t0, noise=0.0, rng=None):
         g = np.full(2, 0.01 / mu_true) + (0.0 if rng is None else rng.normal(0, noise, 2))
         state = slipmap.record(state, np.array([*cell_xy, 0.0]), True, np.full(2, 0.01), g,
                                np.full(2, max(noise, 1e-5) ** 2 / 2), t, GRID)
-    return state, t
+    return slipmap.settle(state, t, GRID), t  # as when the map is read
 
 
 def test_own_evidence_that_contradicts_a_cell_replaces_it_and_a_later_match_restores_trust() -> None:
@@ -143,9 +143,9 @@ def test_a_visit_fused_with_a_cell_that_agrees_tightens_it() -> None:
 def _crossing(known: dict[int, tuple[float, float, float]], mu: float, var: float = 1e-6):
     """The feed-forward of a robot at x = 0.999 driving +x at 1 m/s into cell (1.5, 0.5)."""
     state = slipmap.first_state(GRID, _map(known))
-    pose = np.array([0.999, 0.5, 0.0])
-    return slipmap.feed_forward(state, np.full(2, mu), np.full(2, var), pose, 1.0, 0.0, 0.01,
-                                1.0, GRID, GRID.cell_of(0.9, 0.5))
+    where = slipmap.crossing(np.array([0.999, 0.5, 0.0]), 1.0, 0.01, GRID, GRID.cell_of(0.9, 0.5))
+    assert where.crossing
+    return slipmap.feed_forward(state, np.full(2, mu), np.full(2, var), where, 1.0, GRID)
 
 
 def test_the_feed_forward_fires_at_a_real_step_it_agrees_with() -> None:
@@ -162,11 +162,10 @@ def test_the_feed_forward_fires_at_a_real_step_it_agrees_with() -> None:
     # the map knows nothing of here: its value there is taken where it differs from the estimate
     assert _crossing({there: (2.0, 1e-5, 0.5)}, 1.5).fed.all()
     assert not _crossing({there: (1.5, 1e-5, 0.5)}, 1.5).fed.any()
-    # no crossing ahead and none behind: nothing
-    state = slipmap.first_state(GRID, _map({here: (1.5, 1e-5, 0.5), there: (2.0, 1e-5, 0.5)}))
-    mid = slipmap.feed_forward(state, np.full(2, 1.5), np.full(2, 1e-6), np.array([0.5, 0.5, 0.0]),
-                               1.0, 0.0, 0.01, 1.0, GRID, here)
-    assert not mid.fed.any()
+    # no crossing ahead and none behind: none; one just behind: the cell it entered
+    assert not slipmap.crossing(np.array([0.5, 0.5, 0.0]), 1.0, 0.01, GRID, here).crossing
+    behind = slipmap.crossing(np.array([1.004, 0.5, 0.0]), 1.0, 0.01, GRID, here)
+    assert behind.crossing and (behind.src, behind.dst) == (here, there)
 
 
 def test_a_crossing_beside_a_known_one_is_taken_for_it() -> None:

@@ -23,7 +23,8 @@ def watched_inputs(topology: Topology, robots: set[str] | None = None) -> dict[s
     """Every input topic of the swarm (of ``robots`` when given), with the robots an intruder
     on it holds still: a plant's commands, a controller's odometry (the leader's: its pinned
     followers' observers too), an estimate (its follower and every observer that hears it), the
-    leader's reference, and ``/clock`` (everyone)."""
+    leader's reference, ``/clock`` (everyone), and a robot's slip map (the robots that merge it:
+    they ignore its maps meanwhile, and nobody holds still)."""
     out: dict[str, list[str]] = {}
     names = [r.name for r in topology.robots if robots is None or r.name in robots]
     leader = topology.leader.name
@@ -39,6 +40,9 @@ def watched_inputs(topology: Topology, robots: set[str] | None = None) -> dict[s
         if r.role is Role.FOLLOWER:
             out.setdefault(topics.qualified(r.name, topics.LEADER_ESTIMATE), []).extend(
                 [r.name, *topology.out_neighbours.get(r.name, ())])
+        if topology.slip_map is not None:  # a robot's map: who merges it (nobody holds still)
+            out.setdefault(topics.qualified(r.name, topics.SLIP_MAP), []).extend(
+                [r.name, *(i for j, i in topology.edges if j == r.name)])
     out[topics.CLOCK] = names
     return {t: tuple(dict.fromkeys(rs)) for t, rs in out.items()}
 
@@ -51,6 +55,9 @@ def what_it_does(topic: str, robots: tuple[str, ...]) -> str:
     if topic == topics.CLOCK:
         return "every robot refuses its ticks that go back"
     owner, hearers = robots[0], robots[1:]
+    if topic.endswith("/" + topics.SLIP_MAP):
+        return (f"{owner}'s slip maps ignored by {', '.join(hearers) or 'nobody'} until it is "
+                "gone (no robot holds still)")
     if not hearers:
         return f"holding {owner} still until it is gone"
     return (f"holding {owner} still, and out of the sums of {', '.join(hearers)}'s "

@@ -133,7 +133,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser("bench", help="print measured figures (observer study, batch core, "
                                           "lockstep speed, scale of the graph, recorder throughput)")
     benches = p.add_subparsers(dest="what", required=True,
-                               metavar="{observer,hops,batch,lockstep,scale,recorder,noise,fuzz,kill}")
+                               metavar="{observer,hops,batch,lockstep,scale,recorder,noise,slip-map,fuzz,kill}")
     json_help = "print the figures as JSON"
     q = benches.add_parser("observer", help="observer error against hops and rates (numpy)")
     q.add_argument("--hops", type=positive_int, default=5)
@@ -201,6 +201,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                                          "declared nowhere (lockstep, from bags)")
     bench_noise.add_arguments(q)
     q.set_defaults(func=bench_noise.run)
+    from bringup_scripts.bench import slip_map as bench_slip_map
+
+    q = benches.add_parser("slip-map", help="the shared slip map on patches.yaml: with and "
+                           "without, saved, and a map that lies (lockstep, from bags)")
+    bench_slip_map.add_arguments(q)
+    q.set_defaults(func=bench_slip_map.run)
     q = benches.add_parser("recorder", help="sustained messages/s the recorder takes with no drop")
     bench_recorder.add_arguments(q)
     q.add_argument("--json", action="store_true", help=json_help)

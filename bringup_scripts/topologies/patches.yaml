@@ -2,6 +2,8 @@
 # Outside them every wheel slips by 1.5 (the paper's value); the swarm's path runs along the
 # diagonal at about 0.32 m/s, so it is in "wet" (x in [4, 8]) from about t = 13 s to 26 s and on
 # "sand" (x in [12, 15]) from about 38 s to 47 s, where the two wheels slip differently.
+# Beyond the paper (issue 28): the robots share a slip map (1 m cells, docs/slip_map.md), so the
+# followers, who cross each patch after the leader, meet it prepared.
 name: patches
 description: Triangle swarm crossing two slip patches with unequal wheel slip (beyond the paper).
 duration_s: 60
@@ -26,3 +28,4 @@ edges:
   - f1 -> f2
   - f2 -> f3
   - f3 -> f1
+slip_map: {cell_m: 1.0}
