@@ -115,3 +115,61 @@ def children(pid: int) -> list[int]:
         if int(fields[1]) == pid:
             out.append(int(stat.parent.name))
     return out
+
+
+def write_map_bag(out: Path, source: Path | None = None, *, topology_copy: bool = True) -> Path:
+    """A synthetic bag with slip maps, without a graph: the messages of ``source`` (default the
+    golden triangle bag) and, every second, ``/leader/slip_map`` and ``/f1/slip_map`` knowing the
+    cells the leader has driven through (left side: 1.2 where x < 2 m, else 1.5; right side 1.5,
+    unknown where x >= 4 m; f1's map knows the left side only), serialized by rclpy as the
+    controllers publish them. ``topology_copy``: keep the bag's topology copy, with a
+    ``slip_map: {}`` section appended (as ``swarm run`` of such a topology does)."""
+    import numpy as np
+    from rclpy.serialization import serialize_message
+
+    from bringup_scripts.bags.reader import bag_topics, read_messages, read_raw
+    from bringup_scripts.bags.writer import BagWriter
+    from bringup_scripts.bringup.options import TOPOLOGY_COPY
+    from bringup_scripts.report import golden
+    from formation_core.slipmap import MapGrid, SlipMap
+    from swarm_ros import slip_map, topics
+
+    source = golden.GOLDEN_DIR / "triangle" if source is None else source
+    grid = MapGrid()
+    odom = [(m.log_time_ns, m.message.pose.pose.position.x, m.message.pose.pose.position.y)
+            for m in read_messages(source, ["/leader/odom"])]
+    maps: list[tuple[str, int, bytes]] = []
+    seen: set[int] = set()
+    for k, (t_ns, x, y) in enumerate(odom):
+        cell = int(grid.cell_of(x, y))
+        if cell >= 0:
+            seen.add(cell)
+        if k % 50 or not seen:  # 50 Hz odometry: one map a second
+            continue
+        slip = np.full((grid.cells, 2), 1.5)
+        variance = np.full_like(slip, np.inf)
+        stamp = np.full_like(slip, -np.inf)
+        cells = np.array(sorted(seen))
+        cx, _ = grid.centre(cells)
+        slip[cells, 0] = np.where(np.atleast_1d(cx) < 2.0, 1.2, 1.5)
+        variance[cells, 0] = 1e-4
+        variance[cells, 1] = np.where(np.atleast_1d(cx) < 4.0, 1e-4, np.inf)
+        stamp[cells] = t_ns * 1e-9
+        stamp[~np.isfinite(variance)] = -np.inf
+        for robot in ("leader", "f1"):
+            if robot == "f1":
+                variance[:, 1], stamp[:, 1] = np.inf, -np.inf
+            msg = slip_map.to_message(SlipMap(slip, variance.copy(), stamp), grid, t_ns)
+            maps.append((topics.qualified(robot, topics.SLIP_MAP), t_ns, serialize_message(msg)))
+    with BagWriter(out) as writer:
+        for topic, msgtype in bag_topics(source).items():
+            writer.add_topic(topic, msgtype)
+        for robot in ("leader", "f1"):
+            writer.add_topic(topics.qualified(robot, topics.SLIP_MAP), topics.SLIP_MAP_TYPE)
+        for m in read_raw(source):
+            writer.write(m.topic, m.log_time_ns, m.data)
+        for topic, t_ns, data in maps:
+            writer.write(topic, t_ns, data)
+    if topology_copy and (source / TOPOLOGY_COPY).is_file():
+        (out / TOPOLOGY_COPY).write_text((source / TOPOLOGY_COPY).read_text() + "slip_map: {}\n")
+    return out

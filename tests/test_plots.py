@@ -1,4 +1,6 @@
-"""Figures and summary of ``bringup_scripts.report.plots`` from real recorded bags (short lockstep runs)."""
+"""Figures and summary of ``bringup_scripts.report.plots`` from real recorded bags (short lockstep runs),
+and the slip map figure from a synthetic bag with maps (the golden triangle's messages and maps
+written beside them: tests/conftest.py ``write_map_bag``)."""
 from __future__ import annotations
 
 from collections.abc import Callable
@@ -8,10 +10,12 @@ import matplotlib.image as mpimg
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
-from conftest import swarm
+from conftest import swarm, write_map_bag
 from matplotlib.colors import same_color
 from matplotlib.figure import Figure
 
+from bringup_scripts.bringup import slip_maps
+from bringup_scripts.report import golden
 from bringup_scripts.report import metrics as report
 from bringup_scripts.report import plots  # selects the Agg backend
 from bringup_scripts.testing import next_domain
@@ -45,6 +49,12 @@ def triangle_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def leader_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Paper Part 1: the leader alone, 6 s."""
     return _record(tmp_path_factory, "leader.yaml", 6, "leader")
+
+
+@pytest.fixture(scope="module")
+def map_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The golden triangle's messages with the leader's and f1's slip maps (no graph run)."""
+    return write_map_bag(tmp_path_factory.mktemp("map_bag") / "map")
 
 
 @pytest.fixture(scope="module")
@@ -93,7 +103,8 @@ def test_each_robot_has_one_colour_in_every_figure(triangle_bag: Path) -> None:
     assert run.robots[0] == run.leader == "leader"
     assert run.followers == ["f1", "f2", "f3"]
     assert len({str(c) for c in run.colours.values()}) == len(run.robots)
-    makers = [fig_for for _, fig_for, _ in plots.FIGURES]
+    # the slip map figure needs maps (this bag has none): its colours are judged on a bag with them
+    makers = [fig_for for _, fig_for, _ in plots.FIGURES if fig_for is not plots.fig_slip_map]
     for make in makers:
         fig = make(run)
         assert fig is not None, make.__name__
@@ -174,3 +185,49 @@ def test_convex_hull_keeps_the_outline_only() -> None:
     hull = plots.convex_hull(square)
     assert {tuple(p) for p in hull} == {(0, 0), (1, 0), (1, 1), (0, 1)}
     assert len(plots.convex_hull(np.array([[0, 0], [2, 1]]))) == 2
+
+
+def test_the_slip_map_figure_is_written_for_a_bag_with_maps_and_not_without(
+        map_bag: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    written = plots.write_figures(map_bag, tmp_path / "map")
+    assert _names(written) == ALL_FIGURES | {"slip_map.png"}
+    _assert_valid_png(tmp_path / "map" / "slip_map.png")
+    assert "](slip_map.png): the run's merged slip map" in (tmp_path / "map" / plots.SUMMARY).read_text()
+    # the same run without its maps: every other figure, no slip map (and no error)
+    bare = golden.GOLDEN_DIR / "triangle"
+    assert not plots.has_slip_map(bare) and plots.has_slip_map(map_bag)
+    monkeypatch.setattr(Figure, "savefig", lambda self, path, **_: Path(path).write_bytes(PNG_MAGIC))
+    written = plots.write_figures(bare, tmp_path / "bare")
+    assert _names(written) == ALL_FIGURES
+    assert "slip_map" not in (tmp_path / "bare" / plots.SUMMARY).read_text()
+
+
+def test_the_slip_map_figure_colours_the_known_cells_of_the_merged_map_only(map_bag: Path) -> None:
+    run = plots.load_run(map_bag)
+    merged, grid, _ = slip_maps.merged_map(map_bag)
+    known = np.isfinite(merged.variance)
+    assert 0 < known[:, 1].sum() < known[:, 0].sum()  # the right side knows fewer cells
+    fig = plots.fig_slip_map(run)
+    assert fig is not None
+    try:
+        panels = [ax for ax in fig.axes if ax.get_images()]
+        assert len(panels) == 2 and len(fig.axes) == 3  # left, right and one colorbar
+        centres = np.column_stack(grid.centre(np.nonzero(known.any(axis=1))[0]))
+        for side, ax in enumerate(panels):
+            data = ax.get_images()[0].get_array()
+            assert data.shape == (grid.rows, grid.columns)
+            mask = np.ma.getmaskarray(data).ravel()
+            assert np.array_equal(mask, ~known[:, side])  # unknown cells blank, known ones coloured
+            assert np.array_equal(data.compressed(), merged.slip[known[:, side], side])
+            (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+            assert x0 < centres[:, 0].min() and centres[:, 0].max() < x1
+            assert y0 < centres[:, 1].min() and centres[:, 1].max() < y1
+            assert x1 - x0 < 0.5 * (grid.x_m[1] - grid.x_m[0])  # the known cells, not the grid
+            lines = {line.get_label(): line for line in ax.get_lines()}
+            assert set(lines) == set(run.robots)
+            for robot, line in lines.items():
+                assert same_color(line.get_color(), run.colours[robot]), robot
+                assert line.get_linewidth() <= 1.5
+        assert {round(float(v), 6) for v in panels[0].get_images()[0].get_array().compressed()} == {1.2, 1.5}
+    finally:
+        plt.close(fig)

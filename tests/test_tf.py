@@ -18,6 +18,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from conftest import write_map_bag
+
 from bringup_scripts.bags.reader import bag_topics, read_raw
 from bringup_scripts.bringup import topology_file
 from bringup_scripts.report import foxglove, golden
@@ -161,3 +163,27 @@ def test_report_writes_the_layout_of_a_bag(tmp_path: Path) -> None:
     robots = {k.split(":", 1)[1] for c in foxglove.layout_of_bag(bare)["configById"].values()
               for k in c.get("transforms", {})}
     assert robots >= {f"{r['name']}/base_link" for r in copy["robots"]}
+
+
+def test_the_layout_of_a_bag_with_slip_maps_shows_the_leader_s_map(tmp_path: Path) -> None:
+    """With maps (a topology copy with ``slip_map``, or only the topics), the leader's
+    ``/leader/slip_map`` in a Raw Messages panel and its cells' slips in a Plot; without, neither."""
+    with_copy = write_map_bag(tmp_path / "map")
+    bare = write_map_bag(tmp_path / "bare", topology_copy=False)
+    topology = topology_file.load(with_copy / "swarm_topology.yaml")
+    assert topology.slip_map is not None
+    for bag in (with_copy, bare):
+        layout = foxglove.layout_of_bag(bag)
+        configs = layout["configById"]
+        assert sorted(_panels(layout)) == sorted(configs)
+        raws = {c["topicPath"] for p, c in configs.items() if p.startswith("RawMessages!")}
+        assert "/leader/slip_map" in raws
+        plot = configs["Plot!slip_map"]
+        assert plot["xAxisVal"] == "index"
+        assert [p["value"] for p in plot["paths"]] == ["/leader/slip_map.cells[:].slip_left",
+                                                      "/leader/slip_map.cells[:].slip_right"]
+        plotted = {p["value"].split(".", 1)[0] for c in configs.values() for p in c.get("paths", [])}
+        assert plotted | raws <= foxglove.layout_topics(topology)
+        json.loads(foxglove.dump(layout))
+    assert foxglove.layout_of_bag(with_copy) == foxglove.layout(topology)
+    assert "slip_map" not in json.dumps(foxglove.layout_of_bag(GOLDEN_TRIANGLE))

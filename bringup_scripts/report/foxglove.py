@@ -9,8 +9,10 @@ Panels: a 3D view following the world frame, with every robot's ``<robot>/odom``
 ``<robot>/base_link`` frames from ``/tf`` (sim_robot publishes them; so would a real robot's
 driver and localization), its odometry, the leader's reference and, live, ``/swarm/markers``;
 plots of the formation errors, the slip estimates and the followers' estimates of the leader's x;
-the raw messages of one follower's estimate. Open it in Foxglove (Layouts, Import from file) with
-the bag or a live ``swarm run --foxglove``.
+the raw messages of one follower's estimate. With a slip map (a topology's ``slip_map`` section,
+or a bag's ``/<robot>/slip_map``), the leader's map: its raw messages and a plot of its known
+cells' slips (against the cell's place in the latest message). Open it in Foxglove (Layouts,
+Import from file) with the bag or a live ``swarm run --foxglove``.
 """
 from __future__ import annotations
 
@@ -36,8 +38,8 @@ class _Swarm:
     """What a layout needs: the robots in order, the leader, the followers, their odom topics."""
 
     def __init__(self, robots: list[str], leader: str | None, odom: dict[str, str],
-                 extent_m: float) -> None:
-        self.robots, self.leader = robots, leader
+                 extent_m: float, slip_map: bool = False) -> None:
+        self.robots, self.leader, self.slip_map = robots, leader, slip_map
         self.followers = [r for r in robots if r != leader]
         self.odom, self.extent_m = odom, extent_m
         self.color = {r: PALETTE[k % len(PALETTE)] for k, r in enumerate(robots)}
@@ -48,7 +50,7 @@ def _of_topology(topology: Topology) -> _Swarm:
     leader = next((r.name for r in ordered if r.role is Role.LEADER), None)
     extent = max((max(abs(r.initial_pose[0]), abs(r.initial_pose[1])) for r in ordered), default=1.0)
     return _Swarm([r.name for r in ordered], leader, {r.name: r.topic(topics.ODOM) for r in ordered},
-                  extent)
+                  extent, topology.slip_map is not None)
 
 
 def _path(value: str, label: str, color: str, dashed: bool = False) -> dict[str, Any]:
@@ -59,11 +61,19 @@ def _path(value: str, label: str, color: str, dashed: bool = False) -> dict[str,
     return path
 
 
-def _plot(title: str, unit: str, paths: list[dict[str, Any]]) -> dict[str, Any]:
+def _plot(title: str, unit: str, paths: list[dict[str, Any]], x_axis: str = "timestamp") -> dict[str, Any]:
+    """A Plot panel: against time, or (``x_axis="index"``) the array of the latest message
+    against its index."""
     return {"foxglovePanelTitle": title, "paths": paths, "showXAxisLabels": True,
             "showYAxisLabels": True, "showLegend": True, "legendDisplay": "left",
-            "showPlotValuesInLegend": True, "isSynced": True, "xAxisVal": "timestamp",
+            "showPlotValuesInLegend": True, "isSynced": True, "xAxisVal": x_axis,
             "sidebarDimension": 160, "yAxisLabel": unit}
+
+
+def _raw(title: str, topic: str) -> dict[str, Any]:
+    return {"foxglovePanelTitle": title, "topicPath": topic, "diffEnabled": False,
+            "diffMethod": "custom", "diffTopicPath": "", "showFullMessageForDiff": False,
+            "expansion": "all"}
 
 
 def _three_d(swarm: _Swarm, world: str) -> dict[str, Any]:
@@ -120,18 +130,26 @@ def _layout(swarm: _Swarm, world: str) -> dict[str, Any]:
                   swarm.color[swarm.leader]),
             *(_path(f"/{f}/{topics.LEADER_ESTIMATE}.x", f"{f}'s estimate", swarm.color[f], True)
               for f in swarm.followers)])
+    mapper = swarm.leader if swarm.leader is not None else swarm.robots[0]
+    slip_map = topics.qualified(mapper, topics.SLIP_MAP)
+    if swarm.slip_map:  # the latest map's known cells, in the order of their index
+        configs["Plot!slip_map"] = _plot(f"{mapper}'s slip map: mu of each known cell (x: its place)",
+                                         "mu", [
+            _path(f"{slip_map}.cells[:].slip_{side}", f"mu {side}", swarm.color[mapper], side == "right")
+            for side in ("left", "right")], x_axis="index")
     raw = (topics.qualified(swarm.followers[0], topics.LEADER_ESTIMATE) if swarm.followers
            else swarm.odom[swarm.robots[0]])
-    configs["RawMessages!raw"] = {"foxglovePanelTitle": "Raw messages", "topicPath": raw,
-                                  "diffEnabled": False, "diffMethod": "custom", "diffTopicPath": "",
-                                  "showFullMessageForDiff": False, "expansion": "all"}
+    configs["RawMessages!raw"] = _raw("Raw messages", raw)
+    if swarm.slip_map:
+        configs["RawMessages!slip_map"] = _raw(f"{mapper}'s slip map", slip_map)
     plots = [p for p in configs if p.startswith("Plot!")]
+    raws = [p for p in configs if p.startswith("RawMessages!")]
     return {
         "configById": configs, "globalVariables": {}, "userNodes": {}, "linkedGlobalVariables": [],
         "playbackConfig": {"speed": 1, "messageOrder": "receiveTime"},
         "layout": {"direction": "row", "first": "3D!swarm",
                    "second": {"direction": "column", "first": _column(plots),
-                              "second": "RawMessages!raw", "splitPercentage": 80},
+                              "second": _column(raws), "splitPercentage": 100 - 20 * len(raws)},
                    "splitPercentage": 55},
     }
 
@@ -149,7 +167,7 @@ def layout_topics(topology: Topology) -> set[str]:
 def layout_of_bag(bag_dir: Path | str, world: str = WORLD) -> dict[str, Any]:
     """The layout of a recorded run: of the topology copy ``swarm run`` keeps in the bag, else of
     the robots its topics show (``/<robot>/slip_estimate``; the leader is the one with a
-    reference or a tracking error)."""
+    reference or a tracking error; a slip map if a robot's ``slip_map`` is there)."""
     copy = Path(bag_dir) / TOPOLOGY_COPY
     if copy.is_file():
         return layout(topology_file.load(copy), world)
@@ -158,8 +176,9 @@ def layout_of_bag(bag_dir: Path | str, world: str = WORLD) -> dict[str, Any]:
     leader = next((r for r in robots if topics.qualified(r, topics.REFERENCE) in names
                    or topics.qualified(r, topics.TRACKING_ERROR) in names), None)
     ordered = sorted(robots, key=lambda r: (r != leader, r))
+    mapped = topics.SLIP_MAP_TYPE in names.values()
     return _layout(_Swarm(ordered, leader, {r: topics.qualified(r, topics.ODOM) for r in ordered},
-                          1.0), world)
+                          1.0, mapped), world)
 
 
 def write_layout(bag_dir: Path | str, out: Path | str) -> Path:

@@ -1,5 +1,5 @@
-"""Figures of a run computed from its bag alone (the paper's Figs. 4 and 6-9), for
-``swarm report BAG_DIR --plots OUT_DIR``.
+"""Figures of a run computed from its bag alone (the paper's Figs. 4 and 6-9, and a run's merged
+slip map when its robots kept one, issue 28), for ``swarm report BAG_DIR --plots OUT_DIR``.
 
 :func:`write_figures` writes one PNG per figure whose topics the bag has (a figure whose inputs
 are missing is skipped silently) and a ``summary.md`` with the metrics of
@@ -20,12 +20,13 @@ matplotlib.use("Agg")  # files only, never a window
 import matplotlib.pyplot as plt  # noqa: E402 - after the backend is chosen
 import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
-from matplotlib.colors import ListedColormap  # noqa: E402
+from matplotlib.colors import ListedColormap, Normalize  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
-from bringup_scripts.bags.reader import read_messages  # noqa: E402
+from bringup_scripts.bags.reader import bag_topics, read_messages  # noqa: E402
+from bringup_scripts.bringup import slip_maps  # noqa: E402
 from bringup_scripts.report import metrics as report  # noqa: E402
 from formation_core import metrics  # noqa: E402
 from swarm_ros import topics  # noqa: E402
@@ -38,6 +39,8 @@ LEADER_COLOUR = "black"
 REFERENCE_STYLE: dict[str, Any] = {"color": "0.45", "linestyle": "--", "linewidth": 1.6,
                                    "label": "reference $R_r$"}
 SNAPSHOTS = 4  # formation slots are drawn at this many instants
+SLIP_MAP_COLORMAP = "viridis"  # sequential: a slip mu is a magnitude, not a signed deviation
+SLIP_MAP_MARGIN_CELLS = 2  # the map's axes: its known cells and this many cells around them
 
 
 def _listed_colours(name: str) -> tuple[Any, ...]:
@@ -454,6 +457,67 @@ def fig_formation_errors(run: Run) -> Figure | None:
     return fig
 
 
+def has_slip_map(bag_dir: Path) -> bool:
+    """Whether the bag has a robot's slip map (``/<robot>/slip_map``, issue 28)."""
+    return topics.SLIP_MAP_TYPE in bag_topics(bag_dir).values()
+
+
+def _map_extent(grid: Any, known: np.ndarray) -> tuple[float, float, float, float]:
+    """(x0, x1, y0, y1) [m] of the cells ``known`` (a mask over the grid), widened by
+    SLIP_MAP_MARGIN_CELLS cells and kept inside the grid."""
+    ix, iy = np.nonzero(known)[0] % grid.columns, np.nonzero(known)[0] // grid.columns
+    pad, x_min, y_min, cell = SLIP_MAP_MARGIN_CELLS, grid.x_m[0], grid.y_m[0], grid.cell_m
+    return (max(grid.x_m[0], x_min + (ix.min() - pad) * cell),
+            min(grid.x_m[1], x_min + (ix.max() + 1 + pad) * cell),
+            max(grid.y_m[0], y_min + (iy.min() - pad) * cell),
+            min(grid.y_m[1], y_min + (iy.max() + 1 + pad) * cell))
+
+
+def fig_slip_map(run: Run) -> Figure | None:
+    """The run's merged slip map (:func:`bringup_scripts.bringup.slip_maps.merged_map`: every
+    robot's last map merged), one panel per wheel side: the known cells coloured by their slip
+    (unknown cells blank), every robot's path over it. None without a map in the bag or with a
+    map that knows no cell."""
+    if not has_slip_map(run.bag_dir):
+        return None
+    try:
+        merged, grid, t_s = slip_maps.merged_map(run.bag_dir)
+    except slip_maps.SlipMapError:  # maps on different grids: no figure, like missing topics
+        return None
+    known = np.isfinite(merged.variance)  # (cells, 2): per wheel side
+    if not known.any():
+        return None
+    x0, x1, y0, y1 = _map_extent(grid, known.any(axis=1))
+    values = merged.slip[known]
+    low, high = float(values.min()), float(values.max())
+    if high - low < 1e-3:  # one slip everywhere: a readable colour scale around it
+        low, high = low - 0.05, high + 0.05
+    norm = Normalize(low, high)
+    cmap = matplotlib.colormaps[SLIP_MAP_COLORMAP]
+    fig, axes = _figure(f"Merged slip map at t = {t_s:.1f} s ({int(known.any(axis=1).sum())} "
+                        f"cells of {grid.cell_m:g} m known) and the trajectories", 1, 2,
+                        size=(13.0, 6.5), sharex=True, sharey=True)
+    image = None
+    for side, (ax, name) in enumerate(zip(axes, ("left", "right"), strict=True)):
+        slips = np.ma.masked_where(~known[:, side], merged.slip[:, side])
+        image = ax.imshow(slips.reshape(grid.rows, grid.columns), origin="lower", cmap=cmap,
+                          norm=norm, extent=(*grid.x_m, *grid.y_m), interpolation="nearest",
+                          zorder=1)
+        for robot in run.robots:
+            odom = _known(run, robot, topics.ODOM)
+            _plot_robot(ax, run, robot, odom[:, 1], odom[:, 2], lw=1.3 if robot == run.leader else 1.0,
+                        zorder=3)
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+        ax.set_aspect("equal")
+        _style(ax, "y [m]" if side == 0 else "", xlabel="x [m]",
+               title=f"{name} wheel side $\\mu_{name[0].upper()}$ ({int(known[:, side].sum())} cells known)")
+    assert image is not None
+    fig.colorbar(image, ax=list(axes), label="slip ratio $\\mu$ [-] (blank: unknown)", shrink=0.85)
+    _legend(fig, axes)
+    return fig
+
+
 FIGURES: list[tuple[str, Callable[[Run], Figure | None], str]] = [
     ("trajectories.png", fig_trajectories,
      "x-y paths of every robot and of the reference (dashed); formation slots at a few instants"),
@@ -465,6 +529,8 @@ FIGURES: list[tuple[str, Callable[[Run], Figure | None], str]] = [
      "each follower's observer error on the leader's position, v and omega"),
     ("formation_errors.png", fig_formation_errors, "per-follower formation error |e_i| and the total E(t)"),
     ("control_inputs.png", fig_control_inputs, "commanded v and omega (cmd_vel) of every robot"),
+    ("slip_map.png", fig_slip_map,
+     "the run's merged slip map per wheel side (known cells; blank: unknown) under the trajectories"),
 ]
 
 
