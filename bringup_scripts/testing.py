@@ -322,6 +322,8 @@ METRICS: dict[str, str] = {
         "odometries) its observer refused as implausible",
     "refused_inputs[<robot>].gated_estimates": "neighbours' estimates its observer gated: too far "
         "from its own prediction",
+    "refused_inputs[<robot>].refused_maps": "neighbours' slip maps its controller refused "
+        "(malformed, absurd, on another grid: issue 28)",
     "leader": "the leader: the robot with a `/<robot>/reference` topic",
     "leader_rmse_m": "RMS of the leader's distance to its reference [m]",
     "leader_rmse_after_10s_m": "... after t = 10 s [m] (null for a shorter run)",
@@ -387,6 +389,9 @@ SERIES: dict[str, tuple[str, tuple[str, ...], str]] = {
     topics.REFUSED_ESTIMATES: (topics.VECTOR_TYPE, ("t", "refused", "gated", "z"),
                                "estimates the observer refused and gated so far, on the ticks "
                                "a count rose"),
+    topics.REFUSED_MAPS: (topics.VECTOR_TYPE, ("t", "refused", "y", "z"),
+                          "neighbours' slip maps the controller refused so far, on the steps "
+                          "it rose"),
     topics.LEADER_ESTIMATE: (topics.ESTIMATE_TYPE, _ODOMETRY + (
         "x_rate", "y_rate", "theta_rate", "v_rate", "omega_rate"),
         "the follower's estimate of the leader's state and its rates (valid estimates only)"),

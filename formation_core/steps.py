@@ -208,19 +208,21 @@ def mapped(slip_map: MapInputs | None, before_mu: Any, new: Any, after: SlipEvid
     estimate and the filter (:mod:`formation_core.slipmap`). Returns the estimate, the evidence,
     the map state and where it fed forward. Without a map or an identifier (the map is built
     from its evidence): as is."""
-    if slip_map is None or identify is None or after is None:
+    if slip_map is None or identify is None:
         return new, after, None if slip_map is None else slip_map.state, False
     grid, t_s = slip_map.grid, slip_map.t_s
-    if travel is None:
-        zeros = np.zeros(np.shape(after.inverse))
+    zeros = np.zeros(np.shape(slip_map.state.visit.commanded))
+    if travel is None:  # a first step (no evidence yet), or not a control period
         travel = (False, zeros, zeros)
     counted, commanded, measured = travel
-    state = slipmap.record(slip_map.state, seen, counted, commanded, measured,
-                           wheel_noise(after, identify, geometry.half_track_m), t_s, grid)
+    noise = zeros if after is None else wheel_noise(after, identify, geometry.half_track_m)
+    state = slipmap.record(slip_map.state, seen, counted, commanded, measured, noise, t_s, grid)
+    if after is None:
+        return new, after, state, False
     where = slipmap.crossing(pose, v, slip_map.lead_s, grid, slip_map.state.visit.cell)
     if not np.any(where.crossing):  # most steps: nothing to blend
         return new, after, state, False
-    state = slipmap.settle(state, t_s, grid)  # the cell it leaves, read
+    state = slipmap.settle(state, t_s, grid, where.crossing)  # the cell it leaves, read
     variance = slip_uncertainty(after) ** 2
     fed = slipmap.feed_forward(state, new, variance, where, t_s, grid, before_mu)
     return fed.slip_estimate, restarted(after, fed.slip_estimate, fed.variance, fed.fed), state, \

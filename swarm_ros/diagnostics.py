@@ -89,7 +89,8 @@ def robot_topics(recorded: Mapping[str, str]) -> dict[str, RobotTopics]:
         noise = topics.qualified(name, topics.POSE_NOISE)
         # published only once something is refused: watched whether or not recorded yet
         refused = (topics.qualified(name, topics.REFUSED_ODOMETRY),
-                   topics.qualified(name, topics.REFUSED_ESTIMATES))
+                   topics.qualified(name, topics.REFUSED_ESTIMATES),
+                   topics.qualified(name, topics.REFUSED_MAPS))
         out[name] = RobotTopics(odom, topics.qualified(name, topics.SLIP_ESTIMATE),
                                 estimate if estimate in recorded else None,
                                 uncertainty if uncertainty in recorded else None,
@@ -275,7 +276,8 @@ class SwarmHealth:
 
 def _count_refused(robot: _Robot, topic: str, data: bytes) -> None:
     """Take a robot's newest count of refused inputs (``refused_odometry``: odometries its
-    controller refused; ``refused_estimates``: samples its observer refused, and gated)."""
+    controller refused; ``refused_estimates``: samples its observer refused, and gated;
+    ``refused_maps``: neighbours' slip maps its controller refused)."""
     try:
         v = cdr.decode_vector3_stamped(data)
     except cdr.CdrError:
@@ -283,6 +285,8 @@ def _count_refused(robot: _Robot, topic: str, data: bytes) -> None:
     counts = robot.refused if robot.refused is not None else {}
     if topic.endswith("/" + topics.REFUSED_ODOMETRY):
         counts["refused_odometry"] = max(counts.get("refused_odometry", 0), int(v.x))
+    elif topic.endswith("/" + topics.REFUSED_MAPS):
+        counts["refused_maps"] = max(counts.get("refused_maps", 0), int(v.x))
     else:
         counts["refused_estimates"] = max(counts.get("refused_estimates", 0), int(v.x))
         counts["gated_estimates"] = max(counts.get("gated_estimates", 0), int(v.y))

@@ -183,12 +183,13 @@ def _keys(value: object, robots: set[str], followers: set[str], prefix: str = ""
 
 
 # topics of SERIES that the golden runs have no robot for: a sim with noisy sensing, a safety filter
-NOT_IN_GOLDEN = {"odom_measured", "safety", "refused_odometry", "refused_estimates"}
+NOT_IN_GOLDEN = {"odom_measured", "safety", "refused_odometry", "refused_estimates", "refused_maps"}
 # metrics of runs that refused an input (issue 26): a golden run refuses nothing
-# (tests/test_resilience_graph.py computes them)
+# (tests/test_resilience_graph.py and tests/test_slip_map_graph.py compute them)
 NOT_IN_GOLDEN_METRICS = {"refused_inputs[<robot>].refused_odometry",
                          "refused_inputs[<robot>].refused_estimates",
-                         "refused_inputs[<robot>].gated_estimates"}
+                         "refused_inputs[<robot>].gated_estimates",
+                         "refused_inputs[<robot>].refused_maps"}
 
 
 def test_every_metric_key_and_series_column_is_documented() -> None:

@@ -417,7 +417,8 @@ def _identifier(series: dict[str, np.ndarray], robots: list[str]
 def refused_inputs(series: dict[str, np.ndarray], robots: list[str]) -> dict[str, dict[str, int]]:
     """Per robot, the inputs refused as implausible over the run (issue 26): odometries its
     controller refused, neighbours' estimates its observer refused or gated (the last counts of
-    ``refused_odometry`` and ``refused_estimates``); robots with none are left out."""
+    ``refused_odometry`` and ``refused_estimates``), neighbours' slip maps its controller refused
+    (``refused_maps``); robots with none are left out."""
     out: dict[str, dict[str, int]] = {}
     for robot in robots:
         counts = {}
@@ -428,6 +429,9 @@ def refused_inputs(series: dict[str, np.ndarray], robots: list[str]) -> dict[str
         if est is not None and len(est):
             counts["refused_estimates"] = int(est[:, 1].max())
             counts["gated_estimates"] = int(est[:, 2].max())
+        maps = series.get(topics.qualified(robot, topics.REFUSED_MAPS))
+        if maps is not None and len(maps):
+            counts["refused_maps"] = int(maps[:, 1].max())
         if any(counts.values()):
             out[robot] = counts
     return out
