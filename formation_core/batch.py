@@ -280,8 +280,7 @@ class BatchStepper:
         every follower has commanded, the leader's last odometry is known, and so is every
         follower's first offset in the report."""
         state, score = self.state, self.metrics
-        return (k > 0 and state.maps is None  # maps merge and publish at some ticks only
-                and bool(state.started.all()) and bool(state.stepped.all())
+        return (k > 0 and bool(state.started.all()) and bool(state.stepped.all())
                 and state.leader_odom is not None and state.leader_twist is not None
                 and bool(score.has_offset.all()) and not score.pending)
 

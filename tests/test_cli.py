@@ -62,8 +62,8 @@ LEAVES = list(_leaves(cli.build_parser()))
 def test_every_command_is_walked() -> None:
     names = {" ".join(path) for path, _ in LEAVES}
     assert {"run", "check", "driver-check", "bench scale", "bench lockstep", "bench hops",
-            "bench noise", "bench fuzz", "bench kill", "replay", "tables"} <= names
-    assert len(names) == 21
+            "bench noise", "bench slip-map", "bench fuzz", "bench kill", "replay", "tables"} <= names
+    assert len(names) == 22
 
 
 @pytest.mark.parametrize("path,parser", LEAVES, ids=[" ".join(p) for p, _ in LEAVES])

@@ -96,7 +96,9 @@ def links_study(out: Path, duration: float, jobs: int, domain: int, seed: int = 
 
 def resettling(bag: SwarmBag, robot: str) -> list[tuple[float, float | None]]:
     """For each change of the robot's true slip: (time of the change, seconds until both wheel
-    estimates stay within SETTLE_BAND of the new truth until the next change; None: never)."""
+    estimates stay within SETTLE_BAND of the new truth until the next change; None: never). The
+    estimate of the last step before a change may be the next truth's already (a slip map's
+    feed-forward blends it in half a control period ahead of the crossing)."""
     series = bag.series
     true = series[topics.qualified(robot, topics.SLIP_TRUE)]
     est = series[topics.qualified(robot, topics.SLIP_ESTIMATE)]
@@ -110,6 +112,9 @@ def resettling(bag: SwarmBag, robot: str) -> list[tuple[float, float | None]]:
         window = (est[:, 0] >= t0) & (est[:, 0] < t1)
         times, values = est[window, 0], est[window, 1:3]
         inside = np.all(np.abs(values - mu) <= SETTLE_BAND * mu, axis=1)
+        if b < len(true) and len(inside):  # a slip map's feed-forward meets the next change
+            nxt = true[b, 1:3]                # a tick early (half a period ahead): not unsettled
+            inside[-1] |= bool(np.all(np.abs(values[-1] - nxt) <= SETTLE_BAND * nxt))
         outside = np.flatnonzero(~inside)
         if len(times) == 0 or (len(outside) and outside[-1] == len(times) - 1):
             out.append((float(t0), None))
