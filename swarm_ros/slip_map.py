@@ -23,11 +23,13 @@ from __future__ import annotations
 import heapq
 import json
 import math
+import struct
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from rclpy.qos import QoSProfile
 from swarm_interfaces.msg import SlipMap as SlipMapMsg
 from swarm_interfaces.msg import SlipMapCell
@@ -36,6 +38,7 @@ from formation_core import slipmap
 from formation_core.slipmap import Cells, MapGrid, MapState, SlipMap
 from formation_core.steps import ControllerStep, MapInputs
 from swarm_ros import convert, intruders, params, refusals, topics
+from swarm_ros.cdr import _HEADER, _TIME, CdrError, _align8, _fallback, _head, _plain, _string
 from swarm_ros.runtime import Throttle
 
 FORMAT = "swarm slip map 1"
@@ -47,7 +50,8 @@ class MapFileError(ValueError):
 
 
 def to_message(m: SlipMap, grid: MapGrid, t_ns: int, frame: str = FRAME) -> SlipMapMsg:
-    """The map of one robot (C, 2) as a message stamped ``t_ns``."""
+    """The map of one robot (C, 2) as a message stamped ``t_ns`` (the nodes write the same as
+    raw CDR: :func:`encode`)."""
     cells = slipmap.cells_of(m)
     msg = SlipMapMsg()
     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(t_ns), convert.NS_PER_S)
@@ -63,6 +67,78 @@ def to_message(m: SlipMap, grid: MapGrid, t_ns: int, frame: str = FRAME) -> Slip
                                                cells.slip, cells.variance, cells.stamp,
                                                strict=True)]
     return msg
+
+
+# -- raw CDR: a map is built and read as arrays, not as a message object per cell ----------------
+# swarm_interfaces/SlipMap: Header, 3 float64, 2 uint32, then the cells: a uint32 count and, per
+# cell, uint32 index and 8 float64 (the first float64 8-aligned from the payload's start: every
+# cell is 72 bytes but the first, which is 68 where its index falls on 4 mod 8)
+_CELL = np.dtype([("index", "<u4"), ("pad", "<u4"), ("x", "<f8"), ("y", "<f8"),
+                  ("slip_left", "<f8"), ("slip_right", "<f8"), ("variance_left", "<f8"),
+                  ("variance_right", "<f8"), ("measured_left_s", "<f8"),
+                  ("measured_right_s", "<f8")])
+_GRID = struct.Struct("<3d2II")  # cell_m, x_min, y_min, columns, rows, the cells' count
+
+
+class MapData(NamedTuple):
+    """A decoded SlipMap: its stamp [ns], frame, grid and cells."""
+
+    stamp_ns: int
+    frame_id: str
+    cell_m: float
+    x_min: float
+    y_min: float
+    columns: int
+    rows: int
+    cells: Cells
+
+
+def encode(m: SlipMap, grid: MapGrid, t_ns: int, frame: str = FRAME) -> bytes:
+    """``serialize_message(to_message(m, grid, t_ns, frame))``, from the arrays."""
+    cells = slipmap.cells_of(m)
+    x, y = grid.centre(cells.index)
+    rows = np.zeros(len(cells.index), dtype=_CELL)
+    rows["index"], rows["x"], rows["y"] = cells.index, x, y
+    for k, side in enumerate(("left", "right")):
+        rows[f"slip_{side}"] = cells.slip[:, k]
+        rows[f"variance_{side}"] = cells.variance[:, k]
+        rows[f"measured_{side}_s"] = cells.stamp[:, k]
+    sec, nanosec = divmod(int(t_ns), convert.NS_PER_S)
+    head = _HEADER + _TIME.pack(sec, nanosec)
+    frame_bytes, end = _string(frame, len(head))
+    pad = bytes(_align8(end) - end)
+    body = _GRID.pack(grid.cell_m, grid.x_m[0], grid.y_m[0], grid.columns, grid.rows,
+                      len(rows))
+    raw = rows.tobytes()
+    if len(rows) and (_align8(end) + len(body) - 4) % 8 == 4:  # the first index on 4 mod 8
+        raw = raw[:4] + raw[8:]
+    return head + frame_bytes + pad + body + raw
+
+
+def decode(data: bytes) -> MapData:
+    """What :func:`encode` (or rclpy) wrote; CdrError if it is not a SlipMap."""
+    if not _plain(data):
+        msg = _fallback(data, "swarm_interfaces/msg/SlipMap")
+        return MapData(convert.stamp_ns(msg.header.stamp), msg.header.frame_id, msg.cell_m,
+                       msg.x_min, msg.y_min, msg.columns, msg.rows, cells_of_message(msg))
+    try:
+        sec, nanosec, frame, end = _head(data)
+        start = _align8(end)
+        cell_m, x_min, y_min, columns, rows, count = _GRID.unpack_from(data, start)
+    except struct.error:
+        raise CdrError(f"truncated slip map ({len(data)} bytes)") from None
+    first = start + _GRID.size
+    raw = bytes(data[first:])
+    if count and (first - 4) % 8 == 4:
+        raw = raw[:4] + bytes(4) + raw[4:]
+    if len(raw) != count * _CELL.itemsize:
+        raise CdrError(f"slip map of {count} cells in {len(data)} bytes")
+    cells = np.frombuffer(raw, dtype=_CELL)
+    pair = (lambda a, b: np.stack([cells[a], cells[b]], axis=-1).astype(float))
+    return MapData(sec * convert.NS_PER_S + nanosec, frame, cell_m, x_min, y_min, columns, rows,
+                   Cells(cells["index"].astype(np.int64), pair("slip_left", "slip_right"),
+                         pair("variance_left", "variance_right"),
+                         pair("measured_left_s", "measured_right_s")))
 
 
 def grid_problem(msg: Any, grid: MapGrid) -> str | None:
@@ -170,7 +246,7 @@ class MapTopics:
         self.merged = 0
         for j in self.neighbours:
             node.create_subscription(SlipMapMsg, topics.qualified(j, topics.SLIP_MAP),
-                                     partial(self._on_map, j), qos)
+                                     partial(self._on_map, j), qos, raw=True)
         self._guard = intruders.Guard(node, [topics.qualified(j, topics.SLIP_MAP)
                                              for j in self.neighbours],
                                       "its maps ignored until it is gone", "maps taken again")
@@ -179,22 +255,27 @@ class MapTopics:
     def refused(self) -> int:
         return self._refuse.count
 
-    def _on_map(self, name: str, msg: Any) -> None:
+    def _on_map(self, name: str, data: bytes) -> None:
         topic = topics.qualified(name, topics.SLIP_MAP)
         if self._guard.intruded(topic):
             return
+        try:
+            msg = decode(data)
+        except CdrError as error:
+            self._refuse(f"refusing a malformed slip map from {name}: {error}")
+            return
         now_ns = self._node.get_clock().now().nanoseconds
-        problem = convert.stamp_problem(msg.header.stamp, now_ns) or grid_problem(msg, self.grid)
-        stamp_s = convert.stamp_ns(msg.header.stamp) / convert.NS_PER_S
-        if problem is None:
-            cells = cells_of_message(msg)
-            problem = slipmap.cells_problem(cells, self.grid, self._bounds, stamp_s)
+        sec, nanosec = divmod(msg.stamp_ns, convert.NS_PER_S)
+        stamp_s = msg.stamp_ns / convert.NS_PER_S
+        problem = (convert.stamp_problem(Time(sec=sec, nanosec=nanosec), now_ns)
+                   or grid_problem(msg, self.grid)
+                   or slipmap.cells_problem(msg.cells, self.grid, self._bounds, stamp_s))
         if problem is not None:
             self._refuse(f"refusing {name}'s slip map stamped {stamp_s:.3f} s: {problem}")
             return
         due = stamp_s + self.grid.latency_s
         heapq.heappush(self._pending, (due, self._order[name], self._seq,
-                                       slipmap.map_of(cells, self.grid)))
+                                       slipmap.map_of(msg.cells, self.grid)))
         self._seq += 1
 
     def inputs(self, t_s: float, lead_s: float) -> MapInputs:
@@ -214,7 +295,7 @@ class MapTopics:
         t_s = t_ns / convert.NS_PER_S
         if slipmap.publishes(self._last_s, t_s, self.grid):
             self.state = slipmap.settle(self.state, t_s, self.grid)  # its visit's cell, read
-            self._pub.publish(to_message(self.state.map, self.grid, t_ns))
+            self._pub.publish(encode(self.state.map, self.grid, t_ns))
             self._last_s = t_s
         self._counts.publish(t_ns, (self._refuse.count,))
 

@@ -488,3 +488,46 @@ def test_mutated_buffers_decode_as_rclpy_or_raise(data: st.DataObject) -> None:
     except cdr.CdrError:
         return
     assert same(got, as_typed(decode, bytes(buf)))
+
+
+@pytest.mark.parametrize("frame", ["", "w", "ab", "abc", "world", "a_long_world_frame"])
+@pytest.mark.parametrize("cells", [0, 1, 2, 5])
+def test_a_slip_map_is_rclpy_s_bytes_both_ways(frame: str, cells: int) -> None:
+    """swarm_ros.slip_map.encode / decode: the map's raw CDR, from and to arrays (its cells are
+    not message objects), against rclpy's serialization (its padding bytes aside: rclpy leaves
+    them as they were in its buffer) and the bag reader's."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from swarm_interfaces.msg import SlipMap
+
+    from bringup_scripts.bags.files import typestore
+    from formation_core import slipmap
+    from swarm_ros.slip_map import cells_of_message, decode, encode, to_message
+
+    grid = slipmap.MapGrid()
+    rng = np.random.default_rng(cells)
+    m = slipmap.empty_map(grid)
+    index = rng.choice(grid.cells, cells, replace=False)
+    m.slip[index], m.variance[index] = rng.uniform(1, 2, (cells, 2)), rng.uniform(0, 1e-3, (cells, 2))
+    m.stamp[index] = rng.uniform(-5, 9, (cells, 2))
+    if cells:
+        m.slip[index[0], 1], m.variance[index[0], 1], m.stamp[index[0], 1] = 1.0, np.inf, -np.inf
+    ours, msg = encode(m, grid, 1_234_567_890, frame), to_message(m, grid, 1_234_567_890, frame)
+    assert deserialize_message(ours, SlipMap) == msg
+    theirs = decode(serialize_message(msg))
+    assert (theirs.stamp_ns, theirs.frame_id, theirs.columns) == (1_234_567_890, frame, grid.columns)
+    for a, b in zip(theirs.cells, cells_of_message(msg), strict=True):
+        np.testing.assert_array_equal(a, b)
+    typestore().deserialize_cdr(ours, "swarm_interfaces/msg/SlipMap")  # the bag reader's too
+
+
+def test_a_truncated_slip_map_is_a_cdr_error() -> None:
+    from formation_core import slipmap
+    from swarm_ros.cdr import CdrError
+    from swarm_ros.slip_map import decode, encode
+
+    m = slipmap.empty_map(slipmap.MapGrid())
+    m.slip[7], m.variance[7], m.stamp[7] = 1.5, 1e-4, 1.0
+    data = encode(m, slipmap.MapGrid(), 2_000_000_000)
+    for cut in (len(data) - 1, len(data) - 40, 30):
+        with pytest.raises(CdrError):
+            decode(data[:cut])
