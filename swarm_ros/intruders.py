@@ -25,6 +25,7 @@ from typing import Any, NamedTuple
 
 POLL_PERIOD_S = 0.5  # how often the graph is asked (a steady clock: an intruded /clock too)
 UNKNOWN = "_NODE_NAME_UNKNOWN_"  # rmw's name for a writer whose node is not discovered yet
+UNNAMED_POLLS = 3  # polls a writer of no known node is waited for before it is said unnamed
 
 
 class Writer(NamedTuple):
@@ -62,7 +63,7 @@ class PublisherWatch:
     def __init__(self, watched: Iterable[str]) -> None:
         self._owner: dict[str, Writer | None] = {t: None for t in watched}
         self.intruded: dict[str, tuple[str, ...]] = {}  # topic -> intruding nodes, while so
-        self._waited: set[str] = set()  # GIDs of writers once not named by the graph yet
+        self._waited: dict[str, int] = {}  # GIDs of writers not named by the graph yet: polls
 
     @property
     def topics(self) -> list[str]:
@@ -79,9 +80,13 @@ class PublisherWatch:
         # seen alone there is no owner to tell an intruder from (module doc)
         others = [w for w in now if w.gid != owner.gid and w.node != owner.node
                   ] if owner is not None and len(now) > 1 else []
-        # a writer whose node the graph does not know yet is named a poll later (once)
-        unnamed = {w.gid for w in others if UNKNOWN in w.node and w.gid not in self._waited}
-        self._waited |= unnamed
+        # a writer whose node the graph does not know yet is waited for (UNNAMED_POLLS polls at
+        # most: under load the graph names a new node a second or more later) before it is
+        # said under the name it has
+        unnamed = {w.gid for w in others
+                   if UNKNOWN in w.node and self._waited.get(w.gid, 0) < UNNAMED_POLLS}
+        for gid in unnamed:
+            self._waited[gid] = self._waited.get(gid, 0) + 1
         strangers = tuple(sorted({w.node for w in others if w.gid not in unnamed}))
         before = self.intruded.get(topic, ())
         if strangers == before:

@@ -20,7 +20,7 @@ from bringup_scripts.bringup.intruders import INTRUDER_STATUS, watched_inputs, w
 from bringup_scripts.report.metrics import degradations
 from bringup_scripts.testing import SwarmBag
 from swarm_ros import dds
-from swarm_ros.intruders import PublisherWatch, Writer
+from swarm_ros.intruders import UNNAMED_POLLS, PublisherWatch, Writer
 
 INTRUDER = REPO / "tests" / "tools" / "intruder.py"
 
@@ -72,9 +72,11 @@ def test_the_writer_seen_alone_owns_a_topic_and_any_other_is_an_intruder() -> No
     assert change is not None and change.intruders == ("/intruder",)
     assert "node /intruder" in change.describe() and watch.intruded
     assert watch.update("/f2/cmd_vel", [evil, own]) is None  # the order of the graph's answer
-    # a writer the graph cannot name yet is named a poll later
+    # a writer the graph cannot name yet is waited for (its name comes a few polls later
+    # under load), then said as it is
     unnamed = Writer("_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_", "dd")
-    assert watch.update("/f2/cmd_vel", [own, evil, unnamed]) is None
+    for _ in range(UNNAMED_POLLS):
+        assert watch.update("/f2/cmd_vel", [own, evil, unnamed]) is None
     later = watch.update("/f2/cmd_vel", [own, evil, unnamed])
     assert later is not None and len(later.intruders) == 2
     gone = watch.update("/f2/cmd_vel", [own])

@@ -6,7 +6,6 @@ ModelError; the batch runs varying slip run by run (per-run slip for it is refus
 """
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -15,12 +14,12 @@ import yaml
 
 from bringup_scripts.bringup import topology_file
 from bringup_scripts.report import tables
-from formation_core.batch import runs_of, simulate_batch
 from formation_core.kinematics import ConstantSlip
 from formation_core.scenario import ModelError
 from formation_core.slip import VaryingSlip
 from formation_core.swarm_model import simulate_swarm
 from swarm_ros.params import swarm_config
+from tests.tools.batch_runs import shifted_runs
 
 
 def _config(source: str | Path):  # noqa: ANN202 - a SwarmConfig
@@ -79,13 +78,5 @@ def test_what_the_model_lacks_is_refused_in_one_line(tmp_path: Path, change: dic
 def test_the_batch_runs_varying_slip_run_by_run() -> None:
     """Every run of a batch drives through the same patches from its own start: each run is its
     own model run (the field is sampled at each run's own position)."""
-    config = _config("patches.yaml")
-    shifted = runs_of(config).initial_pose + np.array([[[0.0, 0.0, 0.0]], [[2.0, 0.5, 0.1]]])
-    batch = simulate_batch(runs_of(config, 2, initial_pose=shifted), 6.0, record=True)
-    for b in range(2):
-        robots = tuple(dataclasses.replace(r, initial_pose=tuple(shifted[b, k]))
-                       for k, r in enumerate(config.robots))
-        model = simulate_swarm(dataclasses.replace(config, robots=robots), 6.0)
-        np.testing.assert_array_equal(batch.recorded["pose"][b], model.pose)
-        np.testing.assert_array_equal(batch.recorded["slip_estimate"][b], model.slip_estimate)
+    batch = shifted_runs(_config("patches.yaml"), (2.0, 0.5, 0.1), 6.0)
     assert not np.array_equal(batch.recorded["slip_estimate"][0], batch.recorded["slip_estimate"][1])

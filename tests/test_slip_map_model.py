@@ -12,11 +12,11 @@ import pytest
 
 from bringup_scripts.bringup import topology_file
 from formation_core import slipmap
-from formation_core.batch import BatchStepper, runs_of, simulate_batch
+from formation_core.batch import BatchStepper, runs_of
 from formation_core.scenario import SwarmConfig
 from formation_core.slipmap import SlipMap
-from formation_core.swarm_model import simulate_swarm
 from swarm_ros import params
+from tests.tools.batch_runs import shifted_runs
 
 pytestmark = pytest.mark.xdist_group("slip_map_model")  # one worker computes the runs once
 DURATION_S = 60.0
@@ -103,15 +103,8 @@ def test_the_batch_keeps_a_map_per_run() -> None:
     elsewhere: each run of the batch is its own model run, maps included (one step, written
     once), and the map acts in both."""
     config = _config()
-    shifted = runs_of(config).initial_pose + np.array([[[0.0, 0.0, 0.0]], [[0.3, -0.2, 0.1]]])
-    batch = simulate_batch(runs_of(config, 2, initial_pose=shifted), 16.0, record=True)
-    for b in range(2):
-        robots = tuple(dataclasses.replace(r, initial_pose=tuple(shifted[b, k]))
-                       for k, r in enumerate(config.robots))
-        model = simulate_swarm(dataclasses.replace(config, robots=robots), 16.0)
-        np.testing.assert_array_equal(batch.recorded["pose"][b], model.pose)
-        np.testing.assert_array_equal(batch.recorded["slip_estimate"][b], model.slip_estimate)
-    alone = simulate_batch(runs_of(dataclasses.replace(config, slip_map=None), 2,
-                                   initial_pose=shifted), 16.0, record=True)
-    # the second run's followers met the patch with the map's slip: the map acted there
-    assert not np.array_equal(alone.recorded["slip_estimate"][1], batch.recorded["slip_estimate"][1])
+    batch = shifted_runs(config, (0.3, -0.2, 0.1), 16.0)
+    alone = shifted_runs(dataclasses.replace(config, slip_map=None), (0.3, -0.2, 0.1), 16.0)
+    for b in range(2):  # each run's followers met the wet patch with the map's slip
+        assert not np.array_equal(alone.recorded["slip_estimate"][b],
+                                  batch.recorded["slip_estimate"][b])
