@@ -259,7 +259,8 @@ def visit_slip(visit: MapVisit, wheel_variance: Any) -> tuple[Any, Any]:
 
 
 def record(state: MapState, pose: ArrayLike, counted: Any, commanded: Any, measured: Any,
-           wheel_variance: Any, t_s: float, grid: MapGrid) -> MapState:
+           wheel_variance: Any, t_s: float, grid: MapGrid,
+           bounds: tuple[float, float] | None = None) -> MapState:
     """The state after a period that ended at ``pose`` (the module doc, "What a robot writes"):
     ``counted`` (...,) whether the period counts (the identifier learnt from it), ``commanded``
     and ``measured`` (..., 2) its travel (:func:`formation_core.adaptation.period_travel`),
@@ -277,7 +278,7 @@ def record(state: MapState, pose: ArrayLike, counted: Any, commanded: Any, measu
     if going_on.all():
         return MapState(state.map, v._replace(commanded=v.commanded + commanded,
                                                measured=v.measured + measured, noise=noise))
-    ended = settle(state, t_s, grid, ~going_on)
+    ended = settle(state, t_s, grid, ~going_on, bounds)
     on = going_on[..., None]
     now = at(ended.map, cell)
     prior = SlipMap(*(np.where(on, p, n) for p, n in zip(ended.visit.prior, now, strict=True)))
@@ -286,13 +287,16 @@ def record(state: MapState, pose: ArrayLike, counted: Any, commanded: Any, measu
         measured=np.where(on, v.measured + measured, 0.0), prior=prior, noise=noise))
 
 
-def settle(state: MapState, t_s: float, grid: MapGrid, where: Any = True) -> MapState:
+def settle(state: MapState, t_s: float, grid: MapGrid, where: Any = True,
+           bounds: tuple[float, float] | None = None) -> MapState:
     """The state with its visit's evidence written into the visit's cell at ``t_s`` (where
     ``where`` (...,) holds): the visit's slip fused with the cell's prior (inverse-variance), or
     alone where there was none or where it contradicts it (the robot's own evidence wins, and it
     doubts the contradicted slip's older knowledge); a visit that matches old knowledge of a
     doubted slip ends the doubt. Written only from :data:`WRITE_RELATIVE_STD` on; writing again
-    later recomputes the same fusion with more evidence (nothing is counted twice)."""
+    later recomputes the same fusion with more evidence (nothing is counted twice). With
+    ``bounds`` (the robot's slip bounds), a value outside them is not written (a visit of a
+    stuck or lifted wheel: a neighbour would refuse the whole map for it)."""
     v = state.visit
     mask = (np.asarray(where) & (np.asarray(v.cell) >= 0))[..., None]
     slip, var = visit_slip(v, v.noise)
@@ -308,6 +312,8 @@ def settle(state: MapState, t_s: float, grid: MapGrid, where: Any = True) -> Map
     value = SlipMap(np.where(alone, slip, fused_slip), np.where(alone, var, fused_var),
                     np.zeros_like(slip) + t_s)
     writes = mask & (var < (WRITE_RELATIVE_STD * slip) ** 2)
+    if bounds is not None:
+        writes = writes & (value.slip >= bounds[0]) & (value.slip <= bounds[1])
     distrust = np.where(contradicts, t_s, np.where(confirms, -np.inf, v.distrust_s))
     doubted = np.where(contradicts, prior.slip, v.doubted)
     # a judged visit's prior is gone: it is the cell's own from now on (judged once)

@@ -177,12 +177,14 @@ def learn(slip_estimate: ArrayLike, slip_rate: ArrayLike, dt_s: float,
 @dataclass(frozen=True)
 class MapInputs:
     """What a step needs for the slip map (issue 28): the robot's map state, its grid, the time
-    of the odometry [s] and how far ahead the feed-forward looks (half the control period)."""
+    of the odometry [s], how far ahead the feed-forward looks (half the control period) and the
+    robot's slip bounds."""
 
     state: MapState
     grid: MapGrid
     t_s: float
     lead_s: Any
+    bounds: tuple[float, float] | None = None  # the robot's slip bounds (what is written, fed)
 
 
 def period_travel_of(evidence: SlipEvidence | None, seen: ArrayLike, dt_s: float,
@@ -216,17 +218,19 @@ def mapped(slip_map: MapInputs | None, before_mu: Any, new: Any, after: SlipEvid
         travel = (False, zeros, zeros)
     counted, commanded, measured = travel
     noise = zeros if after is None else wheel_noise(after, identify, geometry.half_track_m)
-    state = slipmap.record(slip_map.state, seen, counted, commanded, measured, noise, t_s, grid)
+    bounds = slip_map.bounds
+    state = slipmap.record(slip_map.state, seen, counted, commanded, measured, noise, t_s, grid,
+                           bounds)
     if after is None:
         return new, after, state, False
     where = slipmap.crossing(pose, v, slip_map.lead_s, grid, slip_map.state.visit.cell)
     if not np.any(where.crossing):  # most steps: nothing to blend
         return new, after, state, False
-    state = slipmap.settle(state, t_s, grid, where.crossing)  # the cell it leaves, read
+    state = slipmap.settle(state, t_s, grid, where.crossing, bounds)  # the cell it leaves, read
     variance = slip_uncertainty(after) ** 2
     fed = slipmap.feed_forward(state, new, variance, where, t_s, grid, before_mu)
-    return fed.slip_estimate, restarted(after, fed.slip_estimate, fed.variance, fed.fed), state, \
-        fed.fed
+    mu = fed.slip_estimate if bounds is None else np.clip(fed.slip_estimate, *bounds)
+    return mu, restarted(after, mu, fed.variance, fed.fed), state, fed.fed
 
 
 def _held(evidence: SlipEvidence | None, identify: IdentifierGains | None, pose: ArrayLike,

@@ -691,7 +691,17 @@ def _map_inputs(lay: BatchLayout, state: BatchState, robots: Any, t_s: float, le
     """The slip map's inputs of ``robots`` (an index or indices of the robot axis)."""
     if state.maps is None or lay.slip_map is None:
         return None
-    return MapInputs(_map_state(state.maps, robots), lay.slip_map, t_s, lead_s)
+    return MapInputs(_map_state(state.maps, robots), lay.slip_map, t_s, lead_s,
+                     _slip_bounds(lay, robots))
+
+
+def _slip_bounds(lay: BatchLayout, robots: Any) -> tuple[float, float]:
+    """The slip bounds of ``robots`` (stepped together: their gains are one group's)."""
+    first = int(np.ravel(robots)[0])
+    robot = lay.robots[first]
+    gains = robot.leader_gains if first == 0 else robot.follower_gains
+    assert gains is not None
+    return gains.slip_bounds
 
 
 def _map_state(maps: MapState, robots: Any) -> MapState:
@@ -738,7 +748,8 @@ def _publish_maps(lay: BatchLayout, state: BatchState, t_s: float, stepped: Any)
     assert state.published_s is not None
     for j in np.flatnonzero(stepped):
         if slipmap.publishes(state.published_s[j], t_s, grid):
-            _put_map(state, j, slipmap.settle(_map_state(state.maps, j), t_s, grid))
+            _put_map(state, j, slipmap.settle(_map_state(state.maps, j), t_s, grid,
+                                              bounds=_slip_bounds(lay, j)))
             for a, b in zip(state.published, state.maps.map, strict=True):
                 a[:, j] = b[:, j]
             state.published_s[j] = t_s

@@ -285,7 +285,7 @@ class MapTopics:
             _, _, _, theirs = heapq.heappop(self._pending)
             self.state = slipmap.merge_into(self.state, theirs, t_s, self.grid.drift_per_s)
             self.merged += 1
-        return MapInputs(self.state, self.grid, t_s, lead_s)
+        return MapInputs(self.state, self.grid, t_s, lead_s, self._bounds)
 
     def after(self, step: ControllerStep, t_ns: int) -> None:
         """Keep the step's map, publish it at the first step of a map period, and the count of
@@ -294,7 +294,7 @@ class MapTopics:
             self.state = step.slip_map
         t_s = t_ns / convert.NS_PER_S
         if slipmap.publishes(self._last_s, t_s, self.grid):
-            self.state = slipmap.settle(self.state, t_s, self.grid)  # its visit's cell, read
+            self.state = slipmap.settle(self.state, t_s, self.grid, bounds=self._bounds)
             self._pub.publish(encode(self.state.map, self.grid, t_ns))
             self._last_s = t_s
         self._counts.publish(t_ns, (self._refuse.count,))

@@ -223,3 +223,17 @@ def test_publication_and_merging_keep_to_the_grid_s_times() -> None:
             last = t
     assert published == [0.0, 0.2, 0.4, 0.6, 0.8, 1.0]
     assert slipmap.due(0.2, 0.3, g) and not slipmap.due(0.2, 0.28, g)
+
+
+def test_a_slip_outside_the_robot_s_bounds_is_never_written() -> None:
+    """A stuck wheel (commanded travel, hardly any ground travel) measures a slip of 100: its
+    robot does not write it (a neighbour would refuse the whole map for one such cell)."""
+    here = GRID.cell_of(0.5, 0.5)
+    state = slipmap.first_state(GRID)
+    for k in range(30):
+        state = slipmap.record(state, np.array([0.5, 0.5, 0.0]), True, np.full(2, 0.01),
+                               np.full(2, 1e-4), np.full(2, 1e-12), 0.02 * k, GRID, (0.5, 5.0))
+    kept = slipmap.settle(state, 0.6, GRID, bounds=(0.5, 5.0))
+    assert not np.isfinite(kept.map.variance[here]).any()
+    unbounded = slipmap.settle(state, 0.6, GRID)
+    assert np.all(unbounded.map.slip[here] > 50.0)  # without the bounds it would have been
