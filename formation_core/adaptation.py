@@ -187,12 +187,20 @@ def wheel_travel(previous: ArrayLike, pose: ArrayLike, half_track_m: float,
     return stack_last(along - half_track_m * turn, along + half_track_m * turn)
 
 
+class PeriodTravel(NamedTuple):
+    """What a control period tells (:func:`period_travel`; arrays (...,) and (..., 2))."""
+
+    held: Any  # whether it counts: ``counted``, and the wheels held known
+    commanded: Any  # [m] the wheels' travel commanded at mu = 1 (zero where it does not count)
+    ground: Any  # [m] the ground travel the filter's 1/mu expects of that
+    measured: Any  # [m] the ground travel measured from the pose increment
+
+
 def period_travel(evidence: SlipEvidence, pose: ArrayLike, dt_s: float, wheel_radius_m: float,
-                  half_track_m: float, counted: Any = True) -> tuple[Any, Any, Any]:
-    """What the period of ``dt_s`` [s] that ended at ``pose`` tells: whether it counts (``counted``
-    and the wheels held known), the wheels' travel commanded at mu = 1 [m] (zero where it does not
-    count) and their ground travel measured from the pose increment [m] (the turn taken nearest
-    the one the filter expects): the identifier's inputs, and the slip map's."""
+                  half_track_m: float, counted: Any = True) -> PeriodTravel:
+    """What the period of ``dt_s`` [s] that ended at ``pose`` tells (:class:`PeriodTravel`; the
+    measured turn is taken nearest the one the filter expects): the identifier's inputs, and the
+    slip map's."""
     e = evidence
     held = ~np.isnan(e.wheels[..., 0])
     if counted is not True:
@@ -202,12 +210,12 @@ def period_travel(evidence: SlipEvidence, pose: ArrayLike, dt_s: float, wheel_ra
     ground = commanded * e.inverse
     measured = wheel_travel(e.pose, pose, half_track_m,
                             (ground[..., 1] - ground[..., 0]) / (2.0 * half_track_m))
-    return held, commanded, measured
+    return PeriodTravel(held, commanded, ground, measured)
 
 
 def gather_evidence(evidence: SlipEvidence, pose: ArrayLike, dt_s: float, wheel_radius_m: float,
                     half_track_m: float, gains: IdentifierGains, bounds: tuple[float, float],
-                    counted: Any = True, travel: tuple[Any, Any, Any] | None = None) -> SlipEvidence:
+                    counted: Any = True, travel: PeriodTravel | None = None) -> SlipEvidence:
     """The evidence after one more period of ``dt_s`` [s] (the measured interval) ending at
     ``pose``: the filter's predict and update on the wheels' commanded and measured travel, and
     the noise estimate's. Where ``counted`` (per robot of a batch) does not hold, or the wheels
@@ -216,9 +224,8 @@ def gather_evidence(evidence: SlipEvidence, pose: ArrayLike, dt_s: float, wheel_
     this period with these arguments, where the caller has it already (the slip map's step)."""
     e = evidence
     big_r = half_track_m
-    held, commanded, measured = (period_travel(e, pose, dt_s, wheel_radius_m, big_r, counted)
-                                 if travel is None else travel)
-    ground = commanded * e.inverse
+    held, commanded, ground, measured = (
+        period_travel(e, pose, dt_s, wheel_radius_m, big_r, counted) if travel is None else travel)
     # the noise: the lag-1 autocovariance of the residuals is -sigma^2 (module comment)
     d = measured - ground
     residual = stack_last(0.5 * (d[..., 0] + d[..., 1]), (d[..., 1] - d[..., 0]) / (2.0 * big_r))

@@ -42,6 +42,7 @@ from numpy.typing import ArrayLike
 from formation_core import slipmap
 from formation_core.adaptation import (
     IdentifierGains,
+    PeriodTravel,
     SlipEvidence,
     anchored_at,
     first_evidence,
@@ -144,7 +145,7 @@ def learn(slip_estimate: ArrayLike, slip_rate: ArrayLike, dt_s: float,
           bounds: tuple[float, float], adapt: Any, track: Any = True,
           identify: IdentifierGains | None = None, evidence: SlipEvidence | None = None,
           pose: ArrayLike | None = None, geometry: WheelGeometry | None = None,
-          measured_dt_s: float | None = None, travel: tuple[Any, Any, Any] | None = None
+          measured_dt_s: float | None = None, travel: PeriodTravel | None = None
           ) -> tuple[FloatArray, SlipEvidence | None]:
     """The slip estimate after a step, and the identifier's evidence (its filter; the held wheels
     are the runner's to set, :func:`_held`). ``measured_dt_s``: the interval the pose increment
@@ -189,7 +190,7 @@ class MapInputs:
 
 def period_travel_of(evidence: SlipEvidence | None, seen: ArrayLike, dt_s: float,
                      measured_dt_s: float | None, adapt: Any, geometry: WheelGeometry
-                     ) -> tuple[Any, Any, Any] | None:
+                     ) -> PeriodTravel | None:
     """What the period that ended tells the identifier and the slip map
     (:func:`formation_core.adaptation.period_travel`), or None where it is not a control period
     (nothing is learnt from it)."""
@@ -201,7 +202,7 @@ def period_travel_of(evidence: SlipEvidence | None, seen: ArrayLike, dt_s: float
 
 
 def mapped(slip_map: MapInputs | None, before_mu: Any, new: Any, after: SlipEvidence | None,
-           identify: IdentifierGains | None, travel: tuple[Any, Any, Any] | None,
+           identify: IdentifierGains | None, travel: PeriodTravel | None,
            pose: ArrayLike, seen: ArrayLike, v: Real, geometry: WheelGeometry
            ) -> tuple[Any, SlipEvidence | None, MapState | None, Any]:
     """The slip map's part of a step, after :func:`learn`: the period that ended is recorded in
@@ -212,13 +213,13 @@ def mapped(slip_map: MapInputs | None, before_mu: Any, new: Any, after: SlipEvid
     from its evidence): as is."""
     if slip_map is None or identify is None:
         return new, after, None if slip_map is None else slip_map.state, False
-    grid, t_s = slip_map.grid, slip_map.t_s
-    zeros = np.zeros(np.shape(slip_map.state.visit.commanded))
-    if travel is None:  # a first step (no evidence yet), or not a control period
-        travel = (False, zeros, zeros)
-    counted, commanded, measured = travel
+    grid, t_s, bounds = slip_map.grid, slip_map.t_s, slip_map.bounds
+    if travel is None or after is None:  # a first step (no evidence yet), or no control period
+        zeros = np.zeros(np.shape(slip_map.state.visit.commanded))
+        counted, commanded, measured = False, zeros, zeros
+    else:
+        counted, commanded, measured = travel.held, travel.commanded, travel.measured
     noise = zeros if after is None else wheel_noise(after, identify, geometry.half_track_m)
-    bounds = slip_map.bounds
     state = slipmap.record(slip_map.state, seen, counted, commanded, measured, noise, t_s, grid,
                            bounds)
     if after is None:

@@ -186,18 +186,31 @@ def save(path: str | Path, m: SlipMap, grid: MapGrid, t_s: float) -> int:
     return len(rows)
 
 
-def load(path: str | Path, grid: MapGrid, bounds: tuple[float, float]) -> SlipMap:
-    """The saved map at ``path`` (:func:`save`) as a map on ``grid``, its cells measured their age
-    before t = 0; MapFileError (one line) if it cannot be read, is on another grid or is absurd."""
+def _saved(path: str | Path) -> tuple[dict[str, Any], MapGrid]:
+    """A saved map's data and grid; MapFileError (one line) if it is none."""
     try:
         data = json.loads(Path(path).read_text())
     except (OSError, ValueError) as error:
         raise MapFileError(f"{path}: cannot read a slip map: {error}") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        found = data.get("format") if isinstance(data, dict) else None
+        raise MapFileError(f"{path}: not a slip map (format {found!r}, expected {FORMAT!r})")
     try:
-        if data.get("format") != FORMAT:
-            raise MapFileError(f"{path}: not a slip map (format {data.get('format')!r}, "
-                               f"expected {FORMAT!r})")
-        theirs = MapGrid(float(data["cell_m"]), tuple(data["x"]), tuple(data["y"]))  # type: ignore[arg-type]
+        return data, MapGrid(float(data["cell_m"]), tuple(data["x"]), tuple(data["y"]))  # type: ignore[arg-type]
+    except (KeyError, TypeError, ValueError) as error:
+        raise MapFileError(f"{path}: a malformed slip map: {type(error).__name__}: {error}") from None
+
+
+def file_grid(path: str | Path) -> MapGrid:
+    """The grid of the saved map at ``path``; MapFileError (one line) if it is none."""
+    return _saved(path)[1]
+
+
+def load(path: str | Path, grid: MapGrid, bounds: tuple[float, float]) -> SlipMap:
+    """The saved map at ``path`` (:func:`save`) as a map on ``grid``, its cells measured their age
+    before t = 0; MapFileError (one line) if it cannot be read, is on another grid or is absurd."""
+    data, theirs = _saved(path)
+    try:
         if not grid.same(theirs):
             raise MapFileError(
                 f"{path}: its grid (cell {theirs.cell_m:g} m, x {list(theirs.x_m)}, "
@@ -243,7 +256,6 @@ class MapTopics:
         self._pub = node.create_publisher(SlipMapMsg, topics.SLIP_MAP, qos)
         self._refuse = Throttle(node.get_logger().warning)
         self._counts = refusals.Counts(node, topics.REFUSED_MAPS, qos)
-        self.merged = 0
         for j in self.neighbours:
             node.create_subscription(SlipMapMsg, topics.qualified(j, topics.SLIP_MAP),
                                      partial(self._on_map, j), qos, raw=True)
@@ -284,7 +296,6 @@ class MapTopics:
                                             self.grid):
             _, _, _, theirs = heapq.heappop(self._pending)
             self.state = slipmap.merge_into(self.state, theirs, t_s, self.grid.drift_per_s)
-            self.merged += 1
         return MapInputs(self.state, self.grid, t_s, lead_s, self._bounds)
 
     def after(self, step: ControllerStep, t_ns: int) -> None:

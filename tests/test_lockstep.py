@@ -29,17 +29,25 @@ def payloads(bag: Path) -> dict[str, list[bytes]]:
     return out
 
 
-def test_two_lockstep_runs_record_identical_payloads(reference: SwarmBag, tmp_path: Path,
-                                                    domain_id: int) -> None:
-    first = reference
-    second = run_swarm("triangle.yaml", tmp_path, 5.0, name="b", domain_id=domain_id)
-    a, b = payloads(first.bag_dir), payloads(second.bag_dir)
+def same_bytes(reference: SwarmBag, tmp_path: Path, domain_id: int, name: str,
+               extra: tuple[str, ...], differ: str) -> dict[str, list[bytes]]:
+    """A 5 s run of the triangle with ``extra`` options against the reference run: the same
+    topics, and on each the same messages to the byte (within one topic, messages are recorded
+    in stamp order); the reference's payloads. ``differ`` says what differs when they do not."""
+    other = run_swarm("triangle.yaml", tmp_path, 5.0, name=name, domain_id=domain_id, extra=extra)
+    a, b = payloads(reference.bag_dir), payloads(other.bag_dir)
     assert set(a) == set(b)
-    assert len(a["/leader/odom"]) == 5 * 50 + 1
     for topic in sorted(a):
         assert len(a[topic]) == len(b[topic]), topic
-        # within one topic, messages are recorded in stamp order; every byte must agree
-        assert a[topic] == b[topic], f"{topic}: payloads differ between two lockstep runs"
+        assert a[topic] == b[topic], f"{topic}: {differ}"
+    return a
+
+
+def test_two_lockstep_runs_record_identical_payloads(reference: SwarmBag, tmp_path: Path,
+                                                    domain_id: int) -> None:
+    a = same_bytes(reference, tmp_path, domain_id, "b", (),
+                   "payloads differ between two lockstep runs")
+    assert len(a["/leader/odom"]) == 5 * 50 + 1
     print(f"{sum(len(v) for v in a.values())} messages on {len(a)} topics: identical")
 
 
@@ -47,13 +55,8 @@ def test_in_process_links_change_no_byte(reference: SwarmBag, tmp_path: Path,
                                         domain_id: int) -> None:
     """The host's nodes hear each other in-process by default (swarm_ros/local_links.py); with
     every link on DDS instead the bag is the same to the byte."""
-    local = reference
-    dds = run_swarm("triangle.yaml", tmp_path, 5.0, name="dds", domain_id=domain_id,
-                    extra=("--no-intra-process",))
-    a, b = payloads(local.bag_dir), payloads(dds.bag_dir)
-    assert set(a) == set(b)
-    for topic in sorted(a):
-        assert a[topic] == b[topic], f"{topic}: in-process and DDS links recorded different bytes"
+    same_bytes(reference, tmp_path, domain_id, "dds", ("--no-intra-process",),
+               "in-process and DDS links recorded different bytes")
 
 
 def test_the_reader_gate_changes_no_byte(reference: SwarmBag, tmp_path: Path,
@@ -61,13 +64,8 @@ def test_the_reader_gate_changes_no_byte(reference: SwarmBag, tmp_path: Path,
     """By default a host writes to DDS only the topics a DDS reader reads (29 of the triangle's
     36 have none: swarm_ros/reader_gate.py); with every write to DDS (``--publish-unread``,
     as before the gate) the bag is the same to the byte."""
-    gated = reference
-    everything = run_swarm("triangle.yaml", tmp_path, 5.0, name="unread", domain_id=domain_id,
-                           extra=("--publish-unread",))
-    a, b = payloads(gated.bag_dir), payloads(everything.bag_dir)
-    assert set(a) == set(b)
-    for topic in sorted(a):
-        assert a[topic] == b[topic], f"{topic}: the gate changed what was recorded"
+    same_bytes(reference, tmp_path, domain_id, "unread", ("--publish-unread",),
+               "the gate changed what was recorded")
 
 
 def test_recording_through_host_taps_changes_no_byte(reference: SwarmBag, tmp_path: Path,
@@ -78,15 +76,10 @@ def test_recording_through_host_taps_changes_no_byte(reference: SwarmBag, tmp_pa
     read before the tick's last answer releases the next one)."""
     from swarm_ros.convert import raw_stamp_ns
 
-    tapped = reference
-    over_dds = run_swarm("triangle.yaml", tmp_path, 5.0, name="dds", domain_id=domain_id,
-                         extra=("--record-over-dds",))
-    a, b = payloads(tapped.bag_dir), payloads(over_dds.bag_dir)
-    assert set(a) == set(b)
+    a = same_bytes(reference, tmp_path, domain_id, "dds", ("--record-over-dds",),
+                   "tapped and DDS recording differ")
     assert len(a["/f3/formation_offset"]) > 200
-    for topic in sorted(a):
-        assert a[topic] == b[topic], f"{topic}: tapped and DDS recording differ"
-    late = [(m.topic, m.log_time_ns, raw_stamp_ns(m.data)) for m in read_raw(tapped.bag_dir)
+    late = [(m.topic, m.log_time_ns, raw_stamp_ns(m.data)) for m in read_raw(reference.bag_dir)
             if m.topic != "/clock" and m.topic.endswith(("odom", "slip_estimate", "formation_error",
                                                         "formation_offset", "tracking_error"))
             and raw_stamp_ns(m.data) != m.log_time_ns]

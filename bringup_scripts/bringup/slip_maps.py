@@ -19,7 +19,7 @@ from formation_core import slipmap
 from formation_core.slipmap import MapGrid, SlipMap
 from formation_core.topology import Role, TopologyError
 from swarm_ros import convert, params, topics
-from swarm_ros.slip_map import MapFileError, cells_of_message, load, save
+from swarm_ros.slip_map import MapFileError, cells_of_message, file_grid, load, save
 
 
 class SlipMapError(ValueError):
@@ -27,14 +27,12 @@ class SlipMapError(ValueError):
 
 
 def _file_grid(saved: Path) -> dict[str, Any]:
-    import json
-
+    """The saved map's grid as a topology's ``slip_map`` keys."""
     try:
-        data = json.loads(saved.read_text())
-        return {"cell_m": float(data["cell_m"]), "x": [float(v) for v in data["x"]],
-                "y": [float(v) for v in data["y"]]}
-    except (OSError, ValueError, KeyError, TypeError) as error:
-        raise SlipMapError(f"{saved}: cannot read a slip map: {error}") from None
+        grid = file_grid(saved)
+    except MapFileError as error:
+        raise SlipMapError(str(error)) from None
+    return {"cell_m": grid.cell_m, "x": list(grid.x_m), "y": list(grid.y_m)}
 
 
 def with_saved_map(topology_path: str, saved: str | Path) -> tuple[Path, Any]:
